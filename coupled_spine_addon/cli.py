@@ -340,7 +340,7 @@ def cmd_solve(args, launcher: str) -> int:
             why = outcome.problems[0] if outcome.problems else "nothing to solve"
             raise CliError(f"{label}: {obj.name}, frame {frame}: {why}")
         errs = " ".join(f"P{p}={e:.2e}" for p, e in sorted(result.errors.items(), reverse=True))
-        state = "converged" if result.converged else "not converged"
+        state = solving.result_state(result)
         lines.append(f"{obj.name}: {state} after {len(result.iterations)} iterations "
                      f"({outcome.milliseconds:.1f} ms), error {errs}")
     if args.output:

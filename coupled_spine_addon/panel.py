@@ -80,6 +80,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         col.prop(s, "iterations")
         col.prop(s, "damping")
         col.prop(s, "tolerance")
+        col.prop(s, "min_progress")
         row = col.row(align=True)
         row.prop(s, "use_posture")
         sub = row.row(align=True)

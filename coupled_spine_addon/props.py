@@ -185,6 +185,12 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6, description="Stop below this error"
     )
+    min_progress: FloatProperty(
+        name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,
+        description="Stop once an iteration improves no priority level's error by more than "
+        "this fraction of it: a goal out of reach then costs two iterations, not all of them "
+        "(0: always run every iteration)",
+    )
     use_posture: BoolProperty(
         name="Rest Posture", default=True,
         description="Lowest priority: pull the joints gently towards the rest pose",

@@ -161,13 +161,20 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
     return names, problems
 
 
+def result_state(result: SolveResult) -> str:
+    """``converged``, ``settled (out of reach)`` or ``not converged``, for status lines."""
+    if result.converged:
+        return "converged"
+    return "settled (out of reach)" if result.settled else "not converged"
+
+
 def _report(obj, outcome: Outcome) -> None:
     """Write the outcome to the armature's settings (only what changed)."""
     s = obj.coupled_spine
     result = outcome.result
     if result is not None:
-        state = "converged" if result.converged else "not converged"
-        status = f"{state}, {len(result.iterations)} iterations, {outcome.milliseconds:.1f} ms"
+        status = (f"{result_state(result)}, {len(result.iterations)} iterations, "
+                  f"{outcome.milliseconds:.1f} ms")
         if outcome.problems:
             status = f"{len(outcome.problems)} problem(s), {status}"
     elif outcome.problems:
@@ -244,6 +251,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         arm_world,
         iterations,
         s.tolerance,
+        s.min_progress,
     )
     last = _last_state.get(obj.name)
     ours = last is not None and last[1] == raw and last[0][0] == state[0]
@@ -253,7 +261,8 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     # Our own last result, exactly, if the pose is still the one it wrote.
     q0 = last[2] if ours else crossing.read_pose(obj, rig)
     try:
-        result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance)
+        result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
+                              min_progress=s.min_progress)
     except (ValueError, np.linalg.LinAlgError) as exc:
         outcome.problems.append(f"solve failed, pose left untouched: {exc}")
         return

@@ -61,6 +61,10 @@ class SolveResult:
     errors: dict[int, float]
     converged: bool
     iterations: list[IterationRecord] = field(default_factory=list)
+    #: Stopped because the last iteration improved no level by more than ``min_progress``:
+    #: the goals are out of reach (limits, coupling, conflicts) and further iterations would
+    #: not change the result.
+    settled: bool = False
 
     @property
     def seconds(self) -> float:
@@ -377,19 +381,36 @@ class Solver:
         max_iterations: int = 100,
         tolerance: float = 1e-6,
         min_step: float = 1e-12,
+        min_progress: float = 0.0,
     ) -> SolveResult:
         """Iterate from ``q0`` until every level's error is below ``tolerance``, the step
-        vanishes, or ``max_iterations`` is reached."""
+        vanishes, ``max_iterations`` is reached, or (with ``min_progress`` > 0) an iteration
+        improved no level's error by more than that fraction of it (``settled``: what an
+        out-of-reach goal does, where every further iteration would be wasted)."""
+        if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
+            raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
         records: list[IterationRecord] = []
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self.skeleton.forward(q))
+        previous: dict[int, float] | None = None
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
-            if converged or stalled or len(records) >= max_iterations:
-                return SolveResult(q, errors, converged, records)
+            settled = (
+                not converged
+                and min_progress > 0.0
+                and previous is not None
+                and feasible
+                and all(
+                    e <= tolerance or previous[p] - e <= min_progress * previous[p]
+                    for p, e in errors.items()
+                )
+            )
+            if converged or stalled or settled or len(records) >= max_iterations:
+                return SolveResult(q, errors, converged, records, settled)
+            previous = errors
             dq, record = self._prioritized(q, levels, errors, start)
             # Line search (Armijo, quadratic backtracking) on the error of the level the step
             # is predicted to improve fastest: a step whose linearisation fails (an

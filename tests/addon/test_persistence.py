@@ -67,7 +67,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     hand.target.location += Vector((0.0, -0.1, -0.1))
     bpy.context.scene.frame_set(3)
     assert _hand_error(obj, hand) < 1e-3
-    assert obj.coupled_spine.status.startswith(("converged", "not converged"))
+    assert obj.coupled_spine.status.startswith(("converged", "settled", "not converged"))
 
 
 def test_undo_restores_settings_and_tasks_and_solving_goes_on(humanoid, goal):

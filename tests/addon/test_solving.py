@@ -243,3 +243,21 @@ def test_the_panel_finds_the_armature_of_an_active_goal(humanoid, goal):
     bpy.context.view_layer.objects.active = other
     assert scene.armature_of(bpy.context) is None
     assert not panel.COUPLED_SPINE_PT_tasks.poll(bpy.context)
+
+
+def test_an_out_of_reach_goal_settles_instead_of_spending_every_iteration(humanoid, goal):
+    obj = humanoid("COUPLED24", "SPINE")
+    head = goal(obj, "skullbase", point="TAIL", priority=2)
+    head.target.location += Vector((0.0, -1.0, 0.0))  # 1 m in front: far out of reach
+    s = obj.coupled_spine
+    s.iterations = 40
+    settled = _solve(obj).result
+    assert settled.settled and not settled.converged
+    assert len(settled.iterations) < 40 and s.status.startswith("settled (out of reach)")
+    # Every iteration after it would have improved the error by less than min_progress
+    # allows: the error is the one a solve using all of them reaches, to within 1 %.
+    s.min_progress = 0.0
+    assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
+    full = _solve(obj).result
+    assert not full.settled and len(full.iterations) == 40
+    assert settled.errors[2] == pytest.approx(full.errors[2], rel=0.01)

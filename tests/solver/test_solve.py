@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from conftest import (
@@ -385,6 +387,32 @@ def test_solve_stops_at_max_iterations_and_when_stalled():
     stuck = PositionTask(name="s", effector="tip", goal=polar(1.0, 2.0))
     result = Solver(sk1, [stuck]).solve(np.array([0.5]), max_iterations=50)
     assert len(result.iterations) < 50 and result.iterations[-1].step_norm < 1e-12
+
+
+def test_min_progress_stops_an_out_of_reach_solve_where_more_iterations_would_not_help():
+    """A goal beyond the joint limits of a coupled chain: with ``min_progress`` the solve
+    settles after the first iteration that barely helps, at the error a long solve reaches."""
+    sk = planar(3, lower=[-0.4] * 3, upper=[0.4] * 3)
+    goal = polar(1.5, 2.0)  # far outside what +-0.4 rad per joint can reach
+    tie = [LinearEquality("tie", {"j1": 1.0, "j2": -1.0})]
+    long = Solver(sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1)
+    full = long.solve(np.zeros(3), max_iterations=200, tolerance=1e-9)
+    short = Solver(sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1)
+    result = short.solve(np.zeros(3), max_iterations=200, tolerance=1e-9, min_progress=1e-3)
+    assert result.settled and not result.converged and not full.settled
+    assert len(result.iterations) < len(full.iterations)
+    errors = [r.errors[0] for r in result.iterations] + [result.errors[0]]
+    # It stopped exactly when an iteration improved the error by no more than 0.1 %...
+    assert errors[-2] - errors[-1] <= 1e-3 * errors[-2]
+    assert all(a - b > 1e-3 * a for a, b in itertools.pairwise(errors[:-1]))
+    # ... which is where the long solve ends too, within a fraction of the error.
+    assert result.errors[0] == pytest.approx(full.errors[0], rel=0.02)
+    # A reachable goal still converges: min_progress never stops real progress.
+    reach = Solver(sk, [PositionTask(name="p", effector="tip", goal=polar(2.9, 0.3))], tie)
+    done = reach.solve(np.zeros(3), max_iterations=200, tolerance=1e-8, min_progress=1e-3)
+    assert done.converged and not done.settled
+    with pytest.raises(ValueError, match="min_progress"):
+        reach.solve(np.zeros(3), min_progress=1.0)
 
 
 def test_no_tasks_is_only_the_constraints():
