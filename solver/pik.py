@@ -83,7 +83,10 @@ def _clamp(state: _State, A: np.ndarray, rhs: np.ndarray, tol: float = 1e-9) -> 
     ones before them (or the levels above) are left out and returned."""
     r = len(state.dz)
     M = A if state.P is None else A @ state.P
-    accepted = accept_rows(M, rhs - A @ state.dz, tol)
+    residual = rhs - A @ state.dz
+    if _clamp_independent(state, A, M, residual):
+        return ()
+    accepted = accept_rows(M, residual, tol)
     if accepted.accepted:
         keep = list(accepted.accepted)
         Q = accepted.Q  # orthonormal rows spanning M[keep], inside range(P)
@@ -91,6 +94,32 @@ def _clamp(state: _State, A: np.ndarray, rhs: np.ndarray, tol: float = 1e-9) -> 
         state.dz = state.dz + Q.T @ np.linalg.solve(M[keep] @ Q.T, (rhs - A @ state.dz)[keep])
         state.P = (np.eye(r) if state.P is None else state.P) - Q.T @ Q
     return accepted.conflicting
+
+
+_INDEPENDENT = 1e-2  # the Cholesky fast path takes rows at least this much new, relatively
+
+
+def _clamp_independent(state: _State, A: np.ndarray, M: np.ndarray, residual: np.ndarray) -> bool:
+    """:func:`_clamp` for rows clearly independent within ``P`` (``M = A P``), by one Cholesky
+    factor of their Gram matrix instead of a QR (whose diagonal it equals, up to signs): the
+    correction ``M^T G^-1 residual`` and projector ``P - M^T G^-1 M`` in a single solve.
+    ``False`` (nothing changed) when a row is nearly dependent on the others or on what
+    ``P`` removed: then :func:`_clamp` sorts them out row by row."""
+    G = M @ M.T
+    try:
+        L = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        return False
+    within = np.sqrt(np.diagonal(G))  # each row's length inside range(P)
+    if np.any(within < _INDEPENDENT * np.sqrt(np.einsum("ij,ij->i", A, A))) or np.any(
+        np.diagonal(L) < _INDEPENDENT * within
+    ):
+        return False
+    Y = np.linalg.solve(G, np.concatenate((residual[:, None], M), axis=1))
+    state.dz = state.dz + M.T @ Y[:, 0]
+    correction = M.T @ Y[:, 1:]
+    state.P = (np.eye(len(state.dz)) - correction) if state.P is None else state.P - correction
+    return True
 
 
 def _solve_level(
