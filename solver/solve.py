@@ -132,6 +132,13 @@ class Solver:
         self.posture = self._check_posture(posture)
         self._setup = self._configure(tuple(tasks), tuple(equalities), tuple(inequalities))
         self._has_limits = bool(np.any(np.isfinite(skeleton.lower) | np.isfinite(skeleton.upper)))
+        # Joint limits as rows ``sign * q_k <= sign * bound``: upper bounds, then lower ones.
+        n = skeleton.n_dofs
+        self._limit_rows = np.vstack((np.eye(n), -np.eye(n)))
+        self._limit_bounds = np.concatenate((skeleton.upper, -skeleton.lower))
+        self._limit_names = tuple(
+            f"{name} {side}" for side in ("max", "min") for name in skeleton.dof_names
+        )
         # Joints whose rotation vector may be reparametrized: no constraint touches them.
         self._free_rotations = self._unconstrained_rotations()
 
@@ -358,7 +365,7 @@ class Solver:
     def _violations(self, q: np.ndarray, taken: set[str]) -> list[tuple[str, np.ndarray, float]]:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
-        s, sk = self._setup, self.skeleton
+        s = self._setup
         out = []
         if len(s.U):
             over = s.U @ q - s.u_rhs
@@ -366,13 +373,11 @@ class Solver:
                 if s.u_names[i] not in taken:
                     out.append((s.u_names[i], s.U[i], s.u_rhs[i]))
         if self.limits and self._has_limits:
-            for side, bounds, sign in (("max", sk.upper, 1.0), ("min", sk.lower, -1.0)):
-                for k in np.flatnonzero(sign * (q - bounds) > _VIOLATION):
-                    name = f"{sk.dof_names[k]} {side}"
-                    if name not in taken:  # as a row: sign * q_k <= sign * bound
-                        row = np.zeros(sk.n_dofs)
-                        row[k] = sign
-                        out.append((name, row, sign * bounds[k]))
+            over = np.concatenate((q, -q)) - self._limit_bounds
+            for i in np.flatnonzero(over > _VIOLATION):
+                name = self._limit_names[i]
+                if name not in taken:
+                    out.append((name, self._limit_rows[i], self._limit_bounds[i]))
         return out
 
     def solve(
