@@ -122,23 +122,26 @@ def _clamp_independent(state: _State, A: np.ndarray, M: np.ndarray, residual: np
     return True
 
 
+def _reduce(level: Level, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
+    (the pull back onto the equalities moves the tasks too: each level must make up for it)."""
+    return level.jacobian @ basis, level.target - level.jacobian @ dq0
+
+
 def _solve_level(
     state: _State,
-    level: Level,
-    basis: np.ndarray,
-    dq0: np.ndarray,
+    reduced: tuple[np.ndarray, np.ndarray],
     lam: float,
     rank_tol: float,
     step_limit: float | None,
 ) -> int:
-    """Add one level's damped contribution and remove its directions from ``P``."""
+    """Add one level's damped contribution (``reduced``: from :func:`_reduce`) and remove its
+    directions from ``P``."""
     r = len(state.dz)
-    Jz = level.jacobian @ basis
+    Jz, target = reduced
     Jt = Jz if state.P is None else Jz @ state.P
     U, s, Vt = np.linalg.svd(Jt, full_matrices=False)
-    # e_i - J_i dq_{i-1}, with dq_{i-1} = dq0 + B dz: the pull back onto the equalities moves
-    # the tasks too, and each level must make up for it.
-    residual = level.target - level.jacobian @ dq0 - Jz @ state.dz
+    residual = target - Jz @ state.dz  # e_i - J_i dq_{i-1}, with dq_{i-1} = dq0 + B dz
     rank = int(np.count_nonzero(s > rank_tol))
     # Directions below the rank threshold are dropped from the inverse as from the projector:
     # with no damping, 1/s on a round-off singular value would explode.
@@ -185,7 +188,7 @@ def prioritized_step(
     if working_rows is not None and len(working_rows):
         conflicting = _clamp(state, working_rows @ basis, working_rhs - working_rows @ dq0)
     ranks = [
-        _solve_level(state, level, basis, dq0, lam, rank_tol, step_limit)
+        _solve_level(state, _reduce(level, basis, dq0), lam, rank_tol, step_limit)
         for level, lam in zip(levels, _dampings(damping, levels), strict=True)
     ]
     if joint_space is not None:
@@ -235,27 +238,26 @@ def cascaded_step(
     unfixable: list[str] = []
     touching: list[tuple[str, np.ndarray, float]] = []
     dampings = _dampings(damping, levels)
+    reduced = [_reduce(level, basis, dq0) for level in levels]
+    x0 = q + dq0
     for stage in range(n_stages):
         if stage == n_stages - 1 and joint_space is None:
             break
         before = state.copy()
+        origin = x0 + basis @ before.dz  # where the stage starts
         clamps: list[tuple[str, np.ndarray, float]] = []  # enforced as equalities here
+        base = before  # ``before`` with the clamps enforced: where the stage's own motion starts
+        left: set[str] = set()  # clamps left out: they contradict earlier ones
         reached: list[tuple[str, np.ndarray, float]] = []  # where the stage's motion stopped
         free_norm: float | None = None  # the stage's own step before any clamp
         must: set[str] = set()  # clamps pulling back rows the stage started past
         shorten = False  # holding more rows costs too much: shorten the stage instead
         while True:
-            state = before.copy()
-            left_out: tuple[int, ...] = ()
-            if clamps:
-                W = np.array([row for _, row, _ in clamps])
-                target = np.array([bound for _, _, bound in clamps]) - W @ (q + dq0)
-                left_out = _clamp(state, W @ basis, target, _DEPENDENT)
-            clamped = state.dz.copy()
+            state = base.copy()
             rank = 0
             if 0 < stage <= len(levels):
                 rank = _solve_level(
-                    state, levels[stage - 1], basis, dq0, dampings[stage - 1], rank_tol, step_limit
+                    state, reduced[stage - 1], dampings[stage - 1], rank_tol, step_limit
                 )
             elif stage == n_stages - 1:
                 g = basis.T @ joint_space
@@ -266,37 +268,40 @@ def cascaded_step(
             if passes >= max_passes:  # out of passes: say what is left violated
                 exhausted.extend(name for name, _, _ in new)
                 break
-            start = q + dq0 + basis @ clamped  # where the stage's own motion starts
-            move = basis @ (state.dz - clamped)
+            start = x0 + basis @ base.dz  # where the stage's own motion starts
+            move = basis @ (state.dz - base.dz)
             if free_norm is None:
                 free_norm = float(np.linalg.norm(move))
             # How far along the stage's own motion each violated row is reached: those
             # reached early (at their bound already, or nearly) are clamped there, the rest
             # stop the motion where the first of them is reached.
             fractions = [max(0.0, (b - row @ start) / max(row @ move, 1e-300)) for _, row, b in new]
-            early = [v for v, f in zip(new, fractions, strict=True) if f <= _CLAMP_BEFORE]
             # Rows at their bound before the stage moved are held there (at no cost: the
             # target is where they are), rows past it (an infeasible start) pulled back
             # whatever it costs; the others are clamped only if that costs little.
-            origin = q + dq0 + basis @ before.dz  # where the stage started, clamps aside
             past = [v for v in new if v[1] @ origin >= v[2] - _AT_BOUND]
-            choice = past or (
-                None
-                if shorten
-                else next(
-                    (
-                        rows
-                        for rows in (new, early)
-                        if rows and not _forces(clamps + rows, q + dq0, basis, before, free_norm)
-                    ),
-                    None,
-                )
-            )
-            if choice is not None:
+            chosen = None
+            if past:
+                chosen = past, _clamped(base, past, x0, basis)
+            elif not shorten:
+                early = [v for v, f in zip(new, fractions, strict=True) if f <= _CLAMP_BEFORE]
+                for rows in (new, early):
+                    if not rows:
+                        continue
+                    trial = _clamped(base, rows, x0, basis)
+                    # Holding them must not force a motion much longer than the stage's own
+                    # step (nearly dependent rows make the minimum-norm correction explode).
+                    forced = float(np.linalg.norm(basis @ (trial[0].dz - before.dz)))
+                    if forced <= _FORCE_LIMIT * free_norm + 1e-9:
+                        chosen = rows, trial
+                        break
+            if chosen is not None:
+                rows, (base, dropped) = chosen
                 passes += 1
                 must.update(name for name, _, _ in past)
-                clamps.extend(choice)
-                taken.update(name for name, _, _ in choice)
+                clamps.extend(rows)
+                left.update(dropped)
+                taken.update(name for name, _, _ in rows)
                 continue
             optional = [v for v in clamps if v[0] not in must]
             if optional:
@@ -304,16 +309,17 @@ def cascaded_step(
                 # the stage's own motion instead (next pass).
                 passes += 1
                 clamps = [v for v in clamps if v[0] in must]
+                base, dropped = _clamped(before, clamps, x0, basis) if clamps else (before, ())
+                left = set(dropped)
                 taken.difference_update(name for name, _, _ in optional)
                 shorten = True
                 continue
             t = min(1.0, *fractions)
-            state.dz = clamped + t * (state.dz - clamped)
+            state.dz = base.dz + t * (state.dz - base.dz)
             reached.extend(new)
             # A row the pull-backs themselves push across cannot be helped here.
             unfixable.extend(name for name, row, b in new if row @ start > b + _AT_BOUND)
             break
-        left = {clamps[i][0] for i in left_out}
         active.extend(name for name, _, _ in clamps)  # the working set, conflicts included
         conflicting.extend(name for name, _, _ in clamps if name in left)
         touching.extend(reached)
@@ -337,16 +343,18 @@ _CLAMP_BEFORE = 0.25  # rows reached within this part of a stage's step are clam
 _FORCE_LIMIT = 2.0  # ... unless holding them there moves more than this times the step
 
 
-def _forces(clamps, x0: np.ndarray, basis: np.ndarray, before: _State, free_norm: float) -> bool:
-    """Would clamping these rows at their bounds force a motion longer than the stage's own
-    step allows?  (Rows nearly dependent within what the stage may move make the
-    minimum-norm correction explode; then the stage is shortened instead.)"""
-    trial = before.copy()
-    W = np.array([row for _, row, _ in clamps])
-    target = np.array([bound for _, _, bound in clamps]) - W @ x0
-    _clamp(trial, W @ basis, target, _DEPENDENT)
-    forced = float(np.linalg.norm(basis @ (trial.dz - before.dz)))
-    return forced > _FORCE_LIMIT * free_norm + 1e-9
+def _clamped(
+    state: _State, rows, x0: np.ndarray, basis: np.ndarray
+) -> tuple[_State, tuple[str, ...]]:
+    """``state`` with ``rows`` (``(name, row, bound)``) also held at their bounds, and the
+    names of those left out because they contradict the ones held before them.  Holding rows
+    one batch after another gives the same minimum-norm correction and projector as holding
+    them all at once."""
+    out = state.copy()
+    W = np.array([row for _, row, _ in rows])
+    target = np.array([bound for _, _, bound in rows]) - W @ x0
+    dropped = _clamp(out, W @ basis, target, _DEPENDENT)
+    return out, tuple(rows[i][0] for i in dropped)
 
 
 def _within(s: np.ndarray, c: np.ndarray, mu: float, limit: float, size: int) -> np.ndarray:
