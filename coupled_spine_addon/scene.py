@@ -23,6 +23,7 @@ from mathutils import Matrix, Quaternion
 from .channels import AXES, BoneKind, Channel, channel_map, from_blender_limits, joint_layout
 from .solver.constraints import LinearEquality, LinearInequality, compile_rows
 from .solver.recruiting import coupling_groups
+from .solver.rotations import matrices_to_quaternions
 from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
 from .solver.tasks import ComTask, OrientationTask, PositionTask, Task, TaskError
 
@@ -432,21 +433,28 @@ def write_pose(obj, rig: RigModel, q: np.ndarray) -> None:
     rotations = sk.bone_rotations(q)
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
-    for bone, R in rotations.items():
-        pb = pose.get(bone)
-        if pb is None:
-            continue
-        quat = Matrix(R.tolist()).to_quaternion()
+    row = {name: i for i, name in enumerate(pose.keys())}
+    bones = [b for b in rotations if b in row]
+    quaternion = [b for b in bones if pose[b].rotation_mode == "QUATERNION"]
+    if quaternion:  # all at once: one read, one write
+        quats = _bulk(pose, "rotation_quaternion", len(row), 4).reshape(-1, 4)
+        rows = [row[b] for b in quaternion]
+        new = matrices_to_quaternions(np.array([rotations[b] for b in quaternion]))
+        flip = np.einsum("ij,ij->i", new, quats[rows]) < 0  # keep the signs continuous
+        new[flip] *= -1.0
+        quats[rows] = new
+        pose.foreach_set("rotation_quaternion", quats.ravel())
+        obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
+    for bone in bones:  # other rotation modes, one bone at a time
+        pb = pose[bone]
         mode = pb.rotation_mode
-        if mode == "QUATERNION":
-            if quat.dot(pb.rotation_quaternion) < 0:
-                quat.negate()
-            pb.rotation_quaternion = quat
-        elif mode == "AXIS_ANGLE":
-            axis, angle = quat.to_axis_angle()
-            pb.rotation_axis_angle = (angle, *axis)
-        else:
-            pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
+        if mode != "QUATERNION":
+            quat = Matrix(rotations[bone].tolist()).to_quaternion()
+            if mode == "AXIS_ANGLE":
+                axis, angle = quat.to_axis_angle()
+                pb.rotation_axis_angle = (angle, *axis)
+            else:
+                pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if bone in translations:
             pb.location = translations[bone]
 

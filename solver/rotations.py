@@ -143,6 +143,36 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
+def matrices_to_quaternions(R: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quaternion` of a stack of rotation matrices ``(k, 3, 3)`` at once."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    diagonal = np.stack((r00 + r11 + r22, r00, r11, r22), axis=1)
+    k = np.argmax(diagonal, axis=1)
+    # Shepperd: from the largest of 4 w^2, 4 x^2, 4 y^2, 4 z^2, the best conditioned form.
+    sums = np.stack(
+        (1.0 + r00 + r11 + r22, 1.0 + r00 - r11 - r22, 1.0 - r00 + r11 - r22,
+         1.0 - r00 - r11 + r22),
+        axis=1,
+    )
+    s = 2.0 * np.sqrt(np.maximum(np.take_along_axis(sums, k[:, None], 1)[:, 0], 0.0))
+    a21, a02, a10 = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
+    b01, b02, b12 = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
+    quarter = 0.25 * s
+    forms = np.stack(
+        (
+            np.stack((quarter, a21 / s, a02 / s, a10 / s), axis=1),
+            np.stack((a21 / s, quarter, b01 / s, b02 / s), axis=1),
+            np.stack((a02 / s, b01 / s, quarter, b12 / s), axis=1),
+            np.stack((a10 / s, b02 / s, b12 / s, quarter), axis=1),
+        ),
+        axis=1,
+    )
+    q = forms[np.arange(len(R)), k]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.where(q[:, :1] < 0, -q, q)
+
+
 def quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vector of a unit quaternion ``(w, x, y, z)``, angle in ``[0, pi]``."""
     q = np.asarray(q, dtype=float)

@@ -16,6 +16,7 @@ from solver.rotations import (
     hat,
     left_jacobian,
     log_map,
+    matrices_to_quaternions,
     matrix_to_quaternion,
     quaternion_multiply,
     quaternion_to_matrix,
@@ -173,6 +174,20 @@ def test_matrix_to_quaternion_every_branch():
         q = matrix_to_quaternion(R)
         assert q[0] >= 0
         np.testing.assert_allclose(quaternion_to_matrix(q), R, atol=1e-14)
+
+
+def test_matrices_to_quaternions_is_the_single_conversion_on_every_branch():
+    rng = np.random.default_rng(9)
+    stack = [np.eye(3), rot_axis((1, 0, 0), 3.0), rot_axis((0, 1, 0), 3.0),
+             rot_axis((0, 0, 1), 3.0), rot_axis((1, 1, 0), np.pi)]
+    stack += [random_rotation(rng) for _ in range(50)]
+    stack += [exp_map(unit(rng) * angle) for angle in ANGLES]
+    quats = matrices_to_quaternions(np.array(stack))
+    assert quats.shape == (len(stack), 4)
+    for R, q in zip(stack, quats, strict=True):
+        np.testing.assert_allclose(q, matrix_to_quaternion(R), atol=1e-14)
+        np.testing.assert_allclose(quaternion_to_matrix(q), R, atol=1e-14)
+    assert matrices_to_quaternions(np.zeros((0, 3, 3))).shape == (0, 4)
 
 
 # -- swing / twist ----------------------------------------------------------------------------
