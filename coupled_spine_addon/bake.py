@@ -285,7 +285,7 @@ class Baker:
         return self.k / len(self.frames)
 
     def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None):
-        if warm is not None:
+        if warm is not None and not solving.shows(obj, warm):
             crossing.write_pose(obj, track.rig, warm)  # warm start from the previous frame
         outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False)
         if outcome.result is None:

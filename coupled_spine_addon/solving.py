@@ -161,6 +161,13 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
     return names, problems
 
 
+def shows(obj, q: np.ndarray) -> bool:
+    """Does ``obj``'s pose still show exactly ``q``, as the last solve wrote it?"""
+    last = _last_state.get(obj.name)
+    return (last is not None and np.array_equal(last[2], q)
+            and last[1] == crossing.pose_fingerprint(obj))
+
+
 def result_state(result: SolveResult) -> str:
     """``converged``, ``settled (out of reach)`` or ``not converged``, for status lines."""
     if result.converged:
