@@ -88,6 +88,9 @@ class _Setup:
     U: np.ndarray  # user inequality rows
     u_rhs: np.ndarray
     u_names: tuple[str, ...]
+    G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
+    h: np.ndarray
+    g_names: tuple[str, ...]
 
 
 class Solver:
@@ -120,7 +123,7 @@ class Solver:
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
         self.skeleton = skeleton
-        self.limits = limits
+        self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
         self.check_rules = check_rules
@@ -131,18 +134,15 @@ class Solver:
         self.damping = damping
         self.posture = self._check_posture(posture)
         self._setup = self._configure(tuple(tasks), tuple(equalities), tuple(inequalities))
-        self._has_limits = bool(np.any(np.isfinite(skeleton.lower) | np.isfinite(skeleton.upper)))
-        # Joint limits as rows ``sign * q_k <= sign * bound``: upper bounds, then lower ones.
-        n = skeleton.n_dofs
-        self._limit_rows = np.vstack((np.eye(n), -np.eye(n)))
-        self._limit_bounds = np.concatenate((skeleton.upper, -skeleton.lower))
-        self._limit_names = tuple(
-            f"{name} {side}" for side in ("max", "min") for name in skeleton.dof_names
-        )
         # Joints whose rotation vector may be reparametrized: no constraint touches them.
         self._free_rotations = self._unconstrained_rotations()
 
     # -- configuration ---------------------------------------------------------------------
+
+    @property
+    def limits(self) -> bool:
+        """Whether the skeleton's joint limits are enforced (fixed at construction)."""
+        return self._limits
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -243,6 +243,15 @@ class Solver:
         else:
             basis = np.eye(n) - E_pinv @ E
         priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+        # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
+        # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
+        G, h, g_names = [U], [u_rhs], list(u_names)
+        if self._limits:
+            for side, bounds, sign in (("max", sk.upper, 1.0), ("min", sk.lower, -1.0)):
+                finite = np.flatnonzero(np.isfinite(bounds))
+                G.append(sign * np.eye(n)[finite])
+                h.append(sign * bounds[finite])
+                g_names.extend(f"{sk.dof_names[k]} {side}" for k in finite)
         return _Setup(
             tasks=tuple(tasks),
             priorities=priorities,
@@ -257,6 +266,9 @@ class Solver:
             U=U,
             u_rhs=u_rhs,
             u_names=u_names,
+            G=np.vstack(G),
+            h=np.concatenate(h),
+            g_names=tuple(g_names),
         )
 
     def _unconstrained_rotations(self) -> list[slice]:
@@ -366,19 +378,12 @@ class Solver:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
         s = self._setup
-        out = []
-        if len(s.U):
-            over = s.U @ q - s.u_rhs
-            for i in np.flatnonzero(over > _VIOLATION):
-                if s.u_names[i] not in taken:
-                    out.append((s.u_names[i], s.U[i], s.u_rhs[i]))
-        if self.limits and self._has_limits:
-            over = np.concatenate((q, -q)) - self._limit_bounds
-            for i in np.flatnonzero(over > _VIOLATION):
-                name = self._limit_names[i]
-                if name not in taken:
-                    out.append((name, self._limit_rows[i], self._limit_bounds[i]))
-        return out
+        over = s.G @ q - s.h
+        return [
+            (s.g_names[i], s.G[i], s.h[i])
+            for i in np.flatnonzero(over > _VIOLATION)
+            if s.g_names[i] not in taken
+        ]
 
     def solve(
         self,
