@@ -186,7 +186,7 @@ class Skeleton:
         self.parents = np.array(parents, dtype=int)
         self._build_dofs()
         self._build_geometry()
-        self._build_layers()
+        self._build_rounds()
 
     # -- construction ----------------------------------------------------------------------
 
@@ -286,27 +286,25 @@ class Skeleton:
         # dof_moves_joint[j, k]: dof k moves joint j's frame.
         self.dof_moves_joint = ancestor[:, self.dof_joint]
 
-    def _build_layers(self) -> None:
+    def _build_rounds(self) -> None:
         depth = np.zeros(len(self.joints), dtype=int)
         for j, p in enumerate(self.parents):
             depth[j] = 0 if p < 0 else depth[p] + 1
         self.depth = depth
-        self._roots = np.flatnonzero(self.parents < 0)
         nj = len(self.joints)
         self._local = np.zeros((nj, 4, 4))
         self._local[:, 3, 3] = 1.0
-        self._world = np.zeros((nj, 4, 4))
-        # Composition order, one depth layer at a time.  A layer of one joint (a long chain,
-        # like the spine) is a single 4x4 product between preallocated views; wider layers
-        # are batched.
-        self._layers: list[tuple] = []
-        for d in range(1, int(depth.max(initial=0)) + 1):
-            idx = np.flatnonzero(depth == d)
-            if len(idx) == 1:
-                i, p = int(idx[0]), int(self.parents[idx[0]])
-                self._layers.append((True, self._world[p], self._local[i], self._world[i]))
-            else:
-                self._layers.append((False, idx, self.parents[idx], None))
+        # World frames by pointer jumping: after round r, each joint's frame is composed with
+        # the frames of its 2^r nearest ancestors, so a tree of depth d takes ceil(log2(d + 1))
+        # batched 4x4 products (instead of one per depth layer, 33 in the full humanoid).
+        self._rounds: list[tuple[np.ndarray, np.ndarray]] = []
+        up = self.parents.copy()
+        while True:
+            idx = np.flatnonzero(up >= 0)
+            if not len(idx):
+                break
+            self._rounds.append((idx, up[idx].copy()))
+            up[idx] = up[up[idx]]
 
     # -- queries ---------------------------------------------------------------------------
 
@@ -369,13 +367,9 @@ class Skeleton:
         if q.shape != (self.n_dofs,):
             raise ValueError(f"q must have {self.n_dofs} values, got shape {q.shape}")
         motion, jacobian, local = self.local_transforms(q)
-        world = self._world
-        world[self._roots] = local[self._roots]
-        for single, a, b, c in self._layers:
-            if single:  # a, b, c: parent's world, own local and own world 4x4 views
-                np.matmul(a, b, out=c)
-            else:  # a, b: joint and parent indices of a layer
-                world[a] = world[b] @ local[a]
+        world = local.copy()
+        for idx, up in self._rounds:
+            world[idx] = world[up] @ world[idx]
         rotations = world[:, :3, :3].copy()
         positions = world[:, :3, 3].copy()
         # The frame each joint's motion applies in: world rotation before that motion.
