@@ -119,12 +119,19 @@ class Kinematics:
 
     def position_jacobian(self, joint: int, local: np.ndarray) -> np.ndarray:
         """``d point / dq`` (3 x dofs) for a point fixed in the joint's frame."""
+        return self.position_jacobians(np.array([joint]), np.asarray(local)[None])[1][0]
+
+    def position_jacobians(
+        self, joints: np.ndarray, locals_: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World points ``(k, 3)`` and their Jacobians ``(k, 3, dofs)`` for ``k`` points, each
+        fixed in the frame of its joint, in one batched pass."""
         sk = self.skeleton
-        x = self.point(joint, local)
-        columns = cross_rows(self.axes, x - self.origins)
-        columns[sk.dof_is_linear] = self.axes[sk.dof_is_linear]
-        columns *= sk.dof_moves_joint[joint][:, None]
-        return columns.T
+        x = self.positions[joints] + np.einsum("kab,kb->ka", self.rotations[joints], locals_)
+        columns = cross_rows(self.axes, x[:, None, :] - self.origins)  # (k, dofs, 3)
+        columns[:, sk.dof_is_linear] = self.axes[sk.dof_is_linear]
+        columns *= sk.dof_moves_joint[joints][:, :, None]
+        return x, columns.transpose(0, 2, 1)
 
     def orientation_jacobian(self, joint: int) -> np.ndarray:
         """World angular velocity of the joint's frame per dof (3 x dofs)."""

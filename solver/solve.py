@@ -30,7 +30,7 @@ from .pik import Level, cascaded_step
 from .recruiting import check_recruiting, recruited_joints
 from .rotations import reparametrize
 from .skeleton import JointType, Kinematics, Skeleton
-from .tasks import ComTask, PostureTask, Task, TaskError
+from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
 _VIOLATION = 1e-10  # an inequality counts as violated beyond this
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
@@ -88,6 +88,8 @@ class _Setup:
     U: np.ndarray  # user inequality rows
     u_rhs: np.ndarray
     u_names: tuple[str, ...]
+    position_tasks: tuple[int, ...]  # indices of the (plain) position tasks: evaluated together
+    position_joints: np.ndarray  # their effector joints
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
     h: np.ndarray
     g_names: tuple[str, ...]
@@ -243,6 +245,7 @@ class Solver:
         else:
             basis = np.eye(n) - E_pinv @ E
         priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+        positions = [i for i, t in enumerate(tasks) if type(t) is PositionTask]
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
         # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
         G, h, g_names = [U], [u_rhs], list(u_names)
@@ -266,6 +269,8 @@ class Solver:
             U=U,
             u_rhs=u_rhs,
             u_names=u_names,
+            position_tasks=tuple(positions),
+            position_joints=np.array([sk.index[tasks[i].effector] for i in positions], dtype=int),
             G=np.vstack(G),
             h=np.concatenate(h),
             g_names=tuple(g_names),
@@ -288,6 +293,23 @@ class Solver:
 
     # -- iterating -------------------------------------------------------------------------
 
+    def _evaluate(self, kin: Kinematics) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Every task's ``(error, jacobian)``; position tasks in one batched pass."""
+        s = self._setup
+        out: list = [None] * len(s.tasks)
+        if s.position_tasks:
+            tasks = [s.tasks[i] for i in s.position_tasks]
+            points, jacobians = kin.position_jacobians(
+                s.position_joints, np.array([t.point for t in tasks])
+            )
+            errors = np.array([t.goal for t in tasks]) - points
+            for i, error, J in zip(s.position_tasks, errors, jacobians, strict=True):
+                out[i] = (error, J)
+        for i, task in enumerate(s.tasks):
+            if out[i] is None:
+                out[i] = task.evaluate(kin)
+        return out
+
     def _levels(self, kin: Kinematics) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
         """Levels (weighted, clamped targets), error norm per priority, and each level's
         weighted unclamped error (what the line search measures)."""
@@ -299,8 +321,7 @@ class Solver:
         # errors together keeps their direction, so conflicting tasks of one level settle on
         # their weighted least-squares compromise whatever their max_step.
         scale = dict.fromkeys(s.priorities, 1.0)
-        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
-            error, J = task.evaluate(kin)
+        for task, mask, (error, J) in zip(s.tasks, s.dof_masks, self._evaluate(kin), strict=True):
             if mask is not None:
                 J = J * mask
             sq_errors[task.priority] += float(error @ error)
