@@ -7,6 +7,8 @@ takes a batch accepts arrays of shape ``(..., 3)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _SMALL = 1e-4  # below this angle, Taylor series replace the closed forms
@@ -96,6 +98,14 @@ def exp_map_and_jacobian(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def log_map(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix, angle in ``[0, pi]``."""
     R = np.asarray(R, dtype=float)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01  # 2 sin(t) times the axis
+    cos2 = r00 + r11 + r22 - 1.0  # 2 cos(t)
+    if cos2 > -1.0:  # t < 2 pi / 3: the skew part gives the axis to full precision
+        sin2 = math.sqrt(wx * wx + wy * wy + wz * wz)
+        theta = math.atan2(sin2, cos2)
+        f = 0.5 * (1.0 + theta * theta / 6.0) if sin2 < 1e-6 else theta / sin2
+        return np.array((f * wx, f * wy, f * wz))
     return quaternion_to_rotvec(matrix_to_quaternion(R))
 
 

@@ -13,6 +13,7 @@ a low-priority task pushes against never takes freedom from a higher one.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -324,8 +325,9 @@ class Solver:
         for task, mask, (error, J) in zip(s.tasks, s.dof_masks, self._evaluate(kin), strict=True):
             if mask is not None:
                 J = J * mask
-            sq_errors[task.priority] += float(error @ error)
-            norm = np.linalg.norm(error)
+            sq = float(error @ error)
+            sq_errors[task.priority] += sq
+            norm = math.sqrt(sq)
             if norm > task.max_step:
                 scale[task.priority] = min(scale[task.priority], task.max_step / norm)
             w = np.sqrt(task.weight)

@@ -176,6 +176,21 @@ def test_matrix_to_quaternion_every_branch():
         np.testing.assert_allclose(quaternion_to_matrix(q), R, atol=1e-14)
 
 
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-7, 1e-6, 1.0001e-6, 0.3, 2.0, 2.0943, 2.0945,
+                                   2.5, np.pi - 1e-9])
+def test_log_map_both_branches_invert_the_exponential(angle):
+    """The skew-part formula (angles below 2 pi / 3) and the quaternion one (above) agree with
+    the exponential they invert, across the switch and near 0 and pi."""
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        v = unit(rng) * angle
+        R = exp_map(v)
+        np.testing.assert_allclose(log_map(R), v, atol=2e-15 + 1e-14 * angle / (np.pi - angle))
+        np.testing.assert_allclose(
+            log_map(R), quaternion_to_rotvec(matrix_to_quaternion(R)), atol=1e-12
+        )
+
+
 def test_matrices_to_quaternions_is_the_single_conversion_on_every_branch():
     rng = np.random.default_rng(9)
     stack = [np.eye(3), rot_axis((1, 0, 0), 3.0), rot_axis((0, 1, 0), 3.0),
