@@ -179,8 +179,9 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     )
     damping: FloatProperty(
         name="Damping", default=0.1, min=0.0, soft_max=1.0, precision=3,
-        description="Damped least-squares factor: higher is steadier near singular poses and "
-        "between conflicting goals, lower converges faster",
+        description="Damped least-squares factor, applied where a goal is hard to reach (the "
+        "directions the joints move it less than twice this much per radian): higher is "
+        "steadier near singular poses and between conflicting goals, lower converges faster",
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6, description="Stop below this error"

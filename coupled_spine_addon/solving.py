@@ -26,6 +26,7 @@ from .solver.solve import Solver, SolveResult
 from .solver.tasks import PostureTask, Task, TaskError
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
+DAMPING_BAND = 2.0  #: singular values below this times the damping are damped
 
 
 @dataclass
@@ -85,7 +86,10 @@ def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     posture = None
     if s.use_posture and s.posture_gain > 0:
         posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
-    options = dict(damping=s.damping, posture=posture, limits=s.use_limits)
+    # Damping only where the Jacobian is weak (singular values below twice the damping): the
+    # exact step elsewhere, two iterations a frame where classic damping takes three.
+    band = DAMPING_BAND * s.damping if s.damping > 0 else None
+    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return _Build(rig, built, problems, options)

@@ -134,9 +134,11 @@ def _solve_level(
     lam: float,
     rank_tol: float,
     step_limit: float | None,
+    band: float | None = None,
 ) -> int:
     """Add one level's damped contribution (``reduced``: from :func:`_reduce`) and remove its
-    directions from ``P``."""
+    directions from ``P``.  ``band``: damp only singular values below it (see
+    :func:`prioritized_step`)."""
     r = len(state.dz)
     Jz, target = reduced
     Jt = Jz if state.P is None else Jz @ state.P
@@ -146,11 +148,12 @@ def _solve_level(
     # Directions below the rank threshold are dropped from the inverse as from the projector:
     # with no damping, 1/s on a round-off singular value would explode.
     inverse = np.zeros_like(s)
-    inverse[:rank] = s[:rank] / (s[:rank] * s[:rank] + lam * lam)
+    mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (s[:rank] / band) ** 2, 0.0)
+    inverse[:rank] = s[:rank] / (s[:rank] * s[:rank] + mu)
     c = U.T @ residual
     x = inverse * c
     if step_limit is not None and x @ x > step_limit * step_limit:
-        x = _within(s[:rank], c[:rank], lam * lam, step_limit, len(s))
+        x = _within(s[:rank], c[:rank], mu, step_limit, len(s))
     state.dz = state.dz + Vt.T @ x
     if rank:
         Vr = Vt[:rank]
@@ -172,6 +175,7 @@ def prioritized_step(
     joint_space: np.ndarray | None = None,
     rank_tol: float = 1e-6,
     step_limit: float | None = None,
+    band: float | None = None,
 ) -> Step:
     """Solve one prioritized step.
 
@@ -182,13 +186,18 @@ def prioritized_step(
     would be longer, that level's damping grows until it fits (a trust region, so a level
     left with only weak directions by the levels above cannot fling the joints).  Each
     level's step still depends only on itself and the levels above: priorities stay strict.
+    ``band``: damp only the directions whose singular value is below it, the more so the
+    smaller it is (damping ``lam^2 (1 - (s / band)^2)``: Maciejewski & Klein's numerical
+    filtering); ``None`` damps every direction (classic damped least squares).  Away from
+    singularities the step is then the exact Gauss-Newton one and converges in fewer
+    iterations; near them it is as safe.
     """
     state = _State(np.zeros(basis.shape[1]), None)
     conflicting: tuple[int, ...] = ()
     if working_rows is not None and len(working_rows):
         conflicting = _clamp(state, working_rows @ basis, working_rhs - working_rows @ dq0)
     ranks = [
-        _solve_level(state, _reduce(level, basis, dq0), lam, rank_tol, step_limit)
+        _solve_level(state, _reduce(level, basis, dq0), lam, rank_tol, step_limit, band)
         for level, lam in zip(levels, _dampings(damping, levels), strict=True)
     ]
     if joint_space is not None:
@@ -208,6 +217,7 @@ def cascaded_step(
     rank_tol: float = 1e-6,
     step_limit: float | None = None,
     max_passes: int = 50,
+    band: float | None = None,
 ) -> ClampedStep:
     """One prioritized step with the clamping loop, level by level.
 
@@ -226,6 +236,7 @@ def cascaded_step(
     directions (steps of hundreds of radians), a constraint that only a lower level pushes
     against never restricts a higher level (priorities stay strict with inequalities too),
     and a constraint is in the working set only while a step pushes against it.
+    ``band``: as in :func:`prioritized_step`.
     """
     n_stages = len(levels) + 2
     state = _State(np.zeros(basis.shape[1]), None)
@@ -257,7 +268,7 @@ def cascaded_step(
             rank = 0
             if 0 < stage <= len(levels):
                 rank = _solve_level(
-                    state, reduced[stage - 1], dampings[stage - 1], rank_tol, step_limit
+                    state, reduced[stage - 1], dampings[stage - 1], rank_tol, step_limit, band
                 )
             elif stage == n_stages - 1:
                 g = basis.T @ joint_space
@@ -357,8 +368,11 @@ def _clamped(
     return out, tuple(rows[i][0] for i in dropped)
 
 
-def _within(s: np.ndarray, c: np.ndarray, mu: float, limit: float, size: int) -> np.ndarray:
-    """Damped coefficients ``s c / (s^2 + mu')`` with the smallest ``mu' >= mu`` whose norm
+def _within(
+    s: np.ndarray, c: np.ndarray, mu: float | np.ndarray, limit: float, size: int
+) -> np.ndarray:
+    """Damped coefficients ``s c / (s^2 + mu')`` with the smallest ``mu' = mu + t, t >= 0``
+    (``mu``: one damping or one per singular value) whose norm
     is at most ``limit``: Newton's method on ``1 / |x(mu)| = 1 / limit`` (Moré & Sorensen),
     which is nearly linear in ``mu`` and converges in a few steps from the left."""
     a = s * c

@@ -104,6 +104,9 @@ class Solver:
     in an orthonormal basis of the equality null space (``False``: the paper's projector
     ``P0``; both give the same step).  Bad input raises ``TaskError``, ``ConstraintError``
     or ``RecruitingError`` naming the offending item, and leaves the solver unchanged.
+    ``damping_band``: damp only singular values below it, fading out towards it (numerical
+    filtering; ``None``: damp every direction, the classic damped least squares): the exact
+    Gauss-Newton step where the Jacobian is well conditioned, so fewer iterations.
     """
 
     def __init__(
@@ -121,7 +124,11 @@ class Solver:
         check_rules: bool = True,
         max_clamping_passes: int = 50,
         step_limit: float | None = None,
+        damping_band: float | None = None,
     ):
+        if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
+            raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
+        self.damping_band = damping_band
         if step_limit is not None and not (np.isfinite(step_limit) and step_limit > 0):
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
@@ -385,6 +392,7 @@ class Solver:
             self.rank_tol,
             self.step_limit,
             self.max_clamping_passes,
+            self.damping_band,
         )
         dq = result.dq
         record = IterationRecord(

@@ -267,17 +267,20 @@ def test_solver_reduced_and_projector_forms_agree(seed, damping):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("damping", [0.0, 0.05])
+@pytest.mark.parametrize(("damping", "band"), [(0.0, None), (0.05, None), (0.1, 0.5)])
 @pytest.mark.parametrize("n_eq", [0, 2])
-def test_solver_strict_priority(seed, damping, n_eq):
-    """Adding a lower-priority task leaves J_a dq of every higher task unchanged."""
+def test_solver_strict_priority(seed, damping, band, n_eq):
+    """Adding a lower-priority task leaves J_a dq of every higher task unchanged (also with
+    the damping confined to a band of small singular values)."""
     sk, tasks, eqs, q = kinematic_case(seed + 2000, levels=3, n_eq=n_eq)
     kin = sk.forward(q)
     priorities = sorted({t.priority for t in tasks}, reverse=True)
     previous = None
     for k in range(1, len(priorities) + 1):
         kept = [t for t in tasks if t.priority in priorities[:k]]
-        solver = Solver(sk, kept, eqs, damping=damping, limits=False, check_rules=False)
+        solver = Solver(
+            sk, kept, eqs, damping=damping, damping_band=band, limits=False, check_rules=False
+        )
         dq = raw_steps(solver).step(q)[0] - q
         if previous is not None:
             for t in tasks:

@@ -339,6 +339,59 @@ def test_singular_configuration_does_not_blow_up(bend, damping):
         assert undamped > 100
 
 
+@pytest.mark.parametrize("bend", [0.8, 1.5])
+def test_damping_band_gives_the_exact_step_where_every_singular_value_is_above_it(bend):
+    """A well-bent arm (both singular values above the band): the step is the undamped one,
+    ``pinv(J) e`` (numpy's pseudo-inverse as the independent truth)."""
+    sk = planar(2)
+    task = PositionTask(name="p", effector="tip", goal=polar(1.2, 0.9), max_step=1.0)
+    q0 = np.array([0.2, bend])
+    kin = sk.forward(q0)
+    J = kin.position_jacobian(sk.index["tip"], np.zeros(3))
+    sigma = np.linalg.svd(J, compute_uv=False)
+    assert sigma[1] > 0.15  # above the band below
+    error = task.goal - kin.positions[sk.index["tip"]]
+    q1, _ = Solver(sk, [task], damping=0.1, damping_band=0.15).step(q0)
+    np.testing.assert_allclose(q1 - q0, np.linalg.pinv(J) @ error, atol=1e-12)
+    classic, _ = Solver(sk, [task], damping=0.1).step(q0)
+    assert np.linalg.norm(classic - q1) > 1e-3  # classic damping does shorten it
+
+
+def test_damping_band_damps_a_singular_direction_by_the_faded_factor():
+    """Stretched arm: the weak singular value is damped by lam^2 (1 - (s / band)^2)."""
+    sk = planar(2)
+    task = PositionTask(name="pull", effector="tip", goal=polar(1.7, 0.05), max_step=1.0)
+    q0 = np.array([0.0, 0.05])
+    kin = sk.forward(q0)
+    J = kin.position_jacobian(sk.index["tip"], np.zeros(3))[:2]
+    error = (task.goal - kin.positions[sk.index["tip"]])[:2]
+    U, sigma, Vt = np.linalg.svd(J)
+    lam, band = 0.1, 0.3
+    assert sigma[1] < band < sigma[0]
+    mu = lam**2 * np.maximum(1.0 - (sigma / band) ** 2, 0.0)
+    expected = Vt.T @ (sigma / (sigma**2 + mu) * (U.T @ error))
+    q1, record = Solver(sk, [task], damping=lam, damping_band=band).step(q0)
+    np.testing.assert_allclose(q1 - q0, expected, atol=1e-12)
+    assert record.step_norm <= 1.0 / (2 * lam * np.sqrt(1 - (sigma[1] / band) ** 2))
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="damping_band"):
+            Solver(sk, [task], damping_band=bad)
+
+
+def test_damping_band_converges_in_fewer_iterations_to_the_same_pose():
+    sk = planar(3)
+    task = PositionTask(name="p", effector="tip", goal=polar(2.2, 0.7))
+    q0 = np.array([0.3, 0.5, 0.4])
+    classic = Solver(sk, [task], damping=0.1).solve(q0, max_iterations=100, tolerance=1e-8)
+    banded = Solver(sk, [task], damping=0.1, damping_band=0.2).solve(
+        q0, max_iterations=100, tolerance=1e-8
+    )
+    assert classic.converged and banded.converged
+    assert len(banded.iterations) < len(classic.iterations)
+    tip = sk.forward(banded.q).positions[sk.index["tip"]]
+    np.testing.assert_allclose(tip, task.goal, atol=1e-8)
+
+
 def test_damping_per_level_must_match_the_levels():
     sk = planar(2)
     tasks = [
