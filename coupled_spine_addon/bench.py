@@ -8,7 +8,8 @@ Everything is built with the add-on's own operators (``add_humanoid``, ``add_goa
 Part 1, live solving of the isolated coupled24 spine (body SPINE): one position goal on the
 tail of ``skullbase`` following a figure-eight; median milliseconds per ``scene.frame_set``
 (what the ``frame_change_post`` handler costs: read the goals, solve warm-started to
-tolerance, write the pose bones, plus Blender's own evaluation), minus an empty scene's
+tolerance or until an iteration gains less than the Min Progress setting, write the pose
+bones, plus Blender's own evaluation), minus an empty scene's
 ``frame_set`` measured in the same run, and the solve alone (the armature's ``last_ms``).
 Side by side, the same armature with live solving off and Blender's IK constraint on
 ``skullbase`` (``chain_count`` 24) following the same path; the ratio of the two.
@@ -170,7 +171,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     for _ in range(PERIOD):  # warm-up: the solver is built, caches filled
         scene.frame_set(frame)
         frame += 1
-    per_frame, solve_ms, iterations, converged = [], [], [], []
+    per_frame, solve_ms, iterations, converged, settled = [], [], [], [], []
     for _ in range(repeats):
         solves = []
         start = time.perf_counter()
@@ -182,6 +183,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
                 solves.append(s.last_ms)
                 iterations.append(_iterations(obj))
                 converged.append(s.converged)
+                settled.append(s.status.startswith("settled"))
         per_frame.append(1e3 * (time.perf_counter() - start) / frames)
         if live:
             solve_ms.append(statistics.median(solves))
@@ -191,6 +193,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
         out["solve_ms"] = statistics.median(solve_ms)
         out["mean_iterations"] = float(np.mean(its)) if its else None
         out["converged_fraction"] = float(np.mean(converged))
+        out["settled_fraction"] = float(np.mean(settled))  # stopped: goal out of reach
         problems = obj.coupled_spine.problems
         if problems:
             out["problems"] = problems.splitlines()
@@ -412,7 +415,7 @@ def _print_report(report: dict) -> None:
     e = report["empty"]
     print(f"\nempty scene: {e['ms_per_frame']:.4f} ms per frame_set (subtracted below as net)")
     live_cols = ["case", "model", "bones", "ms_per_frame", "net_ms_per_frame", "solve_ms",
-                 "mean_iterations", "converged_fraction"]
+                 "mean_iterations", "converged_fraction", "settled_fraction"]
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
     print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
                                    "ratio_to_blender_ik"]))

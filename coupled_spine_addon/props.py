@@ -179,9 +179,15 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     )
     damping: FloatProperty(
         name="Damping", default=0.1, min=0.0, soft_max=1.0, precision=3,
-        description="Damped least-squares factor, applied where a goal is hard to reach (the "
-        "directions the joints move it less than twice this much per radian): higher is "
-        "steadier near singular poses and between conflicting goals, lower converges faster",
+        description="Damped least-squares factor: higher is steadier near singular poses and "
+        "between conflicting goals, lower converges faster",
+    )
+    damping_band: FloatProperty(
+        name="Damping Band", default=0.0, min=0.0, soft_max=1.0, precision=3,
+        description="Damp only the directions the joints move a goal less than this much per "
+        "radian, fading out towards it: the exact step elsewhere, so fewer iterations per "
+        "frame (about 2 instead of 3 for a full humanoid at 0.2), but long periodic bakes "
+        "drift more. 0: damp every direction",
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6, description="Stop below this error"

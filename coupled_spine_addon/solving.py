@@ -26,7 +26,6 @@ from .solver.solve import Solver, SolveResult
 from .solver.tasks import PostureTask, Task, TaskError
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
-DAMPING_BAND = 2.0  #: singular values below this times the damping are damped
 
 
 @dataclass
@@ -64,8 +63,8 @@ def clear_caches() -> None:
 def _structure_key(obj) -> tuple:
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
-    settings = (s.use_coupling, s.use_limits, round(s.damping, 9), s.use_posture,
-                round(s.posture_gain, 9))
+    settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
+                s.use_posture, round(s.posture_gain, 9))
     return (crossing.rig_inputs(obj), tasks, settings), tasks, task_problems
 
 
@@ -86,9 +85,7 @@ def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     posture = None
     if s.use_posture and s.posture_gain > 0:
         posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
-    # Damping only where the Jacobian is weak (singular values below twice the damping): the
-    # exact step elsewhere, two iterations a frame where classic damping takes three.
-    band = DAMPING_BAND * s.damping if s.damping > 0 else None
+    band = s.damping_band if s.damping_band > 0 else None
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities

@@ -261,3 +261,23 @@ def test_an_out_of_reach_goal_settles_instead_of_spending_every_iteration(humano
     full = _solve(obj).result
     assert not full.settled and len(full.iterations) == 40
     assert settled.errors[2] == pytest.approx(full.errors[2], rel=0.01)
+
+
+def test_damping_band_setting_reaches_the_solver_and_saves_iterations(humanoid, goal):
+    obj = humanoid("COUPLED8", "FULL")
+    hand = goal(obj, "r_radiocarpal", priority=2)
+    hand.target.location += Vector((0.05, -0.15, -0.1))
+    s = obj.coupled_spine
+    s.iterations, s.tolerance = 50, 1e-6
+    classic = _solve(obj).result
+    assert solving._builds[obj.name][1].solvers  # the solver was built with the settings
+    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    assert solver.damping_band is None  # the default: classic damped least squares
+    assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
+    s.damping_band = 0.2
+    banded = _solve(obj).result
+    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    assert solver.damping_band == pytest.approx(0.2)
+    assert classic.converged and banded.converged
+    assert len(banded.iterations) < len(classic.iterations)
+    assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
