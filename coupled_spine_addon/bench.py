@@ -16,7 +16,8 @@ Side by side, the same armature with live solving off and Blender's IK constrain
 
 Part 2, the same for the full humanoid with 4 priority levels (centre of mass highest, both
 feet high, both hands on figure-eights middle, head orientation low), every spine model, and
-the ratio of each coupled model to its uncoupled twin.
+the ratio of each coupled model to its uncoupled twin; then all again with the armature's
+Damping Band setting at 0.2 (damping only the weak directions: fewer iterations a frame).
 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 11 minutes a
@@ -58,6 +59,7 @@ SPINE_PATH_SIZE = 0.2  #: width (m) of the skullbase goal's figure-eight (horizo
 SPINE_PATH_OFFSET = (0.0, -0.04, -0.03)  #: its centre from skullbase's rest tail (m; -Y: front)
 HAND_PATH_SIZE = 0.5  #: width (m) of each hand goal's figure-eight
 IK_CHAIN = 24
+DAMPING_BAND = 0.2  #: the full humanoid is timed again with this Damping Band setting
 SPINES = ("COUPLED8", "UNCOUPLED8", "COUPLED24", "UNCOUPLED24")
 #: Priorities of the full humanoid (higher is more important).
 P_COM, P_FEET, P_HANDS, P_HEAD = 3, 2, 1, 0
@@ -241,18 +243,22 @@ def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
 
 
 def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES) -> list[dict]:
+    """Every spine with the default settings, then again with the Damping Band setting."""
     rows = []
-    for spine in spines:
-        obj = build_full(spine)
-        row = {"case": "full humanoid (live)", "model": f"{spine.lower()}/full",
-               "bones": len(obj.data.bones), "tasks": len(obj.coupled_spine.tasks),
-               "levels": len({t.priority for t in obj.coupled_spine.tasks})}
-        row.update(time_frames(obj, repeats, frames))
-        _net(row, empty)
-        rows.append(row)
+    for band in (0.0, DAMPING_BAND):
+        for spine in spines:
+            obj = build_full(spine)
+            obj.coupled_spine.damping_band = band
+            model = f"{spine.lower()}/full" + (f", damping band {band:g}" if band else "")
+            row = {"case": "full humanoid (live)", "model": model,
+                   "bones": len(obj.data.bones), "tasks": len(obj.coupled_spine.tasks),
+                   "levels": len({t.priority for t in obj.coupled_spine.tasks})}
+            row.update(time_frames(obj, repeats, frames))
+            _net(row, empty)
+            rows.append(row)
     by_model = {r["model"]: r for r in rows}
     for r in rows:
-        twin = by_model.get("un" + r["model"])
+        twin = by_model.get("un" + r["model"])  # same settings, uncoupled
         if twin is not None:
             r["ratio_to_uncoupled"] = r["net_ms_per_frame"] / twin["net_ms_per_frame"]
     return rows

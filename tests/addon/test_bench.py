@@ -50,11 +50,15 @@ def test_live_spine_against_blender_ik(report):
 
 def test_live_full_humanoid(report):
     rows = {r["model"]: r for r in report["full"]}
-    assert {"coupled8/full", "uncoupled8/full"} <= set(rows)
+    band = "coupled8/full, damping band 0.2"
+    assert {"coupled8/full", "uncoupled8/full", band, "un" + band} <= set(rows)
     for row in rows.values():
         assert row["levels"] == 4
         _positive(row, "ms_per_frame", "net_ms_per_frame", "solve_ms", "mean_iterations")
     _positive(rows["coupled8/full"], "ratio_to_uncoupled")
+    _positive(rows[band], "ratio_to_uncoupled")
+    # The band takes fewer iterations on the same goal path.
+    assert rows[band]["mean_iterations"] < rows["coupled8/full"]["mean_iterations"]
 
 
 def test_bake(report):
