@@ -138,6 +138,7 @@ class Solver:
         self.rank_tol = rank_tol
         self.check_rules = check_rules
         self.max_clamping_passes = max_clamping_passes
+        self._last_kinematics: tuple[bytes, Kinematics] | None = None
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -347,6 +348,14 @@ class Solver:
         ]
         return levels, {p: float(np.sqrt(v)) for p, v in sq_errors.items()}, residuals
 
+    def _forward(self, q: np.ndarray) -> Kinematics:
+        """Forward kinematics, reusing the last result for the same ``q`` (a warm-started solve
+        begins where the previous one ended)."""
+        key = q.tobytes()
+        if self._last_kinematics is None or self._last_kinematics[0] != key:
+            self._last_kinematics = (key, self.skeleton.forward(q))
+        return self._last_kinematics[1]
+
     def _check_q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
@@ -433,7 +442,7 @@ class Solver:
         q = self._check_q(q0).copy()
         records: list[IterationRecord] = []
         start = time.perf_counter()
-        levels, errors, residuals = self._levels(self.skeleton.forward(q))
+        levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
         while True:
             feasible = self._feasible(q)
@@ -463,7 +472,7 @@ class Solver:
             for attempt in range(_BACKTRACKS + 1):
                 q_new = self._wrap(q + fraction * dq)
                 start = time.perf_counter()  # the next iteration's clock starts here
-                new_levels, new_errors, new_residuals = self._levels(self.skeleton.forward(q_new))
+                new_levels, new_errors, new_residuals = self._levels(self._forward(q_new))
                 if judge is None or attempt == _BACKTRACKS:
                     break
                 k, slope = judge
