@@ -18,12 +18,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from mathutils import Matrix, Quaternion
+from mathutils import Quaternion
 
 from .channels import AXES, BoneKind, Channel, channel_map, from_blender_limits, joint_layout
 from .solver.constraints import LinearEquality, LinearInequality, compile_rows
 from .solver.recruiting import coupling_groups
-from .solver.rotations import matrices_to_quaternions
 from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
 from .solver.tasks import ComTask, OrientationTask, PositionTask, Task, TaskError
 
@@ -430,33 +429,33 @@ def read_pose(obj, rig: RigModel) -> np.ndarray:
 def write_pose(obj, rig: RigModel, q: np.ndarray) -> None:
     """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous)."""
     sk = rig.skeleton
-    rotations = sk.bone_rotations(q)
+    names, quats = sk.bone_quaternions(q)
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
     row = {name: i for i, name in enumerate(pose.keys())}
-    bones = [b for b in rotations if b in row]
-    quaternion = [b for b in bones if pose[b].rotation_mode == "QUATERNION"]
+    kept = [k for k, b in enumerate(names) if b in row]
+    modes = [pose[names[k]].rotation_mode for k in kept]
+    quaternion = [k for k, mode in zip(kept, modes, strict=True) if mode == "QUATERNION"]
     if quaternion:  # all at once: one read, one write
-        quats = _bulk(pose, "rotation_quaternion", len(row), 4).reshape(-1, 4)
-        rows = [row[b] for b in quaternion]
-        new = matrices_to_quaternions(np.array([rotations[b] for b in quaternion]))
-        flip = np.einsum("ij,ij->i", new, quats[rows]) < 0  # keep the signs continuous
+        current = _bulk(pose, "rotation_quaternion", len(row), 4).reshape(-1, 4)
+        rows = [row[names[k]] for k in quaternion]
+        new = quats[quaternion]
+        flip = np.einsum("ij,ij->i", new, current[rows]) < 0  # keep the signs continuous
         new[flip] *= -1.0
-        quats[rows] = new
-        pose.foreach_set("rotation_quaternion", quats.ravel())
+        current[rows] = new
+        pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for bone in bones:  # other rotation modes, one bone at a time
-        pb = pose[bone]
-        mode = pb.rotation_mode
+    for k, mode in zip(kept, modes, strict=True):  # other rotation modes, one bone at a time
+        pb = pose[names[k]]
         if mode != "QUATERNION":
-            quat = Matrix(rotations[bone].tolist()).to_quaternion()
+            quat = Quaternion(quats[k].tolist())
             if mode == "AXIS_ANGLE":
                 axis, angle = quat.to_axis_angle()
                 pb.rotation_axis_angle = (angle, *axis)
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
-        if bone in translations:
-            pb.location = translations[bone]
+        if names[k] in translations:
+            pb.location = translations[names[k]]
 
 
 def rest_pose(obj) -> None:

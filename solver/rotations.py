@@ -195,25 +195,29 @@ def quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_quaternion(v: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation vector."""
+    """Unit quaternions ``(w, x, y, z)`` of rotation vectors, shape ``(..., 3)`` to
+    ``(..., 4)``."""
     v = np.asarray(v, dtype=float)
-    theta = np.linalg.norm(v)
+    theta = np.sqrt(np.einsum("...i,...i->...", v, v))
     half = 0.5 * theta
-    k = 0.5 - theta * theta / 48.0 if theta < _SMALL else np.sin(half) / theta
-    return np.array([np.cos(half), *(k * v)])
+    small = theta < _SMALL
+    k = np.where(small, 0.5 - theta * theta / 48.0, np.sin(half) / np.where(small, 1.0, theta))
+    return np.concatenate((np.cos(half)[..., None], k[..., None] * v), axis=-1)
 
 
 def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of quaternions ``(w, x, y, z)``."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
+    """Hamilton products ``a * b`` of quaternions ``(w, x, y, z)``, shape ``(..., 4)``."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        (
             aw * bw - ax * bx - ay * by - az * bz,
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
-        ]
+        ),
+        axis=-1,
     )
 
 

@@ -17,7 +17,15 @@ from enum import Enum
 
 import numpy as np
 
-from .rotations import cross_rows, exp_map_and_jacobian, log_map, swing_twist
+from .rotations import (
+    cross_rows,
+    exp_map_and_jacobian,
+    log_map,
+    matrices_to_quaternions,
+    quaternion_multiply,
+    rotvec_to_quaternion,
+    swing_twist,
+)
 
 
 class JointType(Enum):
@@ -194,6 +202,7 @@ class Skeleton:
         self._build_dofs()
         self._build_geometry()
         self._build_rounds()
+        self._bone_slot_cache = None
 
     # -- construction ----------------------------------------------------------------------
 
@@ -401,6 +410,37 @@ class Skeleton:
             else:  # a later joint of the same bone: rest in between must be identity
                 out[bone] = previous @ self.rest_rotations[j] @ motion[j]
         return out
+
+    def bone_quaternions(self, q: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+        """:meth:`bone_rotations` as unit quaternions ``(w, x, y, z)``, one row per bone (in
+        the order of the names returned), straight from the rotation vectors."""
+        names, slots = self._bone_slots()
+        rotvecs = (self._to_rotvec @ np.asarray(q, dtype=float)).reshape(len(self.joints), 3)
+        joints = rotvec_to_quaternion(rotvecs)
+        out = joints[slots[0][1]]
+        for rows, js, rests in slots[1:]:  # later joints of a bone: its rest, then its motion
+            out[rows] = quaternion_multiply(quaternion_multiply(out[rows], rests), joints[js])
+        return names, out
+
+    def _bone_slots(self):
+        """Per bone, its moving joints in order, grouped by position: ``(rows, joints, rest
+        quaternions)`` for the first joint of every bone, the second of those with two, ..."""
+        if self._bone_slot_cache is None:
+            by_bone: dict[str, list[int]] = {}
+            for j, joint in enumerate(self.joints):
+                if joint.type is not JointType.FIXED:
+                    by_bone.setdefault(joint.bone_name, []).append(j)
+            names = tuple(by_bone)
+            slots = []
+            for k in range(max((len(js) for js in by_bone.values()), default=0)):
+                rows = [i for i, js in enumerate(by_bone.values()) if len(js) > k]
+                js = [by_bone[names[i]][k] for i in rows]
+                rests = matrices_to_quaternions(self.rest_rotations[js])
+                slots.append((np.array(rows, dtype=int), np.array(js, dtype=int), rests))
+            if not slots:
+                slots.append((np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 4))))
+            self._bone_slot_cache = (names, slots)
+        return self._bone_slot_cache
 
     def configuration_from_bones(
         self,

@@ -281,3 +281,30 @@ def test_damping_band_setting_reaches_the_solver_and_saves_iterations(humanoid, 
     assert classic.converged and banded.converged
     assert len(banded.iterations) < len(classic.iterations)
     assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
+
+
+def test_written_pose_is_the_solved_one_in_every_rotation_mode(humanoid, goal):
+    """Bones switched to Euler or axis-angle rotation get the same pose as quaternion ones:
+    Blender's evaluated bones equal the solver's forward kinematics."""
+    obj = humanoid("COUPLED8", "FULL")
+    modes = {"l_shoulder": "XYZ", "l_elbow": "ZXY", "vl1": "AXIS_ANGLE", "skullbase": "YZX"}
+    for bone, mode in modes.items():
+        obj.pose.bones[bone].rotation_mode = mode
+    hand = goal(obj, "l_radiocarpal", priority=2)
+    hand.target.location += Vector((0.1, -0.2, 0.1))
+    head = goal(obj, "skullbase", kind="ORIENTATION", priority=1)
+    head.target.rotation_euler.z += 0.3
+    obj.coupled_spine.iterations = 5
+    outcome = _solve(obj)
+    assert outcome.solved and outcome.problems == []
+    rig = scene.read_rig(obj)
+    kin = rig.skeleton.forward(outcome.result.q)
+    bpy.context.view_layer.update()
+    moved = 0
+    for pb in obj.pose.bones:
+        j = rig.skeleton.index[rig.effectors[pb.name]]
+        np.testing.assert_allclose(np.array(pb.matrix)[:3, :3], kin.rotations[j], atol=1e-5)
+        if pb.name in modes:
+            assert pb.rotation_mode == modes[pb.name]  # the user's choice is kept
+            moved += not np.allclose(np.array(pb.matrix_basis)[:3, :3], np.eye(3), atol=1e-4)
+    assert moved >= 2  # the solve did turn some of them

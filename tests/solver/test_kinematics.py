@@ -18,7 +18,7 @@ from hypothesis import given
 from test_rotations import expm_series
 
 from solver import ComTask, Joint, JointType, OrientationTask, PositionTask, Skeleton, SkeletonError
-from solver.rotations import hat, log_map
+from solver.rotations import hat, log_map, quaternion_to_matrix
 from solver.skeleton import swing_basis
 
 SEEDS = range(6)
@@ -257,6 +257,22 @@ def test_bone_round_trip(seed, regime):
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     back = sk.configuration_from_bones(rotations, translations)
     np.testing.assert_allclose(back, q, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("regime", REGIMES)
+def test_bone_quaternions_are_the_bone_rotations(seed, regime):
+    """The quaternions built from the rotation vectors are the rotations the joints' matrices
+    compose to (sign aside), bone by bone, on random trees with every joint kind."""
+    rng = np.random.default_rng(seed + 700)
+    sk = random_skeleton(rng, 8, free_root=bool(seed % 2))
+    q = random_q(rng, sk, regime) * 1.5
+    names, quats = sk.bone_quaternions(q)
+    rotations = sk.bone_rotations(q)
+    assert set(names) == set(rotations) and quats.shape == (len(names), 4)
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-12)
+    for name, quat in zip(names, quats, strict=True):
+        np.testing.assert_allclose(quaternion_to_matrix(quat), rotations[name], atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -162,6 +162,20 @@ def test_quaternion_product_is_the_rotation_product():
         )
 
 
+def test_quaternion_functions_take_stacks():
+    rng = np.random.default_rng(10)
+    v = np.concatenate([unit(rng)[None] * a for a in ANGLES])
+    q = rotvec_to_quaternion(v)
+    assert q.shape == (len(ANGLES), 4)
+    for vi, qi in zip(v, q, strict=True):
+        np.testing.assert_allclose(qi, rotvec_to_quaternion(vi), atol=1e-15)
+        np.testing.assert_allclose(quaternion_to_matrix(qi), exp_map(vi), atol=1e-14)
+    a, b = q, q[::-1]
+    products = quaternion_multiply(a, b)
+    for ai, bi, pi in zip(a, b, products, strict=True):
+        np.testing.assert_allclose(pi, quaternion_multiply(ai, bi), atol=1e-15)
+
+
 def test_matrix_to_quaternion_every_branch():
     # Shepperd's four branches: trace largest, then each diagonal element largest.
     for R in (
