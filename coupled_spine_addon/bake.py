@@ -209,6 +209,7 @@ class _Track:
         self.snapshot = keyframes.KeySnapshot.capture(obj)
         self.pose_before = _pose_values(obj)
         self.live_before = bool(obj.coupled_spine.enabled)
+        self.structure = solving.structure_key(obj)  # read once: a bake does not edit the rig
 
     def record(self, obj, k: int, q: np.ndarray) -> None:
         self.q[k] = q
@@ -287,7 +288,8 @@ class Baker:
     def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None):
         if warm is not None and not solving.shows(obj, warm):
             crossing.write_pose(obj, track.rig, warm)  # warm start from the previous frame
-        outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False)
+        outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
+                                         structure=track.structure)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve: add a goal"
             raise BakeError(f"{obj.name}, frame {scene.frame_current}: {why}")
@@ -348,6 +350,12 @@ class Baker:
                 for values, (bone, prop, _w) in zip(track.values, track.props, strict=True):
                     poses.setdefault(bone, {})[prop] = values
                 track.report.keys = keyframes.write_pose_keys(obj, self.frames, poses)
+                if solving.structure_key(obj)[0] != track.structure[0]:
+                    track.report.problems.insert(
+                        0,
+                        "the rig, its goals or its settings were edited during the bake: the "
+                        "frames were solved with the ones it started with; bake again"
+                    )
                 if self.period:
                     track.report.drift, track.report.drift_max = cycle_drift(
                         track.q, round(self.period), track.rotational

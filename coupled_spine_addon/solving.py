@@ -60,7 +60,9 @@ def clear_caches() -> None:
     _last_state.clear()
 
 
-def _structure_key(obj) -> tuple:
+def structure_key(obj) -> tuple:
+    """``(key, task inputs, task problems)``: everything a solver is built from, as plain
+    values (the cache key), read from the armature."""
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
@@ -208,12 +210,14 @@ def _report(obj, outcome: Outcome) -> None:
 
 
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
-                   report: bool = True, iterations: int | None = None) -> Outcome:
+                   report: bool = True, iterations: int | None = None,
+                   structure: tuple | None = None) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones.  ``report``:
     update the armature's status properties.  ``iterations``: instead of the armature's
-    setting.
+    setting.  ``structure``: :func:`structure_key` read beforehand, by a caller that knows the
+    rig has not changed since (a bake): the armature is then not read again.
     """
     start = time.perf_counter()
     outcome = Outcome()
@@ -224,7 +228,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    key, tasks, task_problems = _structure_key(obj)
+    key, tasks, task_problems = structure_key(obj) if structure is None else structure
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
         cached = (key, _build(obj, key, tasks, task_problems))

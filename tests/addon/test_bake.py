@@ -133,6 +133,25 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     assert np.abs(np.array(cold) - np.array(expected)[[4, 8]]).max() > 1e-3
 
 
+def test_the_rig_is_read_once_and_edits_during_a_bake_are_reported(baking):
+    obj, _goal = make_chain()
+    scene = bpy.context.scene
+    reference = bake.Baker(scene, [obj], 1, 10)
+    reference.run()
+    baker = bake.Baker(scene, [obj], 1, 10)
+    for _ in range(5):
+        baker.step()
+    obj.coupled_spine.damping = 0.9  # an edit halfway (the modal bake leaves the UI live)
+    while not baker.step():
+        pass
+    report = baker.finish()
+    # Every frame was solved with the settings the bake started with ...
+    np.testing.assert_allclose(baker.tracks[0].q, reference.tracks[0].q, atol=1e-12)
+    # ... and the report says the rig changed under it.
+    assert any("edited during the bake" in p for p in report.armatures[0].problems)
+    assert not any("edited" in p for p in reference.tracks[0].report.problems)
+
+
 def test_rebake_does_not_start_from_old_keys(baking):
     obj, goal = make_chain()
     scene = bpy.context.scene
