@@ -28,6 +28,14 @@ def _solve(obj, **kw):
                                   force=True, **kw)
 
 
+def _solved(obj):
+    """Solve (it must succeed cleanly), then the rig and the solver's kinematics of the result."""
+    outcome = _solve(obj)
+    assert outcome.solved and outcome.problems == []
+    rig = scene.read_rig(obj)
+    return outcome, rig, rig.skeleton.forward(outcome.result.q)
+
+
 def test_frame_change_brings_the_hand_to_its_goal(humanoid, goal):
     obj = humanoid("COUPLED24", "FULL")
     hand = goal(obj, "l_radiocarpal", priority=2)
@@ -89,10 +97,7 @@ def test_solver_kinematics_equal_blenders_evaluation(humanoid, goal, spine, body
         tasks = [goal(obj, "skullbase", priority=1)]
     tasks[-1 if body == "SPINE" else 1].target.location += Vector((0.04, -0.06, -0.03))
     obj.coupled_spine.iterations = 3
-    outcome = _solve(obj)
-    assert outcome.solved and outcome.problems == []
-    rig = scene.read_rig(obj)
-    kin = rig.skeleton.forward(outcome.result.q)
+    outcome, rig, kin = _solved(obj)
     bpy.context.view_layer.update()
     world = np.array(obj.matrix_world)
     worst = 0.0
@@ -158,10 +163,7 @@ def test_centre_of_mass_and_orientation_goals(humanoid, goal):
     turn.target.rotation_euler.z += 0.3
     com.target.location.x += 0.03
     obj.coupled_spine.iterations = 40
-    outcome = _solve(obj)
-    assert outcome.solved and outcome.problems == []
-    rig = scene.read_rig(obj)
-    kin = rig.skeleton.forward(outcome.result.q)
+    _, _, kin = _solved(obj)
     inv = np.array(obj.matrix_world.inverted())
     target = inv[:3, :3] @ _goal_at(com) + inv[:3, 3]
     assert np.abs(kin.com()[:2] - target[:2]).max() < 1e-3  # the ground projection
@@ -295,10 +297,7 @@ def test_written_pose_is_the_solved_one_in_every_rotation_mode(humanoid, goal):
     head = goal(obj, "skullbase", kind="ORIENTATION", priority=1)
     head.target.rotation_euler.z += 0.3
     obj.coupled_spine.iterations = 5
-    outcome = _solve(obj)
-    assert outcome.solved and outcome.problems == []
-    rig = scene.read_rig(obj)
-    kin = rig.skeleton.forward(outcome.result.q)
+    _, rig, kin = _solved(obj)
     bpy.context.view_layer.update()
     moved = 0
     for pb in obj.pose.bones:
