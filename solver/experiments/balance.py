@@ -49,16 +49,12 @@ def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
 
 
 def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True) -> dict:
-    runs = {}
-    for name in MODELS:
-        runs[name] = solve_model(name, max_iterations)
-        m = runs[name]["metrics"]
-        print(
-            f"[balance] {name}: {m['iterations']} iterations, errors "
-            + ", ".join(f"{k} {v:.3g}" for k, v in m["final_errors"].items())
-            + f", torsion changes inside regions {m['torsion_direction_changes']['inside']}",
-            flush=True,
-        )
+    runs = mt.solve_models(
+        "balance",
+        MODELS,
+        lambda name: solve_model(name, max_iterations),
+        lambda m: f"torsion changes inside regions {m['torsion_direction_changes']['inside']}",
+    )
     solver = runs[MODELS[0]]["scenario"].solver
     metrics = {
         "settings": {

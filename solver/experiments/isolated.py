@@ -48,16 +48,12 @@ def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
 
 def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True) -> dict:
     """Run both models, write the figures into ``out`` and return the metrics."""
-    runs = {}
-    for name in MODELS:
-        runs[name] = solve_model(name, max_iterations)
-        m = runs[name]["metrics"]
-        print(
-            f"[isolated] {name}: {m['iterations']} iterations, errors "
-            + ", ".join(f"{k} {v:.3g}" for k, v in m["final_errors"].items())
-            + f", {1e3 * m['median_seconds_per_iteration']:.2f} ms/iteration",
-            flush=True,
-        )
+    runs = mt.solve_models(
+        "isolated",
+        MODELS,
+        lambda name: solve_model(name, max_iterations),
+        lambda m: f"{1e3 * m['median_seconds_per_iteration']:.2f} ms/iteration",
+    )
     metrics = {
         "settings": {
             "body": "spine",

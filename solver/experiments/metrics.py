@@ -202,3 +202,16 @@ def solve_metrics(model: Model, solver, result, *, torsion: bool = False, **extr
             "seconds": [float(r.seconds) for r in records],
         },
     }
+
+
+def solve_models(tag: str, models: Sequence[str], solve, detail) -> dict:
+    """``solve(name)`` for each model, with one progress line each (``[tag] name: ...``, its
+    iterations, final errors and ``detail(metrics)``); the runs by model name."""
+    runs = {}
+    for name in models:
+        runs[name] = solve(name)
+        m = runs[name]["metrics"]
+        errors = ", ".join(f"{k} {v:.3g}" for k, v in m["final_errors"].items())
+        print(f"[{tag}] {name}: {m['iterations']} iterations, errors {errors}, {detail(m)}",
+              flush=True)
+    return runs
