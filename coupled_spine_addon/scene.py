@@ -446,6 +446,8 @@ def write_pose(obj, rig: RigModel, q: np.ndarray) -> None:
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
     for k, mode in zip(kept, modes, strict=True):  # other rotation modes, one bone at a time
+        if mode == "QUATERNION" and names[k] not in translations:
+            continue
         pb = pose[names[k]]
         if mode != "QUATERNION":
             quat = Quaternion(quats[k].tolist())

@@ -303,10 +303,6 @@ class Skeleton:
         self.dof_moves_joint = ancestor[:, self.dof_joint]
 
     def _build_rounds(self) -> None:
-        depth = np.zeros(len(self.joints), dtype=int)
-        for j, p in enumerate(self.parents):
-            depth[j] = 0 if p < 0 else depth[p] + 1
-        self.depth = depth
         nj = len(self.joints)
         self._local = np.zeros((nj, 4, 4))
         self._local[:, 3, 3] = 1.0
