@@ -33,7 +33,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from . import keyframes, periodic, solving
+from . import keyframes, periodic, settling, solving
 from . import scene as crossing
 from .solver.skeleton import JointType, SkeletonError
 
@@ -57,8 +57,11 @@ class ArmatureReport:
     drift_max: list[float] = field(default_factory=list)  # per cycle, worst frame
     change: list[float] = field(default_factory=list)  # per cycle, to the cycle before
     unconverged: int = 0  # frames that stopped at the iteration limit
-    problems: list[str] = field(default_factory=list)  # the last frame's, if any
+    problems: list[str] = field(default_factory=list)  # the last solved frame's, if any
     keys: int = 0
+    repeated: int = 0  # frames copied from a settled cycle, not solved
+    repeat_start: int | None = None  # the first such frame
+    settled_within: float | None = None  # the estimated distance to the orbit then (rad)
 
 
 @dataclass
@@ -89,6 +92,9 @@ class BakeReport:
                 text += f" (last cycle's change {a.change[-1]:.4f})"
             if a.unconverged:
                 text += f"; {a.unconverged} frames not converged"
+            if a.repeated:
+                text += (f"; {a.repeated} frames from {a.repeat_start} on repeat a settled cycle "
+                         f"(within {a.settled_within:.1e} rad)")
             if a.problems:
                 text += f"; {len(a.problems)} problem(s), first: {a.problems[0]}"
             parts.append(text)
@@ -111,6 +117,9 @@ class BakeReport:
                     "change_per_cycle": a.change,
                     "unconverged_frames": a.unconverged,
                     "keys": a.keys,
+                    "repeated_frames": a.repeated,
+                    "repeat_start": a.repeat_start,
+                    "settled_within": a.settled_within,
                 }
                 for a in self.armatures
             },
@@ -187,7 +196,7 @@ def _set_pose_values(obj, values) -> None:
 class _Track:
     """One armature's bake: its rig, the solved bones and everything recorded per frame."""
 
-    def __init__(self, obj, n_frames: int):
+    def __init__(self, obj, n_frames: int, settle: settling.Settling | None):
         self.name = obj.name
         self.rig = crossing.read_rig(obj)
         sk = self.rig.skeleton
@@ -204,7 +213,11 @@ class _Track:
                 self.props.append((bone, "location", 3))
         self.values = [np.empty((n_frames, w)) for _b, _p, w in self.props]
         self.q = np.empty((n_frames, len(sk.dof_names)))
+        self.converged = np.zeros(n_frames, dtype=bool)
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
+        self.settling = settle
+        if settle is not None:
+            settle.mask = self.rotational
         self.report = ArmatureReport(obj.name)
         self.snapshot = keyframes.KeySnapshot.capture(obj)
         self.pose_before = _pose_values(obj)
@@ -217,6 +230,19 @@ class _Track:
         for values, (bone, prop, _w) in zip(self.values, self.props, strict=True):
             values[k] = getattr(bones[bone], prop)
 
+    def repeat(self, k: int, frame: int) -> None:
+        """Frame ``k`` is frame ``k - period`` again (a settled cycle repeats)."""
+        j = k - self.settling.period
+        self.q[k] = self.q[j]
+        self.converged[k] = self.converged[j]
+        for values in self.values:
+            values[k] = values[j]
+        report = self.report
+        report.unconverged += not self.converged[k]
+        if not report.repeated:
+            report.repeat_start, report.settled_within = frame, self.settling.remaining
+        report.repeated += 1
+
 
 class Baker:
     """Bake ``armatures`` over ``start..end`` (inclusive), one :meth:`step` per frame.
@@ -224,6 +250,10 @@ class Baker:
     The first frame starts from the rest pose (``from_rest``, so a bake does not depend on
     what the armature showed before; else from the pose at the first frame) and is re-solved
     until it converges (``settle``); every later frame starts from the previous solution.
+    With a whole-frame ``period`` (given, or that of the periodic goals), once a cycle has
+    settled onto its periodic orbit within ``cycle_tolerance`` radians (see
+    :mod:`.settling`), each later frame whose goals are those one period before copies that
+    frame's solution instead of solving it; ``cycle_tolerance=0`` solves every frame.
     Construction checks everything it can (range, armatures, tasks, goals) and raises
     :class:`BakeError`; then it turns live solving off for the bake.  Call :meth:`step` until
     it returns ``True``, then :meth:`finish` (keys, drift, report), or :meth:`cancel` at any
@@ -241,6 +271,7 @@ class Baker:
         settle: bool = True,
         keep_live: bool = False,
         from_rest: bool = True,
+        cycle_tolerance: float = settling.TOLERANCE,
     ):
         if int(start) != start or int(end) != end:
             raise BakeError(f"bad frame range {start}..{end}: frames must be whole numbers")
@@ -267,8 +298,17 @@ class Baker:
             }
             period = periodic.common_period(goals)
         self.period = period
+        if not (math.isfinite(cycle_tolerance) and cycle_tolerance >= 0.0):
+            raise BakeError(f"bad cycle tolerance {cycle_tolerance!r}: it must be 0 (solve "
+                            "every frame) or a positive number of radians")
+        whole = period is not None and period >= 1 and abs(period - round(period)) < 1e-9
+
+        def watch() -> settling.Settling | None:
+            return settling.Settling(round(period), cycle_tolerance) if (
+                whole and cycle_tolerance > 0.0) else None
+
         try:
-            self.tracks = [_Track(obj, len(self.frames)) for obj in armatures]
+            self.tracks = [_Track(obj, len(self.frames), watch()) for obj in armatures]
         except SkeletonError as exc:
             raise BakeError(f"cannot read the rig: {exc}") from None
         for obj in armatures:
@@ -306,6 +346,14 @@ class Baker:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for track in self.tracks:
             obj = bpy.data.objects[track.name]
+            watch, same = track.settling, None
+            if watch is not None and watch.settled:  # copy the frame a period before?
+                goals = solving.current_goals(obj, depsgraph, scene, structure=track.structure)
+                same = watch.same_goals(self.k, goals)
+                if same:
+                    track.repeat(self.k, frame)
+                    watch.frame_done(self.k, track.q, same)
+                    continue
             if self.k:
                 warm = track.q[self.k - 1]
             else:  # the first frame starts from the rest pose (or the pose it shows)
@@ -318,9 +366,14 @@ class Baker:
                     outcome = self._solve(obj, scene, depsgraph, track, None)
             result = outcome.result
             track.record(obj, self.k, result.q)
+            track.converged[self.k] = result.converged
             track.report.errors = {int(p): float(e) for p, e in result.errors.items()}
             track.report.unconverged += not result.converged
             track.report.problems = list(outcome.problems)
+            if watch is not None:
+                if same is None:
+                    same = watch.same_goals(self.k, outcome.goals)
+                watch.frame_done(self.k, track.q, same)
         self.k += 1
         self.seconds += time.perf_counter() - t0
         return self.k >= len(self.frames)
@@ -466,6 +519,9 @@ class CoupledSpineBakeStatus(bpy.types.PropertyGroup):
     period: FloatProperty(name="Period", description="Frames per cycle (0: not periodic)")
     errors: StringProperty(name="Final Errors")
     unconverged: IntProperty(name="Frames Not Converged")
+    repeated: IntProperty(name="Frames Repeated",
+                          description="Frames copied from a settled cycle instead of solved")
+    repeat_start: IntProperty(name="First Repeated Frame")
     drift: CollectionProperty(type=CoupledSpineDrift)
 
 
@@ -478,6 +534,8 @@ def store_report(obj, report: BakeReport, own: ArmatureReport) -> None:
     status.period = report.period or 0.0
     status.errors = " ".join(f"P{p}={e:.2e}" for p, e in sorted(own.errors.items(), reverse=True))
     status.unconverged = own.unconverged
+    status.repeated = own.repeated
+    status.repeat_start = own.repeat_start or 0
     status.drift.clear()
     for value, worst, change in zip(own.drift, own.drift_max, own.change, strict=True):
         item = status.drift.add()
@@ -506,6 +564,9 @@ def draw_bake_status(layout, obj) -> None:
         col.label(text=f"Final error {status.errors}")
     if status.unconverged:
         col.label(text=f"{status.unconverged} frames not converged", icon="ERROR")
+    if status.repeated:
+        col.label(text=f"{status.repeated} frames from {status.repeat_start} on repeat a "
+                  "settled cycle")
     if status.drift:
         col.label(text=f"Per cycle of {status.period:g} frames (rad): drift, change")
         items = list(status.drift)
@@ -546,6 +607,16 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
         default=False,
         description="Leave live solving on after the bake (it would re-solve over the keys)",
     )
+    cycle_tolerance: FloatProperty(
+        name="Cycle Tolerance",
+        default=settling.TOLERANCE,
+        min=0.0,
+        precision=7,
+        step=0.0001,
+        description="Once a cycle of periodic goals has settled within this (radians, the "
+        "estimated distance to its periodic orbit), later frames with the same goals copy it "
+        "instead of being solved again (0: solve every frame)",
+    )
 
     _baker = None
     _timer = None
@@ -571,6 +642,7 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
             end,
             period=self.period or None,
             keep_live=self.keep_live,
+            cycle_tolerance=self.cycle_tolerance,
         )
 
     def _done(self, report: BakeReport) -> None:

@@ -286,9 +286,10 @@ def _reset_max_rss() -> bool:
     return True
 
 
-def bake_once(cycles: int, trace: bool) -> dict:
+def bake_once(cycles: int, trace: bool, cycle_tolerance: float | None = None) -> dict:
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
-    process: call it in a fresh one for a meaningful resident-set growth)."""
+    process: call it in a fresh one for a meaningful resident-set growth).
+    ``cycle_tolerance``: the bake's (``None``: its default, settled cycles repeated)."""
     from . import bake
 
     obj = build_full(BAKE_SPINE, live=False)
@@ -300,11 +301,14 @@ def bake_once(cycles: int, trace: bool) -> dict:
     if trace:
         tracemalloc.start()
     start = time.perf_counter()
-    report = bake.bake(scene, [obj], 1, end)
+    options = {} if cycle_tolerance is None else {"cycle_tolerance": cycle_tolerance}
+    report = bake.bake(scene, [obj], 1, end, **options)
     wall = time.perf_counter() - start
+    arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
-           "frames_per_second": report.frames / wall, "keys": report.armatures[0].keys,
-           "unconverged_frames": report.armatures[0].unconverged,
+           "frames_per_second": report.frames / wall, "keys": arm.keys,
+           "unconverged_frames": arm.unconverged, "repeated_frames": arm.repeated,
+           "solved_frames": report.frames - arm.repeated, "repeat_start": arm.repeat_start,
            "rss_growth_bytes": _max_rss_bytes() - rss_before, "rss_reset": reset}
     if trace:
         _, peak = tracemalloc.get_traced_memory()
@@ -313,58 +317,75 @@ def bake_once(cycles: int, trace: bool) -> dict:
     return out
 
 
-def _worker(cycles: int, trace: bool) -> dict:
+def _worker(cycles: int, trace: bool, cycle_tolerance: float | None = None) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     cmd = [sys.executable, "-m", f"{__package__}.bench", "--bake-worker", str(cycles)]
     if trace:
         cmd.append("--trace")
+    if cycle_tolerance is not None:
+        cmd += ["--cycle-tolerance", repr(cycle_tolerance)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"bake worker failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+#: The bake's two modes: every frame solved, and settled cycles repeated (its default).
+BAKE_MODES = (("every frame", 0.0), ("repeat settled", None))
+
+
 def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progress) -> list[dict]:
-    """Per bake length: the median of ``repeats`` timed bakes (``long_repeats`` for the last,
-    longest one), plus one traced bake for the memory peak."""
+    """Per bake length and mode: the median of ``repeats`` timed bakes (``long_repeats`` for
+    the last, longest one), plus one traced bake for the memory peak."""
     rows = []
-    for i, n in enumerate(cycles):
-        runs = []
-        count = long_repeats if i == len(cycles) - 1 and len(cycles) > 1 else repeats
-        for r in range(count):
-            runs.append(_worker(n, trace=False))
-            progress(f"bake {n} cycles, run {r + 1}/{count}: {runs[-1]['seconds']:.1f} s")
-        traced = _worker(n, trace=True)
-        progress(f"bake {n} cycles, traced run: {traced['seconds']:.1f} s")
-        frames = runs[0]["frames"]
-        row = {
-            "cycles": n,
-            "frames": frames,
-            "keys": runs[0]["keys"],
-            "runs": len(runs),
-            "seconds": statistics.median(x["seconds"] for x in runs),
-            "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
-            "unconverged_frames": runs[0]["unconverged_frames"],
-            "rss_growth_mb": statistics.median(x["rss_growth_bytes"] for x in runs) / 2**20,
-            "rss_from_bake_start": all(x["rss_reset"] for x in runs),
-            "tracemalloc_peak_mb": traced["tracemalloc_peak_bytes"] / 2**20,
-            "traced_seconds": traced["seconds"],
-        }
-        row["peak_bytes_per_frame"] = traced["tracemalloc_peak_bytes"] / frames
-        row["peak_bytes_per_key"] = traced["tracemalloc_peak_bytes"] / max(row["keys"], 1)
-        row["rss_growth_bytes_per_frame"] = row["rss_growth_mb"] * 2**20 / frames
-        rows.append(row)
-    if len(rows) > 1:
-        short, long = rows[0], rows[-1]
-        # A resident set growing by less than RSS_NOISE_MB is within what the allocator keeps
-        # or gives back between runs (0.5 to 11 MB for the 10-cycle bake): not compared.
-        for key, label, floor in (("tracemalloc_peak_mb", "peak", 0.0),
-                                  ("rss_growth_mb", "rss", RSS_NOISE_MB)):
-            if short[key] > floor:
-                ratio = (long[key] / short[key]) / (long["keys"] / short["keys"])
-                long[f"{label}_growth_vs_keys"] = ratio
+    for mode, tolerance in BAKE_MODES:
+        own = []
+        for i, n in enumerate(cycles):
+            last = i == len(cycles) - 1 and len(cycles) > 1
+            own.append(_bench_bake_case(n, mode, tolerance, long_repeats if last else repeats,
+                                        progress))
+        if len(own) > 1:
+            short, long = own[0], own[-1]
+            # A resident set growing by less than RSS_NOISE_MB is within what the allocator
+            # keeps or gives back between runs (0.5 to 11 MB for the 10-cycle bake).
+            for key, label, floor in (("tracemalloc_peak_mb", "peak", 0.0),
+                                      ("rss_growth_mb", "rss", RSS_NOISE_MB)):
+                if short[key] > floor:
+                    ratio = (long[key] / short[key]) / (long["keys"] / short["keys"])
+                    long[f"{label}_growth_vs_keys"] = ratio
+        rows.extend(own)
     return rows
+
+
+def _bench_bake_case(n: int, mode: str, tolerance: float | None, count: int, progress) -> dict:
+    runs = []
+    for r in range(count):
+        runs.append(_worker(n, False, tolerance))
+        progress(f"bake {n} cycles ({mode}), run {r + 1}/{count}: {runs[-1]['seconds']:.1f} s")
+    traced = _worker(n, True, tolerance)
+    progress(f"bake {n} cycles ({mode}), traced run: {traced['seconds']:.1f} s")
+    frames = runs[0]["frames"]
+    row = {
+        "cycles": n,
+        "mode": mode,
+        "frames": frames,
+        "solved_frames": runs[0]["solved_frames"],
+        "repeat_start": runs[0]["repeat_start"],
+        "keys": runs[0]["keys"],
+        "runs": len(runs),
+        "seconds": statistics.median(x["seconds"] for x in runs),
+        "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
+        "unconverged_frames": runs[0]["unconverged_frames"],
+        "rss_growth_mb": statistics.median(x["rss_growth_bytes"] for x in runs) / 2**20,
+        "rss_from_bake_start": all(x["rss_reset"] for x in runs),
+        "tracemalloc_peak_mb": traced["tracemalloc_peak_bytes"] / 2**20,
+        "traced_seconds": traced["seconds"],
+    }
+    row["peak_bytes_per_frame"] = traced["tracemalloc_peak_bytes"] / frames
+    row["peak_bytes_per_key"] = traced["tracemalloc_peak_bytes"] / max(row["keys"], 1)
+    row["rss_growth_bytes_per_frame"] = row["rss_growth_mb"] * 2**20 / frames
+    return row
 
 
 # ---------------------------------------------------------------------------------------------
@@ -431,18 +452,20 @@ def _print_report(report: dict) -> None:
     if report.get("bake"):
         print(f"\n3. bake, full humanoid {BAKE_SPINE.lower()}, 4 levels, figure-eight of "
               f"{PERIOD} frames (median of timed runs; memory: one traced run)")
-        print(_table(report["bake"], ["cycles", "frames", "keys", "runs", "seconds",
+        print(_table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
+                                      "repeat_start", "keys", "runs", "seconds",
                                       "frames_per_second", "unconverged_frames",
                                       "tracemalloc_peak_mb", "peak_bytes_per_frame",
                                       "peak_bytes_per_key", "rss_growth_mb",
                                       "rss_growth_bytes_per_frame"]))
-        long = report["bake"][-1]
-        if "peak_growth_vs_keys" in long:
+        for long in report["bake"]:
+            if "peak_growth_vs_keys" not in long:
+                continue
             rss = long.get("rss_growth_vs_keys")
             rss = (f"{rss:.3f}" if rss is not None
                    else f"not compared (short bake's growth under {RSS_NOISE_MB:g} MB)")
-            print(f"memory growth from the short to the long bake, relative to the keyframes' "
-                  f"growth (1 = proportional): tracemalloc peak "
+            print(f"{long['mode']}: memory growth from the short to the long bake, relative "
+                  f"to the keyframes' growth (1 = proportional): tracemalloc peak "
                   f"{long['peak_growth_vs_keys']:.3f}, max RSS {rss}")
     print(f"\ntotal {report['seconds']:.0f} s")
 
@@ -466,6 +489,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--cycle-tolerance", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     from . import register, unregister
@@ -473,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
     register()
     try:
         if args.bake_worker is not None:
-            print(json.dumps(bake_once(args.bake_worker, args.trace)))
+            print(json.dumps(bake_once(args.bake_worker, args.trace, args.cycle_tolerance)))
             return 0
         repeats = args.repeats or (2 if args.quick else 5)
         frames = args.frames or (PERIOD if args.quick else 2 * PERIOD)

@@ -70,6 +70,9 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
                    help="frames per cycle for drift (default: from the periodic goals)")
     b.add_argument("--from-current", action="store_true",
                    help="start from the pose at the first frame instead of the rest pose")
+    b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
+                   help="copy cycles once settled within this many radians of their "
+                   "periodic orbit (default 1e-6; 0: solve every frame)")
     b.add_argument("--jobs", "-j", type=int, default=1, help="files baked at once")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
@@ -235,9 +238,11 @@ def _bake_one(path: str | None, args) -> int:
     else:
         target = source
     try:
+        tolerance = {} if args.cycle_tolerance is None else {
+            "cycle_tolerance": args.cycle_tolerance}
         report = bake.bake(scene, armatures, start, end, period=args.period or None,
                            from_rest=not args.from_current,
-                           progress=_Progress(label, args.quiet))
+                           progress=_Progress(label, args.quiet), **tolerance)
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
@@ -248,7 +253,8 @@ def _bake_one(path: str | None, args) -> int:
 def _child_command(path: str, args, launcher: str, target: str | None) -> list[str]:
     common = []
     for flag, value in (("--start", args.start), ("--end", args.end),
-                        ("--period", args.period or None)):
+                        ("--period", args.period or None),
+                        ("--cycle-tolerance", args.cycle_tolerance)):
         if value is not None:
             common += [flag, str(value)]
     for name in args.armature or ():

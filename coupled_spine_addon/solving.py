@@ -37,6 +37,7 @@ class Outcome:
     problems: list[str] = field(default_factory=list)
     result: SolveResult | None = None
     milliseconds: float = 0.0
+    goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
 
 
 @dataclass
@@ -228,18 +229,9 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    key, tasks, task_problems = structure_key(obj) if structure is None else structure
-    cached = _builds.get(obj.name)
-    if cached is None or cached[0] != key:
-        cached = (key, _build(obj, key, tasks, task_problems))
-        _builds[obj.name] = cached
-    build = cached[1]
-    outcome.problems.extend(build.problems)
+    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems)
+    outcome.goals = goals
     if build.rig is not None:
-        names, problems = _goal_tasks(obj, scene, build)
-        outcome.problems.extend(problems)
-        goals, problems = crossing.read_goals(obj, depsgraph, names)
-        outcome.problems.extend(problems)
         solver, problems = _solver(build, frozenset(goals))
         outcome.problems.extend(problems)
         if solver is not None and solver.tasks:
@@ -249,6 +241,31 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
+
+
+def _inputs(obj, depsgraph, scene, structure: tuple | None,
+            problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+    """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+    key, tasks, task_problems = structure_key(obj) if structure is None else structure
+    cached = _builds.get(obj.name)
+    if cached is None or cached[0] != key:
+        cached = (key, _build(obj, key, tasks, task_problems))
+        _builds[obj.name] = cached
+    build = cached[1]
+    problems.extend(build.problems)
+    goals: dict[str, np.ndarray] = {}
+    if build.rig is not None:
+        names, found = _goal_tasks(obj, scene, build)
+        problems.extend(found)
+        goals, found = crossing.read_goals(obj, depsgraph, names)
+        problems.extend(found)
+    return build, goals
+
+
+def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None) -> dict:
+    """The goals (armature space) a solve of ``obj`` would follow now, by task name; tasks
+    that cannot be solved are left out.  ``structure``: as in :func:`solve_armature`."""
+    return _inputs(obj, depsgraph, scene, structure, [])[1]
 
 
 def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome) -> None:

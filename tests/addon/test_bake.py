@@ -7,7 +7,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import bake, keyframes, solving  # noqa: E402
+from coupled_spine_addon import bake, keyframes, settling, solving  # noqa: E402
 from coupled_spine_addon import scene as crossing  # noqa: E402
 
 N_BONES = 4
@@ -284,3 +284,78 @@ def test_skipped_tasks_are_reported_not_fatal(baking):
     assert problems and "no_such_bone" in problems[0]
     assert "1 problem(s), first:" in report.summary()
     assert report.armatures[0].errors[1] < 1e-4  # the good task still solved
+
+
+# -- settled cycles ---------------------------------------------------------------------------
+
+SETTLE_CYCLES = 14  # the swing chain settles within 1e-6 rad after about 8 cycles
+
+
+def _bake_both(obj, cycles=SETTLE_CYCLES):
+    """The same bake solving every frame, then with settled cycles repeated (the default)."""
+    scene = bpy.context.scene
+    full = bake.Baker(scene, [obj], 1, cycles * PERIOD, cycle_tolerance=0.0)
+    full_report = full.run()
+    fast = bake.Baker(scene, [obj], 1, cycles * PERIOD)
+    return full, full_report, fast, fast.run()
+
+
+def test_settled_cycles_are_repeated_within_the_tolerance(baking):
+    obj, goal = make_chain(kind="SWING")
+    full, full_report, fast, report = _bake_both(obj)
+    assert full_report.armatures[0].repeated == 0
+    a = report.armatures[0]
+    n = SETTLE_CYCLES * PERIOD
+    assert 0 < a.repeated < n and a.repeat_start == n - a.repeated + 1
+    assert 0.0 <= a.settled_within <= settling.TOLERANCE
+    k0 = a.repeat_start - 1
+    q, q_full = fast.tracks[0].q, full.tracks[0].q
+    # Before the repeat: the same solves; from it on, copies of the frame a period before ...
+    np.testing.assert_allclose(q[:k0], q_full[:k0], atol=1e-12)
+    np.testing.assert_array_equal(q[k0:], q[k0 - PERIOD : n - PERIOD])
+    # ... within the tolerance of what solving them gives.
+    assert np.linalg.norm(q - q_full, axis=1).max() <= settling.TOLERANCE
+    assert a.change[-1] == 0.0 and full_report.armatures[0].change[-1] > 0.0
+    # The copied frames are keyed like solved ones: playback puts the tip on the goal.
+    for frame in (a.repeat_start, n):
+        bpy.context.scene.frame_set(frame)
+        np.testing.assert_allclose(_tip_world(obj), np.array(goal.matrix_world.translation),
+                                   atol=1e-4)
+    status = obj.coupled_spine_bake
+    assert (status.repeated, status.repeat_start) == (a.repeated, a.repeat_start)
+    assert f"{a.repeated} frames from {a.repeat_start} on repeat a settled cycle" in (
+        report.summary())
+
+
+def test_frames_whose_goals_change_are_solved_again(baking):
+    obj, goal = make_chain(kind="SWING")
+    jump = 12 * PERIOD + 5  # after the chain has settled
+    for frame, dx in ((1, 0.0), (jump - 1, 0.0), (jump, 0.05)):
+        goal.location.x = 0.3 + dx
+        goal.keyframe_insert("location", index=0, frame=frame)
+    full, _, fast, report = _bake_both(obj, cycles=16)
+    a = report.armatures[0]
+    assert a.repeated and a.repeat_start < jump
+    q, q_full = fast.tracks[0].q, full.tracks[0].q
+    k = jump - 1
+    # The frames after the jump are solved (their goal is not the one a period before) ...
+    for j in range(k, k + PERIOD):
+        assert np.linalg.norm(q[j] - q[j - PERIOD]) > 1e-4
+    # ... and match the bake that solved every frame, as closely as the copies did.
+    assert np.linalg.norm(q - q_full, axis=1).max() <= 10 * settling.TOLERANCE
+    bpy.context.scene.frame_set(jump + 3)
+    np.testing.assert_allclose(_tip_world(obj), np.array(goal.matrix_world.translation),
+                               atol=1e-4)
+
+
+def test_no_repeat_without_a_whole_period_or_with_tolerance_zero(baking):
+    obj, goal = make_chain(kind="SWING")
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, SETTLE_CYCLES * PERIOD
+    assert bpy.ops.coupled_spine.bake(cycle_tolerance=0.0) == {"FINISHED"}
+    assert obj.coupled_spine_bake.repeated == 0
+    goal.coupled_spine_path.period = PERIOD + 0.5  # not a whole number of frames
+    report = bake.bake(scene, [obj], 1, SETTLE_CYCLES * PERIOD)
+    assert report.armatures[0].repeated == 0
+    with pytest.raises(bake.BakeError, match="cycle tolerance"):
+        bake.Baker(scene, [obj], 1, 10, cycle_tolerance=-1.0)

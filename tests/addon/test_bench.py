@@ -62,10 +62,15 @@ def test_live_full_humanoid(report):
 
 
 def test_bake(report):
-    short, long = report["bake"]
-    assert long["frames"] == 2 * short["frames"]
-    for row in (short, long):
-        _positive(row, "frames", "keys", "seconds", "frames_per_second", "tracemalloc_peak_mb",
-                  "peak_bytes_per_frame", "peak_bytes_per_key")
-        assert row["rss_growth_mb"] >= 0  # the maximum resident set need not grow
-    _positive(long, "peak_growth_vs_keys")
+    rows = report["bake"]
+    assert [r["mode"] for r in rows] == ["every frame"] * 2 + ["repeat settled"] * 2
+    for short, long in (rows[:2], rows[2:]):
+        assert long["frames"] == 2 * short["frames"]
+        for row in (short, long):
+            _positive(row, "frames", "keys", "seconds", "frames_per_second",
+                      "tracemalloc_peak_mb", "peak_bytes_per_frame", "peak_bytes_per_key")
+            assert row["rss_growth_mb"] >= 0  # the maximum resident set need not grow
+            assert 0 < row["solved_frames"] <= row["frames"]
+        _positive(long, "peak_growth_vs_keys")
+    # Solving every frame solves every frame; two cycles are too few to settle.
+    assert all(r["solved_frames"] == r["frames"] and r["repeat_start"] is None for r in rows)

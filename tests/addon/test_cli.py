@@ -82,6 +82,7 @@ def test_module_bake_in_place_uses_scene_range(tmp_path):
     (["bake", "{broken}"], "has no goal object"),
     (["bake", "{scene}", "--armature", "Nope"], "no armature 'Nope'"),
     (["bake", "{scene}", "--start", "x"], "invalid int value"),
+    (["bake", "{scene}", "--cycle-tolerance", "-1"], "bad cycle tolerance -1.0"),
     (["bake", "{scene}", "{scene}", "--output", "o.blend"], "--output takes one input file"),
     (["solve", "{broken}", "--frame", "3"], "has no goal object"),
     (["bake"], "give a .blend file"),
@@ -103,6 +104,20 @@ def test_errors_are_one_line_and_leave_the_input_intact(tmp_path, capsys, args, 
     for path, data in contents.items():
         assert path.read_bytes() == data
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_bake_repeats_settled_cycles_unless_told_not_to(tmp_path, capsys):
+    src = _save_chain_scene(tmp_path / "scene.blend")
+    summaries = {}
+    for tolerance in ("0", None):
+        extra = [] if tolerance is None else ["--cycle-tolerance", tolerance]
+        capsys.readouterr()
+        code = cli.main(["bake", str(src), "--end", str(14 * PERIOD), "-q", "--output",
+                         str(tmp_path / "out.blend"), *extra])
+        assert code == 0
+        summaries[tolerance] = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "repeat a settled cycle" not in summaries["0"]
+    assert "repeat a settled cycle (within" in summaries[None]
 
 
 def test_module_errors_exit_non_zero(tmp_path):
