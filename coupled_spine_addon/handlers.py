@@ -4,6 +4,10 @@ Both handlers are ``@persistent`` (they survive file loads), added once by :func
 removed by :func:`unregister`.  Writing the pose from a handler triggers another depsgraph
 update: the re-entrancy guard ignores nested calls and :func:`~.solving.solve_armature` skips
 solves where nothing changed, so the echo costs one comparison.
+
+A live solve that used all its iterations without converging (nor settling on an out-of-reach
+goal) is resumed from a timer, a few times a second, until it converges, settles or has had
+:data:`RESUMES` more goes: a pose left half-solved when the goal stops moving finishes itself.
 """
 
 from __future__ import annotations
@@ -14,6 +18,10 @@ from bpy.app.handlers import persistent
 from . import solving
 
 _busy = False
+
+RESUMES = 20  #: at most this many resumed solves after a live solve ran out of iterations
+RESUME_INTERVAL = 0.05  #: seconds between resumed solves
+_pending: dict[str, int] = {}  # armature name -> resumed solves left
 
 
 def live_armatures(scene):
@@ -32,9 +40,61 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            solving.solve_armature(obj, depsgraph, scene)
+            _follow_up(obj.name, solving.solve_armature(obj, depsgraph, scene), fresh=True)
     finally:
         _busy = False
+
+
+def _unfinished(outcome: solving.Outcome) -> bool:
+    """Did the solve stop at its iteration limit, short of converging or settling?"""
+    r = outcome.result
+    return (outcome.solved and r is not None and bool(r.iterations)
+            and not (r.converged or r.settled))
+
+
+def _follow_up(name: str, outcome: solving.Outcome, fresh: bool) -> None:
+    """Schedule (``fresh``: a new solve, so a full budget) or end resuming ``name``."""
+    if outcome.skipped:
+        return
+    if not _unfinished(outcome):
+        _pending.pop(name, None)
+        return
+    if fresh or name not in _pending:
+        _pending[name] = RESUMES
+    if not bpy.app.timers.is_registered(resume_unfinished):
+        bpy.app.timers.register(resume_unfinished, first_interval=RESUME_INTERVAL)
+
+
+def resume_unfinished() -> float | None:
+    """Timer: solve each pending armature again from where it stopped; the interval until
+    the next go, or ``None`` when nothing is left to finish."""
+    global _busy
+    if _busy:
+        return RESUME_INTERVAL
+    scene = bpy.context.scene
+    live = {obj.name: obj for obj in live_armatures(scene)} if scene is not None else {}
+    depsgraph = bpy.context.evaluated_depsgraph_get() if live else None
+    _busy = True
+    try:
+        for name in list(_pending):
+            obj = live.get(name)
+            left = _pending.get(name, 0)
+            if obj is None or left <= 0:  # deleted, live solving off, or out of goes
+                _pending.pop(name, None)
+                continue
+            _pending[name] = left - 1
+            _follow_up(name, solving.solve_armature(obj, depsgraph, scene, force=True),
+                       fresh=False)
+            if _pending.get(name) == 0:
+                _pending.pop(name)
+    finally:
+        _busy = False
+    return RESUME_INTERVAL if _pending else None
+
+
+def pending() -> dict[str, int]:
+    """Armatures whose live solve is still being resumed, and the goes each has left."""
+    return dict(_pending)
 
 
 @persistent
@@ -70,6 +130,7 @@ def on_depsgraph_update(scene, depsgraph) -> None:
 
 @persistent
 def on_load(*_args) -> None:
+    _pending.clear()
     solving.clear_caches()
 
 
@@ -96,4 +157,7 @@ def register() -> None:
 def unregister() -> None:
     for handlers, fn in _HANDLERS:
         _remove(handlers, fn)
+    if bpy.app.timers.is_registered(resume_unfinished):
+        bpy.app.timers.unregister(resume_unfinished)
+    _pending.clear()
     solving.clear_caches()

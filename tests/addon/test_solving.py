@@ -3,6 +3,8 @@ equal to Blender's own evaluation, strict priorities, coupling, handlers and ski
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -307,3 +309,50 @@ def test_written_pose_is_the_solved_one_in_every_rotation_mode(humanoid, goal):
             assert pb.rotation_mode == modes[pb.name]  # the user's choice is kept
             moved += not np.allclose(np.array(pb.matrix_basis)[:3, :3], np.eye(3), atol=1e-4)
     assert moved >= 2  # the solve did turn some of them
+
+
+def test_a_live_solve_out_of_iterations_is_resumed_until_it_converges(humanoid, goal):
+    obj = humanoid("COUPLED8", "FULL")
+    hand = goal(obj, "l_radiocarpal", priority=2)
+    hand.target.location += Vector((0.05, -0.15, -0.1))
+    s = obj.coupled_spine
+    s.iterations, s.min_progress = 1, 0.0
+    s.enabled = True
+    bpy.context.scene.frame_set(2)  # the live solve: one iteration, far from converged
+    assert s.status.startswith("not converged, 1 iterations")
+    assert handlers.pending() == {obj.name: handlers.RESUMES}
+    assert bpy.app.timers.is_registered(handlers.resume_unfinished)
+    gap = [np.linalg.norm(_world_tail(obj, "l_radiocarpal") - _goal_at(hand))]
+    goes = 0
+    while True:  # what the timer does, one go a call
+        more = handlers.resume_unfinished()
+        goes += 1
+        gap.append(np.linalg.norm(_world_tail(obj, "l_radiocarpal") - _goal_at(hand)))
+        assert goes <= handlers.RESUMES
+        if more is None:
+            break
+    assert s.status.startswith("converged") and handlers.pending() == {}
+    assert gap[-1] < 1e-3 < gap[0] and all(b < a for a, b in itertools.pairwise(gap))
+
+
+def test_resuming_stops_after_its_goes_or_when_live_solving_is_off(humanoid, goal):
+    obj = humanoid("COUPLED24", "SPINE")
+    head = goal(obj, "skullbase", point="TAIL", priority=2)
+    head.target.location += Vector((0.0, -1.0, 0.0))  # out of reach, and no settling
+    s = obj.coupled_spine
+    s.iterations, s.min_progress = 1, 0.0
+    s.enabled = True
+    bpy.context.scene.frame_set(2)
+    assert handlers.pending() == {obj.name: handlers.RESUMES}
+    goes = 1
+    while handlers.resume_unfinished() is not None:
+        goes += 1
+    assert goes == handlers.RESUMES and handlers.pending() == {}
+    assert not s.converged
+    bpy.context.scene.frame_set(3)  # nothing changed: no new solve, nothing to resume
+    assert handlers.pending() == {}
+    head.target.location.x += 0.01
+    bpy.context.view_layer.update()  # the goal moved: a new live solve, with a new budget
+    assert handlers.pending() == {obj.name: handlers.RESUMES}
+    s.enabled = False
+    assert handlers.resume_unfinished() is None and handlers.pending() == {}
