@@ -20,8 +20,10 @@ the ratio of each coupled model to its uncoupled twin; then all again with the a
 Damping Band setting at 0.2 (damping only the weak directions: fewer iterations a frame).
 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
-figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 11 minutes a
-bake on a 2-core machine): frames per second, keyframes, peak Python memory (``tracemalloc``,
+figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
+bake solving every frame on a 2-core machine), in both of the bake's modes: every frame
+solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second,
+frames solved, the first repeated frame, keyframes, peak Python memory (``tracemalloc``,
 in a separate run: tracing slows allocation) and the growth of the process's maximum resident
 set during the bake.  Each bake runs in a fresh process; on Linux the resident-set high-water
 mark is reset when the bake starts (``/proc/self/clear_refs``), so building the scene does not
@@ -413,7 +415,7 @@ def _source() -> dict:
                                   timeout=30, check=True)
         except (OSError, subprocess.SubprocessError):
             return None
-        return done.stdout.strip()
+        return done.stdout.rstrip()  # (porcelain lines start with a status column)
 
     changed = git("status", "--porcelain", "--", "solver", "coupled_spine_addon")
     return {"commit": git("rev-parse", "--short", "HEAD"),

@@ -239,7 +239,9 @@ def run(out: str, *, cycles: int = 100, period: int = 48, spine: str = "8",
     built = build_scene(cycles=cycles, period=period, spine=spine)
     scene, armatures = built["scene"], built["armatures"]
     progress = cli._Progress("demo", quiet)  # the same progress lines as the bake command
-    baker = bake.Baker(scene, list(armatures), 1, cycles * period, period=period)
+    # Every frame solved (no settled cycle repeated): the demo measures the solver's drift.
+    baker = bake.Baker(scene, list(armatures), 1, cycles * period, period=period,
+                       cycle_tolerance=0.0)
     report = baker.run(progress)
 
     drift = {"cycles": cycles, "period_frames": period, "frames": report.frames,

@@ -7,7 +7,8 @@ solves where nothing changed, so the echo costs one comparison.
 
 A live solve that used all its iterations without converging (nor settling on an out-of-reach
 goal) is resumed from a timer, a few times a second, until it converges, settles or has had
-:data:`RESUMES` more goes: a pose left half-solved when the goal stops moving finishes itself.
+:data:`RESUMES` more goes: a pose left half-solved when the goal stops moving finishes itself
+(in the interface; in the background nothing would run the timer).
 """
 
 from __future__ import annotations
@@ -61,8 +62,12 @@ def _follow_up(name: str, outcome: solving.Outcome, fresh: bool) -> None:
         return
     if fresh or name not in _pending:
         _pending[name] = RESUMES
-    if not bpy.app.timers.is_registered(resume_unfinished):
-        bpy.app.timers.register(resume_unfinished, first_interval=RESUME_INTERVAL)
+    # No timer without an event loop to run it (``blender -b``, the ``bpy`` module, where one
+    # left registered also hangs the 4.5 module at exit).  Persistent: a file load does not
+    # drop it half-way (``on_load`` clears what it would resume instead).
+    if not bpy.app.background and not bpy.app.timers.is_registered(resume_unfinished):
+        bpy.app.timers.register(resume_unfinished, first_interval=RESUME_INTERVAL,
+                                persistent=True)
 
 
 def resume_unfinished() -> float | None:

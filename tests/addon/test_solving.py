@@ -321,7 +321,8 @@ def test_a_live_solve_out_of_iterations_is_resumed_until_it_converges(humanoid, 
     bpy.context.scene.frame_set(2)  # the live solve: one iteration, far from converged
     assert s.status.startswith("not converged, 1 iterations")
     assert handlers.pending() == {obj.name: handlers.RESUMES}
-    assert bpy.app.timers.is_registered(handlers.resume_unfinished)
+    # In the background no event loop runs timers: none is registered, the test runs it.
+    assert bpy.app.background and not bpy.app.timers.is_registered(handlers.resume_unfinished)
     gap = [np.linalg.norm(_world_tail(obj, "l_radiocarpal") - _goal_at(hand))]
     goes = 0
     while True:  # what the timer does, one go a call
