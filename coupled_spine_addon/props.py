@@ -105,6 +105,10 @@ class CoupledSpineRig(bpy.types.PropertyGroup):
     constraints: CollectionProperty(type=CoupledSpineConstraint)
     active_constraint: IntProperty(name="Active Constraint", default=0)
     model: StringProperty(name="Model", description="The spine model the rig was built from")
+    known_bones: StringProperty(
+        name="Known Bones",
+        description="The bones as last read (name, parent, rest geometry), to follow renames",
+    )
 
 
 def _goal_poll(task, obj) -> bool:

@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from . import renames
 from .channels import AXES, BoneKind, bone_kind, channels, joints_by_bone, to_blender_limits
 from .solver.constraints import LinearEquality
 from .solver.skeleton import SkeletonError
@@ -262,6 +263,7 @@ def build(context, spec: RigSpec, name: str = "Humanoid", location=(0.0, 0.0, 0.
         _set_pose(obj, spec)
         _set_coupling(arm, spec)
         arm.coupled_spine.model = label
+        renames.follow(obj)  # record the bones: renames from now on are followed
     except BaseException:
         if obj.mode != "OBJECT":
             bpy.ops.object.mode_set(mode="OBJECT")

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import renames
 from . import scene as crossing
 from .solver.constraints import ConstraintError
 from .solver.recruiting import RecruitingError
@@ -249,6 +250,10 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None,
     key, tasks, task_problems = structure_key(obj) if structure is None else structure
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
+        # The rig or its settings changed (or were never read): follow any bone renames into
+        # the tasks and coupling terms first.
+        if structure is None and renames.follow(obj):
+            key, tasks, task_problems = structure_key(obj)
         cached = (key, _build(obj, key, tasks, task_problems))
         _builds[obj.name] = cached
     build = cached[1]

@@ -84,9 +84,46 @@ def test_a_renamed_goal_keeps_working(rig):
     assert rig.coupled_spine.tasks[0].target.name == "Hand target"
 
 
-def test_a_renamed_bone_is_reported_and_its_task_skipped(rig):
-    rig.coupled_spine.tasks[1].enabled = False
+def test_a_renamed_bone_is_followed_by_its_tasks_and_coupling_terms(humanoid, goal, tmp_path):
+    rig = humanoid("COUPLED24", "FULL")
+    goal(rig, "l_radiocarpal", priority=2).target.location += Vector((0.0, -0.1, 0.0))
+    rig.coupled_spine.tasks[0].recruit_root = "vl5"
+    terms = [t for c in rig.data.coupled_spine.constraints for t in c.coefficients
+             if t.bone == "vl5"]
+    assert terms  # the lumbar coupling names the vertebra
+    assert _solve(rig).solved
     rig.data.bones["l_radiocarpal"].name = "left_hand"
+    rig.data.bones["vl5"].name = "L5"
+    outcome = _solve(rig)
+    assert outcome.solved and outcome.problems == []
+    task = rig.coupled_spine.tasks[0]
+    assert (task.bone, task.recruit_root) == ("left_hand", "L5")
+    assert {t.bone for t in terms} == {"L5"}
+    hand = np.array(rig.matrix_world @ rig.pose.bones["left_hand"].tail)
+    assert np.linalg.norm(hand - np.array(task.target.matrix_world.translation)) < 1e-3
+    # Renamed in Edit Mode too, and after a save and reload (the bones are stored).
+    path, name = str(tmp_path / "renamed.blend"), rig.name
+    bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    rig = bpy.data.objects[name]
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    rig.data.edit_bones["left_hand"].name = "hand.L"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    outcome = _solve(rig)
+    assert outcome.solved and outcome.problems == []
+    assert rig.coupled_spine.tasks[0].bone == "hand.L"
+
+
+def test_a_bone_renamed_and_moved_at_once_is_reported_not_guessed(rig):
+    rig.coupled_spine.tasks[1].enabled = False
+    assert _solve(rig).solved
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    bone = rig.data.edit_bones["l_radiocarpal"]
+    bone.name = "left_hand"
+    bone.tail.z += 0.05  # and longer: not a plain rename any more
+    bpy.ops.object.mode_set(mode="OBJECT")
     before = _pose(rig)
     outcome = _solve(rig)
     message = _one(outcome.problems, "'l_radiocarpal'", "does not exist", "pick another bone")
@@ -211,11 +248,11 @@ def test_add_goal_reports_bad_bones_and_missing_masses(humanoid):
 def test_live_handlers_survive_bad_input_without_raising(rig):
     rig.coupled_spine.enabled = True
     rig.coupled_spine.tasks[0].target.location.y = math.nan
-    rig.data.bones["skullbase"].name = "head"
+    rig.coupled_spine.tasks[1].bone = "no_such_bone"
     for frame in (2, 3):
         bpy.context.scene.frame_set(frame)  # a raising handler would print, not fail: check
     s = rig.coupled_spine
-    assert "non-finite" in s.problems and "'skullbase' does not exist" in s.problems
+    assert "non-finite" in s.problems and "'no_such_bone' does not exist" in s.problems
     assert s.status.startswith("not solved")
     assert np.isfinite(np.frombuffer(_pose(rig), dtype=np.float32)).all()
 
