@@ -196,7 +196,7 @@ def _set_pose_values(obj, values) -> None:
 class _Track:
     """One armature's bake: its rig, the solved bones and everything recorded per frame."""
 
-    def __init__(self, obj, n_frames: int, settle: settling.Settling | None):
+    def __init__(self, obj, n_frames: int, period: int | None, cycle_tolerance: float):
         self.name = obj.name
         self.rig = crossing.read_rig(obj)
         sk = self.rig.skeleton
@@ -215,9 +215,10 @@ class _Track:
         self.q = np.empty((n_frames, len(sk.dof_names)))
         self.converged = np.zeros(n_frames, dtype=bool)
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
-        self.settling = settle
-        if settle is not None:
-            settle.mask = self.rotational
+        self.settling = (  # watching for a settled cycle to repeat
+            settling.Settling(period, cycle_tolerance, self.rotational)
+            if period and cycle_tolerance > 0.0 else None
+        )
         self.report = ArmatureReport(obj.name)
         self.snapshot = keyframes.KeySnapshot.capture(obj)
         self.pose_before = _pose_values(obj)
@@ -302,13 +303,10 @@ class Baker:
             raise BakeError(f"bad cycle tolerance {cycle_tolerance!r}: it must be 0 (solve "
                             "every frame) or a positive number of radians")
         whole = period is not None and period >= 1 and abs(period - round(period)) < 1e-9
-
-        def watch() -> settling.Settling | None:
-            return settling.Settling(round(period), cycle_tolerance) if (
-                whole and cycle_tolerance > 0.0) else None
-
+        frames = round(period) if whole else None  # a cycle can repeat only in whole frames
         try:
-            self.tracks = [_Track(obj, len(self.frames), watch()) for obj in armatures]
+            self.tracks = [_Track(obj, len(self.frames), frames, cycle_tolerance)
+                           for obj in armatures]
         except SkeletonError as exc:
             raise BakeError(f"cannot read the rig: {exc}") from None
         for obj in armatures:
