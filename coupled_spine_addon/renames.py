@@ -52,6 +52,8 @@ def follow(obj: bpy.types.Object) -> dict[str, str]:
     """Record ``obj``'s bones; if some were renamed since the last call, make every task and
     coupling term naming them use the new names.  Returns the renames (old -> new)."""
     data = obj.data
+    if not data.is_editable:  # linked from a library: its bones cannot be renamed here
+        return {}
     rig = data.coupled_spine
     now = _bones_now(data)
     before = _decode(rig.known_bones)
@@ -75,7 +77,7 @@ def _rename_references(data: bpy.types.Armature, renames: dict[str, str]) -> Non
             if term.bone in renames:
                 term.bone = renames[term.bone]
     for user in bpy.data.objects:
-        if user.data != data:
+        if user.data != data or not user.is_editable:
             continue
         for task in user.coupled_spine.tasks:
             if task.bone in renames:
