@@ -56,6 +56,8 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
+from .settling import TOLERANCE
+
 PERIOD = 48  #: frames per figure-eight cycle
 SPINE_PATH_SIZE = 0.2  #: width (m) of the skullbase goal's figure-eight (horizontal)
 SPINE_PATH_OFFSET = (0.0, -0.04, -0.03)  #: its centre from skullbase's rest tail (m; -Y: front)
@@ -288,10 +290,10 @@ def _reset_max_rss() -> bool:
     return True
 
 
-def bake_once(cycles: int, trace: bool, cycle_tolerance: float | None = None) -> dict:
+def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> dict:
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
-    process: call it in a fresh one for a meaningful resident-set growth).
-    ``cycle_tolerance``: the bake's (``None``: its default, settled cycles repeated)."""
+    process: call it in a fresh one for a meaningful resident-set growth), with the bake's
+    ``cycle_tolerance`` (0: every frame solved)."""
     from . import bake
 
     obj = build_full(BAKE_SPINE, live=False)
@@ -303,8 +305,7 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float | None = None) ->
     if trace:
         tracemalloc.start()
     start = time.perf_counter()
-    options = {} if cycle_tolerance is None else {"cycle_tolerance": cycle_tolerance}
-    report = bake.bake(scene, [obj], 1, end, **options)
+    report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance)
     wall = time.perf_counter() - start
     arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
@@ -319,14 +320,13 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float | None = None) ->
     return out
 
 
-def _worker(cycles: int, trace: bool, cycle_tolerance: float | None = None) -> dict:
+def _worker(cycles: int, trace: bool, cycle_tolerance: float) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, "-m", f"{__package__}.bench", "--bake-worker", str(cycles)]
+    cmd = [sys.executable, "-m", f"{__package__}.bench", "--bake-worker", str(cycles),
+           "--cycle-tolerance", repr(cycle_tolerance)]
     if trace:
         cmd.append("--trace")
-    if cycle_tolerance is not None:
-        cmd += ["--cycle-tolerance", repr(cycle_tolerance)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"bake worker failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
@@ -334,7 +334,7 @@ def _worker(cycles: int, trace: bool, cycle_tolerance: float | None = None) -> d
 
 
 #: The bake's two modes: every frame solved, and settled cycles repeated (its default).
-BAKE_MODES = (("every frame", 0.0), ("repeat settled", None))
+BAKE_MODES = (("every frame", 0.0), ("repeat settled", TOLERANCE))
 
 
 def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progress) -> list[dict]:
@@ -360,7 +360,7 @@ def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progres
     return rows
 
 
-def _bench_bake_case(n: int, mode: str, tolerance: float | None, count: int, progress) -> dict:
+def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) -> dict:
     runs = []
     for r in range(count):
         runs.append(_worker(n, False, tolerance))
@@ -491,7 +491,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--cycle-tolerance", type=float, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--cycle-tolerance", type=float, default=TOLERANCE,
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     from . import register, unregister

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import bpy
 
+from .settling import TOLERANCE
+
 PROG = "coupled_spine"
 COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
 MODULE = "module"  #: launched as ``python -m``: files are opened by the command
@@ -70,9 +72,9 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
                    help="frames per cycle for drift (default: from the periodic goals)")
     b.add_argument("--from-current", action="store_true",
                    help="start from the pose at the first frame instead of the rest pose")
-    b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
+    b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
                    help="copy cycles once settled within this many radians of their "
-                   "periodic orbit (default 1e-6; 0: solve every frame)")
+                   f"periodic orbit (default {TOLERANCE:g}; 0: solve every frame)")
     b.add_argument("--jobs", "-j", type=int, default=1, help="files baked at once")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
@@ -238,11 +240,9 @@ def _bake_one(path: str | None, args) -> int:
     else:
         target = source
     try:
-        tolerance = {} if args.cycle_tolerance is None else {
-            "cycle_tolerance": args.cycle_tolerance}
         report = bake.bake(scene, armatures, start, end, period=args.period or None,
-                           from_rest=not args.from_current,
-                           progress=_Progress(label, args.quiet), **tolerance)
+                           from_rest=not args.from_current, cycle_tolerance=args.cycle_tolerance,
+                           progress=_Progress(label, args.quiet))
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
