@@ -6,7 +6,9 @@ Part 1, chains of swing joints (10, 30, 100 and 300 dofs) with 1 to 5 priority l
 with and without equality coupling, so both the cost and its growth can be read; ratios are
 against the 10-dof, 1-level uncoupled chain measured in the same run.  Part 2, the full
 humanoid with each spine model and the balance tasks (4 priority levels), with the clamping
-passes per iteration and the coupled/uncoupled ratio on the same body.
+passes per iteration and the coupled/uncoupled ratio on the same body; then, timed alone at a
+pose half-way through the solve, the work every iteration does before any clamping (forward
+kinematics, task Jacobians, the plain priority recursion): the floor of an iteration in numpy.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import time
 import numpy as np
 
 from .constraints import LinearEquality
+from .pik import prioritized_step
 from .skeleton import Joint, JointType, Skeleton
 from .solve import Solver
 from .tasks import PositionTask
@@ -81,6 +84,42 @@ def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats:
     return statistics.median(times), float(np.mean(passes)) if passes else 0.0
 
 
+def _median_us(work, repeats: int, calls: int = 50) -> float:
+    """Median microseconds per call of ``work()`` over ``repeats`` batches of ``calls``."""
+    work()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            work()
+        times.append((time.perf_counter() - start) / calls)
+    return statistics.median(times) * 1e6
+
+
+def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
+    """What every iteration must do before any clamping, timed alone at ``q`` (ms): forward
+    kinematics, the tasks' errors and Jacobians stacked into levels, and the plain priority
+    recursion over those levels in the equality null space (no working set, so no clamping
+    pass).  Their sum is the floor of one iteration of this algorithm in numpy, whatever the
+    clamping loop costs on top."""
+    setup = solver._setup
+    kin = solver.skeleton.forward(q)
+    levels = solver._levels(kin)[0]
+    dq0 = setup.E_pinv @ (setup.e_rhs - setup.E @ q) if len(setup.E) else np.zeros(len(q))
+    damping = solver.damping if np.isscalar(solver.damping) else list(solver.damping)
+    parts = {
+        "fk_ms": _median_us(lambda: solver.skeleton.forward(q), repeats) / 1e3,
+        "levels_ms": _median_us(lambda: solver._levels(kin), repeats) / 1e3,
+        "plain_step_ms": _median_us(
+            lambda: prioritized_step(levels, setup.basis, dq0, damping, rank_tol=solver.rank_tol),
+            repeats,
+        )
+        / 1e3,
+    }
+    parts["floor_ms"] = sum(parts.values())
+    return parts
+
+
 def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
     rows = []
     for n in dofs:
@@ -117,6 +156,7 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
         model = build_model(spine, "full")
         solver, q0 = balance_solver(model)
         seconds, passes = time_per_iteration(solver, q0, iterations, repeats)
+        midway = solver.solve(q0, max_iterations=iterations // 2, tolerance=0.0).q
         rows.append(
             {
                 "model": spine,
@@ -126,6 +166,7 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
                 "levels": len({t.priority for t in solver.tasks}),
                 "ms_per_iteration": seconds * 1e3,
                 "clamping_passes": passes,
+                **iteration_floor(solver, midway, repeats),
             }
         )
     by_name = {r["model"]: r for r in rows}
@@ -200,6 +241,16 @@ def main(argv: list[str] | None = None) -> int:
                     "clamping_passes",
                     "ratio_to_uncoupled",
                 ],
+            )
+        )
+        print(
+            "\nthe same, what every iteration does before any clamping (ms): forward kinematics,"
+            "\ntask errors and Jacobians by level, the plain priority recursion; their sum"
+        )
+        print(
+            _table(
+                report["humanoid"],
+                ["model", "ms_per_iteration", "fk_ms", "levels_ms", "plain_step_ms", "floor_ms"],
             )
         )
     return 0
