@@ -102,16 +102,14 @@ def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     recursion over those levels in the equality null space (no working set, so no clamping
     pass).  Their sum is the floor of one iteration of this algorithm in numpy, whatever the
     clamping loop costs on top."""
-    setup = solver._setup
     kin = solver.skeleton.forward(q)
     levels = solver._levels(kin)[0]
-    dq0 = setup.E_pinv @ (setup.e_rhs - setup.E @ q) if len(setup.E) else np.zeros(len(q))
-    damping = solver.damping if np.isscalar(solver.damping) else list(solver.damping)
+    dq0, damping, basis = solver._pull_back(q), solver._level_damping(), solver._setup.basis
     parts = {
         "fk_ms": _median_us(lambda: solver.skeleton.forward(q), repeats) / 1e3,
         "levels_ms": _median_us(lambda: solver._levels(kin), repeats) / 1e3,
         "plain_step_ms": _median_us(
-            lambda: prioritized_step(levels, setup.basis, dq0, damping, rank_tol=solver.rank_tol),
+            lambda: prioritized_step(levels, basis, dq0, damping, rank_tol=solver.rank_tol),
             repeats,
         )
         / 1e3,

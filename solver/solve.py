@@ -382,12 +382,21 @@ class Solver:
             q[rot] = reparametrize(q[rot])
         return q
 
+    def _pull_back(self, q: np.ndarray) -> np.ndarray:
+        """The minimum-norm step from ``q`` back onto the equalities ``E q = e``."""
+        s = self._setup
+        return s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(self.skeleton.n_dofs)
+
+    def _level_damping(self) -> float | list[float]:
+        """The damping as the cascade takes it: one value, or one per level."""
+        return list(self.damping) if not np.isscalar(self.damping) else float(self.damping)
+
     def _prioritized(self, q, levels, errors, start) -> tuple[np.ndarray, IterationRecord]:
         """The step of one iteration (clamping loop included) and its record."""
-        s, sk = self._setup, self.skeleton
-        dq0 = s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(sk.n_dofs)
+        s = self._setup
+        dq0 = self._pull_back(q)
         posture = self.posture.step(q) if self.posture is not None else None
-        damping = list(self.damping) if not np.isscalar(self.damping) else float(self.damping)
+        damping = self._level_damping()
         if isinstance(damping, list) and len(damping) != len(levels):
             raise ValueError(f"damping has {len(damping)} values for {len(levels)} priority levels")
         result = cascaded_step(
