@@ -86,9 +86,7 @@ class _Setup:
     E_pinv: np.ndarray
     basis: np.ndarray
     conflicts: tuple[str, ...]  # equalities left out: they contradict earlier ones
-    U: np.ndarray  # user inequality rows
-    u_rhs: np.ndarray
-    u_names: tuple[str, ...]
+    U: np.ndarray  # user inequality rows (the first rows of G)
     position_tasks: tuple[int, ...]  # indices of the (plain) position tasks: evaluated together
     position_joints: np.ndarray  # their effector joints
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
@@ -276,8 +274,6 @@ class Solver:
             basis=basis,
             conflicts=tuple(e_names[i] for i in rows.conflicting),
             U=U,
-            u_rhs=u_rhs,
-            u_names=u_names,
             position_tasks=tuple(positions),
             position_joints=np.array([sk.index[tasks[i].effector] for i in positions], dtype=int),
             G=np.vstack(G),
