@@ -5,6 +5,10 @@ removed by :func:`unregister`.  Writing the pose from a handler triggers another
 update: the re-entrancy guard ignores nested calls and :func:`~.solving.solve_armature` skips
 solves where nothing changed, so the echo costs one comparison.
 
+The rig (bones, rest frames, limits, coupling) is read once and kept by :mod:`.rigwatch`: both
+handlers pass it the depsgraph's updates first (an update of an armature object or its data
+forgets that armature's kept rig), and undo, redo and file loads forget every one.
+
 A live solve that used all its iterations without converging (nor settling on an out-of-reach
 goal) is resumed from a timer, a few times a second, until it converges, settles or has had
 :data:`RESUMES` more goes: a pose left half-solved when the goal stops moving finishes itself
@@ -16,13 +20,14 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import solving
+from . import rigwatch, solving
 
 _busy = False
 
 RESUMES = 20  #: at most this many resumed solves after a live solve ran out of iterations
 RESUME_INTERVAL = 0.05  #: seconds between resumed solves
 _pending: dict[str, int] = {}  # armature name -> resumed solves left
+_outcomes: dict[str, solving.Outcome] = {}  # armature name -> its last live solve's outcome
 
 
 def live_armatures(scene):
@@ -41,7 +46,9 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            _follow_up(obj.name, solving.solve_armature(obj, depsgraph, scene), fresh=True)
+            outcome = solving.solve_armature(obj, depsgraph, scene, kept_rig=True)
+            _outcomes[obj.name] = outcome
+            _follow_up(obj.name, outcome, fresh=True)
     finally:
         _busy = False
 
@@ -88,8 +95,9 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            _follow_up(name, solving.solve_armature(obj, depsgraph, scene, force=True),
-                       fresh=False)
+            outcome = solving.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True)
+            _outcomes[name] = outcome
+            _follow_up(name, outcome, fresh=False)
             if _pending.get(name) == 0:
                 _pending.pop(name)
     finally:
@@ -102,15 +110,22 @@ def pending() -> dict[str, int]:
     return dict(_pending)
 
 
+def last_outcome(name: str) -> solving.Outcome | None:
+    """The outcome of armature ``name``'s last live solve (skipped ones included)."""
+    return _outcomes.get(name)
+
+
 @persistent
 def on_frame_change(scene, depsgraph=None) -> None:
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
+    rigwatch.note_updates(depsgraph)
     _solve_all(scene, depsgraph, live_armatures(scene))
 
 
 @persistent
 def on_depsgraph_update(scene, depsgraph) -> None:
+    rigwatch.note_updates(depsgraph)  # also while busy, and for armatures not live now
     if _busy:
         return
     armatures = live_armatures(scene)
@@ -136,13 +151,22 @@ def on_depsgraph_update(scene, depsgraph) -> None:
 @persistent
 def on_load(*_args) -> None:
     _pending.clear()
+    _outcomes.clear()
     solving.clear_caches()
+
+
+@persistent
+def on_undo(*_args) -> None:
+    """Undo and redo put back older data without telling the add-on what: read rigs again."""
+    rigwatch.clear()
 
 
 _HANDLERS = (
     (bpy.app.handlers.frame_change_post, on_frame_change),
     (bpy.app.handlers.depsgraph_update_post, on_depsgraph_update),
     (bpy.app.handlers.load_post, on_load),
+    (bpy.app.handlers.undo_post, on_undo),
+    (bpy.app.handlers.redo_post, on_undo),
 )
 
 
@@ -165,4 +189,5 @@ def unregister() -> None:
     if bpy.app.timers.is_registered(resume_unfinished):
         bpy.app.timers.unregister(resume_unfinished)
     _pending.clear()
+    _outcomes.clear()
     solving.clear_caches()

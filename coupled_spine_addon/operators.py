@@ -7,7 +7,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from mathutils import Matrix
 
-from . import rig, scene, solving
+from . import rig, rigwatch, scene, solving
 from .props import TASK_KIND_ITEMS
 
 SPINE_ITEMS = [
@@ -347,6 +347,7 @@ class COUPLED_SPINE_OT_term_remove(bpy.types.Operator):  # noqa: N801
         con = _active_item(store, "constraints", "active_constraint")
         if con is None or not _remove_active(con, "coefficients", "active_coefficient"):
             return {"CANCELLED"}
+        rigwatch.changed()  # removing sets no property: tell the rig watch
         return {"FINISHED"}
 
 

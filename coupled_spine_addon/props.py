@@ -24,6 +24,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from . import rigwatch
 from .channels import AXES, BoneKind
 
 KIND_DESCRIPTIONS = {
@@ -55,15 +56,18 @@ class CoupledSpineBone(bpy.types.PropertyGroup):
         items=BONE_KIND_ITEMS,
         default=BoneKind.FIXED.value,
         description="How the bone moves relative to its parent",
+        update=rigwatch.changed,
     )
     axis: FloatVectorProperty(
         name="Axis",
         size=3,
         default=(0.0, 1.0, 0.0),
         description="Revolute axis, or the twist axis a swing joint excludes (bone local)",
+        update=rigwatch.changed,
     )
     mass: FloatProperty(
-        name="Mass", min=0.0, default=0.0, unit="MASS", description="Segment mass (kg)"
+        name="Mass", min=0.0, default=0.0, unit="MASS", description="Segment mass (kg)",
+        update=rigwatch.changed,
     )
     com: FloatVectorProperty(
         name="Centre of Mass",
@@ -71,20 +75,24 @@ class CoupledSpineBone(bpy.types.PropertyGroup):
         subtype="TRANSLATION",
         unit="LENGTH",
         description="Segment centre of mass in the bone's local frame",
+        update=rigwatch.changed,
     )
 
 
 class CoupledSpineCoefficient(bpy.types.PropertyGroup):
     """One term ``value * (rotation of bone about axis)`` of a coupling constraint."""
 
-    bone: StringProperty(name="Bone", description="The bone whose rotation this term uses")
-    axis: EnumProperty(name="Axis", items=AXIS_ITEMS, default="X")
-    value: FloatProperty(name="Coefficient", default=1.0)
+    bone: StringProperty(name="Bone", description="The bone whose rotation this term uses",
+                         update=rigwatch.changed)
+    axis: EnumProperty(name="Axis", items=AXIS_ITEMS, default="X", update=rigwatch.changed)
+    value: FloatProperty(name="Coefficient", default=1.0, update=rigwatch.changed)
 
 
 class CoupledSpineConstraint(bpy.types.PropertyGroup):
     """``sum(coefficients) = rhs`` (equality) or ``<= rhs`` (inequality)."""
 
+    # Every property the solver reads tells the rig watch when it changes (rigwatch.changed).
+    name: StringProperty(name="Name", update=rigwatch.changed)
     kind: EnumProperty(
         name="Kind",
         items=[
@@ -92,9 +100,11 @@ class CoupledSpineConstraint(bpy.types.PropertyGroup):
             ("INEQUALITY", "Inequality", "The weighted sum stays at or below the bound"),
         ],
         default="EQUALITY",
+        update=rigwatch.changed,
     )
-    rhs: FloatProperty(name="Value", default=0.0, description="Right-hand side (value or bound)")
-    enabled: BoolProperty(name="Enabled", default=True)
+    rhs: FloatProperty(name="Value", default=0.0, description="Right-hand side (value or bound)",
+                       update=rigwatch.changed)
+    enabled: BoolProperty(name="Enabled", default=True, update=rigwatch.changed)
     coefficients: CollectionProperty(type=CoupledSpineCoefficient)
     active_coefficient: IntProperty(name="Active Coefficient", default=0)
 
@@ -159,6 +169,7 @@ class CoupledSpineLevelError(bpy.types.PropertyGroup):
 
 
 def _enabled_update(settings, context) -> None:
+    rigwatch.changed()  # live solving starts from the rig as it is now
     if settings.enabled and context.scene is not None:
         context.scene.render.use_lock_interface = True  # frame handlers run during renders
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import renames
+from . import renames, rigwatch
 from . import scene as crossing
 from .solver.constraints import ConstraintError
 from .solver.recruiting import RecruitingError
@@ -38,6 +38,7 @@ class Outcome:
     problems: list[str] = field(default_factory=list)
     result: SolveResult | None = None
     milliseconds: float = 0.0
+    solve_ms: float = 0.0  # of which in the solver's iterations (the rest: reading, writing)
     goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
 
 
@@ -60,16 +61,18 @@ def clear_caches() -> None:
     """Forget every cached solver and pose (after a file load or unregister)."""
     _builds.clear()
     _last_state.clear()
+    rigwatch.clear()
 
 
-def structure_key(obj) -> tuple:
+def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
     """``(key, task inputs, task problems)``: everything a solver is built from, as plain
-    values (the cache key), read from the armature."""
+    values (the cache key), read from the armature (``rig``: its rig inputs, read before)."""
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9))
-    return (crossing.rig_inputs(obj), tasks, settings), tasks, task_problems
+    rig = crossing.rig_inputs(obj) if rig is None else rig
+    return (rig, tasks, settings), tasks, task_problems
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
@@ -213,13 +216,15 @@ def _report(obj, outcome: Outcome) -> None:
 
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
                    report: bool = True, iterations: int | None = None,
-                   structure: tuple | None = None) -> Outcome:
+                   structure: tuple | None = None, kept_rig: bool = False) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones.  ``report``:
     update the armature's status properties.  ``iterations``: instead of the armature's
     setting.  ``structure``: :func:`structure_key` read beforehand, by a caller that knows the
-    rig has not changed since (a bake): the armature is then not read again.
+    rig has not changed since (a bake): the armature is then not read again.  ``kept_rig``:
+    take the rig inputs from :mod:`.rigwatch` (live solving: read again only on a change
+    signal) instead of reading them; the settings and tasks are read either way.
     """
     start = time.perf_counter()
     outcome = Outcome()
@@ -227,10 +232,11 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.problems.append("not an armature: select a Coupled Spine armature")
         return outcome
     if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
+        rigwatch.forget(obj.name)
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems)
+    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig)
     outcome.goals = goals
     if build.rig is not None:
         solver, problems = _solver(build, frozenset(goals))
@@ -244,17 +250,25 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     return outcome
 
 
-def _inputs(obj, depsgraph, scene, structure: tuple | None,
-            problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
+            kept_rig: bool = False) -> tuple[_Build, dict[str, np.ndarray]]:
     """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
-    key, tasks, task_problems = structure_key(obj) if structure is None else structure
+    if structure is not None:
+        key, tasks, task_problems = structure
+    else:
+        key, tasks, task_problems = structure_key(obj, rigwatch.rig_inputs(obj) if kept_rig
+                                                  else None)
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
         # The rig or its settings changed (or were never read): follow any bone renames into
         # the tasks and coupling terms first.
         if structure is None and renames.follow(obj):
+            rigwatch.forget(obj.name)
             key, tasks, task_problems = structure_key(obj)
         cached = (key, _build(obj, key, tasks, task_problems))
+        _builds[obj.name] = cached
+    elif cached[0] is not key and cached[0][0] is not key[0]:
+        cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
         _builds[obj.name] = cached
     build = cached[1]
     problems.extend(build.problems)
@@ -275,8 +289,8 @@ def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None)
 
 def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome) -> None:
     s = obj.coupled_spine
-    for t in solver.tasks:
-        solver.set_goal(t.name, goals[t.name])
+    for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
+        t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
     raw = crossing.pose_fingerprint(obj)
     arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
     state = (
@@ -294,6 +308,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         return
     # Our own last result, exactly, if the pose is still the one it wrote.
     q0 = last[2] if ours else crossing.read_pose(obj, rig)
+    start = time.perf_counter()
     try:
         result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
                               min_progress=s.min_progress)
@@ -304,6 +319,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
         return
     outcome.result = result
+    outcome.solve_ms = 1e3 * (time.perf_counter() - start)
     if write:
         crossing.write_pose(obj, rig, result.q)
         outcome.solved = True
