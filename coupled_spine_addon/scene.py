@@ -27,6 +27,7 @@ from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
 from .solver.tasks import ComTask, OrientationTask, PositionTask, Task, TaskError
 
 HUGE = 1e9  #: beyond this (armature units) a goal coordinate is taken as bad input
+_QUATERNION_MODE = 0  #: ``rotation_mode`` "QUATERNION" as ``foreach_get`` reads it
 
 
 def is_armature(obj) -> bool:
@@ -426,30 +427,57 @@ def read_pose(obj, rig: RigModel) -> np.ndarray:
     return np.where(np.isfinite(q), q, 0.0)
 
 
+@dataclass(frozen=True)
+class _PoseLayout:
+    """Where a rig's bones are among an armature's pose bones (built once per rig and pose)."""
+
+    rig: RigModel
+    keys: list[str]  # the pose bones' names, in their order
+    kept: np.ndarray  # indices (in the rig's bone order) of the bones the pose has
+    rows: np.ndarray  # their rows among the pose bones
+
+
+_layouts: dict[str, _PoseLayout] = {}  # armature object name -> the last layout written
+
+
+def _pose_layout(obj, rig: RigModel, names: list[str]) -> _PoseLayout:
+    keys = obj.pose.bones.keys()
+    layout = _layouts.get(obj.name)
+    if layout is None or layout.rig is not rig or layout.keys != keys:
+        row = {name: i for i, name in enumerate(keys)}
+        kept = [k for k, b in enumerate(names) if b in row]
+        layout = _PoseLayout(rig, keys, np.array(kept, dtype=int),
+                             np.array([row[names[k]] for k in kept], dtype=int))
+        _layouts[obj.name] = layout
+    return layout
+
+
 def write_pose(obj, rig: RigModel, q: np.ndarray) -> None:
-    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous)."""
+    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous): every
+    quaternion bone with one read and one write; bones in other rotation modes, and
+    translations, one at a time."""
     sk = rig.skeleton
     names, quats = sk.bone_quaternions(q)
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
-    row = {name: i for i, name in enumerate(pose.keys())}
-    kept = [k for k, b in enumerate(names) if b in row]
-    modes = [pose[names[k]].rotation_mode for k in kept]
-    quaternion = [k for k, mode in zip(kept, modes, strict=True) if mode == "QUATERNION"]
-    if quaternion:  # all at once: one read, one write
-        current = _bulk(pose, "rotation_quaternion", len(row), 4).reshape(-1, 4)
-        rows = [row[names[k]] for k in quaternion]
-        new = quats[quaternion]
+    layout = _pose_layout(obj, rig, names)
+    modes = _bulk(pose, "rotation_mode", len(layout.keys), 1, np.int32)[layout.rows]
+    quaternion = modes == _QUATERNION_MODE
+    if quaternion.any():  # all at once: one read, one write
+        current = _bulk(pose, "rotation_quaternion", len(layout.keys), 4).reshape(-1, 4)
+        rows = layout.rows[quaternion]
+        new = quats[layout.kept[quaternion]]
         flip = np.einsum("ij,ij->i", new, current[rows]) < 0  # keep the signs continuous
         new[flip] *= -1.0
         current[rows] = new
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for k, mode in zip(kept, modes, strict=True):  # other rotation modes, one bone at a time
-        if mode == "QUATERNION" and names[k] not in translations:
+    for k, is_quaternion in zip(layout.kept.tolist(), quaternion.tolist(), strict=True):
+        if is_quaternion and names[k] not in translations:
             continue
         pb = pose[names[k]]
-        if mode != "QUATERNION":
+        if not is_quaternion:  # other rotation modes, one bone at a time
+            mode = pb.rotation_mode
             quat = Quaternion(quats[k].tolist())
             if mode == "AXIS_ANGLE":
                 axis, angle = quat.to_axis_angle()

@@ -205,20 +205,28 @@ def rotvec_to_quaternion(v: np.ndarray) -> np.ndarray:
     return np.concatenate((np.cos(half)[..., None], k[..., None] * v), axis=-1)
 
 
+def _hamilton_table() -> np.ndarray:
+    """``T`` with ``(a outer b).ravel() @ T = a * b`` for quaternions ``(w, x, y, z)``."""
+    table = np.zeros((4, 4, 4))
+    # (index of a, index of b) -> (index of the product, sign): 1, i, j, k multiplied.
+    units = {(0, 0): (0, 1), (1, 1): (0, -1), (2, 2): (0, -1), (3, 3): (0, -1),
+             (0, 1): (1, 1), (1, 0): (1, 1), (2, 3): (1, 1), (3, 2): (1, -1),
+             (0, 2): (2, 1), (2, 0): (2, 1), (3, 1): (2, 1), (1, 3): (2, -1),
+             (0, 3): (3, 1), (3, 0): (3, 1), (1, 2): (3, 1), (2, 1): (3, -1)}
+    for (i, j), (k, sign) in units.items():
+        table[i, j, k] = sign
+    return table.reshape(16, 4)
+
+
+_HAMILTON = _hamilton_table()
+
+
 def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products ``a * b`` of quaternions ``(w, x, y, z)``, shape ``(..., 4)``."""
+    """Hamilton products ``a * b`` of quaternions ``(w, x, y, z)``, shape ``(..., 4)``: one
+    outer product and one matrix product, whatever the number of quaternions."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        (
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ),
-        axis=-1,
-    )
+    outer = a[..., :, None] * b[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 16) @ _HAMILTON
 
 
 def swing_twist(R: np.ndarray, axis: np.ndarray = (0.0, 1.0, 0.0)) -> tuple[np.ndarray, float]:
