@@ -29,23 +29,14 @@ from pathlib import Path
 
 import bpy
 
+from .headless import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PROG, CliError, save_blend_atomic
+from .headless import Progress as _Progress
+from .headless import one_line as _one_line
 from .settling import TOLERANCE
 
-PROG = "coupled_spine"
 COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
 MODULE = "module"  #: launched as ``python -m``: files are opened by the command
 BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-
-
-class CliError(Exception):
-    """A failure to report as one line; ``code`` is the exit status."""
-
-    def __init__(self, message: str, code: int = EXIT_FAILED):
-        super().__init__(message)
-        self.code = code
-
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, not usage + message
@@ -130,30 +121,6 @@ def open_blend(path: str) -> None:
         raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
 
 
-def save_blend_atomic(target: str) -> None:
-    """Save the open file to ``target`` through a temporary file and a rename."""
-    target_path = Path(target).resolve()
-    if not target_path.parent.is_dir():
-        raise CliError(f"no such folder for the output: {target_path.parent}")
-    tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
-    try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
-        if not tmp.is_file():
-            raise CliError(f"Blender did not write {target}")
-        os.replace(tmp, target_path)
-    except RuntimeError as exc:
-        raise CliError(f"cannot save {target}: {_one_line(exc)}") from None
-    finally:
-        for leftover in (tmp, tmp.with_name(tmp.name + "1")):
-            if leftover.exists():
-                leftover.unlink()
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text.removeprefix("Error: ") or type(exc).__name__
-
-
 def _armatures(scene, names: list[str] | None, what: str):
     from . import bake
 
@@ -173,23 +140,6 @@ def _armatures(scene, names: list[str] | None, what: str):
 
 def _label() -> str:
     return Path(bpy.data.filepath).name if bpy.data.filepath else "the open file"
-
-
-class _Progress:
-    """Progress lines on stderr, at most one per second (and the last)."""
-
-    def __init__(self, label: str, quiet: bool):
-        self.label, self.quiet = label, quiet
-        self.t0 = self.last = time.perf_counter()
-
-    def __call__(self, done: int, total: int) -> None:
-        now = time.perf_counter()
-        if self.quiet or (done < total and now - self.last < 1.0):
-            return
-        self.last = now
-        rate = done / (now - self.t0) if now > self.t0 else 0.0
-        print(f"{PROG}: {self.label}: frame {done}/{total} ({100 * done // total}%), "
-              f"{rate:.1f} frames/s", file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------------------------

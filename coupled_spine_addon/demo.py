@@ -22,6 +22,7 @@ import numpy as np
 from mathutils import Vector
 
 from . import bake, periodic, proxy
+from .headless import Progress, save_blend_atomic
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
 FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),
@@ -231,14 +232,12 @@ def _spine_mask(track, obj) -> np.ndarray:
 def run(out: str, *, cycles: int = 100, period: int = 48, spine: str = "8",
         resolution=(1280, 720), quiet: bool = False, render: bool = True) -> str:
     """Build, bake, render and save the demo into folder ``out``; return a summary line."""
-    from . import cli
-
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     built = build_scene(cycles=cycles, period=period, spine=spine)
     scene, armatures = built["scene"], built["armatures"]
-    progress = cli._Progress("demo", quiet)  # the same progress lines as the bake command
+    progress = Progress("demo", quiet)  # the same progress lines as the bake command
     # Every frame solved (no settled cycle repeated): the demo measures the solver's drift.
     baker = bake.Baker(scene, list(armatures), 1, cycles * period, period=period,
                        cycle_tolerance=0.0)
@@ -284,7 +283,7 @@ def run(out: str, *, cycles: int = 100, period: int = 48, spine: str = "8",
     if render:
         scene.render.filepath = str((out_dir / "demo.png").resolve())
         bpy.ops.render.render(write_still=True)
-    cli.save_blend_atomic(str(out_dir / "demo.blend"))
+    save_blend_atomic(str(out_dir / "demo.blend"))
     (out_dir / "drift.json").write_text(json.dumps(drift, indent=2) + "\n")
 
     c, u = drift["models"]["coupled"], drift["models"]["uncoupled"]
