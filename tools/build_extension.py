@@ -5,9 +5,10 @@ Run with any Python that has the ``bpy`` wheel installed::
     python tools/build_extension.py [--output-dir dist]
 
 It stages a clean copy of ``coupled_spine_addon/`` into ``build/stage/coupled_spine`` (the
-``solver`` symlink resolved into a real copy, no ``__pycache__``, no tests) together with
-``blender_manifest.toml``, runs ``blender_ext.py build`` on it, then ``blender_ext.py validate``
-on the zip, and prints the zip's path.  The exit code is non-zero on any failure.
+``solver`` symlink resolved into a real copy, no ``__pycache__``, no tests, no benchmarks)
+together with ``blender_manifest.toml``, runs ``blender_ext.py build`` on it, then
+``blender_ext.py validate`` on the zip, and prints the zip's path.  The exit code is non-zero
+on any failure.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ REPO = Path(__file__).resolve().parent.parent
 PACKAGE = REPO / "coupled_spine_addon"
 MANIFEST = REPO / "blender_manifest.toml"
 IGNORED = ("__pycache__", "*.pyc", "*.pyo", "tests", ".*", "*.blend1", "*.zip",
-           "experiments")  # the paper's figures need matplotlib: not part of the add-on
+           "experiments",  # the paper's figures need matplotlib: not part of the add-on
+           "bench.py")  # the benchmarks (add-on and solver) are development tools
 
 
 class BuildError(RuntimeError):

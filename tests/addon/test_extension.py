@@ -115,6 +115,7 @@ def test_zip_holds_a_clean_package(extension_zip):
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")
                 or n.startswith("tests/") or "/." in n or n.startswith(".")]
     assert not [n for n in names if "numpy" in n or n.endswith(".whl")]
+    assert not [n for n in names if n.endswith("bench.py")]  # development tools stay out
     assert 'id = "coupled_spine"' in manifest and 'blender_version_min = "4.5.0"' in manifest
     assert "SPDX:GPL-3.0-or-later" in manifest
 
