@@ -10,9 +10,13 @@ tail of ``skullbase`` following a figure-eight; median milliseconds per ``scene.
 (what the ``frame_change_post`` handler costs: read the goals, solve warm-started to
 tolerance or until an iteration gains less than the Min Progress setting, write the pose
 bones, plus Blender's own evaluation), minus an empty scene's
-``frame_set`` measured in the same run, and the solve alone (the armature's ``last_ms``).
-Side by side, the same armature with live solving off and Blender's IK constraint on
-``skullbase`` (``chain_count`` 24) following the same path; the ratio of the two.
+``frame_set`` measured in the same run; of it, the add-on's one solve (``solve_ms``: reading
+the rig, tasks and goals, the solver, writing the pose and the report), the solver's iterations
+alone (``solver_ms``), and so the handler's own cost around the solver (``handler_ms``: the
+frame, net, minus ``solver_ms``; Blender's evaluation of the written pose included).  Side by
+side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
+(``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
+cost to it.
 
 Part 2, the same for the full humanoid with 4 priority levels (centre of mass highest, both
 feet high, both hands on figure-eights middle, head orientation low), every spine model, and
@@ -169,34 +173,41 @@ def _iterations(obj) -> int | None:
 def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     """Median ms per ``frame_set`` over ``repeats`` runs of ``frames`` consecutive frames (the
     goals keep moving along their path, every frame warm-started from the one before), after
-    one cycle of warm-up; with live solving also the solve alone (``last_ms``).  Then, untimed,
+    one cycle of warm-up; with live solving also the solve (``solve_ms``) and the solver's
+    iterations in it (``solver_ms``), from the frame handler's last outcome.  Then, untimed,
     one more cycle calling ``measure()`` after each frame (its median and maximum)."""
+    from . import handlers
+
     scene = bpy.context.scene
     live = obj is not None and obj.coupled_spine.enabled
     frame = 1
     for _ in range(PERIOD):  # warm-up: the solver is built, caches filled
         scene.frame_set(frame)
         frame += 1
-    per_frame, solve_ms, iterations, converged, settled = [], [], [], [], []
+    per_frame, solve_ms, solver_ms, iterations, converged, settled = [], [], [], [], [], []
     for _ in range(repeats):
-        solves = []
+        solves, solvers = [], []
         start = time.perf_counter()
         for _ in range(frames):
             scene.frame_set(frame)
             frame += 1
             if live:  # reading two properties: negligible next to a frame
                 s = obj.coupled_spine
-                solves.append(s.last_ms)
+                outcome = handlers.last_outcome(obj.name)
+                solves.append(outcome.milliseconds)
+                solvers.append(outcome.solve_ms)
                 iterations.append(_iterations(obj))
                 converged.append(s.converged)
                 settled.append(s.status.startswith("settled"))
         per_frame.append(1e3 * (time.perf_counter() - start) / frames)
         if live:
             solve_ms.append(statistics.median(solves))
+            solver_ms.append(statistics.median(solvers))
     out = {"frames": frames, "repeats": repeats, "ms_per_frame": statistics.median(per_frame)}
     if live:
         its = [i for i in iterations if i is not None]
         out["solve_ms"] = statistics.median(solve_ms)
+        out["solver_ms"] = statistics.median(solver_ms)
         out["mean_iterations"] = float(np.mean(its)) if its else None
         out["converged_fraction"] = float(np.mean(converged))
         out["settled_fraction"] = float(np.mean(settled))  # stopped: goal out of reach
@@ -220,6 +231,8 @@ def bench_empty(repeats: int, frames: int) -> dict:
 
 def _net(row: dict, empty: dict) -> None:
     row["net_ms_per_frame"] = row["ms_per_frame"] - empty["ms_per_frame"]
+    if "solver_ms" in row:  # everything a live frame costs but the solver's iterations
+        row["handler_ms"] = row["net_ms_per_frame"] - row["solver_ms"]
 
 
 def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
@@ -243,6 +256,7 @@ def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
         rows.append(row)
     ours, blender = rows
     ours["ratio_to_blender_ik"] = ours["net_ms_per_frame"] / blender["net_ms_per_frame"]
+    ours["handler_ratio_to_blender_ik"] = ours["handler_ms"] / blender["net_ms_per_frame"]
     return rows
 
 
@@ -444,10 +458,11 @@ def _print_report(report: dict) -> None:
     e = report["empty"]
     print(f"\nempty scene: {e['ms_per_frame']:.4f} ms per frame_set (subtracted below as net)")
     live_cols = ["case", "model", "bones", "ms_per_frame", "net_ms_per_frame", "solve_ms",
-                 "mean_iterations", "converged_fraction", "settled_fraction"]
+                 "solver_ms", "handler_ms", "mean_iterations", "converged_fraction",
+                 "settled_fraction"]
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
     print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
-                                   "ratio_to_blender_ik"]))
+                                   "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
     if report.get("full"):
         print("\n2. full humanoid, 4 priority levels: median ms per frame")
         print(_table(report["full"], [*live_cols[1:], "tasks", "ratio_to_uncoupled"]))

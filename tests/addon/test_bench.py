@@ -45,7 +45,9 @@ def test_live_spine_against_blender_ik(report):
     _positive(report["empty"], "ms_per_frame")
     for row in (ours, blender):
         _positive(row, "ms_per_frame", "net_ms_per_frame", "frames", "goal_distance_max_mm")
-    _positive(ours, "solve_ms", "mean_iterations", "ratio_to_blender_ik")
+    _positive(ours, "solve_ms", "solver_ms", "handler_ms", "mean_iterations",
+              "ratio_to_blender_ik", "handler_ratio_to_blender_ik")
+    assert ours["solver_ms"] < ours["solve_ms"]
 
 
 def test_live_full_humanoid(report):
@@ -54,7 +56,9 @@ def test_live_full_humanoid(report):
     assert {"coupled8/full", "uncoupled8/full", band, "un" + band} <= set(rows)
     for row in rows.values():
         assert row["levels"] == 4
-        _positive(row, "ms_per_frame", "net_ms_per_frame", "solve_ms", "mean_iterations")
+        _positive(row, "ms_per_frame", "net_ms_per_frame", "solve_ms", "solver_ms",
+                  "handler_ms", "mean_iterations")
+        assert row["solver_ms"] < row["solve_ms"]
     _positive(rows["coupled8/full"], "ratio_to_uncoupled")
     _positive(rows[band], "ratio_to_uncoupled")
     # The band takes fewer iterations on the same goal path.
