@@ -12,8 +12,9 @@ tolerance or until an iteration gains less than the Min Progress setting, write 
 bones, plus Blender's own evaluation), minus an empty scene's
 ``frame_set`` measured in the same run; of it, the add-on's one solve (``solve_ms``: reading
 the rig, tasks and goals, the solver, writing the pose and the report), the solver's iterations
-alone (``solver_ms``), and so the handler's own cost around the solver (``handler_ms``: the
-frame, net, minus ``solver_ms``; Blender's evaluation of the written pose included).  Side by
+alone (``solver_ms``), the add-on's Python around it (``around_solver_ms``: the solve minus
+the solver) and so the handler's own cost (``handler_ms``: the frame, net, minus
+``solver_ms``; Blender's evaluation of the written pose included).  Side by
 side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
 (``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
 cost to it.
@@ -34,7 +35,9 @@ mark is reset when the bake starts (``/proc/self/clear_refs``), so building the 
 hide the bake's own growth.
 
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
-shared machine (the load average is printed with them).
+shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
+by the process's CPU time instead (every thread, Blender's evaluation included), which waiting
+for a busy processor does not inflate.
 """
 
 from __future__ import annotations
@@ -82,6 +85,8 @@ RSS_NOISE_MB = 32.0  #: resident-set growth below this is not compared between b
 ROOT = Path(__file__).resolve().parents[1]
 
 _STATUS = re.compile(r"(\d+) iterations")
+_CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = time.perf_counter  #: the live timings' clock (``--clock``)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -187,7 +192,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     per_frame, solve_ms, solver_ms, iterations, converged, settled = [], [], [], [], [], []
     for _ in range(repeats):
         solves, solvers = [], []
-        start = time.perf_counter()
+        start = _clock()
         for _ in range(frames):
             scene.frame_set(frame)
             frame += 1
@@ -199,7 +204,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
                 iterations.append(_iterations(obj))
                 converged.append(s.converged)
                 settled.append(s.status.startswith("settled"))
-        per_frame.append(1e3 * (time.perf_counter() - start) / frames)
+        per_frame.append(1e3 * (_clock() - start) / frames)
         if live:
             solve_ms.append(statistics.median(solves))
             solver_ms.append(statistics.median(solvers))
@@ -233,6 +238,7 @@ def _net(row: dict, empty: dict) -> None:
     row["net_ms_per_frame"] = row["ms_per_frame"] - empty["ms_per_frame"]
     if "solver_ms" in row:  # everything a live frame costs but the solver's iterations
         row["handler_ms"] = row["net_ms_per_frame"] - row["solver_ms"]
+        row["around_solver_ms"] = row["solve_ms"] - row["solver_ms"]  # the add-on's Python
 
 
 def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
@@ -454,12 +460,13 @@ def _print_report(report: dict) -> None:
           f"{m['cpus']} cpus, load average at start {m['load_average']}, "
           f"at end {report['load_average_end']}")
     changes = ", ".join(m["uncommitted"] or []) or "none"
-    print(f"commit {m['commit']}, uncommitted changes: {changes}")
+    print(f"commit {m['commit']}, uncommitted changes: {changes}; live timings by the "
+          f"{report['clock']} clock")
     e = report["empty"]
     print(f"\nempty scene: {e['ms_per_frame']:.4f} ms per frame_set (subtracted below as net)")
     live_cols = ["case", "model", "bones", "ms_per_frame", "net_ms_per_frame", "solve_ms",
-                 "solver_ms", "handler_ms", "mean_iterations", "converged_fraction",
-                 "settled_fraction"]
+                 "solver_ms", "around_solver_ms", "handler_ms", "mean_iterations",
+                 "converged_fraction", "settled_fraction"]
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
     print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
                                    "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
@@ -504,14 +511,19 @@ def main(argv: list[str] | None = None) -> int:
                         help="2 repeats, coupled8 and uncoupled8 only, bakes of 2 and 20 cycles")
     parser.add_argument("--no-bake", action="store_true", help="live solving only")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
+    parser.add_argument("--clock", choices=tuple(_CLOCKS), default="wall",
+                        help="time live frames by the wall clock (default) or by the process's "
+                             "CPU time, all threads (steadier on a busy machine)")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--cycle-tolerance", type=float, default=TOLERANCE,
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
-    from . import register, unregister
+    from . import register, solving, unregister
 
+    global _clock
+    _clock = solving.clock = _CLOCKS[args.clock]
     register()
     try:
         if args.bake_worker is not None:
@@ -527,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
             print(text, file=sys.stderr, flush=True)
 
         t0 = time.perf_counter()
-        report: dict = {"machine": _machine(), "period_frames": PERIOD}
+        report: dict = {"machine": _machine(), "period_frames": PERIOD, "clock": args.clock}
         empty = bench_empty(repeats, frames)
         report["spine"] = bench_spine(repeats, frames, empty)
         progress("isolated spine done")

@@ -378,17 +378,23 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
+    tasks = settings.tasks
+    picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
-        t = settings.tasks[index]
+        t = tasks[index]
         target = t.target
-        world = target.evaluated_get(depsgraph).matrix_world
-        local = to_arm @ world
-        values = np.array(local, dtype=float)
-        if not np.all(np.abs(values) < HUGE):  # also catches NaN; Blender stores inf as 3.4e38
+        picked.append((name, t.kind, target, to_arm @ target.evaluated_get(depsgraph).matrix_world))
+    if not picked:
+        return goals, problems
+    values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
+    # Also catches NaN; Blender stores inf as 3.4e38.
+    finite = np.all(np.abs(values) < HUGE, axis=(1, 2)).tolist()
+    for (name, kind, target, local), ok, value in zip(picked, finite, values, strict=True):
+        if not ok:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
-        if t.kind == "ORIENTATION":
+        if kind == "ORIENTATION":
             rotation = local.to_quaternion()
             if not math.isfinite(rotation.w) or rotation.magnitude < 0.5:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has no rotation "
@@ -396,7 +402,7 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
                 continue
             goals[name] = np.array(rotation.normalized().to_matrix(), dtype=float)
         else:
-            goals[name] = values[:3, 3].copy()
+            goals[name] = value[:3, 3].copy()
     return goals, problems
 
 

@@ -53,6 +53,10 @@ class _Build:
     solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
 
 
+#: The clock of :attr:`Outcome.milliseconds` and :attr:`Outcome.solve_ms` (the benchmark sets
+#: ``time.process_time`` to measure CPU time on a busy machine).
+clock = time.perf_counter
+
 _builds: dict[str, tuple[tuple, _Build]] = {}
 _last_state: dict[str, tuple] = {}
 
@@ -226,7 +230,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     take the rig inputs from :mod:`.rigwatch` (live solving: read again only on a change
     signal) instead of reading them; the settings and tasks are read either way.
     """
-    start = time.perf_counter()
+    start = clock()
     outcome = Outcome()
     if not crossing.is_armature(obj):
         outcome.problems.append("not an armature: select a Coupled Spine armature")
@@ -244,7 +248,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         if solver is not None and solver.tasks:
             steps = obj.coupled_spine.iterations if iterations is None else iterations
             _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome)
-    outcome.milliseconds = 1e3 * (time.perf_counter() - start)
+    outcome.milliseconds = 1e3 * (clock() - start)
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
@@ -308,7 +312,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         return
     # Our own last result, exactly, if the pose is still the one it wrote.
     q0 = last[2] if ours else crossing.read_pose(obj, rig)
-    start = time.perf_counter()
+    start = clock()
     try:
         result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
                               min_progress=s.min_progress)
@@ -319,7 +323,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
         return
     outcome.result = result
-    outcome.solve_ms = 1e3 * (time.perf_counter() - start)
+    outcome.solve_ms = 1e3 * (clock() - start)
     if write:
         crossing.write_pose(obj, rig, result.q)
         outcome.solved = True

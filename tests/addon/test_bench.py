@@ -45,7 +45,7 @@ def test_live_spine_against_blender_ik(report):
     _positive(report["empty"], "ms_per_frame")
     for row in (ours, blender):
         _positive(row, "ms_per_frame", "net_ms_per_frame", "frames", "goal_distance_max_mm")
-    _positive(ours, "solve_ms", "solver_ms", "handler_ms", "mean_iterations",
+    _positive(ours, "solve_ms", "solver_ms", "around_solver_ms", "handler_ms", "mean_iterations",
               "ratio_to_blender_ik", "handler_ratio_to_blender_ik")
     assert ours["solver_ms"] < ours["solve_ms"]
 
