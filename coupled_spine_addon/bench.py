@@ -13,8 +13,9 @@ bones, plus Blender's own evaluation), minus an empty scene's
 ``frame_set`` measured in the same run; of it, the add-on's one solve (``solve_ms``: reading
 the rig, tasks and goals, the solver, writing the pose and the report), the solver's iterations
 alone (``solver_ms``), the add-on's Python around it (``around_solver_ms``: the solve minus
-the solver) and so the handler's own cost (``handler_ms``: the frame, net, minus
-``solver_ms``; Blender's evaluation of the written pose included).  Side by
+the solver) and so the handler's own cost (``handler_ms``: the frame minus the solver's
+iterations, net; Blender's evaluation of the written pose included); these per frame as means
+over a run, medians over the runs.  Side by
 side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
 (``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
 cost to it.
@@ -189,7 +190,8 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     for _ in range(PERIOD):  # warm-up: the solver is built, caches filled
         scene.frame_set(frame)
         frame += 1
-    per_frame, solve_ms, solver_ms, iterations, converged, settled = [], [], [], [], [], []
+    per_frame, solve_ms, solver_ms, outside = [], [], [], []
+    iterations, converged, settled = [], [], []
     for _ in range(repeats):
         solves, solvers = [], []
         start = _clock()
@@ -205,14 +207,18 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
                 converged.append(s.converged)
                 settled.append(s.status.startswith("settled"))
         per_frame.append(1e3 * (_clock() - start) / frames)
-        if live:
-            solve_ms.append(statistics.median(solves))
-            solver_ms.append(statistics.median(solvers))
+        if live:  # means per frame of this run: the solver's time is part of the frame's
+            solve_ms.append(sum(solves) / frames)
+            solver_ms.append(sum(solvers) / frames)
+            outside.append(per_frame[-1] - solver_ms[-1])
     out = {"frames": frames, "repeats": repeats, "ms_per_frame": statistics.median(per_frame)}
     if live:
         its = [i for i in iterations if i is not None]
         out["solve_ms"] = statistics.median(solve_ms)
         out["solver_ms"] = statistics.median(solver_ms)
+        out["outside_solver_ms"] = statistics.median(outside)
+        out["around_solver_ms"] = statistics.median(
+            a - b for a, b in zip(solve_ms, solver_ms, strict=True))  # the add-on's Python
         out["mean_iterations"] = float(np.mean(its)) if its else None
         out["converged_fraction"] = float(np.mean(converged))
         out["settled_fraction"] = float(np.mean(settled))  # stopped: goal out of reach
@@ -237,8 +243,7 @@ def bench_empty(repeats: int, frames: int) -> dict:
 def _net(row: dict, empty: dict) -> None:
     row["net_ms_per_frame"] = row["ms_per_frame"] - empty["ms_per_frame"]
     if "solver_ms" in row:  # everything a live frame costs but the solver's iterations
-        row["handler_ms"] = row["net_ms_per_frame"] - row["solver_ms"]
-        row["around_solver_ms"] = row["solve_ms"] - row["solver_ms"]  # the add-on's Python
+        row["handler_ms"] = row.pop("outside_solver_ms") - empty["ms_per_frame"]
 
 
 def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
