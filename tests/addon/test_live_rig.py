@@ -53,6 +53,8 @@ def test_nothing_changed_nothing_read(live):
         goal.location.x += 0.005
         _next_frame()
         assert live.coupled_spine.status.startswith(("converged", "settled")), k
+        bpy.context.view_layer.update()  # as the interface does between frames
+        assert live.name in rigwatch._kept, k  # the solve's own writes are no change signal
     assert rigwatch.reads == reads
     assert _used(live.name) == _fresh(live)
     outcome = handlers.last_outcome(live.name)
@@ -313,3 +315,14 @@ def test_a_written_pose_matches_blenders_evaluation(live):
     outcome = handlers.last_outcome(live.name)
     rig = solving._builds[live.name][1].rig
     assert np.allclose(crossing.read_pose(live, rig), outcome.result.q, atol=1e-5)
+
+
+def test_a_change_seen_by_a_depsgraph_update_without_a_frame_change(live):
+    """Interactive edits: the depsgraph handler solves, with the changed rig."""
+    before = _used(live.name)
+    for axis in "xyz":
+        setattr(live.pose.bones["vt6"], f"lock_ik_{axis}", True)
+    live.coupled_spine.tasks[0].target.location.y -= 0.01
+    bpy.context.view_layer.update()
+    assert _used(live.name) == _fresh(live) != before
+    assert _angle(live, "vt6") < 1e-6
