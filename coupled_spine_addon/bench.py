@@ -28,12 +28,12 @@ Damping Band setting at 0.2 (damping only the weak directions: fewer iterations 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
 bake solving every frame on a 2-core machine), in both of the bake's modes: every frame
-solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second,
-frames solved, the first repeated frame, keyframes, peak Python memory (``tracemalloc``,
-in a separate run: tracing slows allocation) and the growth of the process's maximum resident
-set during the bake.  Each bake runs in a fresh process; on Linux the resident-set high-water
-mark is reset when the bake starts (``/proc/self/clear_refs``), so building the scene does not
-hide the bake's own growth.
+solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second
+(wall clock, and per second of the process's CPU time), frames solved, the first repeated
+frame, keyframes, peak Python memory (``tracemalloc``, in a separate run: tracing slows
+allocation) and the growth of the process's maximum resident set during the bake.  Each bake
+runs in a fresh process; on Linux the resident-set high-water mark is reset when the bake
+starts (``/proc/self/clear_refs``), so building the scene does not hide the bake's own growth.
 
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
 shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
@@ -329,12 +329,13 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     rss_before = _max_rss_bytes()
     if trace:
         tracemalloc.start()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
-           "frames_per_second": report.frames / wall, "keys": arm.keys,
+           "frames_per_second": report.frames / wall, "cpu_seconds": cpu,
+           "frames_per_cpu_second": report.frames / cpu, "keys": arm.keys,
            "unconverged_frames": arm.unconverged, "repeated_frames": arm.repeated,
            "solved_frames": report.frames - arm.repeated, "repeat_start": arm.repeat_start,
            "rss_growth_bytes": _max_rss_bytes() - rss_before, "rss_reset": reset}
@@ -403,6 +404,7 @@ def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) 
         "runs": len(runs),
         "seconds": statistics.median(x["seconds"] for x in runs),
         "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
+        "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"] for x in runs),
         "unconverged_frames": runs[0]["unconverged_frames"],
         "rss_growth_mb": statistics.median(x["rss_growth_bytes"] for x in runs) / 2**20,
         "rss_from_bake_start": all(x["rss_reset"] for x in runs),
@@ -483,7 +485,8 @@ def _print_report(report: dict) -> None:
               f"{PERIOD} frames (median of timed runs; memory: one traced run)")
         print(_table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
                                       "repeat_start", "keys", "runs", "seconds",
-                                      "frames_per_second", "unconverged_frames",
+                                      "frames_per_second", "frames_per_cpu_second",
+                                      "unconverged_frames",
                                       "tracemalloc_peak_mb", "peak_bytes_per_frame",
                                       "peak_bytes_per_key", "rss_growth_mb",
                                       "rss_growth_bytes_per_frame"]))

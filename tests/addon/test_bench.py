@@ -72,7 +72,8 @@ def test_bake(report):
         assert long["frames"] == 2 * short["frames"]
         for row in (short, long):
             _positive(row, "frames", "keys", "seconds", "frames_per_second",
-                      "tracemalloc_peak_mb", "peak_bytes_per_frame", "peak_bytes_per_key")
+                      "frames_per_cpu_second", "tracemalloc_peak_mb", "peak_bytes_per_frame",
+                      "peak_bytes_per_key")
             assert row["rss_growth_mb"] >= 0  # the maximum resident set need not grow
             assert 0 < row["solved_frames"] <= row["frames"]
         _positive(long, "peak_growth_vs_keys")
