@@ -326,3 +326,33 @@ def test_a_change_seen_by_a_depsgraph_update_without_a_frame_change(live):
     bpy.context.view_layer.update()
     assert _used(live.name) == _fresh(live) != before
     assert _angle(live, "vt6") < 1e-6
+
+
+def _animate_ik_limit(obj):
+    pb = obj.pose.bones["vl5"]
+    pb.use_ik_limit_x = True
+    for frame, value in ((1, 0.5), (20, 0.01)):
+        pb.ik_max_x = value
+        pb.keyframe_insert("ik_max_x", frame=frame)
+    return lambda: obj.pose.bones["vl5"].ik_max_x
+
+
+def _animate_coupling(obj):
+    path = "coupled_spine.constraints[1].rhs"
+    for frame, value in ((1, 0.0), (20, 0.1)):
+        obj.data.coupled_spine.constraints[1].rhs = value
+        obj.data.keyframe_insert(path, frame=frame)
+    return lambda: obj.data.coupled_spine.constraints[1].rhs
+
+
+@pytest.mark.parametrize("animate", [_animate_ik_limit, _animate_coupling],
+                         ids=lambda f: f.__name__.strip("_"))
+def test_animated_rig_data_is_read_every_frame(live, animate):
+    """Animation sets no property callback, but the depsgraph reports the animated data."""
+    value = animate(live)
+    seen = []
+    for frame in range(4, 9):
+        bpy.context.scene.frame_set(frame)
+        seen.append(value())
+        assert _used(live.name) == _fresh(live), frame
+    assert len(set(seen)) == len(seen)  # it did change every frame
