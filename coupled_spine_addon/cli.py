@@ -56,7 +56,8 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     prog = (f"blender -b FILE --command {COMMAND_ID}" if launcher == BLENDER
             else f"python -m {__package__}")
     parser = _Parser(prog=prog, description="Coupled Spine headless commands.")
-    sub = parser.add_subparsers(dest="command", metavar="{bake,solve,demo}", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="{bake,solve,demo,farm}",
+                                parser_class=_Parser)
     sub.required = True
     files_help = ".blend file(s)" + (" (default: the open file)" if launcher == BLENDER else "")
 
@@ -91,6 +92,10 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     d.add_argument("--spine", default="8", choices=("8", "24"), help="spine joints per model")
     d.add_argument("--resolution", type=int, nargs=2, default=(1280, 720), metavar=("X", "Y"))
     d.add_argument("--quiet", "-q", action="store_true")
+
+    from . import farm
+
+    farm.add_parser(sub)  # farm bake | farm experiments: OpenJD jobs
     return parser
 
 
@@ -369,7 +374,13 @@ def cmd_demo(args, launcher: str) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"bake": cmd_bake, "solve": cmd_solve, "demo": cmd_demo}
+def cmd_farm(args, launcher: str) -> int:
+    from . import farm
+
+    return farm.run(args)
+
+
+_COMMANDS = {"bake": cmd_bake, "solve": cmd_solve, "demo": cmd_demo, "farm": cmd_farm}
 
 
 def main(argv: list[str], launcher: str = MODULE) -> int:

@@ -1,0 +1,496 @@
+"""Bakes and experiment grids as Open Job Description (OpenJD) jobs, for a render farm.
+
+    python -m coupled_spine_addon farm bake FILES... --output-dir DIR [--per-armature] [options]
+    python -m coupled_spine_addon farm experiments --grid --output-dir DIR [grid options]
+
+Each writes a job bundle into ``DIR/job`` (``template.json``, an OpenJD ``jobtemplate-2023-09``
+job template; ``parameter_values.json`` for ``deadline bundle submit``; ``parameters.json`` for
+``openjd run -p file://...``; ``asset_references.json``) and does no baking itself.  The job has
+two steps: one task per file (per file and armature with ``--per-armature``; per condition of
+the periodic experiment), each running our own command, then one ``Merge`` task.
+
+A bake is sequential in frames (each frame warm-starts from the one before), so tasks split
+work by file, armature or variant, never by frame range.  Every task writes its own part
+atomically (a temporary file, then a rename) into the output folder and reads only its input,
+so a retried task writes the same part again.  The merge builds the final files from the parts;
+it refuses to merge when a part is missing (naming its file and armature) unless the job's
+``Partial`` parameter is ``allow``.  JSON is valid YAML, and OpenJD reads both.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import bpy
+
+from . import cli, keyframes
+
+SPEC = "jobtemplate-2023-09"
+BUNDLE = "job"  #: the bundle's folder inside the output folder
+MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 2023-09)
+PARTIAL = ("refuse", "allow")
+MODELS = ("coupled8", "uncoupled8")  #: the periodic experiment's spines
+
+_BAKE_HELP = (
+    "A bake is sequential in frames (every frame warm-starts from the one before): the job "
+    "splits by file (and by armature with --per-armature), never by frame range."
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# The command line (dispatched from :mod:`.cli`)
+
+
+def add_parser(sub) -> None:
+    """Add ``farm {bake,experiments,merge-bake}`` to the CLI's sub-parsers ``sub``."""
+    farm = sub.add_parser("farm", help="write an Open Job Description job for a render farm",
+                          description="Write an OpenJD job bundle (DIR/job). " + _BAKE_HELP)
+    kinds = farm.add_subparsers(dest="farm_command", metavar="{bake,experiments,merge-bake}",
+                                parser_class=cli._Parser)
+    kinds.required = True
+
+    b = kinds.add_parser("bake", help="one task per file (or per armature) running `bake`",
+                         description=_BAKE_HELP)
+    b.add_argument("files", nargs="+", metavar="FILE", help=".blend files to bake")
+    b.add_argument("--output-dir", required=True, help="where the baked files and the job go")
+    b.add_argument("--per-armature", action="store_true",
+                   help="one task per armature of each file (the merge joins them per file)")
+    b.add_argument("--python", default=sys.executable,
+                   help="the interpreter with bpy on the workers (default: this one)")
+    b.add_argument("--name", help="job name (default: from the files)")
+    # The bake options, passed to every task's `bake` command.
+    b.add_argument("--start", type=int, help="first frame (default: each file's)")
+    b.add_argument("--end", type=int, help="last frame (default: each file's)")
+    b.add_argument("--armature", action="append", default=None, metavar="NAME",
+                   help="armature to bake (repeatable; default: all with goals)")
+    b.add_argument("--period", type=float, default=0.0, help="frames per cycle for drift")
+    b.add_argument("--from-current", action="store_true",
+                   help="start from the pose at the first frame instead of the rest pose")
+    b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
+                   help="as for bake (0: solve every frame)")
+
+    e = kinds.add_parser("experiments", help="the periodic experiment's grid, one task per "
+                         "model and condition, merged into one metrics.json")
+    e.add_argument("--grid", action="store_true", required=True,
+                   help="the periodic grid (the only kind of experiment job so far)")
+    e.add_argument("--output-dir", required=True, help="where metrics.json and the job go")
+    e.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
+    e.add_argument("--cycles", type=int, default=None, help="cycles per task (default: "
+                   "the experiment's)")
+    e.add_argument("--frames", type=int, nargs="+", default=None, metavar="N",
+                   help="frames per cycle, one condition each (default: the experiment's)")
+    e.add_argument("--iterations", type=int, nargs="+", default=None, metavar="N",
+                   help="iterations per frame, one condition each (default: the experiment's)")
+    e.add_argument("--python", default=sys.executable,
+                   help="the interpreter with numpy on the workers (default: this one)")
+    e.add_argument("--name", help="job name")
+
+    m = kinds.add_parser("merge-bake", help="the bake job's last step: parts to final files")
+    m.add_argument("manifest", help="the job's manifest (embedded in the template)")
+    m.add_argument("--output-dir", required=True)
+    m.add_argument("--partial", choices=PARTIAL, default="refuse",
+                   help="allow: merge the complete files and report the rest (exit 0)")
+
+
+def run(args) -> int:
+    """Run ``farm ...`` (``args`` from :func:`add_parser`)."""
+    if args.farm_command == "bake":
+        return _write_bake_job(args)
+    if args.farm_command == "experiments":
+        return _write_experiments_job(args)
+    return merge_bake(Path(args.manifest), Path(args.output_dir), args.partial)
+
+
+# ---------------------------------------------------------------------------------------------
+# Checks before any work
+
+
+def _output_dir(text: str) -> Path:
+    path = Path(text).resolve()
+    if path.exists() and not path.is_dir():
+        raise cli.CliError(f"--output-dir {text} is a file, not a folder", cli.EXIT_USAGE)
+    if not path.parent.is_dir():
+        raise cli.CliError(f"--output-dir {text}: no such folder {path.parent}", cli.EXIT_USAGE)
+    return path
+
+
+def _input_files(files: list[str]) -> list[Path]:
+    seen: dict[Path, str] = {}
+    names: dict[str, str] = {}
+    for text in files:
+        path = Path(text)
+        if not path.exists():
+            raise cli.CliError(f"no such file: {text}")
+        if not path.is_file():
+            raise cli.CliError(f"not a file: {text}")
+        real = path.resolve()
+        if real in seen:
+            raise cli.CliError(f"the same file twice: {seen[real]} and {text}", cli.EXIT_USAGE)
+        if real.name in names:
+            raise cli.CliError(f"{names[real.name]} and {text} would both be baked to "
+                               f"{real.name}: rename one", cli.EXIT_USAGE)
+        seen[real], names[real.name] = text, text
+    return list(seen)
+
+
+def _armature_names(path: Path, wanted: list[str] | None) -> list[str]:
+    """The armatures a bake of ``path`` would bake (opens the file; checks ``wanted``)."""
+    cli.open_blend(str(path))
+    return [obj.name for obj in cli._armatures(bpy.context.scene, wanted, path.name)]
+
+
+def _check_bake_options(args) -> None:
+    if args.start is not None and args.end is not None and args.end < args.start:
+        raise cli.CliError(f"bad frame range {args.start}..{args.end}: the end is before the "
+                           "start", cli.EXIT_USAGE)
+    if args.cycle_tolerance is not None and not args.cycle_tolerance >= 0.0:
+        raise cli.CliError(f"bad cycle tolerance {args.cycle_tolerance}: it must be 0 or a "
+                           "positive number of radians", cli.EXIT_USAGE)
+    if args.period < 0:
+        raise cli.CliError(f"bad period {args.period}: frames per cycle, 0 for the goals'",
+                           cli.EXIT_USAGE)
+
+
+# ---------------------------------------------------------------------------------------------
+# Templates
+
+
+def _common_parameters(python: str, code_dir: Path, output_dir: Path) -> list[dict]:
+    return [
+        {"name": "Python", "type": "STRING", "default": python,
+         "description": "The Python interpreter on the worker (bpy for bakes, numpy for the "
+                        "experiments)."},
+        {"name": "CodeDir", "type": "PATH", "objectType": "DIRECTORY", "dataFlow": "IN",
+         "default": str(code_dir),
+         "description": "The folder that holds the coupled_spine_addon and solver packages "
+                        "(put on PYTHONPATH)."},
+        {"name": "OutputDir", "type": "PATH", "objectType": "DIRECTORY", "dataFlow": "OUT",
+         "default": str(output_dir), "description": "Where every task writes its part."},
+        {"name": "Partial", "type": "STRING", "allowedValues": list(PARTIAL),
+         "default": "refuse",
+         "description": "refuse: the merge fails if a task left no part; allow: it merges "
+                        "what is complete and lists the rest."},
+    ]
+
+
+def _template(name: str, description: str, parameters: list[dict], work: dict,
+              merge_args: list[str], manifest: dict) -> dict:
+    merge = {
+        "name": "Merge",
+        "description": "Join the tasks' parts; refuses a partial result unless Partial=allow.",
+        "dependencies": [{"dependsOn": work["name"]}],
+        "script": {
+            "embeddedFiles": [{"name": "Manifest", "type": "TEXT", "filename": "manifest.json",
+                               "data": json.dumps(manifest, indent=1) + "\n"}],
+            "actions": {"onRun": {"command": "{{Param.Python}}", "args": merge_args}},
+        },
+    }
+    return {
+        "specificationVersion": SPEC,
+        "name": name,
+        "description": description,
+        "parameterDefinitions": parameters,
+        "jobEnvironments": [{"name": "CoupledSpineCode",
+                             "variables": {"PYTHONPATH": "{{Param.CodeDir}}"}}],
+        "steps": [work, merge],
+    }
+
+
+def _task_step(name: str, description: str, ranges: dict[str, tuple[str, list]],
+               combination: str, args: list[str]) -> dict:
+    defs = [{"name": key, "type": kind, "range": values}
+            for key, (kind, values) in ranges.items()]
+    n = len(next(iter(ranges.values()))[1])
+    if n > MAX_TASKS:
+        raise cli.CliError(f"{n} tasks in one step: OpenJD takes at most {MAX_TASKS} values per "
+                           "task parameter; split the files over several jobs", cli.EXIT_USAGE)
+    space = {"taskParameterDefinitions": defs}
+    if len(defs) > 1:
+        space["combination"] = combination
+    return {"name": name, "description": description, "parameterSpace": space,
+            "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": args}}}}
+
+
+def part_name(file_name: str, k: int) -> str:
+    """The part a task writes for input ``file_name`` (armature index ``k``, 0 per file)."""
+    return f"{Path(file_name).stem}.farm-part{k}.blend"
+
+
+def bake_job(files: list[Path], output_dir: Path, args,
+             armatures: dict[Path, list[str]] | None = None) -> tuple[dict, dict]:
+    """The OpenJD template and the merge manifest of a bake of ``files`` into ``output_dir``.
+
+    ``armatures`` (file -> armature names) makes one task per armature; without it, one task
+    per file.  ``args`` holds the bake options (as :func:`cli._child_command` reads them).
+    """
+    sources, parts, names, entries = [], [], [], []
+    for path in files:
+        per = armatures[path] if armatures is not None else [None]
+        entry = {"name": path.name, "source": str(path), "parts": []}
+        for k, armature in enumerate(per):
+            sources.append(str(path))
+            parts.append(part_name(path.name, k))
+            names.append(armature)
+            entry["parts"].append({"part": parts[-1], "armature": armature})
+        entries.append(entry)
+    options = _bake_options(args)
+    if armatures is not None:
+        options.armature = ["{{Task.Param.Armature}}"]
+    command = cli._child_command("{{Task.Param.File}}", options, cli.MODULE,
+                                 "{{Param.OutputDir}}/{{Task.Param.Part}}")
+    ranges: dict[str, tuple[str, list]] = {"File": ("PATH", sources), "Part": ("STRING", parts)}
+    if armatures is not None:
+        ranges["Armature"] = ("STRING", names)
+    step = _task_step(
+        "Bake", "One task per " + ("armature of a file" if armatures is not None else "file")
+        + ": `bake` into OutputDir/Part. " + _BAKE_HELP, ranges,
+        "(" + ", ".join(ranges) + ")", command[1:])
+    manifest = {"kind": "bake", "files": entries}
+    merge_args = ["-m", __package__, "farm", "merge-bake", "{{Task.File.Manifest}}",
+                  "--output-dir", "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
+    name = args.name or f"coupled-spine bake: {len(files)} file(s), {len(parts)} task(s)"
+    code_dir = Path(sys.modules[__package__].__file__).resolve().parent.parent
+    template = _template(name, "Bake .blend files with Coupled Spine, then merge the parts.",
+                         _common_parameters(args.python, code_dir, output_dir), step,
+                         merge_args, manifest)
+    return template, manifest
+
+
+def _bake_options(args):
+    from argparse import Namespace
+
+    from .settling import TOLERANCE
+
+    tolerance = TOLERANCE if args.cycle_tolerance is None else args.cycle_tolerance
+    return Namespace(start=args.start, end=args.end, period=args.period,
+                     cycle_tolerance=tolerance, armature=args.armature,
+                     from_current=args.from_current)
+
+
+def write_bundle(output_dir: Path, template: dict, inputs: list[Path]) -> Path:
+    """Write the job bundle into ``output_dir/job``; return the template's path."""
+    bundle = output_dir / BUNDLE
+    bundle.mkdir(parents=True, exist_ok=True)
+    values = {p["name"]: p["default"] for p in template["parameterDefinitions"]}
+    _write_json(bundle / "template.json", template)
+    _write_json(bundle / "parameters.json", values)  # openjd run -p file://...
+    _write_json(bundle / "parameter_values.json",  # deadline bundle submit
+                {"parameterValues": [{"name": k, "value": v} for k, v in values.items()]})
+    _write_json(bundle / "asset_references.json", {"assetReferences": {
+        "inputs": {"filenames": [str(p) for p in inputs], "directories": []},
+        "outputs": {"directories": [str(output_dir)]},
+    }})
+    return bundle / "template.json"
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _write_bake_job(args) -> int:
+    output_dir = _output_dir(args.output_dir)
+    files = _input_files(args.files)
+    _check_bake_options(args)
+    armatures = None
+    if args.per_armature:
+        armatures = {path: _armature_names(path, args.armature) for path in files}
+    elif args.armature:  # checked per file now rather than in every task later
+        for path in files:
+            _armature_names(path, args.armature)
+    template, manifest = bake_job(files, output_dir, args, armatures)
+    output_dir.mkdir(exist_ok=True)
+    path = write_bundle(output_dir, template, files)
+    tasks = sum(len(e["parts"]) for e in manifest["files"])
+    print(f"{cli.PROG} farm: {path}: {tasks} bake task(s) for {len(files)} file(s), then "
+          f"Merge; run here with: openjd run {path} -p file://{path.parent / 'parameters.json'}",
+          flush=True)
+    return cli.EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# The merge of a bake job
+
+
+def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -> int:
+    """Build each final file from its parts; refuse if one is missing unless ``partial``."""
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise cli.CliError(f"cannot read the manifest {manifest_path}: {exc}") from None
+    if not output_dir.is_dir():
+        raise cli.CliError(f"no such folder: {output_dir}")
+    missing, complete = [], []
+    for entry in manifest["files"]:
+        gone = [p for p in entry["parts"] if not (output_dir / p["part"]).is_file()]
+        for p in gone:
+            missing.append(entry["source"] + (f" (armature {p['armature']})"
+                                              if p["armature"] else ""))
+        if not gone:
+            complete.append(entry)
+    tasks = sum(len(e["parts"]) for e in manifest["files"])
+    if missing and partial != "allow":
+        raise cli.CliError(f"{len(missing)} of {tasks} bake task(s) left no part, nothing "
+                           f"merged: {', '.join(missing)}; rerun those tasks, or merge with "
+                           "Partial=allow (--partial allow)")
+    for entry in complete:
+        target = output_dir / entry["name"]
+        parts = [output_dir / p["part"] for p in entry["parts"]]
+        if len(parts) == 1:
+            _copy_atomic(parts[0], target)
+        else:
+            _join_armature_parts(parts, [p["armature"] for p in entry["parts"]], target)
+        print(f"{cli.PROG} farm merge: {entry['source']} -> {target}", flush=True)
+    summary = {"merged": [e["source"] for e in complete], "missing": missing}
+    _write_json(output_dir / "farm-bake.json", summary)
+    print(f"{cli.PROG} farm merge: {len(complete)} of {len(manifest['files'])} file(s) merged"
+          + (f"; missing: {', '.join(missing)}" if missing else ""), flush=True)
+    return cli.EXIT_OK
+
+
+def _copy_atomic(source: Path, target: Path) -> None:
+    tmp = target.with_name(f".{target.stem}.{os.getpid()}.tmp.blend")
+    try:
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _join_armature_parts(parts: list[Path], armatures: list[str], target: Path) -> None:
+    """Open the first part (its armature baked) and take each other armature's keys, bake
+    status and pose from its own part; save as ``target``."""
+    cli.open_blend(str(parts[0]))
+    for part, name in zip(parts[1:], armatures[1:], strict=True):
+        _take_armature(part, name)
+    cli.save_blend_atomic(str(target))
+
+
+def _take_armature(part: Path, name: str) -> None:
+    """Copy armature ``name``'s baked keys, status and pose from ``part`` into the open file."""
+    target = bpy.data.objects.get(name)
+    if target is None or target.type != "ARMATURE":
+        raise cli.CliError(f"{part.name}: no armature {name!r} in the merged file")
+    had_action = target.animation_data is not None and target.animation_data.action is not None
+    keyframes.ensure_channelbag(target)  # before the load: the action's name a local bake gives
+    before = set(bpy.data.user_map())
+    with bpy.data.libraries.load(str(part), link=False) as (src, dst):
+        if name not in src.objects:
+            raise cli.CliError(f"{part.name}: no object {name!r} in the part")
+        dst.objects = [name]
+    appended = [i for i in bpy.data.user_map() if i not in before]  # removed again below
+    try:
+        loaded = dst.objects[0]
+        if loaded is None or loaded == target:
+            raise cli.CliError(f"{part.name}: could not load armature {name!r}")
+        bag = keyframes.find_channelbag(loaded)
+        into = keyframes.find_channelbag(target)
+        if bag is None and not had_action:
+            appended.append(target.animation_data.action)  # nothing baked: no new action
+        elif bag is not None:
+            for fc in bag.fcurves:
+                mine = into.fcurves.find(fc.data_path, index=fc.array_index)
+                if mine is None:
+                    mine = into.fcurves.new(fc.data_path, index=fc.array_index)
+                if fc.group is not None and mine.group is None:
+                    mine.group = into.groups.get(fc.group.name) or into.groups.new(fc.group.name)
+                keyframes.write_keys(mine, keyframes.read_keys(fc))
+        _copy_group(loaded.coupled_spine_bake, target.coupled_spine_bake)
+        target.coupled_spine.enabled = loaded.coupled_spine.enabled
+        for pb in loaded.pose.bones:
+            mine = target.pose.bones.get(pb.name)
+            if mine is not None:
+                for prop in ("location", "rotation_quaternion", "rotation_euler", "scale"):
+                    setattr(mine, prop, getattr(pb, prop))
+    finally:
+        bpy.data.batch_remove(appended)
+
+
+def _copy_group(src, dst) -> None:
+    """Copy a property group's values (collections item by item) from ``src`` to ``dst``."""
+    for prop in src.bl_rna.properties:
+        key = prop.identifier
+        if key == "rna_type" or (prop.is_readonly and prop.type != "COLLECTION"):
+            continue
+        if prop.type == "COLLECTION":
+            items = getattr(dst, key)
+            items.clear()
+            for item in getattr(src, key):
+                _copy_group(item, items.add())
+        elif prop.type != "POINTER":
+            setattr(dst, key, getattr(src, key))
+
+
+# ---------------------------------------------------------------------------------------------
+# The periodic experiment's grid
+
+
+def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
+    """The OpenJD template and manifest of the periodic grid: one task per model, frames per
+    cycle and iterations per frame; the merge writes ``output_dir/metrics.json``."""
+    from .solver.experiments import farm as grid
+    from .solver.experiments import periodic
+
+    cycles = periodic.CYCLES if args.cycles is None else args.cycles
+    frames = args.frames or [periodic.FRAMES]
+    iterations = args.iterations or [periodic.ITERATIONS]
+    if cycles < 1 or min(frames) < 2 or min(iterations) < 1:
+        raise cli.CliError("need --cycles >= 1, --frames >= 2 and --iterations >= 1",
+                           cli.EXIT_USAGE)
+    for label, values in (("--models", args.models), ("--frames", frames),
+                          ("--iterations", iterations)):
+        if len(set(values)) != len(values):
+            raise cli.CliError(f"{label}: a value twice", cli.EXIT_USAGE)
+    conditions = [{"model": m, "cycles": cycles, "frames": f, "iterations": i}
+                  for m in args.models for f in frames for i in iterations]
+    if len(conditions) > MAX_TASKS:
+        raise cli.CliError(f"{len(conditions)} tasks: at most {MAX_TASKS} in one job",
+                           cli.EXIT_USAGE)
+    module = grid.__name__.removeprefix(f"{__package__}.")  # solver.experiments.farm
+    out = "{{Param.OutputDir}}/" + grid.TASKS_DIR + "/"
+    args_ = ["-m", module, "run", "--model", "{{Task.Param.Model}}", "--cycles", str(cycles),
+             "--frames", "{{Task.Param.Frames}}", "--iterations", "{{Task.Param.Iterations}}",
+             "--out", out + grid.task_file_pattern("{{Task.Param.Model}}",
+                                                   "{{Task.Param.Frames}}",
+                                                   "{{Task.Param.Iterations}}")]
+    step = {
+        "name": "Periodic",
+        "description": "One task per model and condition of the periodic experiment; each "
+                       "simulates its cycles in order (every frame warm-starts from the last).",
+        "parameterSpace": {
+            "taskParameterDefinitions": [
+                {"name": "Model", "type": "STRING", "range": list(args.models)},
+                {"name": "Frames", "type": "INT", "range": list(frames)},
+                {"name": "Iterations", "type": "INT", "range": list(iterations)},
+            ],
+            "combination": "Model * Frames * Iterations",
+        },
+        "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": args_}}},
+    }
+    manifest = {"kind": "periodic_grid", "conditions": conditions}
+    merge_args = ["-m", module, "merge", "{{Task.File.Manifest}}", "--dir",
+                  "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
+    name = args.name or f"coupled-spine periodic grid: {len(conditions)} task(s)"
+    code_dir = Path(grid.__file__).resolve().parents[2]  # the folder holding `solver`
+    template = _template(name, "The periodic experiment over a grid of conditions, merged "
+                         "into one metrics.json.",
+                         _common_parameters(args.python, code_dir, output_dir), step,
+                         merge_args, manifest)
+    return template, manifest
+
+
+def _write_experiments_job(args) -> int:
+    output_dir = _output_dir(args.output_dir)
+    template, manifest = experiments_job(output_dir, args)
+    output_dir.mkdir(exist_ok=True)
+    path = write_bundle(output_dir, template, [])
+    print(f"{cli.PROG} farm: {path}: {len(manifest['conditions'])} periodic task(s), then "
+          f"Merge into {output_dir / 'metrics.json'}; run here with: openjd run {path} "
+          f"-p file://{path.parent / 'parameters.json'}", flush=True)
+    return cli.EXIT_OK
