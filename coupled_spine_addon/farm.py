@@ -32,6 +32,7 @@ from . import cli, keyframes
 SPEC = "jobtemplate-2023-09"
 BUNDLE = "job"  #: the bundle's folder inside the output folder
 MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 2023-09)
+MAX_NAME = 64  #: the longest job name (OpenJD 2023-09 without extensions)
 PARTIAL = ("refuse", "allow")
 MODELS = ("coupled8", "uncoupled8")  #: the periodic experiment's spines
 
@@ -74,7 +75,11 @@ def add_parser(sub) -> None:
                    help="as for bake (0: solve every frame)")
 
     e = kinds.add_parser("experiments", help="the periodic experiment's grid, one task per "
-                         "model and condition, merged into one metrics.json")
+                         "model and condition, merged into one metrics.json",
+                         description="One task per model, frames per cycle and iterations per "
+                         "frame; a task runs its cycles in order (every frame warm-starts "
+                         "from the last), so the grid splits by condition, never by cycles. "
+                         "The Merge step writes OUTPUT_DIR/metrics.json (key periodic_grid).")
     e.add_argument("--grid", action="store_true", required=True,
                    help="the periodic grid (the only kind of experiment job so far)")
     e.add_argument("--output-dir", required=True, help="where metrics.json and the job go")
@@ -164,7 +169,7 @@ def _common_parameters(python: str, code_dir: Path, output_dir: Path) -> list[di
         {"name": "Python", "type": "STRING", "default": python,
          "description": "The Python interpreter on the worker (bpy for bakes, numpy for the "
                         "experiments)."},
-        {"name": "CodeDir", "type": "PATH", "objectType": "DIRECTORY", "dataFlow": "IN",
+        {"name": "CodeDir", "type": "PATH", "objectType": "DIRECTORY", "dataFlow": "NONE",
          "default": str(code_dir),
          "description": "The folder that holds the coupled_spine_addon and solver packages "
                         "(put on PYTHONPATH)."},
@@ -179,6 +184,9 @@ def _common_parameters(python: str, code_dir: Path, output_dir: Path) -> list[di
 
 def _template(name: str, description: str, parameters: list[dict], work: dict,
               merge_args: list[str], manifest: dict) -> dict:
+    if not 0 < len(name) <= MAX_NAME:
+        raise cli.CliError(f"--name {name!r}: a job name has 1 to {MAX_NAME} characters",
+                           cli.EXIT_USAGE)
     merge = {
         "name": "Merge",
         "description": "Join the tasks' parts; refuses a partial result unless Partial=allow.",

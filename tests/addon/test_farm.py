@@ -196,6 +196,7 @@ def test_failed_task_names_its_file_and_merge_refuses_a_partial_result(tmp_path,
     ("", ["{empty}", "--per-armature"], "no armature with Coupled Spine goals in empty.blend"),
     ("", ["{a}", "--start", "9", "--end", "3"], "bad frame range 9..3"),
     ("", ["{a}", "--cycle-tolerance", "-1"], "bad cycle tolerance -1.0"),
+    ("", ["{a}", "--name", "x" * 65], "a job name has 1 to 64 characters"),
     ("", [], "the following arguments are required: FILE"),
 ])
 def test_bake_job_arguments_are_checked_before_any_work(tmp_path, capsys, make, args, reason):
@@ -216,6 +217,23 @@ def test_bake_job_arguments_are_checked_before_any_work(tmp_path, capsys, make, 
     lines = [ln for ln in err.splitlines() if ln.startswith("coupled_spine: error:")]
     assert code != 0 and len(lines) == 1 and reason.format(**paths) in lines[0], err
     assert not (out / "job").exists()
+
+
+@pytest.mark.parametrize(("args", "reason"), [
+    (["--cycles", "0"], "need --cycles >= 1"),
+    (["--frames", "1"], "--frames >= 2"),
+    (["--iterations", "3", "3"], "--iterations: a value twice"),
+    (["--models", "coupled24"], "invalid choice: 'coupled24'"),
+    ([], "the following arguments are required: --grid"),
+])
+def test_grid_arguments_are_checked_before_any_work(tmp_path, capsys, args, reason):
+    out = tmp_path / "grid"
+    grid_flag = [] if not args else ["--grid"]
+    code = cli.main(["farm", "experiments", *grid_flag, "--output-dir", str(out), *args])
+    lines = [ln for ln in capsys.readouterr().err.splitlines()
+             if ln.startswith("coupled_spine: error:")]
+    assert code != 0 and len(lines) == 1 and reason in lines[0], lines
+    assert not out.exists()
 
 
 def test_experiment_grid_runs_under_openjd_like_the_local_experiment(tmp_path, capsys):
