@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import bpy
@@ -33,6 +34,7 @@ SPEC = "jobtemplate-2023-09"
 BUNDLE = "job"  #: the bundle's folder inside the output folder
 MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 2023-09)
 MAX_NAME = 64  #: the longest job name (OpenJD 2023-09 without extensions)
+CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older parts are stale)
 PARTIAL = ("refuse", "allow")
 MODELS = ("coupled8", "uncoupled8")  #: the periodic experiment's spines
 
@@ -257,7 +259,7 @@ def bake_job(files: list[Path], output_dir: Path, args,
         "Bake", "One task per " + ("armature of a file" if armatures is not None else "file")
         + ": `bake` into OutputDir/Part. " + _BAKE_HELP, ranges,
         "(" + ", ".join(ranges) + ")", command[1:])
-    manifest = {"kind": "bake", "files": entries}
+    manifest = {"kind": "bake", "created": time.time(), "files": entries}
     merge_args = ["-m", __package__, "farm", "merge-bake", "{{Task.File.Manifest}}",
                   "--output-dir", "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
     name = args.name or f"coupled-spine bake: {len(files)} file(s), {len(parts)} task(s)"
@@ -335,10 +337,13 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
         raise cli.CliError(f"no such folder: {output_dir}")
     missing, complete = [], []
     for entry in manifest["files"]:
-        gone = [p for p in entry["parts"] if not (output_dir / p["part"]).is_file()]
-        for p in gone:
-            missing.append(entry["source"] + (f" (armature {p['armature']})"
-                                              if p["armature"] else ""))
+        gone = []
+        for p in entry["parts"]:
+            why = part_problem(output_dir / p["part"], manifest.get("created"))
+            if why is not None:
+                gone.append(p)
+                missing.append(entry["source"] + (f" (armature {p['armature']})"
+                                                  if p["armature"] else "") + f" ({why})")
         if not gone:
             complete.append(entry)
     tasks = sum(len(e["parts"]) for e in manifest["files"])
@@ -359,6 +364,18 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
     print(f"{cli.PROG} farm merge: {len(complete)} of {len(manifest['files'])} file(s) merged"
           + (f"; missing: {', '.join(missing)}" if missing else ""), flush=True)
     return cli.EXIT_OK
+
+
+def part_problem(path: Path, created: float | None) -> str | None:
+    """Why the part ``path`` cannot be merged (``None``: it can): missing, or older than the
+    job (``created``, seconds since the epoch), so left by an earlier job."""
+    try:
+        mtime = path.stat().st_mtime
+    except FileNotFoundError:
+        return "not written"
+    if created is not None and mtime < created - CLOCK_SLACK:
+        return "left by an earlier job"
+    return None
 
 
 def _copy_atomic(source: Path, target: Path) -> None:
@@ -481,7 +498,7 @@ def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
         },
         "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": args_}}},
     }
-    manifest = {"kind": "periodic_grid", "conditions": conditions}
+    manifest = {"kind": "periodic_grid", "created": time.time(), "conditions": conditions}
     merge_args = ["-m", module, "merge", "{{Task.File.Manifest}}", "--dir",
                   "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
     name = args.name or f"coupled-spine periodic grid: {len(conditions)} task(s)"

@@ -29,6 +29,7 @@ from . import metrics as mt
 
 TASKS_DIR = "periodic-tasks"  #: inside the output folder
 KEY = "periodic_grid"  #: the merged results' key in metrics.json
+CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older files are stale)
 
 #: The per-model metrics kept as they are, as ``periodic.run`` keeps them.
 _KEPT = (
@@ -127,6 +128,10 @@ def merge(manifest: dict, folder: Path, partial: bool = False) -> tuple[Path, li
             continue
         if task.get("condition") != cond:
             missing.append(f"{path.name} (of another condition: {task.get('condition')})")
+            continue
+        created = manifest.get("created")
+        if created is not None and path.stat().st_mtime < created - CLOCK_SLACK:
+            missing.append(f"{path.name} (left by an earlier job)")
             continue
         found.append(task)
     if missing and not partial:

@@ -168,7 +168,8 @@ def test_failed_task_names_its_file_and_merge_refuses_a_partial_result(tmp_path,
              "--no-run-dependencies"]
     refused = _openjd(*merge)
     assert refused.returncode != 0
-    assert f"1 of 4 bake task(s) left no part, nothing merged: {bad}" in refused.stdout
+    assert (f"1 of 4 bake task(s) left no part, nothing merged: {bad} (not written)"
+            in refused.stdout)
     assert not [p for p in out.glob("*.blend") if ".farm-part" not in p.name]
 
     # A retried task writes the same part: the same keys.
@@ -183,8 +184,20 @@ def test_failed_task_names_its_file_and_merge_refuses_a_partial_result(tmp_path,
     assert allowed.returncode == 0, allowed.stdout[-3000:]
     assert f"3 of 4 file(s) merged; missing: {bad}" in allowed.stdout
     assert sorted(p.name for p in out.glob("?.blend")) == ["a.blend", "b.blend", "c.blend"]
-    assert json.loads((out / "farm-bake.json").read_text())["missing"] == [str(bad)]
+    assert json.loads((out / "farm-bake.json").read_text())["missing"] == [
+        f"{bad} (not written)"]
+
+    # A part older than the job was left by an earlier one: not merged either.
+    job = json.loads(template.read_text())
+    manifest = tmp_path / "manifest.json"
+    manifest.write_text(job["steps"][1]["script"]["embeddedFiles"][0]["data"])
+    created = json.loads(manifest.read_text())["created"]
+    os.utime(part, (created - 3600, created - 3600))
     capsys.readouterr()
+    assert cli.main(["farm", "merge-bake", str(manifest), "--output-dir", str(out)]) != 0
+    err = capsys.readouterr().err
+    assert f"2 of 4 bake task(s) left no part, nothing merged: {files[0]} (left by an " \
+           f"earlier job), {bad} (not written)" in err, err
 
 
 @pytest.mark.parametrize(("make", "args", "reason"), [
@@ -266,18 +279,26 @@ def test_experiment_grid_runs_under_openjd_like_the_local_experiment(tmp_path, c
                       local["ratio_coupled_to_uncoupled_last_tenth"], "ratio")
 
     # The merge refuses a missing task (naming it) unless asked to merge what is there.
-    gone = out / grid.TASKS_DIR / grid.task_file_pattern("uncoupled8", frames, 2)
+    # (and one older than the job, left by an earlier one).
+    tasks = out / grid.TASKS_DIR
+    gone = tasks / grid.task_file_pattern("uncoupled8", frames, 2)
     gone.unlink()
-    manifest = json.loads(template.read_text())["steps"][1]["script"]["embeddedFiles"][0]
-    (tmp_path / "manifest.json").write_text(manifest["data"])
+    data = json.loads(template.read_text())["steps"][1]["script"]["embeddedFiles"][0]["data"]
+    (tmp_path / "manifest.json").write_text(data)
+    old = tasks / grid.task_file_pattern("coupled8", frames, 1)
+    created = json.loads(data)["created"]
+    os.utime(old, (created - 3600, created - 3600))
     argv = ["merge", str(tmp_path / "manifest.json"), "--dir", str(out)]
     capsys.readouterr()
     assert grid.main(argv) == 1
-    assert f"1 of 4 task(s) missing, nothing merged: {gone.name}" in capsys.readouterr().err
+    assert (f"2 of 4 task(s) missing, nothing merged: {old.name} (left by an earlier job); "
+            f"{gone.name} (not written)") in capsys.readouterr().err
+    assert json.loads((out / "metrics.json").read_text())[grid.KEY]["missing"] == []
     assert grid.main([*argv, "--partial", "allow"]) == 0
     merged = json.loads((out / "metrics.json").read_text())[grid.KEY]
-    assert merged["missing"] == [f"{gone.name} (not written)"]
-    assert merged["settings"]["merged"] == 3
+    assert merged["missing"] == [f"{old.name} (left by an earlier job)",
+                                 f"{gone.name} (not written)"]
+    assert merged["settings"]["merged"] == 2
 
 
 def _assert_close(got, want, where: str) -> None:
