@@ -377,7 +377,7 @@ def cmd_demo(args, launcher: str) -> int:
 def cmd_farm(args, launcher: str) -> int:
     from . import farm
 
-    return farm.run(args)
+    return farm.run(args, launcher)
 
 
 _COMMANDS = {"bake": cmd_bake, "solve": cmd_solve, "demo": cmd_demo, "farm": cmd_farm}

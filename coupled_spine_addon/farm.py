@@ -62,7 +62,7 @@ def add_parser(sub) -> None:
     b.add_argument("--output-dir", required=True, help="where the baked files and the job go")
     b.add_argument("--per-armature", action="store_true",
                    help="one task per armature of each file (the merge joins them per file)")
-    b.add_argument("--python", default=sys.executable,
+    b.add_argument("--python", default=None,
                    help="the interpreter with bpy on the workers (default: this one)")
     b.add_argument("--name", help="job name (default: from the files)")
     # The bake options, passed to every task's `bake` command.
@@ -92,7 +92,7 @@ def add_parser(sub) -> None:
                    help="frames per cycle, one condition each (default: the experiment's)")
     e.add_argument("--iterations", type=int, nargs="+", default=None, metavar="N",
                    help="iterations per frame, one condition each (default: the experiment's)")
-    e.add_argument("--python", default=sys.executable,
+    e.add_argument("--python", default=None,
                    help="the interpreter with numpy on the workers (default: this one)")
     e.add_argument("--name", help="job name")
 
@@ -103,8 +103,13 @@ def add_parser(sub) -> None:
                    help="allow: merge the complete files and report the rest (exit 0)")
 
 
-def run(args) -> int:
+def run(args, launcher: str = cli.MODULE) -> int:
     """Run ``farm ...`` (``args`` from :func:`add_parser`)."""
+    if args.farm_command in ("bake", "experiments") and args.python is None:
+        if launcher != cli.MODULE:  # Blender's own Python cannot import bpy as a module
+            raise cli.CliError("inside Blender, give --python: the workers' interpreter with "
+                               "the bpy module (pip install bpy)", cli.EXIT_USAGE)
+        args.python = sys.executable
     if args.farm_command == "bake":
         return _write_bake_job(args)
     if args.farm_command == "experiments":

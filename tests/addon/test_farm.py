@@ -232,6 +232,19 @@ def test_bake_job_arguments_are_checked_before_any_work(tmp_path, capsys, make, 
     assert not (out / "job").exists()
 
 
+def test_inside_blender_the_workers_python_must_be_given(tmp_path, capsys):
+    """``blender -b --command coupled_spine farm ...``: Blender's Python has no bpy module."""
+    src = _save_scene(tmp_path / "a.blend", ("COUPLED8",))
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert cli.blender_command(["farm", "bake", str(src), "--output-dir", str(out)]) == 2
+    assert "give --python" in capsys.readouterr().err and not out.exists()
+    assert cli.blender_command(["farm", "bake", str(src), "--output-dir", str(out),
+                                "--python", "/opt/py/bin/python3"]) == 0
+    values = json.loads((out / "job" / "parameters.json").read_text())
+    assert values["Python"] == "/opt/py/bin/python3" and values["OutputDir"] == str(out)
+
+
 @pytest.mark.parametrize(("args", "reason"), [
     (["--cycles", "0"], "need --cycles >= 1"),
     (["--frames", "1"], "--frames >= 2"),
