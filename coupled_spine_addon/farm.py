@@ -464,8 +464,12 @@ def _copy_group(src, dst) -> None:
 def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
     """The OpenJD template and manifest of the periodic grid: one task per model, frames per
     cycle and iterations per frame; the merge writes ``output_dir/metrics.json``."""
-    from .solver.experiments import farm as grid
-    from .solver.experiments import periodic
+    try:
+        from .solver.experiments import farm as grid
+        from .solver.experiments import periodic
+    except ImportError:  # the extension zip leaves the experiments out
+        raise cli.CliError("farm experiments needs the repository's solver/experiments (the "
+                           "installed extension leaves them out)") from None
 
     cycles = periodic.CYCLES if args.cycles is None else args.cycles
     frames = args.frames or [periodic.FRAMES]
