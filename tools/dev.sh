@@ -5,6 +5,7 @@
 #   tools/dev.sh bench        the solver and in-Blender benchmarks
 #   tools/dev.sh build        the installable extension zip in dist/
 #   tools/dev.sh setup        only create the two environments in .venv/
+#   tools/dev.sh peer [ARGS]  our solver against mink on the same humanoid, in its own .venv-peer/
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -40,6 +41,21 @@ ensure_venv() {  # ensure_venv NAME PYTHON_VERSION -> .venv/NAME with requiremen
   echo "$ROOT/$venv/bin/python"
 }
 
+ensure_peer_venv() {  # .venv-peer (never the shared .venv/) with requirements/peer.txt
+  local venv=".venv-peer" req="requirements/peer.txt" stamp
+  stamp="$(sha256sum "$req" | cut -d' ' -f1)"
+  if [ ! -f "$venv/.stamp" ] || [ "$(cat "$venv/.stamp")" != "$stamp" ]; then
+    local py; py="$(find_python 3.13)"
+    echo "setting up $venv (Python 3.13, $(grep -m1 '^mink' "$req"))" >&2
+    rm -rf "$venv"
+    "$py" -m venv "$venv"
+    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" \
+      2> >(grep -v '^WARNING: Location' >&2) >&2
+    echo "$stamp" > "$venv/.stamp"
+  fi
+  echo "$ROOT/$venv/bin/python"
+}
+
 current() { ensure_venv blender-5.3 3.13; }
 lts() { ensure_venv blender-4.5 3.11; }
 
@@ -63,5 +79,6 @@ case "${1:-}" in
     "$py" -m solver.bench "${@:2}"
     "$py" -m coupled_spine_addon.bench "${@:2}" ;;
   build) "$(current)" tools/build_extension.py --output-dir dist ;;
-  *) sed -n '2,8p' "$0" >&2; exit 2 ;;
+  peer) "$(ensure_peer_venv)" -m tools.peer_bench "${@:2}" ;;
+  *) sed -n '2,9p' "$0" >&2; exit 2 ;;
 esac
