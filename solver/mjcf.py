@@ -34,8 +34,10 @@ Massless moving bodies get :data:`TINY_MASS` (MuJoCo refuses a moving body witho
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -119,66 +121,18 @@ class MjcfModel:
                 out[a : a + kind.dofs] = q[dofs]
         return out
 
-    def _rotations(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rotation vectors ``v`` (exp map, angle <= pi) of the joints moving as quaternions
-        (free, ball, ball swings), and those joints' indices."""
-        sk = self.skeleton
-        joints = np.array(
-            [j for j in range(len(sk)) if self._is_quaternion(sk.joints[j].type)], dtype=int
-        )
-        quats = np.zeros((len(joints), 4))
-        for k, j in enumerate(joints):
-            a = self.qpos_adr[j]
-            if sk.joints[j].type is JointType.FREE:
-                rest = matrices_to_quaternions(sk.rest_rotations[j])[0]
-                rest[1:] *= -1.0  # its inverse
-                quats[k] = quaternion_multiply(rest, qpos[a + 3 : a + 7])
-            else:
-                quats[k] = qpos[a : a + 4]
-        return quaternions_to_rotvecs(quats), joints
-
-    def _is_quaternion(self, kind: JointType) -> bool:
-        if kind is JointType.SWING:
-            return self.swing == "ball"
-        return kind in (JointType.FREE, JointType.BALL)
+    @cached_property
+    def _plan(self) -> _Plan:
+        return _Plan.of(self)
 
     def q(self, qpos: np.ndarray) -> np.ndarray:
         """Our configuration of MuJoCo's ``qpos``; a ball swing's twist is dropped (it is zero
-        on configurations our skeleton can take: see :meth:`twists`)."""
-        sk = self.skeleton
-        qpos = np.asarray(qpos, dtype=float)
-        if qpos.shape != (self.nq,):
-            raise ValueError(f"qpos must have {self.nq} values, got shape {qpos.shape}")
-        q = np.zeros(sk.n_dofs)
-        rotvecs, joints = self._rotations(qpos)
-        v_of = dict(zip(joints.tolist(), rotvecs, strict=True))
-        for j, joint in enumerate(sk.joints):
-            a, dofs = self.qpos_adr[j], sk.joint_dofs[j]
-            kind = joint.type
-            if kind is JointType.FREE:
-                q[dofs.start : dofs.start + 3] = sk.rest_rotations[j].T @ (
-                    qpos[a : a + 3] - sk.offsets[j]
-                )
-                q[dofs.start + 3 : dofs.stop] = v_of[j]
-            elif kind is JointType.BALL:
-                q[dofs] = v_of[j]
-            elif kind is JointType.SWING and self.swing == "ball":
-                q[dofs] = sk.dof_basis[dofs] @ v_of[j]
-            elif kind in (JointType.REVOLUTE, JointType.SWING):
-                q[dofs] = qpos[a : a + kind.dofs]
-        return q
+        on configurations our skeleton can take: see :meth:`tangent_map`)."""
+        return self.state(qpos, with_map=False)[0]
 
     def twist_axes(self) -> tuple[np.ndarray, np.ndarray]:
         """The ball swings (joint indices) and their unit twist axes (joint frame)."""
-        sk = self.skeleton
-        swings = [
-            j
-            for j, joint in enumerate(sk.joints)
-            if joint.type is JointType.SWING and self.swing == "ball"
-        ]
-        axes = [np.asarray(sk.joints[j].axis, float) for j in swings]
-        axes = np.array([a / np.linalg.norm(a) for a in axes])
-        return np.array(swings, dtype=int), axes.reshape(-1, 3)
+        return self._plan.swing_joints, self._plan.swing_axes
 
     def tangent_map(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(M, twists, T)`` at ``qpos``: ``M = dq / dqvel`` (our dofs x MuJoCo's ``nv``),
@@ -190,32 +144,140 @@ class MjcfModel:
         spatial, left Jacobian); of a free joint, the world velocity of its origin then that
         angular velocity.
         """
-        sk = self.skeleton
-        M = np.zeros((sk.n_dofs, self.nv))
-        rotvecs, joints = self._rotations(np.asarray(qpos, dtype=float))
-        inverse = np.linalg.inv(np.swapaxes(exp_map_and_jacobian(rotvecs)[1], 1, 2))
-        block_of = dict(zip(joints.tolist(), inverse, strict=True))
-        swings, axes = self.twist_axes()
-        T = np.zeros((len(swings), self.nv))
-        twists = np.zeros(len(swings))
-        v_of = dict(zip(joints.tolist(), rotvecs, strict=True))
-        for k, (j, n) in enumerate(zip(swings, axes, strict=True)):
-            d = self.dof_adr[j]
-            T[k, d : d + 3] = n @ block_of[j]
-            twists[k] = n @ v_of[j]
+        return self.state(qpos)[1:]
+
+    def state(
+        self, qpos: np.ndarray, with_map: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]:
+        """``(q, M, twists, T)`` at ``qpos`` in one pass (:meth:`q`, :meth:`tangent_map`);
+        ``M`` and ``T`` are None without ``with_map``."""
+        qpos = np.asarray(qpos, dtype=float)
+        if qpos.shape != (self.nq,):
+            raise ValueError(f"qpos must have {self.nq} values, got shape {qpos.shape}")
+        p = self._plan
+        quats = qpos[p.quat_qpos]
+        if len(p.free_rows):
+            quats[p.free_rows] = quaternion_multiply(p.free_rest_inverse, quats[p.free_rows])
+        v = quaternions_to_rotvecs(quats)
+        q = np.zeros(self.skeleton.n_dofs)
+        q[p.scalar_dofs] = qpos[p.scalar_qpos]
+        q[p.ball_dofs] = v[p.ball_rows]
+        swing_v = v[p.swing_rows]
+        q[p.swing_dofs] = np.einsum("sij,sj->si", p.swing_basis, swing_v)
+        q[p.free_rot_dofs] = v[p.free_rows]
+        q[p.free_t_dofs] = np.einsum("fji,fj->fi", p.free_rest, qpos[p.free_pos] - p.free_offset)
+        twists = np.einsum("si,si->s", p.swing_axes, swing_v)
+        if not with_map:
+            return q, None, twists, None
+        B = np.linalg.inv(np.swapaxes(exp_map_and_jacobian(v)[1], -1, -2))
+        omega = p.quat_omega
+        M = np.zeros((self.skeleton.n_dofs, self.nv))
+        M[p.scalar_dofs, p.scalar_qvel] = 1.0
+        M[p.ball_dofs[:, :, None], omega[p.ball_rows][:, None, :]] = B[p.ball_rows]
+        swing_B = B[p.swing_rows]
+        M[p.swing_dofs[:, :, None], omega[p.swing_rows][:, None, :]] = p.swing_basis @ swing_B
+        M[p.free_rot_dofs[:, :, None], omega[p.free_rows][:, None, :]] = B[p.free_rows]
+        M[p.free_t_dofs[:, :, None], p.free_vel[:, None, :]] = np.swapaxes(p.free_rest, 1, 2)
+        T = np.zeros((len(p.swing_rows), self.nv))
+        T[np.arange(len(p.swing_rows))[:, None], omega[p.swing_rows]] = np.einsum(
+            "si,sij->sj", p.swing_axes, swing_B
+        )
+        return q, M, twists, T
+
+
+def _rows(values: list, width: int) -> np.ndarray:
+    return np.array(values, dtype=int).reshape(-1, width)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Index arrays that turn ``qpos`` into our ``q`` and its tangent map without a loop.
+
+    Rows of ``quat_*`` are the joints moving as quaternions (free, ball, ball swings);
+    ``*_rows`` pick the free, ball and swing ones among them."""
+
+    quat_qpos: np.ndarray  # (k, 4) qpos index of each quaternion
+    quat_omega: np.ndarray  # (k, 3) qvel index of its angular velocity
+    scalar_dofs: np.ndarray  # hinges: our dof, its qpos and qvel index
+    scalar_qpos: np.ndarray
+    scalar_qvel: np.ndarray
+    ball_rows: np.ndarray
+    ball_dofs: np.ndarray  # (b, 3)
+    swing_joints: np.ndarray
+    swing_rows: np.ndarray
+    swing_dofs: np.ndarray  # (s, 2)
+    swing_basis: np.ndarray  # (s, 2, 3)
+    swing_axes: np.ndarray  # (s, 3) unit twist axes
+    free_rows: np.ndarray
+    free_rest: np.ndarray  # (f, 3, 3)
+    free_rest_inverse: np.ndarray  # (f, 4) quaternion
+    free_offset: np.ndarray  # (f, 3)
+    free_pos: np.ndarray  # (f, 3) qpos index of the position
+    free_vel: np.ndarray  # (f, 3) qvel index of the linear velocity
+    free_t_dofs: np.ndarray  # (f, 3) our translation dofs
+    free_rot_dofs: np.ndarray  # (f, 3) our rotation dofs
+
+    @classmethod
+    def of(cls, model: MjcfModel) -> _Plan:
+        sk = model.skeleton
+        lists: defaultdict[str, list] = defaultdict(list)
         for j, joint in enumerate(sk.joints):
-            d, dofs = self.dof_adr[j], sk.joint_dofs[j]
+            a, d, dofs = model.qpos_adr[j], model.dof_adr[j], sk.joint_dofs[j]
             kind = joint.type
-            if kind is JointType.FREE:
-                M[dofs.start : dofs.start + 3, d : d + 3] = sk.rest_rotations[j].T
-                M[dofs.start + 3 : dofs.stop, d + 3 : d + 6] = block_of[j]
-            elif kind is JointType.BALL:
-                M[dofs, d : d + 3] = block_of[j]
-            elif kind is JointType.SWING and self.swing == "ball":
-                M[dofs, d : d + 3] = sk.dof_basis[dofs] @ block_of[j]
+            ball_swing = kind is JointType.SWING and model.swing == "ball"
+            if kind in (JointType.FREE, JointType.BALL) or ball_swing:
+                row = len(lists["quat_qpos"])
+                shift = 3 if kind is JointType.FREE else 0
+                lists["quat_qpos"].append(range(a + shift, a + shift + 4))
+                lists["quat_omega"].append(range(d + shift, d + shift + 3))
+                if kind is JointType.FREE:
+                    lists["free_rows"].append(row)
+                    lists["free_joints"].append(j)
+                elif kind is JointType.BALL:
+                    lists["ball_rows"].append(row)
+                    lists["ball_dofs"].append(range(dofs.start, dofs.stop))
+                else:
+                    lists["swing_rows"].append(row)
+                    lists["swing_joints"].append(j)
+                    lists["swing_dofs"].append(range(dofs.start, dofs.stop))
             elif kind in (JointType.REVOLUTE, JointType.SWING):
-                M[dofs, d : d + kind.dofs] = np.eye(kind.dofs)
-        return M, twists, T
+                for k in range(kind.dofs):
+                    lists["scalar_dofs"].append(dofs.start + k)
+                    lists["scalar_qpos"].append(a + k)
+                    lists["scalar_qvel"].append(d + k)
+        free = lists["free_joints"]
+        rest = sk.rest_rotations[free].reshape(-1, 3, 3)
+        rest_inverse = matrices_to_quaternions(rest) * np.array([1.0, -1.0, -1.0, -1.0])
+        swings = lists["swing_joints"]
+        axes = np.array([sk.joints[j].axis for j in swings], dtype=float).reshape(-1, 3)
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True) if len(axes) else 1.0
+        dofs_of = [sk.joint_dofs[j] for j in free]
+        return cls(
+            quat_qpos=_rows([list(r) for r in lists["quat_qpos"]], 4),
+            quat_omega=_rows([list(r) for r in lists["quat_omega"]], 3),
+            scalar_dofs=np.array(lists["scalar_dofs"], dtype=int),
+            scalar_qpos=np.array(lists["scalar_qpos"], dtype=int),
+            scalar_qvel=np.array(lists["scalar_qvel"], dtype=int),
+            ball_rows=np.array(lists["ball_rows"], dtype=int),
+            ball_dofs=_rows([list(r) for r in lists["ball_dofs"]], 3),
+            swing_joints=np.array(swings, dtype=int),
+            swing_rows=np.array(lists["swing_rows"], dtype=int),
+            swing_dofs=_rows([list(r) for r in lists["swing_dofs"]], 2),
+            swing_basis=np.array(
+                [sk.dof_basis[sk.joint_dofs[j]] for j in swings], dtype=float
+            ).reshape(-1, 2, 3),
+            swing_axes=axes,
+            free_rows=np.array(lists["free_rows"], dtype=int),
+            free_rest=rest,
+            free_rest_inverse=rest_inverse.reshape(-1, 4),
+            free_offset=sk.offsets[free].reshape(-1, 3),
+            free_pos=_rows(
+                [list(range(model.qpos_adr[j], model.qpos_adr[j] + 3)) for j in free], 3
+            ),
+            free_vel=_rows([list(range(model.dof_adr[j], model.dof_adr[j] + 3)) for j in free], 3),
+            free_t_dofs=_rows([list(range(s.start, s.start + 3)) for s in dofs_of], 3),
+            free_rot_dofs=_rows([list(range(s.start + 3, s.stop)) for s in dofs_of], 3),
+        )
 
 
 def quaternions_to_rotvecs(quats: np.ndarray) -> np.ndarray:

@@ -30,17 +30,22 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
+import os
 import platform
 import statistics
 import time
 from dataclasses import dataclass
+
+# One BLAS thread for both solvers (set before numpy loads): on a shared 2-core machine
+# OpenBLAS's second thread made mink's 120 x 120 products twice as slow, measured.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import mink
 import mujoco
 import numpy as np
 
 from solver import ComTask, OrientationTask, PositionTask, Solver
-from solver.bench import _table, time_per_iteration
+from solver.bench import _table
 from solver.constraints import compile_rows
 from solver.mjcf import MjcfModel, export
 from solver.models import Model, build_model
@@ -79,8 +84,8 @@ class Coordinates:
         qpos = configuration.q
         if self._qpos is None or not np.array_equal(qpos, self._qpos):
             self._qpos = qpos.copy()
-            M, twists, T = self.exported.tangent_map(qpos)
-            self._value = (self.exported.q(qpos), M, (twists, T))
+            q, M, twists, T = self.exported.state(qpos)
+            self._value = (q, M, (twists, T))
         return self._value
 
 
@@ -303,18 +308,20 @@ def constraint_residuals(model: Model, q: np.ndarray) -> dict[str, float]:
     return {"equality": worst_eq, "violation": worst_ineq}
 
 
-def time_mink_step(peer: Peer, q0: np.ndarray, steps: int, repeats: int) -> float:
-    """Median seconds per mink step over ``repeats`` runs of ``steps`` steps from ``q0``."""
+def time_mink_run(peer: Peer, q0: np.ndarray, steps: int) -> float:
+    """Seconds per mink step over one run of ``steps`` steps from ``q0``."""
     peer.reset(q0)
-    peer.step()  # warm caches
-    times = []
-    for _ in range(repeats):
-        peer.reset(q0)
-        start = time.perf_counter()
-        for _ in range(steps):
-            peer.step()
-        times.append((time.perf_counter() - start) / steps)
-    return statistics.median(times)
+    start = time.perf_counter()
+    for _ in range(steps):
+        peer.step()
+    return (time.perf_counter() - start) / steps
+
+
+def time_our_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
+    """Seconds per iteration of our solver over one solve of ``steps`` iterations."""
+    start = time.perf_counter()
+    result = solver.solve(q0, max_iterations=steps, tolerance=0.0)
+    return (time.perf_counter() - start) / max(len(result.iterations), 1)
 
 
 def converge_mink(peer: Peer, q0: np.ndarray, max_steps: int) -> tuple[np.ndarray, int]:
@@ -348,37 +355,42 @@ def _summary(name: str, ms: float, steps: int, errors: dict, residuals: dict, so
 def bench_scenario(
     model: Model, reach: float, steps: int, repeats: int, timed_steps: int = 20
 ) -> list[dict]:
-    """Ours and mink (each weighting) on the balance set-up with ``reach``."""
+    """Ours and mink (each weighting and damping) on the balance set-up with ``reach``.
+
+    The timed runs of all solvers alternate, so that a change in the machine's load falls on
+    each of them alike; each figure is the median of ``repeats`` runs of ``timed_steps``."""
     solver, q0 = balance_problem(model, reach)
-    seconds, _ = time_per_iteration(solver, q0, timed_steps, repeats)
+    peers = {
+        f"mink {label} lm={lm:g}": build_peer(model, solver, q0, costs, lm)
+        for label, costs in WEIGHTINGS.items()
+        for lm in LM_DAMPINGS
+    }
+    ours = "ours (strict levels)"
+    runs: dict[str, list[float]] = {ours: [], **{name: [] for name in peers}}
+    time_our_run(solver, q0, 2)  # warm caches
+    for peer in peers.values():
+        time_mink_run(peer, q0, 2)
+    for _ in range(repeats):
+        runs[ours].append(time_our_run(solver, q0, timed_steps))
+        for name, peer in peers.items():
+            runs[name].append(time_mink_run(peer, q0, timed_steps))
+    ms = {name: statistics.median(times) * 1e3 for name, times in runs.items()}
     result = solver.solve(q0, max_iterations=steps, tolerance=0.0, min_step=MIN_STEP)
+    finals = {ours: (result.q, len(result.iterations))}
+    finals.update({name: converge_mink(peer, q0, steps) for name, peer in peers.items()})
     rows = [
         _summary(
-            "ours (strict levels)",
-            seconds * 1e3,
-            len(result.iterations),
-            task_errors(solver, result.q),
-            constraint_residuals(model, result.q),
+            name,
+            ms[name],
+            count,
+            task_errors(solver, q),
+            constraint_residuals(model, q),
             solver,
         )
+        for name, (q, count) in finals.items()
     ]
-    for label, costs in WEIGHTINGS.items():
-        for lm in LM_DAMPINGS:
-            peer = build_peer(model, solver, q0, costs, lm)
-            ms = time_mink_step(peer, q0, timed_steps, repeats) * 1e3
-            q, count = converge_mink(peer, q0, steps)
-            rows.append(
-                _summary(
-                    f"mink {label} lm={lm:g}",
-                    ms,
-                    count,
-                    task_errors(solver, q),
-                    constraint_residuals(model, q),
-                    solver,
-                )
-            )
     for r in rows:
-        r["ratio_to_ours"] = r["ms_per_step"] / rows[0]["ms_per_step"]
+        r["ratio_to_ours"] = r["ms_per_step"] / ms[ours]
     return rows
 
 
@@ -434,6 +446,8 @@ def main(argv: list[str] | None = None) -> int:
             "daqp": importlib.metadata.version("daqp"),
             "qp_solver": QP_SOLVER,
             "processor": platform.machine(),
+            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "load_average": os.getloadavg()[0],
         },
         "min_step": MIN_STEP,
         "mink_damping": MINK_DAMPING,
