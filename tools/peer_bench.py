@@ -324,24 +324,29 @@ def time_our_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
     return (time.perf_counter() - start) / max(len(result.iterations), 1)
 
 
-def converge_mink(peer: Peer, q0: np.ndarray, max_steps: int) -> tuple[np.ndarray, int]:
-    """Steps from ``q0`` until one is shorter than :data:`MIN_STEP` (or ``max_steps``)."""
+def converge_mink(peer: Peer, q0: np.ndarray, max_steps: int) -> tuple[np.ndarray, int, float]:
+    """Steps from ``q0`` until one is shorter than :data:`MIN_STEP` (or ``max_steps``): the
+    configuration, the steps taken and the last step's length."""
     peer.reset(q0)
-    for k in range(1, max_steps + 1):
-        if peer.step() < MIN_STEP:
-            return peer.q(), k
-    return peer.q(), max_steps
+    taken, length = 0, float("inf")
+    while taken < max_steps and length >= MIN_STEP:
+        length = peer.step()
+        taken += 1
+    return peer.q(), taken, length
 
 
 def _level_errors(errors: dict[str, float], solver: Solver, priority: int) -> float:
     return float(np.sqrt(sum(errors[t.name] ** 2 for t in solver.tasks if t.priority == priority)))
 
 
-def _summary(name: str, ms: float, steps: int, errors: dict, residuals: dict, solver) -> dict:
+def _summary(
+    name: str, ms: float, steps: int, last: float, errors: dict, residuals: dict, solver
+) -> dict:
     return {
         "solver": name,
         "ms_per_step": ms,
         "steps": steps,
+        "last_step": last,
         "com_m": errors["balance"],
         "feet_m": _level_errors(errors, solver, HIGH),
         "reach_m": _level_errors(errors, solver, MIDDLE),
@@ -376,18 +381,19 @@ def bench_scenario(
             runs[name].append(time_mink_run(peer, q0, timed_steps))
     ms = {name: statistics.median(times) * 1e3 for name, times in runs.items()}
     result = solver.solve(q0, max_iterations=steps, tolerance=0.0, min_step=MIN_STEP)
-    finals = {ours: (result.q, len(result.iterations))}
+    finals = {ours: (result.q, len(result.iterations), result.iterations[-1].step_norm)}
     finals.update({name: converge_mink(peer, q0, steps) for name, peer in peers.items()})
     rows = [
         _summary(
             name,
             ms[name],
             count,
+            last,
             task_errors(solver, q),
             constraint_residuals(model, q),
             solver,
         )
-        for name, (q, count) in finals.items()
+        for name, (q, count, last) in finals.items()
     ]
     for r in rows:
         r["ratio_to_ours"] = r["ms_per_step"] / ms[ours]
@@ -481,6 +487,7 @@ def main(argv: list[str] | None = None) -> int:
                         "ms_per_step",
                         "ratio_to_ours",
                         "steps",
+                        "last_step",
                         "com_m",
                         "feet_m",
                         "reach_m",

@@ -90,7 +90,7 @@ def mink_run():
     model = build_model("coupled8", "full")
     solver, q0 = peer_bench.balance_problem(model, 1.0)
     peer = peer_bench.build_peer(model, solver, q0, peer_bench.WEIGHTINGS["1e2/1e1/1/1e-1"])
-    q, steps = peer_bench.converge_mink(peer, q0, 8)
+    q, steps, _ = peer_bench.converge_mink(peer, q0, 8)
     return model, solver, q0, peer, q, steps
 
 
@@ -146,7 +146,7 @@ def test_report_has_every_figure():
     assert len(names) == 1 + len(peer_bench.WEIGHTINGS) * len(peer_bench.LM_DAMPINGS)
     for r in rows:
         assert r["steps"] == 3
-        for key in ("ms_per_step", "ratio_to_ours"):
+        for key in ("ms_per_step", "ratio_to_ours", "last_step"):
             assert math.isfinite(r[key]) and r[key] > 0
         for key in ("com_m", "feet_m", "reach_m", "head_rad", "equality_residual", "violation"):
             assert math.isfinite(r[key]) and r[key] >= 0
