@@ -12,7 +12,9 @@ Per spine model, in one run:
    same check on two hinges per swing shows why they were not used;
 2. the paper's balance set-up (:func:`solver.scenarios.balance`) in both: ours as strict
    levels, mink's as weighted tasks, one cost per level (:data:`WEIGHTINGS`; mink's cost
-   multiplies the residual, so the QP weighs its square).  The coupling equalities are hard
+   multiplies the residual, so the QP weighs its square), each without and with mink's
+   per-task damping (:data:`LM_DAMPINGS`), and the middle goals as the paper's or farther
+   (:data:`REACHES`).  The coupling equalities are hard
    in both: MJCF joint equalities (mink's ``EqualityConstraintTask`` as a constraint) where
    pairwise, the rest and the swings' zero twist as linear constraints on our coordinates
    through :meth:`solver.mjcf.MjcfModel.tangent_map`; per-component limits of ball and swing
@@ -22,7 +24,8 @@ Per spine model, in one run:
    ``solve_ik`` plus ``integrate_inplace``), steps until a step is shorter than
    :data:`MIN_STEP` (at most ``--steps``), and each task's error at the end, measured by our
    tasks on the final configuration: what the weights cost the high-priority goals (CoM,
-   feet) where the low-priority ones (hands, right foot, head) cannot all be met.
+   feet) where the lower ones (hands, right foot, head) cannot all be met (reach 2; at the
+   paper's reach 1 mink meets them all).
 """
 
 from __future__ import annotations
@@ -36,8 +39,9 @@ import statistics
 import time
 from dataclasses import dataclass
 
-# One BLAS thread for both solvers (set before numpy loads): on a shared 2-core machine
-# OpenBLAS's second thread made mink's 120 x 120 products twice as slow, measured.
+# One BLAS thread for both solvers (set before numpy loads): on the shared 2-core machine
+# OpenBLAS's second thread made mink's QP Hessian W^T W (117 dofs) 30x slower, measured
+# (7.6 against 0.25 ms), and its whole step 5x.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import mink
