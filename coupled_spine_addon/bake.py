@@ -1,10 +1,14 @@
-"""Baking: solve a frame range in order and key every solved bone.
+"""Baking: solve a frame range in order and key the bones the goals move.
 
 Each frame is solved by the add-on's own one-solve path (:func:`.solving.solve_armature`: scene
 -> solver description -> solve -> pose bones), warm-started from the previous frame's solution,
-and the pose it writes is recorded.  At the end every channel is keyed in bulk
-(:mod:`.keyframes`), so playing the animation back (live solving off) shows the solved poses.
-A cancelled or failed bake restores the keys, the pose and the frame as they were before.
+and the pose it writes is recorded.  At the end every channel of the bones the goals recruit
+(their coupled joints included) is keyed in bulk (:mod:`.keyframes`), so playing the animation
+back (live solving off) shows the solved poses.  Every other bone keeps its keys and pose
+exactly, and so do keys outside the baked range: the bake reads those bones' animation on
+every frame (they move the goals' chains too).  A task whose goal was deleted is skipped and
+named in the report.  A cancelled or failed bake restores the keys, the pose and the frame as
+they were before.
 
 With periodic goals, the bake also measures **drift**: for every cycle, the joint-space
 distance (root-mean-square over the cycle's frames, rotational dofs, radians) between the
@@ -58,6 +62,8 @@ class ArmatureReport:
     change: list[float] = field(default_factory=list)  # per cycle, to the cycle before
     unconverged: int = 0  # frames that stopped at the iteration limit
     problems: list[str] = field(default_factory=list)  # the last solved frame's, if any
+    skipped: list[str] = field(default_factory=list)  # tasks left out of the whole bake, why
+    bones: int = 0  # bones keyed
     keys: int = 0
     repeated: int = 0  # frames copied from a settled cycle, not solved
     repeat_start: int | None = None  # the first such frame
@@ -95,8 +101,11 @@ class BakeReport:
             if a.repeated:
                 text += (f"; {a.repeated} frames from {a.repeat_start} on repeat a settled cycle "
                          f"(within {a.settled_within:.1e} rad)")
-            if a.problems:
-                text += f"; {len(a.problems)} problem(s), first: {a.problems[0]}"
+            for why in a.skipped:
+                text += f"; {why}"
+            others = [p for p in a.problems if p not in a.skipped]
+            if others:
+                text += f"; {len(others)} problem(s), first: {others[0]}"
             parts.append(text)
         return "; ".join(parts)
 
@@ -117,6 +126,8 @@ class BakeReport:
                     "change_per_cycle": a.change,
                     "unconverged_frames": a.unconverged,
                     "keys": a.keys,
+                    "bones_keyed": a.bones,
+                    "skipped": a.skipped,
                     "repeated_frames": a.repeated,
                     "repeat_start": a.repeat_start,
                     "settled_within": a.settled_within,
@@ -193,19 +204,49 @@ def _set_pose_values(obj, values) -> None:
                 setattr(pb, p, v)
 
 
+def _animated_bones(obj) -> set[str]:
+    """The pose bones whose transform an f-curve or a driver of ``obj`` sets."""
+    paths = set()
+    bag = keyframes.find_channelbag(obj)
+    if bag is not None:
+        paths.update(fc.data_path for fc in bag.fcurves)
+    if obj.animation_data is not None:
+        paths.update(fc.data_path for fc in obj.animation_data.drivers)
+    if not paths:
+        return set()
+    return {
+        pb.name for pb in obj.pose.bones
+        if any(keyframes.bone_data_path(pb.name, p) in paths for p in keyframes.POSE_PROPERTIES)
+    }
+
+
 class _Track:
     """One armature's bake: its rig, the solved bones and everything recorded per frame."""
 
-    def __init__(self, obj, n_frames: int, period: int | None, cycle_tolerance: float):
+    def __init__(self, obj, scene, n_frames: int, period: int | None, cycle_tolerance: float,
+                 from_rest: bool, skipped: list[str]):
         self.name = obj.name
+        self.structure = solving.structure_key(obj)  # read once: a bake does not edit the rig
         self.rig = crossing.read_rig(obj)
         sk = self.rig.skeleton
-        moving = {j.bone_name for j in sk.joints if j.type is not JointType.FIXED}
+        moved, problems = solving.bake_plan(obj, scene, self.structure)
+        if moved is None or not moved.any():
+            why = problems[0] if problems else "no goal moves a joint"
+            raise BakeError(f"{obj.name}: nothing to bake: {why}")
+        self.moved = moved  # per dof: solved (and keyed); the others follow the animation
+        self.bones = solving.moved_bones(self.rig, moved)
+        # Frame by frame the dofs the bake does not solve are read from the animation (when
+        # their bones have any), else they hold what the armature shows now.  The posture
+        # pull draws the solved ones towards the rest pose (``from_rest``) or the pose before
+        # the bake, not towards the keys it replaces: a bake does not depend on old keys.
+        self.animated = bool(_animated_bones(obj) - self.bones)
+        self.q_before = crossing.read_pose(obj, self.rig)
+        self.posture_reference = sk.zero() if from_rest else self.q_before
         free = {j.bone_name for j in sk.joints if j.type is JointType.FREE}
         self.props: list[tuple[str, str, int]] = []  # (bone, pose property, width)
         for bone in self.rig.effectors:
             pb = obj.pose.bones.get(bone)
-            if bone not in moving or pb is None:
+            if bone not in self.bones or pb is None:
                 continue
             prop = _rotation_prop(pb)
             self.props.append((bone, prop, keyframes.POSE_PROPERTIES[prop]))
@@ -219,11 +260,25 @@ class _Track:
             settling.Settling(period, cycle_tolerance, self.rotational)
             if period and cycle_tolerance > 0.0 else None
         )
-        self.report = ArmatureReport(obj.name)
+        self.report = ArmatureReport(obj.name, skipped=list(skipped),
+                                     bones=len({b for b, _p, _w in self.props}))
         self.snapshot = keyframes.KeySnapshot.capture(obj)
         self.pose_before = _pose_values(obj)
         self.live_before = bool(obj.coupled_spine.enabled)
-        self.structure = solving.structure_key(obj)  # read once: a bake does not edit the rig
+
+    def animation(self, obj) -> np.ndarray:
+        """The configuration the animation gives now (after ``frame_set``) for the dofs the
+        bake does not solve; the solved ones hold what the armature showed before."""
+        if not self.animated:
+            return self.q_before
+        return np.where(self.moved, self.q_before, crossing.read_pose(obj, self.rig))
+
+    def watched(self, goals: dict, q_now: np.ndarray) -> dict:
+        """What must repeat for a frame to copy the one a period before: the goals, and the
+        animation of the bones the bake does not solve."""
+        if not self.animated:
+            return goals
+        return {**goals, "\0animation": q_now[~self.moved]}
 
     def record(self, obj, k: int, q: np.ndarray) -> None:
         self.q[k] = q
@@ -288,14 +343,13 @@ class Baker:
         self.from_rest = from_rest
         self.keep_live = keep_live
         self.frame_before = (scene.frame_current, scene.frame_subframe)
-        for obj in armatures:
-            check_bakeable(obj, scene)
+        skipped = {obj.name: check_bakeable(obj, scene) for obj in armatures}
         if period is None or period <= 0:
             goals = {
                 t.target
                 for obj in armatures
                 for t in obj.coupled_spine.tasks
-                if t.enabled and t.target is not None
+                if t.enabled and t.target is not None and t.target.users_scene
             }
             period = periodic.common_period(goals)
         self.period = period
@@ -305,8 +359,8 @@ class Baker:
         whole = period is not None and period >= 1 and abs(period - round(period)) < 1e-9
         frames = round(period) if whole else None  # a cycle can repeat only in whole frames
         try:
-            self.tracks = [_Track(obj, len(self.frames), frames, cycle_tolerance)
-                           for obj in armatures]
+            self.tracks = [_Track(obj, scene, len(self.frames), frames, cycle_tolerance,
+                                  from_rest, skipped[obj.name]) for obj in armatures]
         except SkeletonError as exc:
             raise BakeError(f"cannot read the rig: {exc}") from None
         for obj in armatures:
@@ -323,11 +377,13 @@ class Baker:
     def progress(self) -> float:
         return self.k / len(self.frames)
 
-    def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None):
+    def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None,
+               reference: np.ndarray):
         if warm is not None and not solving.shows(obj, warm):
-            crossing.write_pose(obj, track.rig, warm)  # warm start from the previous frame
+            # Warm start from the previous frame (only the bones the bake solves).
+            crossing.write_pose(obj, track.rig, warm, track.bones)
         outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
-                                         structure=track.structure)
+                                         structure=track.structure, reference=reference)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve: add a goal"
             raise BakeError(f"{obj.name}, frame {scene.frame_current}: {why}")
@@ -344,24 +400,28 @@ class Baker:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for track in self.tracks:
             obj = bpy.data.objects[track.name]
+            q_now = track.animation(obj)
             watch, same = track.settling, None
             if watch is not None and watch.settled:  # copy the frame a period before?
                 goals = solving.current_goals(obj, depsgraph, scene, structure=track.structure)
-                same = watch.same_goals(self.k, goals)
+                same = watch.same_goals(self.k, track.watched(goals, q_now))
                 if same:
                     track.repeat(self.k, frame)
                     watch.frame_done(self.k, track.q, same)
                     continue
+            # The solved dofs start from the previous frame (the first frame: from the rest
+            # pose, or the pose it shows); the others are the animation's.
             if self.k:
-                warm = track.q[self.k - 1]
-            else:  # the first frame starts from the rest pose (or the pose it shows)
-                warm = track.rig.skeleton.zero() if self.from_rest else None
-            outcome = self._solve(obj, scene, depsgraph, track, warm)
+                warm = np.where(track.moved, track.q[self.k - 1], q_now)
+            else:
+                warm = np.where(track.moved, 0.0, q_now) if self.from_rest else None
+            reference = track.posture_reference
+            outcome = self._solve(obj, scene, depsgraph, track, warm, reference)
             if self.k == 0 and self.settle:
                 for _ in range(SETTLE_SOLVES):
                     if outcome.result.converged:
                         break
-                    outcome = self._solve(obj, scene, depsgraph, track, None)
+                    outcome = self._solve(obj, scene, depsgraph, track, None, reference)
             result = outcome.result
             track.record(obj, self.k, result.q)
             track.converged[self.k] = result.converged
@@ -370,7 +430,7 @@ class Baker:
             track.report.problems = list(outcome.problems)
             if watch is not None:
                 if same is None:
-                    same = watch.same_goals(self.k, outcome.goals)
+                    same = watch.same_goals(self.k, track.watched(outcome.goals, q_now))
                 watch.frame_done(self.k, track.q, same)
         self.k += 1
         self.seconds += time.perf_counter() - t0
@@ -456,8 +516,9 @@ class Baker:
         self.scene.frame_set(frame, subframe=subframe)
 
 
-def check_bakeable(obj, scene) -> None:
-    """Raise :class:`BakeError` (one line) if ``obj`` cannot be baked in ``scene``."""
+def check_bakeable(obj, scene) -> list[str]:
+    """Raise :class:`BakeError` (one line) if ``obj`` cannot be baked in ``scene``; else the
+    tasks a bake skips (a deleted or missing goal), one line each."""
     if obj is None or obj.type != "ARMATURE":
         raise BakeError(f"{getattr(obj, 'name', obj)!r} is not an armature")
     if obj.name not in scene.objects:
@@ -465,14 +526,16 @@ def check_bakeable(obj, scene) -> None:
     tasks = [t for t in obj.coupled_spine.tasks if t.enabled]
     if not tasks:
         raise BakeError(f"armature {obj.name!r} has no enabled goals: add a goal first")
+    skipped = []
     for i, t in enumerate(obj.coupled_spine.tasks):
         if not t.enabled:
             continue
-        if t.target is None:
-            raise BakeError(f"armature {obj.name!r}: task {t.name or i + 1!r} has no goal object")
         problem = crossing.goal_problem(obj.coupled_spine, i, scene)
         if problem is not None:
-            raise BakeError(f"armature {obj.name!r}: task {t.name!r}: {problem}")
+            skipped.append(f"task {t.name or i + 1!r} skipped: {problem}")
+    if len(skipped) == len(tasks):
+        raise BakeError(f"armature {obj.name!r}: no goal to bake: {skipped[0]}")
+    return skipped
 
 
 def bakeable_armatures(scene) -> list:

@@ -86,6 +86,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         row.prop(s, "use_posture")
         sub = row.row(align=True)
         sub.active = s.use_posture
+        sub.prop(s, "posture_target", text="")
         sub.prop(s, "posture_gain", text="Gain")
         row = layout.row(align=True)
         row.operator("coupled_spine.solve", icon="PLAY")

@@ -203,8 +203,19 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         "(0: always run every iteration)",
     )
     use_posture: BoolProperty(
-        name="Rest Posture", default=True,
-        description="Lowest priority: pull the joints gently towards the rest pose",
+        name="Posture", default=True,
+        description="Lowest priority: pull the joints the goals recruit gently towards a "
+        "posture (Posture Target); bones no goal recruits are never moved",
+    )
+    posture_target: EnumProperty(
+        name="Posture Target",
+        items=[
+            ("ANIMATION", "Animation", "The pose the animation (keys) or the hand gives the "
+             "recruited bones before solving"),
+            ("REST", "Rest", "The rest pose"),
+        ],
+        default="ANIMATION",
+        description="What the posture pull draws the recruited joints towards",
     )
     posture_gain: FloatProperty(name="Posture Gain", default=0.05, min=0.0, max=1.0)
 

@@ -342,6 +342,16 @@ def build_task(rig: RigModel, t: TaskInput, with_coupling: bool) -> Task:
             "another bone"
         )
     recruited = _recruited(rig, t, with_coupling)
+    if t.kind != "COM":
+        sk = rig.skeleton
+        chain = recruited if recruited is not None else sk.chain(rig.effectors[t.bone])
+        dofs = (sk.joint_dofs[sk.index[j]] for j in chain)
+        if not any(d.stop > d.start for d in dofs):
+            raise TaskError(
+                f"task {t.name!r}: bone {t.bone!r} has no recruited joints that can move (every "
+                f"bone from {t.recruit_root or 'the root'!r} up to it is fixed); recruit from a "
+                "bone further up or pick another bone"
+            )
     common = dict(name=t.name, priority=t.priority, weight=t.weight, recruited=recruited)
     if t.kind == "POSITION":
         point = (0.0, rig.lengths[t.bone] if t.point == "TAIL" else 0.0, 0.0)
@@ -358,10 +368,63 @@ def goal_problem(settings, index: int, scene) -> str | None:
     """Why task ``index``'s goal object cannot be read (None: it can)."""
     t = settings.tasks[index]
     target = t.target
-    if target is None or not target.users_scene:
-        return "its goal object was deleted"
+    if target is None:
+        return "it has no goal object (deleted?): pick one in its Goal field"
+    if not target.users_scene:
+        return (f"its goal {target.name!r} was deleted: pick another goal object, or remove "
+                "the task")
     if scene is not None and target.name not in scene.objects:
         return f"its goal {target.name!r} is not in scene {scene.name!r}"
+    return None
+
+
+def goal_loop(obj, target, moving: frozenset[str]) -> str | None:
+    """Why ``target`` cannot be a goal of ``obj``: it is parented (through any objects) to a
+    bone of ``obj`` that the goals move, or below one, so solving would move the goal
+    (a dependency loop).  None: no such loop."""
+    child, parent = target, target.parent
+    while parent is not None:
+        if parent == obj and child.parent_type == "BONE" and child.parent_bone:
+            bone = obj.data.bones.get(child.parent_bone)
+            while bone is not None:
+                if bone.name in moving:
+                    return (f"its goal {target.name!r} is parented to bone "
+                            f"{child.parent_bone!r}, which the goals move (a dependency "
+                            "loop): parent the goal to something the solve does not move")
+                bone = bone.parent
+        child, parent = parent, parent.parent
+    return None
+
+
+#: Smallest goal scale (relative to the largest axis) for which its rotation is defined.
+MIN_GOAL_SCALE = 1e-6
+
+
+def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+    """The rotation of a goal's 3x3 matrix, or ``(None, why)`` when it has none.
+
+    A scaled (also non-uniformly scaled or sheared) matrix gives the rotation nearest to it
+    (its polar factor; for scale without shear exactly that of the normalised matrix).  A
+    singular matrix (a zero scale) and a mirrored one (negative determinant: a reflection has
+    no rotation of its own) are refused.
+    """
+    m = np.asarray(matrix, dtype=float)
+    U, sv, Vt = np.linalg.svd(m)
+    if not sv[0] > 0 or sv[-1] <= MIN_GOAL_SCALE * sv[0]:
+        return None, "a zero (singular) scale: give it a non-zero scale on every axis"
+    if np.linalg.det(m) < 0:
+        return None, ("a mirrored transform (negative scale): make its scale positive on "
+                      "every axis")
+    return U @ Vt, None
+
+
+def _scale_warning(obj, arm_world) -> str | None:
+    scale = np.linalg.norm(np.array(arm_world, dtype=float)[:3, :3], axis=0)
+    if np.all(scale > 0) and scale.max() > scale.min() * (1.0 + 1e-4):
+        shown = ", ".join(f"{v:.4g}" for v in scale)
+        return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
+                "orientation goals are met in its scaled space, not as they look; apply the "
+                "scale (Object > Apply > Scale)")
     return None
 
 
@@ -377,6 +440,10 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
+    if any(settings.tasks[i].kind == "ORIENTATION" for i in names.values()):
+        warning = _scale_warning(obj, arm_world)
+        if warning is not None:
+            problems.append(warning)
     for name, index in names.items():
         t = settings.tasks[index]
         target = t.target
@@ -388,12 +455,11 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
                             "(or huge) transform; fix its location/rotation/scale")
             continue
         if t.kind == "ORIENTATION":
-            rotation = local.to_quaternion()
-            if not math.isfinite(rotation.w) or rotation.magnitude < 0.5:
-                problems.append(f"task {name!r} skipped: goal {target.name!r} has no rotation "
-                                "(zero scale?)")
+            rotation, why = goal_rotation(values[:3, :3])
+            if rotation is None:
+                problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
-            goals[name] = np.array(rotation.normalized().to_matrix(), dtype=float)
+            goals[name] = rotation
         else:
             goals[name] = values[:3, 3].copy()
     return goals, problems
@@ -426,14 +492,15 @@ def read_pose(obj, rig: RigModel) -> np.ndarray:
     return np.where(np.isfinite(q), q, 0.0)
 
 
-def write_pose(obj, rig: RigModel, q: np.ndarray) -> None:
-    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous)."""
+def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
+    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous);
+    ``bones``: only these (default: every moving bone)."""
     sk = rig.skeleton
     names, quats = sk.bone_quaternions(q)
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
     row = {name: i for i, name in enumerate(pose.keys())}
-    kept = [k for k, b in enumerate(names) if b in row]
+    kept = [k for k, b in enumerate(names) if b in row and (bones is None or b in bones)]
     modes = [pose[names[k]].rotation_mode for k in kept]
     quaternion = [k for k, mode in zip(kept, modes, strict=True) if mode == "QUATERNION"]
     if quaternion:  # all at once: one read, one write

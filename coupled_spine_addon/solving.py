@@ -8,7 +8,13 @@ values, nor the goals, nor the pose changed since the last one wrote its result.
 
 Bad input never raises: each unusable task or constraint is skipped and reported (in the
 returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
-when nothing can be solved.
+when nothing can be solved.  A task whose goal object was deleted stays in the list (as a
+constraint whose target is deleted does in Blender), reported and skipped.
+
+A solve moves only the joints its goals recruit (with the joints coupled to them): every
+other bone keeps the pose it has (its keys, or what the user gave it), and the posture pull
+(lowest priority) acts inside the recruited joints only, towards the pose the animation gives
+them before solving (or the rest pose, ``posture_target = "REST"``).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import numpy as np
 from . import renames
 from . import scene as crossing
 from .solver.constraints import ConstraintError
-from .solver.recruiting import RecruitingError
+from .solver.recruiting import RecruitingError, recruited_joints
 from .solver.skeleton import SkeletonError
 from .solver.solve import Solver, SolveResult
 from .solver.tasks import PostureTask, Task, TaskError
@@ -39,6 +45,7 @@ class Outcome:
     result: SolveResult | None = None
     milliseconds: float = 0.0
     goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
+    moved: np.ndarray | None = None  # per dof: may the solve move it (recruited)?
 
 
 @dataclass
@@ -50,6 +57,7 @@ class _Build:
     problems: list[str]
     options: dict
     solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
+    moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
 
 
 _builds: dict[str, tuple[tuple, _Build]] = {}
@@ -68,7 +76,7 @@ def structure_key(obj) -> tuple:
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
-                s.use_posture, round(s.posture_gain, 9))
+                s.use_posture, round(s.posture_gain, 9), s.posture_target)
     return (crossing.rig_inputs(obj), tasks, settings), tasks, task_problems
 
 
@@ -137,32 +145,45 @@ def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[s
             for name in solver.conflicts
         )
     build.solvers[names] = (solver, problems)
+    build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
     return solver, problems
 
 
+def moved_dofs(skeleton, tasks) -> np.ndarray:
+    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
+    tasks are built with them)?  Every other dof is left as the pose has it."""
+    joints = np.zeros(len(skeleton), dtype=bool)
+    for t in tasks:
+        joints |= recruited_joints(skeleton, t)
+    return joints[skeleton.dof_joint]
+
+
+def moved_bones(rig: crossing.RigModel, moved: np.ndarray) -> frozenset[str]:
+    """The bones owning a dof of ``moved``."""
+    sk = rig.skeleton
+    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
+
+
 def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
-    """Usable task names -> index in the settings, and problems; deleted goals remove tasks."""
+    """Usable task names -> index in the settings, and problems.  A task whose goal was
+    deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
     s = obj.coupled_spine
-    names, problems, deleted = {}, [], []
+    names, problems = {}, []
+    moving = None
     for i, t in enumerate(s.tasks):
         name = t.name or f"task {i + 1}"
         if name not in build.tasks:
             continue
-        if t.target is not None and not t.target.users_scene:
-            deleted.append(i)
-            problems.append(f"task {name!r} removed: its goal {t.target.name!r} was deleted")
-            continue
-        problem = "it has no goal object: pick one" if t.target is None else None
+        problem = crossing.goal_problem(s, i, scene)
         if problem is None:
-            problem = crossing.goal_problem(s, i, scene)
+            if moving is None:
+                moving = moved_bones(build.rig, moved_dofs(build.rig.skeleton,
+                                                           build.tasks.values()))
+            problem = crossing.goal_loop(obj, t.target, moving)
         if problem is not None:
             problems.append(f"task {name!r} skipped: {problem}")
             continue
         names[name] = i
-    for i in reversed(deleted):
-        s.tasks.remove(i)
-    if deleted:
-        s.active_task = min(s.active_task, max(len(s.tasks) - 1, 0))
     return names, problems
 
 
@@ -213,13 +234,17 @@ def _report(obj, outcome: Outcome) -> None:
 
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
                    report: bool = True, iterations: int | None = None,
-                   structure: tuple | None = None) -> Outcome:
+                   structure: tuple | None = None,
+                   reference: np.ndarray | None = None) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
-    ``force``: solve even if nothing changed.  ``write``: set the pose bones.  ``report``:
-    update the armature's status properties.  ``iterations``: instead of the armature's
-    setting.  ``structure``: :func:`structure_key` read beforehand, by a caller that knows the
-    rig has not changed since (a bake): the armature is then not read again.
+    ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
+    goals recruit).  ``report``: update the armature's status properties.  ``iterations``:
+    instead of the armature's setting.  ``structure``: :func:`structure_key` read beforehand,
+    by a caller that knows the rig has not changed since (a bake): the armature is then not
+    read again.  ``reference``: the configuration the animation gives this frame, which the
+    posture pull draws the recruited joints towards (default: the pose before solving, as
+    last seen not written by a solve).
     """
     start = time.perf_counter()
     outcome = Outcome()
@@ -235,18 +260,32 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     if build.rig is not None:
         solver, problems = _solver(build, frozenset(goals))
         outcome.problems.extend(problems)
+        outcome.moved = build.moved[frozenset(goals)]
         if solver is not None and solver.tasks:
             steps = obj.coupled_spine.iterations if iterations is None else iterations
-            _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome)
+            _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome,
+                   reference)
     outcome.milliseconds = 1e3 * (time.perf_counter() - start)
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
 
 
-def _inputs(obj, depsgraph, scene, structure: tuple | None,
-            problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
-    """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str]]:
+    """For a bake: the dofs a solve of ``obj``'s usable tasks moves (None: the rig cannot be
+    read) and the problems of the tasks it skips (deleted goals, ...)."""
+    problems: list[str] = []
+    build = _cached_build(obj, structure, problems)
+    if build.rig is None:
+        return None, problems
+    names, found = _goal_tasks(obj, scene, build)
+    problems.extend(found)
+    problems.extend(_solver(build, frozenset(names))[1])
+    return build.moved[frozenset(names)], problems
+
+
+def _cached_build(obj, structure: tuple | None, problems: list[str]) -> _Build:
+    """The (cached) build for ``obj``'s rig; its problems appended."""
     key, tasks, task_problems = structure_key(obj) if structure is None else structure
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
@@ -258,6 +297,13 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None,
         _builds[obj.name] = cached
     build = cached[1]
     problems.extend(build.problems)
+    return build
+
+
+def _inputs(obj, depsgraph, scene, structure: tuple | None,
+            problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+    """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+    build = _cached_build(obj, structure, problems)
     goals: dict[str, np.ndarray] = {}
     if build.rig is not None:
         names, found = _goal_tasks(obj, scene, build)
@@ -273,7 +319,17 @@ def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None)
     return _inputs(obj, depsgraph, scene, structure, [])[1]
 
 
-def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome) -> None:
+def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
+                       moved: np.ndarray) -> np.ndarray:
+    """The posture pull's target: ``q0`` (no pull) outside the recruited dofs, the animation's
+    configuration (or rest, zero) inside them."""
+    ref = q0.copy()
+    ref[moved] = 0.0 if s.posture_target == "REST" else animation[moved]
+    return ref
+
+
+def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome,
+           reference) -> None:
     s = obj.coupled_spine
     for t in solver.tasks:
         solver.set_goal(t.name, goals[t.name])
@@ -294,6 +350,10 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         return
     # Our own last result, exactly, if the pose is still the one it wrote.
     q0 = last[2] if ours else crossing.read_pose(obj, rig)
+    animation = reference if reference is not None else (last[3] if ours else q0)
+    moved = outcome.moved
+    if solver.posture is not None:
+        solver.posture.reference = _posture_reference(s, q0, animation, moved)
     try:
         result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
                               min_progress=s.min_progress)
@@ -303,8 +363,10 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     if not np.all(np.isfinite(result.q)):
         outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
         return
+    result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
     outcome.result = result
     if write:
-        crossing.write_pose(obj, rig, result.q)
+        crossing.write_pose(obj, rig, result.q, moved_bones(rig, moved))
         outcome.solved = True
-        _last_state[obj.name] = (state, crossing.pose_fingerprint(obj), result.q.copy())
+        _last_state[obj.name] = (state, crossing.pose_fingerprint(obj), result.q.copy(),
+                                 np.array(animation, dtype=float))

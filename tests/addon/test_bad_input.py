@@ -42,27 +42,49 @@ def _one(problems, *words):
     return hits[0]
 
 
-def test_a_deleted_goal_removes_its_task_and_the_rest_solves(rig):
-    head = rig.coupled_spine.tasks[1].target
+def _task_settings(task):
+    return (task.name, task.kind, task.bone, task.priority, task.weight, task.recruit_root)
+
+
+def test_a_deleted_goal_keeps_its_task_reported_and_skipped(rig):
+    head_task = rig.coupled_spine.tasks[1]
+    head_task.weight, head_task.recruit_root = 2.5, "vl1"
+    kept = _task_settings(head_task)
+    head = head_task.target
     for other in bpy.context.selected_objects:
         other.select_set(False)
     head.select_set(True)
     bpy.context.view_layer.objects.active = head
     assert bpy.ops.object.delete() == {"FINISHED"}  # the user's delete: unlinked everywhere
     outcome = _solve(rig)
-    _one(outcome.problems, "removed", "deleted")
-    assert [t.bone for t in rig.coupled_spine.tasks] == ["l_radiocarpal"]
-    assert outcome.solved and list(outcome.result.errors) == [2]
-    assert "deleted" in rig.coupled_spine.problems
+    problem = _one(outcome.problems, "Goal.skullbase.pos", "skipped", "was deleted")
+    assert "pick another goal object" in problem
+    # The task stays with everything the user set, as a constraint with a deleted target does.
+    assert [_task_settings(t) for t in rig.coupled_spine.tasks][1] == kept
+    assert outcome.solved and list(outcome.result.errors) == [2]  # the hand goal still solves
+    assert "was deleted" in rig.coupled_spine.problems
+    assert rig.coupled_spine.status.startswith("1 problem(s)")
 
 
-def test_deleting_a_goal_while_live_removes_its_task_at_once(rig):
+def test_a_goal_unlinked_from_every_collection_keeps_its_task(rig):
+    head = rig.coupled_spine.tasks[1].target
+    for collection in list(head.users_collection):
+        collection.objects.unlink(head)
+    outcome = _solve(rig)
+    _one(outcome.problems, "Goal.skullbase.pos", "skipped", "was deleted")
+    assert len(rig.coupled_spine.tasks) == 2
+    bpy.context.scene.collection.objects.link(head)  # linked back: the goal works again
+    outcome = _solve(rig)
+    assert not outcome.problems and sorted(outcome.result.errors) == [1, 2]
+
+
+def test_deleting_a_goal_while_live_keeps_its_task_and_reports_it(rig):
     rig.coupled_spine.enabled = True
     head = rig.coupled_spine.tasks[1].target
     with bpy.context.temp_override(selected_objects=[head], active_object=head, object=head):
         assert bpy.ops.object.delete() == {"FINISHED"}
     bpy.context.view_layer.update()  # depsgraph_update_post, no frame change
-    assert [t.bone for t in rig.coupled_spine.tasks] == ["l_radiocarpal"]
+    assert [t.bone for t in rig.coupled_spine.tasks] == ["l_radiocarpal", "skullbase"]
     assert "was deleted" in rig.coupled_spine.problems
 
 

@@ -138,6 +138,8 @@ def test_the_rig_is_read_once_and_edits_during_a_bake_are_reported(baking):
     scene = bpy.context.scene
     reference = bake.Baker(scene, [obj], 1, 10)
     reference.run()
+    obj.animation_data_clear()  # its keys would be the next bake's posture reference
+    crossing.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
     for _ in range(5):
         baker.step()
