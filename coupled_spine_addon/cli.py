@@ -12,16 +12,23 @@ With the ``bpy`` module (``python -m coupled_spine_addon``)::
     python -m coupled_spine_addon solve scene.blend --frame 12
     python -m coupled_spine_addon demo --out DIR [--cycles N]   (default 100 cycles, about a minute)
 
-Progress goes to stderr while a bake runs; a summary line goes to stdout at the end.  Any error
-exits non-zero with one line ``coupled_spine: error: <reason>``.  The .blend is written to a
-temporary file next to the target and renamed over it, so a failed run leaves the input intact.
-``--jobs N`` bakes several files at once, one process per file (the same command, per file).
+Progress, and Blender's own messages (``Read blend:``, ``Info: Saved copy as``), go to
+stderr; stdout carries only the summary line (one per file).  Any error exits non-zero with one
+line ``coupled_spine: error: <reason>``; the arguments are checked before any file is opened.
+The .blend is written to a temporary file next to the target and renamed over it, so a failed
+run leaves the input intact; a file written over (the input, by default) is kept first as
+``FILE.blend1``, as Blender's own save does.  ``--jobs N`` bakes several files at once, one
+process per file (the same command, per file).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -64,12 +71,15 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("files", nargs="*", metavar="FILE", help=files_help)
     b.add_argument("--start", type=int, help="first frame (default: the scene's)")
     b.add_argument("--end", type=int, help="last frame (default: the scene's)")
-    b.add_argument("--output", "-o", help="write here instead of over the input (one file)")
+    b.add_argument("--output", "-o", help="write here instead of over the input (one file; "
+                   "by default the input is baked in place and its previous version kept as "
+                   "FILE.blend1)")
     b.add_argument("--output-dir", help="write each baked file into this folder")
     b.add_argument("--armature", action="append", default=None, metavar="NAME",
                    help="armature to bake (repeatable; default: all with goals)")
     b.add_argument("--period", type=float, default=0.0,
-                   help="frames per cycle for drift (default: from the periodic goals)")
+                   help="frames per cycle for drift, at least 1 (default 0: from the periodic "
+                   "goals)")
     b.add_argument("--from-current", action="store_true",
                    help="start from the pose at the first frame instead of the rest pose")
     b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
@@ -125,21 +135,36 @@ def open_blend(path: str) -> None:
     if not p.is_file():
         raise CliError(f"not a file: {path}")
     try:
-        bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+        with blender_output_to_stderr():
+            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
     except RuntimeError as exc:
         raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
 
 
+def backup_path(target: str | Path) -> Path:
+    """Where a file written over keeps its previous version: ``FILE.blend1``, as Blender."""
+    path = Path(target)
+    return path.with_name(path.name + "1")
+
+
 def save_blend_atomic(target: str) -> None:
-    """Save the open file to ``target`` through a temporary file and a rename."""
+    """Save the open file to ``target`` through a temporary file and a rename; a file already
+    there is kept as ``target`` + ``1`` first (``scene.blend1``), as Blender's save does."""
     target_path = Path(target).resolve()
     if not target_path.parent.is_dir():
         raise CliError(f"no such folder for the output: {target_path.parent}")
     tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
     try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
+        with blender_output_to_stderr():
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
         if not tmp.is_file():
             raise CliError(f"Blender did not write {target}")
+        if target_path.is_file():
+            try:
+                shutil.copy2(target_path, backup_path(target_path))
+            except OSError as exc:
+                raise CliError(f"cannot keep {target} as {backup_path(target).name} (nothing "
+                               f"written): {_one_line(exc)}") from None
         os.replace(tmp, target_path)
     except RuntimeError as exc:
         raise CliError(f"cannot save {target}: {_one_line(exc)}") from None
@@ -147,6 +172,59 @@ def save_blend_atomic(target: str) -> None:
         for leftover in (tmp, tmp.with_name(tmp.name + "1")):
             if leftover.exists():
                 leftover.unlink()
+
+
+def _flush_c_stdout() -> None:
+    with contextlib.suppress(OSError, AttributeError, TypeError):  # no C library to reach
+        ctypes.CDLL(None).fflush(None)
+
+
+def _print_to(fd: int | None):
+    """A function printing one line to file descriptor ``fd`` (None: to ``sys.stdout``)."""
+    def say(line: str) -> None:
+        if fd is None:
+            print(line, flush=True)
+        else:
+            os.write(fd, (line + "\n").encode())
+    return say
+
+
+_summary = _print_to(None)  #: prints a summary line to the real stdout
+
+
+@contextlib.contextmanager
+def blender_output_to_stderr():
+    """Send whatever is printed to the process's stdout meanwhile (Blender's ``Read blend:``,
+    ``Info: Saved copy as``, stray prints) to stderr: stdout is for the summary lines, which
+    :data:`_summary` still writes there."""
+    global _summary
+    try:
+        sys.stdout.flush()
+        own = sys.stdout.fileno() == 1  # not, e.g., a test's captured stream
+    except (OSError, ValueError, AttributeError):
+        own = False
+    try:
+        saved = os.dup(1)
+    except OSError:
+        yield
+        return
+    _flush_c_stdout()
+    os.dup2(2, 1)
+    before = _summary
+    if own and before is _summary_default:
+        _summary = _print_to(saved)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        _flush_c_stdout()
+        _summary = before
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+_summary_default = _summary
 
 
 def _one_line(exc: BaseException) -> str:
@@ -204,15 +282,57 @@ def _files(args, launcher: str) -> list[str | None]:
     raise CliError(f"{args.command}: give a .blend file", EXIT_USAGE)
 
 
-def cmd_bake(args, launcher: str) -> int:
-    files = _files(args, launcher)
+def check_bake_args(args, files: list[str | None]) -> None:
+    """Raise :class:`CliError` for any bad argument, before any file is opened or baked."""
     if args.jobs < 1:
         raise CliError("--jobs must be at least 1", EXIT_USAGE)
+    if args.start is not None and args.end is not None and args.end < args.start:
+        raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the start",
+                       EXIT_USAGE)
+    if not math.isfinite(args.period) or (args.period != 0 and args.period < 1):
+        raise CliError(f"bad --period {args.period:g}: give at least 1 frame per cycle (or 0: "
+                       "from the periodic goals)", EXIT_USAGE)
+    if not (math.isfinite(args.cycle_tolerance) and args.cycle_tolerance >= 0):
+        raise CliError(f"bad cycle tolerance {args.cycle_tolerance!r}: it must be 0 (solve "
+                       "every frame) or a positive number of radians", EXIT_USAGE)
+    if args.output and args.output_dir:
+        raise CliError("give --output or --output-dir, not both", EXIT_USAGE)
     if args.output and len(files) > 1:
         raise CliError("--output takes one input file; use --output-dir for several",
                        EXIT_USAGE)
+    for path in files:
+        if path is not None and not Path(path).is_file():
+            raise CliError(f"no such file: {path}" if not Path(path).exists()
+                           else f"not a file: {path}")
+    if args.output:
+        out = Path(args.output)
+        if out.is_dir():
+            raise CliError(f"--output {args.output} is a folder: give a .blend file name")
+        if not out.resolve().parent.is_dir():
+            raise CliError(f"no such folder for the output: {out.resolve().parent}")
     if args.output_dir and not Path(args.output_dir).is_dir():
         raise CliError(f"no such folder: {args.output_dir}")
+    targets: dict[Path, str] = {}
+    for path in files:
+        if path is None:
+            continue
+        if args.output:
+            target = Path(args.output)
+        elif args.output_dir:
+            target = Path(args.output_dir) / Path(path).name
+        else:
+            target = Path(path)
+        key = target.resolve()
+        if key in targets:
+            raise CliError(f"{targets[key]} and {path} would both be written to {target}: "
+                           "give each file once (and distinct names with --output-dir)",
+                           EXIT_USAGE)
+        targets[key] = path
+
+
+def cmd_bake(args, launcher: str) -> int:
+    files = _files(args, launcher)
+    check_bake_args(args, files)
     if len(files) > 1:
         return _bake_in_processes(files, args, launcher)
     return _bake_one(files[0], args)
@@ -246,7 +366,7 @@ def _bake_one(path: str | None, args) -> int:
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
-    print(f"{PROG} bake: {label}: {report.summary()} -> {target}", flush=True)
+    _summary(f"{PROG} bake: {label}: {report.summary()} -> {target}")
     return EXIT_OK
 
 
@@ -294,7 +414,7 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
         out, err = proc.communicate()
         if proc.returncode == 0:
             lines = [ln for ln in out.splitlines() if ln.startswith(f"{PROG} bake:")]
-            print(lines[-1] if lines else f"{PROG} bake: {path}: done", flush=True)
+            _summary(lines[-1] if lines else f"{PROG} bake: {path}: done")
         else:
             failed += 1
             errors = [ln for ln in err.splitlines() if ln.strip()]
@@ -306,8 +426,8 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
             done = len(files) - len(pending) - len(running)
             print(f"{PROG}: {done}/{len(files)} files done", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - t0
-    print(f"{PROG} bake: {len(files)} files, {len(files) - failed} baked, {failed} failed, "
-          f"in {seconds:.1f} s with {args.jobs} job(s)", flush=True)
+    _summary(f"{PROG} bake: {len(files)} files, {len(files) - failed} baked, {failed} failed, "
+             f"in {seconds:.1f} s with {args.jobs} job(s)")
     if failed:
         raise CliError(f"{failed} of {len(files)} files failed")
     return EXIT_OK
@@ -319,6 +439,8 @@ def cmd_solve(args, launcher: str) -> int:
     files = _files(args, launcher)
     if len(files) > 1:
         raise CliError("solve takes one .blend file", EXIT_USAGE)
+    if args.output and not Path(args.output).resolve().parent.is_dir():
+        raise CliError(f"no such folder for the output: {Path(args.output).resolve().parent}")
     if files[0] is not None:
         open_blend(files[0])
     elif not bpy.data.filepath:
@@ -351,8 +473,8 @@ def cmd_solve(args, launcher: str) -> int:
                      f"({outcome.milliseconds:.1f} ms), error {errs}")
     if args.output:
         save_blend_atomic(args.output)
-    print(f"{PROG} solve: {label}: frame {frame}: {'; '.join(lines)}"
-          + (f" -> {args.output}" if args.output else ""), flush=True)
+    _summary(f"{PROG} solve: {label}: frame {frame}: {'; '.join(lines)}"
+             + (f" -> {args.output}" if args.output else ""))
     return EXIT_OK
 
 
@@ -365,7 +487,7 @@ def cmd_demo(args, launcher: str) -> int:
         raise CliError("--period must be at least 4 frames", EXIT_USAGE)
     summary = demo.run(args.out, cycles=args.cycles, period=args.period, spine=args.spine,
                        resolution=tuple(args.resolution), quiet=args.quiet)
-    print(f"{PROG} demo: {summary}", flush=True)
+    _summary(f"{PROG} demo: {summary}")
     return EXIT_OK
 
 
@@ -377,8 +499,9 @@ def main(argv: list[str], launcher: str = MODULE) -> int:
     undo = []
     try:
         args = _parser(launcher).parse_args(argv)
-        undo = ensure_registered()
-        return _COMMANDS[args.command](args, launcher)
+        with blender_output_to_stderr():
+            undo = ensure_registered()
+            return _COMMANDS[args.command](args, launcher)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
         return exc.code

@@ -126,8 +126,14 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
     def execute(self, context):
         obj = scene.armature_of(context)
         bones = obj.data.bones
-        if self.kind != "COM" and not self.bone and len(bones):
-            self.bone = (bones.active or bones[-1]).name
+        if self.kind != "COM" and not self.bone:
+            active = context.active_pose_bone if context.active_object == obj else None
+            active = active.bone if active is not None else bones.active
+            if active is None:
+                self.report({"ERROR"}, f"No active bone in {obj.name!r}: select the bone the "
+                            "goal is for (Pose Mode), or give its name in Bone")
+                return {"CANCELLED"}
+            self.bone = active.name
         if self.kind != "COM" and self.bone not in bones:
             self.report({"ERROR"}, f"Bone {self.bone!r} is not in {obj.name!r}: pick a bone")
             return {"CANCELLED"}

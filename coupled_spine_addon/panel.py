@@ -11,9 +11,11 @@ from .props import TASK_ICONS
 class COUPLED_SPINE_UL_tasks(bpy.types.UIList):  # noqa: N801
     def draw_item(self, context, layout, data, item, icon, active_data, active_prop, index=0):
         row = layout.row(align=True)
-        row.active = item.enabled and item.target is not None
+        lost = item.target is None or not item.target.users_scene  # its goal was deleted
+        row.active = item.enabled and not lost
         row.prop(item, "enabled", text="")
-        row.label(text=item.name or f"task {index + 1}", icon=TASK_ICONS.get(item.kind, "DOT"))
+        icon = "ERROR" if lost else TASK_ICONS.get(item.kind, "DOT")
+        row.label(text=item.name or f"task {index + 1}", icon=icon)
         row.label(text="COM" if item.kind == "COM" else (item.bone or "?"))
         row.label(text=f"p{item.priority}  w{item.weight:g}")
 

@@ -14,11 +14,12 @@ bone that no longer exists is then reported, as before.
 from __future__ import annotations
 
 import hashlib
+import json
 
 import bpy
 import numpy as np
 
-_SEP = "\t"
+_SEP = "\t"  #: the separator of the first stored format (a name with a tab broke it)
 
 
 def _bones_now(data: bpy.types.Armature) -> list[tuple[str, str, str]]:
@@ -41,11 +42,19 @@ def _bones_now(data: bpy.types.Armature) -> list[tuple[str, str, str]]:
 
 
 def _encode(bones: list[tuple[str, str, str]]) -> str:
-    return "\n".join(_SEP.join(b) for b in bones)
+    """JSON: bone names may hold any character (tabs and newlines too)."""
+    return json.dumps(bones, ensure_ascii=False, separators=(",", ":"))
 
 
 def _decode(text: str) -> list[tuple[str, ...]]:
-    return [tuple(line.split(_SEP)) for line in text.splitlines()] if text else []
+    if not text:
+        return []
+    if text.startswith("["):
+        try:
+            return [tuple(b) for b in json.loads(text)]
+        except (ValueError, TypeError):
+            return []
+    return [tuple(line.split(_SEP)) for line in text.splitlines()]  # files saved before
 
 
 def follow(obj: bpy.types.Object) -> dict[str, str]:
