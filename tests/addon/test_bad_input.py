@@ -288,3 +288,127 @@ def test_edit_mode_pauses_solving(rig):
     assert not outcome.solved and _pose(rig) == before
     bpy.ops.object.mode_set(mode="POSE")
     assert _solve(rig).solved
+
+
+def test_a_bake_skips_a_task_whose_goal_was_deleted_and_says_so(rig):
+    from coupled_spine_addon import bake
+
+    head = rig.coupled_spine.tasks[1].target
+    with bpy.context.temp_override(selected_objects=[head], active_object=head, object=head):
+        assert bpy.ops.object.delete() == {"FINISHED"}
+    report = bake.bake(bpy.context.scene, [rig], 1, 3)
+    own = report.armatures[0]
+    assert own.skipped == [_one(own.skipped, "'Goal.skullbase.pos' skipped", "was deleted")]
+    assert "'Goal.skullbase.pos' skipped: its goal 'Goal.skullbase.pos' was deleted" in (
+        report.summary())
+    assert list(own.errors) == [2] and len(rig.coupled_spine.tasks) == 2
+    rig.coupled_spine.tasks[0].target = None  # no goal left at all: the bake refuses
+    with pytest.raises(bake.BakeError, match="no goal to bake"):
+        bake.bake(bpy.context.scene, [rig], 1, 3)
+
+
+def _orientation_rig(humanoid, goal):
+    obj = humanoid("COUPLED8", "SPINE")
+    task = goal(obj, "skullbase", kind="ORIENTATION")
+    return obj, task.target
+
+
+@pytest.mark.parametrize(("scale", "why"), [
+    ((0.0, 0.0, 0.0), "zero (singular) scale"),
+    ((1.0, 0.0, 1.0), "zero (singular) scale"),
+    ((1.0, 1.0, -1.0), "mirrored transform"),
+])
+def test_a_singular_or_mirrored_orientation_goal_is_skipped_and_the_pose_kept(
+        humanoid, goal, scale, why):
+    obj, target = _orientation_rig(humanoid, goal)
+    target.rotation_euler = (0.4, 0.2, 0.1)
+    target.scale = scale
+    before = _pose(obj)
+    outcome = _solve(obj)
+    message = _one(outcome.problems, "skipped", why)
+    assert "scale" in message and target.name in message
+    assert not outcome.solved and _pose(obj) == before
+    assert obj.coupled_spine.status.startswith("not solved")
+
+
+def test_a_scaled_orientation_goal_gives_the_rotation_of_its_normalised_matrix(humanoid,
+                                                                              goal):
+    obj, target = _orientation_rig(humanoid, goal)
+    target.rotation_euler = (0.15, 0.1, 0.05)
+    bpy.context.view_layer.update()
+    unscaled = target.matrix_world.to_3x3().normalized()
+    target.scale = (1.0, 3.0, 0.5)
+    outcome = _solve(obj)
+    assert outcome.solved and outcome.problems == []
+    solved = _solve(obj)  # the same goal as without the scale
+    target.scale = (1.0, 1.0, 1.0)
+    reference = _solve(obj)
+    np.testing.assert_allclose(solved.goals[obj.coupled_spine.tasks[0].name],
+                               np.array(unscaled), atol=1e-6)
+    np.testing.assert_allclose(solved.result.q, reference.result.q, atol=1e-6)
+
+
+def test_a_goal_on_a_bone_that_cannot_move_says_so(humanoid, goal):
+    obj = humanoid("COUPLED8", "SPINE")
+    goal(obj, "sacroiliac").target.location.y -= 0.05
+    before = _pose(obj)
+    outcome = _solve(obj)
+    message = _one(outcome.problems, "'sacroiliac'", "no recruited joints that can move")
+    assert "recruit from a bone further up or pick another bone" in message
+    assert not outcome.solved and _pose(obj) == before
+
+
+def test_add_goal_uses_the_active_bone_or_reports_there_is_none(humanoid):
+    obj = humanoid("UNCOUPLED8", "SPINE")
+    bpy.context.view_layer.objects.active = obj
+    obj.data.bones.active = None
+    with pytest.raises(RuntimeError, match="No active bone"):
+        bpy.ops.coupled_spine.add_goal()
+    assert len(obj.coupled_spine.tasks) == 0
+    assert not [o for o in bpy.data.objects if o.type == "EMPTY"]
+    obj.data.bones.active = obj.data.bones["vt6"]
+    assert bpy.ops.coupled_spine.add_goal() == {"FINISHED"}
+    assert obj.coupled_spine.tasks[0].bone == "vt6"
+
+
+def test_a_goal_parented_below_its_own_effector_is_a_reported_loop(humanoid, goal):
+    obj = humanoid("UNCOUPLED8", "FULL")
+    task = goal(obj, "l_elbow", recruit_root="l_shoulder")
+    target = task.target
+    world = target.matrix_world.copy()
+    target.parent, target.parent_type, target.parent_bone = obj, "BONE", "l_radiocarpal"
+    target.matrix_world = world
+    before = _pose(obj)
+    outcome = _solve(obj)
+    message = _one(outcome.problems, "parented to bone 'l_radiocarpal'", "dependency loop")
+    assert target.name in message
+    assert not outcome.solved and _pose(obj) == before
+    target.parent_bone = "vt1"  # above the chain the goal recruits: no loop
+    target.matrix_world = world
+    outcome = _solve(obj)
+    assert outcome.solved and outcome.problems == []
+
+
+def test_a_non_uniformly_scaled_armature_warns_orientation_goals(humanoid, goal):
+    obj, target = _orientation_rig(humanoid, goal)
+    target.rotation_euler = (0.15, 0.0, 0.0)
+    obj.scale = (1.0, 1.0, 1.6)
+    outcome = _solve(obj)
+    _one(outcome.problems, "non-uniform scale", "apply the scale")
+    assert outcome.solved and "1 problem(s)" in obj.coupled_spine.status
+    obj.scale = (1.3, 1.3, 1.3)  # uniform: no warning
+    assert _solve(obj).problems == []
+
+
+def test_renames_are_followed_after_a_name_with_a_tab(humanoid, goal):
+    obj = humanoid("COUPLED8", "SPINE")
+    task = goal(obj, "skullbase", recruit_root="vt1")
+    task.target.location.y -= 0.03
+    assert _solve(obj).solved
+    for name in ("skull\tbase", "head", "head\nnew"):
+        obj.data.bones[task.bone].name = name
+        outcome = _solve(obj)
+        assert outcome.solved and outcome.problems == [], name
+        assert task.bone == name
+    obj.data.bones["vt1"].name = "T1\tupper"
+    assert _solve(obj).problems == [] and task.recruit_root == "T1\tupper"

@@ -66,13 +66,47 @@ def test_module_bake_writes_output_and_keeps_input(tmp_path):
     assert not list(tmp_path.glob(".*tmp*"))
 
 
-def test_module_bake_in_place_uses_scene_range(tmp_path):
+def test_module_bake_in_place_uses_scene_range_and_keeps_a_backup(tmp_path):
     src = _save_chain_scene(tmp_path / "scene.blend")
+    before = src.read_bytes()
     proc = _run_module("bake", src, "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert "frame " not in proc.stderr  # quiet
-    assert f"{2 * PERIOD} frames (1-{2 * PERIOD})" in proc.stdout
+    # stdout is the summary line alone; Blender's own messages went to stderr.
+    assert proc.stdout.splitlines() == [proc.stdout.strip()]
+    assert proc.stdout.startswith(f"coupled_spine bake: scene.blend: {2 * PERIOD} frames "
+                                  f"(1-{2 * PERIOD})")
+    assert "Read blend" in proc.stderr and "Read blend" not in proc.stdout
+    # The input was written over, and its previous version kept as scene.blend1.
+    backup = tmp_path / "scene.blend1"
+    assert backup.read_bytes() == before
     assert _baked_keys(src) == 2 * PERIOD * 4 * 4
+    assert _baked_keys(backup) == 0
+
+
+@pytest.mark.parametrize(("args", "reason"), [
+    (["bake", "{scene}", "--period", "0.5"], "bad --period 0.5"),
+    (["bake", "{scene}", "--period", "-4"], "bad --period -4"),
+    (["bake", "{scene}", "--output", "{tmp}/missing/out.blend"], "no such folder for the output"),
+    (["bake", "{scene}", "{scene}", "--output-dir", "{tmp}"], "would both be written to"),
+    (["bake", "{scene}", "{scene}"], "would both be written to"),
+    (["bake", "{scene}", "--output", "{tmp}"], "is a folder"),
+    (["bake", "{scene}", "--output", "{tmp}/o.blend", "--output-dir", "{tmp}"], "not both"),
+    (["solve", "{scene}", "--output", "{tmp}/missing/out.blend"], "no such folder"),
+])
+def test_bad_arguments_fail_before_any_file_is_opened(tmp_path, capsys, args, reason):
+    scene = _save_chain_scene(tmp_path / "scene.blend")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    before = scene.read_bytes()
+    capsys.readouterr()
+    code = cli.main([a.format(scene=scene, tmp=tmp_path) for a in args])
+    err = capsys.readouterr().err
+    assert code != 0
+    lines = _error_lines(err)
+    assert len(lines) == 1 and reason in lines[0], err
+    assert bpy.data.filepath == ""  # nothing was opened, so nothing baked
+    assert scene.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.blend"]
 
 
 @pytest.mark.parametrize(("args", "reason"), [
