@@ -239,7 +239,9 @@ class _Track:
         # their bones have any), else they hold what the armature shows now.  The posture
         # pull draws the solved ones towards the rest pose (``from_rest``) or the pose before
         # the bake, not towards the keys it replaces: a bake does not depend on old keys.
-        self.animated = bool(_animated_bones(obj) - self.bones)
+        self.animated = frozenset(_animated_bones(obj) - self.bones)
+        dof_bone = [sk.joints[j].bone_name for j in sk.dof_joint]
+        self.animated_dofs = np.array([b in self.animated for b in dof_bone], dtype=bool)
         self.q_before = crossing.read_pose(obj, self.rig)
         self.posture_reference = sk.zero() if from_rest else self.q_before
         free = {j.bone_name for j in sk.joints if j.type is JointType.FREE}
@@ -271,14 +273,15 @@ class _Track:
         bake does not solve; the solved ones hold what the armature showed before."""
         if not self.animated:
             return self.q_before
-        return np.where(self.moved, self.q_before, crossing.read_pose(obj, self.rig))
+        now = crossing.read_pose(obj, self.rig, self.animated)
+        return np.where(self.animated_dofs, now, self.q_before)
 
     def watched(self, goals: dict, q_now: np.ndarray) -> dict:
         """What must repeat for a frame to copy the one a period before: the goals, and the
         animation of the bones the bake does not solve."""
         if not self.animated:
             return goals
-        return {**goals, "\0animation": q_now[~self.moved]}
+        return {**goals, "\0animation": q_now[self.animated_dofs]}
 
     def record(self, obj, k: int, q: np.ndarray) -> None:
         self.q[k] = q
@@ -379,11 +382,11 @@ class Baker:
 
     def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None,
                reference: np.ndarray):
-        if warm is not None and not solving.shows(obj, warm):
-            # Warm start from the previous frame (only the bones the bake solves).
-            crossing.write_pose(obj, track.rig, warm, track.bones)
+        # ``warm``: the previous frame's solution for the solved dofs, the animation for the
+        # others (None: start from the pose shown).
         outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
-                                         structure=track.structure, reference=reference)
+                                         structure=track.structure, reference=reference,
+                                         warm_start=warm)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve: add a goal"
             raise BakeError(f"{obj.name}, frame {scene.frame_current}: {why}")

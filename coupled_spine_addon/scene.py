@@ -481,10 +481,11 @@ def pose_fingerprint(obj) -> bytes:
     return buf.tobytes()
 
 
-def read_pose(obj, rig: RigModel) -> np.ndarray:
-    """The configuration of the current pose (bones of another kind are read as they can)."""
+def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
+    """The configuration of the current pose (bones of another kind are read as they can);
+    ``bones``: read only these, the others' dofs are zero."""
     pose = obj.pose.bones
-    moving = [b for b in _moving_bones(rig) if b in pose]
+    moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
     basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
     rotations = dict(zip(moving, _rotations(basis[:, :3, :3]), strict=True))
     translations = dict(zip(moving, basis[:, :3, 3], strict=True))

@@ -58,6 +58,15 @@ class _Build:
     options: dict
     solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
     moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
+    moved_bones: dict = field(default_factory=dict)  # frozenset of task names -> bone names
+    moving: frozenset | None = None  # the bones any of its tasks moves (read lazily)
+
+    def moving_bones(self) -> frozenset[str]:
+        """The bones any usable task of this build moves (a goal parented to one loops)."""
+        if self.moving is None:
+            self.moving = moved_bones(self.rig, moved_dofs(self.rig.skeleton,
+                                                           self.tasks.values()))
+        return self.moving
 
 
 _builds: dict[str, tuple[tuple, _Build]] = {}
@@ -146,6 +155,7 @@ def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[s
         )
     build.solvers[names] = (solver, problems)
     build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
+    build.moved_bones[names] = moved_bones(build.rig, build.moved[names])
     return solver, problems
 
 
@@ -169,17 +179,13 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
     deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
     s = obj.coupled_spine
     names, problems = {}, []
-    moving = None
     for i, t in enumerate(s.tasks):
         name = t.name or f"task {i + 1}"
         if name not in build.tasks:
             continue
         problem = crossing.goal_problem(s, i, scene)
-        if problem is None:
-            if moving is None:
-                moving = moved_bones(build.rig, moved_dofs(build.rig.skeleton,
-                                                           build.tasks.values()))
-            problem = crossing.goal_loop(obj, t.target, moving)
+        if problem is None and t.target.parent is not None:
+            problem = crossing.goal_loop(obj, t.target, build.moving_bones())
         if problem is not None:
             problems.append(f"task {name!r} skipped: {problem}")
             continue
@@ -235,7 +241,8 @@ def _report(obj, outcome: Outcome) -> None:
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
                    report: bool = True, iterations: int | None = None,
                    structure: tuple | None = None,
-                   reference: np.ndarray | None = None) -> Outcome:
+                   reference: np.ndarray | None = None,
+                   warm_start: np.ndarray | None = None) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
@@ -244,7 +251,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     by a caller that knows the rig has not changed since (a bake): the armature is then not
     read again.  ``reference``: the configuration the animation gives this frame, which the
     posture pull draws the recruited joints towards (default: the pose before solving, as
-    last seen not written by a solve).
+    last seen not written by a solve).  ``warm_start``: the configuration to start from instead
+    of the pose (a bake's warm start: the previous frame's solution and the animation).
     """
     start = time.perf_counter()
     outcome = Outcome()
@@ -264,7 +272,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         if solver is not None and solver.tasks:
             steps = obj.coupled_spine.iterations if iterations is None else iterations
             _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome,
-                   reference)
+                   reference, build.moved_bones[frozenset(goals)], warm_start)
     outcome.milliseconds = 1e3 * (time.perf_counter() - start)
     if report and not outcome.skipped:
         _report(obj, outcome)
@@ -329,7 +337,7 @@ def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
 
 
 def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome,
-           reference) -> None:
+           reference, bones, warm_start) -> None:
     s = obj.coupled_spine
     for t in solver.tasks:
         solver.set_goal(t.name, goals[t.name])
@@ -349,7 +357,10 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         outcome.skipped = True
         return
     # Our own last result, exactly, if the pose is still the one it wrote.
-    q0 = last[2] if ours else crossing.read_pose(obj, rig)
+    if warm_start is not None:
+        q0 = np.array(warm_start, dtype=float)
+    else:
+        q0 = last[2] if ours else crossing.read_pose(obj, rig)
     animation = reference if reference is not None else (last[3] if ours else q0)
     moved = outcome.moved
     if solver.posture is not None:
@@ -366,7 +377,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
     outcome.result = result
     if write:
-        crossing.write_pose(obj, rig, result.q, moved_bones(rig, moved))
+        crossing.write_pose(obj, rig, result.q, bones)
         outcome.solved = True
         _last_state[obj.name] = (state, crossing.pose_fingerprint(obj), result.q.copy(),
                                  np.array(animation, dtype=float))

@@ -13,7 +13,7 @@ from mathutils import Vector  # noqa: E402
 from coupled_spine_addon import scene  # noqa: E402
 
 SETTINGS = ("enabled", "use_coupling", "use_limits", "iterations", "damping", "tolerance",
-            "use_posture", "posture_gain", "active_task")
+            "use_posture", "posture_target", "posture_gain", "active_task")
 
 
 def _settings(obj):
@@ -40,6 +40,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     s = obj.coupled_spine
     s.iterations, s.damping, s.tolerance = 7, 0.2, 1e-5
     s.use_coupling, s.use_posture, s.posture_gain = False, False, 0.2
+    s.posture_target = "REST"
     obj.pose.bones["vl5"].ik_max_x = 0.2  # a user-edited limit
     term = obj.data.coupled_spine.constraints[0].coefficients[0]
     term.value = 0.5  # a user-edited coefficient
