@@ -135,7 +135,7 @@ def open_blend(path: str) -> None:
     if not p.is_file():
         raise CliError(f"not a file: {path}")
     try:
-        with blender_output_to_stderr():
+        with blender_output_to_stderr(python=True):
             bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
     except RuntimeError as exc:
         raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
@@ -155,7 +155,7 @@ def save_blend_atomic(target: str) -> None:
         raise CliError(f"no such folder for the output: {target_path.parent}")
     tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
     try:
-        with blender_output_to_stderr():
+        with blender_output_to_stderr(python=True):
             bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
         if not tmp.is_file():
             raise CliError(f"Blender did not write {target}")
@@ -179,25 +179,12 @@ def _flush_c_stdout() -> None:
         ctypes.CDLL(None).fflush(None)
 
 
-def _print_to(fd: int | None):
-    """A function printing one line to file descriptor ``fd`` (None: to ``sys.stdout``)."""
-    def say(line: str) -> None:
-        if fd is None:
-            print(line, flush=True)
-        else:
-            os.write(fd, (line + "\n").encode())
-    return say
-
-
-_summary = _print_to(None)  #: prints a summary line to the real stdout
-
-
 @contextlib.contextmanager
-def blender_output_to_stderr():
-    """Send whatever is printed to the process's stdout meanwhile (Blender's ``Read blend:``,
-    ``Info: Saved copy as``, stray prints) to stderr: stdout is for the summary lines, which
-    :data:`_summary` still writes there."""
-    global _summary
+def blender_output_to_stderr(python: bool = False):
+    """Send what Blender itself prints to the process's stdout meanwhile (``Read blend:``:
+    C-level writes to file descriptor 1) to stderr.  ``python``: Python's ``sys.stdout`` too
+    (around an operator, whose reports, ``Info: Saved copy as``, are printed there); else
+    ``sys.stdout`` (the summary lines) still goes to the real stdout."""
     try:
         sys.stdout.flush()
         own = sys.stdout.fileno() == 1  # not, e.g., a test's captured stream
@@ -210,21 +197,23 @@ def blender_output_to_stderr():
         return
     _flush_c_stdout()
     os.dup2(2, 1)
-    before = _summary
-    if own and before is _summary_default:
-        _summary = _print_to(saved)
+    python_stdout = sys.stdout
+    own = own and not python
+    if python:
+        sys.stdout = sys.stderr
+    elif own:
+        sys.stdout = open(saved, "w", buffering=1, closefd=False)  # noqa: SIM115
     try:
         yield
     finally:
         with contextlib.suppress(OSError, ValueError):
             sys.stdout.flush()
+        if own:
+            sys.stdout.close()
+        sys.stdout = python_stdout
         _flush_c_stdout()
-        _summary = before
         os.dup2(saved, 1)
         os.close(saved)
-
-
-_summary_default = _summary
 
 
 def _one_line(exc: BaseException) -> str:
@@ -366,7 +355,7 @@ def _bake_one(path: str | None, args) -> int:
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
-    _summary(f"{PROG} bake: {label}: {report.summary()} -> {target}")
+    print(f"{PROG} bake: {label}: {report.summary()} -> {target}", flush=True)
     return EXIT_OK
 
 
@@ -414,7 +403,7 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
         out, err = proc.communicate()
         if proc.returncode == 0:
             lines = [ln for ln in out.splitlines() if ln.startswith(f"{PROG} bake:")]
-            _summary(lines[-1] if lines else f"{PROG} bake: {path}: done")
+            print(lines[-1] if lines else f"{PROG} bake: {path}: done", flush=True)
         else:
             failed += 1
             errors = [ln for ln in err.splitlines() if ln.strip()]
@@ -426,8 +415,8 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
             done = len(files) - len(pending) - len(running)
             print(f"{PROG}: {done}/{len(files)} files done", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - t0
-    _summary(f"{PROG} bake: {len(files)} files, {len(files) - failed} baked, {failed} failed, "
-             f"in {seconds:.1f} s with {args.jobs} job(s)")
+    print(f"{PROG} bake: {len(files)} files, {len(files) - failed} baked, {failed} failed, "
+          f"in {seconds:.1f} s with {args.jobs} job(s)", flush=True)
     if failed:
         raise CliError(f"{failed} of {len(files)} files failed")
     return EXIT_OK
@@ -473,8 +462,8 @@ def cmd_solve(args, launcher: str) -> int:
                      f"({outcome.milliseconds:.1f} ms), error {errs}")
     if args.output:
         save_blend_atomic(args.output)
-    _summary(f"{PROG} solve: {label}: frame {frame}: {'; '.join(lines)}"
-             + (f" -> {args.output}" if args.output else ""))
+    print(f"{PROG} solve: {label}: frame {frame}: {'; '.join(lines)}"
+          + (f" -> {args.output}" if args.output else ""), flush=True)
     return EXIT_OK
 
 
@@ -487,7 +476,7 @@ def cmd_demo(args, launcher: str) -> int:
         raise CliError("--period must be at least 4 frames", EXIT_USAGE)
     summary = demo.run(args.out, cycles=args.cycles, period=args.period, spine=args.spine,
                        resolution=tuple(args.resolution), quiet=args.quiet)
-    _summary(f"{PROG} demo: {summary}")
+    print(f"{PROG} demo: {summary}", flush=True)
     return EXIT_OK
 
 
