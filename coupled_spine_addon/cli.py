@@ -12,16 +12,23 @@ With the ``bpy`` module (``python -m coupled_spine_addon``)::
     python -m coupled_spine_addon solve scene.blend --frame 12
     python -m coupled_spine_addon demo --out DIR [--cycles N]   (default 100 cycles, about a minute)
 
-Progress goes to stderr while a bake runs; a summary line goes to stdout at the end.  Any error
-exits non-zero with one line ``coupled_spine: error: <reason>``.  The .blend is written to a
-temporary file next to the target and renamed over it, so a failed run leaves the input intact.
-``--jobs N`` bakes several files at once, one process per file (the same command, per file).
+Progress, and Blender's own messages (``Read blend:``, ``Info: Saved copy as``), go to
+stderr; stdout carries only the summary line (one per file).  Any error exits non-zero with one
+line ``coupled_spine: error: <reason>``; the arguments are checked before any file is opened.
+The .blend is written to a temporary file next to the target and renamed over it, so a failed
+run leaves the input intact; a file written over (the input, by default) is kept first as
+``FILE.blend1``, as Blender's own save does.  ``--jobs N`` bakes several files at once, one
+process per file (the same command, per file).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -65,12 +72,15 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("files", nargs="*", metavar="FILE", help=files_help)
     b.add_argument("--start", type=int, help="first frame (default: the scene's)")
     b.add_argument("--end", type=int, help="last frame (default: the scene's)")
-    b.add_argument("--output", "-o", help="write here instead of over the input (one file)")
+    b.add_argument("--output", "-o", help="write here instead of over the input (one file; "
+                   "by default the input is baked in place and its previous version kept as "
+                   "FILE.blend1)")
     b.add_argument("--output-dir", help="write each baked file into this folder")
     b.add_argument("--armature", action="append", default=None, metavar="NAME",
                    help="armature to bake (repeatable; default: all with goals)")
     b.add_argument("--period", type=float, default=0.0,
-                   help="frames per cycle for drift (default: from the periodic goals)")
+                   help="frames per cycle for drift, at least 1 (default 0: from the periodic "
+                   "goals)")
     b.add_argument("--from-current", action="store_true",
                    help="start from the pose at the first frame instead of the rest pose")
     b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
@@ -130,21 +140,36 @@ def open_blend(path: str) -> None:
     if not p.is_file():
         raise CliError(f"not a file: {path}")
     try:
-        bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
     except RuntimeError as exc:
         raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
 
 
+def backup_path(target: str | Path) -> Path:
+    """Where a file written over keeps its previous version: ``FILE.blend1``, as Blender."""
+    path = Path(target)
+    return path.with_name(path.name + "1")
+
+
 def save_blend_atomic(target: str) -> None:
-    """Save the open file to ``target`` through a temporary file and a rename."""
+    """Save the open file to ``target`` through a temporary file and a rename; a file already
+    there is kept as ``target`` + ``1`` first (``scene.blend1``), as Blender's save does."""
     target_path = Path(target).resolve()
     if not target_path.parent.is_dir():
         raise CliError(f"no such folder for the output: {target_path.parent}")
     tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
     try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
         if not tmp.is_file():
             raise CliError(f"Blender did not write {target}")
+        if target_path.is_file():
+            try:
+                shutil.copy2(target_path, backup_path(target_path))
+            except OSError as exc:
+                raise CliError(f"cannot keep {target} as {backup_path(target).name} (nothing "
+                               f"written): {_one_line(exc)}") from None
         os.replace(tmp, target_path)
     except RuntimeError as exc:
         raise CliError(f"cannot save {target}: {_one_line(exc)}") from None
@@ -152,6 +177,48 @@ def save_blend_atomic(target: str) -> None:
         for leftover in (tmp, tmp.with_name(tmp.name + "1")):
             if leftover.exists():
                 leftover.unlink()
+
+
+def _flush_c_stdout() -> None:
+    with contextlib.suppress(OSError, AttributeError, TypeError):  # no C library to reach
+        ctypes.CDLL(None).fflush(None)
+
+
+@contextlib.contextmanager
+def blender_output_to_stderr(python: bool = False):
+    """Send what Blender itself prints to the process's stdout meanwhile (``Read blend:``:
+    C-level writes to file descriptor 1) to stderr.  ``python``: Python's ``sys.stdout`` too
+    (around an operator, whose reports, ``Info: Saved copy as``, are printed there); else
+    ``sys.stdout`` (the summary lines) still goes to the real stdout."""
+    try:
+        sys.stdout.flush()
+        own = sys.stdout.fileno() == 1  # not, e.g., a test's captured stream
+    except (OSError, ValueError, AttributeError):
+        own = False
+    try:
+        saved = os.dup(1)
+    except OSError:
+        yield
+        return
+    _flush_c_stdout()
+    os.dup2(2, 1)
+    python_stdout = sys.stdout
+    own = own and not python
+    if python:
+        sys.stdout = sys.stderr
+    elif own:
+        sys.stdout = open(saved, "w", buffering=1, closefd=False)  # noqa: SIM115
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        if own:
+            sys.stdout.close()
+        sys.stdout = python_stdout
+        _flush_c_stdout()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -209,15 +276,57 @@ def _files(args, launcher: str) -> list[str | None]:
     raise CliError(f"{args.command}: give a .blend file", EXIT_USAGE)
 
 
-def cmd_bake(args, launcher: str) -> int:
-    files = _files(args, launcher)
+def check_bake_args(args, files: list[str | None]) -> None:
+    """Raise :class:`CliError` for any bad argument, before any file is opened or baked."""
     if args.jobs < 1:
         raise CliError("--jobs must be at least 1", EXIT_USAGE)
+    if args.start is not None and args.end is not None and args.end < args.start:
+        raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the start",
+                       EXIT_USAGE)
+    if not math.isfinite(args.period) or (args.period != 0 and args.period < 1):
+        raise CliError(f"bad --period {args.period:g}: give at least 1 frame per cycle (or 0: "
+                       "from the periodic goals)", EXIT_USAGE)
+    if not (math.isfinite(args.cycle_tolerance) and args.cycle_tolerance >= 0):
+        raise CliError(f"bad cycle tolerance {args.cycle_tolerance!r}: it must be 0 (solve "
+                       "every frame) or a positive number of radians", EXIT_USAGE)
+    if args.output and args.output_dir:
+        raise CliError("give --output or --output-dir, not both", EXIT_USAGE)
     if args.output and len(files) > 1:
         raise CliError("--output takes one input file; use --output-dir for several",
                        EXIT_USAGE)
+    for path in files:
+        if path is not None and not Path(path).is_file():
+            raise CliError(f"no such file: {path}" if not Path(path).exists()
+                           else f"not a file: {path}")
+    if args.output:
+        out = Path(args.output)
+        if out.is_dir():
+            raise CliError(f"--output {args.output} is a folder: give a .blend file name")
+        if not out.resolve().parent.is_dir():
+            raise CliError(f"no such folder for the output: {out.resolve().parent}")
     if args.output_dir and not Path(args.output_dir).is_dir():
         raise CliError(f"no such folder: {args.output_dir}")
+    targets: dict[Path, str] = {}
+    for path in files:
+        if path is None:
+            continue
+        if args.output:
+            target = Path(args.output)
+        elif args.output_dir:
+            target = Path(args.output_dir) / Path(path).name
+        else:
+            target = Path(path)
+        key = target.resolve()
+        if key in targets:
+            raise CliError(f"{targets[key]} and {path} would both be written to {target}: "
+                           "give each file once (and distinct names with --output-dir)",
+                           EXIT_USAGE)
+        targets[key] = path
+
+
+def cmd_bake(args, launcher: str) -> int:
+    files = _files(args, launcher)
+    check_bake_args(args, files)
     if len(files) > 1:
         return _bake_in_processes(files, args, launcher)
     return _bake_one(files[0], args)
@@ -324,6 +433,8 @@ def cmd_solve(args, launcher: str) -> int:
     files = _files(args, launcher)
     if len(files) > 1:
         raise CliError("solve takes one .blend file", EXIT_USAGE)
+    if args.output and not Path(args.output).resolve().parent.is_dir():
+        raise CliError(f"no such folder for the output: {Path(args.output).resolve().parent}")
     if files[0] is not None:
         open_blend(files[0])
     elif not bpy.data.filepath:
@@ -388,8 +499,9 @@ def main(argv: list[str], launcher: str = MODULE) -> int:
     undo = []
     try:
         args = _parser(launcher).parse_args(argv)
-        undo = ensure_registered()
-        return _COMMANDS[args.command](args, launcher)
+        with blender_output_to_stderr():
+            undo = ensure_registered()
+            return _COMMANDS[args.command](args, launcher)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
         return exc.code
