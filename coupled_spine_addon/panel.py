@@ -63,6 +63,10 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
             layout.label(text="Select an armature or one of its goals", icon="INFO")
             layout.operator("coupled_spine.add_humanoid", icon="OUTLINER_OB_ARMATURE")
             return
+        if obj.data.coupled_spine.model.startswith("adopted") or not obj.data.coupled_spine.model:
+            row = layout.row(align=True)
+            row.operator("coupled_spine.adopt_armature", text="Adopt", icon="ARMATURE_DATA")
+            row.operator("coupled_spine.clear_armature", text="Clear", icon="X")
         s = obj.coupled_spine
         layout.label(text=obj.name, icon="ARMATURE_DATA")
         box = layout.box()
