@@ -268,12 +268,14 @@ def _region_weights(data, groups: Sequence[Sequence[str]]):
 
 def _twist_weights(data, groups, joints, twist_bones):
     """Twist ``W`` over the twist bones and their ranges: each level's torsion to the nearest
-    twist bone."""
+    twist bone reaching its region (any twist bone if none does), ties to the lower one."""
     table = data["levels"]["ranges"]
+    reach = {t: {REGION_OF[lv] for lv in groups[t]} for t in twist_bones}
     owner = {}
     for b, group in enumerate(groups):
         for lv in group:
-            owner[lv] = min(twist_bones, key=lambda t, b=b: (abs(joints[t] - joints[b]), t))
+            near = [t for t in twist_bones if REGION_OF[lv] in reach[t]] or twist_bones
+            owner[lv] = min(near, key=lambda t, b=b: (abs(joints[t] - joints[b]), t))
     W = np.zeros((len(twist_bones), len(SPINE_REGIONS)))
     rng = np.zeros(len(twist_bones))
     for r, region in enumerate(SPINE_REGIONS):
