@@ -70,3 +70,23 @@ def goal():
         return obj.coupled_spine.tasks[-1]
 
     return add
+
+
+_EXIT_STATUS = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """The bpy 4.5 module hangs at exit once Rigify has been registered (test_adopt does;
+    Rigify's own unregister does not prevent it): end the process here, with pytest's status,
+    after everything is reported."""
+    bpy = sys.modules.get("bpy")
+    if bpy is None or "rigify" not in sys.modules or bpy.app.version >= (5, 0, 0):
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(_EXIT_STATUS[-1] if _EXIT_STATUS else 0)

@@ -19,7 +19,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import adopt, scene, solving  # noqa: E402
+from coupled_spine_addon import adopt, keyframes, scene, solving  # noqa: E402
 from coupled_spine_addon.channels import AXES  # noqa: E402
 
 _RIGIFY = []
@@ -267,11 +267,8 @@ def _snapshot(obj):
         snap[("custom", pb.name)] = {k: v for k, v in pb.items() if isinstance(v, float | int)}
         snap[("constraints", pb.name)] = [props(c) for c in pb.constraints]
     ad = obj.animation_data
-    action = ad.action if ad else None
-    if action is not None:
-        from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
-
-        bag = action_ensure_channelbag_for_slot(action, ad.action_slot)
+    bag = keyframes.find_channelbag(obj)
+    if bag is not None:
         snap["keys"] = sorted((fc.data_path, fc.array_index,
                                tuple(tuple(k.co) for k in fc.keyframe_points))
                               for fc in bag.fcurves)
@@ -290,6 +287,7 @@ def test_adopt_then_clear_leaves_the_armature_as_it_was(addon, preset):
     bone.keyframe_insert("rotation_quaternion", frame=3)  # a key that must survive
     bone.ik_min_x, bone.use_ik_limit_x, bone.lock_ik_z = -0.3, True, True  # the user's settings
     before = _snapshot(obj)
+    assert len(before["keys"]) == 4
     assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
     during = _snapshot(obj)
     assert during != before and during["constraints"] > 0
