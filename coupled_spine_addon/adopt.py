@@ -4,9 +4,10 @@ Adopting finds the spine chain (pelvis to head) by a naming preset or a picked r
 bone, asks :func:`solver.adoption.adopt_spine` what each spine bone stands for, and writes the
 same description a built humanoid carries: ``Bone.coupled_spine`` (joint kind, twist axis,
 estimated mass and centre of mass), the pose bones' IK locks and limits, and the coupling
-constraints on the armature data.  Other bones become ball joints goals may recruit (their IK
-limits and locks read as they are), except mechanism bones (``MCH-``, ``ORG-``, ``DEF-``...),
-bones driven by constraints and bones with every rotation locked.
+constraints on the armature data.  Deforming and limb bones become ball joints goals may
+recruit (their IK limits and locks read as they are), except mechanism bones (``MCH-``,
+``ORG-``, ``DEF-``...), bones driven by constraints, bones with every rotation locked and bones
+below the head; the rest stay fixed.
 
 Everything adopting changes is recorded first (``Object["coupled_spine_adoption"]``, JSON) and
 :func:`clear` puts it back.  Rest pose, roll, constraints, drivers and keys are never touched.
@@ -182,10 +183,15 @@ def describe(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0):
     return adopted, face, note
 
 
-def _recruitable(obj, name: str) -> bool:
+def _recruitable(obj, name: str, head) -> bool:
+    """Whether a bone outside the spine becomes a ball joint goals may recruit: a deforming
+    or limb bone that is no mechanism, has no constraints and no locked rotation, and is not
+    below the head (face rigs have hundreds of bones; each would cost every solve)."""
     pb = obj.pose.bones[name]
+    bone = pb.bone
     return not (MECHANISM.match(name) or len(pb.constraints) or
-                (all(pb.lock_rotation) and pb.lock_rotation_w))
+                (all(pb.lock_rotation) and pb.lock_rotation_w) or head in bone.parent_recursive
+                or not (bone.use_deform or limb_segment(name)))
 
 
 def _bone_values(bone) -> list:
@@ -221,7 +227,9 @@ def adopt(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0) -> l
                             "humanoid?): it needs no adopting")
     adopted, _, note = describe(obj, chain, facing, body_mass)
     spine_names = {b.name for b in adopted.bones}
-    others = [b.name for b in arm.bones if b.name not in spine_names and _recruitable(obj, b.name)]
+    head = arm.bones[chain.head]
+    others = [b.name for b in arm.bones
+              if b.name not in spine_names and _recruitable(obj, b.name, head)]
     touched = [b.name for b in adopted.bones] + others + [chain.root]
     touched = list(dict.fromkeys(touched))
     record = _record(obj, chain, touched)
