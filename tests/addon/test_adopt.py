@@ -344,3 +344,31 @@ def test_a_picked_chain_and_the_vroid_names(addon):
     assert obj.data.bones["J_Bip_C_Chest"].coupled_spine.kind in ("SWING", "SWING_TWIST")
     with pytest.raises(RuntimeError, match="already adopted"):
         bpy.ops.coupled_spine.adopt_armature()
+
+
+def test_live_solving_baking_and_a_centre_of_mass_goal_on_an_adopted_rig(addon, goal):
+    obj = _vrm()
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.coupled_spine.adopt_armature(facing="POS_Y") == {"FINISHED"}
+    com = goal(obj, kind="COM", recruit_root="spine", priority=1)
+    start = np.array(com.target.location)
+    com.target.location = Vector((start + [0.03, 0.0, 0.0]).tolist())
+    rig = scene.read_rig(obj)
+    assert 30 < rig.skeleton.total_mass < 75  # estimated: trunk, head and limbs
+    head = goal(obj, "head", point="TAIL", recruit_root="spine", priority=2)
+    target = np.array(head.target.location) + [0.0, 0.04, -0.02]
+    head.target.keyframe_insert("location", frame=1)
+    head.target.location = Vector(target.tolist())
+    head.target.keyframe_insert("location", frame=5)
+    obj.coupled_spine.iterations = 30
+    obj.coupled_spine.enabled = True
+    bpy.context.scene.frame_set(5)  # live solving on a frame change
+    assert np.linalg.norm(_world_tail(obj, "head") - target) < 1e-3
+    q = scene.read_pose(obj, rig)
+    centre = rig.skeleton.forward(q).com()
+    assert centre[0] - start[0] > 0.0  # moved towards its goal (lower priority)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 5
+    assert bpy.ops.coupled_spine.bake() == {"FINISHED"}
+    bag = keyframes.find_channelbag(obj)
+    paths = {fc.data_path for fc in bag.fcurves}
+    assert 'pose.bones["chest"].rotation_quaternion' in paths
