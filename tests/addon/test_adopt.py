@@ -372,3 +372,39 @@ def test_live_solving_baking_and_a_centre_of_mass_goal_on_an_adopted_rig(addon, 
     bag = keyframes.find_channelbag(obj)
     paths = {fc.data_path for fc in bag.fcurves}
     assert 'pose.bones["chest"].rotation_quaternion' in paths
+
+
+def test_an_adopted_rig_is_saved_baked_headless_and_cleared_after_reloading(addon, goal,
+                                                                           tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    obj = _mixamo()
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
+    head = goal(obj, "mixamorig:Head", recruit_root="mixamorig:Spine")
+    head.target.keyframe_insert("location", frame=1)
+    head.target.location += Vector((0.0, -0.04, -0.02))
+    head.target.keyframe_insert("location", frame=3)
+    src = tmp_path / "adopted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    proc = subprocess.run([sys.executable, "-m", "coupled_spine_addon", "bake", str(src),
+                           "--start", "1", "--end", "3", "--quiet"], capture_output=True,
+                          text=True, timeout=300, env=env, cwd=root, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "3 frames (1-3)" in proc.stdout
+    bpy.ops.wm.open_mainfile(filepath=str(src))
+    obj = bpy.data.objects["Mixamo"]
+    bag = keyframes.find_channelbag(obj)
+    assert 'pose.bones["mixamorig:Spine1"].rotation_quaternion' in {fc.data_path
+                                                                     for fc in bag.fcurves}
+    assert adopt.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 14
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.coupled_spine.clear_armature() == {"FINISHED"}
+    assert not adopt.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 0
+    assert obj.data.bones["mixamorig:Spine1"].coupled_spine.kind == "FIXED"
+    assert not obj.pose.bones["mixamorig:Spine1"].use_ik_limit_x
