@@ -285,7 +285,8 @@ def _write(obj, chain: Chain, adopted, others: list[str]) -> None:
         for bone, axis, value in c.terms:
             term = item.coefficients.add()
             term.bone, term.axis, term.value = bone, axis, value
-    arm.coupled_spine.model = f"adopted/{chain.preset.lower()}"
+    arm.coupled_spine.model = (f"adopted/{chain.preset.lower()}: masses estimated (de Leva, "
+                               f"{adopted.body_mass:g} kg)")
     if chain.preset == "RIGIFY":
         torso = obj.pose.bones[chain.root]
         for k in RIGIFY_FOLLOW:

@@ -313,6 +313,7 @@ def test_limits_and_coupling_are_written_on_the_bones_local_axes(addon):
         assert np.allclose((pb.ik_min_z, pb.ik_max_z), expect, atol=1e-6)
         assert obj.data.bones[b.name].coupled_spine.kind == b.kind
     assert sum(b.coupled_spine.mass for b in obj.data.bones) > 40
+    assert obj.data.coupled_spine.model == "adopted/unreal: masses estimated (de Leva, 75 kg)"
 
 
 def test_unknown_armatures_and_bad_picks_get_a_message_and_change_nothing(addon):
