@@ -204,3 +204,17 @@ def test_bad_chains_say_what_to_change():
 )
 def test_limb_segments_from_bone_names(name, segment):
     assert limb_segment(name) == segment
+
+
+def test_a_spine_drawn_as_one_or_two_bones():
+    one = adopt_spine((0, 0, 0), *_chain([0.05], 0.6), UP, FACING)
+    bone, head = one.bones
+    assert head.kind == "BALL" and head.levels == ("skullbase",)
+    assert len(bone.levels) == 24 and bone.kind == "SWING_TWIST"
+    assert one.equalities == () and one.inequalities == ()  # nothing to couple or tie
+    assert bone.ranges["sx"][1] == pytest.approx(math.radians(60 + 45 + 40 * 111 / 136))
+    two = adopt_spine((0, 0, 0), *_chain([0.05, 0.45], 0.6), UP, FACING)
+    # Two bones cannot tell three regions apart: no equality and no region inequality.
+    assert two.equalities == () and two.inequalities == ()
+    three = adopt_spine((0, 0, 0), *_chain([0.05, 0.3, 0.45], 0.6), UP, FACING)
+    assert three.equalities == () and len(three.inequalities) == 12  # the regions are tied
