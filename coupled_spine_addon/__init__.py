@@ -3,7 +3,8 @@
 Raunhardt & Boulic, "Exploiting Coupled Joints".  This module only registers and unregisters;
 see ``props`` (stored data), ``rig`` (building armatures), ``scene`` (Blender <-> solver),
 ``solving`` (one solve), ``handlers`` (live solving), ``operators`` and ``panel`` (the UI),
-``bake`` and ``cli`` (baking, headless commands).
+``bake`` and ``cli`` (baking, headless commands), ``adopt`` and ``adopt_operators`` (the
+coupled spine on the user's own armature).
 
 In the ``bpy`` module (``import bpy`` in a plain Python, ``bpy.app.module``), a script that
 registers the add-on and exits would crash the interpreter's exit on Blender 4.5 (signal 11,
@@ -18,10 +19,10 @@ import atexit
 
 import bpy
 
-from . import bake, cli, handlers, operators, panel, periodic, props
+from . import adopt_operators, bake, cli, handlers, operators, panel, periodic, props
 
 # Order matters: property groups first, the bake sub-panel after its parent panel.
-_MODULES = (props, periodic, operators, panel, bake, handlers, cli)
+_MODULES = (props, periodic, operators, adopt_operators, panel, bake, handlers, cli)
 
 _registered = False
 
