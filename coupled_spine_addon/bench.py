@@ -10,9 +10,15 @@ tail of ``skullbase`` following a figure-eight; median milliseconds per ``scene.
 (what the ``frame_change_post`` handler costs: read the goals, solve warm-started to
 tolerance or until an iteration gains less than the Min Progress setting, write the pose
 bones, plus Blender's own evaluation), minus an empty scene's
-``frame_set`` measured in the same run, and the solve alone (the armature's ``last_ms``).
-Side by side, the same armature with live solving off and Blender's IK constraint on
-``skullbase`` (``chain_count`` 24) following the same path; the ratio of the two.
+``frame_set`` measured in the same run; of it, the add-on's one solve (``solve_ms``: reading
+the rig, tasks and goals, the solver, writing the pose and the report), the solver's iterations
+alone (``solver_ms``), the add-on's Python around it (``around_solver_ms``: the solve minus
+the solver) and so the handler's own cost (``handler_ms``: the frame minus the solver's
+iterations, net; Blender's evaluation of the written pose included); these per frame as means
+over a run, medians over the runs.  Side by
+side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
+(``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
+cost to it.
 
 Part 2, the same for the full humanoid with 4 priority levels (centre of mass highest, both
 feet high, both hands on figure-eights middle, head orientation low), every spine model, and
@@ -22,15 +28,17 @@ Damping Band setting at 0.2 (damping only the weak directions: fewer iterations 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
 bake solving every frame on a 2-core machine), in both of the bake's modes: every frame
-solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second,
-frames solved, the first repeated frame, keyframes, peak Python memory (``tracemalloc``,
-in a separate run: tracing slows allocation) and the growth of the process's maximum resident
-set during the bake.  Each bake runs in a fresh process; on Linux the resident-set high-water
-mark is reset when the bake starts (``/proc/self/clear_refs``), so building the scene does not
-hide the bake's own growth.
+solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second
+(wall clock, and per second of the process's CPU time), frames solved, the first repeated
+frame, keyframes, peak Python memory (``tracemalloc``, in a separate run: tracing slows
+allocation) and the growth of the process's maximum resident set during the bake.  Each bake
+runs in a fresh process; on Linux the resident-set high-water mark is reset when the bake
+starts (``/proc/self/clear_refs``), so building the scene does not hide the bake's own growth.
 
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
-shared machine (the load average is printed with them).
+shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
+by the process's CPU time instead (every thread, Blender's evaluation included), which waiting
+for a busy processor does not inflate.
 """
 
 from __future__ import annotations
@@ -78,6 +86,8 @@ RSS_NOISE_MB = 32.0  #: resident-set growth below this is not compared between b
 ROOT = Path(__file__).resolve().parents[1]
 
 _STATUS = re.compile(r"(\d+) iterations")
+_CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = time.perf_counter  #: the live timings' clock (``--clock``)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,34 +179,46 @@ def _iterations(obj) -> int | None:
 def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     """Median ms per ``frame_set`` over ``repeats`` runs of ``frames`` consecutive frames (the
     goals keep moving along their path, every frame warm-started from the one before), after
-    one cycle of warm-up; with live solving also the solve alone (``last_ms``).  Then, untimed,
+    one cycle of warm-up; with live solving also the solve (``solve_ms``) and the solver's
+    iterations in it (``solver_ms``), from the frame handler's last outcome.  Then, untimed,
     one more cycle calling ``measure()`` after each frame (its median and maximum)."""
+    from . import handlers
+
     scene = bpy.context.scene
     live = obj is not None and obj.coupled_spine.enabled
     frame = 1
     for _ in range(PERIOD):  # warm-up: the solver is built, caches filled
         scene.frame_set(frame)
         frame += 1
-    per_frame, solve_ms, iterations, converged, settled = [], [], [], [], []
+    per_frame, solve_ms, solver_ms, outside = [], [], [], []
+    iterations, converged, settled = [], [], []
     for _ in range(repeats):
-        solves = []
-        start = time.perf_counter()
+        solves, solvers = [], []
+        start = _clock()
         for _ in range(frames):
             scene.frame_set(frame)
             frame += 1
             if live:  # reading two properties: negligible next to a frame
                 s = obj.coupled_spine
-                solves.append(s.last_ms)
+                outcome = handlers.last_outcome(obj.name)
+                solves.append(outcome.milliseconds)
+                solvers.append(outcome.solve_ms)
                 iterations.append(_iterations(obj))
                 converged.append(s.converged)
                 settled.append(s.status.startswith("settled"))
-        per_frame.append(1e3 * (time.perf_counter() - start) / frames)
-        if live:
-            solve_ms.append(statistics.median(solves))
+        per_frame.append(1e3 * (_clock() - start) / frames)
+        if live:  # means per frame of this run: the solver's time is part of the frame's
+            solve_ms.append(sum(solves) / frames)
+            solver_ms.append(sum(solvers) / frames)
+            outside.append(per_frame[-1] - solver_ms[-1])
     out = {"frames": frames, "repeats": repeats, "ms_per_frame": statistics.median(per_frame)}
     if live:
         its = [i for i in iterations if i is not None]
         out["solve_ms"] = statistics.median(solve_ms)
+        out["solver_ms"] = statistics.median(solver_ms)
+        out["outside_solver_ms"] = statistics.median(outside)
+        out["around_solver_ms"] = statistics.median(
+            a - b for a, b in zip(solve_ms, solver_ms, strict=True))  # the add-on's Python
         out["mean_iterations"] = float(np.mean(its)) if its else None
         out["converged_fraction"] = float(np.mean(converged))
         out["settled_fraction"] = float(np.mean(settled))  # stopped: goal out of reach
@@ -220,6 +242,8 @@ def bench_empty(repeats: int, frames: int) -> dict:
 
 def _net(row: dict, empty: dict) -> None:
     row["net_ms_per_frame"] = row["ms_per_frame"] - empty["ms_per_frame"]
+    if "solver_ms" in row:  # everything a live frame costs but the solver's iterations
+        row["handler_ms"] = row.pop("outside_solver_ms") - empty["ms_per_frame"]
 
 
 def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
@@ -243,6 +267,7 @@ def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
         rows.append(row)
     ours, blender = rows
     ours["ratio_to_blender_ik"] = ours["net_ms_per_frame"] / blender["net_ms_per_frame"]
+    ours["handler_ratio_to_blender_ik"] = ours["handler_ms"] / blender["net_ms_per_frame"]
     return rows
 
 
@@ -304,12 +329,13 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     rss_before = _max_rss_bytes()
     if trace:
         tracemalloc.start()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
-           "frames_per_second": report.frames / wall, "keys": arm.keys,
+           "frames_per_second": report.frames / wall, "cpu_seconds": cpu,
+           "frames_per_cpu_second": report.frames / cpu, "keys": arm.keys,
            "unconverged_frames": arm.unconverged, "repeated_frames": arm.repeated,
            "solved_frames": report.frames - arm.repeated, "repeat_start": arm.repeat_start,
            "rss_growth_bytes": _max_rss_bytes() - rss_before, "rss_reset": reset}
@@ -378,6 +404,7 @@ def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) 
         "runs": len(runs),
         "seconds": statistics.median(x["seconds"] for x in runs),
         "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
+        "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"] for x in runs),
         "unconverged_frames": runs[0]["unconverged_frames"],
         "rss_growth_mb": statistics.median(x["rss_growth_bytes"] for x in runs) / 2**20,
         "rss_from_bake_start": all(x["rss_reset"] for x in runs),
@@ -440,14 +467,16 @@ def _print_report(report: dict) -> None:
           f"{m['cpus']} cpus, load average at start {m['load_average']}, "
           f"at end {report['load_average_end']}")
     changes = ", ".join(m["uncommitted"] or []) or "none"
-    print(f"commit {m['commit']}, uncommitted changes: {changes}")
+    print(f"commit {m['commit']}, uncommitted changes: {changes}; live timings by the "
+          f"{report['clock']} clock")
     e = report["empty"]
     print(f"\nempty scene: {e['ms_per_frame']:.4f} ms per frame_set (subtracted below as net)")
     live_cols = ["case", "model", "bones", "ms_per_frame", "net_ms_per_frame", "solve_ms",
-                 "mean_iterations", "converged_fraction", "settled_fraction"]
+                 "solver_ms", "around_solver_ms", "handler_ms", "mean_iterations",
+                 "converged_fraction", "settled_fraction"]
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
     print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
-                                   "ratio_to_blender_ik"]))
+                                   "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
     if report.get("full"):
         print("\n2. full humanoid, 4 priority levels: median ms per frame")
         print(_table(report["full"], [*live_cols[1:], "tasks", "ratio_to_uncoupled"]))
@@ -456,7 +485,8 @@ def _print_report(report: dict) -> None:
               f"{PERIOD} frames (median of timed runs; memory: one traced run)")
         print(_table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
                                       "repeat_start", "keys", "runs", "seconds",
-                                      "frames_per_second", "unconverged_frames",
+                                      "frames_per_second", "frames_per_cpu_second",
+                                      "unconverged_frames",
                                       "tracemalloc_peak_mb", "peak_bytes_per_frame",
                                       "peak_bytes_per_key", "rss_growth_mb",
                                       "rss_growth_bytes_per_frame"]))
@@ -489,14 +519,19 @@ def main(argv: list[str] | None = None) -> int:
                         help="2 repeats, coupled8 and uncoupled8 only, bakes of 2 and 20 cycles")
     parser.add_argument("--no-bake", action="store_true", help="live solving only")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
+    parser.add_argument("--clock", choices=tuple(_CLOCKS), default="wall",
+                        help="time live frames by the wall clock (default) or by the process's "
+                             "CPU time, all threads (steadier on a busy machine)")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--cycle-tolerance", type=float, default=TOLERANCE,
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
-    from . import register, unregister
+    from . import register, solving, unregister
 
+    global _clock
+    _clock = solving.clock = _CLOCKS[args.clock]
     register()
     try:
         if args.bake_worker is not None:
@@ -512,7 +547,7 @@ def main(argv: list[str] | None = None) -> int:
             print(text, file=sys.stderr, flush=True)
 
         t0 = time.perf_counter()
-        report: dict = {"machine": _machine(), "period_frames": PERIOD}
+        report: dict = {"machine": _machine(), "period_frames": PERIOD, "clock": args.clock}
         empty = bench_empty(repeats, frames)
         report["spine"] = bench_spine(repeats, frames, empty)
         progress("isolated spine done")

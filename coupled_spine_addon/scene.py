@@ -27,6 +27,7 @@ from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
 from .solver.tasks import ComTask, OrientationTask, PositionTask, Task, TaskError
 
 HUGE = 1e9  #: beyond this (armature units) a goal coordinate is taken as bad input
+_QUATERNION_MODE = 0  #: ``rotation_mode`` "QUATERNION" as ``foreach_get`` reads it
 
 
 def is_armature(obj) -> bool:
@@ -444,24 +445,30 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
         warning = _scale_warning(obj, arm_world)
         if warning is not None:
             problems.append(warning)
+    tasks = settings.tasks
+    picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
-        t = settings.tasks[index]
+        t = tasks[index]
         target = t.target
-        world = target.evaluated_get(depsgraph).matrix_world
-        local = to_arm @ world
-        values = np.array(local, dtype=float)
-        if not np.all(np.abs(values) < HUGE):  # also catches NaN; Blender stores inf as 3.4e38
+        picked.append((name, t.kind, target, to_arm @ target.evaluated_get(depsgraph).matrix_world))
+    if not picked:
+        return goals, problems
+    values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
+    # Also catches NaN; Blender stores inf as 3.4e38.
+    finite = np.all(np.abs(values) < HUGE, axis=(1, 2)).tolist()
+    for (name, kind, target, _local), ok, value in zip(picked, finite, values, strict=True):
+        if not ok:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
-        if t.kind == "ORIENTATION":
-            rotation, why = goal_rotation(values[:3, :3])
+        if kind == "ORIENTATION":
+            rotation, why = goal_rotation(value[:3, :3])
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
             goals[name] = rotation
         else:
-            goals[name] = values[:3, 3].copy()
+            goals[name] = value[:3, 3].copy()
     return goals, problems
 
 
@@ -493,31 +500,61 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     return np.where(np.isfinite(q), q, 0.0)
 
 
+@dataclass(frozen=True)
+class _PoseLayout:
+    """Where a rig's bones are among an armature's pose bones (built once per rig and pose)."""
+
+    rig: RigModel
+    keys: list[str]  # the pose bones' names, in their order
+    kept: np.ndarray  # indices (in the rig's bone order) of the bones the pose has
+    rows: np.ndarray  # their rows among the pose bones
+
+
+_layouts: dict[str, _PoseLayout] = {}  # armature object name -> the last layout written
+
+
+def _pose_layout(obj, rig: RigModel, names: list[str]) -> _PoseLayout:
+    keys = obj.pose.bones.keys()
+    layout = _layouts.get(obj.name)
+    if layout is None or layout.rig is not rig or layout.keys != keys:
+        row = {name: i for i, name in enumerate(keys)}
+        kept = [k for k, b in enumerate(names) if b in row]
+        layout = _PoseLayout(rig, keys, np.array(kept, dtype=int),
+                             np.array([row[names[k]] for k in kept], dtype=int))
+        _layouts[obj.name] = layout
+    return layout
+
+
 def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
     """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous);
-    ``bones``: only these (default: every moving bone)."""
+    ``bones``: only these (default: every moving bone).  Every quaternion bone with one read
+    and one write; bones in other rotation modes, and translations, one at a time."""
     sk = rig.skeleton
     names, quats = sk.bone_quaternions(q)
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
-    row = {name: i for i, name in enumerate(pose.keys())}
-    kept = [k for k, b in enumerate(names) if b in row and (bones is None or b in bones)]
-    modes = [pose[names[k]].rotation_mode for k in kept]
-    quaternion = [k for k, mode in zip(kept, modes, strict=True) if mode == "QUATERNION"]
-    if quaternion:  # all at once: one read, one write
-        current = _bulk(pose, "rotation_quaternion", len(row), 4).reshape(-1, 4)
-        rows = [row[names[k]] for k in quaternion]
-        new = quats[quaternion]
+    layout = _pose_layout(obj, rig, names)
+    kept, rows_all = layout.kept, layout.rows
+    if bones is not None:
+        only = np.array([names[k] in bones for k in kept.tolist()], dtype=bool)
+        kept, rows_all = kept[only], rows_all[only]
+    modes = _bulk(pose, "rotation_mode", len(layout.keys), 1, np.int32)[rows_all]
+    quaternion = modes == _QUATERNION_MODE
+    if quaternion.any():  # all at once: one read, one write
+        current = _bulk(pose, "rotation_quaternion", len(layout.keys), 4).reshape(-1, 4)
+        rows = rows_all[quaternion]
+        new = quats[kept[quaternion]]
         flip = np.einsum("ij,ij->i", new, current[rows]) < 0  # keep the signs continuous
         new[flip] *= -1.0
         current[rows] = new
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for k, mode in zip(kept, modes, strict=True):  # other rotation modes, one bone at a time
-        if mode == "QUATERNION" and names[k] not in translations:
+    for k, is_quaternion in zip(kept.tolist(), quaternion.tolist(), strict=True):
+        if is_quaternion and names[k] not in translations:
             continue
         pb = pose[names[k]]
-        if mode != "QUATERNION":
+        if not is_quaternion:  # other rotation modes, one bone at a time
+            mode = pb.rotation_mode
             quat = Quaternion(quats[k].tolist())
             if mode == "AXIS_ANGLE":
                 axis, angle = quat.to_axis_angle()

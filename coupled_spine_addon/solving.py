@@ -4,7 +4,9 @@ report.  Used by the live handlers, the Solve operator and baking.
 The solver and everything derived from the rig are cached per armature *name*, keyed by the
 plain values they were built from (bones, limits, coupling, tasks, settings), so editing any of
 them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither those
-values, nor the goals, nor the pose changed since the last one wrote its result.
+values, nor the goals, nor the pose changed since the last one wrote its result.  Live solves
+(``kept_rig``) take the rig's part of those values from :mod:`.rigwatch`, which reads it again
+only when something it depends on may have changed; the settings and tasks are read each time.
 
 Bad input never raises: each unusable task or constraint is skipped and reported (in the
 returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
@@ -24,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import renames
+from . import renames, rigwatch
 from . import scene as crossing
 from .solver.constraints import ConstraintError
 from .solver.recruiting import RecruitingError, recruited_joints
@@ -44,6 +46,7 @@ class Outcome:
     problems: list[str] = field(default_factory=list)
     result: SolveResult | None = None
     milliseconds: float = 0.0
+    solve_ms: float = 0.0  # of which in the solver's iterations (the rest: reading, writing)
     goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
     moved: np.ndarray | None = None  # per dof: may the solve move it (recruited)?
 
@@ -69,6 +72,10 @@ class _Build:
         return self.moving
 
 
+#: The clock of :attr:`Outcome.milliseconds` and :attr:`Outcome.solve_ms` (the benchmark sets
+#: ``time.process_time`` to measure CPU time on a busy machine).
+clock = time.perf_counter
+
 _builds: dict[str, tuple[tuple, _Build]] = {}
 _last_state: dict[str, tuple] = {}
 
@@ -77,16 +84,18 @@ def clear_caches() -> None:
     """Forget every cached solver and pose (after a file load or unregister)."""
     _builds.clear()
     _last_state.clear()
+    rigwatch.clear()
 
 
-def structure_key(obj) -> tuple:
+def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
     """``(key, task inputs, task problems)``: everything a solver is built from, as plain
-    values (the cache key), read from the armature."""
+    values (the cache key), read from the armature (``rig``: its rig inputs, read before)."""
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9), s.posture_target)
-    return (crossing.rig_inputs(obj), tasks, settings), tasks, task_problems
+    rig = crossing.rig_inputs(obj) if rig is None else rig
+    return (rig, tasks, settings), tasks, task_problems
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
@@ -242,7 +251,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
                    report: bool = True, iterations: int | None = None,
                    structure: tuple | None = None,
                    reference: np.ndarray | None = None,
-                   warm_start: np.ndarray | None = None) -> Outcome:
+                   warm_start: np.ndarray | None = None, kept_rig: bool = False) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
@@ -253,17 +262,20 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     posture pull draws the recruited joints towards (default: the pose before solving, as
     last seen not written by a solve).  ``warm_start``: the configuration to start from instead
     of the pose (a bake's warm start: the previous frame's solution and the animation).
+    ``kept_rig``: take the rig inputs from :mod:`.rigwatch` (live solving: read again only on
+    a change signal) instead of reading them; the settings and tasks are read either way.
     """
-    start = time.perf_counter()
+    start = clock()
     outcome = Outcome()
     if not crossing.is_armature(obj):
         outcome.problems.append("not an armature: select a Coupled Spine armature")
         return outcome
     if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
+        rigwatch.forget(obj.name)
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems)
+    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig)
     outcome.goals = goals
     if build.rig is not None:
         solver, problems = _solver(build, frozenset(goals))
@@ -273,7 +285,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
             steps = obj.coupled_spine.iterations if iterations is None else iterations
             _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome,
                    reference, build.moved_bones[frozenset(goals)], warm_start)
-    outcome.milliseconds = 1e3 * (time.perf_counter() - start)
+    outcome.milliseconds = 1e3 * (clock() - start)
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
@@ -292,26 +304,36 @@ def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str
     return build.moved[frozenset(names)], problems
 
 
-def _cached_build(obj, structure: tuple | None, problems: list[str]) -> _Build:
-    """The (cached) build for ``obj``'s rig; its problems appended."""
-    key, tasks, task_problems = structure_key(obj) if structure is None else structure
+def _cached_build(obj, structure: tuple | None, problems: list[str],
+                  kept_rig: bool = False) -> _Build:
+    """The (cached) build for ``obj``'s rig; its problems appended.  ``kept_rig``: the rig
+    inputs from :mod:`.rigwatch` instead of read now."""
+    if structure is not None:
+        key, tasks, task_problems = structure
+    else:
+        key, tasks, task_problems = structure_key(obj, rigwatch.rig_inputs(obj) if kept_rig
+                                                  else None)
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
         # The rig or its settings changed (or were never read): follow any bone renames into
         # the tasks and coupling terms first.
         if structure is None and renames.follow(obj):
+            rigwatch.forget(obj.name)
             key, tasks, task_problems = structure_key(obj)
         cached = (key, _build(obj, key, tasks, task_problems))
+        _builds[obj.name] = cached
+    elif cached[0] is not key and cached[0][0] is not key[0]:
+        cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
         _builds[obj.name] = cached
     build = cached[1]
     problems.extend(build.problems)
     return build
 
 
-def _inputs(obj, depsgraph, scene, structure: tuple | None,
-            problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
+            kept_rig: bool = False) -> tuple[_Build, dict[str, np.ndarray]]:
     """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
-    build = _cached_build(obj, structure, problems)
+    build = _cached_build(obj, structure, problems, kept_rig)
     goals: dict[str, np.ndarray] = {}
     if build.rig is not None:
         names, found = _goal_tasks(obj, scene, build)
@@ -339,8 +361,8 @@ def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
 def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome,
            reference, bones, warm_start) -> None:
     s = obj.coupled_spine
-    for t in solver.tasks:
-        solver.set_goal(t.name, goals[t.name])
+    for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
+        t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
     raw = crossing.pose_fingerprint(obj)
     arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
     state = (
@@ -365,6 +387,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     moved = outcome.moved
     if solver.posture is not None:
         solver.posture.reference = _posture_reference(s, q0, animation, moved)
+    start = clock()
     try:
         result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
                               min_progress=s.min_progress)
@@ -376,6 +399,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         return
     result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
     outcome.result = result
+    outcome.solve_ms = 1e3 * (clock() - start)
     if write:
         crossing.write_pose(obj, rig, result.q, bones)
         outcome.solved = True

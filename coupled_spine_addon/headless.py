@@ -1,0 +1,123 @@
+"""What the headless commands (:mod:`.cli`) and the demo (:mod:`.demo`) share: one-line
+errors and exit codes, progress lines on stderr, saving a .blend atomically (keeping the file
+it replaces as ``.blend1``) and Blender's own output sent to stderr."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import bpy
+
+PROG = "coupled_spine"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class CliError(Exception):
+    """A failure to report as one line; ``code`` is the exit status."""
+
+    def __init__(self, message: str, code: int = EXIT_FAILED):
+        super().__init__(message)
+        self.code = code
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text.removeprefix("Error: ") or type(exc).__name__
+
+
+def backup_path(target: str | Path) -> Path:
+    """Where a file written over keeps its previous version: ``FILE.blend1``, as Blender."""
+    path = Path(target)
+    return path.with_name(path.name + "1")
+
+
+def save_blend_atomic(target: str) -> None:
+    """Save the open file to ``target`` through a temporary file and a rename; a file already
+    there is kept as ``target`` + ``1`` first (``scene.blend1``), as Blender's save does."""
+    target_path = Path(target).resolve()
+    if not target_path.parent.is_dir():
+        raise CliError(f"no such folder for the output: {target_path.parent}")
+    tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
+    try:
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
+        if not tmp.is_file():
+            raise CliError(f"Blender did not write {target}")
+        if target_path.is_file():
+            try:
+                shutil.copy2(target_path, backup_path(target_path))
+            except OSError as exc:
+                raise CliError(f"cannot keep {target} as {backup_path(target).name} (nothing "
+                               f"written): {one_line(exc)}") from None
+        os.replace(tmp, target_path)
+    except RuntimeError as exc:
+        raise CliError(f"cannot save {target}: {one_line(exc)}") from None
+    finally:
+        for leftover in (tmp, tmp.with_name(tmp.name + "1")):
+            if leftover.exists():
+                leftover.unlink()
+
+
+def _flush_c_stdout() -> None:
+    with contextlib.suppress(OSError, AttributeError, TypeError):  # no C library to reach
+        ctypes.CDLL(None).fflush(None)
+
+
+@contextlib.contextmanager
+def blender_output_to_stderr(python: bool = False):
+    """Send what Blender itself prints to the process's stdout meanwhile (``Read blend:``:
+    C-level writes to file descriptor 1) to stderr.  ``python``: Python's ``sys.stdout`` too
+    (around an operator, whose reports, ``Info: Saved copy as``, are printed there); else
+    ``sys.stdout`` (the summary lines) still goes to the real stdout."""
+    try:
+        sys.stdout.flush()
+        own = sys.stdout.fileno() == 1  # not, e.g., a test's captured stream
+    except (OSError, ValueError, AttributeError):
+        own = False
+    try:
+        saved = os.dup(1)
+    except OSError:
+        yield
+        return
+    _flush_c_stdout()
+    os.dup2(2, 1)
+    python_stdout = sys.stdout
+    own = own and not python
+    if python:
+        sys.stdout = sys.stderr
+    elif own:
+        sys.stdout = open(saved, "w", buffering=1, closefd=False)  # noqa: SIM115
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        if own:
+            sys.stdout.close()
+        sys.stdout = python_stdout
+        _flush_c_stdout()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class Progress:
+    """Progress lines on stderr, at most one per second (and the last)."""
+
+    def __init__(self, label: str, quiet: bool):
+        self.label, self.quiet = label, quiet
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if self.quiet or (done < total and now - self.last < 1.0):
+            return
+        self.last = now
+        rate = done / (now - self.t0) if now > self.t0 else 0.0
+        print(f"{PROG}: {self.label}: frame {done}/{total} ({100 * done // total}%), "
+              f"{rate:.1f} frames/s", file=sys.stderr, flush=True)
