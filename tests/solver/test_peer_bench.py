@@ -2,7 +2,9 @@
 the maps between the parameterisations match MuJoCo's own, mink keeps our constraints, and the
 report has every figure (speed is measured, never asserted).
 
-Needs requirements/peer.txt (``tools/dev.sh peer`` makes .venv-peer/); skipped without it.
+Needs requirements/peer.txt (``tools/dev.sh peer`` makes .venv-peer/); skipped without it,
+except where ``COUPLED_SPINE_REQUIRE_PEER`` is set (``tools/dev.sh test`` runs it there), so a
+broken peer environment fails instead of skipping.
 """
 
 from __future__ import annotations
@@ -11,9 +13,15 @@ import contextlib
 import io
 import json
 import math
+import os
 
 import numpy as np
 import pytest
+
+if os.environ.get("COUPLED_SPINE_REQUIRE_PEER"):
+    # Fail, not skip, where the peer environment is required.
+    import mink
+    import mujoco
 
 mujoco = pytest.importorskip(
     "mujoco", reason="the peer benchmark needs mujoco (requirements/peer.txt, tools/dev.sh peer)"
