@@ -104,7 +104,7 @@ def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     clamping loop costs on top."""
     kin = solver.skeleton.forward(q)
     levels = solver._levels(kin)[0]
-    dq0, damping, basis = solver._pull_back(q), solver._level_damping(), solver._setup.basis
+    dq0, damping, basis = solver._pull_back(q), solver._level_damping(levels), solver._setup.basis
     parts = {
         "fk_ms": _median_us(lambda: solver.skeleton.forward(q), repeats) / 1e3,
         "levels_ms": _median_us(lambda: solver._levels(kin), repeats) / 1e3,

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .active_set import HardRows, exact_step, level_scale
 from .constraints import (
     ConstraintError,
     LinearEquality,
@@ -35,6 +36,12 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
 _VIOLATION = 1e-10  # an inequality counts as violated beyond this
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
+_DECIDES = 1e-3  # a level decides the line search if the step cuts its error this fast
+_PENALTY = 10.0  # the weight of the higher levels' errors in the line search's merit
+_MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
+METHODS = ("exact", "clamping")
+#: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
+STEP_BOX = 0.1
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,8 @@ class IterationRecord:
     conflicting: tuple[str, ...]
     seconds: float
     step_fraction: float = 1.0
+    #: Rows added to or released from the working sets (the exact step; 0 for clamping).
+    active_set_changes: int = 0
 
 
 @dataclass
@@ -92,13 +101,28 @@ class _Setup:
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
     h: np.ndarray
     g_names: tuple[str, ...]
+    # The exact step's hard rows on dq: user rows (normalized), then dq <= upper, -dq <= -lower.
+    hard_a: np.ndarray
+    hard_ab: np.ndarray
+    user_norms: np.ndarray
+    u_rhs: np.ndarray
+    u_names: tuple[str, ...]
 
 
 class Solver:
     """Prioritized IK with linear equality and inequality constraints and joint limits.
 
     ``damping``: the damped-least-squares factor of every level (or one per level, most
-    important first).  ``limits``: enforce the skeleton's per-dof bounds.  ``reduced``: work
+    important first); with ``relative_damping`` (the default) relative to each level's own
+    scale (the root mean square norm of its Jacobian's rows, metres per radian for a position),
+    so that it means the same whatever the character's size; ``relative_damping=False``: in
+    absolute units (radians per metre), as before.  ``limits``: enforce the skeleton's per-dof
+    bounds.  ``inequality_method``: ``"exact"`` (the default: one active set per level,
+    :func:`solver.active_set.exact_step`, warm-started from the last iteration and the last
+    solve) or ``"clamping"`` (the paper's clamping loop, :func:`solver.pik.cascaded_step`).
+    ``step_box``: the exact step's bound on every rotational dof's change in one iteration
+    (radians, a trust region; ``None``: unbounded).  ``step_limit`` and
+    ``max_clamping_passes`` belong to the clamping loop.  ``reduced``: work
     in an orthonormal basis of the equality null space (``False``: the paper's projector
     ``P0``; both give the same step).  Bad input raises ``TaskError``, ``ConstraintError``
     or ``RecruitingError`` naming the offending item, and leaves the solver unchanged.
@@ -123,7 +147,26 @@ class Solver:
         max_clamping_passes: int = 50,
         step_limit: float | None = None,
         damping_band: float | None = None,
+        inequality_method: str = "exact",
+        step_box: float | None = STEP_BOX,
+        relative_damping: bool = True,
     ):
+        if inequality_method not in METHODS:
+            raise ValueError(
+                f"inequality_method must be one of {METHODS}, got {inequality_method!r}"
+            )
+        if step_box is not None and not (np.isfinite(step_box) and step_box > 0):
+            raise ValueError(f"step_box must be finite and > 0 (or None), got {step_box!r}")
+        if step_limit is not None and inequality_method != "clamping":
+            raise ValueError(
+                "step_limit bounds the clamping loop's levels; the exact step bounds every dof "
+                "by step_box instead"
+            )
+        self.inequality_method = inequality_method
+        self.step_box = step_box
+        self._box = step_box  # the trust region now: step_box, shrunk where steps failed
+        self.relative_damping = bool(relative_damping)
+        self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -262,6 +305,8 @@ class Solver:
                 G.append(sign * np.eye(n)[finite])
                 h.append(sign * bounds[finite])
                 g_names.extend(f"{sk.dof_names[k]} {side}" for k in finite)
+        norms = np.linalg.norm(U, axis=1) if len(U) else np.zeros(0)
+        hard_a = np.vstack([U / norms[:, None] if len(U) else U, np.eye(n), -np.eye(n)])
         return _Setup(
             tasks=tuple(tasks),
             priorities=priorities,
@@ -279,6 +324,11 @@ class Solver:
             G=np.vstack(G),
             h=np.concatenate(h),
             g_names=tuple(g_names),
+            hard_a=hard_a,
+            hard_ab=hard_a @ basis,
+            user_norms=norms,
+            u_rhs=u_rhs,
+            u_names=tuple(u_names),
         )
 
     def _unconstrained_rotations(self) -> list[slice]:
@@ -370,7 +420,7 @@ class Solver:
         return self._step(q, levels, errors, start)
 
     def _step(self, q, levels, errors, start) -> tuple[np.ndarray, IterationRecord]:
-        dq, record = self._prioritized(q, levels, errors, start)
+        dq, record, _ = self._prioritized(q, levels, errors, start)
         return self._wrap(q + dq), record
 
     def _wrap(self, q: np.ndarray) -> np.ndarray:
@@ -383,41 +433,101 @@ class Solver:
         s = self._setup
         return s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(self.skeleton.n_dofs)
 
-    def _level_damping(self) -> float | list[float]:
-        """The damping as the cascade takes it: one value, or one per level."""
-        return list(self.damping) if not np.isscalar(self.damping) else float(self.damping)
+    def _level_damping(self, levels: list[Level]) -> list[float]:
+        """The absolute damping of each level: the setting (one, or one per level), times
+        each level's own scale when the damping is relative."""
+        values = (
+            [float(self.damping)] * len(levels)
+            if np.isscalar(self.damping)
+            else list(map(float, self.damping))
+        )
+        if len(values) != len(levels):
+            raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
+        if self.relative_damping:
+            values = [
+                d * level_scale(level.jacobian) for d, level in zip(values, levels, strict=True)
+            ]
+        return values
 
-    def _prioritized(self, q, levels, errors, start) -> tuple[np.ndarray, IterationRecord]:
-        """The step of one iteration (clamping loop included) and its record."""
+    def _hard_bounds(self, q: np.ndarray) -> np.ndarray:
+        """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
+        rows, then each dof's box (its limits, if enforced, within the step bound)."""
+        s, sk = self._setup, self.skeleton
+        n = sk.n_dofs
+        box = np.full(n, np.inf)
+        if self._box is not None:
+            box[~sk.dof_is_linear] = self._box
+        upper, lower = box, -box
+        if self._limits:
+            upper = np.minimum(sk.upper - q, box)
+            lower = np.maximum(sk.lower - q, -box)
+        user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
+        return np.concatenate([user, upper, -lower])
+
+    def _hard_name(self, i: int, q: np.ndarray) -> str:
+        """The name of hard row ``i``: the user inequality, or the dof's limit (``max`` /
+        ``min``) or step bound (``step``) that made that side of its box."""
+        s, sk = self._setup, self.skeleton
+        if i < len(s.U):
+            return s.u_names[i]
+        k, side = (i - len(s.U)) % sk.n_dofs, (i - len(s.U)) // sk.n_dofs
+        limit = sk.upper[k] - q[k] if side == 0 else q[k] - sk.lower[k]
+        box = np.inf if self._box is None or sk.dof_is_linear[k] else self._box
+        if self._limits and limit <= box:
+            return f"{sk.dof_names[k]} {'max' if side == 0 else 'min'}"
+        return f"{sk.dof_names[k]} step"
+
+    def _prioritized(
+        self, q, levels, errors, start
+    ) -> tuple[np.ndarray, IterationRecord, tuple[np.ndarray, ...] | None]:
+        """The step of one iteration (exact active set, or the clamping loop), its record,
+        and (exact step) the step once each level was solved."""
         s = self._setup
         dq0 = self._pull_back(q)
         posture = self.posture.step(q) if self.posture is not None else None
-        damping = self._level_damping()
-        if isinstance(damping, list) and len(damping) != len(levels):
-            raise ValueError(f"damping has {len(damping)} values for {len(levels)} priority levels")
-        result = cascaded_step(
-            levels,
-            s.basis,
-            dq0,
-            damping,
-            lambda dq, taken: self._violations(q + dq, taken),
-            q,
-            posture,
-            self.rank_tol,
-            self.step_limit,
-            self.max_clamping_passes,
-            self.damping_band,
-        )
+        damping = self._level_damping(levels)
+        if self.inequality_method == "clamping":
+            result = cascaded_step(
+                levels,
+                s.basis,
+                dq0,
+                damping,
+                lambda dq, taken: self._violations(q + dq, taken),
+                q,
+                posture,
+                self.rank_tol,
+                self.step_limit,
+                self.max_clamping_passes,
+                self.damping_band,
+            )
+            passes, changes, active, partial = result.passes, 0, result.active, None
+        else:
+            seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
+            result = exact_step(
+                levels,
+                s.basis,
+                dq0,
+                damping,
+                HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
+                posture,
+                self.rank_tol,
+                self.damping_band,
+                seeds,
+            )
+            self._warm = (s, result.working)
+            passes, changes, partial = 1, result.changes, result.partial
+            active = tuple(self._hard_name(i, q) for i in result.active)
         dq = result.dq
         record = IterationRecord(
             errors=errors,
             step_norm=float(np.linalg.norm(dq)),
-            clamping_passes=result.passes,
-            active=result.active,
+            clamping_passes=passes,
+            active=active,
             conflicting=(*s.conflicts, *result.conflicting),
             seconds=time.perf_counter() - start,
+            active_set_changes=changes,
         )
-        return dq, record
+        return dq, record, partial
 
     def _violations(self, q: np.ndarray, taken: set[str]) -> list[tuple[str, np.ndarray, float]]:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
@@ -446,6 +556,7 @@ class Solver:
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
         records: list[IterationRecord] = []
+        self._box = self.step_box
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
@@ -466,54 +577,122 @@ class Solver:
             if converged or stalled or settled or len(records) >= max_iterations:
                 return SolveResult(q, errors, converged, records, settled)
             previous = errors
-            dq, record = self._prioritized(q, levels, errors, start)
-            # Line search (Armijo, quadratic backtracking) on the error of the level the step
-            # is predicted to improve fastest: a step whose linearisation fails (an
-            # unreachable goal pulling across a singularity, say) is shortened instead of
-            # oscillating.  Only from a feasible q: then every q + t dq, t in [0, 1], is
-            # feasible too, the constraints being linear.
-            judge = self._judge(levels, residuals, dq) if feasible else None
-            fraction, searched = 1.0, time.perf_counter()
-            for attempt in range(_BACKTRACKS + 1):
-                q_new = self._wrap(q + fraction * dq)
-                start = time.perf_counter()  # the next iteration's clock starts here
-                new_levels, new_errors, new_residuals = self._levels(self._forward(q_new))
-                if judge is None or attempt == _BACKTRACKS:
-                    break
-                k, slope = judge
-                phi0 = float(np.linalg.norm(residuals[k]))
-                phi = float(np.linalg.norm(new_residuals[k]))
-                if phi <= phi0 - 0.1 * fraction * slope:
-                    break
-                # The minimiser of the parabola through phi0 (slope -slope) and phi, kept
-                # within [0.1, 0.5] of the fraction tried.
-                curvature = phi - phi0 + slope * fraction
-                trial = slope * fraction * fraction / (2.0 * curvature)
-                fraction = min(max(trial, 0.1 * fraction), 0.5 * fraction)
-            if fraction < 1.0:
+            dq, record, partial = self._prioritized(q, levels, errors, start)
+            # Line search (Armijo, quadratic backtracking), lexicographic: the most important
+            # level not yet met that the step is predicted to improve decides, so a lower
+            # level's progress never buys a higher level's loss (that made limit cycles).
+            # The levels below the deciding one are shortened first (the exact step tells
+            # where the deciding level's own step ends), then the whole step: a step whose
+            # linearisation fails (an unreachable goal pulling across a singularity, say) is
+            # shortened instead of oscillating.  Only from a feasible q: then every point
+            # between feasible steps is feasible too, the constraints being linear.
+            judge = self._judge(levels, residuals, errors, dq, tolerance) if feasible else None
+            searched = time.perf_counter()
+            taken, trial, whole = self._search(q, dq, judge, residuals, partial)
+            start = time.perf_counter()  # the next iteration's clock starts here
+            q_new, (new_levels, new_errors, new_residuals) = trial
+            self._adapt_box(dq, taken, whole)
+            norm = float(np.linalg.norm(taken))
+            if norm < record.step_norm * (1.0 - 1e-12):
                 record = replace(
                     record,
-                    step_norm=fraction * record.step_norm,
-                    step_fraction=fraction,
+                    step_norm=norm,
+                    step_fraction=norm / record.step_norm,
                     seconds=record.seconds + (start - searched),  # the rejected tries
                 )
             records.append(record)
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
 
+    def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
+        """The trust region of the next iteration: shrunk (at most by half) to the largest
+        dof change the line search kept when it had to shorten the whole step (``whole``:
+        the deciding level's own linearisation failed), grown back (up to ``step_box``)
+        when a full step filled it."""
+        if self._box is None or self.inequality_method != "exact":
+            return
+        rot = ~self.skeleton.dof_is_linear
+        kept = float(np.max(np.abs(taken[rot]), initial=0.0))
+        if whole:
+            self._box = max(kept, 0.5 * self._box, _MIN_BOX * self.step_box)
+        elif kept >= 0.5 * self._box:
+            self._box = min(2.0 * self._box, self.step_box)
+
+    def _search(self, q, dq, judge, residuals, partial):
+        """The step the line search keeps and its evaluation ``(q_new, levels)``."""
+
+        def trial(step):
+            q_new = self._wrap(q + step)
+            return q_new, self._levels(self._forward(q_new))
+
+        first = trial(dq)
+        if judge is None:
+            return dq, first, False
+        k, slope = judge
+
+        def merit(res) -> float:
+            # The deciding level's error plus the higher levels' with a large weight (an
+            # exact penalty): the lower level's motion may cost a higher level only a small
+            # part of what it gains.
+            return float(np.linalg.norm(res[k])) + _PENALTY * sum(
+                float(np.linalg.norm(r)) for r in res[:k]
+            )
+
+        phi0 = merit(residuals)
+        goal = phi0 - 0.1 * slope
+
+        def phi(result) -> float:
+            return merit(result[1][2])
+
+        if phi(first) <= goal:
+            return dq, first, False
+        search, at_one = dq, first
+        base = partial[k] if partial is not None else None
+        if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
+            # Shorten the levels below k: base + t (dq - base); the first-order decrease of
+            # level k is the same for every t (they are pinned not to change it).
+            at_base = trial(base)
+            phi_b, phi_t, t = phi(at_base), phi(first), 1.0
+            if phi_b <= goal:
+                for _ in range(_BACKTRACKS):
+                    # The t where a parabola in t through phi_b and phi_t meets the goal.
+                    t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
+                    if t < 0.02:
+                        break
+                    step = base + t * (dq - base)
+                    result = trial(step)
+                    if phi(result) <= goal:
+                        return step, result, False
+                    phi_t = phi(result)
+                return base, at_base, False
+            search, at_one = base, at_base  # the same first-order decrease as dq
+        fraction, result = 1.0, at_one
+        for _ in range(_BACKTRACKS):
+            p = phi(result)
+            if p <= phi0 - 0.1 * fraction * slope:
+                break
+            # The minimiser of the parabola through phi0 (slope -slope) and phi, kept
+            # within [0.1, 0.5] of the fraction tried.
+            curvature = p - phi0 + slope * fraction
+            guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
+            fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
+            result = trial(fraction * search)
+        return fraction * search, result, fraction < 1.0
+
     @staticmethod
-    def _judge(levels, residuals, dq) -> tuple[int, float] | None:
-        """The level whose weighted error ``dq`` decreases fastest to first order, and that
-        rate (``None`` if none decreases).  Only that level is judged: the others may
-        legitimately lose at second order (a met level while a lower one moves)."""
-        best = None
+    def _judge(levels, residuals, errors, dq, tolerance) -> tuple[int, float] | None:
+        """The level that judges ``dq``: the most important one not yet within
+        ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
+        small fraction of it; and that rate (``None``: no such level).  A level at its
+        optimum out of reach (no first-order decrease) does not judge; the levels below it
+        may still progress."""
         for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
             norm = float(np.linalg.norm(r))
-            if norm <= 0.0:
+            if errors[level.priority] <= tolerance or norm <= 0.0:
                 continue
             slope = float(r @ (level.jacobian @ dq)) / norm
-            if slope > 1e-14 and (best is None or slope > best[1]):
-                best = (k, slope)
-        return best
+            if slope > _DECIDES * norm and slope > 1e-14:
+                return k, slope
+        return None
 
     def _feasible(self, q: np.ndarray) -> bool:
         s = self._setup

@@ -1,0 +1,341 @@
+"""The exact prioritized step with inequalities: one primal active set per priority level.
+
+Hard rows first (level 0): every inequality ``A dq <= b`` (user coupling rows normalized,
+then the per-dof box that merges the joint limits with the step bound), with the equalities
+folded into ``dq = dq0 + B z`` as in :mod:`solver.pik`.  Then each task level ``k`` in turn
+solves the strictly convex QP
+
+    min ||J_k dq - e_k||^2 + lam_k^2 ||dq - dq_{k-1}||^2   over what the levels above leave free,
+    subject to the hard rows,
+
+from the feasible point ``dq_{k-1}``, by a primal active set: a step towards the minimiser
+with the working set held as equalities, stopped at the first row it would cross (that row
+joins the set), and, after a full step, the row with the most negative multiplier released;
+the level ends only at its KKT point (or at an iteration cap, still feasible).  Then its task
+value is pinned (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no
+lower level can change it.  With nothing active this is exactly
+:func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
+the paper's clamping loop (:func:`solver.pik.cascaded_step`) is not: it never releases a row
+and re-solves higher levels under clamps that lower levels caused.
+
+A row already violated where the step starts (an infeasible start) cannot be a hard
+constraint: its bound is widened to where it is, and a recovery level above every task pulls
+it back as far as the box allows (user rows first, then joint limits: the user's coupling
+keeps precedence).  See ``/work/shared/reference/inequality-notes.md`` for the method and its
+sources (Kanoun 2011, Escande et al. 2014).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .pik import Level, Step, _reduce
+
+#: Null-space regularisation of a level, relative to its scale (:func:`level_scale`): the QP
+#: must be strictly convex, also for an undamped level; directions the level cannot move cost
+#: this little to use, so an active row is met through them before the task gives way.
+FLOOR = 1e-3
+_RECOVER = 1e-9  # a row violated by more than this where the step starts is recovered
+_BLOCK = 1e-9  # a row blocks only if the step moves towards it by more than this, relatively
+_DEPENDENT = 1e-9  # a row with less than this share of itself new (H^-1 metric) is dependent
+_SHORT = 1e-9  # a unit row shorter than this within a level's freedom never joins its set
+_RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as lexls)
+
+
+def level_scale(jacobian: np.ndarray) -> float:
+    """A level's own scale: the root mean square norm of its rows (metres per radian for
+    positions, about 1 for orientations), so damping relative to it means the same on a
+    0.3 m and a 2.5 m character."""
+    m = jacobian.shape[0]
+    return float(np.sqrt(np.einsum("ij,ij->", jacobian, jacobian) / m)) if m else 0.0
+
+
+@dataclass(frozen=True)
+class HardRows:
+    """The hard rows ``A dq <= b`` in joint space and ``A @ B`` (fixed by the solver set-up;
+    only ``b`` changes per iteration).  The first ``user`` rows are user inequalities, the
+    rest the box (limits and step bound)."""
+
+    A: np.ndarray  # (m, n), rows of unit norm
+    AB: np.ndarray  # (m, r) = A @ basis
+    b: np.ndarray  # (m,)
+    user: int
+
+
+@dataclass(frozen=True)
+class ExactStep(Step):
+    """A step of :func:`exact_step`: also the rows active at the end, each level's working
+    set (to seed the next iteration), how many rows were added or released in all, and
+    whether a level stopped at its iteration cap (feasible, not optimal)."""
+
+    active: tuple[int, ...] = ()
+    working: tuple[tuple[int, ...], ...] = ()
+    changes: int = 0
+    capped: bool = False
+    recovered: tuple[int, ...] = ()
+    partial: tuple[np.ndarray, ...] = ()  # dq once each level is solved
+
+
+class _LevelQP:
+    """One level's QP in the reduced coordinates: ``min 1/2 y^T H y - g^T y`` subject to
+    ``AB P y <= slack``, with ``H^-1`` applied as ``X / lam_n^2 - V_r^T (c * V_r X)`` (the
+    level's SVD reused) and its unconstrained minimiser ``zu``."""
+
+    def __init__(
+        self,
+        zu: np.ndarray,
+        hinv: Callable[[np.ndarray], np.ndarray],
+        AB: np.ndarray,
+        P: np.ndarray | None,
+    ):
+        self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
+
+    def rows(self, W: Sequence[int]) -> np.ndarray:
+        A = self.AB[list(W)]
+        return A if self.P is None else A @ self.P
+
+    def solve(
+        self, slack: np.ndarray, seeds: Sequence[int], cap: int
+    ) -> tuple[np.ndarray, np.ndarray, list[int], int, bool]:
+        """From ``y = 0`` (feasible: ``slack >= 0``) to the KKT point.  Returns ``y``, the
+        slack there, the working set, the number of changes and whether the cap was hit."""
+        s0 = slack.copy()
+        cur = slack.copy()
+        y = np.zeros_like(self.zu)
+        W = self._independent(list(dict.fromkeys(seeds)), cur)
+        inW = np.zeros(len(s0), dtype=bool)
+        inW[W] = True
+        ignored = np.zeros(len(s0), dtype=bool)
+        added = np.zeros(len(s0), dtype=int)
+        changes = 0
+        for _ in range(cap):
+            if W:
+                AW = self.rows(W)
+                X = self.hinv(AW.T)
+                mu = _solve(AW @ X, AW @ self.zu - s0[W])
+                target = self.zu - X @ mu
+                if np.max(np.abs(AW @ target - s0[W])) > 1e-9 * (1.0 + np.max(np.abs(s0[W]))):
+                    # Round-off made the set dependent after all: the last row added goes.
+                    ignored[W[-1]], inW[W[-1]] = True, False
+                    W = W[:-1]
+                    changes += 1
+                    continue
+            else:
+                mu = np.zeros(0)
+                target = self.zu
+            p = target - y
+            pn = float(np.sqrt(p @ p))
+            if pn > 0.0:
+                Ap = self.AB @ p  # p lies in range(P): AB P p = AB p
+                cand = np.flatnonzero((Ap > _BLOCK * pn) & ~inW & ~ignored)
+                tau, block = 1.0, -1
+                if len(cand):
+                    ratios = np.maximum(cur[cand], 0.0) / Ap[cand]
+                    j = int(np.argmin(ratios))
+                    if ratios[j] < 1.0:
+                        tau, block = float(ratios[j]), int(cand[j])
+                y = y + tau * p
+                cur = cur - tau * Ap
+                if block >= 0:
+                    W, ok = self._add(W, block, cur)
+                    if ok:
+                        inW[:] = False
+                        inW[W] = True
+                        added[block] += 1
+                        if added[block] > 1:  # anti-cycling: a row added again is relaxed
+                            s0[block] += _RELAX * added[block]
+                            cur[block] += _RELAX * added[block]
+                        changes += 1
+                    else:
+                        ignored[block] = True
+                        inW[:] = False
+                        inW[W] = True
+                    continue
+            if not W or mu.min() >= -1e-12 * max(1.0, float(np.abs(mu).max())):
+                return y, cur, W, changes, False
+            out = W[int(np.argmin(mu))]
+            W = [i for i in W if i != out]
+            inW[out] = False
+            ignored[:] = False  # an implied row may matter again once a row is released
+            changes += 1
+        return y, cur, W, changes, True
+
+    def _schur(self, W: list[int], i: int) -> tuple[float, float]:
+        """Row ``i``'s squared length in the ``H^-1`` metric, and the part of it new to
+        ``W`` (the Cholesky pivot it would add)."""
+        a = self.rows([i])[0]
+        if float(a @ a) < _SHORT * _SHORT:  # (nearly) outside this level's freedom
+            return 0.0, 0.0
+        ha = self.hinv(a)
+        whole = float(a @ ha)
+        if not W:
+            return whole, whole
+        AW = self.rows(W)
+        v = AW @ ha
+        S = AW @ self.hinv(AW.T)
+        return whole, whole - float(v @ _solve(S, v))
+
+    def _add(self, W: list[int], i: int, cur: np.ndarray) -> tuple[list[int], bool]:
+        """``W`` with the blocking row ``i`` added, unless it depends on ``W``: then the
+        seeds not yet reached are dropped (they caused it) and ``i`` tried again; a row that
+        still depends on rows all at their bound is implied by them and left out."""
+        whole, new = self._schur(W, i)
+        if whole > 0.0 and new > _DEPENDENT * whole:
+            return [*W, i], True
+        reached = [j for j in W if cur[j] <= 1e-12]
+        if len(reached) < len(W):
+            whole, new = self._schur(reached, i)
+            if whole > 0.0 and new > _DEPENDENT * whole:
+                return [*reached, i], True
+        # Dependent on rows all at their bound (which stay there while in W): implied.
+        return reached, False
+
+    def _independent(self, seeds: list[int], cur: np.ndarray) -> list[int]:
+        """The seeds that are independent of the ones before them (and not null within
+        ``P``), in order: one Cholesky if they all are, row by row otherwise."""
+        if not seeds:
+            return []
+        AW = self.rows(seeds)
+        keep = np.einsum("ij,ij->i", AW, AW) >= _SHORT * _SHORT
+        seeds = [s for s, k in zip(seeds, keep, strict=True) if k]
+        if not seeds:
+            return []
+        AW = AW[keep]
+        S = AW @ self.hinv(AW.T)
+        try:
+            L = np.linalg.cholesky(S)
+            if np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)):
+                return seeds
+        except np.linalg.LinAlgError:
+            pass
+        out: list[int] = []
+        for s in seeds:
+            whole, new = self._schur(out, s)
+            if whole > 0.0 and new > _DEPENDENT * whole:
+                out.append(s)
+        return out
+
+
+def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``S^-1 v`` for the small Gram matrix of a working set (least squares if round-off
+    made it singular)."""
+    try:
+        return np.linalg.solve(S, v)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(S, v, rcond=None)[0]
+
+
+def _damped_qp(
+    M: np.ndarray,
+    residual: np.ndarray,
+    lam: float,
+    floor: float,
+    rank_tol: float,
+    band: float | None,
+    AB: np.ndarray,
+    P: np.ndarray | None,
+) -> tuple[_LevelQP, np.ndarray, int]:
+    """The QP of ``min ||M y - residual||^2 + lam^2 ||y||^2`` (damping confined to
+    singular values below ``band`` if given; directions below ``rank_tol`` left out, as in
+    :func:`solver.pik.prioritized_step`), its null space regularised by ``floor``.  Returns
+    the QP, the level's range rows ``V_r`` (to pin) and its rank."""
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    rank = int(np.count_nonzero(s > rank_tol))
+    sr, Vr = s[:rank], Vt[:rank]
+    mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (sr / band) ** 2, 0.0)
+    zu = Vr.T @ (sr / (sr * sr + mu) * (U[:, :rank].T @ residual))
+    null = max(lam, floor) ** 2
+    c = 1.0 / null - 1.0 / (sr * sr + mu)
+
+    def hinv(X: np.ndarray) -> np.ndarray:
+        if X.ndim == 1:
+            return X / null - Vr.T @ (c * (Vr @ X))
+        return X / null - Vr.T @ (c[:, None] * (Vr @ X))
+
+    return _LevelQP(zu, hinv, AB, P), Vr, rank
+
+
+def exact_step(
+    levels: list[Level],
+    basis: np.ndarray,
+    dq0: np.ndarray,
+    damping: Sequence[float],
+    rows: HardRows,
+    joint_space: np.ndarray | None = None,
+    rank_tol: float = 1e-6,
+    band: float | None = None,
+    seeds: Sequence[Sequence[int]] | None = None,
+    cap: int | None = None,
+) -> ExactStep:
+    """One exact prioritized step (see the module docstring).
+
+    ``damping``: one absolute ``lam`` per level.  ``rows``: the hard rows, with ``b`` the
+    bounds on ``dq``.  ``joint_space``: an optional joint-space step projected (with the hard
+    rows) into what the levels leave free.  ``seeds``: each level's working set to start
+    from (the last iteration's), a level without one starting from the level above's.
+    ``cap``: most active-set iterations per level (default ``4 r + 20``).
+    """
+    r = basis.shape[1]
+    AB = rows.AB
+    cap = 4 * r + 20 if cap is None else cap
+    true = rows.b - rows.A @ dq0  # the slack of every row where the step starts
+    z = np.zeros(r)
+    P: np.ndarray | None = None
+    changes, capped = 0, False
+    recovered: list[int] = []
+    carry: list[int] = []
+    # An infeasible start: rows past their bound are held where they are (the QP starts
+    # feasible) and pulled back as far as the others allow, above every task: user rows
+    # first, then the box.  A row that got back keeps its bound; one still past it is held
+    # where it got to.
+    for group in (np.arange(rows.user), np.arange(rows.user, len(true))):
+        bad = group[true[group] < -_RECOVER]
+        if not len(bad):
+            continue
+        recovered.extend(int(i) for i in bad)
+        qp, _, _ = _damped_qp(AB[bad], true[bad], 0.0, FLOOR, rank_tol, None, AB, None)
+        y, _, W, k, hit = qp.solve(np.maximum(true, 0.0), carry, cap)
+        z += y
+        true = true - AB @ y
+        true[bad] = np.maximum(true[bad], 0.0)
+        changes, capped, carry = changes + k, capped or hit, W
+    slack = np.maximum(true, 0.0)
+    working: list[tuple[int, ...]] = []
+    ranks: list[int] = []
+    partial: list[np.ndarray] = []
+    for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
+        Jz, target = _reduce(level, basis, dq0)
+        M = Jz if P is None else Jz @ P
+        floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
+        qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, band, AB, P)
+        seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
+        y, slack, W, count, hit = qp.solve(slack, [*carry, *seed], cap)
+        z += y
+        changes, capped, carry = changes + count, capped or hit, W
+        working.append(tuple(W))
+        ranks.append(rank)
+        partial.append(dq0 + basis @ z)
+        if rank:
+            P = (np.eye(r) if P is None else P) - Vr.T @ Vr
+    if joint_space is not None:
+        g = basis.T @ joint_space
+        g = g if P is None else P @ g
+        qp = _LevelQP(g, lambda X: X, AB, P)  # H = I on range(P); the rows lie in it
+        y, slack, W, count, hit = qp.solve(slack, carry, cap)
+        z += y
+        changes, capped, carry = changes + count, capped or hit, W
+    active = tuple(int(i) for i in np.flatnonzero(slack <= 1e-10))
+    return ExactStep(
+        dq0 + basis @ z,
+        (),
+        tuple(ranks),
+        active,
+        tuple(working),
+        changes,
+        capped,
+        tuple(recovered),
+        tuple(partial),
+    )
