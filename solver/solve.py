@@ -286,14 +286,19 @@ class Solver:
             check_recruiting(sk, tasks, E, posture=self.posture is not None)
         n = sk.n_dofs
         E_pinv = np.linalg.pinv(E) if len(E) else np.zeros((n, 0))
-        if self.reduced:
-            if len(E):
-                _, _, Vt = np.linalg.svd(E)
-                basis = Vt[len(E) :].T.copy()
-            else:
-                basis = np.eye(n)
+        if len(E):
+            _, _, Vt = np.linalg.svd(E)
+            orthonormal = Vt[len(E) :].T.copy()
         else:
-            basis = np.eye(n) - E_pinv @ E
+            orthonormal = np.eye(n)
+        # The exact step always works in the orthonormal basis (its damping and trust
+        # region measure dq through it); ``reduced=False`` gives the clamping loop the
+        # paper's projector P0 instead.
+        basis = (
+            orthonormal
+            if self.reduced or self.inequality_method == "exact"
+            else (np.eye(n) - E_pinv @ E)
+        )
         priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
         positions = [i for i, t in enumerate(tasks) if type(t) is PositionTask]
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
@@ -501,6 +506,7 @@ class Solver:
                 self.damping_band,
             )
             passes, changes, active, partial = result.passes, 0, result.active, None
+            unfixed = ()
         else:
             seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
             result = exact_step(
@@ -517,13 +523,15 @@ class Solver:
             self._warm = (s, result.working)
             passes, changes, partial = 1, result.changes, result.partial
             active = tuple(self._hard_name(i, q) for i in result.active)
+            # Rows the start was past and the step could not bring back (within its bound).
+            unfixed = tuple(name for name, _, _ in self._violations(q + result.dq, set()))
         dq = result.dq
         record = IterationRecord(
             errors=errors,
             step_norm=float(np.linalg.norm(dq)),
             clamping_passes=passes,
             active=active,
-            conflicting=(*s.conflicts, *result.conflicting),
+            conflicting=(*s.conflicts, *result.conflicting, *unfixed),
             seconds=time.perf_counter() - start,
             active_set_changes=changes,
         )
@@ -685,6 +693,7 @@ class Solver:
         small fraction of it; and that rate (``None``: no such level).  A level at its
         optimum out of reach (no first-order decrease) does not judge; the levels below it
         may still progress."""
+        fallback = None  # else the most important level the step improves at all
         for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
             norm = float(np.linalg.norm(r))
             if errors[level.priority] <= tolerance or norm <= 0.0:
@@ -692,7 +701,9 @@ class Solver:
             slope = float(r @ (level.jacobian @ dq)) / norm
             if slope > _DECIDES * norm and slope > 1e-14:
                 return k, slope
-        return None
+            if fallback is None and slope > 1e-14:
+                fallback = (k, slope)
+        return fallback
 
     def _feasible(self, q: np.ndarray) -> bool:
         s = self._setup

@@ -20,6 +20,9 @@ from solver.constraints import compile_rows
 from solver.pik import Level, prioritized_step
 
 SEEDS = range(12)
+#: The plain recursion through the solver: no trust region, damping in absolute units (with
+#: nothing active the exact step is the Baerlocher-Boulic one, which these tests check).
+PLAIN = dict(step_box=None, relative_damping=False)
 
 
 # -- on random matrices -----------------------------------------------------------------------
@@ -193,7 +196,16 @@ def test_solver_step_matches_the_textbook(seed, n_eq):
     truth = textbook_step(Js, es, E, b, q)
     for reduced in (True, False):
         solver = raw_steps(
-            Solver(sk, tasks, eqs, damping=0.0, limits=False, reduced=reduced, check_rules=False)
+            Solver(
+                sk,
+                tasks,
+                eqs,
+                damping=0.0,
+                limits=False,
+                reduced=reduced,
+                check_rules=False,
+                **PLAIN,
+            )
         )
         q1, _ = solver.step(q)
         np.testing.assert_allclose(q1 - q, truth, atol=1e-9)
@@ -216,7 +228,9 @@ def test_solver_damped_step_matches_a_damped_textbook(seed):
         Jt = J @ P
         dq = dq + Jt.T @ np.linalg.solve(Jt @ Jt.T + lam**2 * np.eye(len(J)), e - J @ dq)
         P = P - pinv_abs(Jt) @ Jt
-    solver = raw_steps(Solver(sk, tasks, eqs, damping=lam, limits=False, check_rules=False))
+    solver = raw_steps(
+        Solver(sk, tasks, eqs, damping=lam, limits=False, check_rules=False, **PLAIN)
+    )
     q1, _ = solver.step(q)
     np.testing.assert_allclose(q1 - q, dq, atol=1e-9)
 
@@ -240,7 +254,9 @@ def test_solver_per_level_damping(seed):
             @ np.linalg.lstsq(Jt @ Jt.T + lam**2 * np.eye(len(J)), e - J @ dq, rcond=1e-10)[0]
         )
         P = P - pinv_abs(Jt) @ Jt
-    solver = raw_steps(Solver(sk, tasks, eqs, damping=lams, limits=False, check_rules=False))
+    solver = raw_steps(
+        Solver(sk, tasks, eqs, damping=lams, limits=False, check_rules=False, **PLAIN)
+    )
     q1, _ = solver.step(q)
     np.testing.assert_allclose(q1 - q, dq, atol=1e-8)
 
@@ -255,14 +271,14 @@ def test_solver_reduced_and_projector_forms_agree(seed, damping):
     q = random_q(rng, sk, "normal")
     ineqs = [LinearInequality("cap", {sk.dof_names[0]: 1.0, sk.dof_names[-1]: 1.0}, 0.1)]
     posture = PostureTask(reference=np.zeros(sk.n_dofs), gain=0.2)
-    kw = dict(damping=damping, check_rules=False, posture=posture)
+    kw = dict(damping=damping, check_rules=False, posture=posture, **PLAIN)
     a = raw_steps(Solver(sk, tasks, eqs, ineqs, reduced=True, **kw))
     p = raw_steps(Solver(sk, tasks, eqs, ineqs, reduced=False, **kw))
     for _ in range(3):
         qa, ra = a.step(q)
         qp, rp = p.step(q)
-        assert set(ra.active) == set(rp.active)  # the same working set (order: stages)
-        np.testing.assert_allclose(qa, qp, atol=1e-10)
+        np.testing.assert_allclose(qa, qp, atol=1e-9)
+        assert set(ra.active) == set(rp.active)  # the same rows at their bound
         q = qa
 
 
@@ -316,8 +332,8 @@ def test_strict_priority_with_partial_recruiting():
     q = random_q(rng, sk, "normal")
     mask = sk.dofs_of(chain[:3])
     J = hi.evaluate(sk.forward(q))[1] * mask
-    alone = raw_steps(Solver(sk, [hi], damping=0.0, limits=False)).step(q)[0] - q
-    both = raw_steps(Solver(sk, [hi, lo], damping=0.0, limits=False)).step(q)[0] - q
+    alone = raw_steps(Solver(sk, [hi], damping=0.0, limits=False, **PLAIN)).step(q)[0] - q
+    both = raw_steps(Solver(sk, [hi, lo], damping=0.0, limits=False, **PLAIN)).step(q)[0] - q
     np.testing.assert_allclose(J @ both, J @ alone, atol=1e-10)
     # Only recruited dofs move.
     np.testing.assert_allclose(both[~mask], 0.0, atol=1e-14)

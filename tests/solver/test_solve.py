@@ -88,6 +88,13 @@ def accepted_equalities(solver: Solver):
     return E[keep], b[keep]
 
 
+#: The paper's clamping loop with damping in absolute units, as these tests measured it before
+#: the exact step became the default (its clamping passes, its damped step lengths).
+CLAMPING = dict(inequality_method="clamping", relative_damping=False)
+#: The exact step without its trust region and with absolute damping: the plain recursion.
+PLAIN = dict(step_box=None, relative_damping=False)
+
+
 # -- invariants -------------------------------------------------------------------------------
 
 
@@ -267,7 +274,7 @@ def test_joint_pushed_against_its_limit_ends_at_it_and_leaves_it(side):
     sk = planar(1, lower=[-0.5], upper=[0.5])
     sign = 1.0 if side == "max" else -1.0
     task = PositionTask(name="reach", effector="tip", goal=polar(1.0, sign * 1.2))
-    solver = Solver(sk, [task])
+    solver = Solver(sk, [task], **CLAMPING)
     result = solver.solve(np.array([0.0]), max_iterations=100)
     assert not result.converged  # the goal lies beyond the limit
     assert result.q[0] == pytest.approx(sign * 0.5, abs=1e-15)
@@ -307,7 +314,7 @@ def test_clamped_solution_is_the_constrained_optimum():
 def test_several_limits_in_one_iteration():
     sk = planar(3, lower=[-0.1, -0.1, -0.1], upper=[0.1, 0.1, 0.1])
     task = PositionTask(name="r", effector="tip", goal=polar(2.0, 1.5), max_step=10.0)
-    q, record = Solver(sk, [task], damping=0.0).step(np.zeros(3))  # unclamped (.43, .28, .14)
+    q, record = Solver(sk, [task], damping=0.0, **CLAMPING).step(np.zeros(3))  # (.43, .28, .14)
     assert set(record.active) == {"j0 max", "j1 max", "j2 max"}
     assert record.clamping_passes == 2  # all three caught in one pass
     np.testing.assert_allclose(q, 0.1, atol=1e-15)
@@ -331,10 +338,10 @@ def test_singular_configuration_does_not_blow_up(bend, damping):
     sk = planar(2)
     task = PositionTask(name="pull", effector="tip", goal=polar(1.7, 0.0), max_step=0.1)
     q0 = np.array([0.0, bend])
-    q1, record = Solver(sk, [task], damping=damping).step(q0)
+    q1, record = Solver(sk, [task], damping=damping, **PLAIN).step(q0)
     assert np.all(np.isfinite(q1))
     assert record.step_norm <= 0.1 / (2 * damping) * (1 + 1e-9)
-    undamped = Solver(sk, [task], damping=0.0).step(q0)[1].step_norm
+    undamped = Solver(sk, [task], damping=0.0, **PLAIN).step(q0)[1].step_norm
     if bend == 1e-4:  # the undamped step really explodes there
         assert undamped > 100
 
@@ -351,9 +358,9 @@ def test_damping_band_gives_the_exact_step_where_every_singular_value_is_above_i
     sigma = np.linalg.svd(J, compute_uv=False)
     assert sigma[1] > 0.15  # above the band below
     error = task.goal - kin.positions[sk.index["tip"]]
-    q1, _ = Solver(sk, [task], damping=0.1, damping_band=0.15).step(q0)
+    q1, _ = Solver(sk, [task], damping=0.1, damping_band=0.15, **PLAIN).step(q0)
     np.testing.assert_allclose(q1 - q0, np.linalg.pinv(J) @ error, atol=1e-12)
-    classic, _ = Solver(sk, [task], damping=0.1).step(q0)
+    classic, _ = Solver(sk, [task], damping=0.1, **PLAIN).step(q0)
     assert np.linalg.norm(classic - q1) > 1e-3  # classic damping does shorten it
 
 
@@ -370,7 +377,7 @@ def test_damping_band_damps_a_singular_direction_by_the_faded_factor():
     assert sigma[1] < band < sigma[0]
     mu = lam**2 * np.maximum(1.0 - (sigma / band) ** 2, 0.0)
     expected = Vt.T @ (sigma / (sigma**2 + mu) * (U.T @ error))
-    q1, record = Solver(sk, [task], damping=lam, damping_band=band).step(q0)
+    q1, record = Solver(sk, [task], damping=lam, damping_band=band, **PLAIN).step(q0)
     np.testing.assert_allclose(q1 - q0, expected, atol=1e-12)
     assert record.step_norm <= 1.0 / (2 * lam * np.sqrt(1 - (sigma[1] / band) ** 2))
     for bad in (0.0, -1.0, np.nan, np.inf):
@@ -448,9 +455,13 @@ def test_min_progress_stops_an_out_of_reach_solve_where_more_iterations_would_no
     sk = planar(3, lower=[-0.4] * 3, upper=[0.4] * 3)
     goal = polar(1.5, 2.0)  # far outside what +-0.4 rad per joint can reach
     tie = [LinearEquality("tie", {"j1": 1.0, "j2": -1.0})]
-    long = Solver(sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1)
+    long = Solver(
+        sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1, **CLAMPING
+    )
     full = long.solve(np.zeros(3), max_iterations=200, tolerance=1e-9)
-    short = Solver(sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1)
+    short = Solver(
+        sk, [PositionTask(name="p", effector="tip", goal=goal)], tie, damping=0.1, **CLAMPING
+    )
     result = short.solve(np.zeros(3), max_iterations=200, tolerance=1e-9, min_progress=1e-3)
     assert result.settled and not result.converged and not full.settled
     assert len(result.iterations) < len(full.iterations)
@@ -461,7 +472,9 @@ def test_min_progress_stops_an_out_of_reach_solve_where_more_iterations_would_no
     # ... which is where the long solve ends too, within a fraction of the error.
     assert result.errors[0] == pytest.approx(full.errors[0], rel=0.02)
     # A reachable goal still converges: min_progress never stops real progress.
-    reach = Solver(sk, [PositionTask(name="p", effector="tip", goal=polar(2.9, 0.3))], tie)
+    reach = Solver(
+        sk, [PositionTask(name="p", effector="tip", goal=polar(2.9, 0.3))], tie, **CLAMPING
+    )
     done = reach.solve(np.zeros(3), max_iterations=200, tolerance=1e-8, min_progress=1e-3)
     assert done.converged and not done.settled
     with pytest.raises(ValueError, match="min_progress"):
