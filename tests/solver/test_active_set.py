@@ -1,0 +1,185 @@
+"""The exact prioritized step (solver.active_set) against independent truth: a per-level
+SLSQP solve with the pins as equalities, KKT per level, the plain recursion when nothing is
+active, invariance to row order and warm start, strict priority, and the issue's cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from solver import Joint, JointType, PositionTask, Skeleton, Solver
+from solver.active_set import HardRows, exact_step
+from solver.pik import Level, prioritized_step
+
+SEEDS = range(16)
+
+
+def random_problem(seed: int, n=7, sizes=(2, 3), user=3, delta=0.3):
+    """Random levels, ``user`` unit rows ``G dq <= h`` (h >= 0) and a box ``|dq_i| <= delta``."""
+    rng = np.random.default_rng(seed)
+    G = rng.normal(size=(user, n))
+    G /= np.linalg.norm(G, axis=1, keepdims=True)
+    h = rng.uniform(0.0, 0.2, size=user)
+    A = np.vstack([G, np.eye(n), -np.eye(n)])
+    b = np.concatenate([h, np.full(n, delta), np.full(n, delta)])
+    levels = [
+        Level(len(sizes) - i, rng.normal(size=(m, n)), rng.normal(size=m))
+        for i, m in enumerate(sizes)
+    ]
+    return levels, A, b
+
+
+def slsqp_reference(levels, A, b, lams):
+    """Each level by SLSQP: min ||J dq - e||^2 + lam^2 ||dq - dq_prev||^2 subject to the rows
+    and to every higher level's task value pinned."""
+    n = A.shape[1]
+    prev, pins = np.zeros(n), []
+    for level, lam in zip(levels, lams, strict=True):
+        J, e, x0 = level.jacobian, level.target, prev.copy()
+        cons = [{"type": "ineq", "fun": lambda x: b - A @ x, "jac": lambda x: -A}]
+        cons += [
+            {"type": "eq", "fun": (lambda x, P=P, v=v: P @ x - v), "jac": (lambda x, P=P: P)}
+            for P, v in pins
+        ]
+        res = minimize(
+            lambda x, J=J, e=e, x0=x0, lam=lam: (
+                np.sum((J @ x - e) ** 2) + lam**2 * np.sum((x - x0) ** 2)
+            ),
+            x0,
+            jac=lambda x, J=J, e=e, x0=x0, lam=lam: 2 * J.T @ (J @ x - e) + 2 * lam**2 * (x - x0),
+            constraints=cons,
+            method="SLSQP",
+            options={"ftol": 1e-15, "maxiter": 500},
+        )
+        prev = res.x
+        pins.append((J, J @ prev))
+    return prev
+
+
+def step(levels, A, b, lams, seeds=None, user=3):
+    n = A.shape[1]
+    return exact_step(levels, np.eye(n), np.zeros(n), lams, HardRows(A, A, b, user), seeds=seeds)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_matches_a_per_level_slsqp_solve(seed):
+    levels, A, b = random_problem(seed)
+    lams = [0.1, 0.05]
+    result = step(levels, A, b, lams)
+    truth = slsqp_reference(levels, A, b, lams)
+    np.testing.assert_allclose(result.dq, truth, atol=1e-6)
+    assert np.max(A @ result.dq - b) <= 1e-9
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_kkt_of_the_first_level(seed):
+    """Stationarity with non-negative multipliers on the active rows, complementarity."""
+    levels, A, b = random_problem(seed, sizes=(3,))
+    lam = 0.1
+    dq = step(levels, A, b, [lam]).dq
+    J, e = levels[0].jacobian, levels[0].target
+    grad = 2 * J.T @ (J @ dq - e) + 2 * lam**2 * dq
+    active = np.flatnonzero(A @ dq >= b - 1e-9)
+    assert np.max(A @ dq - b) <= 1e-9
+    if len(active):
+        mu, *_ = np.linalg.lstsq(A[active].T, -grad, rcond=None)
+        assert np.all(mu >= -1e-7)
+        np.testing.assert_allclose(A[active].T @ mu, -grad, atol=1e-7)
+    else:
+        np.testing.assert_allclose(grad, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_nothing_active_is_the_plain_recursion(seed):
+    levels, A, _ = random_problem(seed)
+    far = np.full(A.shape[0], 1e6)
+    for lams in ([0.0, 0.0], [0.1, 0.3]):
+        exact = step(levels, A, far, lams)
+        plain = prioritized_step(levels, np.eye(A.shape[1]), np.zeros(A.shape[1]), lams)
+        assert exact.active == () and exact.changes == 0
+        np.testing.assert_allclose(exact.dq, plain.dq, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_row_order_and_warm_start_do_not_change_the_step(seed):
+    levels, A, b = random_problem(seed)
+    lams = [0.1, 0.05]
+    cold = step(levels, A, b, lams)
+    order = np.random.default_rng(seed).permutation(A.shape[0])
+    shuffled = exact_step(
+        levels, np.eye(7), np.zeros(7), lams, HardRows(A[order], A[order], b[order], 0)
+    )
+    np.testing.assert_allclose(shuffled.dq, cold.dq, atol=1e-9)
+    warm = step(levels, A, b, lams, seeds=cold.working)
+    np.testing.assert_allclose(warm.dq, cold.dq, atol=1e-9)
+    assert warm.changes <= cold.changes
+    wrong = [tuple(np.random.default_rng(seed + 1).choice(A.shape[0], 4, replace=False))] * 2
+    np.testing.assert_allclose(step(levels, A, b, lams, seeds=wrong).dq, cold.dq, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_lower_level_never_changes_a_higher_one(seed):
+    levels, A, b = random_problem(seed)
+    lams = [0.1, 0.05]
+    both = step(levels, A, b, lams).dq
+    alone = step(levels[:1], A, b, lams[:1]).dq
+    J = levels[0].jacobian
+    np.testing.assert_allclose(J @ both, J @ alone, atol=1e-9)
+    assert np.max(np.abs(both)) <= 0.3 + 1e-9  # within the box
+
+
+def test_a_row_past_its_bound_is_recovered_first():
+    n = 3
+    A = np.vstack([np.eye(n), -np.eye(n)])
+    b = np.array([-0.05, 0.1, 0.1, 0.1, 0.1, 0.1])  # dq_0 <= -0.05: q_0 is past its limit
+    level = Level(0, np.array([[1.0, 0.0, 0.0]]), np.array([1.0]))  # pushes dq_0 up
+    result = exact_step([level], np.eye(n), np.zeros(n), [0.0], HardRows(A, A, b, 0))
+    assert result.recovered == (0,)
+    assert result.dq[0] == pytest.approx(-0.05, abs=1e-12)
+
+
+# -- through the solver: the issue's cases -----------------------------------------------------
+
+
+def conflicting_chain() -> Skeleton:
+    """6 swing + 2 revolute joints, 0.1 m links, no limits."""
+    joints, parent = [], None
+    kinds = (
+        [JointType.SWING] * 3 + [JointType.REVOLUTE] + [JointType.SWING] * 3 + [JointType.REVOLUTE]
+    )
+    for i, kind in enumerate(kinds):
+        axis = (
+            {}
+            if kind is JointType.SWING
+            else {"axis": (0.0, 1.0, 0.0) if i == 3 else (1.0, 0.0, 0.0)}
+        )
+        joints.append(Joint(f"j{i}", parent, kind, offset=(0.0, 0.1 if i else 0.0, 0.0), **axis))
+        parent = f"j{i}"
+    joints.append(Joint("tip", parent, JointType.FIXED, offset=(0.0, 0.1, 0.0)))
+    return Skeleton(joints)
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.01, 0.05, 0.1, 0.2, 0.3])
+def test_conflicting_chain_holds_its_high_priority_goal(damping):
+    sk = conflicting_chain()
+    q0 = np.full(sk.n_dofs, 0.05)
+    high = PositionTask(name="hi", effector="tip", goal=[0.25, 0.55, 0.2], priority=1)
+    low = PositionTask(name="lo", effector="j4", goal=[-0.3, 0.3, -0.1], priority=0)
+    result = Solver(sk, [high, low], damping=damping).solve(q0, max_iterations=100, tolerance=1e-9)
+    steps = [r.step_norm for r in result.iterations]
+    assert result.errors[1] <= 1e-6  # 0.001 mm: the clamping loop left 2.9 mm at 0.05
+    assert max(steps) <= 0.4  # the trust region: 0.1 rad per dof
+    alone = Solver(sk, [high], damping=damping).solve(q0, max_iterations=100, tolerance=1e-12)
+    assert alone.errors[1] <= 1e-9
+
+
+def test_the_clamping_loop_is_kept_as_an_option():
+    sk = conflicting_chain()
+    high = PositionTask(name="hi", effector="tip", goal=[0.25, 0.55, 0.2], priority=1)
+    solver = Solver(sk, [high], inequality_method="clamping")
+    assert solver.solve(np.full(sk.n_dofs, 0.05), max_iterations=100).converged
+    with pytest.raises(ValueError, match="inequality_method"):
+        Solver(sk, [high], inequality_method="simplex")
+    with pytest.raises(ValueError, match="step_box"):
+        Solver(sk, [high], step_box=0.0)
