@@ -5,7 +5,8 @@
 Part 1, chains of swing joints (10, 30, 100 and 300 dofs) with 1 to 5 priority levels, each
 with and without equality coupling, so both the cost and its growth can be read; ratios are
 against the 10-dof, 1-level uncoupled chain measured in the same run.  Part 2, the full
-humanoid with each spine model and the balance tasks (4 priority levels), with the clamping
+humanoid with each spine model and the balance tasks (4 priority levels), for the exact step
+(the default) and the paper's clamping loop, with the active-set changes and the clamping
 passes per iteration and the coupled/uncoupled ratio on the same body; then, timed alone at a
 pose half-way through the solve, the work every iteration does before any clamping (forward
 kinematics, task Jacobians, the plain priority recursion): the floor of an iteration in numpy.
@@ -24,7 +25,7 @@ import numpy as np
 from .constraints import LinearEquality
 from .pik import prioritized_step
 from .skeleton import Joint, JointType, Skeleton
-from .solve import Solver
+from .solve import METHODS, Solver
 from .tasks import PositionTask
 
 DOFS = (10, 30, 100, 300)
@@ -70,9 +71,9 @@ def chain_tasks(skeleton: Skeleton, levels: int, group: int = 5) -> list[Positio
 
 
 def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats: int):
-    """Median seconds per iteration over ``repeats`` solves of ``iterations`` steps, and the
-    mean clamping passes per iteration."""
-    times, passes = [], []
+    """Median seconds per iteration over ``repeats`` solves of ``iterations`` steps, the
+    mean clamping passes and the mean active-set changes per iteration."""
+    times, passes, changes = [], [], []
     solver.solve(q0, max_iterations=2, tolerance=0.0)  # warm caches
     for _ in range(repeats):
         start = time.perf_counter()
@@ -81,7 +82,12 @@ def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats:
         count = max(len(result.iterations), 1)
         times.append(elapsed / count)
         passes.extend(r.clamping_passes for r in result.iterations)
-    return statistics.median(times), float(np.mean(passes)) if passes else 0.0
+        changes.extend(r.active_set_changes for r in result.iterations)
+
+    def mean(v):
+        return float(np.mean(v)) if v else 0.0
+
+    return statistics.median(times), mean(passes), mean(changes)
 
 
 def _median_us(work, repeats: int, calls: int = 50) -> float:
@@ -127,7 +133,7 @@ def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
         for k in levels:
             for coupled in (False, True):
                 solver = Solver(sk, chain_tasks(sk, k), coupling if coupled else ())
-                seconds, passes = time_per_iteration(solver, q0, iterations, repeats)
+                seconds, passes, _ = time_per_iteration(solver, q0, iterations, repeats)
                 rows.append(
                     {
                         "dofs": sk.n_dofs,
@@ -150,14 +156,16 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     from .scenarios import balance_solver
 
     rows = []
-    for spine in SPINES:
+    for spine, method in ((s, m) for m in METHODS for s in SPINES):
         model = build_model(spine, "full")
-        solver, q0 = balance_solver(model)
-        seconds, passes = time_per_iteration(solver, q0, iterations, repeats)
+        solver, q0 = balance_solver(model, inequality_method=method)
+        seconds, passes, changes = time_per_iteration(solver, q0, iterations, repeats)
         midway = solver.solve(q0, max_iterations=iterations // 2, tolerance=0.0).q
         rows.append(
             {
                 "model": spine,
+                "method": method,
+                "active_set_changes": changes,
                 "dofs": model.skeleton.n_dofs,
                 "free_dofs": solver.free_dofs,
                 "tasks": len(solver.tasks),
@@ -167,11 +175,12 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
                 **iteration_floor(solver, midway, repeats),
             }
         )
-    by_name = {r["model"]: r for r in rows}
+    by_name = {(r["model"], r["method"]): r for r in rows}
     for r in rows:
         twin = r["model"].replace("coupled", "uncoupled") if r["model"].startswith("c") else None
-        if twin in by_name:
-            r["ratio_to_uncoupled"] = r["ms_per_iteration"] / by_name[twin]["ms_per_iteration"]
+        if (twin, r["method"]) in by_name:
+            other = by_name[(twin, r["method"])]
+            r["ratio_to_uncoupled"] = r["ms_per_iteration"] / other["ms_per_iteration"]
     return rows
 
 
@@ -231,12 +240,13 @@ def main(argv: list[str] | None = None) -> int:
                 report["humanoid"],
                 [
                     "model",
+                    "method",
                     "dofs",
                     "free_dofs",
-                    "tasks",
                     "levels",
                     "ms_per_iteration",
                     "clamping_passes",
+                    "active_set_changes",
                     "ratio_to_uncoupled",
                 ],
             )
@@ -248,7 +258,15 @@ def main(argv: list[str] | None = None) -> int:
         print(
             _table(
                 report["humanoid"],
-                ["model", "ms_per_iteration", "fk_ms", "levels_ms", "plain_step_ms", "floor_ms"],
+                [
+                    "model",
+                    "method",
+                    "ms_per_iteration",
+                    "fk_ms",
+                    "levels_ms",
+                    "plain_step_ms",
+                    "floor_ms",
+                ],
             )
         )
     return 0

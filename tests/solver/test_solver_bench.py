@@ -38,10 +38,20 @@ def test_chains_cover_every_size_and_level(report):
 
 
 def test_humanoid_rows_have_their_floor(report):
-    rows = {r["model"]: r for r in report["humanoid"]}
-    assert set(rows) == {"coupled8", "uncoupled8", "coupled24", "uncoupled24"}
-    for name, r in rows.items():
+    rows = {(r["model"], r["method"]): r for r in report["humanoid"]}
+    assert set(rows) == {
+        (m, k)
+        for m in ("coupled8", "uncoupled8", "coupled24", "uncoupled24")
+        for k in ("exact", "clamping")
+    }
+    for (name, method), r in rows.items():
         _positive(r, "ms_per_iteration", "fk_ms", "levels_ms", "plain_step_ms", "floor_ms")
         assert r["floor_ms"] == pytest.approx(r["fk_ms"] + r["levels_ms"] + r["plain_step_ms"])
         assert r["levels"] == 4 and r["clamping_passes"] >= 1.0
+        assert r["active_set_changes"] >= 0.0
+        assert (
+            (r["active_set_changes"] == 0.0)
+            if method == "clamping"
+            else r["clamping_passes"] == 1.0
+        )
         assert ("ratio_to_uncoupled" in r) == name.startswith("coupled")
