@@ -3,12 +3,15 @@
 >>> solver = Solver(skeleton, tasks, equalities, inequalities)    # doctest: +SKIP
 >>> result = solver.solve(q0, max_iterations=50, tolerance=1e-6)  # doctest: +SKIP
 
-Each iteration: forward kinematics, every task's error and Jacobian, then the clamping loop of
-the paper's Fig. 2: take the prioritized step, find the inequalities it violates (user-defined
-ones first, then joint limits), add them to the working set as equalities clamped at their
-bound, and solve again, until nothing new is violated.  Each clamp is inserted just above the
-level whose step crossed it (:func:`solver.pik.cascaded_step`), so that an inequality that only
-a low-priority task pushes against never takes freedom from a higher one.
+Each iteration: forward kinematics, every task's error and Jacobian, then one prioritized step
+with the inequalities.  By default that step is exact (:func:`solver.active_set.exact_step`):
+the user inequalities, the joint limits and a per-dof trust region are hard rows, and each
+priority level is a damped least-squares QP in what the levels above leave free, solved by a
+primal active set (add the first blocking row, release by the multiplier's sign), warm-started
+from the last iteration and the last solve.  ``inequality_method="clamping"`` gives the paper's
+clamping loop of its Fig. 2 instead (:func:`solver.pik.cascaded_step`: violated inequalities
+are clamped at their bound, user-defined first, and the stage solved again, never released).
+Then a lexicographic line search: the most important level not yet met decides.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 _VIOLATION = 1e-10  # an inequality counts as violated beyond this
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
 _DECIDES = 1e-3  # a level decides the line search if the step cuts its error this fast
-_PENALTY = 10.0  # the weight of the higher levels' errors in the line search's merit
+_PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
@@ -124,7 +127,8 @@ class Solver:
     (radians, a trust region; ``None``: unbounded).  ``step_limit`` and
     ``max_clamping_passes`` belong to the clamping loop.  ``reduced``: work
     in an orthonormal basis of the equality null space (``False``: the paper's projector
-    ``P0``; both give the same step).  Bad input raises ``TaskError``, ``ConstraintError``
+    ``P0``, for the clamping loop; both give the same step, and the exact step always uses
+    the orthonormal basis).  Bad input raises ``TaskError``, ``ConstraintError``
     or ``RecruitingError`` naming the offending item, and leaves the solver unchanged.
     ``damping_band``: damp only singular values below it, fading out towards it (numerical
     filtering; ``None``: damp every direction, the classic damped least squares): the exact
@@ -596,7 +600,7 @@ class Solver:
             # between feasible steps is feasible too, the constraints being linear.
             judge = self._judge(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
-            taken, trial, whole = self._search(q, dq, judge, residuals, partial)
+            taken, trial, whole = self._search(q, dq, judge, residuals, partial, tolerance)
             start = time.perf_counter()  # the next iteration's clock starts here
             q_new, (new_levels, new_errors, new_residuals) = trial
             self._adapt_box(dq, taken, whole)
@@ -625,7 +629,7 @@ class Solver:
         elif kept >= 0.5 * self._box:
             self._box = min(2.0 * self._box, self.step_box)
 
-    def _search(self, q, dq, judge, residuals, partial):
+    def _search(self, q, dq, judge, residuals, partial, tolerance):
         """The step the line search keeps and its evaluation ``(q_new, levels)``."""
 
         def trial(step):
@@ -637,13 +641,15 @@ class Solver:
             return dq, first, False
         k, slope = judge
 
+        # A higher level may not end worse than it was (or than the tolerance) by more than
+        # a small part of what the deciding level gains: its excess weighs _PENALTY times.
+        allowed = [max(math.sqrt(float(r @ r)), tolerance) for r in residuals[:k]]
+
         def merit(res) -> float:
-            # The deciding level's error plus the higher levels' with a large weight (an
-            # exact penalty): the lower level's motion may cost a higher level only a small
-            # part of what it gains.
-            return float(np.linalg.norm(res[k])) + _PENALTY * sum(
-                float(np.linalg.norm(r)) for r in res[:k]
+            excess = sum(
+                max(math.sqrt(float(r @ r)) - a, 0.0) for r, a in zip(res[:k], allowed, strict=True)
             )
+            return math.sqrt(float(res[k] @ res[k])) + _PENALTY * excess
 
         phi0 = merit(residuals)
         goal = phi0 - 0.1 * slope

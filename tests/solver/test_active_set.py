@@ -183,3 +183,43 @@ def test_the_clamping_loop_is_kept_as_an_option():
         Solver(sk, [high], inequality_method="simplex")
     with pytest.raises(ValueError, match="step_box"):
         Solver(sk, [high], step_box=0.0)
+
+
+@pytest.mark.parametrize("height", [0.3, 1.75, 2.5])
+def test_the_same_relative_goal_converges_whatever_the_size(height):
+    """The README's lean of the coupled24 spine, scaled with the character: relative damping
+    makes it converge to 1e-4 x height at the defaults (absolute damping left a 0.3 m spine
+    0.63 % of its height off)."""
+    from solver.models import build_model
+
+    model = build_model("coupled24", body="spine", height=height)
+    sk = model.skeleton
+    q = sk.zero()
+    head = sk.forward(q).positions[sk.index["skullbase"]]
+    goal = head + np.array([0.1, 0.0, -0.01]) * height / 1.75
+    task = PositionTask(name="reach", effector="skullbase", goal=goal, priority=0)
+    for damping in (0.0, 0.01, 0.05):
+        solver = Solver(sk, [task], model.equalities, model.inequalities, damping=damping)
+        result = solver.solve(q, max_iterations=100, tolerance=1e-4 * height)
+        assert result.converged, (damping, result.errors)
+
+
+@pytest.mark.parametrize("spine", ["coupled8", "coupled24", "uncoupled8"])
+@pytest.mark.parametrize("damping", [0.05, 0.1, 0.2])
+def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
+    """The paper's periodic set-up as the experiment runs it (warm-up, then a few frames of
+    3 warm-started iterations each): no iteration over 0.3 rad, centre of mass and feet within
+    1 mm at the end of every frame (the clamping loop took 1.38 rad and slid 16 mm)."""
+    from solver.experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
+    from solver.models import build_model
+    from solver.scenarios import HIGH, periodic
+
+    scenario = periodic(build_model(spine, "full"), damping=damping)
+    solver = scenario.solver
+    q = solver.solve(scenario.q0, max_iterations=WARMUP, tolerance=TOLERANCE).q
+    for f in range(FRAMES):
+        scenario.set_phase(((f + 1) / FRAMES) % 1.0)
+        result = solver.solve(q, max_iterations=ITERATIONS, tolerance=TOLERANCE)
+        q = result.q
+        assert all(r.step_norm <= 0.3 for r in result.iterations), f
+        assert max(e for p, e in result.errors.items() if p >= HIGH) <= 1e-3, f
