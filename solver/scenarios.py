@@ -52,19 +52,19 @@ def _solver(model: Model, tasks, coupled: bool | None = None, **options) -> Solv
     )
 
 
-#: Solver damping and task steps of :func:`isolated`.  With less damping (0.05, 0.1) or the
-#: default task steps (0.2 rad, 0.1 m), the coupled24 run takes steps of several radians
-#: while clamping contradictory limits and coupling inequalities, and its high-priority error
-#: jumps (0.9 -> 2.6 rad) before it recovers; these settings avoid it (docs/experiments.md).
-ISOLATED_DAMPING = 0.2
+#: Solver damping and task steps of :func:`isolated`: the solver's default damping.  (The
+#: paper's clamping loop needed 0.2 here: with 0.05 or 0.1 it took steps of several radians
+#: while clamping contradictory limits and coupling inequalities, docs/experiments.md; the
+#: exact step bounds every iteration by its trust region.)
+ISOLATED_DAMPING = 0.05
 ISOLATED_STEPS = {"head orientation": 0.1, "head position": 0.05}
-#: Solver damping of :func:`balance`: its middle-priority goals are out of reach, and with
-#: 0.05 the iterations never settle (steps of 0.2 rad to the end), with 0.1 the coupled8 run
-#: takes a step of 220 rad on the way (docs/experiments.md).
-BALANCE_DAMPING = 0.2
-#: Solver damping of :func:`periodic`: warm-started for thousands of frames, with 0.05 the
-#: coupled8 run takes steps of thousands of radians after about 30 cycles, and with 0.1 the
-#: uncoupled8 one a step of 130 rad (docs/experiments.md).
+#: Solver damping of :func:`balance`: the solver's default (the clamping loop needed 0.2: with
+#: 0.05 its iterations never settled, with 0.1 it took a step of 220 rad on the way).
+BALANCE_DAMPING = 0.05
+#: Solver damping of :func:`periodic`.  With the exact step, 0.05 and 0.1 no longer jump (no
+#: iteration over 0.3 rad, feet within 1 mm: tests/solver/test_active_set.py), but at 0.05
+#: the coupled8 spine then drifts more than the uncoupled8 one over 100 cycles (spine bones
+#: 0.59 against 0.50 rad), against the paper; 0.2 keeps the paper's ordering.
 PERIODIC_DAMPING = 0.2
 
 

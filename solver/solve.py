@@ -601,11 +601,14 @@ class Solver:
             judge = self._judge(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
             taken, trial, whole = self._search(q, dq, judge, residuals, partial, tolerance)
-            start = time.perf_counter()  # the next iteration's clock starts here
-            q_new, (new_levels, new_errors, new_residuals) = trial
             self._adapt_box(dq, taken, whole)
-            norm = float(np.linalg.norm(taken))
-            if norm < record.step_norm * (1.0 - 1e-12):
+            q_tried, evaluated = trial
+            q_new, evaluated = self._correct(q_tried, evaluated, errors, tolerance)
+            new_levels, new_errors, new_residuals = evaluated
+            start = time.perf_counter()  # the next iteration's clock starts here
+            corrected = q_new is not q_tried
+            norm = float(np.linalg.norm(q_new - q if corrected else taken))
+            if abs(norm - record.step_norm) > 1e-12 * record.step_norm:
                 record = replace(
                     record,
                     step_norm=norm,
@@ -614,6 +617,44 @@ class Solver:
                 )
             records.append(record)
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
+
+    def _correct(self, q_new, evaluated, errors, tolerance):
+        """A second-order correction (exact step only): a level met where the iteration
+        started that the lower levels' motion pushed off (they move in its tangent space,
+        not on its manifold) is put back at once by a step of the levels down to it, so
+        every iteration ends with the higher levels met.  Kept only if it helps them."""
+        levels, new_errors, _ = evaluated
+        if self.inequality_method != "exact":
+            return q_new, evaluated
+        broken = [
+            i
+            for i, level in enumerate(levels)
+            if errors[level.priority] <= tolerance < new_errors[level.priority]
+        ]
+        if not broken or max(broken) == len(levels) - 1:
+            return q_new, evaluated
+        m = max(broken) + 1
+        s = self._setup
+        damping = self._level_damping(levels)[:m]
+        seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
+        step = exact_step(
+            levels[:m],
+            s.basis,
+            self._pull_back(q_new),
+            damping,
+            HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new), len(s.U)),
+            None,
+            self.rank_tol,
+            self.damping_band,
+            seeds,
+        )
+        q_c = self._wrap(q_new + step.dq)
+        corrected = self._levels(self._forward(q_c))
+        before = [new_errors[level.priority] for level in levels[:m]]
+        after = [corrected[1][level.priority] for level in levels[:m]]
+        if after <= before:  # lexicographically no worse for the corrected levels
+            return q_c, corrected
+        return q_new, evaluated
 
     def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
         """The trust region of the next iteration: shrunk (at most by half) to the largest

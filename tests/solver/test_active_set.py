@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import leaf_joints, random_q, random_skeleton, seeds, within_limits
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from solver import Joint, JointType, PositionTask, Skeleton, Solver
@@ -223,3 +226,42 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
         q = result.q
         assert all(r.step_norm <= 0.3 for r in result.iterations), f
         assert max(e for p, e in result.errors.items() if p >= HIGH) <= 1e-3, f
+
+
+def test_warm_start_from_the_last_solve_gives_the_cold_step():
+    """The working sets carried from one call to the next (the add-on solves frame after
+    frame with one solver) change how the step is found, never the step."""
+    from solver.models import build_model
+    from solver.scenarios import balance
+
+    scenario = balance(build_model("coupled8", "full"))
+    warm = scenario.solver
+    q = warm.solve(scenario.q0, max_iterations=8, tolerance=0.0).q
+    assert warm._warm is not None and any(warm._warm[1])  # seeds carried over
+    q1, record = warm.step(q)
+    cold = balance(build_model("coupled8", "full")).solver
+    q2, cold_record = cold.step(q)
+    np.testing.assert_allclose(q1, q2, atol=1e-9)
+    assert record.active_set_changes <= cold_record.active_set_changes
+
+
+@given(seed=seeds, joints=st.integers(3, 7), damping=st.sampled_from([0.0, 0.01, 0.05, 0.1, 0.3]))
+@settings(max_examples=25)
+def test_a_reachable_high_goal_is_met_despite_a_conflicting_low_one(seed, joints, damping):
+    """Random trees (limits included): a high-priority position goal taken from a reachable
+    pose, a low-priority goal elsewhere; once converged the high level is met as when alone."""
+    rng = np.random.default_rng(seed)
+    sk = random_skeleton(rng, joints, limits=bool(seed % 2), kinds=("revolute", "swing", "ball"))
+    leaf = leaf_joints(sk)[-1]
+    target = within_limits(rng, sk, random_q(rng, sk, "normal"), margin=0.5)
+    kin = sk.forward(target)
+    goal = kin.positions[sk.index[leaf]]
+    high = PositionTask(name="hi", effector=leaf, goal=goal, priority=1)
+    low = PositionTask(name="lo", effector=sk.joints[1].name, goal=rng.normal(size=3), priority=0)
+    q0 = within_limits(rng, sk, 0.5 * target, margin=0.5)
+    alone = Solver(sk, [high], damping=damping).solve(q0, max_iterations=300, tolerance=1e-10)
+    assume(alone.errors[1] <= 1e-10)  # the goal is met from this start (no local minimum)
+    both = Solver(sk, [high, low], damping=damping, check_rules=False).solve(
+        q0, max_iterations=300, tolerance=1e-10
+    )
+    assert both.errors[1] <= 1e-8

@@ -223,6 +223,8 @@ def test_valid_recruiting_keeps_the_higher_task_undisturbed():
     np.testing.assert_allclose(J_true @ (both - q0), J_true @ (alone - q0), atol=1e-10)
     # Broken rule (4): the lower task drags a through the coupling, behind hi's back.
     high = hi(["b", "c", "d"])
-    alone, _ = Solver(sk, [high], [XA], check_rules=False).step(q0)
-    both, _ = Solver(sk, [high, low], [XA], check_rules=False).step(q0)
+    # (The plain recursion, no trust region: the box would clip both steps alike.)
+    plain = dict(check_rules=False, step_box=None, relative_damping=False)
+    alone, _ = Solver(sk, [high], [XA], **plain).step(q0)
+    both, _ = Solver(sk, [high, low], [XA], **plain).step(q0)
     assert np.linalg.norm(J_true @ (both - alone)) > 1e-3
