@@ -117,7 +117,8 @@ class Solver:
 
     ``damping``: the damped-least-squares factor of every level (or one per level, most
     important first); with ``relative_damping`` (the default) relative to each level's own
-    scale (the root mean square norm of its Jacobian's rows, metres per radian for a position),
+    scale (the root mean square norm of its Jacobian's rows over the rotational dofs, metres
+    per radian for a position),
     so that it means the same whatever the character's size; ``relative_damping=False``: in
     absolute units (radians per metre), as before.  ``limits``: enforce the skeleton's per-dof
     bounds.  ``inequality_method``: ``"exact"`` (the default: one active set per level,
@@ -453,8 +454,12 @@ class Solver:
         if len(values) != len(levels):
             raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
         if self.relative_damping:
+            # Over the rotational dofs only: a floating root's translations move every point
+            # one metre per metre, whatever the character's size.
+            rot = ~self.skeleton.dof_is_linear
             values = [
-                d * level_scale(level.jacobian) for d, level in zip(values, levels, strict=True)
+                d * level_scale(level.jacobian[:, rot])
+                for d, level in zip(values, levels, strict=True)
             ]
         return values
 
