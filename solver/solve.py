@@ -39,7 +39,7 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
 _VIOLATION = 1e-10  # an inequality counts as violated beyond this
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
-_DECIDES = 1e-3  # a level decides the line search if the step cuts its error this fast
+_DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
 _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
