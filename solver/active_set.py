@@ -312,7 +312,7 @@ def exact_step(
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
         qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, band, AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
-        y, slack, W, count, hit = qp.solve(slack, [*carry, *seed], cap)
+        y, slack, W, count, hit = qp.solve(slack, seed or carry, cap)
         z += y
         changes, capped, carry = changes + count, capped or hit, W
         working.append(tuple(W))
