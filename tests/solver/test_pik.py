@@ -295,7 +295,14 @@ def test_solver_strict_priority(seed, damping, band, n_eq):
     for k in range(1, len(priorities) + 1):
         kept = [t for t in tasks if t.priority in priorities[:k]]
         solver = Solver(
-            sk, kept, eqs, damping=damping, damping_band=band, limits=False, check_rules=False
+            sk,
+            kept,
+            eqs,
+            damping=damping,
+            damping_band=band,
+            limits=False,
+            check_rules=False,
+            **PLAIN,
         )
         dq = raw_steps(solver).step(q)[0] - q
         if previous is not None:
