@@ -266,7 +266,7 @@ def exact_step(
     rows: HardRows,
     joint_space: np.ndarray | None = None,
     rank_tol: float = 1e-6,
-    band: float | None = None,
+    band: float | Sequence[float] | None = None,
     seeds: Sequence[Sequence[int]] | None = None,
     cap: int | None = None,
 ) -> ExactStep:
@@ -306,11 +306,12 @@ def exact_step(
     working: list[tuple[int, ...]] = []
     ranks: list[int] = []
     partial: list[np.ndarray] = []
+    bands = band if isinstance(band, Sequence) else [band] * len(levels)
     for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
         Jz, target = _reduce(level, basis, dq0)
         M = Jz if P is None else Jz @ P
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
-        qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, band, AB, P)
+        qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit = qp.solve(slack, seed or carry, cap)
         z += y

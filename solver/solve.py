@@ -463,6 +463,14 @@ class Solver:
             ]
         return values
 
+    def _level_bands(self, levels: list[Level]) -> list[float] | float | None:
+        """The exact step's damping band per level: like the damping, relative to each
+        level's scale when the damping is."""
+        if self.damping_band is None or not self.relative_damping:
+            return self.damping_band
+        rot = ~self.skeleton.dof_is_linear
+        return [self.damping_band * level_scale(level.jacobian[:, rot]) for level in levels]
+
     def _hard_bounds(self, q: np.ndarray) -> np.ndarray:
         """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
         rows, then each dof's box (its limits, if enforced, within the step bound)."""
@@ -526,7 +534,7 @@ class Solver:
                 HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
                 posture,
                 self.rank_tol,
-                self.damping_band,
+                self._level_bands(levels),
                 seeds,
             )
             self._warm = (s, result.working)
@@ -650,7 +658,7 @@ class Solver:
             HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new), len(s.U)),
             None,
             self.rank_tol,
-            self.damping_band,
+            self._level_bands(levels)[:m] if self.damping_band is not None else None,
             seeds,
         )
         q_c = self._wrap(q_new + step.dq)
