@@ -84,6 +84,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         col.prop(s, "use_coupling")
         col.prop(s, "use_limits")
         col.prop(s, "iterations")
+        col.prop(s, "inequality_method")
         col.prop(s, "damping")
         col.prop(s, "damping_band")
         col.prop(s, "tolerance")

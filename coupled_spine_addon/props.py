@@ -192,17 +192,29 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     iterations: IntProperty(
         name="Iterations", default=10, min=1, soft_max=100, max=1000, description="Per solve"
     )
+    inequality_method: EnumProperty(
+        name="Inequalities",
+        items=[
+            ("EXACT", "Exact", "An active set per priority level with a bounded step: strict "
+             "priorities and no jumps at limits and coupling bounds (the default)"),
+            ("CLAMPING", "Clamping", "The paper's clamping loop: about half the time per frame, "
+             "but it can break priorities and jump where limits and coupling bounds meet"),
+        ],
+        default="EXACT",
+        description="How joint limits and the coupling inequalities are enforced",
+    )
     damping: FloatProperty(
         name="Damping", default=0.1, min=0.0, soft_max=1.0, precision=3,
-        description="Damped least-squares factor: higher is steadier near singular poses and "
+        description="Damped least-squares factor, relative to each priority level's own scale "
+        "(the same whatever the character's size): higher is steadier near singular poses and "
         "between conflicting goals, lower converges faster",
     )
     damping_band: FloatProperty(
         name="Damping Band", default=0.0, min=0.0, soft_max=1.0, precision=3,
-        description="Damp only the directions the joints move a goal less than this much per "
-        "radian, fading out towards it: the exact step elsewhere, so fewer iterations per "
-        "frame (about 2 instead of 3 for a full humanoid at 0.2), but long periodic bakes "
-        "drift more. 0: damp every direction",
+        description="Damp only the directions the joints move a goal less than this fraction "
+        "of the level's scale per radian, fading out towards it: the exact step elsewhere, so "
+        "fewer iterations per frame (about 2 instead of 3 for a full humanoid at 0.2), but "
+        "long periodic bakes drift more. 0: damp every direction",
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6, description="Stop below this error"

@@ -93,7 +93,7 @@ def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
-                s.use_posture, round(s.posture_gain, 9), s.posture_target)
+                s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
     rig = crossing.rig_inputs(obj) if rig is None else rig
     return (rig, tasks, settings), tasks, task_problems
 
@@ -116,7 +116,8 @@ def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     if s.use_posture and s.posture_gain > 0:
         posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
     band = s.damping_band if s.damping_band > 0 else None
-    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits)
+    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
+                   inequality_method=s.inequality_method.lower())
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return _Build(rig, built, problems, options)

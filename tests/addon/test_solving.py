@@ -357,3 +357,22 @@ def test_resuming_stops_after_its_goes_or_when_live_solving_is_off(humanoid, goa
     assert handlers.pending() == {obj.name: handlers.RESUMES}
     s.enabled = False
     assert handlers.resume_unfinished() is None and handlers.pending() == {}
+
+
+def test_inequality_method_setting_reaches_the_solver(humanoid, goal):
+    """Exact (the default) and the paper's clamping loop: the setting rebuilds the solver, and
+    both bring a reachable hand goal home per Blender's own evaluation."""
+    obj = humanoid("COUPLED8", "FULL")
+    hand = goal(obj, "r_radiocarpal", priority=2)
+    hand.target.location += Vector((0.05, -0.15, -0.1))
+    s = obj.coupled_spine
+    s.iterations, s.tolerance = 100, 1e-6
+    assert s.inequality_method == "EXACT"
+    for method in ("EXACT", "CLAMPING"):
+        assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
+        s.inequality_method = method
+        result = _solve(obj).result
+        (solver, _), = solving._builds[obj.name][1].solvers.values()
+        assert solver.inequality_method == method.lower()
+        assert result.converged
+        assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
