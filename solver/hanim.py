@@ -6,7 +6,8 @@ T-pose (Z up, facing -Y, its left at +X, feet flat, root at the pelvis) for any 
 24 vertebrae.  Every joint's rest frame is the Blender bone's rest frame: local Y along the bone
 towards its main child, rolled like a Blender bone of roll 0; the right side mirrors the left.
 
-All numbers (proportions, masses, limits) come from ``data/spine_ranges.toml``.  Which motion
+All numbers (proportions, masses, spine limits) come from ``data/spine_ranges.toml``, the
+limb limits from ``data/body_limits.toml``.  Which motion
 each spine bone has is the caller's choice (:mod:`solver.spine`): one joint named after the
 bone, or a swing then a revolute twist named ``"<bone>.twist"``.
 
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .data import load_spine_ranges
+from .data import load_body_limits, load_spine_ranges
 from .skeleton import Joint, JointType, Skeleton
 
 VERTEBRAE: tuple[str, ...] = (
@@ -242,13 +243,15 @@ def build_humanoid(
     height: float = 1.75,
     mass: float = 75.0,
     data: Mapping[str, Any] | None = None,
+    limits: Mapping[str, Any] | None = None,
 ) -> Humanoid:
     """Build the humanoid (``body="full"``) or the isolated spine (``body="spine"``).
 
     ``spine`` maps each present vertebra, and ``skullbase``, to its joints: one motion, or a
     SWING then a REVOLUTE twist (about the bone, joint ``"<bone>.twist"``).  ``height`` is the
     standing height (m), ``mass`` the total body mass (kg): the isolated spine keeps the masses
-    its segments have in the full body.  ``data`` defaults to ``data/spine_ranges.toml``.
+    its segments have in the full body.  ``data`` defaults to ``data/spine_ranges.toml``,
+    ``limits`` to ``data/body_limits.toml``.
     """
     if body not in ("full", "spine"):
         raise ValueError(f"body must be one of 'full', 'spine'; got {body!r}")
@@ -322,7 +325,7 @@ def build_humanoid(
     add(_Spec(PELVIS, pelvis_parent, JointType.FIXED, head_of[PELVIS], vertical, PELVIS))
 
     sites_world: dict[str, tuple[str, np.ndarray]] = {}
-    limb_table = data["limbs"]["limits"]
+    limb_table = (load_body_limits() if limits is None else limits)["limits"]
 
     def add_limb(chain: list[tuple], parent: str, extra: dict[str, tuple[str, np.ndarray]]):
         """Add a left chain [(joint, segment, head, tail[, com])] and its mirror image."""

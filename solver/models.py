@@ -66,12 +66,14 @@ def build_model(
     cross_coupling: bool = False,
     *,
     data: Mapping[str, Any] | None = None,
+    limits: Mapping[str, Any] | None = None,
 ) -> Model:
     """Build ``spine`` (one of :data:`SPINES`) in a ``body`` ("full" humanoid or the isolated
     "spine") of standing ``height`` (m) and total ``mass`` (kg).
 
     ``cross_coupling`` adds the cervical torsion / lateral bending coupling (coupled spines).
-    ``data`` replaces ``data/spine_ranges.toml`` (e.g. a loaded copy with a changed range).
+    ``data`` replaces ``data/spine_ranges.toml`` (e.g. a loaded copy with a changed range),
+    ``limits`` replaces ``data/body_limits.toml`` (the limb limits).
     """
     if spine not in SPINES:
         raise ValueError(f"spine must be one of {', '.join(SPINES)}; got {spine!r}")
@@ -82,7 +84,7 @@ def build_model(
         if not ok or not math.isfinite(value) or value <= 0:
             raise ValueError(f"{arg} must be a finite number > 0 (metres/kg); got {value!r}")
     spine_model = build_spine(spine, data=data, cross_coupling=cross_coupling)
-    humanoid = build_humanoid(spine_model.motions, body, height, mass, data=data)
+    humanoid = build_humanoid(spine_model.motions, body, height, mass, data=data, limits=limits)
     return Model(
         name=f"{spine}/{body}",
         spine=spine,

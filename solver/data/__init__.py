@@ -11,6 +11,7 @@ from importlib.resources import files
 from typing import Any
 
 SPINE_RANGES = "spine_ranges.toml"
+BODY_LIMITS = "body_limits.toml"
 
 
 @cache
@@ -19,9 +20,15 @@ def _text(name: str) -> str:
 
 
 def load_spine_ranges() -> dict[str, Any]:
-    """A fresh copy of ``spine_ranges.toml`` (ranges, coupling, anthropometry, limb limits).
+    """A fresh copy of ``spine_ranges.toml`` (spine ranges, coupling, anthropometry).
 
     Each call returns a new dict, so callers may edit it (e.g. to study a changed range) and
     pass it to the model builders.
     """
     return tomllib.loads(_text(SPINE_RANGES))
+
+
+def load_body_limits() -> dict[str, Any]:
+    """A fresh copy of ``body_limits.toml``: the limb limits the solver enforces (``limits``)
+    and the published normal ranges they come from (``normal``, ``sources``)."""
+    return tomllib.loads(_text(BODY_LIMITS))

@@ -521,7 +521,6 @@ def test_every_data_table_names_a_known_source():
         DATA["body"]["drillis_contini"],
         DATA["body"]["approximations"],
         DATA["mass"],
-        DATA["limbs"],
         *DATA["regions"].values(),
         *DATA["spines"].values(),
     ]
