@@ -139,9 +139,27 @@ def figure_eight(phase: float, centre: np.ndarray, size: float, plane=(0, 2)) ->
     return out
 
 
-def periodic(model: Model, **options) -> Scenario:
-    """Fig. 9: both hands trace a vertical figure-eight in front of the body, the feet stay
-    on the ground, the centre of mass stays between the feet."""
+#: The figure-eight of :func:`periodic` (fractions of the standing height H; the paper gives
+#: no size): the hands' bar centre 0.4 H in front of the shoulders' plane and 0.25 H below
+#: the T-pose hands, the eight ``EIGHT_SIZE`` H wide and half as high, in the frontal plane.
+EIGHT_SIZE = 0.5
+EIGHT_CENTRE = (0.0, -0.4, -0.25)
+#: Distance between the hands on the bar (fraction of H): where the T-pose hands are after
+#: moving 0.35 H each towards the midline.
+BAR_INSET = 0.35
+
+
+def periodic(model: Model, *, size: float = EIGHT_SIZE, **options) -> Scenario:
+    """Fig. 9: both hands hold a bar that follows a vertical figure-eight in front of the
+    body (two low-priority position tasks, the paper's "blue bar"), the four foot sites stay
+    on the ground (high), the centre of mass stays over the middle of the feet (highest).
+
+    ``size``: the eight's width as a fraction of the height (its height is half that).  The
+    bar translates without turning: both hands follow the same eight, a bar's length apart.
+    ``options`` go to the :class:`Solver` (``damping``, ``posture``, ...); no posture task
+    unless given (the paper's set-up has none)."""
+    if not (np.isfinite(size) and size > 0):
+        raise ValueError(f"size must be a finite fraction of the height > 0, got {size!r}")
     options.setdefault("damping", PERIODIC_DAMPING)
     sk = model.skeleton
     q0 = sk.zero()
@@ -153,16 +171,17 @@ def periodic(model: Model, **options) -> Scenario:
     tasks = [ComTask(name="balance", goal=centre, axes=(0, 1), priority=HIGHEST, max_step=0.05)]
     tasks += [_position(model, f, pos[f], HIGH) for f in feet]
     hands = {
-        side: pos[f"{side}_hand"] + np.array([-0.35 if side == "l" else 0.35, -0.4, -0.25]) * h
+        side: pos[f"{side}_hand"]
+        + (np.array(EIGHT_CENTRE) + np.array([-BAR_INSET if side == "l" else BAR_INSET, 0, 0])) * h
         for side in ("l", "r")
     }
     tasks += [_position(model, f"{side}_hand", hands[side], LOW) for side in hands]
     solver = _solver(model, tasks, **options)
-    size = 0.5 * h
+    width = size * h
 
     def set_phase(phase: float) -> None:
         for side, centre_ in hands.items():
-            solver.set_goal(f"{side}_hand", figure_eight(phase, centre_, size))
+            solver.set_goal(f"{side}_hand", figure_eight(phase, centre_, width))
 
     set_phase(0.0)
     return Scenario(solver, q0, set_phase)
