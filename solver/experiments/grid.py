@@ -487,10 +487,7 @@ def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
                     ]
                 )
         path = Path(out) / f"periodic_grid_{name}.png"
-        plots.posture_grid(
-            path,
-            rows,
-            f"{name}, start {task['start']}: postures at the end of each checkpoint cycle",
-        )
+        title = f"{name}, start {task['start']}:\nend of each checkpoint cycle (stars: hands)"
+        plots.posture_grid(path, rows, title)
         written.append(path)
     return written
