@@ -75,7 +75,9 @@ def _grid(args) -> int:
         if args.condition is not None and args.start is not None:
             return 0  # one farm task: merging is a separate step
     files = grid.task_files(args.out)
-    write_metrics(args.out, {"periodic_grid": grid.merge(files)})
+    merged = grid.merge(files)
+    write_metrics(args.out, {"periodic_grid": merged})
+    print("\n".join(grid.summary(merged)))
     if args.figures:
         grid.figures(args.out, files)
     print(f"merged {len(files)} task file(s) into {args.out / 'metrics.json'} (periodic_grid)")

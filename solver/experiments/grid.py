@@ -491,3 +491,38 @@ def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
         plots.posture_grid(path, rows, title)
         written.append(path)
     return written
+
+
+def summary(grid_entry: dict) -> list[str]:
+    """A Markdown table of a merged ``periodic_grid``: per condition at its last checkpoint,
+    the whole-body and spine bone drift (median [min, max] over the starts), trunk, head and
+    gaze (medians), the hand error, and the verdict."""
+
+    def spread(d: dict) -> str:
+        return f"{d['median']:.2f} [{d['min']:.2f}, {d['max']:.2f}]"
+
+    lines = [
+        "| condition | model | all bones | spine bones | trunk deg | head | gaze deg "
+        "| hand error mm | verdict |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, entry in grid_entry["conditions"].items():
+        v = entry["verdict"]
+        key = str(v["cycle"])
+        for role in ("coupled", "uncoupled"):
+            r = entry[role]
+            p = r["plausibility"][key]
+            if role == "coupled":
+                flags = ("lower drift" if v["coupled_drifts_less"] else "drift not lower") + (
+                    ", claim holds" if v["claim_holds"] else ""
+                )
+            else:
+                flags = ""
+            lines.append(
+                f"| {name} (cycle {key}, {len(entry['starts'])} starts) | {r['model']} "
+                f"| {spread(r['drift']['all_bones'][key])} "
+                f"| {spread(r['drift']['spine_bones'][key])} "
+                f"| {p['trunk_inclination_deg']:.0f} | {p['head_height']:.2f} "
+                f"| {p['gaze_pitch_deg']:.0f} | {1e3 * r['mean_errors']['low']:.1f} | {flags} |"
+            )
+    return lines
