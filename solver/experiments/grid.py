@@ -13,8 +13,11 @@ A condition (:class:`Condition`, named like ``spine8_iter3_size0.5_frames30_none
   convergence);
 - ``size``: the eight's width, fraction of the height (0.5, 0.25);
 - ``frames`` per cycle (the speed: 30, 60);
-- ``posture``: ``none`` (the paper: no posture task) or ``rest`` (the product's remedy: an
-  attraction to the rest pose at the lowest priority, :class:`solver.tasks.PostureTask`).
+- ``posture``: ``none`` (the paper: no posture task), or one of two remedies, each an
+  attraction at the lowest priority (:class:`solver.tasks.PostureTask`, in what the tasks
+  leave free): ``rest`` to the rest pose (the gradient projection of a joint-space potential,
+  Liegeois 1977, which Klein & Huang 1983 name as the way to a cyclic motion), ``cyclic`` to
+  the posture cycle 1 had at the same phase (from cycle 2 on; cycle 1 runs free).
 
 Start 0 is the rest pose; start ``k > 0`` adds to every rotational dof a normal draw of
 :data:`PERTURBATION` rad (seeded by ``k`` and the dof's name, so both spine models get the
@@ -75,6 +78,7 @@ DEFAULT_GRID = {
     "posture": ("none",),
 }
 TASKS_DIR = "grid_tasks"
+POSTURES = ("none", "rest", "cyclic")
 
 
 @dataclass(frozen=True)
@@ -99,8 +103,8 @@ class Condition:
             raise ValueError(f"size must be > 0 (fraction of the height), got {self.size!r}")
         if self.frames < 2:
             raise ValueError(f"frames must be >= 2, got {self.frames!r}")
-        if self.posture not in ("none", "rest"):
-            raise ValueError(f"posture must be 'none' or 'rest', got {self.posture!r}")
+        if self.posture not in POSTURES:
+            raise ValueError(f"posture must be one of {', '.join(POSTURES)}, got {self.posture!r}")
 
     @property
     def name(self) -> str:
@@ -173,8 +177,9 @@ def simulate(model_name: str, condition: Condition, start: int, cycles: int) -> 
     model = build_model(model_name, body="full")
     sk = model.skeleton
     options = {}
-    if condition.posture == "rest":
-        options["posture"] = PostureTask(sk.zero(), gain=REST_GAIN, max_step=REST_STEP)
+    if condition.posture != "none":  # cyclic: no pull until cycle 1 has been recorded
+        gain = REST_GAIN if condition.posture == "rest" else 0.0
+        options["posture"] = PostureTask(sk.zero(), gain=gain, max_step=REST_STEP)
     scenario = periodic_scenario(model, size=condition.size, **options)
     solver = scenario.solver
     scenario.set_phase(0.0)
@@ -211,6 +216,8 @@ def simulate(model_name: str, condition: Condition, start: int, cycles: int) -> 
         at_mark = [] if c in marks else None
         for f in range(frames):
             scenario.set_phase(((f + 1) / frames) % 1.0)
+            if condition.posture == "cyclic" and c > 1:
+                solver.posture.reference, solver.posture.gain = ref_q[f], REST_GAIN
             previous = q
             result = solver.solve(q, **solve_options)
             q = result.q

@@ -22,7 +22,8 @@ from solver.models import build_model
 CONDITION = "spine8_iter1_size0.5_frames8_none"
 SMALL = [
     "--cycles", "3", "--starts", "2", "--grid-spines", "8", "--grid-iterations", "1",
-    "--grid-sizes", "0.5", "--grid-frames", "8", "--jobs", "1", "--no-figures",
+    "--grid-sizes", "0.5", "--grid-frames", "8", "--grid-postures", "none,cyclic",
+    "--jobs", "1", "--no-figures",
 ]  # fmt: skip
 
 
@@ -46,7 +47,7 @@ def test_condition_names_round_trip_and_bad_names_are_explained():
         with pytest.raises(ValueError, match="condition name"):
             grid.Condition.parse(bad)
     with pytest.raises(ValueError, match="posture"):
-        grid.Condition(posture="cyclic")
+        grid.Condition(posture="sideways")
 
 
 def test_perturbed_starts_are_seeded_shared_by_name_and_within_limits():
@@ -116,6 +117,7 @@ def test_grid_command_writes_the_distributions(tmp_path):
         for key in ("trunk_inclination_deg", "head_height", "gaze_pitch_deg", "limit_nearness"):
             assert key in r["plausibility"]["3"]
         assert r["iterations_per_frame"] == 1.0
+    assert set(data["conditions"]) == {CONDITION, CONDITION.replace("none", "cyclic")}
     v = entry["verdict"]
     c, u = entry["coupled"]["drift"], entry["uncoupled"]["drift"]
     less = all(c[m]["3"]["median"] < u[m]["3"]["median"] for m in ("spine_bones", "all_bones"))
@@ -131,7 +133,7 @@ def test_grid_command_writes_the_distributions(tmp_path):
 
     # a farm: one task per condition and start, then --merge: the same entry
     farm = tmp_path / "farm"
-    small = [a for a in SMALL if a not in ("--starts", "2")]
+    small = [a for a in SMALL if a not in ("--starts", "2", "--grid-postures", "none,cyclic")]
     for start in (1, 0):
         args = ["periodic", "--out", str(farm), "--condition", CONDITION, "--start", str(start)]
         assert main([*args, *small]) == 0
