@@ -48,6 +48,10 @@ def _add_grid_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--grid-postures", type=_items(str), help="comma list of none, rest (default none)"
     )
+    g.add_argument(
+        "--inequality-method",
+        help="the solver's inequality method (exact, clamping; default: the solver's own)",
+    )
     g.add_argument("--condition", help="run only this condition (a name from --list-conditions)")
     g.add_argument("--start", type=int, help="with --condition: run only this start")
     g.add_argument(
@@ -70,7 +74,9 @@ def _grid(args) -> int:
             [grid.Condition.parse(args.condition)] if args.condition else _grid_conditions(args)
         )
         starts = [args.start] if args.start is not None else list(range(args.starts))
-        written = grid.run(args.out, chosen, starts, args.cycles, args.jobs)
+        written = grid.run(
+            args.out, chosen, starts, args.cycles, args.jobs, method=args.inequality_method
+        )
         print(f"wrote {len(written)} task file(s) under {args.out / grid.TASKS_DIR}")
         if args.condition is not None and args.start is not None:
             return 0  # one farm task: merging is a separate step

@@ -170,13 +170,16 @@ def perturbed_start(model, start: int) -> np.ndarray:
     return np.clip(q, sk.lower, sk.upper)
 
 
-def simulate(model_name: str, condition: Condition, start: int, cycles: int) -> dict:
+def simulate(
+    model_name: str, condition: Condition, start: int, cycles: int, method: str | None = None
+) -> dict:
     """One spine model through one condition from one start: drift, plausibility and the
-    solver's health (JSON-ready)."""
+    solver's health (JSON-ready).  ``method``: the solver's ``inequality_method`` (None: its
+    default)."""
     began = time.perf_counter()
     model = build_model(model_name, body="full")
     sk = model.skeleton
-    options = {}
+    options: dict = {} if method is None else {"inequality_method": method}
     if condition.posture != "none":  # cyclic: no pull until cycle 1 has been recorded
         gain = REST_GAIN if condition.posture == "rest" else 0.0
         options["posture"] = PostureTask(sk.zero(), gain=gain, max_step=REST_STEP)
@@ -257,6 +260,7 @@ def simulate(model_name: str, condition: Condition, start: int, cycles: int) -> 
     n_frames = cycles * frames
     return {
         "model": model_name,
+        "inequality_method": _method(solver),
         "seconds": time.perf_counter() - began,
         "warmup": {
             "iterations": len(warm.iterations),
@@ -283,11 +287,22 @@ def _cycle_plausibility(model, qs: np.ndarray) -> dict[str, float]:
     return {m: float(np.mean([v[m] for v in values])) for m in pl.MEASURES}
 
 
-def run_task(condition: Condition, start: int, cycles: int, progress: bool = False) -> dict:
+def _method(solver) -> str:
+    """The solver's inequality method ("clamping" for a solver older than the choice)."""
+    return str(getattr(solver, "inequality_method", "clamping"))
+
+
+def run_task(
+    condition: Condition,
+    start: int,
+    cycles: int,
+    progress: bool = False,
+    method: str | None = None,
+) -> dict:
     """Both spine models of ``condition`` from ``start``: a task's result (JSON-ready)."""
     out = {"condition": condition.name, "start": start, "cycles": cycles}
     for role, name in zip(("coupled", "uncoupled"), condition.models, strict=True):
-        out[role] = simulate(name, condition, start, cycles)
+        out[role] = simulate(name, condition, start, cycles, method)
         if progress:
             d = out[role]["drift"].get(str(cycles), {})
             print(
@@ -296,6 +311,7 @@ def run_task(condition: Condition, start: int, cycles: int, progress: bool = Fal
                 + ", ".join(f"{m} {v:.3f}" for m, v in d.items()),
                 flush=True,
             )
+    out["inequality_method"] = out["coupled"]["inequality_method"]
     return out
 
 
@@ -312,8 +328,8 @@ def write_task(out: Path, result: dict) -> Path:
 
 
 def _run_and_write(args: tuple) -> str:
-    out, name, start, cycles, progress = args
-    return str(write_task(out, run_task(Condition.parse(name), start, cycles, progress)))
+    out, name, start, cycles, progress, method = args
+    return str(write_task(out, run_task(Condition.parse(name), start, cycles, progress, method)))
 
 
 def run(
@@ -323,9 +339,11 @@ def run(
     cycles: int,
     jobs: int = 1,
     progress: bool = True,
+    method: str | None = None,
 ) -> list[Path]:
-    """Run every (condition, start) task into ``out/grid_tasks`` (``jobs`` processes)."""
-    args = [(Path(out), c.name, s, cycles, progress) for c in grid for s in starts]
+    """Run every (condition, start) task into ``out/grid_tasks`` (``jobs`` processes) with
+    the solver's ``inequality_method`` ``method`` (None: its default)."""
+    args = [(Path(out), c.name, s, cycles, progress, method) for c in grid for s in starts]
     if jobs > 1 and len(args) > 1:
         with ProcessPoolExecutor(min(jobs, len(args)), mp_context=get_context("spawn")) as ex:
             return [Path(p) for p in ex.map(_run_and_write, args)]
@@ -438,10 +456,14 @@ def merge(paths: Iterable[Path]) -> dict:
     if len(cycles_seen) != 1:
         raise ValueError(f"task results of different lengths ({sorted(cycles_seen)} cycles)")
     cycles = cycles_seen.pop()
+    methods = {t.get("inequality_method", "clamping") for ts in by_condition.values() for t in ts}
+    if len(methods) != 1:
+        raise ValueError(f"task results of different solver methods ({sorted(methods)})")
     marks = checkpoints(cycles)
     out: dict = {
         "settings": {
             "cycles": cycles,
+            "inequality_method": methods.pop(),
             "checkpoints": marks,
             "warmup_iterations": WARMUP,
             "tolerance": TOLERANCE,

@@ -7,6 +7,7 @@ docs/experiments.md); only that it is computed from the distributions it names.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 
@@ -18,6 +19,7 @@ from solver.experiments import plausibility as pl
 from solver.experiments.__main__ import main
 from solver.experiments.periodic import simulate as periodic_simulate
 from solver.models import build_model
+from solver.solve import Solver
 
 CONDITION = "spine8_iter1_size0.5_frames8_none"
 SMALL = [
@@ -106,6 +108,8 @@ def test_grid_command_writes_the_distributions(tmp_path):
     assert main(["periodic", "--grid", "--out", str(tmp_path), *SMALL]) == 0
     data = json.loads((tmp_path / "metrics.json").read_text())["periodic_grid"]
     assert data["settings"]["cycles"] == 3 and data["settings"]["checkpoints"] == [3]
+    default = inspect.signature(Solver).parameters["inequality_method"].default
+    assert data["settings"]["inequality_method"] == default
     entry = data["conditions"][CONDITION]
     assert entry["starts"] == [0, 1]
     for role in ("coupled", "uncoupled"):
@@ -152,5 +156,14 @@ def test_grid_options_are_checked(tmp_path, capsys):
         main(["balance", "--grid", "--out", str(tmp_path)])
     with pytest.raises(SystemExit, match="--start needs --condition"):
         main(["periodic", "--grid", "--out", str(tmp_path), "--start", "1", "--cycles", "3"])
+    # the solver's method, recorded per task; merging two methods is refused
+    one = ["periodic", "--out", str(tmp_path), "--condition", CONDITION, "--start", "0"]
+    assert main([*one, "--cycles", "2", "--inequality-method", "clamping", "--no-figures"]) == 0
+    task = json.loads(grid.task_path(tmp_path, grid.Condition.parse(CONDITION), 0).read_text())
+    assert task["inequality_method"] == task["uncoupled"]["inequality_method"] == "clamping"
+    other = dict(task, inequality_method="exact", start=1)
+    grid.write_task(tmp_path, other)
+    with pytest.raises(ValueError, match="solver methods"):
+        main(["periodic", "--merge", "--out", str(tmp_path), "--no-figures"])
     with pytest.raises(ValueError, match="no grid task"):
         main(["periodic", "--merge", "--out", str(tmp_path / "empty")])
