@@ -139,13 +139,13 @@ def figure_eight(phase: float, centre: np.ndarray, size: float, plane=(0, 2)) ->
     return out
 
 
-#: The figure-eight of :func:`periodic` (fractions of the standing height H; the paper gives
-#: no size): the hands' bar centre 0.4 H in front of the shoulders' plane and 0.25 H below
-#: the T-pose hands, the eight ``EIGHT_SIZE`` H wide and half as high, in the frontal plane.
+#: The figure-eight of :func:`periodic`, in metres for a 1.75 m body (scaled with the height;
+#: the paper gives no size): the bar 0.4 m in front of the body and 0.25 m below the T-pose
+#: hands, the eight ``EIGHT_SIZE`` m wide and half as high, in the frontal plane.
 EIGHT_SIZE = 0.5
 EIGHT_CENTRE = (0.0, -0.4, -0.25)
-#: Distance between the hands on the bar (fraction of H): where the T-pose hands are after
-#: moving 0.35 H each towards the midline.
+#: The hands on the bar: where the T-pose hands are after moving 0.35 m each towards the
+#: midline (1.03 m apart for a 1.75 m body).
 BAR_INSET = 0.35
 
 
@@ -154,12 +154,12 @@ def periodic(model: Model, *, size: float = EIGHT_SIZE, **options) -> Scenario:
     body (two low-priority position tasks, the paper's "blue bar"), the four foot sites stay
     on the ground (high), the centre of mass stays over the middle of the feet (highest).
 
-    ``size``: the eight's width as a fraction of the height (its height is half that).  The
+    ``size``: the eight's width, metres for a 1.75 m body (its height is half that).  The
     bar translates without turning: both hands follow the same eight, a bar's length apart.
     ``options`` go to the :class:`Solver` (``damping``, ``posture``, ...); no posture task
     unless given (the paper's set-up has none)."""
     if not (np.isfinite(size) and size > 0):
-        raise ValueError(f"size must be a finite fraction of the height > 0, got {size!r}")
+        raise ValueError(f"size must be a finite width > 0 (m at 1.75 m), got {size!r}")
     options.setdefault("damping", PERIODIC_DAMPING)
     sk = model.skeleton
     q0 = sk.zero()

@@ -43,7 +43,9 @@ def _add_grid_options(parser: argparse.ArgumentParser) -> None:
         type=_items(_iterations),
         help=f"comma list of counts and '{grid.CONVERGED}' (default 1,3,{grid.CONVERGED})",
     )
-    g.add_argument("--grid-sizes", type=_items(float), help="eight widths / H (default 0.5,0.25)")
+    g.add_argument(
+        "--grid-sizes", type=_items(float), help="eight widths, m at 1.75 m (default 0.5,0.25)"
+    )
     g.add_argument("--grid-frames", type=_items(int), help="frames per cycle (default 30,60)")
     g.add_argument(
         "--grid-postures", type=_items(str), help="comma list of none, rest (default none)"

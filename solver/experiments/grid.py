@@ -11,7 +11,7 @@ A condition (:class:`Condition`, named like ``spine8_iter3_size0.5_frames30_none
   until every level is within :data:`CONVERGED_TOLERANCE` or an iteration improves no level
   by more than :data:`MIN_PROGRESS`: Baerlocher & Boulic 2004 solve every frame to
   convergence);
-- ``size``: the eight's width, fraction of the height (0.5, 0.25);
+- ``size``: the eight's width, metres for a 1.75 m body, scaled with the height (0.5, 0.25);
 - ``frames`` per cycle (the speed: 30, 60);
 - ``posture``: ``none`` (the paper: no posture task), or one of two remedies, each an
   attraction at the lowest priority (:class:`solver.tasks.PostureTask`, in what the tasks
@@ -100,7 +100,7 @@ class Condition:
         if not ok:
             raise ValueError(f"iterations must be >= 1 or {CONVERGED!r}, got {self.iterations!r}")
         if not (math.isfinite(self.size) and self.size > 0):
-            raise ValueError(f"size must be > 0 (fraction of the height), got {self.size!r}")
+            raise ValueError(f"size must be > 0 (m for a 1.75 m body), got {self.size!r}")
         if self.frames < 2:
             raise ValueError(f"frames must be >= 2, got {self.frames!r}")
         if self.posture not in POSTURES:
