@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .data import load_spine_ranges
-from .hanim import HEAD, REGION_OF, SPINE_REGIONS, VERTEBRAE
+from .hanim import HEAD, REGION_OF, SPINE_REGIONS, VERTEBRAE, MassBand
 from .spine import BOUNDARIES, _ball_limits, _region_range
 
 AXES = "XYZ"
@@ -324,27 +324,6 @@ def _equalities(comp, W, names, axes) -> list[Coupling]:
     return out
 
 
-class _Band:
-    """Mass spread evenly over height intervals (the trunk and neck)."""
-
-    def __init__(self) -> None:
-        self.pieces: list[tuple[float, float, float]] = []
-
-    def add(self, z0: float, z1: float, mass: float) -> None:
-        if z1 > z0 and mass > 0:
-            self.pieces.append((z0, z1, mass))
-
-    def share(self, a: float, b: float) -> tuple[float, float]:
-        total, moment = 0.0, 0.0
-        for z0, z1, m in self.pieces:
-            lo, hi = max(a, z0), min(b, z1)
-            if hi > lo:
-                part = m * (hi - lo) / (z1 - z0)
-                total += part
-                moment += part * 0.5 * (lo + hi)
-        return total, (moment / total if total > 0 else 0.5 * (a + b))
-
-
 def _point_at_height(points: np.ndarray, heights: np.ndarray, h: float) -> np.ndarray:
     """The point of the polyline ``points`` (increasing ``heights``) at height ``h``."""
     if h <= heights[0]:
@@ -432,7 +411,7 @@ def adopt_spine(
     seg = data["mass"]["segments"]
     ap = data["body"]["approximations"]
     H, M = float(stature), float(body_mass)
-    band = _Band()
+    band = MassBand()
     z0 = 0.0
     for part in ("lower_trunk", "middle_trunk", "upper_trunk"):
         z1 = z0 + seg[part]["length"] / data["mass"]["stature"] * H

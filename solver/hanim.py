@@ -215,7 +215,7 @@ def _limb_motion(name: str, table: Mapping[str, Any]) -> tuple[JointMotion, tupl
     return JointMotion(JointType.BALL, lower, upper), (0.0, 1.0, 0.0)
 
 
-class _Band:
+class MassBand:
     """Mass spread evenly over height intervals: the trunk and neck, shared out by height."""
 
     def __init__(self) -> None:
@@ -226,7 +226,8 @@ class _Band:
             self.pieces.append((z0, z1, mass))
 
     def share(self, a: float, b: float) -> tuple[float, float]:
-        """Mass and centroid height of the part between heights ``a`` and ``b``."""
+        """Mass and centroid height of the part between heights ``a`` and ``b`` (the middle of
+        the interval where it holds no mass)."""
         total, moment = 0.0, 0.0
         for z0, z1, m in self.pieces:
             lo, hi = max(a, z0), min(b, z1)
@@ -234,7 +235,7 @@ class _Band:
                 part = m * (hi - lo) / (z1 - z0)
                 total += part
                 moment += part * 0.5 * (lo + hi)
-        return total, (moment / total if total > 0 else 0.0)
+        return total, (moment / total if total > 0 else 0.5 * (a + b))
 
 
 def build_humanoid(
@@ -295,7 +296,7 @@ def build_humanoid(
     tail_of[HEAD] = at(H)
 
     # Trunk and neck masses, spread by height and shared among the spine carriers.
-    band = _Band()
+    band = MassBand()
     z0 = z_hip
     for part in ("lower_trunk", "middle_trunk", "upper_trunk"):
         z1 = z0 + seg[part]["length"] / data["mass"]["stature"] * H
