@@ -27,12 +27,12 @@ find_python() {  # find_python 3.13 -> the path of an interpreter of that versio
   return 1
 }
 
-ensure_venv() {  # ensure_venv NAME PYTHON_VERSION -> .venv/NAME with requirements/NAME.txt
-  local name="$1" version="$2" venv=".venv/$1" req="requirements/$1.txt" stamp
+make_venv() {  # make_venv DIR REQUIREMENTS PYTHON_VERSION -> DIR's python, built if stale
+  local venv="$1" req="$2" version="$3" stamp
   stamp="$(sha256sum "$req" | cut -d' ' -f1)"
   if [ ! -f "$venv/.stamp" ] || [ "$(cat "$venv/.stamp")" != "$stamp" ]; then
     local py; py="$(find_python "$version")"
-    echo "setting up $venv (Python $version, $(grep -m1 '^bpy' "$req"))" >&2
+    echo "setting up $venv (Python $version, $(grep -m1 -E '^(bpy|mink)' "$req"))" >&2
     rm -rf "$venv"
     "$py" -m venv "$venv"
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" \
@@ -42,20 +42,8 @@ ensure_venv() {  # ensure_venv NAME PYTHON_VERSION -> .venv/NAME with requiremen
   echo "$ROOT/$venv/bin/python"
 }
 
-ensure_peer_venv() {  # .venv-peer (never the shared .venv/) with requirements/peer.txt
-  local venv=".venv-peer" req="requirements/peer.txt" stamp
-  stamp="$(sha256sum "$req" | cut -d' ' -f1)"
-  if [ ! -f "$venv/.stamp" ] || [ "$(cat "$venv/.stamp")" != "$stamp" ]; then
-    local py; py="$(find_python 3.13)"
-    echo "setting up $venv (Python 3.13, $(grep -m1 '^mink' "$req"))" >&2
-    rm -rf "$venv"
-    "$py" -m venv "$venv"
-    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" \
-      2> >(grep -v '^WARNING: Location' >&2) >&2
-    echo "$stamp" > "$venv/.stamp"
-  fi
-  echo "$ROOT/$venv/bin/python"
-}
+ensure_venv() { make_venv ".venv/$1" "requirements/$1.txt" "$2"; }  # NAME PYTHON_VERSION
+ensure_peer_venv() { make_venv .venv-peer requirements/peer.txt 3.13; }  # never .venv/
 
 current() { ensure_venv blender-5.3 3.13; }
 lts() { ensure_venv blender-4.5 3.11; }
