@@ -79,6 +79,31 @@ class ExactStep(Step):
     partial: tuple[np.ndarray, ...] = ()  # dq once each level is solved
 
 
+class _Working:
+    """A working set with its rows ``AW`` (within ``P``), their ``H^-1`` images ``X`` and
+    Gram matrix ``S = AW X``, kept in step with the list ``W`` (grown by a row, cut by a
+    mask), so an active-set iteration never recomputes them."""
+
+    def __init__(self, qp: _LevelQP, W: list[int]):
+        self.W = list(W)
+        self.AW = qp.rows(self.W)
+        self.X = qp.hinv(self.AW.T)
+        self.S = self.AW @ self.X
+
+    def grow(self, i: int, a: np.ndarray, ha: np.ndarray, v: np.ndarray, whole: float) -> None:
+        self.W.append(i)
+        self.AW = np.vstack([self.AW, a])
+        self.X = np.column_stack([self.X, ha])
+        m = len(v)
+        S = np.empty((m + 1, m + 1))
+        S[:m, :m], S[:m, m], S[m, :m], S[m, m] = self.S, v, v, whole
+        self.S = S
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.W = [i for i, k in zip(self.W, mask, strict=True) if k]
+        self.AW, self.X, self.S = self.AW[mask], self.X[:, mask], self.S[np.ix_(mask, mask)]
+
+
 class _LevelQP:
     """One level's QP in the reduced coordinates: ``min 1/2 y^T H y - g^T y`` subject to
     ``AB P y <= slack``, with ``H^-1`` applied as ``X / lam_n^2 - V_r^T (c * V_r X)`` (the
@@ -105,24 +130,25 @@ class _LevelQP:
         s0 = slack.copy()
         cur = slack.copy()
         y = np.zeros_like(self.zu)
-        W = self._independent(list(dict.fromkeys(seeds)), cur)
+        ws = _Working(self, self._independent(list(dict.fromkeys(seeds)), cur))
         inW = np.zeros(len(s0), dtype=bool)
-        inW[W] = True
+        inW[ws.W] = True
         ignored = np.zeros(len(s0), dtype=bool)
         added = np.zeros(len(s0), dtype=int)
+        loose = np.zeros(len(s0))  # how far each row's bound was relaxed
         changes = 0
         for _ in range(cap):
+            W = ws.W
             if W:
-                AW = self.rows(W)
-                X = self.hinv(AW.T)
-                mu = _solve(AW @ X, AW @ self.zu - s0[W])
-                target = self.zu - X @ mu
-                if np.max(np.abs(AW @ target - s0[W])) > 1e-9 * (1.0 + np.max(np.abs(s0[W]))):
+                rhs = ws.AW @ self.zu - s0[W]
+                mu = _solve(ws.S, rhs)
+                if np.max(np.abs(ws.S @ mu - rhs)) > 1e-9 * (1.0 + np.max(np.abs(s0[W]))):
                     # Round-off made the set dependent after all: the last row added goes.
                     ignored[W[-1]], inW[W[-1]] = True, False
-                    W = W[:-1]
+                    ws.keep(np.arange(len(W)) < len(W) - 1)
                     changes += 1
                     continue
+                target = self.zu - ws.X @ mu
             else:
                 mu = np.zeros(0)
                 target = self.zu
@@ -140,28 +166,27 @@ class _LevelQP:
                 y = y + tau * p
                 cur = cur - tau * Ap
                 if block >= 0:
-                    W, ok = self._add(W, block, cur)
+                    ok = self._add(ws, block, cur - loose)
+                    inW[:] = False
+                    inW[ws.W] = True
                     if ok:
-                        inW[:] = False
-                        inW[W] = True
                         added[block] += 1
                         if added[block] > 1:  # anti-cycling: a row added again is relaxed
                             s0[block] += _RELAX * added[block]
                             cur[block] += _RELAX * added[block]
+                            loose[block] += _RELAX * added[block]
                         changes += 1
                     else:
                         ignored[block] = True
-                        inW[:] = False
-                        inW[W] = True
                     continue
             if not W or mu.min() >= -1e-12 * max(1.0, float(np.abs(mu).max())):
-                return y, cur, W, changes, False
-            out = W[int(np.argmin(mu))]
-            W = [i for i in W if i != out]
-            inW[out] = False
+                return y, cur, list(W), changes, False
+            ws.keep(np.arange(len(W)) != int(np.argmin(mu)))  # the most negative goes
+            inW[:] = False
+            inW[ws.W] = True
             ignored[:] = False  # an implied row may matter again once a row is released
             changes += 1
-        return y, cur, W, changes, True
+        return y, cur, list(ws.W), changes, True
 
     def _schur(self, W: list[int], i: int) -> tuple[float, float]:
         """Row ``i``'s squared length in the ``H^-1`` metric, and the part of it new to
@@ -178,20 +203,31 @@ class _LevelQP:
         S = AW @ self.hinv(AW.T)
         return whole, whole - float(v @ _solve(S, v))
 
-    def _add(self, W: list[int], i: int, cur: np.ndarray) -> tuple[list[int], bool]:
-        """``W`` with the blocking row ``i`` added, unless it depends on ``W``: then the
-        seeds not yet reached are dropped (they caused it) and ``i`` tried again; a row that
-        still depends on rows all at their bound is implied by them and left out."""
-        whole, new = self._schur(W, i)
-        if whole > 0.0 and new > _DEPENDENT * whole:
-            return [*W, i], True
-        reached = [j for j in W if cur[j] <= 1e-12]
-        if len(reached) < len(W):
-            whole, new = self._schur(reached, i)
+    def _add(self, ws: _Working, i: int, cur: np.ndarray) -> bool:
+        """The blocking row ``i`` added to ``ws``, unless it depends on it: then the seeds
+        not yet reached are dropped (they caused it) and ``i`` tried again; a row that still
+        depends on rows all at their bound is implied by them and left out (``False``)."""
+        a = self.rows([i])[0]
+        if float(a @ a) >= _SHORT * _SHORT:  # else (nearly) outside this level's freedom
+            ha = self.hinv(a)
+            whole = float(a @ ha)
+            v = ws.X.T @ a  # AW H^-1 a
+            new = whole - float(v @ _solve(ws.S, v)) if len(ws.W) else whole
             if whole > 0.0 and new > _DEPENDENT * whole:
-                return [*reached, i], True
+                ws.grow(i, a, ha, v, whole)
+                return True
+            reached = cur[ws.W] <= 1e-12
+            if not reached.all():
+                ws.keep(reached)
+                v = v[reached]
+                new = whole - float(v @ _solve(ws.S, v)) if len(ws.W) else whole
+                if whole > 0.0 and new > _DEPENDENT * whole:
+                    ws.grow(i, a, ha, v, whole)
+                    return True
+        else:
+            ws.keep(cur[ws.W] <= 1e-12)
         # Dependent on rows all at their bound (which stay there while in W): implied.
-        return reached, False
+        return False
 
     def _independent(self, seeds: list[int], cur: np.ndarray) -> list[int]:
         """The seeds that are independent of the ones before them (and not null within
