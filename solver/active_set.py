@@ -130,7 +130,7 @@ class _LevelQP:
         s0 = slack.copy()
         cur = slack.copy()
         y = np.zeros_like(self.zu)
-        ws = _Working(self, self._independent(list(dict.fromkeys(seeds)), cur))
+        ws = self._independent(list(dict.fromkeys(seeds)))
         inW = np.zeros(len(s0), dtype=bool)
         inW[ws.W] = True
         ignored = np.zeros(len(s0), dtype=bool)
@@ -229,30 +229,31 @@ class _LevelQP:
         # Dependent on rows all at their bound (which stay there while in W): implied.
         return False
 
-    def _independent(self, seeds: list[int], cur: np.ndarray) -> list[int]:
-        """The seeds that are independent of the ones before them (and not null within
-        ``P``), in order: one Cholesky if they all are, row by row otherwise."""
+    def _independent(self, seeds: list[int]) -> _Working:
+        """The working set of the seeds that are independent of the ones before them (and
+        not null within ``P``), in order: one Cholesky if they all are, row by row
+        otherwise."""
+        ws = _Working(self, seeds)
         if not seeds:
-            return []
-        AW = self.rows(seeds)
-        keep = np.einsum("ij,ij->i", AW, AW) >= _SHORT * _SHORT
-        seeds = [s for s, k in zip(seeds, keep, strict=True) if k]
-        if not seeds:
-            return []
-        AW = AW[keep]
-        S = AW @ self.hinv(AW.T)
+            return ws
+        keep = np.einsum("ij,ij->i", ws.AW, ws.AW) >= _SHORT * _SHORT
+        if not keep.all():
+            ws.keep(keep)
+        if not ws.W:
+            return ws
         try:
-            L = np.linalg.cholesky(S)
-            if np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)):
-                return seeds
+            L = np.linalg.cholesky(ws.S)
+            if np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(ws.S)):
+                return ws
         except np.linalg.LinAlgError:
             pass
         out: list[int] = []
-        for s in seeds:
+        for s in ws.W:
             whole, new = self._schur(out, s)
             if whole > 0.0 and new > _DEPENDENT * whole:
                 out.append(s)
-        return out
+        ws.keep(np.isin(ws.W, out))
+        return ws
 
 
 def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
