@@ -139,9 +139,27 @@ def figure_eight(phase: float, centre: np.ndarray, size: float, plane=(0, 2)) ->
     return out
 
 
-def periodic(model: Model, **options) -> Scenario:
-    """Fig. 9: both hands trace a vertical figure-eight in front of the body, the feet stay
-    on the ground, the centre of mass stays between the feet."""
+#: The figure-eight of :func:`periodic`, in metres for a 1.75 m body (scaled with the height;
+#: the paper gives no size): the bar 0.4 m in front of the body and 0.25 m below the T-pose
+#: hands, the eight ``EIGHT_SIZE`` m wide and half as high, in the frontal plane.
+EIGHT_SIZE = 0.5
+EIGHT_CENTRE = (0.0, -0.4, -0.25)
+#: The hands on the bar: where the T-pose hands are after moving 0.35 m each towards the
+#: midline (1.03 m apart for a 1.75 m body).
+BAR_INSET = 0.35
+
+
+def periodic(model: Model, *, size: float = EIGHT_SIZE, **options) -> Scenario:
+    """Fig. 9: both hands hold a bar that follows a vertical figure-eight in front of the
+    body (two low-priority position tasks, the paper's "blue bar"), the four foot sites stay
+    on the ground (high), the centre of mass stays over the middle of the feet (highest).
+
+    ``size``: the eight's width, metres for a 1.75 m body (its height is half that).  The
+    bar translates without turning: both hands follow the same eight, a bar's length apart.
+    ``options`` go to the :class:`Solver` (``damping``, ``posture``, ...); no posture task
+    unless given (the paper's set-up has none)."""
+    if not (np.isfinite(size) and size > 0):
+        raise ValueError(f"size must be a finite width > 0 (m at 1.75 m), got {size!r}")
     options.setdefault("damping", PERIODIC_DAMPING)
     sk = model.skeleton
     q0 = sk.zero()
@@ -153,16 +171,17 @@ def periodic(model: Model, **options) -> Scenario:
     tasks = [ComTask(name="balance", goal=centre, axes=(0, 1), priority=HIGHEST, max_step=0.05)]
     tasks += [_position(model, f, pos[f], HIGH) for f in feet]
     hands = {
-        side: pos[f"{side}_hand"] + np.array([-0.35 if side == "l" else 0.35, -0.4, -0.25]) * h
+        side: pos[f"{side}_hand"]
+        + (np.array(EIGHT_CENTRE) + np.array([-BAR_INSET if side == "l" else BAR_INSET, 0, 0])) * h
         for side in ("l", "r")
     }
     tasks += [_position(model, f"{side}_hand", hands[side], LOW) for side in hands]
     solver = _solver(model, tasks, **options)
-    size = 0.5 * h
+    width = size * h
 
     def set_phase(phase: float) -> None:
         for side, centre_ in hands.items():
-            solver.set_goal(f"{side}_hand", figure_eight(phase, centre_, size))
+            solver.set_goal(f"{side}_hand", figure_eight(phase, centre_, width))
 
     set_phase(0.0)
     return Scenario(solver, q0, set_phase)
