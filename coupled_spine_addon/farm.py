@@ -6,15 +6,17 @@
 Each writes a job bundle into ``DIR/job`` (``template.json``, an OpenJD ``jobtemplate-2023-09``
 job template; ``parameter_values.json`` for ``deadline bundle submit``; ``parameters.json`` for
 ``openjd run -p file://...``; ``asset_references.json``) and does no baking itself.  The job has
-two steps: one task per file (per file and armature with ``--per-armature``; per condition of
-the periodic experiment), each running our own command, then one ``Merge`` task.
+two steps: one task per file (per file and armature with ``--per-armature``; per condition and
+start of the periodic grid), each running our own command, then one ``Merge`` task.
 
 A bake is sequential in frames (each frame warm-starts from the one before), so tasks split
 work by file, armature or variant, never by frame range.  Every task writes its own part
 atomically (a temporary file, then a rename) into the output folder and reads only its input,
-so a retried task writes the same part again.  The merge builds the final files from the parts;
-it refuses to merge when a part is missing (naming its file and armature) unless the job's
-``Partial`` parameter is ``allow``.  JSON is valid YAML, and OpenJD reads both.
+so a retried task writes the same part again (a grid task writes its file as the grid does, and
+the merge refuses one it cannot read).  The merge builds the final files from the parts; it
+refuses to merge when a part is missing or older than the job (naming its file and armature, or
+task) unless the job's ``Partial`` parameter is ``allow``.  JSON is valid YAML; OpenJD reads
+both.
 """
 
 from __future__ import annotations
@@ -36,7 +38,18 @@ MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 20
 MAX_NAME = 64  #: the longest job name (OpenJD 2023-09 without extensions)
 CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older parts are stale)
 PARTIAL = ("refuse", "allow")
-MODELS = ("coupled8", "uncoupled8")  #: the periodic experiment's spines
+#: The options of ``python -m solver.experiments periodic --grid`` a grid job takes (the same
+#: syntax: comma lists), given to its --list-conditions and to every task.
+GRID_OPTIONS = {
+    "--cycles": "cycles per task (default: the grid's, 2000)",
+    "--starts": "starts 0..N-1 per condition (default: the grid's, 3)",
+    "--grid-spines": "comma list of 8, 24 (default: both)",
+    "--grid-iterations": "comma list of counts and 'converged'",
+    "--grid-sizes": "comma list of the eight's widths (m at 1.75 m)",
+    "--grid-frames": "comma list of frames per cycle",
+    "--grid-postures": "comma list of none, rest, cyclic",
+    "--inequality-method": "the solver's inequality method (exact, clamping)",
+}
 
 _BAKE_HELP = (
     "A bake is sequential in frames (every frame warm-starts from the one before): the job "
@@ -76,22 +89,22 @@ def add_parser(sub) -> None:
     b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
                    help="as for bake (0: solve every frame)")
 
-    e = kinds.add_parser("experiments", help="the periodic experiment's grid, one task per "
-                         "model and condition, merged into one metrics.json",
-                         description="One task per model, frames per cycle and iterations per "
-                         "frame; a task runs its cycles in order (every frame warm-starts "
-                         "from the last), so the grid splits by condition, never by cycles. "
-                         "The Merge step writes OUTPUT_DIR/metrics.json (key periodic_grid).")
+    e = kinds.add_parser("experiments", help="the periodic grid, one task per condition and "
+                         "start, merged into one metrics.json",
+                         description="One task per condition (python -m solver.experiments "
+                         "periodic --list-conditions with the same axes) and start, each "
+                         "running `python -m solver.experiments periodic --grid --condition C "
+                         "--start K`; a task runs its cycles in order (every frame warm-starts "
+                         "from the last), so the grid splits by condition and start, never by "
+                         "cycles. The Merge step checks the tasks' files, then runs the grid's "
+                         "own --merge into OUTPUT_DIR/metrics.json (key periodic_grid).")
     e.add_argument("--grid", action="store_true", required=True,
                    help="the periodic grid (the only kind of experiment job so far)")
     e.add_argument("--output-dir", required=True, help="where metrics.json and the job go")
-    e.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
-    e.add_argument("--cycles", type=int, default=None, help="cycles per task (default: "
-                   "the experiment's)")
-    e.add_argument("--frames", type=int, nargs="+", default=None, metavar="N",
-                   help="frames per cycle, one condition each (default: the experiment's)")
-    e.add_argument("--iterations", type=int, nargs="+", default=None, metavar="N",
-                   help="iterations per frame, one condition each (default: the experiment's)")
+    for flag, text in GRID_OPTIONS.items():  # passed as they are to the grid's command
+        e.add_argument(flag, help=text)
+    e.add_argument("--no-figures", dest="figures", action="store_false",
+                   help="the Merge step draws no figures (metrics only)")
     e.add_argument("--python", default=None,
                    help="the interpreter with numpy on the workers (default: this one)")
     e.add_argument("--name", help="job name")
@@ -461,59 +474,91 @@ def _copy_group(src, dst) -> None:
 # The periodic experiment's grid
 
 
-def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
-    """The OpenJD template and manifest of the periodic grid: one task per model, frames per
-    cycle and iterations per frame; the merge writes ``output_dir/metrics.json``."""
+def grid_tasks(args) -> tuple[list[str], int, list[str]]:
+    """The grid's conditions (its own ``--list-conditions``), the starts per condition and
+    the options for its command (``--cycles`` and ``--starts`` first), from ``args``; every
+    check before any work."""
+    import contextlib
+    import io
+
     try:
-        from .solver.experiments import farm as grid
-        from .solver.experiments import periodic
+        from .solver.experiments import __main__ as grid_cli
+        from .solver.experiments.periodic import CYCLES
+        from .solver.solve import METHODS
     except ImportError:  # the extension zip leaves the experiments out
         raise cli.CliError("farm experiments needs the repository's solver/experiments (the "
                            "installed extension leaves them out)") from None
+    try:
+        cycles = CYCLES if args.cycles is None else int(args.cycles)
+        starts = 3 if args.starts is None else int(args.starts)
+    except ValueError as exc:
+        raise cli.CliError(f"--cycles and --starts take a whole number: {exc}",
+                           cli.EXIT_USAGE) from None
+    if cycles < 2 or starts < 1:
+        raise cli.CliError("the grid needs --cycles >= 2 and --starts >= 1", cli.EXIT_USAGE)
+    method = args.inequality_method
+    if method is not None and method not in METHODS:
+        raise cli.CliError(f"--inequality-method {method!r}: one of {', '.join(METHODS)}",
+                           cli.EXIT_USAGE)
+    options = ["--cycles", str(cycles), "--starts", str(starts)]
+    for flag in list(GRID_OPTIONS)[2:]:
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if value is not None:
+            options += [flag, value]
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = grid_cli.main(["periodic", "--list-conditions", *options])
+    except SystemExit as exc:  # the grid's argument parser
+        code, why = exc.code, (err.getvalue().strip().splitlines() or [str(exc.code)])[-1]
+    except ValueError as exc:  # a condition the grid refuses
+        code, why = 2, str(exc)
+    if code:
+        raise cli.CliError(f"the grid's conditions: {why}", cli.EXIT_USAGE)
+    names = out.getvalue().split()
+    if len(set(names)) != len(names):
+        raise cli.CliError("a condition twice: a value repeated in a --grid-* list",
+                           cli.EXIT_USAGE)
+    return names, starts, options
 
-    cycles = periodic.CYCLES if args.cycles is None else args.cycles
-    frames = args.frames or [periodic.FRAMES]
-    iterations = args.iterations or [periodic.ITERATIONS]
-    if cycles < 1 or min(frames) < 2 or min(iterations) < 1:
-        raise cli.CliError("need --cycles >= 1, --frames >= 2 and --iterations >= 1",
-                           cli.EXIT_USAGE)
-    for label, values in (("--models", args.models), ("--frames", frames),
-                          ("--iterations", iterations)):
-        if len(set(values)) != len(values):
-            raise cli.CliError(f"{label}: a value twice", cli.EXIT_USAGE)
-    conditions = [{"model": m, "cycles": cycles, "frames": f, "iterations": i}
-                  for m in args.models for f in frames for i in iterations]
-    if len(conditions) > MAX_TASKS:
-        raise cli.CliError(f"{len(conditions)} tasks: at most {MAX_TASKS} in one job",
-                           cli.EXIT_USAGE)
-    module = grid.__name__.removeprefix(f"{__package__}.")  # solver.experiments.farm
-    out = "{{Param.OutputDir}}/" + grid.TASKS_DIR + "/"
-    args_ = ["-m", module, "run", "--model", "{{Task.Param.Model}}", "--cycles", str(cycles),
-             "--frames", "{{Task.Param.Frames}}", "--iterations", "{{Task.Param.Iterations}}",
-             "--out", out + grid.task_file_pattern("{{Task.Param.Model}}",
-                                                   "{{Task.Param.Frames}}",
-                                                   "{{Task.Param.Iterations}}")]
+
+def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
+    """The OpenJD template and manifest of the periodic grid: one task per condition and
+    start, each the grid's own command; the merge writes ``output_dir/metrics.json``."""
+    names, starts, options = grid_tasks(args)
+    from .solver.experiments import farm as gate
+
+    if len(names) > MAX_TASKS or starts > MAX_TASKS:
+        raise cli.CliError(f"{len(names)} conditions, {starts} starts: OpenJD takes at most "
+                           f"{MAX_TASKS} of each in one job", cli.EXIT_USAGE)
+    task_args = ["-m", "solver.experiments", "periodic", "--grid", "--condition",
+                 "{{Task.Param.Condition}}", "--start", "{{Task.Param.Start}}", *options,
+                 "--jobs", "1", "--no-figures", "--out", "{{Param.OutputDir}}"]
     step = {
         "name": "Periodic",
-        "description": "One task per model and condition of the periodic experiment; each "
-                       "simulates its cycles in order (every frame warm-starts from the last).",
+        "description": "One task per condition and start of the periodic grid "
+                       "(python -m solver.experiments periodic --grid --condition C --start K); "
+                       "each runs its cycles in order (every frame warm-starts from the last).",
         "parameterSpace": {
             "taskParameterDefinitions": [
-                {"name": "Model", "type": "STRING", "range": list(args.models)},
-                {"name": "Frames", "type": "INT", "range": list(frames)},
-                {"name": "Iterations", "type": "INT", "range": list(iterations)},
+                {"name": "Condition", "type": "STRING", "range": names},
+                {"name": "Start", "type": "INT", "range": list(range(starts))},
             ],
-            "combination": "Model * Frames * Iterations",
+            "combination": "Condition * Start",
         },
-        "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": args_}}},
+        "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": task_args}}},
     }
-    manifest = {"kind": "periodic_grid", "created": time.time(), "conditions": conditions}
-    merge_args = ["-m", module, "merge", "{{Task.File.Manifest}}", "--dir",
-                  "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
-    name = args.name or f"coupled-spine periodic grid: {len(conditions)} task(s)"
-    code_dir = Path(grid.__file__).resolve().parents[2]  # the folder holding `solver`
-    template = _template(name, "The periodic experiment over a grid of conditions, merged "
-                         "into one metrics.json.",
+    manifest = {"kind": "periodic_grid", "created": time.time(), "cycles": int(options[1]),
+                "inequality_method": args.inequality_method,
+                "tasks": [{"condition": c, "start": k} for c in names for k in range(starts)]}
+    merge_args = ["-m", gate.__name__.removeprefix(f"{__package__}."), "merge",
+                  "{{Task.File.Manifest}}", "--dir", "{{Param.OutputDir}}", "--partial",
+                  "{{Param.Partial}}", *([] if args.figures else ["--no-figures"])]
+    tasks = len(manifest["tasks"])
+    name = args.name or f"coupled-spine periodic grid: {tasks} task(s)"
+    code_dir = Path(gate.__file__).resolve().parents[2]  # the folder holding `solver`
+    template = _template(name, "The periodic claim over a grid of conditions and starts "
+                         "(issue 16), merged into one metrics.json.",
                          _common_parameters(args.python, code_dir, output_dir), step,
                          merge_args, manifest)
     return template, manifest
@@ -524,7 +569,7 @@ def _write_experiments_job(args) -> int:
     template, manifest = experiments_job(output_dir, args)
     output_dir.mkdir(exist_ok=True)
     path = write_bundle(output_dir, template, [])
-    print(f"{cli.PROG} farm: {path}: {len(manifest['conditions'])} periodic task(s), then "
+    print(f"{cli.PROG} farm: {path}: {len(manifest['tasks'])} periodic grid task(s), then "
           f"Merge into {output_dir / 'metrics.json'}; run here with: openjd run {path} "
           f"-p file://{path.parent / 'parameters.json'}", flush=True)
     return cli.EXIT_OK

@@ -1,17 +1,18 @@
-"""The periodic experiment split into farm tasks: one model and condition per task, then a merge.
+"""The Merge step of the periodic grid's farm job: check the tasks' files, then the grid's merge.
 
-    python -m solver.experiments.farm run --model coupled8 --cycles N --frames F \
-        --iterations I --out DIR/periodic-tasks/coupled8-f30-i3.json
-    python -m solver.experiments.farm merge MANIFEST --dir DIR [--partial allow]
+    python -m solver.experiments.farm merge MANIFEST --dir DIR [--partial allow] [--no-figures]
 
-``run`` simulates one model (:func:`.periodic.simulate`: the cycles in order, every frame
-warm-started from the last, so a task is never split by cycles) and writes its metrics, the
-same per-model metrics as ``python -m solver.experiments periodic``, atomically (a temporary
-file, then a rename); a retried task writes the same numbers.  ``merge`` reads the tasks listed
-in the manifest (the OpenJD job embeds it) and writes them into ``DIR/metrics.json`` under
-``periodic_grid`` (other keys of the file are kept); it refuses if a task's file is missing or
-is of another condition, unless ``--partial allow``.  The job comes from
-``python -m coupled_spine_addon farm experiments --grid``.
+The job (``python -m coupled_spine_addon farm experiments --grid``) runs one task per
+condition and start, each ``python -m solver.experiments periodic --grid --condition C
+--start K`` into ``DIR/grid_tasks`` (:mod:`.grid`).  The grid's own ``--merge`` merges every
+file it finds there, so this step first checks the files against the job's manifest: every
+expected task's file exists, is newer than the job (an older one was left by an earlier job),
+reads as JSON and is of the expected condition, start, cycles and solver method; a file of no
+task of the job is refused too.  Unless ``--partial allow``, any such problem stops the merge,
+naming every file, and nothing is written.  The accepted files (with ``allow``, only those) are
+then merged by the grid's own ``python -m solver.experiments periodic --merge`` in a staging
+folder, whose ``metrics.json`` (the other keys of ``DIR/metrics.json`` kept) and figures are
+then renamed into ``DIR``; ``DIR/farm-grid.json`` lists the merged and the missing tasks.
 """
 
 from __future__ import annotations
@@ -19,198 +20,142 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
+from . import grid
 
-from . import _plain, periodic
-from . import metrics as mt
-
-TASKS_DIR = "periodic-tasks"  #: inside the output folder
-KEY = "periodic_grid"  #: the merged results' key in metrics.json
 CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older files are stale)
-
-#: The per-model metrics kept as they are, as ``periodic.run`` keeps them.
-_KEPT = (
-    "seconds",
-    "iterations",
-    "median_seconds_per_iteration",
-    "warmup",
-    "worst_errors",
-    "mean_errors",
-    "largest_step_norm",
-    "frames_with_high_levels_lost",
-    "equality_residual_max",
-    "inequality_excess_max",
-    "frames",
-    "frames_with_torsion_change_inside",
-    "torsion_changes_inside_max",
-    "frames_with_curvature_change_inside",
-)
+SUMMARY = "farm-grid.json"  #: the merged and missing tasks, beside metrics.json
 
 
-class GridError(RuntimeError):
-    """A task or merge that cannot go on; the message is one line."""
+class MergeError(RuntimeError):
+    """The tasks' files cannot be merged; the message is one line."""
 
 
-def task_file_pattern(model: str, frames: str | int, iterations: str | int) -> str:
-    """The file name of one task's metrics (format-string placeholders allowed)."""
-    return f"{model}-f{frames}-i{iterations}.json"
+def task_file(folder: Path, condition: str, start: int) -> Path:
+    """The file the grid's task ``condition``, ``start`` writes under ``folder``."""
+    return grid.task_path(folder, grid.Condition.parse(condition), start)
 
 
-def condition_key(condition: dict) -> str:
-    """A condition's key under ``periodic_grid.conditions``."""
-    return (f"cycles{condition['cycles']}_frames{condition['frames']}"
-            f"_iterations{condition['iterations']}")
-
-
-def model_metrics(sim: dict, cycles: int) -> dict:
-    """The per-model metrics of one simulation (what ``periodic.run`` writes per model)."""
-    out = {key: sim[key] for key in _KEPT}
-    marks = periodic.checkpoints(cycles)
-    out["drift_at"] = {str(c): {m: float(sim["drift"][m][c - 1]) for m in periodic.MEASURES}
-                       for c in marks}
-    out["drift_max_at"] = {
-        str(c): {m: float(sim["drift_max"][m][c - 1]) for m in periodic.MEASURES} for c in marks
-    }
-    tail = max(1, cycles // 10)
-    out["drift_last_tenth_mean"] = {m: float(np.mean(sim["drift"][m][-tail:]))
-                                    for m in periodic.MEASURES}
-    out["drift"] = {m: [float(f"{v:.6g}") for v in sim["drift"][m]] for m in periodic.MEASURES}
-    return _plain(out)
-
-
-def run_task(model: str, cycles: int, frames: int, iterations: int, out: Path,
-             progress: bool = True) -> Path:
-    """Simulate one model and condition; write its metrics to ``out`` atomically."""
-    if model not in periodic.MODELS:
-        raise GridError(f"unknown model {model!r}: one of {', '.join(periodic.MODELS)}")
+def task_problem(path: Path, task: dict, manifest: dict) -> str | None:
+    """Why the file ``path`` of ``task`` (condition, start) cannot be merged (None: it can)."""
     try:
-        sim = periodic.simulate(model, cycles, frames, iterations, progress=progress)
-    except ValueError as exc:
-        raise GridError(str(exc)) from None
-    condition = {"model": model, "cycles": cycles, "frames": frames, "iterations": iterations}
-    _write_json_atomic(out, {"condition": condition, "metrics": model_metrics(sim, cycles)})
-    return out
-
-
-def _write_json_atomic(path: Path, data: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        mtime = path.stat().st_mtime
+    except FileNotFoundError:
+        return "not written"
+    created = manifest.get("created")
+    if created is not None and mtime < created - CLOCK_SLACK:
+        return "left by an earlier job"
     try:
-        tmp.write_text(json.dumps(data, indent=1) + "\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return f"unreadable: {exc}"
+    want = {"condition": task["condition"], "start": task["start"],
+            "cycles": manifest["cycles"]}
+    if manifest.get("inequality_method") is not None:
+        want["inequality_method"] = manifest["inequality_method"]
+    got = {key: data.get(key) for key in want} if isinstance(data, dict) else {}
+    if got != want:
+        return f"of another task: {got}"
+    return None
 
 
-def merge(manifest: dict, folder: Path, partial: bool = False) -> tuple[Path, list[str]]:
-    """Merge the tasks of ``manifest`` found in ``folder`` into ``folder/metrics.json``.
+def check(manifest: dict, folder: Path) -> tuple[list[Path], list[str]]:
+    """The task files of ``manifest`` that can be merged, and a line per problem."""
+    folder = Path(folder)
+    accepted, problems, expected = [], [], set()
+    for task in manifest["tasks"]:
+        path = task_file(folder, task["condition"], task["start"])
+        expected.add(path.name)
+        why = task_problem(path, task, manifest)
+        if why is None:
+            accepted.append(path)
+        else:
+            problems.append(f"{path.name} ({why})")
+    for path in grid.task_files(folder):
+        if path.name not in expected:
+            problems.append(f"{path.name} (no task of this job: remove it)")
+    return accepted, problems
 
-    Returns the file and the tasks left out.  Raises :class:`GridError` naming every missing or
-    stale task file unless ``partial``.
+
+def merge(manifest: dict, folder: Path, partial: bool = False, figures: bool = True,
+          python: str = sys.executable) -> tuple[Path, list[Path], list[str]]:
+    """Check the task files, then merge the accepted ones with the grid's own ``--merge``.
+
+    Returns ``folder/metrics.json``, the merged task files and the problems left out (with
+    ``partial``).  Raises
+    :class:`MergeError` naming every problem unless ``partial``, and when nothing is left.
     """
     folder = Path(folder)
-    found, missing = [], []
-    for cond in manifest["conditions"]:
-        path = folder / TASKS_DIR / task_file_pattern(cond["model"], cond["frames"],
-                                                      cond["iterations"])
-        try:
-            task = json.loads(path.read_text())
-        except FileNotFoundError:
-            missing.append(f"{path.name} (not written)")
-            continue
-        except (OSError, json.JSONDecodeError) as exc:
-            missing.append(f"{path.name} (unreadable: {exc})")
-            continue
-        if task.get("condition") != cond:
-            missing.append(f"{path.name} (of another condition: {task.get('condition')})")
-            continue
-        created = manifest.get("created")
-        if created is not None and path.stat().st_mtime < created - CLOCK_SLACK:
-            missing.append(f"{path.name} (left by an earlier job)")
-            continue
-        found.append(task)
-    if missing and not partial:
-        raise GridError(f"{len(missing)} of {len(manifest['conditions'])} task(s) missing, "
-                        f"nothing merged: {'; '.join(missing)}; rerun those tasks, or merge "
-                        "with --partial allow")
-    conditions: dict[str, dict] = {}
-    for task in found:
-        cond = task["condition"]
-        entry = conditions.setdefault(condition_key(cond), {
-            "cycles": cond["cycles"],
-            "frames_per_cycle": cond["frames"],
-            "iterations_per_frame": cond["iterations"],
-            "checkpoints": periodic.checkpoints(cond["cycles"]),
-        })
-        entry[cond["model"]] = task["metrics"]
-    for entry in conditions.values():
-        if all(name in entry for name in periodic.MODELS):
-            c, u = (entry[n]["drift_last_tenth_mean"] for n in periodic.MODELS)
-            entry["ratio_coupled_to_uncoupled_last_tenth"] = {
-                m: (c[m] / u[m] if u[m] > 0 else None) for m in periodic.MEASURES
-            }
-    result = {
-        "settings": {
-            "warmup_iterations": periodic.WARMUP,
-            "tolerance": periodic.TOLERANCE,
-            "threshold_rad": mt.THRESHOLD,
-            "tasks": len(manifest["conditions"]),
-            "merged": len(found),
-        },
-        "missing": missing,
-        "conditions": conditions,
-    }
-    path = folder / "metrics.json"
-    data = {}
-    if path.exists():
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            data = {}
-    data[KEY] = result
-    _write_json_atomic(path, data)
-    return path, missing
+    accepted, problems = check(manifest, folder)
+    n = len(manifest["tasks"])
+    if problems and not partial:
+        raise MergeError(f"{len(problems)} problem(s) with the {n} task(s), nothing merged: "
+                           f"{'; '.join(problems)}; rerun those tasks, or merge with "
+                           "Partial=allow (--partial allow)")
+    if not accepted:
+        raise MergeError(f"none of the {n} task(s) left a file to merge: "
+                           f"{'; '.join(problems)}")
+    stage = folder / f".farm-merge-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        (stage / grid.TASKS_DIR).mkdir(parents=True)
+        for path in accepted:
+            shutil.copy2(path, stage / grid.TASKS_DIR / path.name)
+        metrics = folder / "metrics.json"
+        if metrics.exists():  # the grid's merge keeps its other keys
+            shutil.copy2(metrics, stage / "metrics.json")
+        command = [python, "-m", "solver.experiments", "periodic", "--merge", "--out", str(stage)]
+        if not figures:
+            command.append("--no-figures")
+        code = str(Path(grid.__file__).resolve().parents[2])  # the folder holding `solver`
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [code, *filter(None, [os.environ.get("PYTHONPATH")])])}
+        proc = subprocess.run(command, capture_output=True, text=True, check=False, env=env)
+        sys.stdout.write("".join(line for line in proc.stdout.splitlines(keepends=True)
+                                 if str(stage) not in line))  # the staging folder goes
+        if proc.returncode != 0:
+            last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+            raise MergeError(f"the grid's merge failed (exit {proc.returncode}): {last}")
+        for png in sorted(stage.glob("periodic_grid_*.png")):
+            os.replace(png, folder / png.name)
+        os.replace(stage / "metrics.json", metrics)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    summary = {"merged": [p.name for p in accepted], "missing": problems}
+    tmp = folder / f".{SUMMARY}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    os.replace(tmp, folder / SUMMARY)
+    return metrics, accepted, problems
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m solver.experiments.farm",
                                      description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="one model and condition")
-    r.add_argument("--model", required=True)
-    r.add_argument("--cycles", type=int, default=periodic.CYCLES)
-    r.add_argument("--frames", type=int, default=periodic.FRAMES)
-    r.add_argument("--iterations", type=int, default=periodic.ITERATIONS)
-    r.add_argument("--out", type=Path, required=True, help="the task's metrics file")
-    r.add_argument("--quiet", action="store_true")
-    m = sub.add_parser("merge", help="the tasks of a manifest into DIR/metrics.json")
-    m.add_argument("manifest", type=Path)
-    m.add_argument("--dir", type=Path, required=True)
+    m = sub.add_parser("merge", help="check the job's task files, then the grid's --merge")
+    m.add_argument("manifest", type=Path, help="the job's manifest (embedded in the template)")
+    m.add_argument("--dir", type=Path, required=True, help="the job's output folder")
     m.add_argument("--partial", choices=("refuse", "allow"), default="refuse")
+    m.add_argument("--no-figures", dest="figures", action="store_false")
     args = parser.parse_args(argv)
     try:
-        if args.command == "run":
-            out = run_task(args.model, args.cycles, args.frames, args.iterations, args.out,
-                           progress=not args.quiet)
-            print(f"periodic task {args.model} cycles={args.cycles} frames={args.frames} "
-                  f"iterations={args.iterations} -> {out}", flush=True)
-            return 0
         try:
             manifest = json.loads(args.manifest.read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise GridError(f"cannot read the manifest {args.manifest}: {exc}") from None
-        path, missing = merge(manifest, args.dir, partial=args.partial == "allow")
-        print(f"merged {len(manifest['conditions']) - len(missing)} task(s) into {path}"
-              + (f"; left out: {'; '.join(missing)}" if missing else ""), flush=True)
-        return 0
-    except GridError as exc:
+            raise MergeError(f"cannot read the manifest {args.manifest}: {exc}") from None
+        path, merged, problems = merge(manifest, args.dir, partial=args.partial == "allow",
+                               figures=args.figures)
+    except MergeError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr, flush=True)
         return 1
+    left = f"; left out: {'; '.join(problems)}" if problems else ""
+    print(f"merged {len(merged)} of {len(manifest['tasks'])} task(s) into {path}{left}",
+          flush=True)
+    return 0
 
 
 if __name__ == "__main__":

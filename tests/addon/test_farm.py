@@ -1,7 +1,8 @@
 """``farm bake`` and ``farm experiments --grid``: OpenJD jobs, checked and run by ``openjd``.
 
 The jobs are validated with ``openjd check`` and run with ``openjd run`` (openjd-cli, the same
-runner a farm worker uses); every output is compared with a local run of the same work.
+runner a farm worker uses); every output is compared with a local run of the same work (a local
+``bake``; the local ``python -m solver.experiments periodic --grid``).
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ bpy = pytest.importorskip("bpy")
 from test_bake import baking  # noqa: E402, F401  (a fixture)
 
 from coupled_spine_addon import cli, farm, keyframes  # noqa: E402
-from solver.experiments import farm as grid  # noqa: E402
-from solver.experiments import periodic  # noqa: E402
+from solver.experiments import __main__ as grid_cli  # noqa: E402
+from solver.experiments import farm as gate  # noqa: E402
+from solver.experiments import grid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 OPENJD = Path(sys.executable).parent / "openjd"
@@ -246,10 +248,14 @@ def test_inside_blender_the_workers_python_must_be_given(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("args", "reason"), [
-    (["--cycles", "0"], "need --cycles >= 1"),
-    (["--frames", "1"], "--frames >= 2"),
-    (["--iterations", "3", "3"], "--iterations: a value twice"),
-    (["--models", "coupled24"], "invalid choice: 'coupled24'"),
+    (["--cycles", "1"], "the grid needs --cycles >= 2 and --starts >= 1"),
+    (["--starts", "0"], "the grid needs --cycles >= 2 and --starts >= 1"),
+    (["--cycles", "two"], "--cycles and --starts take a whole number"),
+    (["--grid-frames", "1"], "the grid's conditions: frames must be >= 2"),
+    (["--grid-spines", "12"], "the grid's conditions: spine must be one of [8, 24]"),
+    (["--grid-sizes", "wide"], "argument --grid-sizes: invalid parse value: 'wide'"),
+    (["--grid-frames", "30,30"], "a condition twice"),
+    (["--inequality-method", "nope"], "--inequality-method 'nope': one of"),
     ([], "the following arguments are required: --grid"),
 ])
 def test_grid_arguments_are_checked_before_any_work(tmp_path, capsys, args, reason):
@@ -262,56 +268,102 @@ def test_grid_arguments_are_checked_before_any_work(tmp_path, capsys, args, reas
     assert not out.exists()
 
 
-def test_experiment_grid_runs_under_openjd_like_the_local_experiment(tmp_path, capsys):
+#: A reduced grid: two conditions (spine 8, 1 and 2 iterations a frame, 4 frames a cycle), one
+#: start, two cycles; the same options go to the farm job and to the local grid.
+REDUCED = ["--cycles", "2", "--starts", "1", "--grid-spines", "8", "--grid-iterations", "1,2",
+           "--grid-sizes", "0.5", "--grid-frames", "4", "--grid-postures", "none"]
+
+
+def _without_timings(data):
+    """``data`` without its ``seconds`` entries (wall-clock times differ run to run)."""
+    if isinstance(data, dict):
+        return {k: _without_timings(v) for k, v in data.items() if k != "seconds"}
+    if isinstance(data, list):
+        return [_without_timings(v) for v in data]
+    return data
+
+
+def _grid_entry(folder: Path) -> dict:
+    return json.loads((folder / "metrics.json").read_text())["periodic_grid"]
+
+
+def test_experiment_grid_runs_under_openjd_like_the_local_grid(tmp_path, capsys):
     out = tmp_path / "grid"
-    cycles, frames, iterations = 2, 4, (1, 2)
-    code, stdout, stderr = _generate("experiments", "--grid", "--output-dir", out, "--cycles",
-                                     cycles, "--frames", frames, "--iterations", *iterations)
+    code, stdout, stderr = _generate("experiments", "--grid", "--output-dir", out, *REDUCED)
     assert code == 0, stderr
-    assert "4 periodic task(s), then Merge" in stdout
+    assert "2 periodic grid task(s), then Merge" in stdout
     template, params = out / "job" / "template.json", out / "job" / "parameters.json"
     check = _openjd("check", template)
-    assert check.returncode == 0, check.stdout
+    assert check.returncode == 0 and "passes validation" in check.stdout, check.stdout
+
+    # The tasks are the grid's own: its --list-conditions times the starts, its own command.
+    listed = subprocess.run([sys.executable, "-m", "solver.experiments", "periodic",
+                             "--list-conditions", *REDUCED], capture_output=True, text=True,
+                            cwd=ROOT, check=True, timeout=60).stdout.split()
+    assert listed == ["spine8_iter1_size0.5_frames4_none", "spine8_iter2_size0.5_frames4_none"]
+    job = json.loads(template.read_text())
+    assert [s["name"] for s in job["steps"]] == ["Periodic", "Merge"]
+    space = job["steps"][0]["parameterSpace"]
+    assert [d["range"] for d in space["taskParameterDefinitions"]] == [listed, [0]]
+    assert space["combination"] == "Condition * Start"
+    args = job["steps"][0]["script"]["actions"]["onRun"]["args"]
+    assert args[:8] == ["-m", "solver.experiments", "periodic", "--grid", "--condition",
+                        "{{Task.Param.Condition}}", "--start", "{{Task.Param.Start}}"]
+    assert args[8:8 + len(REDUCED)] == REDUCED
+
     run = _openjd("run", template, "-p", f"file://{params}")
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    merged = json.loads((out / "metrics.json").read_text())[grid.KEY]
-    assert merged["missing"] == [] and merged["settings"]["merged"] == 4
-    assert len(merged["conditions"]) == 2
-    timing = {"seconds", "median_seconds_per_iteration"}
-    for i in iterations:
-        local = periodic.run(tmp_path / f"local{i}", cycles=cycles, frames=frames, iterations=i,
-                             jobs=1, figures=False, progress=False)
-        entry = merged["conditions"][grid.condition_key(
-            {"cycles": cycles, "frames": frames, "iterations": i})]
-        assert entry["iterations_per_frame"] == i and entry["frames_per_cycle"] == frames
-        for name in periodic.MODELS:
-            assert entry[name].keys() == local[name].keys()
-            _assert_close({k: v for k, v in entry[name].items() if k not in timing},
-                          {k: v for k, v in local[name].items() if k not in timing}, name)
-        _assert_close(entry["ratio_coupled_to_uncoupled_last_tenth"],
-                      local["ratio_coupled_to_uncoupled_last_tenth"], "ratio")
-
-    # The merge refuses a missing task (naming it) unless asked to merge what is there.
-    # (and one older than the job, left by an earlier one).
-    tasks = out / grid.TASKS_DIR
-    gone = tasks / grid.task_file_pattern("uncoupled8", frames, 2)
-    gone.unlink()
-    data = json.loads(template.read_text())["steps"][1]["script"]["embeddedFiles"][0]["data"]
-    (tmp_path / "manifest.json").write_text(data)
-    old = tasks / grid.task_file_pattern("coupled8", frames, 1)
-    created = json.loads(data)["created"]
-    os.utime(old, (created - 3600, created - 3600))
-    argv = ["merge", str(tmp_path / "manifest.json"), "--dir", str(out)]
+    assert "merged 2 of 2 task(s)" in run.stdout
+    farmed = _grid_entry(out)
+    local = tmp_path / "local"
+    assert grid_cli.main(["periodic", "--grid", *REDUCED, "--jobs", "1", "--no-figures",
+                          "--out", str(local)]) == 0
     capsys.readouterr()
-    assert grid.main(argv) == 1
-    assert (f"2 of 4 task(s) missing, nothing merged: {old.name} (left by an earlier job); "
-            f"{gone.name} (not written)") in capsys.readouterr().err
-    assert json.loads((out / "metrics.json").read_text())[grid.KEY]["missing"] == []
-    assert grid.main([*argv, "--partial", "allow"]) == 0
-    merged = json.loads((out / "metrics.json").read_text())[grid.KEY]
-    assert merged["missing"] == [f"{old.name} (left by an earlier job)",
-                                 f"{gone.name} (not written)"]
-    assert merged["settings"]["merged"] == 2
+    assert sorted(farmed["conditions"]) == listed
+    _assert_close(_without_timings(farmed), _without_timings(_grid_entry(local)), "grid")
+    assert sorted(p.name for p in out.glob("*.png")) == [f"periodic_grid_{c}.png" for c in listed]
+    assert not list(out.glob(".farm-merge*")) and not list(out.glob(".*tmp*"))
+    assert json.loads((out / gate.SUMMARY).read_text())["missing"] == []
+
+    # The merge refuses a task file left by an earlier job, an unreadable one and one of no
+    # task of the job, naming each, and writes nothing.
+    tasks = [grid.task_path(out, grid.Condition.parse(c), 0) for c in listed]
+    first = json.loads(tasks[0].read_text())
+    manifest = json.loads(job["steps"][1]["script"]["embeddedFiles"][0]["data"])
+    created = manifest["created"]
+    os.utime(tasks[0], (created - 3600, created - 3600))
+    tasks[1].write_text(tasks[1].read_text()[:100])  # a task killed while writing
+    foreign = grid.task_path(out, grid.Condition(8, 3, 0.5, 4), 0)
+    foreign.write_text(tasks[0].read_text())
+    before = (out / "metrics.json").read_bytes()
+    merge = ["run", template, "-p", f"file://{params}", "--step", "Merge",
+             "--no-run-dependencies"]
+    refused = _openjd(*merge)
+    assert refused.returncode != 0
+    assert (f"3 problem(s) with the 2 task(s), nothing merged: {tasks[0].name} (left by an "
+            f"earlier job); {tasks[1].name} (unreadable: ") in refused.stdout, refused.stdout
+    assert f"{foreign.name} (no task of this job: remove it)" in refused.stdout
+    assert (out / "metrics.json").read_bytes() == before
+
+    # A retried task writes the same file (but for its timings).
+    retry = _openjd("run", template, "-p", f"file://{params}", "--step", "Periodic", "--tasks",
+                    json.dumps([{"Condition": listed[0], "Start": 0}]))
+    assert retry.returncode == 0, retry.stdout[-3000:]
+    assert _without_timings(json.loads(tasks[0].read_text())) == _without_timings(first)
+
+    # Partial=allow merges the good tasks only (not the foreign file) and lists the rest.
+    tasks[1].unlink()
+    allowed = _openjd(*merge, "-p", "Partial=allow")
+    assert allowed.returncode == 0, allowed.stdout[-3000:]
+    assert f"merged 1 of 2 task(s) into {out / 'metrics.json'}; left out: " in allowed.stdout
+    partial = _grid_entry(out)
+    assert list(partial["conditions"]) == [listed[0]]
+    _assert_close(_without_timings(partial["conditions"][listed[0]]),
+                  _without_timings(farmed["conditions"][listed[0]]), "partial")
+    assert json.loads((out / gate.SUMMARY).read_text()) == {
+        "merged": [tasks[0].name],
+        "missing": [f"{tasks[1].name} (not written)",
+                    f"{foreign.name} (no task of this job: remove it)"]}
 
 
 def _assert_close(got, want, where: str) -> None:
