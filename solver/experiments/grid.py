@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import zlib
 from collections.abc import Iterable, Sequence
@@ -323,7 +324,9 @@ def task_path(out: Path, condition: Condition, start: int) -> Path:
 def write_task(out: Path, result: dict) -> Path:
     path = task_path(out, Condition.parse(result["condition"]), result["start"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result) + "\n")
+    partial = path.with_name(f".{path.name}.{os.getpid()}.part")  # then renamed: atomic
+    partial.write_text(json.dumps(result) + "\n")
+    os.replace(partial, path)
     return path
 
 
