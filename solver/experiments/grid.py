@@ -52,6 +52,7 @@ from ..scenarios import periodic as periodic_scenario
 from ..tasks import PostureTask
 from . import metrics as mt
 from . import plausibility as pl
+from .periodic import MEASURES, drift_row
 
 SPINES = {8: ("coupled8", "uncoupled8"), 24: ("coupled24", "uncoupled24")}
 CONVERGED = "converged"
@@ -67,7 +68,7 @@ MIN_PROGRESS = 1e-3
 WARMUP = 300
 PERTURBATION = 0.05
 CHECKPOINTS = (10, 100, 1000, 2000)
-DRIFT_MEASURES = ("spine_dofs", "all_dofs", "spine_bones", "all_bones")
+DRIFT_MEASURES = MEASURES
 #: Posture task of the ``rest`` remedy: gain and largest step per iteration (rad).
 REST_GAIN, REST_STEP = 0.1, 0.05
 #: The grid of the issue (every axis), which the command line can size down.
@@ -239,14 +240,8 @@ def simulate(
             if c == 1:
                 ref_q[f], ref_R[f] = q, R
                 continue
-            dq = q - ref_q[f]
-            angle = mt.rotation_angles(R, ref_R[f])
-            per_frame[:, f] = (
-                np.linalg.norm(dq[spine_mask]),
-                np.linalg.norm(dq),
-                angle[spine_index].sum(),
-                angle.sum(),
-            )
+            per_frame[:, f] = drift_row(q - ref_q[f], mt.rotation_angles(R, ref_R[f]),
+                                        spine_mask, spine_index)
             if at_mark is not None:
                 at_mark.append(pl.posture(model, q))
         if c > 1 and measure:

@@ -44,6 +44,14 @@ CHECKPOINTS = (1, 10, 100, 1000, 2000)
 MEASURES = ("spine_dofs", "all_dofs", "spine_bones", "all_bones")
 
 
+def drift_row(dq: np.ndarray, angles: np.ndarray, spine_mask: np.ndarray,
+              spine_index: np.ndarray) -> tuple[float, float, float, float]:
+    """One frame's drift in each of :data:`MEASURES`, from its joint-space distance ``dq`` and
+    each bone's rotation angle ``angles`` to the same phase of the reference cycle."""
+    return (float(np.linalg.norm(dq[spine_mask])), float(np.linalg.norm(dq)),
+            float(angles[spine_index].sum()), float(angles.sum()))
+
+
 def checkpoints(cycles: int) -> list[int]:
     """The cycles whose postures are kept: :data:`CHECKPOINTS` up to ``cycles``, and the
     last one."""
@@ -119,14 +127,8 @@ def simulate(
             if c == 0:
                 ref_q[f], ref_R[f] = q, R
                 continue
-            dq = q - ref_q[f]
-            bone = mt.rotation_angles(R, ref_R[f])
-            per_frame[:, f] = (
-                np.linalg.norm(dq[spine_mask]),
-                np.linalg.norm(dq),
-                bone[spine_index].sum(),
-                bone.sum(),
-            )
+            per_frame[:, f] = drift_row(q - ref_q[f], mt.rotation_angles(R, ref_R[f]),
+                                        spine_mask, spine_index)
         for k, m in enumerate(MEASURES):
             drift[m][c] = per_frame[k].mean()
             drift_max[m][c] = per_frame[k].max()
