@@ -37,12 +37,14 @@ from .rotations import reparametrize
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
-_VIOLATION = 1e-10  # an inequality counts as violated beyond this
+_VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
+# a row it adds again by 1e-10 a time against cycling: that is not a violation)
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
 _DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
 _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
+_FADE = 0.1  # a level's damping fades below this many radians' worth of error
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 
@@ -424,6 +426,7 @@ class Solver:
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
         """One iteration from ``q``: the new configuration and its record."""
         q = self._check_q(q)
+        self._box = self.step_box  # the trust region a solve shrank is that solve's own
         start = time.perf_counter()
         kin = self.skeleton.forward(q)
         levels, errors, _ = self._levels(kin)
@@ -457,10 +460,15 @@ class Solver:
             # Over the rotational dofs only: a floating root's translations move every point
             # one metre per metre, whatever the character's size.
             rot = ~self.skeleton.dof_is_linear
-            values = [
-                d * level_scale(level.jacobian[:, rot])
-                for d, level in zip(values, levels, strict=True)
-            ]
+            out = []
+            for d, level in zip(values, levels, strict=True):
+                scale = level_scale(level.jacobian[:, rot])
+                # Faded out as the level nears its goal (Levenberg-Marquardt after Fan and
+                # Yuan: damping in proportion to the error), full while it asks for more
+                # than a trust region's worth of motion.
+                reach = float(np.linalg.norm(level.target)) / (_FADE * max(scale, 1e-12))
+                out.append(d * scale * min(1.0, reach))
+            values = out
         return values
 
     def _level_bands(self, levels: list[Level]) -> list[float] | float | None:
@@ -647,6 +655,16 @@ class Solver:
         if not broken or max(broken) == len(levels) - 1:
             return q_new, evaluated
         m = max(broken) + 1
+        q_c, corrected = self._second_order(q_new, levels, m)
+        before = [new_errors[level.priority] for level in levels[:m]]
+        after = [corrected[1][level.priority] for level in levels[:m]]
+        if after <= before:  # lexicographically no worse for the corrected levels
+            return q_c, corrected
+        return q_new, evaluated
+
+    def _second_order(self, q_new, levels, m):
+        """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
+        step from there, the lower levels left out) and its evaluation ``(q_c, levels)``."""
         s = self._setup
         damping = self._level_damping(levels)[:m]
         seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
@@ -662,12 +680,7 @@ class Solver:
             seeds,
         )
         q_c = self._wrap(q_new + step.dq)
-        corrected = self._levels(self._forward(q_c))
-        before = [new_errors[level.priority] for level in levels[:m]]
-        after = [corrected[1][level.priority] for level in levels[:m]]
-        if after <= before:  # lexicographically no worse for the corrected levels
-            return q_c, corrected
-        return q_new, evaluated
+        return q_c, self._levels(self._forward(q_c))
 
     def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
         """The trust region of the next iteration: shrunk (at most by half) to the largest
@@ -683,87 +696,121 @@ class Solver:
         elif kept >= 0.5 * self._box:
             self._box = min(2.0 * self._box, self.step_box)
 
-    def _search(self, q, dq, judge, residuals, partial, tolerance):
-        """The step the line search keeps and its evaluation ``(q_new, levels)``."""
+    def _search(self, q, dq, judges, residuals, partial, tolerance):
+        """The step the line search keeps, its evaluation ``(q_new, levels)``, and whether
+        the whole step had to be shortened (its linearisation failed).
 
-        def trial(step):
+        A trial is kept if one of the judging levels (:meth:`_judge`) decreases its merit
+        by a tenth of what it predicts: its error plus ``_PENALTY`` times how far the
+        levels above it end worse than they were (or than the tolerance).  The first
+        judge is the most important; a lower one decides when it cannot, so a level that
+        gains little (damped, or held by its rows) does not freeze the levels below it.
+        With the exact step, a trial that pushed the levels above a judge off (the lower
+        levels move in their tangent space, not on their manifold: the Maratos effect) is
+        judged again once they are corrected (:meth:`_second_order`)."""
+
+        def evaluate(step):
             q_new = self._wrap(q + step)
             return q_new, self._levels(self._forward(q_new))
 
-        first = trial(dq)
-        if judge is None:
+        first = evaluate(dq)
+        if judges is None:
             return dq, first, False
-        k, slope = judge
+        allowed = [max(math.sqrt(float(r @ r)), tolerance) for r in residuals]
 
-        # A higher level may not end worse than it was (or than the tolerance) by more than
-        # a small part of what the deciding level gains: its excess weighs _PENALTY times.
-        allowed = [max(math.sqrt(float(r @ r)), tolerance) for r in residuals[:k]]
+        def norms(result) -> list[float]:
+            return [math.sqrt(float(r @ r)) for r in result[1][2]]
 
-        def merit(res) -> float:
-            excess = sum(
-                max(math.sqrt(float(r @ r)) - a, 0.0) for r, a in zip(res[:k], allowed, strict=True)
+        def merit(errors: list[float], k: int) -> float:
+            excess = sum(max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False))
+            return errors[k] + _PENALTY * excess
+
+        start = [math.sqrt(float(r @ r)) for r in residuals]
+        k, slope = judges[0]
+        phi0 = merit(start, k)
+
+        def kept(result, fraction: float) -> bool:
+            errors = norms(result)
+            if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
+                return True
+            # A lower judge decides only if no level above it ends any worse.
+            return any(
+                errors[j] <= start[j] - 0.1 * fraction * rate
+                and all(e <= a for e, a in zip(errors[:j], allowed, strict=False))
+                for j, rate in judges[1:]
             )
-            return math.sqrt(float(res[k] @ res[k])) + _PENALTY * excess
 
-        phi0 = merit(residuals)
-        goal = phi0 - 0.1 * slope
+        def attempt(step, fraction: float, result=None):
+            """``(step, result)`` if kept (corrected if that helps), else ``None``, the
+            uncorrected evaluation's first-judge merit aside."""
+            result = evaluate(step) if result is None else result
+            if kept(result, fraction):
+                return (step, result), merit(norms(result), k)
+            phi = merit(norms(result), k)
+            if self.inequality_method == "exact":
+                errors = norms(result)
+                last = judges[-1][0]
+                if any(e > a for e, a in zip(errors[:last], allowed, strict=False)):
+                    corrected = self._second_order(result[0], result[1][0], last)
+                    if kept(corrected, fraction):
+                        return (corrected[0] - q, corrected), phi
+            return None, phi
 
-        def phi(result) -> float:
-            return merit(result[1][2])
-
-        if phi(first) <= goal:
-            return dq, first, False
-        search, at_one = dq, first
+        found, phi_t = attempt(dq, 1.0, first)
+        if found is not None:
+            return (*found, False)
+        search = dq
         base = partial[k] if partial is not None else None
         if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
             # Shorten the levels below k: base + t (dq - base); the first-order decrease of
             # level k is the same for every t (they are pinned not to change it).
-            at_base = trial(base)
-            phi_b, phi_t, t = phi(at_base), phi(first), 1.0
-            if phi_b <= goal:
+            at_base, phi_b = attempt(base, 1.0)
+            if at_base is not None:
+                goal, t = phi0 - 0.1 * slope, 1.0
                 for _ in range(_BACKTRACKS):
                     # The t where a parabola in t through phi_b and phi_t meets the goal.
                     t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
                     if t < 0.02:
                         break
-                    step = base + t * (dq - base)
-                    result = trial(step)
-                    if phi(result) <= goal:
-                        return step, result, False
-                    phi_t = phi(result)
-                return base, at_base, False
-            search, at_one = base, at_base  # the same first-order decrease as dq
-        fraction, result = 1.0, at_one
+                    found, phi_t = attempt(base + t * (dq - base), 1.0)
+                    if found is not None:
+                        return (*found, False)
+                return (*at_base, False)
+            search, phi_t = base, phi_b  # the same first-order decrease as dq
+        fraction = 1.0
         for _ in range(_BACKTRACKS):
-            p = phi(result)
-            if p <= phi0 - 0.1 * fraction * slope:
-                break
             # The minimiser of the parabola through phi0 (slope -slope) and phi, kept
             # within [0.1, 0.5] of the fraction tried.
-            curvature = p - phi0 + slope * fraction
+            curvature = phi_t - phi0 + slope * fraction
             guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
             fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
-            result = trial(fraction * search)
-        return fraction * search, result, fraction < 1.0
+            found, phi_t = attempt(fraction * search, fraction)
+            if found is not None:
+                return (*found, True)
+        step = fraction * search
+        return step, evaluate(step), True
 
     @staticmethod
-    def _judge(levels, residuals, errors, dq, tolerance) -> tuple[int, float] | None:
-        """The level that judges ``dq``: the most important one not yet within
+    def _judge(levels, residuals, errors, dq, tolerance) -> list[tuple[int, float]] | None:
+        """The levels that may judge ``dq``, each with its rate: those not yet within
         ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
-        small fraction of it; and that rate (``None``: no such level).  A level at its
-        optimum out of reach (no first-order decrease) does not judge; the levels below it
-        may still progress."""
-        fallback = None  # else the most important level the step improves at all
+        small fraction of it, most important first (the first decides; the others may when
+        it cannot).  If there is none, the most important level the step improves at all;
+        ``None`` if the step improves none.  A level at its optimum out of reach (no
+        first-order decrease) does not judge; the levels below it may still progress."""
+        judges, fallback = [], None
         for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
             norm = float(np.linalg.norm(r))
             if errors[level.priority] <= tolerance or norm <= 0.0:
                 continue
             slope = float(r @ (level.jacobian @ dq)) / norm
             if slope > _DECIDES * norm and slope > 1e-14:
-                return k, slope
-            if fallback is None and slope > 1e-14:
+                judges.append((k, slope))
+            elif fallback is None and slope > 1e-14:
                 fallback = (k, slope)
-        return fallback
+        if judges:
+            return judges
+        return [fallback] if fallback is not None else None
 
     def _feasible(self, q: np.ndarray) -> bool:
         s = self._setup

@@ -32,6 +32,7 @@ from solver import (
 )
 from solver.constraints import accept_rows, compile_rows
 from solver.rotations import exp_map
+from solver.solve import _VIOLATION
 
 SEEDS = range(8)
 Z = (0.0, 0.0, 1.0)
@@ -67,8 +68,9 @@ def polar(r, angle):
     return np.array([r * np.cos(angle), r * np.sin(angle), 0.0])
 
 
-def check_inequalities(solver: Solver, q: np.ndarray, record, tol=1e-9):
-    """Every user inequality and joint limit holds at q, unless the record says it conflicts."""
+def check_inequalities(solver: Solver, q: np.ndarray, record, tol=_VIOLATION):
+    """Every user inequality and joint limit holds at q (to the solver's tolerance), unless
+    the record says it conflicts."""
     sk = solver.skeleton
     U, u, names = compile_rows(sk, solver.inequalities)
     for row, bound, name in zip(U, u, names, strict=True):
@@ -389,8 +391,10 @@ def test_damping_band_converges_in_fewer_iterations_to_the_same_pose():
     sk = planar(3)
     task = PositionTask(name="p", effector="tip", goal=polar(2.2, 0.7))
     q0 = np.array([0.3, 0.5, 0.4])
-    classic = Solver(sk, [task], damping=0.1).solve(q0, max_iterations=100, tolerance=1e-8)
-    banded = Solver(sk, [task], damping=0.1, damping_band=0.2).solve(
+    # In absolute units: relative damping fades near the goal by itself.
+    kw = dict(damping=0.1, relative_damping=False)
+    classic = Solver(sk, [task], **kw).solve(q0, max_iterations=100, tolerance=1e-8)
+    banded = Solver(sk, [task], damping_band=0.2, **kw).solve(
         q0, max_iterations=100, tolerance=1e-8
     )
     assert classic.converged and banded.converged
