@@ -70,14 +70,19 @@ def chain_tasks(skeleton: Skeleton, levels: int, group: int = 5) -> list[Positio
     return tasks
 
 
+#: The solves' tolerance: the solver's default (no workload here converges within the
+#: iterations timed; with 0, a level met to round-off would still judge every step).
+TOLERANCE = 1e-6
+
+
 def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats: int):
-    """Median seconds per iteration over ``repeats`` solves of ``iterations`` steps, the
-    mean clamping passes and the mean active-set changes per iteration."""
+    """Median seconds per iteration over ``repeats`` solves of at most ``iterations`` steps,
+    the mean clamping passes and the mean active-set changes per iteration."""
     times, passes, changes = [], [], []
-    solver.solve(q0, max_iterations=2, tolerance=0.0)  # warm caches
+    solver.solve(q0, max_iterations=2, tolerance=TOLERANCE)  # warm caches
     for _ in range(repeats):
         start = time.perf_counter()
-        result = solver.solve(q0, max_iterations=iterations, tolerance=0.0)
+        result = solver.solve(q0, max_iterations=iterations, tolerance=TOLERANCE)
         elapsed = time.perf_counter() - start
         count = max(len(result.iterations), 1)
         times.append(elapsed / count)
@@ -160,7 +165,7 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
         model = build_model(spine, "full")
         solver, q0 = balance_solver(model, inequality_method=method)
         seconds, passes, changes = time_per_iteration(solver, q0, iterations, repeats)
-        midway = solver.solve(q0, max_iterations=iterations // 2, tolerance=0.0).q
+        midway = solver.solve(q0, max_iterations=iterations // 2, tolerance=TOLERANCE).q
         rows.append(
             {
                 "model": spine,

@@ -44,7 +44,6 @@ _DECIDES = 0.05  # a level decides the line search if the step cuts its error th
 _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
-_FADE = 0.1  # a level's damping fades below this many radians' worth of error
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 
@@ -460,15 +459,10 @@ class Solver:
             # Over the rotational dofs only: a floating root's translations move every point
             # one metre per metre, whatever the character's size.
             rot = ~self.skeleton.dof_is_linear
-            out = []
-            for d, level in zip(values, levels, strict=True):
-                scale = level_scale(level.jacobian[:, rot])
-                # Faded out as the level nears its goal (Levenberg-Marquardt after Fan and
-                # Yuan: damping in proportion to the error), full while it asks for more
-                # than a trust region's worth of motion.
-                reach = float(np.linalg.norm(level.target)) / (_FADE * max(scale, 1e-12))
-                out.append(d * scale * min(1.0, reach))
-            values = out
+            values = [
+                d * level_scale(level.jacobian[:, rot])
+                for d, level in zip(values, levels, strict=True)
+            ]
         return values
 
     def _level_bands(self, levels: list[Level]) -> list[float] | float | None:
@@ -666,7 +660,7 @@ class Solver:
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
         step from there, the lower levels left out) and its evaluation ``(q_c, levels)``."""
         s = self._setup
-        damping = self._level_damping(levels)[:m]
+        damping = [0.0] * m  # undamped (Gauss-Newton): a correction is small, the box bounds it
         seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
         step = exact_step(
             levels[:m],
@@ -740,18 +734,18 @@ class Solver:
                 for j, rate in judges[1:]
             )
 
-        def attempt(step, fraction: float, result=None):
-            """``(step, result)`` if kept (corrected if that helps), else ``None``, the
-            uncorrected evaluation's first-judge merit aside."""
+        def attempt(step, fraction: float, result=None, correct: bool = True):
+            """``(step, result)`` if kept (corrected, if ``correct``, when that helps),
+            else ``None``; and the uncorrected evaluation's first-judge merit."""
             result = evaluate(step) if result is None else result
             if kept(result, fraction):
                 return (step, result), merit(norms(result), k)
             phi = merit(norms(result), k)
-            if self.inequality_method == "exact":
+            if correct and self.inequality_method == "exact":
                 errors = norms(result)
-                last = judges[-1][0]
-                if any(e > a for e, a in zip(errors[:last], allowed, strict=False)):
-                    corrected = self._second_order(result[0], result[1][0], last)
+                m = judges[-1][0]  # the levels above every judge
+                if any(e > a for e, a in zip(errors[:m], allowed, strict=False)):
+                    corrected = self._second_order(result[0], result[1][0], m)
                     if kept(corrected, fraction):
                         return (corrected[0] - q, corrected), phi
             return None, phi
@@ -772,7 +766,7 @@ class Solver:
                     t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
                     if t < 0.02:
                         break
-                    found, phi_t = attempt(base + t * (dq - base), 1.0)
+                    found, phi_t = attempt(base + t * (dq - base), 1.0, correct=False)
                     if found is not None:
                         return (*found, False)
                 return (*at_base, False)
@@ -784,7 +778,7 @@ class Solver:
             curvature = phi_t - phi0 + slope * fraction
             guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
             fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
-            found, phi_t = attempt(fraction * search, fraction)
+            found, phi_t = attempt(fraction * search, fraction, correct=False)
             if found is not None:
                 return (*found, True)
         step = fraction * search
