@@ -473,18 +473,21 @@ class Solver:
         rot = ~self.skeleton.dof_is_linear
         return [self.damping_band * level_scale(level.jacobian[:, rot]) for level in levels]
 
-    def _hard_bounds(self, q: np.ndarray) -> np.ndarray:
+    def _hard_bounds(self, q: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
         """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
-        rows, then each dof's box (its limits, if enforced, within the step bound)."""
+        rows, then each dof's box (its limits, if enforced, within the step bound; the step
+        bound around ``origin`` if given, where the iteration began)."""
         s, sk = self._setup, self.skeleton
         n = sk.n_dofs
         box = np.full(n, np.inf)
         if self._box is not None:
             box[~sk.dof_is_linear] = self._box
-        upper, lower = box, -box
+        moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
+        # (Never an empty box: a correction may always stay where it is.)
+        upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
         if self._limits:
-            upper = np.minimum(sk.upper - q, box)
-            lower = np.maximum(sk.lower - q, -box)
+            upper = np.minimum(sk.upper - q, upper)
+            lower = np.maximum(sk.lower - q, lower)
         user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
         return np.concatenate([user, upper, -lower])
 
@@ -656,9 +659,10 @@ class Solver:
             return q_c, corrected
         return q_new, evaluated
 
-    def _second_order(self, q_new, levels, m):
+    def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
-        step from there, the lower levels left out) and its evaluation ``(q_c, levels)``."""
+        step from there, the lower levels left out) and its evaluation ``(q_c, levels)``;
+        with ``origin``, the whole iteration from there stays within the step bound."""
         s = self._setup
         damping = [0.0] * m  # undamped (Gauss-Newton): a correction is small, the box bounds it
         seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
@@ -667,7 +671,7 @@ class Solver:
             s.basis,
             self._pull_back(q_new),
             damping,
-            HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new), len(s.U)),
+            HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
             None,
             self.rank_tol,
             self._level_bands(levels)[:m] if self.damping_band is not None else None,
@@ -745,7 +749,7 @@ class Solver:
                 errors = norms(result)
                 m = judges[-1][0]  # the levels above every judge
                 if any(e > a for e, a in zip(errors[:m], allowed, strict=False)):
-                    corrected = self._second_order(result[0], result[1][0], m)
+                    corrected = self._second_order(result[0], result[1][0], m, q)
                     if kept(corrected, fraction):
                         return (corrected[0] - q, corrected), phi
             return None, phi
