@@ -580,8 +580,10 @@ class Solver:
     ) -> SolveResult:
         """Iterate from ``q0`` until every level's error is below ``tolerance``, the step
         vanishes, ``max_iterations`` is reached, or (with ``min_progress`` > 0) an iteration
-        improved no level's error by more than that fraction of it (``settled``: what an
-        out-of-reach goal does, where every further iteration would be wasted)."""
+        improved no level's error by more than that fraction of it with a step no longer than
+        the one before, the second iteration at the earliest (``settled``: what an
+        out-of-reach goal does, where every further iteration would be wasted; near a
+        singular pose the first iterations crawl with growing steps, then speed up)."""
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
@@ -594,11 +596,14 @@ class Solver:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
+            # (Unknown after one iteration: a solve settles after two at the least.)
+            growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
             settled = (
                 not converged
                 and min_progress > 0.0
                 and previous is not None
                 and feasible
+                and not growing
                 and all(
                     e <= tolerance or previous[p] - e <= min_progress * previous[p]
                     for p, e in errors.items()
