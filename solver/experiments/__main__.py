@@ -154,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         iterations=args.iterations,
         jobs=args.jobs,
         figures=args.figures,
+        method=args.inequality_method,
     )
     print(f"wrote {args.out}/metrics.json and figures in {time.perf_counter() - start:.1f} s")
     return 0

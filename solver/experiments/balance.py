@@ -16,6 +16,7 @@ import numpy as np
 from ..models import build_model
 from ..scenarios import balance as balance_scenario
 from . import metrics as mt
+from .metrics import method_options as _method
 
 MODELS = ("coupled8", "uncoupled8")
 MAX_ITERATIONS = 300
@@ -23,9 +24,11 @@ TOLERANCE = 1e-6
 MIDDLE_TASKS = ("l_hand", "r_hand", "r_toe")
 
 
-def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
+def solve_model(
+    name: str, max_iterations: int = MAX_ITERATIONS, method: str | None = None
+) -> dict:
     model = build_model(name, body="full")
-    scenario = balance_scenario(model)
+    scenario = balance_scenario(model, **_method(method))
     solver = scenario.solver
     result = solver.solve(scenario.q0, max_iterations=max_iterations, tolerance=TOLERANCE)
     records = result.iterations
@@ -48,11 +51,17 @@ def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
     return {"model": model, "scenario": scenario, "result": result, "metrics": metrics}
 
 
-def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True) -> dict:
+def run(
+    out: Path,
+    *,
+    max_iterations: int = MAX_ITERATIONS,
+    figures: bool = True,
+    method: str | None = None,
+) -> dict:
     runs = mt.solve_models(
         "balance",
         MODELS,
-        lambda name: solve_model(name, max_iterations),
+        lambda name: solve_model(name, max_iterations, method),
         lambda m: f"torsion changes inside regions {m['torsion_direction_changes']['inside']}",
     )
     solver = runs[MODELS[0]]["scenario"].solver
@@ -61,6 +70,7 @@ def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True
             "body": "full",
             "max_iterations": max_iterations,
             "tolerance": TOLERANCE,
+            "inequality_method": solver.inequality_method,
             "damping": solver.damping,
             "tasks": {
                 t.name: {

@@ -16,17 +16,20 @@ import numpy as np
 from ..models import build_model
 from ..scenarios import isolated as isolated_scenario
 from . import metrics as mt
+from .metrics import method_options as _method
 
 MODELS = ("coupled24", "uncoupled24")
 MAX_ITERATIONS = 150
 TOLERANCE = 1e-6
 
 
-def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
+def solve_model(
+    name: str, max_iterations: int = MAX_ITERATIONS, method: str | None = None
+) -> dict:
     """Solve the isolated scenario with spine ``name``: the model, the scenario, the result
     and the metrics of this model."""
     model = build_model(name, body="spine")
-    scenario = isolated_scenario(model)
+    scenario = isolated_scenario(model, **_method(method))
     solver = scenario.solver
     result = solver.solve(scenario.q0, max_iterations=max_iterations, tolerance=TOLERANCE)
     records = result.iterations
@@ -46,12 +49,18 @@ def solve_model(name: str, max_iterations: int = MAX_ITERATIONS) -> dict:
     return {"model": model, "scenario": scenario, "result": result, "metrics": metrics}
 
 
-def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True) -> dict:
+def run(
+    out: Path,
+    *,
+    max_iterations: int = MAX_ITERATIONS,
+    figures: bool = True,
+    method: str | None = None,
+) -> dict:
     """Run both models, write the figures into ``out`` and return the metrics."""
     runs = mt.solve_models(
         "isolated",
         MODELS,
-        lambda name: solve_model(name, max_iterations),
+        lambda name: solve_model(name, max_iterations, method),
         lambda m: f"{1e3 * m['median_seconds_per_iteration']:.2f} ms/iteration",
     )
     metrics = {
@@ -59,6 +68,7 @@ def run(out: Path, *, max_iterations: int = MAX_ITERATIONS, figures: bool = True
             "body": "spine",
             "max_iterations": max_iterations,
             "tolerance": TOLERANCE,
+            "inequality_method": runs[MODELS[0]]["scenario"].solver.inequality_method,
             "damping": runs[MODELS[0]]["scenario"].solver.damping,
             "max_step": {t.name: t.max_step for t in runs[MODELS[0]]["scenario"].solver.tasks},
             "threshold_rad": mt.THRESHOLD,

@@ -215,3 +215,8 @@ def solve_models(tag: str, models: Sequence[str], solve, detail) -> dict:
         print(f"[{tag}] {name}: {m['iterations']} iterations, errors {errors}, {detail(m)}",
               flush=True)
     return runs
+
+
+def method_options(method: str | None) -> dict:
+    """The scenario options that choose the solver's inequality method (none: its default)."""
+    return {} if method is None else {"inequality_method": method}

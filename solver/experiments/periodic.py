@@ -65,14 +65,16 @@ def simulate(
     frames: int = FRAMES,
     iterations: int = ITERATIONS,
     progress: bool = True,
+    method: str | None = None,
 ) -> dict:
-    """Run the periodic scenario with spine ``name``; plain arrays and numbers (picklable)."""
+    """Run the periodic scenario with spine ``name``; plain arrays and numbers (picklable).
+    ``method``: the solver's inequality method (None: its default)."""
     if cycles < 1 or frames < 2 or iterations < 1:
         raise ValueError("need cycles >= 1, frames >= 2 and iterations >= 1")
     start = time.perf_counter()
     model = build_model(name, body="full")
     sk = model.skeleton
-    scenario = periodic_scenario(model)
+    scenario = periodic_scenario(model, **mt.method_options(method))
     solver = scenario.solver
     scenario.set_phase(0.0)
     warm = solver.solve(scenario.q0, max_iterations=WARMUP, tolerance=TOLERANCE)
@@ -181,9 +183,10 @@ def run(
     jobs: int = 2,
     figures: bool = True,
     progress: bool = True,
+    method: str | None = None,
 ) -> dict:
     """Simulate both models (in ``jobs`` processes), write the figures, return the metrics."""
-    args = [(name, cycles, frames, iterations, progress) for name in MODELS]
+    args = [(name, cycles, frames, iterations, progress, method) for name in MODELS]
     if jobs > 1:
         with ProcessPoolExecutor(min(jobs, len(MODELS)), mp_context=get_context("spawn")) as ex:
             sims = list(ex.map(simulate, *zip(*args, strict=True)))
@@ -200,6 +203,9 @@ def run(
             "tolerance": TOLERANCE,
             "threshold_rad": mt.THRESHOLD,
             "damping": periodic_scenario(build_model(MODELS[0], body="full")).solver.damping,
+            "inequality_method": periodic_scenario(
+                build_model(MODELS[0], body="full"), **mt.method_options(method)
+            ).solver.inequality_method,
             "checkpoints": marks,
         }
     }
