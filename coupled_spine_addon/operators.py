@@ -170,7 +170,7 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
                 raise ValueError("The bones have no mass: a centre-of-mass goal needs masses")
             q = scene.read_pose(obj, model)
             com = model.skeleton.forward(q).com()
-            return obj.matrix_world @ Matrix.Translation(com.tolist())
+            return _unscaled(obj.matrix_world @ Matrix.Translation((com / model.unit).tolist()))
         pb = obj.pose.bones[self.bone]
         local = pb.matrix.copy()
         if self.kind == "POSITION" and self.point == "TAIL":
@@ -180,7 +180,14 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
         world = obj.matrix_world @ local
         if not np.all(np.isfinite(np.array(world))):
             raise ValueError(f"Bone {self.bone!r} has a non-finite pose: reset its transform")
-        return world
+        return _unscaled(world)
+
+
+def _unscaled(matrix: Matrix) -> Matrix:
+    """``matrix`` without its scale: a goal on a scaled armature (a centimetre rig at 0.01)
+    is drawn at its usual size, not the armature's."""
+    location, rotation, _scale = matrix.decompose()
+    return Matrix.LocRotScale(location, rotation, None)
 
 
 def _unique_name(settings, name: str) -> str:

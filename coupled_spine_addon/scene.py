@@ -4,7 +4,13 @@ Blender -> solver, in two steps so the expensive one can be cached: ``*_inputs``
 hashable values out of Blender (bone rest frames, joint properties, IK limits, coupling, tasks),
 and the builders turn those into a :class:`RigModel` (a ``Skeleton`` with its constraints) and
 solver tasks, collecting a readable problem for anything that cannot be used instead of
-raising.  :func:`read_goals` gives each task's goal for the current frame in armature space.
+raising.  :func:`read_goals` gives each task's goal for the current frame in the rig's space.
+
+The rig's space is the armature's own space with lengths in world units (metres): an armature
+object scaled by 0.01 with bones in centimetres (a Mixamo or Unreal import) gives the solver
+the same skeleton, goals and thresholds as the same rig at scale 1 in metres.  Its factor,
+:attr:`RigModel.unit` (:func:`armature_unit`), scales every length on the way in (rest
+offsets, bone lengths, centres of mass, goal positions, bone translations) and back out.
 
 Solver -> Blender: :func:`read_pose` (the warm start) and :func:`write_pose`.
 
@@ -123,9 +129,24 @@ def rig_inputs(obj) -> RigInputs:
                      constraints)
 
 
+def armature_unit(obj) -> float:
+    """World length of one armature unit: the cube root of the armature object's world scale
+    volume (its uniform scale; a non-uniform scale's mean), to 6 significant digits (float32
+    noise off, so a scaled rig is not rebuilt for nothing).  1.0 for a degenerate matrix."""
+    m = np.array(obj.matrix_world, dtype=float)[:3, :3]
+    volume = abs(float(np.linalg.det(m)))
+    if not (math.isfinite(volume) and volume > 0.0):
+        return 1.0
+    unit = volume ** (1.0 / 3.0)
+    digits = 5 - math.floor(math.log10(unit))
+    unit = round(unit, digits)
+    return unit if math.isfinite(unit) and unit > 0.0 else 1.0
+
+
 @dataclass(frozen=True)
 class RigModel:
-    """What the solver sees of an armature."""
+    """What the solver sees of an armature: lengths in armature units times ``unit`` (world
+    units, see :func:`armature_unit`)."""
 
     skeleton: Skeleton
     channels: dict[tuple[str, int], Channel]
@@ -135,6 +156,7 @@ class RigModel:
     equalities: tuple[LinearEquality, ...]
     inequalities: tuple[LinearInequality, ...]
     problems: tuple[str, ...]
+    unit: float = 1.0  # world length of one armature unit
 
     def coupled_closure(self, joints: set[str]) -> set[str]:
         """``joints`` and every joint tied to them by an equality (transitively)."""
@@ -153,11 +175,11 @@ def _rotations(matrices: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
-def _joints(inputs: RigInputs) -> tuple[list[Joint], dict, dict, list[str]]:
-    """Limit-free joints of every bone, parents first."""
+def _joints(inputs: RigInputs, unit: float) -> tuple[list[Joint], dict, dict, list[str]]:
+    """Limit-free joints of every bone, parents first, lengths times ``unit``."""
     problems: list[str] = []
     rotations = _rotations(inputs.matrices[:, :3, :3])
-    heads = inputs.matrices[:, :3, 3]
+    heads = inputs.matrices[:, :3, 3] * unit
     row = {name: i for i, name in enumerate(inputs.names)}
     last: dict[str, str] = {}
     first: dict[str, str] = {}
@@ -179,6 +201,7 @@ def _joints(inputs: RigInputs) -> tuple[list[Joint], dict, dict, list[str]]:
             R = rotations[p].T @ rotations[i]
             offset = rotations[p].T @ (heads[i] - heads[p])
         layout = joint_layout(name, kind)
+        com = tuple(unit * c for c in com)
         for n, (joint, jtype) in enumerate(layout):
             is_last = n == len(layout) - 1
             joints.append(
@@ -243,10 +266,12 @@ def _constraints(skeleton, chans, inputs: tuple[ConstraintInput, ...], problems:
     return tuple(equalities), tuple(inequalities)
 
 
-def rig_model(inputs: RigInputs) -> RigModel:
-    """The solver's view of an armature; ``SkeletonError`` (naming the bone) if its bones cannot
-    form a skeleton at all."""
-    joints, first, last, problems = _joints(inputs)
+def rig_model(inputs: RigInputs, unit: float = 1.0) -> RigModel:
+    """The solver's view of an armature, its lengths times ``unit`` (:func:`armature_unit`);
+    ``SkeletonError`` (naming the bone) if its bones cannot form a skeleton at all."""
+    if not (math.isfinite(unit) and unit > 0.0):
+        raise ValueError(f"unit must be a positive number, got {unit!r}")
+    joints, first, last, problems = _joints(inputs, unit)
     if not joints:
         raise SkeletonError("the armature has no bones")
     bare = Skeleton(joints)
@@ -263,15 +288,17 @@ def rig_model(inputs: RigInputs) -> RigModel:
         channels=chans,
         effectors=last,
         first_joint=first,
-        lengths=dict(zip(inputs.names, inputs.lengths.tolist(), strict=True)),
+        lengths=dict(zip(inputs.names, (inputs.lengths * unit).tolist(), strict=True)),
         equalities=equalities,
         inequalities=inequalities,
         problems=tuple(problems),
+        unit=unit,
     )
 
 
 def read_rig(obj) -> RigModel:
-    return rig_model(rig_inputs(obj))
+    """``obj``'s rig now, in world units (its object's scale as it is)."""
+    return rig_model(rig_inputs(obj), armature_unit(obj))
 
 
 # -- tasks ---------------------------------------------------------------------------------------
@@ -429,10 +456,12 @@ def _scale_warning(obj, arm_world) -> str | None:
     return None
 
 
-def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
-    """Each task's goal in armature space: ``{task name: 3-vector or 3x3}``, and problems.
+def read_goals(obj, depsgraph, names: dict[str, int],
+               unit: float = 1.0) -> tuple[dict, list[str]]:
+    """Each task's goal in the rig's space: ``{task name: 3-vector or 3x3}``, and problems.
 
-    ``names`` maps task names to their index in the settings' task list.
+    ``names`` maps task names to their index in the settings' task list; ``unit``: the rig's
+    (:attr:`RigModel.unit`), which positions in armature units are multiplied by.
     """
     settings = obj.coupled_spine
     arm_world = obj.evaluated_get(depsgraph).matrix_world
@@ -468,7 +497,7 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
                 continue
             goals[name] = rotation
         else:
-            goals[name] = value[:3, 3].copy()
+            goals[name] = value[:3, 3] * unit
     return goals, problems
 
 
@@ -495,7 +524,7 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
     basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
     rotations = dict(zip(moving, _rotations(basis[:, :3, :3]), strict=True))
-    translations = dict(zip(moving, basis[:, :3, 3], strict=True))
+    translations = dict(zip(moving, basis[:, :3, 3] * rig.unit, strict=True))
     q = rig.skeleton.configuration_from_bones(rotations, translations)
     return np.where(np.isfinite(q), q, 0.0)
 
@@ -562,7 +591,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
-            pb.location = translations[names[k]]
+            pb.location = translations[names[k]] / rig.unit
 
 
 def rest_pose(obj) -> None:

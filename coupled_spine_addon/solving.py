@@ -89,20 +89,22 @@ def clear_caches() -> None:
 
 def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
     """``(key, task inputs, task problems)``: everything a solver is built from, as plain
-    values (the cache key), read from the armature (``rig``: its rig inputs, read before)."""
+    values (the cache key: rig inputs, tasks, settings and the armature's unit, see
+    :func:`.scene.armature_unit`), read from the armature (``rig``: its rig inputs, read
+    before)."""
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
     rig = crossing.rig_inputs(obj) if rig is None else rig
-    return (rig, tasks, settings), tasks, task_problems
+    return (rig, tasks, settings, crossing.armature_unit(obj)), tasks, task_problems
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     s = obj.coupled_spine
     problems = list(task_problems)
     try:
-        rig = crossing.rig_model(key[0])
+        rig = crossing.rig_model(key[0], key[3])
     except SkeletonError as exc:
         return _Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
     problems.extend(rig.problems)
@@ -339,7 +341,7 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
     if build.rig is not None:
         names, found = _goal_tasks(obj, scene, build)
         problems.extend(found)
-        goals, found = crossing.read_goals(obj, depsgraph, names)
+        goals, found = crossing.read_goals(obj, depsgraph, names, build.rig.unit)
         problems.extend(found)
     return build, goals
 
