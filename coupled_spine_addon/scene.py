@@ -133,8 +133,7 @@ def armature_unit(obj) -> float:
     """World length of one armature unit: the cube root of the armature object's world scale
     volume (its uniform scale; a non-uniform scale's mean), to 6 significant digits (float32
     noise off, so a scaled rig is not rebuilt for nothing).  1.0 for a degenerate matrix."""
-    m = np.array(obj.matrix_world, dtype=float)[:3, :3]
-    volume = abs(float(np.linalg.det(m)))
+    volume = abs(obj.matrix_world.to_3x3().determinant())
     if not (math.isfinite(volume) and volume > 0.0):
         return 1.0
     unit = volume ** (1.0 / 3.0)

@@ -347,8 +347,9 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
 
 
 def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None) -> dict:
-    """The goals (armature space) a solve of ``obj`` would follow now, by task name; tasks
-    that cannot be solved are left out.  ``structure``: as in :func:`solve_armature`."""
+    """The goals (in the rig's space: armature space in world units) a solve of ``obj`` would
+    follow now, by task name; tasks that cannot be solved are left out.  ``structure``: as in
+    :func:`solve_armature`."""
     return _inputs(obj, depsgraph, scene, structure, [])[1]
 
 
