@@ -254,7 +254,25 @@ class _Track:
             self.props.append((bone, prop, keyframes.POSE_PROPERTIES[prop]))
             if bone in free:
                 self.props.append((bone, "location", 3))
+        # Quaternion values in one array (frames x bones x 4), so that a frame the bake does
+        # not show is recorded from its solution in one go; every other value on its own.
+        quaternions = [i for i, (_b, p, _w) in enumerate(self.props) if p == "rotation_quaternion"]
+        self.quaternions = np.empty((n_frames, len(quaternions), 4))
         self.values = [np.empty((n_frames, w)) for _b, _p, w in self.props]
+        for column, i in enumerate(quaternions):
+            self.values[i] = self.quaternions[:, column]  # a view
+        solved = sk.bone_quaternions(sk.zero())[0]
+        self.quaternion_rows = np.array([solved.index(self.props[i][0]) for i in quaternions],
+                                        dtype=int)
+        self.locations = [(values, bone) for values, (bone, p, _w) in zip(self.values, self.props,
+                                                                          strict=True)
+                          if p == "location"]
+        # Frames are recorded from their solutions (not written to the pose, not read back)
+        # when every solved bone is a quaternion bone; the Baker also writes every frame when
+        # it bakes several armatures (one's goals may follow another's bones).
+        self.write_each_frame = len(quaternions) + len(self.locations) < len(self.props)
+        self._goal_tasks = solving.goal_tasks(obj, scene, self.structure)
+        self._targets = self._goal_targets(obj)
         self.q = np.empty((n_frames, len(sk.dof_names)))
         self.converged = np.zeros(n_frames, dtype=bool)
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
@@ -283,11 +301,43 @@ class _Track:
             return goals
         return {**goals, "\0animation": q_now[self.animated_dofs]}
 
-    def record(self, obj, k: int, q: np.ndarray) -> None:
+    @staticmethod
+    def _goal_targets(obj) -> tuple:
+        return tuple(t.target for t in obj.coupled_spine.tasks)
+
+    def goal_tasks(self, obj, scene) -> tuple[dict[str, int], list[str]]:
+        """The usable tasks (:func:`.solving.goal_tasks`), checked again only if a task's goal
+        object is no longer the one it was (deleted, replaced)."""
+        targets = self._goal_targets(obj)
+        if targets != self._targets:
+            self._goal_tasks = solving.goal_tasks(obj, scene, self.structure)
+            self._targets = targets
+        return self._goal_tasks
+
+    def record(self, obj, k: int, q: np.ndarray, written: bool = True) -> None:
+        """Record frame ``k``'s solution ``q``: read back from the pose bones (``written``)
+        or computed as :func:`.scene.write_pose` would write it (quaternion signs continuous
+        with the frame before; the keys make them continuous again anyway)."""
         self.q[k] = q
-        bones = obj.pose.bones
-        for values, (bone, prop, _w) in zip(self.values, self.props, strict=True):
-            values[k] = getattr(bones[bone], prop)
+        if written or k == 0:
+            bones = obj.pose.bones
+            for values, (bone, prop, _w) in zip(self.values, self.props, strict=True):
+                values[k] = getattr(bones[bone], prop)
+            return
+        sk = self.rig.skeleton
+        new = sk.bone_quaternions(q)[1][self.quaternion_rows]
+        flip = np.einsum("ij,ij->i", new, self.quaternions[k - 1]) < 0.0
+        new[flip] *= -1.0
+        self.quaternions[k] = new
+        if self.locations:
+            translations = sk.bone_translations(q)
+            for values, bone in self.locations:
+                values[k] = translations[bone] / self.rig.unit
+
+    def show(self, obj, k: int) -> None:
+        """Write frame ``k``'s recorded solution to the pose (the frames a bake does not write
+        as it goes)."""
+        crossing.write_pose(obj, self.rig, self.q[k], self.bones)
 
     def repeat(self, k: int, frame: int) -> None:
         """Frame ``k`` is frame ``k - period`` again (a settled cycle repeats)."""
@@ -366,6 +416,9 @@ class Baker:
                                   from_rest, skipped[obj.name]) for obj in armatures]
         except SkeletonError as exc:
             raise BakeError(f"cannot read the rig: {exc}") from None
+        if len(self.tracks) > 1:  # one's goals may follow another's bones: show every frame
+            for track in self.tracks:
+                track.write_each_frame = True
         for obj in armatures:
             obj.coupled_spine.enabled = False  # the bake solves, not the frame handler
         self.k = 0
@@ -381,12 +434,13 @@ class Baker:
         return self.k / len(self.frames)
 
     def _solve(self, obj, scene, depsgraph, track: _Track, warm: np.ndarray | None,
-               reference: np.ndarray):
+               reference: np.ndarray, write: bool = True):
         # ``warm``: the previous frame's solution for the solved dofs, the animation for the
-        # others (None: start from the pose shown).
+        # others (None: start from the pose shown).  ``write``: show the solution in the pose.
         outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
                                          structure=track.structure, reference=reference,
-                                         warm_start=warm)
+                                         warm_start=warm, write=write,
+                                         goal_tasks=track.goal_tasks(obj, scene))
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve: add a goal"
             raise BakeError(f"{obj.name}, frame {scene.frame_current}: {why}")
@@ -419,14 +473,17 @@ class Baker:
             else:
                 warm = np.where(track.moved, 0.0, q_now) if self.from_rest else None
             reference = track.posture_reference
-            outcome = self._solve(obj, scene, depsgraph, track, warm, reference)
+            # The first frame is written (its settling solves start from the pose), the others
+            # only recorded (one write per frame, and Blender evaluating it, saved): see show.
+            write = self.k == 0 or track.write_each_frame
+            outcome = self._solve(obj, scene, depsgraph, track, warm, reference, write)
             if self.k == 0 and self.settle:
                 for _ in range(SETTLE_SOLVES):
                     if outcome.result.converged:
                         break
                     outcome = self._solve(obj, scene, depsgraph, track, None, reference)
             result = outcome.result
-            track.record(obj, self.k, result.q)
+            track.record(obj, self.k, result.q, write)
             track.converged[self.k] = result.converged
             track.report.errors = {int(p): float(e) for p, e in result.errors.items()}
             track.report.unconverged += not result.converged
@@ -438,6 +495,15 @@ class Baker:
         self.k += 1
         self.seconds += time.perf_counter() - t0
         return self.k >= len(self.frames)
+
+    def show(self) -> None:
+        """Show the last frame solved in the pose (a bake writes only some frames as it goes;
+        the modal operator calls this before giving the viewport back)."""
+        if not self.k:
+            return
+        for track in self.tracks:
+            obj = bpy.data.objects[track.name]
+            track.show(obj, self.k - 1)
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> BakeReport:
         """Step to the end then :meth:`finish`; :meth:`cancel` on any error."""
@@ -759,6 +825,8 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
             while not finished and time.perf_counter() < budget:
                 finished = baker.step()
             context.window_manager.progress_update(baker.k)
+            if not finished:
+                baker.show()
             if context.area is not None:
                 context.area.header_text_set(
                     f"Baking frame {baker.k}/{len(baker.frames)} (Esc to cancel)"

@@ -254,7 +254,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
                    report: bool = True, iterations: int | None = None,
                    structure: tuple | None = None,
                    reference: np.ndarray | None = None,
-                   warm_start: np.ndarray | None = None, kept_rig: bool = False) -> Outcome:
+                   warm_start: np.ndarray | None = None, kept_rig: bool = False,
+                   goal_tasks: tuple[dict[str, int], list[str]] | None = None) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
@@ -267,6 +268,10 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     of the pose (a bake's warm start: the previous frame's solution and the animation).
     ``kept_rig``: take the rig inputs from :mod:`.rigwatch` (live solving: read again only on
     a change signal) instead of reading them; the settings and tasks are read either way.
+    ``goal_tasks``: :func:`goal_tasks` read beforehand with ``structure`` (a bake whose goal
+    objects are still the same), instead of checking every goal again.  With ``force``, a
+    ``warm_start`` and ``write`` off (a bake between the frames it shows), the pose is not
+    read at all.
     """
     start = clock()
     outcome = Outcome()
@@ -278,7 +283,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig)
+    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig,
+                           goal_tasks)
     outcome.goals = goals
     if build.rig is not None:
         solver, problems = _solver(build, frozenset(goals))
@@ -292,6 +298,15 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
+
+
+def goal_tasks(obj, scene, structure: tuple) -> tuple[dict[str, int], list[str]]:
+    """The usable tasks now (name -> index in the settings) and the problems of the others
+    (for :func:`solve_armature`'s ``goal_tasks``); none if the rig cannot be read."""
+    build = _cached_build(obj, structure, [])
+    if build.rig is None:
+        return {}, []
+    return _goal_tasks(obj, scene, build)
 
 
 def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str]]:
@@ -334,12 +349,13 @@ def _cached_build(obj, structure: tuple | None, problems: list[str],
 
 
 def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
-            kept_rig: bool = False) -> tuple[_Build, dict[str, np.ndarray]]:
+            kept_rig: bool = False, goal_tasks: tuple | None = None,
+            ) -> tuple[_Build, dict[str, np.ndarray]]:
     """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
     build = _cached_build(obj, structure, problems, kept_rig)
     goals: dict[str, np.ndarray] = {}
     if build.rig is not None:
-        names, found = _goal_tasks(obj, scene, build)
+        names, found = _goal_tasks(obj, scene, build) if goal_tasks is None else goal_tasks
         problems.extend(found)
         goals, found = crossing.read_goals(obj, depsgraph, names, build.rig.unit)
         problems.extend(found)
@@ -367,21 +383,23 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     s = obj.coupled_spine
     for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
         t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
-    raw = crossing.pose_fingerprint(obj)
-    arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
-    state = (
-        _builds[obj.name][0],
-        tuple((n, goals[n].tobytes()) for n in sorted(goals)),
-        arm_world,
-        iterations,
-        s.tolerance,
-        s.min_progress,
-    )
-    last = _last_state.get(obj.name)
-    ours = last is not None and last[1] == raw and last[0][0] == state[0]
-    if not force and ours and last[0] == state:
-        outcome.skipped = True
-        return
+    state, last, ours = None, None, False
+    if write or not force or warm_start is None:  # else nothing of the pose is read or kept
+        raw = crossing.pose_fingerprint(obj)
+        arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
+        state = (
+            _builds[obj.name][0],
+            tuple((n, goals[n].tobytes()) for n in sorted(goals)),
+            arm_world,
+            iterations,
+            s.tolerance,
+            s.min_progress,
+        )
+        last = _last_state.get(obj.name)
+        ours = last is not None and last[1] == raw and last[0][0] == state[0]
+        if not force and ours and last[0] == state:
+            outcome.skipped = True
+            return
     # Our own last result, exactly, if the pose is still the one it wrote.
     if warm_start is not None:
         q0 = np.array(warm_start, dtype=float)
