@@ -460,7 +460,8 @@ class Baker:
             q_now = track.animation(obj)
             watch, same = track.settling, None
             if watch is not None and watch.settled:  # copy the frame a period before?
-                goals = solving.current_goals(obj, depsgraph, scene, structure=track.structure)
+                goals = solving.current_goals(obj, depsgraph, scene, structure=track.structure,
+                                              goal_tasks=track.goal_tasks(obj, scene))
                 same = watch.same_goals(self.k, track.watched(goals, q_now))
                 if same:
                     track.repeat(self.k, frame)

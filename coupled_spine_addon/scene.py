@@ -439,14 +439,15 @@ def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
     U, sv, Vt = np.linalg.svd(m)
     if not sv[0] > 0 or sv[-1] <= MIN_GOAL_SCALE * sv[0]:
         return None, "a zero (singular) scale: give it a non-zero scale on every axis"
-    if np.linalg.det(m) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:  # the determinant
         return None, ("a mirrored transform (negative scale): make its scale positive on "
                       "every axis")
     return U @ Vt, None
 
 
 def _scale_warning(obj, arm_world) -> str | None:
-    scale = np.linalg.norm(np.array(arm_world, dtype=float)[:3, :3], axis=0)
+    scale = np.abs(arm_world.to_scale())  # the lengths of its axes (columns)
     if np.all(scale > 0) and scale.max() > scale.min() * (1.0 + 1e-4):
         shown = ", ".join(f"{v:.4g}" for v in scale)
         return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
@@ -462,23 +463,22 @@ def read_goals(obj, depsgraph, names: dict[str, int],
     ``names`` maps task names to their index in the settings' task list; ``unit``: the rig's
     (:attr:`RigModel.unit`), which positions in armature units are multiplied by.
     """
-    settings = obj.coupled_spine
     arm_world = obj.evaluated_get(depsgraph).matrix_world
     goals, problems = {}, []
     try:
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
-    if any(settings.tasks[i].kind == "ORIENTATION" for i in names.values()):
-        warning = _scale_warning(obj, arm_world)
-        if warning is not None:
-            problems.append(warning)
-    tasks = settings.tasks
+    tasks = obj.coupled_spine.tasks
     picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
         t = tasks[index]
         target = t.target
         picked.append((name, t.kind, target, to_arm @ target.evaluated_get(depsgraph).matrix_world))
+    if any(p[1] == "ORIENTATION" for p in picked):
+        warning = _scale_warning(obj, arm_world)
+        if warning is not None:
+            problems.append(warning)
     if not picked:
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion

@@ -362,11 +362,12 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
     return build, goals
 
 
-def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None) -> dict:
+def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None,
+                  goal_tasks: tuple | None = None) -> dict:
     """The goals (in the rig's space: armature space in world units) a solve of ``obj`` would
-    follow now, by task name; tasks that cannot be solved are left out.  ``structure``: as in
-    :func:`solve_armature`."""
-    return _inputs(obj, depsgraph, scene, structure, [])[1]
+    follow now, by task name; tasks that cannot be solved are left out.  ``structure`` and
+    ``goal_tasks``: as in :func:`solve_armature`."""
+    return _inputs(obj, depsgraph, scene, structure, [], goal_tasks=goal_tasks)[1]
 
 
 def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
