@@ -68,6 +68,8 @@ class ArmatureReport:
     repeated: int = 0  # frames copied from a settled cycle, not solved
     repeat_start: int | None = None  # the first such frame
     settled_within: float | None = None  # the estimated distance to the orbit then (rad)
+    solver_seconds: float = 0.0  # in the solver's iterations (every solve, settling included)
+    iterations: int = 0  # the solver's iterations, every solve
 
 
 @dataclass
@@ -131,6 +133,8 @@ class BakeReport:
                     "repeated_frames": a.repeated,
                     "repeat_start": a.repeat_start,
                     "settled_within": a.settled_within,
+                    "solver_seconds": a.solver_seconds,
+                    "iterations": a.iterations,
                 }
                 for a in self.armatures
             },
@@ -339,6 +343,11 @@ class _Track:
         as it goes)."""
         crossing.write_pose(obj, self.rig, self.q[k], self.bones)
 
+    def count(self, outcome) -> None:
+        """Add a solve's time in the solver and its iterations to the report."""
+        self.report.solver_seconds += 1e-3 * outcome.solve_ms
+        self.report.iterations += len(outcome.result.iterations)
+
     def repeat(self, k: int, frame: int) -> None:
         """Frame ``k`` is frame ``k - period`` again (a settled cycle repeats)."""
         j = k - self.settling.period
@@ -478,11 +487,13 @@ class Baker:
             # only recorded (one write per frame, and Blender evaluating it, saved): see show.
             write = self.k == 0 or track.write_each_frame
             outcome = self._solve(obj, scene, depsgraph, track, warm, reference, write)
+            track.count(outcome)
             if self.k == 0 and self.settle:
                 for _ in range(SETTLE_SOLVES):
                     if outcome.result.converged:
                         break
                     outcome = self._solve(obj, scene, depsgraph, track, None, reference)
+                    track.count(outcome)
             result = outcome.result
             track.record(obj, self.k, result.q, write)
             track.converged[self.k] = result.converged

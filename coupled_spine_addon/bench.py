@@ -29,11 +29,13 @@ Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and 
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
 bake solving every frame on a 2-core machine), in both of the bake's modes: every frame
 solved (Cycle Tolerance 0), and settled cycles repeated (the default): frames per second
-(wall clock, and per second of the process's CPU time), frames solved, the first repeated
-frame, keyframes, peak Python memory (``tracemalloc``, in a separate run: tracing slows
-allocation) and the growth of the process's maximum resident set during the bake.  Each bake
-runs in a fresh process; on Linux the resident-set high-water mark is reset when the bake
-starts (``/proc/self/clear_refs``), so building the scene does not hide the bake's own growth.
+(wall clock, and per second of the process's CPU time), milliseconds per frame in the
+solver's iterations and in everything else (wall clock), iterations per solved frame, frames
+solved, the first repeated frame, keyframes, peak Python memory (``tracemalloc``, in a
+separate run: tracing slows allocation) and the growth of the process's maximum resident set
+during the bake.  Each bake runs in a fresh process; on Linux the resident-set high-water
+mark is reset when the bake starts (``/proc/self/clear_refs``), so building the scene does
+not hide the bake's own growth.
 
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
 shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
@@ -338,6 +340,7 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
            "frames_per_cpu_second": report.frames / cpu, "keys": arm.keys,
            "unconverged_frames": arm.unconverged, "repeated_frames": arm.repeated,
            "solved_frames": report.frames - arm.repeated, "repeat_start": arm.repeat_start,
+           "solver_seconds": arm.solver_seconds, "iterations": arm.iterations,
            "rss_growth_bytes": _max_rss_bytes() - rss_before, "rss_reset": reset}
     if trace:
         _, peak = tracemalloc.get_traced_memory()
@@ -406,6 +409,13 @@ def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) 
         "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
         "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"] for x in runs),
         "unconverged_frames": runs[0]["unconverged_frames"],
+        # Per frame of the bake: in the solver's iterations, and everything else (reading the
+        # goals, recording, Blender's frame change, keying), medians over the timed runs.
+        "solver_ms_per_frame": statistics.median(1e3 * x["solver_seconds"] / frames
+                                                 for x in runs),
+        "other_ms_per_frame": statistics.median(1e3 * (x["seconds"] - x["solver_seconds"])
+                                                / frames for x in runs),
+        "iterations_per_solved_frame": runs[0]["iterations"] / max(runs[0]["solved_frames"], 1),
         "rss_growth_mb": statistics.median(x["rss_growth_bytes"] for x in runs) / 2**20,
         "rss_from_bake_start": all(x["rss_reset"] for x in runs),
         "tracemalloc_peak_mb": traced["tracemalloc_peak_bytes"] / 2**20,
@@ -486,7 +496,8 @@ def _print_report(report: dict) -> None:
         print(_table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
                                       "repeat_start", "keys", "runs", "seconds",
                                       "frames_per_second", "frames_per_cpu_second",
-                                      "unconverged_frames",
+                                      "solver_ms_per_frame", "other_ms_per_frame",
+                                      "iterations_per_solved_frame", "unconverged_frames",
                                       "tracemalloc_peak_mb", "peak_bytes_per_frame",
                                       "peak_bytes_per_key", "rss_growth_mb",
                                       "rss_growth_bytes_per_frame"]))

@@ -92,7 +92,9 @@ def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid,
     assert np.abs(crossing.read_pose(obj, rig) - fifth)[moved].max() < 1e-6
     while not recorded.step():
         pass
-    recorded.finish()
+    report = recorded.finish()
+    own = report.armatures[0]
+    assert own.iterations >= FRAMES and 0 < own.solver_seconds < report.seconds
     np.testing.assert_array_equal(recorded.tracks[0].q, q_written)  # the same solves
     keys = _keys(obj)
     assert set(keys) == set(keys_written)

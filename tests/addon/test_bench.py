@@ -76,6 +76,11 @@ def test_bake(report):
                       "peak_bytes_per_key")
             assert row["rss_growth_mb"] >= 0  # the maximum resident set need not grow
             assert 0 < row["solved_frames"] <= row["frames"]
+            _positive(row, "solver_ms_per_frame", "other_ms_per_frame",
+                      "iterations_per_solved_frame")
+            # The solver's part is within the bake's time (the other part is positive).
+            per_frame = 1e3 * row["seconds"] / row["frames"]
+            assert row["solver_ms_per_frame"] < per_frame
         _positive(long, "peak_growth_vs_keys")
     # Solving every frame solves every frame; two cycles are too few to settle.
     assert all(r["solved_frames"] == r["frames"] and r["repeat_start"] is None for r in rows)
