@@ -217,7 +217,9 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         "long periodic bakes drift more. 0: damp every direction",
     )
     tolerance: FloatProperty(
-        name="Tolerance", default=1e-4, min=0.0, precision=6, description="Stop below this error"
+        name="Tolerance", default=1e-4, min=0.0, precision=6,
+        description="Stop below this error (world units, metres, for position goals whatever "
+        "the armature's scale; radians for orientation goals)",
     )
     min_progress: FloatProperty(
         name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,
