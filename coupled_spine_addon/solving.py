@@ -2,8 +2,9 @@
 report.  Used by the live handlers, the Solve operator and baking.
 
 The solver and everything derived from the rig are cached per armature *name*, keyed by the
-plain values they were built from (bones, limits, coupling, tasks, settings), so editing any of
-them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither those
+plain values they were built from (bones, limits, coupling, tasks, settings, the armature
+object's scale: the solver works in world units), so editing any of them rebuilds and nothing
+holds a Blender reference.  A solve is skipped when neither those
 values, nor the goals, nor the pose changed since the last one wrote its result.  Live solves
 (``kept_rig``) take the rig's part of those values from :mod:`.rigwatch`, which reads it again
 only when something it depends on may have changed; the settings and tasks are read each time.
