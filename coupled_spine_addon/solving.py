@@ -132,7 +132,9 @@ def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[s
         return build.solvers[names]
     sk = build.rig.skeleton
     opts = dict(build.options)
-    tasks = sorted((build.tasks[n] for n in names), key=lambda t: -t.priority)
+    # In the settings' order within a level (not the set's, which follows the string hash):
+    # the same rows in the same order in every process.
+    tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
     problems: list[str] = []
     try:
         solver = Solver(sk, tasks, **opts)

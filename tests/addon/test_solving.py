@@ -376,3 +376,18 @@ def test_inequality_method_setting_reaches_the_solver(humanoid, goal):
         assert solver.inequality_method == method.lower()
         assert result.converged
         assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
+
+
+def test_tasks_of_one_level_keep_the_settings_order(humanoid, goal):
+    """The solver stacks a level's tasks in the goal list's order, not in the order of a set of
+    their names (which follows the per-process string hash): a solve gives the same numbers,
+    to the last bit, in every process."""
+    obj = humanoid("COUPLED8", "FULL")
+    bones = ("l_radiocarpal", "r_radiocarpal", "l_talocrural", "r_talocrural", "skullbase",
+             "l_elbow", "r_elbow")
+    for bone in bones:  # one level of 7 tasks: 5040 orders, one of them the list's
+        goal(obj, bone, point="TAIL", priority=1)
+    outcome = _solve(obj)
+    assert outcome.solved
+    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    assert [t.name for t in solver.tasks] == [t.name for t in obj.coupled_spine.tasks]
