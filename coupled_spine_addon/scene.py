@@ -4,7 +4,13 @@ Blender -> solver, in two steps so the expensive one can be cached: ``*_inputs``
 hashable values out of Blender (bone rest frames, joint properties, IK limits, coupling, tasks),
 and the builders turn those into a :class:`RigModel` (a ``Skeleton`` with its constraints) and
 solver tasks, collecting a readable problem for anything that cannot be used instead of
-raising.  :func:`read_goals` gives each task's goal for the current frame in armature space.
+raising.  :func:`read_goals` gives each task's goal for the current frame in the rig's space.
+
+The rig's space is the armature's own space with lengths in world units (metres): an armature
+object scaled by 0.01 with bones in centimetres (a Mixamo or Unreal import) gives the solver
+the same skeleton, goals and thresholds as the same rig at scale 1 in metres.  Its factor,
+:attr:`RigModel.unit` (:func:`armature_unit`), scales every length on the way in (rest
+offsets, bone lengths, centres of mass, goal positions, bone translations) and back out.
 
 Solver -> Blender: :func:`read_pose` (the warm start) and :func:`write_pose`.
 
@@ -123,9 +129,23 @@ def rig_inputs(obj) -> RigInputs:
                      constraints)
 
 
+def armature_unit(obj) -> float:
+    """World length of one armature unit: the cube root of the armature object's world scale
+    volume (its uniform scale; a non-uniform scale's mean), to 6 significant digits (float32
+    noise off, so a scaled rig is not rebuilt for nothing).  1.0 for a degenerate matrix."""
+    volume = abs(obj.matrix_world.to_3x3().determinant())
+    if not (math.isfinite(volume) and volume > 0.0):
+        return 1.0
+    unit = volume ** (1.0 / 3.0)
+    digits = 5 - math.floor(math.log10(unit))
+    unit = round(unit, digits)
+    return unit if math.isfinite(unit) and unit > 0.0 else 1.0
+
+
 @dataclass(frozen=True)
 class RigModel:
-    """What the solver sees of an armature."""
+    """What the solver sees of an armature: lengths in armature units times ``unit`` (world
+    units, see :func:`armature_unit`)."""
 
     skeleton: Skeleton
     channels: dict[tuple[str, int], Channel]
@@ -135,6 +155,7 @@ class RigModel:
     equalities: tuple[LinearEquality, ...]
     inequalities: tuple[LinearInequality, ...]
     problems: tuple[str, ...]
+    unit: float = 1.0  # world length of one armature unit
 
     def coupled_closure(self, joints: set[str]) -> set[str]:
         """``joints`` and every joint tied to them by an equality (transitively)."""
@@ -153,11 +174,11 @@ def _rotations(matrices: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
-def _joints(inputs: RigInputs) -> tuple[list[Joint], dict, dict, list[str]]:
-    """Limit-free joints of every bone, parents first."""
+def _joints(inputs: RigInputs, unit: float) -> tuple[list[Joint], dict, dict, list[str]]:
+    """Limit-free joints of every bone, parents first, lengths times ``unit``."""
     problems: list[str] = []
     rotations = _rotations(inputs.matrices[:, :3, :3])
-    heads = inputs.matrices[:, :3, 3]
+    heads = inputs.matrices[:, :3, 3] * unit
     row = {name: i for i, name in enumerate(inputs.names)}
     last: dict[str, str] = {}
     first: dict[str, str] = {}
@@ -179,6 +200,7 @@ def _joints(inputs: RigInputs) -> tuple[list[Joint], dict, dict, list[str]]:
             R = rotations[p].T @ rotations[i]
             offset = rotations[p].T @ (heads[i] - heads[p])
         layout = joint_layout(name, kind)
+        com = tuple(unit * c for c in com)
         for n, (joint, jtype) in enumerate(layout):
             is_last = n == len(layout) - 1
             joints.append(
@@ -243,10 +265,12 @@ def _constraints(skeleton, chans, inputs: tuple[ConstraintInput, ...], problems:
     return tuple(equalities), tuple(inequalities)
 
 
-def rig_model(inputs: RigInputs) -> RigModel:
-    """The solver's view of an armature; ``SkeletonError`` (naming the bone) if its bones cannot
-    form a skeleton at all."""
-    joints, first, last, problems = _joints(inputs)
+def rig_model(inputs: RigInputs, unit: float = 1.0) -> RigModel:
+    """The solver's view of an armature, its lengths times ``unit`` (:func:`armature_unit`);
+    ``SkeletonError`` (naming the bone) if its bones cannot form a skeleton at all."""
+    if not (math.isfinite(unit) and unit > 0.0):
+        raise ValueError(f"unit must be a positive number, got {unit!r}")
+    joints, first, last, problems = _joints(inputs, unit)
     if not joints:
         raise SkeletonError("the armature has no bones")
     bare = Skeleton(joints)
@@ -263,15 +287,17 @@ def rig_model(inputs: RigInputs) -> RigModel:
         channels=chans,
         effectors=last,
         first_joint=first,
-        lengths=dict(zip(inputs.names, inputs.lengths.tolist(), strict=True)),
+        lengths=dict(zip(inputs.names, (inputs.lengths * unit).tolist(), strict=True)),
         equalities=equalities,
         inequalities=inequalities,
         problems=tuple(problems),
+        unit=unit,
     )
 
 
 def read_rig(obj) -> RigModel:
-    return rig_model(rig_inputs(obj))
+    """``obj``'s rig now, in world units (its object's scale as it is)."""
+    return rig_model(rig_inputs(obj), armature_unit(obj))
 
 
 # -- tasks ---------------------------------------------------------------------------------------
@@ -413,14 +439,15 @@ def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
     U, sv, Vt = np.linalg.svd(m)
     if not sv[0] > 0 or sv[-1] <= MIN_GOAL_SCALE * sv[0]:
         return None, "a zero (singular) scale: give it a non-zero scale on every axis"
-    if np.linalg.det(m) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:  # the determinant
         return None, ("a mirrored transform (negative scale): make its scale positive on "
                       "every axis")
     return U @ Vt, None
 
 
 def _scale_warning(obj, arm_world) -> str | None:
-    scale = np.linalg.norm(np.array(arm_world, dtype=float)[:3, :3], axis=0)
+    scale = np.abs(arm_world.to_scale())  # the lengths of its axes (columns)
     if np.all(scale > 0) and scale.max() > scale.min() * (1.0 + 1e-4):
         shown = ", ".join(f"{v:.4g}" for v in scale)
         return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
@@ -429,28 +456,29 @@ def _scale_warning(obj, arm_world) -> str | None:
     return None
 
 
-def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
-    """Each task's goal in armature space: ``{task name: 3-vector or 3x3}``, and problems.
+def read_goals(obj, depsgraph, names: dict[str, int],
+               unit: float = 1.0) -> tuple[dict, list[str]]:
+    """Each task's goal in the rig's space: ``{task name: 3-vector or 3x3}``, and problems.
 
-    ``names`` maps task names to their index in the settings' task list.
+    ``names`` maps task names to their index in the settings' task list; ``unit``: the rig's
+    (:attr:`RigModel.unit`), which positions in armature units are multiplied by.
     """
-    settings = obj.coupled_spine
     arm_world = obj.evaluated_get(depsgraph).matrix_world
     goals, problems = {}, []
     try:
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
-    if any(settings.tasks[i].kind == "ORIENTATION" for i in names.values()):
-        warning = _scale_warning(obj, arm_world)
-        if warning is not None:
-            problems.append(warning)
-    tasks = settings.tasks
+    tasks = obj.coupled_spine.tasks
     picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
         t = tasks[index]
         target = t.target
         picked.append((name, t.kind, target, to_arm @ target.evaluated_get(depsgraph).matrix_world))
+    if any(p[1] == "ORIENTATION" for p in picked):
+        warning = _scale_warning(obj, arm_world)
+        if warning is not None:
+            problems.append(warning)
     if not picked:
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
@@ -468,7 +496,7 @@ def read_goals(obj, depsgraph, names: dict[str, int]) -> tuple[dict, list[str]]:
                 continue
             goals[name] = rotation
         else:
-            goals[name] = value[:3, 3].copy()
+            goals[name] = value[:3, 3] * unit
     return goals, problems
 
 
@@ -495,7 +523,7 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
     basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
     rotations = dict(zip(moving, _rotations(basis[:, :3, :3]), strict=True))
-    translations = dict(zip(moving, basis[:, :3, 3], strict=True))
+    translations = dict(zip(moving, basis[:, :3, 3] * rig.unit, strict=True))
     q = rig.skeleton.configuration_from_bones(rotations, translations)
     return np.where(np.isfinite(q), q, 0.0)
 
@@ -562,7 +590,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
-            pb.location = translations[names[k]]
+            pb.location = translations[names[k]] / rig.unit
 
 
 def rest_pose(obj) -> None:

@@ -2,8 +2,9 @@
 report.  Used by the live handlers, the Solve operator and baking.
 
 The solver and everything derived from the rig are cached per armature *name*, keyed by the
-plain values they were built from (bones, limits, coupling, tasks, settings), so editing any of
-them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither those
+plain values they were built from (bones, limits, coupling, tasks, settings, the armature
+object's scale: the solver works in world units), so editing any of them rebuilds and nothing
+holds a Blender reference.  A solve is skipped when neither those
 values, nor the goals, nor the pose changed since the last one wrote its result.  Live solves
 (``kept_rig``) take the rig's part of those values from :mod:`.rigwatch`, which reads it again
 only when something it depends on may have changed; the settings and tasks are read each time.
@@ -89,20 +90,22 @@ def clear_caches() -> None:
 
 def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
     """``(key, task inputs, task problems)``: everything a solver is built from, as plain
-    values (the cache key), read from the armature (``rig``: its rig inputs, read before)."""
+    values (the cache key: rig inputs, tasks, settings and the armature's unit, see
+    :func:`.scene.armature_unit`), read from the armature (``rig``: its rig inputs, read
+    before)."""
     s = obj.coupled_spine
     tasks, task_problems = crossing.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
     rig = crossing.rig_inputs(obj) if rig is None else rig
-    return (rig, tasks, settings), tasks, task_problems
+    return (rig, tasks, settings, crossing.armature_unit(obj)), tasks, task_problems
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     s = obj.coupled_spine
     problems = list(task_problems)
     try:
-        rig = crossing.rig_model(key[0])
+        rig = crossing.rig_model(key[0], key[3])
     except SkeletonError as exc:
         return _Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
     problems.extend(rig.problems)
@@ -129,7 +132,9 @@ def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[s
         return build.solvers[names]
     sk = build.rig.skeleton
     opts = dict(build.options)
-    tasks = sorted((build.tasks[n] for n in names), key=lambda t: -t.priority)
+    # In the settings' order within a level (not the set's, which follows the string hash):
+    # the same rows in the same order in every process.
+    tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
     problems: list[str] = []
     try:
         solver = Solver(sk, tasks, **opts)
@@ -252,7 +257,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
                    report: bool = True, iterations: int | None = None,
                    structure: tuple | None = None,
                    reference: np.ndarray | None = None,
-                   warm_start: np.ndarray | None = None, kept_rig: bool = False) -> Outcome:
+                   warm_start: np.ndarray | None = None, kept_rig: bool = False,
+                   goal_tasks: tuple[dict[str, int], list[str]] | None = None) -> Outcome:
     """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
@@ -265,6 +271,10 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     of the pose (a bake's warm start: the previous frame's solution and the animation).
     ``kept_rig``: take the rig inputs from :mod:`.rigwatch` (live solving: read again only on
     a change signal) instead of reading them; the settings and tasks are read either way.
+    ``goal_tasks``: :func:`goal_tasks` read beforehand with ``structure`` (a bake whose goal
+    objects are still the same), instead of checking every goal again.  With ``force``, a
+    ``warm_start`` and ``write`` off (a bake between the frames it shows), the pose is not
+    read at all.
     """
     start = clock()
     outcome = Outcome()
@@ -276,7 +286,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.skipped = True
         outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
         return outcome
-    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig)
+    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig,
+                           goal_tasks)
     outcome.goals = goals
     if build.rig is not None:
         solver, problems = _solver(build, frozenset(goals))
@@ -290,6 +301,15 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     if report and not outcome.skipped:
         _report(obj, outcome)
     return outcome
+
+
+def goal_tasks(obj, scene, structure: tuple) -> tuple[dict[str, int], list[str]]:
+    """The usable tasks now (name -> index in the settings) and the problems of the others
+    (for :func:`solve_armature`'s ``goal_tasks``); none if the rig cannot be read."""
+    build = _cached_build(obj, structure, [])
+    if build.rig is None:
+        return {}, []
+    return _goal_tasks(obj, scene, build)
 
 
 def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str]]:
@@ -332,22 +352,25 @@ def _cached_build(obj, structure: tuple | None, problems: list[str],
 
 
 def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
-            kept_rig: bool = False) -> tuple[_Build, dict[str, np.ndarray]]:
+            kept_rig: bool = False, goal_tasks: tuple | None = None,
+            ) -> tuple[_Build, dict[str, np.ndarray]]:
     """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
     build = _cached_build(obj, structure, problems, kept_rig)
     goals: dict[str, np.ndarray] = {}
     if build.rig is not None:
-        names, found = _goal_tasks(obj, scene, build)
+        names, found = _goal_tasks(obj, scene, build) if goal_tasks is None else goal_tasks
         problems.extend(found)
-        goals, found = crossing.read_goals(obj, depsgraph, names)
+        goals, found = crossing.read_goals(obj, depsgraph, names, build.rig.unit)
         problems.extend(found)
     return build, goals
 
 
-def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None) -> dict:
-    """The goals (armature space) a solve of ``obj`` would follow now, by task name; tasks
-    that cannot be solved are left out.  ``structure``: as in :func:`solve_armature`."""
-    return _inputs(obj, depsgraph, scene, structure, [])[1]
+def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None,
+                  goal_tasks: tuple | None = None) -> dict:
+    """The goals (in the rig's space: armature space in world units) a solve of ``obj`` would
+    follow now, by task name; tasks that cannot be solved are left out.  ``structure`` and
+    ``goal_tasks``: as in :func:`solve_armature`."""
+    return _inputs(obj, depsgraph, scene, structure, [], goal_tasks=goal_tasks)[1]
 
 
 def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
@@ -364,21 +387,23 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
     s = obj.coupled_spine
     for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
         t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
-    raw = crossing.pose_fingerprint(obj)
-    arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
-    state = (
-        _builds[obj.name][0],
-        tuple((n, goals[n].tobytes()) for n in sorted(goals)),
-        arm_world,
-        iterations,
-        s.tolerance,
-        s.min_progress,
-    )
-    last = _last_state.get(obj.name)
-    ours = last is not None and last[1] == raw and last[0][0] == state[0]
-    if not force and ours and last[0] == state:
-        outcome.skipped = True
-        return
+    state, last, ours = None, None, False
+    if write or not force or warm_start is None:  # else nothing of the pose is read or kept
+        raw = crossing.pose_fingerprint(obj)
+        arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
+        state = (
+            _builds[obj.name][0],
+            tuple((n, goals[n].tobytes()) for n in sorted(goals)),
+            arm_world,
+            iterations,
+            s.tolerance,
+            s.min_progress,
+        )
+        last = _last_state.get(obj.name)
+        ours = last is not None and last[1] == raw and last[0][0] == state[0]
+        if not force and ours and last[0] == state:
+            outcome.skipped = True
+            return
     # Our own last result, exactly, if the pose is still the one it wrote.
     if warm_start is not None:
         q0 = np.array(warm_start, dtype=float)
