@@ -43,6 +43,9 @@ _BLOCK = 1e-9  # a row blocks only if the step moves towards it by more than thi
 _DEPENDENT = 1e-9  # a row with less than this share of itself new (H^-1 metric) is dependent
 _SHORT = 1e-9  # a unit row shorter than this within a level's freedom never joins its set
 _RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as lexls)
+#: Most iterations of the primal-dual predictor per level before the primal method takes over.
+PREDICT_CAP = 12
+_DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
 def level_scale(jacobian: np.ndarray) -> float:
@@ -77,6 +80,7 @@ class ExactStep(Step):
     capped: bool = False
     recovered: tuple[int, ...] = ()
     partial: tuple[np.ndarray, ...] = ()  # dq once each level is solved
+    predictor_iterations: int = 0  # the primal-dual predictor's, all levels (not in changes)
 
 
 class _Working:
@@ -123,10 +127,95 @@ class _LevelQP:
         return A if self.P is None else A @ self.P
 
     def solve(
+        self, slack: np.ndarray, seeds: Sequence[int], cap: int, predict: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, list[int], int, bool, int]:
+        """From ``y = 0`` (feasible: ``slack >= 0``) to the KKT point.  Returns ``y``, the
+        slack there, the working set, the number of changes, whether the cap was hit and
+        the predictor's iterations.
+
+        ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds;
+        if it reaches the KKT point that is the answer, else its best working set seeds the
+        primal active set (:meth:`_primal`), which ends at the KKT point from any seeds (and,
+        should it stop at its cap from those, is run again from the given seeds)."""
+        if not predict:
+            return (*self._primal(slack, seeds, cap), 0)
+        found, best, tried = self._predict(slack, seeds)
+        if found is not None:
+            y, W = found
+            return y, slack - self.AB @ y, W, 0, False, tried
+        out = self._primal(slack, best, cap)
+        if out[4] and list(best) != list(seeds):
+            out = self._primal(slack, seeds, cap)
+        return (*out, tried)
+
+    def _predict(
+        self, slack: np.ndarray, seeds: Sequence[int]
+    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
+        """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
+        QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
+        {i not in W: violated}``, until ``W`` repeats (the KKT point, with a Gram matrix
+        checked positive definite by its Cholesky factor), cycles, or :data:`PREDICT_CAP`
+        iterations pass.  Many rows join or leave per iteration, each iteration one small
+        factorisation.  The method is only locally convergent (it can wander or cycle on a
+        general QP), so it also stops once its largest violation grows to :data:`_DIVERGE`
+        times its least.  Returns ``(y, W)`` if it found the KKT point (else ``None``), the
+        rows with positive multipliers of its least violated iterate (seeds for the primal
+        method; a consistent set, unlike the rows it was about to add) and the iterations."""
+        m = len(slack)
+        AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
+        HA = np.empty((len(self.zu), m))  # their H^-1 images
+        known = np.zeros(m, dtype=bool)
+        short = np.zeros(m, dtype=bool)
+        W = list(dict.fromkeys(int(i) for i in seeds))
+        seen: set[frozenset[int]] = set()
+        tol = 1e-12 * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
+        it, least, growth, best = 0, np.inf, np.inf, list(seeds)
+        while it < PREDICT_CAP:
+            it += 1
+            seen.add(frozenset(W))
+            new = [i for i in W if not known[i]]
+            if new:
+                a = self.rows(new)
+                AP[new], HA[:, new], known[new] = a, self.hinv(a.T), True
+                short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+            W = [i for i in W if not short[i]]
+            if W:
+                AW, X = AP[W], HA[:, W]
+                S = AW @ X
+                independent = _cholesky_ok(S)
+                if not independent:
+                    keep = _independent_rows(S)
+                    W = [i for i, k in zip(W, keep, strict=True) if k]
+                    AW, X, S = AW[keep], X[:, keep], S[np.ix_(keep, keep)]
+                mu = _solve(S, AW @ self.zu - slack[W])
+                y = self.zu - X @ mu
+            else:
+                independent, mu, y = True, np.zeros(0), self.zu
+            over = self.AB @ y - slack
+            over[W] = -np.inf
+            over[short] = -np.inf
+            violated = np.flatnonzero(over > tol)
+            kept = [i for i, u in zip(W, mu, strict=True) if u > 0.0]
+            if independent and len(kept) == len(W) and not len(violated):
+                return (y, W), W, it  # W repeats: the KKT point
+            worst = float(over[violated].max()) if len(violated) else 0.0
+            if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
+                return None, best, it
+            if worst <= least:
+                least, best = worst, kept
+            if worst > 0.0:
+                growth = min(growth, worst)
+            following = kept + [int(i) for i in violated[np.argsort(-over[violated])]]
+            if frozenset(following) in seen:  # a cycle: the primal method takes over
+                return None, best, it
+            W = following
+        return None, best, it
+
+    def _primal(
         self, slack: np.ndarray, seeds: Sequence[int], cap: int
     ) -> tuple[np.ndarray, np.ndarray, list[int], int, bool]:
-        """From ``y = 0`` (feasible: ``slack >= 0``) to the KKT point.  Returns ``y``, the
-        slack there, the working set, the number of changes and whether the cap was hit."""
+        """The primal active set from ``y = 0``: one row added (the first blocking) or
+        released (the most negative multiplier) per iteration, to the KKT point."""
         s0 = slack.copy()
         cur = slack.copy()
         y = np.zeros_like(self.zu)
@@ -256,6 +345,31 @@ class _LevelQP:
         return ws
 
 
+def _cholesky_ok(S: np.ndarray) -> bool:
+    """Whether the Gram matrix of a working set is positive definite with every pivot more
+    than :data:`_DEPENDENT` of its diagonal (its rows independent)."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)))
+
+
+def _independent_rows(S: np.ndarray) -> np.ndarray:
+    """Which rows of a Gram matrix to keep, in order, so the kept ones are independent: a
+    row is kept if more than :data:`_DEPENDENT` of it is new to the rows kept before it
+    (its pivot in a Cholesky factorisation by Schur complements)."""
+    C = S.copy()
+    diag = np.diagonal(S).copy()
+    keep = np.zeros(len(S), dtype=bool)
+    for k in range(len(S)):
+        pivot = C[k, k]
+        if diag[k] > 0.0 and pivot > _DEPENDENT * diag[k]:
+            keep[k] = True
+            C -= np.outer(C[:, k], C[k, :] / pivot)
+    return keep
+
+
 def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``S^-1 v`` for the small Gram matrix of a working set (least squares if round-off
     made it singular)."""
@@ -306,6 +420,7 @@ def exact_step(
     band: float | Sequence[float] | None = None,
     seeds: Sequence[Sequence[int]] | None = None,
     cap: int | None = None,
+    predict: bool = True,
 ) -> ExactStep:
     """One exact prioritized step (see the module docstring).
 
@@ -313,7 +428,9 @@ def exact_step(
     bounds on ``dq``.  ``joint_space``: an optional joint-space step projected (with the hard
     rows) into what the levels leave free.  ``seeds``: each level's working set to start
     from (the last iteration's), a level without one starting from the level above's.
-    ``cap``: most active-set iterations per level (default ``4 r + 20``).
+    ``cap``: most active-set iterations per level (default ``4 r + 20``).  ``predict``:
+    each level first tries the primal-dual predictor (``False``: the primal method alone;
+    the step is the same, only found more slowly).
     """
     r = basis.shape[1]
     AB = rows.AB
@@ -321,7 +438,7 @@ def exact_step(
     true = rows.b - rows.A @ dq0  # the slack of every row where the step starts
     z = np.zeros(r)
     P: np.ndarray | None = None
-    changes, capped = 0, False
+    changes, capped, predicted = 0, False, 0
     recovered: list[int] = []
     carry: list[int] = []
     # An infeasible start: rows past their bound are held where they are (the QP starts
@@ -334,11 +451,11 @@ def exact_step(
             continue
         recovered.extend(int(i) for i in bad)
         qp, _, _ = _damped_qp(AB[bad], true[bad], 0.0, FLOOR, rank_tol, None, AB, None)
-        y, _, W, k, hit = qp.solve(np.maximum(true, 0.0), carry, cap)
+        y, _, W, k, hit, tried = qp.solve(np.maximum(true, 0.0), carry, cap, predict)
         z += y
         true = true - AB @ y
         true[bad] = np.maximum(true[bad], 0.0)
-        changes, capped, carry = changes + k, capped or hit, W
+        changes, capped, carry, predicted = changes + k, capped or hit, W, predicted + tried
     slack = np.maximum(true, 0.0)
     working: list[tuple[int, ...]] = []
     ranks: list[int] = []
@@ -350,9 +467,9 @@ def exact_step(
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
         qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
-        y, slack, W, count, hit = qp.solve(slack, seed or carry, cap)
+        y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y
-        changes, capped, carry = changes + count, capped or hit, W
+        changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
         working.append(tuple(W))
         ranks.append(rank)
         partial.append(dq0 + basis @ z)
@@ -362,9 +479,9 @@ def exact_step(
         g = basis.T @ joint_space
         g = g if P is None else P @ g
         qp = _LevelQP(g, lambda X: X, AB, P)  # H = I on range(P); the rows lie in it
-        y, slack, W, count, hit = qp.solve(slack, carry, cap)
+        y, slack, W, count, hit, tried = qp.solve(slack, carry, cap, predict)
         z += y
-        changes, capped, carry = changes + count, capped or hit, W
+        changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
     active = tuple(int(i) for i in np.flatnonzero(slack <= 1e-10))
     return ExactStep(
         dq0 + basis @ z,
@@ -376,4 +493,5 @@ def exact_step(
         capped,
         tuple(recovered),
         tuple(partial),
+        predicted,
     )
