@@ -45,6 +45,7 @@ _SHORT = 1e-9  # a unit row shorter than this within a level's freedom never joi
 _RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as lexls)
 #: Most iterations of the primal-dual predictor per level before the primal method takes over.
 PREDICT_CAP = 12
+_ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
@@ -168,7 +169,7 @@ class _LevelQP:
         short = np.zeros(m, dtype=bool)
         W = list(dict.fromkeys(int(i) for i in seeds))
         seen: set[frozenset[int]] = set()
-        tol = 1e-12 * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
+        tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
         it, least, growth, best = 0, np.inf, np.inf, list(seeds)
         while it < PREDICT_CAP:
             it += 1
@@ -182,21 +183,20 @@ class _LevelQP:
             if W:
                 AW, X = AP[W], HA[:, W]
                 S = AW @ X
-                independent = _cholesky_ok(S)
-                if not independent:
+                if not _cholesky_ok(S):  # the rows that depend on earlier ones wait
                     keep = _independent_rows(S)
                     W = [i for i, k in zip(W, keep, strict=True) if k]
                     AW, X, S = AW[keep], X[:, keep], S[np.ix_(keep, keep)]
                 mu = _solve(S, AW @ self.zu - slack[W])
                 y = self.zu - X @ mu
             else:
-                independent, mu, y = True, np.zeros(0), self.zu
+                mu, y = np.zeros(0), self.zu
             over = self.AB @ y - slack
             over[W] = -np.inf
             over[short] = -np.inf
             violated = np.flatnonzero(over > tol)
             kept = [i for i, u in zip(W, mu, strict=True) if u > 0.0]
-            if independent and len(kept) == len(W) and not len(violated):
+            if len(kept) == len(W) and not len(violated):
                 return (y, W), W, it  # W repeats: the KKT point
             worst = float(over[violated].max()) if len(violated) else 0.0
             if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
@@ -205,7 +205,8 @@ class _LevelQP:
                 least, best = worst, kept
             if worst > 0.0:
                 growth = min(growth, worst)
-            following = kept + [int(i) for i in violated[np.argsort(-over[violated])]]
+            adding = [int(i) for i in violated[np.argsort(-over[violated])]]
+            following = kept + adding
             if frozenset(following) in seen:  # a cycle: the primal method takes over
                 return None, best, it
             W = following
@@ -255,9 +256,13 @@ class _LevelQP:
                 y = y + tau * p
                 cur = cur - tau * Ap
                 if block >= 0:
+                    before = len(ws.W)
                     ok = self._add(ws, block, cur - loose)
                     inW[:] = False
                     inW[ws.W] = True
+                    if len(ws.W) < before + ok:
+                        # Seeds were dropped: a row implied by them may not be any more.
+                        ignored[:] = False
                     if ok:
                         added[block] += 1
                         if added[block] > 1:  # anti-cycling: a row added again is relaxed
