@@ -6,9 +6,10 @@ Part 1, chains of swing joints (10, 30, 100 and 300 dofs) with 1 to 5 priority l
 with and without equality coupling, so both the cost and its growth can be read; ratios are
 against the 10-dof, 1-level uncoupled chain measured in the same run.  Part 2, the full
 humanoid with each spine model and the balance tasks (4 priority levels), for the exact step
-(the default) and the paper's clamping loop, with the active-set changes and the clamping
-passes per iteration and the coupled/uncoupled ratio on the same body; then, timed alone at a
-pose half-way through the solve, the work every iteration does before any clamping (forward
+(the default) and the paper's clamping loop, with the clamping passes, the active-set changes
+and the exact step's predictor iterations (each a small factorisation that may change many
+rows at once) per iteration and the coupled/uncoupled ratio on the same body; then, timed
+alone at a pose half-way through the solve, the work every iteration does before any clamping (forward
 kinematics, task Jacobians, the plain priority recursion): the floor of an iteration in numpy.
 """
 
@@ -72,8 +73,8 @@ def chain_tasks(skeleton: Skeleton, levels: int, group: int = 5) -> list[Positio
 
 def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats: int):
     """Median seconds per iteration over ``repeats`` solves of ``iterations`` steps, the
-    mean clamping passes and the mean active-set changes per iteration."""
-    times, passes, changes = [], [], []
+    mean clamping passes, active-set changes and predictor iterations per iteration."""
+    times, passes, changes, predicted = [], [], [], []
     solver.solve(q0, max_iterations=2, tolerance=0.0)  # warm caches
     for _ in range(repeats):
         start = time.perf_counter()
@@ -83,11 +84,12 @@ def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats:
         times.append(elapsed / count)
         passes.extend(r.clamping_passes for r in result.iterations)
         changes.extend(r.active_set_changes for r in result.iterations)
+        predicted.extend(r.predictor_iterations for r in result.iterations)
 
     def mean(v):
         return float(np.mean(v)) if v else 0.0
 
-    return statistics.median(times), mean(passes), mean(changes)
+    return statistics.median(times), mean(passes), mean(changes), mean(predicted)
 
 
 def _median_us(work, repeats: int, calls: int = 50) -> float:
@@ -133,7 +135,7 @@ def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
         for k in levels:
             for coupled in (False, True):
                 solver = Solver(sk, chain_tasks(sk, k), coupling if coupled else ())
-                seconds, passes, _ = time_per_iteration(solver, q0, iterations, repeats)
+                seconds, passes, _, _ = time_per_iteration(solver, q0, iterations, repeats)
                 rows.append(
                     {
                         "dofs": sk.n_dofs,
@@ -159,13 +161,16 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     for spine, method in ((s, m) for m in METHODS for s in SPINES):
         model = build_model(spine, "full")
         solver, q0 = balance_solver(model, inequality_method=method)
-        seconds, passes, changes = time_per_iteration(solver, q0, iterations, repeats)
+        seconds, passes, changes, predicted = time_per_iteration(
+            solver, q0, iterations, repeats
+        )
         midway = solver.solve(q0, max_iterations=iterations // 2, tolerance=0.0).q
         rows.append(
             {
                 "model": spine,
                 "method": method,
                 "active_set_changes": changes,
+                "predictor_iterations": predicted,
                 "dofs": model.skeleton.n_dofs,
                 "free_dofs": solver.free_dofs,
                 "tasks": len(solver.tasks),
@@ -247,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                     "ms_per_iteration",
                     "clamping_passes",
                     "active_set_changes",
+                    "predictor_iterations",
                     "ratio_to_uncoupled",
                 ],
             )

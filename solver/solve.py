@@ -64,6 +64,9 @@ class IterationRecord:
     step_fraction: float = 1.0
     #: Rows added to or released from the working sets (the exact step; 0 for clamping).
     active_set_changes: int = 0
+    #: Iterations of the exact step's primal-dual predictor, all levels (each one small
+    #: factorisation that may change many rows; not counted in ``active_set_changes``).
+    predictor_iterations: int = 0
 
 
 @dataclass
@@ -523,7 +526,7 @@ class Solver:
                 self.damping_band,
             )
             passes, changes, active, partial = result.passes, 0, result.active, None
-            unfixed = ()
+            unfixed, predicted = (), 0
         else:
             seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
             result = exact_step(
@@ -539,6 +542,7 @@ class Solver:
             )
             self._warm = (s, result.working)
             passes, changes, partial = 1, result.changes, result.partial
+            predicted = result.predictor_iterations
             active = tuple(self._hard_name(i, q) for i in result.active)
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violations(q + result.dq, set()))
@@ -551,6 +555,7 @@ class Solver:
             conflicting=(*s.conflicts, *result.conflicting, *unfixed),
             seconds=time.perf_counter() - start,
             active_set_changes=changes,
+            predictor_iterations=predicted,
         )
         return dq, record, partial
 

@@ -54,4 +54,10 @@ def test_humanoid_rows_have_their_floor(report):
             if method == "clamping"
             else r["clamping_passes"] == 1.0
         )
+        # The exact step tries its predictor on every level of every iteration (4 levels).
+        assert (
+            (r["predictor_iterations"] == 0.0)
+            if method == "clamping"
+            else r["predictor_iterations"] >= 4.0
+        )
         assert ("ratio_to_uncoupled" in r) == name.startswith("coupled")
