@@ -1,0 +1,142 @@
+"""The exact step's primal-dual predictor (solver.active_set._LevelQP._predict) against the
+primal active set alone and against an independent KKT solve: many active bounds, exactly
+dependent rows (duplicates, an implied combination), degenerate rows (active with a zero
+multiplier), warm and cold starts, and cold starts where the predictor cycles or diverges and
+the primal method must take over."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import nnls
+
+from solver.active_set import PREDICT_CAP, HardRows, _damped_qp, exact_step
+from solver.pik import Level
+
+SEEDS = range(24)
+N, USER, DELTA, LAM = 10, 5, 0.04, 0.1
+
+
+def crowded_problem(seed: int, degenerate: bool = False):
+    """One level of 4 rows pulling far beyond a tight box (``|dq_i| <= 0.04``) and 5 random
+    unit rows, plus two exact duplicates and a row implied by the first two (dependent), and
+    (``degenerate``) two rows through the optimum itself (active with zero multipliers)."""
+    rng = np.random.default_rng(seed)
+    G = rng.normal(size=(USER, N))
+    G /= np.linalg.norm(G, axis=1, keepdims=True)
+    h = rng.uniform(0.0, 0.03, size=USER)
+    c = G[0] + G[1]
+    k = float(np.linalg.norm(c))
+    A = np.vstack([G, G[:2], c / k, np.eye(N), -np.eye(N)])
+    b = np.concatenate([h, h[:2], [(h[0] + h[1]) / k], np.full(N, DELTA), np.full(N, DELTA)])
+    level = Level(1, rng.normal(size=(4, N)), 2.0 * rng.normal(size=4))
+    if degenerate:
+        dq = solve(level, A, b, predict=False).dq
+        D = rng.normal(size=(2, N))
+        D /= np.linalg.norm(D, axis=1, keepdims=True)
+        D *= np.sign(D @ dq)[:, None]  # bounds >= 0: the start stays feasible (no recovery)
+        A, b = np.vstack([D, A]), np.concatenate([D @ dq, b])
+    return level, A, b
+
+
+def solve(level, A, b, seeds=None, predict=True):
+    return exact_step(
+        [level], np.eye(N), np.zeros(N), [LAM], HardRows(A, A, b, USER), seeds=seeds,
+        predict=predict,
+    )
+
+
+def assert_kkt(level, A, b, dq, tol=1e-9):
+    """``dq`` is the level's optimum: feasible, and minus its gradient a non-negative
+    combination of the rows at their bound (non-negative least squares, SciPy: the
+    multipliers need not be unique with dependent rows); the QP being strictly convex, that
+    point is unique."""
+    J, e = level.jacobian, level.target
+    g = (J.T @ J + LAM**2 * np.eye(N)) @ dq - J.T @ e
+    assert np.max(A @ dq - b) <= tol
+    act = np.flatnonzero(A @ dq >= b - tol)
+    _, residual = nnls(A[act].T, -g) if len(act) else (None, float(np.linalg.norm(g)))
+    assert residual <= 1e-8 * (1.0 + float(np.linalg.norm(g)))
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_predictor_ends_where_the_primal_method_does(seed, degenerate):
+    level, A, b = crowded_problem(seed, degenerate)
+    primal = solve(level, A, b, predict=False)
+    cold = solve(level, A, b)
+    warm = solve(level, A, b, seeds=primal.working)
+    assert len(primal.active) >= 6  # a crowded problem
+    for step in (cold, warm):
+        assert np.max(A @ step.dq - b) <= 1e-9
+        # The primal method relaxes a row it adds again by 1e-10 (anti-cycling), so it
+        # sits up to ~1e-9 from the exact point; the predictor has no relaxation.
+        np.testing.assert_allclose(step.dq, primal.dq, atol=3e-9)
+    for step in (primal, cold, warm):
+        assert_kkt(level, A, b, step.dq)
+    # Seeded with the answer's working set, the predictor confirms it without the primal
+    # method.  (A degenerate row may leave the set: a few more iterations; or, dependent on
+    # a full working set and 1e-10 past its bound there, make it cycle: the primal method.)
+    if not degenerate:
+        assert warm.changes == 0 and warm.predictor_iterations == 1
+
+
+def test_cold_starts_that_the_predictor_cannot_finish_fall_back():
+    """From no seeds the predictor adds every row the unconstrained step violates; on these
+    problems it often cycles or diverges: then the primal method, seeded with the
+    predictor's best consistent set, ends at the same point."""
+    fell_back = 0
+    for seed in SEEDS:
+        level, A, b = crowded_problem(seed)
+        primal = solve(level, A, b, predict=False)
+        cold = solve(level, A, b)
+        fell_back += cold.changes > 0
+        np.testing.assert_allclose(cold.dq, primal.dq, atol=3e-9)
+        assert_kkt(level, A, b, cold.dq)
+    assert fell_back >= len(SEEDS) // 2
+
+
+def test_a_predictor_that_gives_up_claims_no_answer():
+    """The level QP's predictor alone, cold: when it gives up (a cycle, divergence or its
+    cap) it returns no point, and seeds for the primal method that lead it to the optimum;
+    when it claims a point, that point is the optimum.  Both happen on these problems."""
+    outcomes = {True: 0, False: 0}
+    for seed in SEEDS:
+        level, A, b = crowded_problem(seed)
+        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        found, best, iterations = qp._predict(b.copy(), ())
+        assert 1 <= iterations <= PREDICT_CAP
+        outcomes[found is None] += 1
+        primal = solve(level, A, b, predict=False)
+        if found is None:
+            y, slack, _, _, capped = qp._primal(b.copy(), best, 200)
+            assert not capped and np.max(-slack) <= 1e-9
+            np.testing.assert_allclose(y, primal.dq, atol=3e-9)
+        else:
+            y = found[0]
+        assert_kkt(level, A, b, y)
+    assert outcomes[True] >= 1 and outcomes[False] >= 1, outcomes
+
+
+def test_many_levels_and_seeds_from_the_level_above():
+    """Three levels (the lower ones seeded with the working set of the level above, whose
+    rows are partly null or dependent within what the pins leave free): same step as the
+    primal method, warm or cold."""
+    rng = np.random.default_rng(7)
+    n = 14
+    G = rng.normal(size=(4, n))
+    G /= np.linalg.norm(G, axis=1, keepdims=True)
+    A = np.vstack([G, G[:1], np.eye(n), -np.eye(n)])
+    b = np.concatenate([rng.uniform(0, 0.03, 4), [0.0], np.full(n, 0.05), np.full(n, 0.05)])
+    b[4] = b[0]
+    levels = [Level(3 - i, rng.normal(size=(m, n)), 2 * rng.normal(size=m)) for i, m in
+              enumerate((2, 3, 2))]
+    rows = HardRows(A, A, b, 5)
+    lams = [0.1, 0.05, 0.1]
+    primal = exact_step(levels, np.eye(n), np.zeros(n), lams, rows, predict=False)
+    cold = exact_step(levels, np.eye(n), np.zeros(n), lams, rows)
+    warm = exact_step(levels, np.eye(n), np.zeros(n), lams, rows, seeds=primal.working)
+    for step in (cold, warm):
+        np.testing.assert_allclose(step.dq, primal.dq, atol=1e-8)
+        assert np.max(A @ step.dq - b) <= 1e-9
+    assert warm.changes == 0
