@@ -15,6 +15,10 @@ from solver.pik import Level
 
 SEEDS = range(24)
 N, USER, DELTA, LAM = 10, 5, 0.04, 0.1
+#: How far the primal method may sit from the exact point: it relaxes a row added for the
+#: k-th time by k * 1e-10 (anti-cycling, as lexls), a few 1e-9 in all on these problems.
+#: The predictor relaxes nothing: where it answers alone it is held to 1e-10.
+PRIMAL = 1e-8
 
 
 def crowded_problem(seed: int, degenerate: bool = False):
@@ -46,7 +50,7 @@ def solve(level, A, b, seeds=None, predict=True):
     )
 
 
-def assert_kkt(level, A, b, dq, tol=1e-9):
+def assert_kkt(level, A, b, dq, tol):
     """``dq`` is the level's optimum: feasible, and minus its gradient a non-negative
     combination of the rows at their bound (non-negative least squares, SciPy: the
     multipliers need not be unique with dependent rows); the QP being strictly convex, that
@@ -56,7 +60,7 @@ def assert_kkt(level, A, b, dq, tol=1e-9):
     assert np.max(A @ dq - b) <= tol
     act = np.flatnonzero(A @ dq >= b - tol)
     _, residual = nnls(A[act].T, -g) if len(act) else (None, float(np.linalg.norm(g)))
-    assert residual <= 1e-8 * (1.0 + float(np.linalg.norm(g)))
+    assert residual <= 10 * tol * (1.0 + float(np.linalg.norm(g)))
 
 
 @pytest.mark.parametrize("degenerate", [False, True])
@@ -68,17 +72,16 @@ def test_the_predictor_ends_where_the_primal_method_does(seed, degenerate):
     warm = solve(level, A, b, seeds=primal.working)
     assert len(primal.active) >= 6  # a crowded problem
     for step in (cold, warm):
-        assert np.max(A @ step.dq - b) <= 1e-9
-        # The primal method relaxes a row it adds again by 1e-10 (anti-cycling), so it
-        # sits up to ~1e-9 from the exact point; the predictor has no relaxation.
-        np.testing.assert_allclose(step.dq, primal.dq, atol=3e-9)
+        assert np.max(A @ step.dq - b) <= PRIMAL
+        np.testing.assert_allclose(step.dq, primal.dq, atol=PRIMAL)
     for step in (primal, cold, warm):
-        assert_kkt(level, A, b, step.dq)
+        assert_kkt(level, A, b, step.dq, PRIMAL)
     # Seeded with the answer's working set, the predictor confirms it without the primal
     # method.  (A degenerate row may leave the set: a few more iterations; or, dependent on
     # a full working set and 1e-10 past its bound there, make it cycle: the primal method.)
     if not degenerate:
         assert warm.changes == 0 and warm.predictor_iterations == 1
+        assert_kkt(level, A, b, warm.dq, 1e-10)
 
 
 def test_cold_starts_that_the_predictor_cannot_finish_fall_back():
@@ -91,8 +94,8 @@ def test_cold_starts_that_the_predictor_cannot_finish_fall_back():
         primal = solve(level, A, b, predict=False)
         cold = solve(level, A, b)
         fell_back += cold.changes > 0
-        np.testing.assert_allclose(cold.dq, primal.dq, atol=3e-9)
-        assert_kkt(level, A, b, cold.dq)
+        np.testing.assert_allclose(cold.dq, primal.dq, atol=PRIMAL)
+        assert_kkt(level, A, b, cold.dq, PRIMAL)
     assert fell_back >= len(SEEDS) // 2
 
 
@@ -110,11 +113,11 @@ def test_a_predictor_that_gives_up_claims_no_answer():
         primal = solve(level, A, b, predict=False)
         if found is None:
             y, slack, _, _, capped = qp._primal(b.copy(), best, 200)
-            assert not capped and np.max(-slack) <= 1e-9
-            np.testing.assert_allclose(y, primal.dq, atol=3e-9)
+            assert not capped and np.max(-slack) <= PRIMAL
+            np.testing.assert_allclose(y, primal.dq, atol=PRIMAL)
+            assert_kkt(level, A, b, y, PRIMAL)
         else:
-            y = found[0]
-        assert_kkt(level, A, b, y)
+            assert_kkt(level, A, b, found[0], 1e-10)
     assert outcomes[True] >= 1 and outcomes[False] >= 1, outcomes
 
 
@@ -137,6 +140,6 @@ def test_many_levels_and_seeds_from_the_level_above():
     cold = exact_step(levels, np.eye(n), np.zeros(n), lams, rows)
     warm = exact_step(levels, np.eye(n), np.zeros(n), lams, rows, seeds=primal.working)
     for step in (cold, warm):
-        np.testing.assert_allclose(step.dq, primal.dq, atol=1e-8)
-        assert np.max(A @ step.dq - b) <= 1e-9
+        np.testing.assert_allclose(step.dq, primal.dq, atol=PRIMAL)
+        assert np.max(A @ step.dq - b) <= PRIMAL
     assert warm.changes == 0
