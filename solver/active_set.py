@@ -46,6 +46,7 @@ _RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as le
 #: Most iterations of the primal-dual predictor per level before the primal method takes over.
 PREDICT_CAP = 12
 _ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
+_ADDS = 4  # the most violated rows that join the predictor's working set per iteration
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
@@ -154,14 +155,16 @@ class _LevelQP:
     ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
-        {i not in W: violated}``, until ``W`` repeats (the KKT point, with a Gram matrix
-        checked positive definite by its Cholesky factor), cycles, or :data:`PREDICT_CAP`
-        iterations pass.  Many rows join or leave per iteration, each iteration one small
-        factorisation.  The method is only locally convergent (it can wander or cycle on a
-        general QP), so it also stops once its largest violation grows to :data:`_DIVERGE`
-        times its least.  Returns ``(y, W)`` if it found the KKT point (else ``None``), the
-        rows with positive multipliers of its least violated iterate (seeds for the primal
-        method; a consistent set, unlike the rows it was about to add) and the iterations."""
+        {i not in W: violated}`` (the :data:`_ADDS` most violated of those), until ``W``
+        repeats (the KKT point; a Gram matrix whose Cholesky factor shows a dependent row
+        keeps only the rows independent of those before them), cycles, or
+        :data:`PREDICT_CAP` iterations pass.  Many rows join or leave per iteration, each
+        iteration one small factorisation.  The method is only locally convergent (it can
+        wander or cycle on a general QP), so it also stops once its largest violation grows
+        to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
+        (else ``None``), the rows with positive multipliers of its least violated iterate
+        (seeds for the primal method: a consistent set, unlike the rows it was about to add)
+        and the iterations."""
         m = len(slack)
         AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
         HA = np.empty((len(self.zu), m))  # their H^-1 images
@@ -205,7 +208,8 @@ class _LevelQP:
                 least, best = worst, kept
             if worst > 0.0:
                 growth = min(growth, worst)
-            adding = [int(i) for i in violated[np.argsort(-over[violated])]]
+            # The most violated few join: adding every violated row at once overshoots.
+            adding = [int(i) for i in violated[np.argsort(-over[violated])][:_ADDS]]
             following = kept + adding
             if frozenset(following) in seen:  # a cycle: the primal method takes over
                 return None, best, it

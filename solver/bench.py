@@ -9,8 +9,9 @@ humanoid with each spine model and the balance tasks (4 priority levels), for th
 (the default) and the paper's clamping loop, with the clamping passes, the active-set changes
 and the exact step's predictor iterations (each a small factorisation that may change many
 rows at once) per iteration and the coupled/uncoupled ratio on the same body; then, timed
-alone at a pose half-way through the solve, the work every iteration does before any clamping (forward
-kinematics, task Jacobians, the plain priority recursion): the floor of an iteration in numpy.
+alone at a pose half-way through the solve, the work every iteration does before any
+clamping (forward kinematics, task Jacobians, the plain priority recursion): the floor of an
+iteration in numpy.
 """
 
 from __future__ import annotations
