@@ -124,8 +124,8 @@ class _LevelQP:
     ):
         self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
 
-    def rows(self, W: Sequence[int]) -> np.ndarray:
-        A = self.AB[list(W)]
+    def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
+        A = self.AB[np.asarray(W, dtype=np.intp)]
         return A if self.P is None else A @ self.P
 
     def solve(
@@ -167,53 +167,51 @@ class _LevelQP:
         and the iterations."""
         m = len(slack)
         AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
-        HA = np.empty((len(self.zu), m))  # their H^-1 images
+        HA = np.empty((m, len(self.zu)))  # their H^-1 images (as rows)
         known = np.zeros(m, dtype=bool)
         short = np.zeros(m, dtype=bool)
-        W = list(dict.fromkeys(int(i) for i in seeds))
+        W = np.fromiter(dict.fromkeys(int(i) for i in seeds), dtype=np.intp)
         seen: set[frozenset[int]] = set()
         tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
         it, least, growth, best = 0, np.inf, np.inf, list(seeds)
         while it < PREDICT_CAP:
             it += 1
-            seen.add(frozenset(W))
-            new = [i for i in W if not known[i]]
-            if new:
+            seen.add(frozenset(W.tolist()))
+            new = W[~known[W]]
+            if len(new):
                 a = self.rows(new)
-                AP[new], HA[:, new], known[new] = a, self.hinv(a.T), True
+                AP[new], HA[new], known[new] = a, self.hinv(a.T).T, True
                 short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
-            W = [i for i in W if not short[i]]
-            if W:
-                AW, X = AP[W], HA[:, W]
-                S = AW @ X
+                W = W[~short[W]]
+            if len(W):
+                AW, X = AP[W], HA[W]
+                S = AW @ X.T
                 if not _cholesky_ok(S):  # the rows that depend on earlier ones wait
                     keep = _independent_rows(S)
-                    W = [i for i, k in zip(W, keep, strict=True) if k]
-                    AW, X, S = AW[keep], X[:, keep], S[np.ix_(keep, keep)]
+                    W, AW, X, S = W[keep], AW[keep], X[keep], S[np.ix_(keep, keep)]
                 mu = _solve(S, AW @ self.zu - slack[W])
-                y = self.zu - X @ mu
+                y = self.zu - mu @ X
             else:
                 mu, y = np.zeros(0), self.zu
             over = self.AB @ y - slack
             over[W] = -np.inf
             over[short] = -np.inf
             violated = np.flatnonzero(over > tol)
-            kept = [i for i, u in zip(W, mu, strict=True) if u > 0.0]
-            if len(kept) == len(W) and not len(violated):
-                return (y, W), W, it  # W repeats: the KKT point
+            positive = mu > 0.0
+            if positive.all() and not len(violated):
+                return (y, W.tolist()), W.tolist(), it  # W repeats: the KKT point
+            kept = W[positive]
             worst = float(over[violated].max()) if len(violated) else 0.0
             if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
                 return None, best, it
             if worst <= least:
-                least, best = worst, kept
+                least, best = worst, kept.tolist()
             if worst > 0.0:
                 growth = min(growth, worst)
             # The most violated few join: adding every violated row at once overshoots.
-            adding = [int(i) for i in violated[np.argsort(-over[violated])][:_ADDS]]
-            following = kept + adding
-            if frozenset(following) in seen:  # a cycle: the primal method takes over
+            W = np.concatenate([kept, violated[np.argsort(-over[violated])[:_ADDS]]])
+            if frozenset(W.tolist()) in seen:  # a cycle: the primal method takes over
                 return None, best, it
-            W = following
         return None, best, it
 
     def _primal(
