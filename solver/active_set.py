@@ -135,13 +135,18 @@ class _LevelQP:
         slack there, the working set, the number of changes, whether the cap was hit and
         the predictor's iterations.
 
-        ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds;
-        if it reaches the KKT point that is the answer, else its best working set seeds the
-        primal active set (:meth:`_primal`), which ends at the KKT point from any seeds (and,
-        should it stop at its cap from those, is run again from the given seeds)."""
+        ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds,
+        :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
+        its best set with one; if it reaches the KKT point that is the answer, else its best
+        working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
+        point from any seeds (and, should it stop at its cap from those, is run again from
+        the given seeds)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
-        found, best, tried = self._predict(slack, seeds)
+        found, best, tried = self._predict(slack, seeds, _ADDS)
+        if found is None:  # once more from its best set, one row joining at a time
+            found, best, more = self._predict(slack, best, 1)
+            tried += more
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
@@ -151,11 +156,11 @@ class _LevelQP:
         return (*out, tried)
 
     def _predict(
-        self, slack: np.ndarray, seeds: Sequence[int]
+        self, slack: np.ndarray, seeds: Sequence[int], adds: int
     ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
-        {i not in W: violated}`` (the :data:`_ADDS` most violated of those), until ``W``
+        {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
         repeats (the KKT point; a Gram matrix whose Cholesky factor shows a dependent row
         keeps only the rows independent of those before them), cycles, or
         :data:`PREDICT_CAP` iterations pass.  Many rows join or leave per iteration, each
@@ -209,7 +214,7 @@ class _LevelQP:
             if worst > 0.0:
                 growth = min(growth, worst)
             # The most violated few join: adding every violated row at once overshoots.
-            W = np.concatenate([kept, violated[np.argsort(-over[violated])[:_ADDS]]])
+            W = np.concatenate([kept, violated[np.argsort(-over[violated])[:adds]]])
             if frozenset(W.tolist()) in seen:  # a cycle: the primal method takes over
                 return None, best, it
         return None, best, it

@@ -107,7 +107,7 @@ def test_a_predictor_that_gives_up_claims_no_answer():
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
         qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
-        found, best, iterations = qp._predict(b.copy(), ())
+        found, best, iterations = qp._predict(b.copy(), (), 4)
         assert 1 <= iterations <= PREDICT_CAP
         outcomes[found is None] += 1
         primal = solve(level, A, b, predict=False)
