@@ -11,9 +11,13 @@ solves the strictly convex QP
 from the feasible point ``dq_{k-1}``, by a primal active set: a step towards the minimiser
 with the working set held as equalities, stopped at the first row it would cross (that row
 joins the set), and, after a full step, the row with the most negative multiplier released;
-the level ends only at its KKT point (or at an iteration cap, still feasible).  Then its task
-value is pinned (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no
-lower level can change it.  With nothing active this is exactly
+the level ends only at its KKT point (or at an iteration cap: not optimal, and from
+ill-conditioned seeds not always feasible).  In front of that primal method, a primal-dual
+predictor (:meth:`_LevelQP._predict`) changes many rows per iteration from the same seeds
+and answers only with a point it checked to be the KKT point; when it cycles or diverges,
+its best working set seeds the primal method.  Then its task value is pinned
+(``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no lower level can
+change it.  With nothing active this is exactly
 :func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
 the paper's clamping loop (:func:`solver.pik.cascaded_step`) is not: it never releases a row
 and re-solves higher levels under clamps that lower levels caused.
