@@ -143,8 +143,9 @@ class _LevelQP:
         :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
         its best set with one; if it reaches the KKT point that is the answer, else its best
         working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
-        point from any seeds (and, should it stop at its cap from those, is run again from
-        the given seeds)."""
+        point from any seeds (should it stop at its cap from those, not optimal and possibly
+        infeasible when the seeds were ill-conditioned, it is run again from the given
+        seeds, then from none)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
         found, best, tried = self._predict(slack, seeds, _ADDS)
@@ -155,8 +156,10 @@ class _LevelQP:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
         out = self._primal(slack, best, cap)
-        if out[4] and list(best) != list(seeds):
-            out = self._primal(slack, seeds, cap)
+        for again in (seeds, ()):  # stopped at its cap: from the given seeds, then from none
+            if not out[4]:
+                break
+            out = self._primal(slack, again, cap)
         return (*out, tried)
 
     def _predict(
@@ -267,13 +270,9 @@ class _LevelQP:
                 y = y + tau * p
                 cur = cur - tau * Ap
                 if block >= 0:
-                    before = len(ws.W)
                     ok = self._add(ws, block, cur - loose)
                     inW[:] = False
                     inW[ws.W] = True
-                    if len(ws.W) < before + ok:
-                        # Seeds were dropped: a row implied by them may not be any more.
-                        ignored[:] = False
                     if ok:
                         added[block] += 1
                         if added[block] > 1:  # anti-cycling: a row added again is relaxed
