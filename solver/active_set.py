@@ -50,6 +50,7 @@ _RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as le
 #: Most iterations of the primal-dual predictor per level before the primal method takes over.
 PREDICT_CAP = 12
 _ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
+_CROSSED = 1e-8  # a fallback primal answer this far past a row is tried again
 _ADDS = 4  # the most violated rows that join the predictor's working set per iteration
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
@@ -143,9 +144,9 @@ class _LevelQP:
         :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
         its best set with one; if it reaches the KKT point that is the answer, else its best
         working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
-        point from any seeds (should it stop at its cap from those, not optimal and possibly
-        infeasible when the seeds were ill-conditioned, it is run again from the given
-        seeds, then from none)."""
+        point from any well-conditioned seeds (should it stop at its cap from those, or end
+        more than :data:`_CROSSED` past a row, it is run again from the given seeds, then
+        from none)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
         found, best, tried = self._predict(slack, seeds, _ADDS)
@@ -155,12 +156,17 @@ class _LevelQP:
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
-        out = self._primal(slack, best, cap)
-        for again in (seeds, ()):  # stopped at its cap: from the given seeds, then from none
-            if not out[4]:
-                break
-            out = self._primal(slack, again, cap)
-        return (*out, tried)
+        # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
+        # took for implied: then it runs again from the given seeds, then from none, and the
+        # least violating of its answers is kept.
+        tries = []
+        for start in (best, seeds, ()):
+            out = self._primal(slack, start, cap)
+            excess = float(np.max(self.AB @ out[0] - slack, initial=0.0))
+            if not out[4] and excess <= _CROSSED:
+                return (*out, tried)
+            tries.append((excess, len(tries), out))
+        return (*min(tries)[2], tried)
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int
