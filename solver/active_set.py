@@ -11,9 +11,13 @@ solves the strictly convex QP
 from the feasible point ``dq_{k-1}``, by a primal active set: a step towards the minimiser
 with the working set held as equalities, stopped at the first row it would cross (that row
 joins the set), and, after a full step, the row with the most negative multiplier released;
-the level ends only at its KKT point (or at an iteration cap, still feasible).  Then its task
-value is pinned (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no
-lower level can change it.  With nothing active this is exactly
+the level ends only at its KKT point (or at an iteration cap: not optimal, and from
+ill-conditioned seeds not always feasible).  In front of that primal method, a primal-dual
+predictor (:meth:`_LevelQP._predict`) changes many rows per iteration from the same seeds
+and answers only with a point it checked to be the KKT point; when it cycles or diverges,
+its best working set seeds the primal method.  Then its task value is pinned
+(``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no lower level can
+change it.  With nothing active this is exactly
 :func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
 the paper's clamping loop (:func:`solver.pik.cascaded_step`) is not: it never releases a row
 and re-solves higher levels under clamps that lower levels caused.
@@ -43,6 +47,12 @@ _BLOCK = 1e-9  # a row blocks only if the step moves towards it by more than thi
 _DEPENDENT = 1e-9  # a row with less than this share of itself new (H^-1 metric) is dependent
 _SHORT = 1e-9  # a unit row shorter than this within a level's freedom never joins its set
 _RELAX = 1e-10  # a row added again is relaxed by this much (anti-cycling, as lexls)
+#: Most iterations of the primal-dual predictor per level before the primal method takes over.
+PREDICT_CAP = 12
+_ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
+_CROSSED = 1e-8  # a fallback primal answer this far past a row is tried again
+_ADDS = 4  # the most violated rows that join the predictor's working set per iteration
+_DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
 def level_scale(jacobian: np.ndarray) -> float:
@@ -77,6 +87,7 @@ class ExactStep(Step):
     capped: bool = False
     recovered: tuple[int, ...] = ()
     partial: tuple[np.ndarray, ...] = ()  # dq once each level is solved
+    predictor_iterations: int = 0  # the primal-dual predictor's, all levels (not in changes)
 
 
 class _Working:
@@ -118,15 +129,114 @@ class _LevelQP:
     ):
         self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
 
-    def rows(self, W: Sequence[int]) -> np.ndarray:
-        A = self.AB[list(W)]
+    def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
+        A = self.AB[np.asarray(W, dtype=np.intp)]
         return A if self.P is None else A @ self.P
 
     def solve(
+        self, slack: np.ndarray, seeds: Sequence[int], cap: int, predict: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, list[int], int, bool, int]:
+        """From ``y = 0`` (feasible: ``slack >= 0``) to the KKT point.  Returns ``y``, the
+        slack there, the working set, the number of changes, whether the cap was hit and
+        the predictor's iterations.
+
+        ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds,
+        :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
+        its best set with one; if it reaches the KKT point that is the answer, else its best
+        working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
+        point from any well-conditioned seeds (should it stop at its cap from those, or end
+        more than :data:`_CROSSED` past a row, it is run again from the given seeds, then
+        from none)."""
+        if not predict:
+            return (*self._primal(slack, seeds, cap), 0)
+        found, best, tried = self._predict(slack, seeds, _ADDS)
+        if found is None:  # once more from its best set, one row joining at a time
+            found, best, more = self._predict(slack, best, 1)
+            tried += more
+        if found is not None:
+            y, W = found
+            return y, slack - self.AB @ y, W, 0, False, tried
+        # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
+        # took for implied: then it runs again from the given seeds, then from none, and the
+        # least violating of its answers is kept.
+        tries = []
+        for start in (best, seeds, ()):
+            out = self._primal(slack, start, cap)
+            excess = float(np.max(self.AB @ out[0] - slack, initial=0.0))
+            if not out[4] and excess <= _CROSSED:
+                return (*out, tried)
+            tries.append((excess, len(tries), out))
+        return (*min(tries)[2], tried)
+
+    def _predict(
+        self, slack: np.ndarray, seeds: Sequence[int], adds: int
+    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
+        """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
+        QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
+        {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
+        repeats (the KKT point; a Gram matrix whose Cholesky factor shows a dependent row
+        keeps only the rows independent of those before them), cycles, or
+        :data:`PREDICT_CAP` iterations pass.  Many rows join or leave per iteration, each
+        iteration one small factorisation.  The method is only locally convergent (it can
+        wander or cycle on a general QP), so it also stops once its largest violation grows
+        to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
+        (else ``None``), the rows with positive multipliers of its least violated iterate
+        (seeds for the primal method: a consistent set, unlike the rows it was about to add)
+        and the iterations."""
+        m = len(slack)
+        AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
+        HA = np.empty((m, len(self.zu)))  # their H^-1 images (as rows)
+        known = np.zeros(m, dtype=bool)
+        short = np.zeros(m, dtype=bool)
+        W = np.fromiter(dict.fromkeys(int(i) for i in seeds), dtype=np.intp)
+        seen: set[frozenset[int]] = set()
+        tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
+        it, least, growth, best = 0, np.inf, np.inf, list(seeds)
+        while it < PREDICT_CAP:
+            it += 1
+            seen.add(frozenset(W.tolist()))
+            new = W[~known[W]]
+            if len(new):
+                a = self.rows(new)
+                AP[new], HA[new], known[new] = a, self.hinv(a.T).T, True
+                short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+                W = W[~short[W]]
+            if len(W):
+                AW, X = AP[W], HA[W]
+                S = AW @ X.T
+                if not _cholesky_ok(S):  # the rows that depend on earlier ones wait
+                    keep = _independent_rows(S)
+                    W, AW, X, S = W[keep], AW[keep], X[keep], S[np.ix_(keep, keep)]
+                mu = _solve(S, AW @ self.zu - slack[W])
+                y = self.zu - mu @ X
+            else:
+                mu, y = np.zeros(0), self.zu
+            over = self.AB @ y - slack
+            over[W] = -np.inf
+            over[short] = -np.inf
+            violated = np.flatnonzero(over > tol)
+            positive = mu > 0.0
+            if positive.all() and not len(violated):
+                return (y, W.tolist()), W.tolist(), it  # W repeats: the KKT point
+            kept = W[positive]
+            worst = float(over[violated].max()) if len(violated) else 0.0
+            if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
+                return None, best, it
+            if worst <= least:
+                least, best = worst, kept.tolist()
+            if worst > 0.0:
+                growth = min(growth, worst)
+            # The most violated few join: adding every violated row at once overshoots.
+            W = np.concatenate([kept, violated[np.argsort(-over[violated])[:adds]]])
+            if frozenset(W.tolist()) in seen:  # a cycle: the primal method takes over
+                return None, best, it
+        return None, best, it
+
+    def _primal(
         self, slack: np.ndarray, seeds: Sequence[int], cap: int
     ) -> tuple[np.ndarray, np.ndarray, list[int], int, bool]:
-        """From ``y = 0`` (feasible: ``slack >= 0``) to the KKT point.  Returns ``y``, the
-        slack there, the working set, the number of changes and whether the cap was hit."""
+        """The primal active set from ``y = 0``: one row added (the first blocking) or
+        released (the most negative multiplier) per iteration, to the KKT point."""
         s0 = slack.copy()
         cur = slack.copy()
         y = np.zeros_like(self.zu)
@@ -256,6 +366,31 @@ class _LevelQP:
         return ws
 
 
+def _cholesky_ok(S: np.ndarray) -> bool:
+    """Whether the Gram matrix of a working set is positive definite with every pivot more
+    than :data:`_DEPENDENT` of its diagonal (its rows independent)."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)))
+
+
+def _independent_rows(S: np.ndarray) -> np.ndarray:
+    """Which rows of a Gram matrix to keep, in order, so the kept ones are independent: a
+    row is kept if more than :data:`_DEPENDENT` of it is new to the rows kept before it
+    (its pivot in a Cholesky factorisation by Schur complements)."""
+    C = S.copy()
+    diag = np.diagonal(S).copy()
+    keep = np.zeros(len(S), dtype=bool)
+    for k in range(len(S)):
+        pivot = C[k, k]
+        if diag[k] > 0.0 and pivot > _DEPENDENT * diag[k]:
+            keep[k] = True
+            C -= np.outer(C[:, k], C[k, :] / pivot)
+    return keep
+
+
 def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``S^-1 v`` for the small Gram matrix of a working set (least squares if round-off
     made it singular)."""
@@ -306,6 +441,7 @@ def exact_step(
     band: float | Sequence[float] | None = None,
     seeds: Sequence[Sequence[int]] | None = None,
     cap: int | None = None,
+    predict: bool = True,
 ) -> ExactStep:
     """One exact prioritized step (see the module docstring).
 
@@ -313,7 +449,9 @@ def exact_step(
     bounds on ``dq``.  ``joint_space``: an optional joint-space step projected (with the hard
     rows) into what the levels leave free.  ``seeds``: each level's working set to start
     from (the last iteration's), a level without one starting from the level above's.
-    ``cap``: most active-set iterations per level (default ``4 r + 20``).
+    ``cap``: most active-set iterations per level (default ``4 r + 20``).  ``predict``:
+    each level first tries the primal-dual predictor (``False``: the primal method alone;
+    the step is the same, only found more slowly).
     """
     r = basis.shape[1]
     AB = rows.AB
@@ -321,7 +459,7 @@ def exact_step(
     true = rows.b - rows.A @ dq0  # the slack of every row where the step starts
     z = np.zeros(r)
     P: np.ndarray | None = None
-    changes, capped = 0, False
+    changes, capped, predicted = 0, False, 0
     recovered: list[int] = []
     carry: list[int] = []
     # An infeasible start: rows past their bound are held where they are (the QP starts
@@ -334,11 +472,11 @@ def exact_step(
             continue
         recovered.extend(int(i) for i in bad)
         qp, _, _ = _damped_qp(AB[bad], true[bad], 0.0, FLOOR, rank_tol, None, AB, None)
-        y, _, W, k, hit = qp.solve(np.maximum(true, 0.0), carry, cap)
+        y, _, W, k, hit, tried = qp.solve(np.maximum(true, 0.0), carry, cap, predict)
         z += y
         true = true - AB @ y
         true[bad] = np.maximum(true[bad], 0.0)
-        changes, capped, carry = changes + k, capped or hit, W
+        changes, capped, carry, predicted = changes + k, capped or hit, W, predicted + tried
     slack = np.maximum(true, 0.0)
     working: list[tuple[int, ...]] = []
     ranks: list[int] = []
@@ -350,9 +488,9 @@ def exact_step(
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
         qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
-        y, slack, W, count, hit = qp.solve(slack, seed or carry, cap)
+        y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y
-        changes, capped, carry = changes + count, capped or hit, W
+        changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
         working.append(tuple(W))
         ranks.append(rank)
         partial.append(dq0 + basis @ z)
@@ -362,9 +500,9 @@ def exact_step(
         g = basis.T @ joint_space
         g = g if P is None else P @ g
         qp = _LevelQP(g, lambda X: X, AB, P)  # H = I on range(P); the rows lie in it
-        y, slack, W, count, hit = qp.solve(slack, carry, cap)
+        y, slack, W, count, hit, tried = qp.solve(slack, carry, cap, predict)
         z += y
-        changes, capped, carry = changes + count, capped or hit, W
+        changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
     active = tuple(int(i) for i in np.flatnonzero(slack <= 1e-10))
     return ExactStep(
         dq0 + basis @ z,
@@ -376,4 +514,5 @@ def exact_step(
         capped,
         tuple(recovered),
         tuple(partial),
+        predicted,
     )
