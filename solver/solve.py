@@ -42,6 +42,9 @@ _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active se
 _BACKTRACKS = 12  # most step reductions in solve()'s line search
 _DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
 _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
+#: Most active-set iterations of a level in a second-order correction: an undamped level's QP
+#: is ill-conditioned, and a capped correction is still feasible (kept only if it helps).
+_CORRECTION_CAP = 10
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
@@ -686,6 +689,7 @@ class Solver:
             self.rank_tol,
             self._level_bands(levels)[:m] if self.damping_band is not None else None,
             seeds,
+            cap=_CORRECTION_CAP,
         )
         q_c = self._wrap(q_new + step.dq)
         return q_c, self._levels(self._forward(q_c))
@@ -713,9 +717,10 @@ class Solver:
         levels above it end worse than they were (or than the tolerance).  The first
         judge is the most important; a lower one decides when it cannot, so a level that
         gains little (damped, or held by its rows) does not freeze the levels below it.
-        With the exact step, a trial that pushed the levels above a judge off (the lower
+        With the exact step, a full step that pushed the levels above a judge off (the lower
         levels move in their tangent space, not on their manifold: the Maratos effect) is
-        judged again once they are corrected (:meth:`_second_order`)."""
+        judged again once they are corrected (:meth:`_second_order`); shortened steps are
+        not corrected (each correction is a step of its own)."""
 
         def evaluate(step):
             q_new = self._wrap(q + step)
@@ -772,7 +777,7 @@ class Solver:
         if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
             # Shorten the levels below k: base + t (dq - base); the first-order decrease of
             # level k is the same for every t (they are pinned not to change it).
-            at_base, phi_b = attempt(base, 1.0)
+            at_base, phi_b = attempt(base, 1.0, correct=False)
             if at_base is not None:
                 goal, t = phi0 - 0.1 * slope, 1.0
                 for _ in range(_BACKTRACKS):
