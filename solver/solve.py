@@ -729,21 +729,20 @@ class Solver:
         first = evaluate(dq)
         if judges is None:
             return dq, first, False
-        allowed = [max(math.sqrt(float(r @ r)), tolerance) for r in residuals]
+        def norms(levels_residuals) -> list[float]:
+            return [math.sqrt(float(r @ r)) for r in levels_residuals]
 
-        def norms(result) -> list[float]:
-            return [math.sqrt(float(r @ r)) for r in result[1][2]]
+        start = norms(residuals)
+        allowed = [max(e, tolerance) for e in start]
 
         def merit(errors: list[float], k: int) -> float:
             excess = sum(max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False))
             return errors[k] + _PENALTY * excess
 
-        start = [math.sqrt(float(r @ r)) for r in residuals]
         k, slope = judges[0]
         phi0 = merit(start, k)
 
-        def kept(result, fraction: float) -> bool:
-            errors = norms(result)
+        def kept(errors: list[float], fraction: float) -> bool:
             if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
                 return True
             # A lower judge decides only if no level above it ends any worse.
@@ -757,16 +756,19 @@ class Solver:
             """``(step, result)`` if kept (corrected, if ``correct``, when that helps),
             else ``None``; and the uncorrected evaluation's first-judge merit."""
             result = evaluate(step) if result is None else result
-            if kept(result, fraction):
-                return (step, result), merit(norms(result), k)
-            phi = merit(norms(result), k)
-            if correct and self.inequality_method == "exact":
-                errors = norms(result)
-                m = judges[-1][0]  # the levels above every judge
-                if any(e > a for e, a in zip(errors[:m], allowed, strict=False)):
-                    corrected = self._second_order(result[0], result[1][0], m, q)
-                    if kept(corrected, fraction):
-                        return (corrected[0] - q, corrected), phi
+            errors = norms(result[1][2])
+            phi = merit(errors, k)
+            if kept(errors, fraction):
+                return (step, result), phi
+            m = judges[-1][0]  # the levels above every judge
+            if (
+                correct
+                and self.inequality_method == "exact"
+                and any(e > a for e, a in zip(errors[:m], allowed, strict=False))
+            ):
+                corrected = self._second_order(result[0], result[1][0], m, q)
+                if kept(norms(corrected[1][2]), fraction):
+                    return (corrected[0] - q, corrected), phi
             return None, phi
 
         found, phi_t = attempt(dq, 1.0, first)

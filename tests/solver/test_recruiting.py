@@ -203,7 +203,9 @@ def test_refused_task_leaves_the_solver_unchanged():
     with pytest.raises(RecruitingError, match=r"rule \(5\)"):
         solver.add_equality(LinearEquality("cx", {"c": 1.0, "x": -1.0}))
     assert (solver.tasks, solver.equalities, solver.inequalities) == before
-    np.testing.assert_array_equal(solver.step(q0)[0], step_before)
+    # (The working sets carried from the first step change how the step is found, by
+    # round-off, never the step.)
+    np.testing.assert_allclose(solver.step(q0)[0], step_before, rtol=0, atol=1e-14)
 
 
 # -- why the rules matter ---------------------------------------------------------------------
