@@ -63,7 +63,8 @@ WEIGHTINGS: dict[str, dict[int, float]] = {
     "1e2/1e1/1/1e-1": {HIGHEST: 1e2, HIGH: 1e1, MIDDLE: 1.0, LOW: 1e-1},
 }
 AGREEMENT = 1e-9  # m, at every site
-MIN_STEP = 1e-6  # rad or m: a step shorter than this has converged
+MIN_STEP = 1e-6  # rad or m: a (mink) step shorter than this has converged
+OUR_TOLERANCE = 1e-9  # m or rad: every level within this, our solve has converged
 #: The middle goals' distance from their start, times the paper's: 1 is the paper's set-up,
 #: 2 puts the hands and the right foot out of reach, against the centre of mass and the feet.
 REACHES = (1.0, 2.0)
@@ -384,7 +385,9 @@ def bench_scenario(
         for name, peer in peers.items():
             runs[name].append(time_mink_run(peer, q0, timed_steps))
     ms = {name: statistics.median(times) * 1e3 for name, times in runs.items()}
-    result = solver.solve(q0, max_iterations=steps, tolerance=0.0, min_step=MIN_STEP)
+    # Ours stops by its own rules (every level within OUR_TOLERANCE, or a step that vanished):
+    # its line search can take one very short step and move on, which is not convergence.
+    result = solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
     finals = {ours: (result.q, len(result.iterations), result.iterations[-1].step_norm)}
     finals.update({name: converge_mink(peer, q0, steps) for name, peer in peers.items()})
     rows = [
