@@ -27,6 +27,7 @@ import numpy as np
 from mathutils import Quaternion
 
 from .channels import AXES, BoneKind, Channel, channel_map, from_blender_limits, joint_layout
+from .solver.adoption import Coupling
 from .solver.constraints import LinearEquality, LinearInequality, compile_rows
 from .solver.recruiting import coupling_groups
 from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
@@ -42,13 +43,6 @@ def is_armature(obj) -> bool:
 
 # -- armature -> rig -----------------------------------------------------------------------------
 
-
-@dataclass(frozen=True)
-class ConstraintInput:
-    name: str
-    kind: str
-    rhs: float
-    terms: tuple[tuple[str, str, float], ...]
 
 
 _IK_ATTRS = tuple(
@@ -71,7 +65,7 @@ class RigInputs:
     matrices: np.ndarray  # (n, 4, 4)
     lengths: np.ndarray  # (n,)
     ik: np.ndarray  # (n, 3, 4)
-    constraints: tuple[ConstraintInput, ...]
+    constraints: tuple[Coupling, ...]
 
     def _key(self) -> tuple:
         arrays = (self.matrices.tobytes(), self.lengths.tobytes(), self.ik.tobytes())
@@ -115,7 +109,7 @@ def rig_inputs(obj) -> RigInputs:
         props.append((p.kind, tuple(p.axis), p.mass, tuple(p.com)))
         parents.append(bone.parent.name if bone.parent else None)
     constraints = tuple(
-        ConstraintInput(
+        Coupling(
             c.name,
             c.kind,
             float(c.rhs),
@@ -236,7 +230,7 @@ def _limits(skeleton: Skeleton, chans, inputs: RigInputs) -> tuple[np.ndarray, n
     return lower, upper
 
 
-def _constraints(skeleton, chans, inputs: tuple[ConstraintInput, ...], problems: list[str]):
+def _constraints(skeleton, chans, inputs: tuple[Coupling, ...], problems: list[str]):
     bones = {joint.bone_name for joint in skeleton.joints}
     equalities, inequalities = [], []
     for con in inputs:

@@ -752,26 +752,22 @@ class Solver:
                 for j, rate in judges[1:]
             )
 
-        def attempt(step, fraction: float, result=None, correct: bool = True):
-            """``(step, result)`` if kept (corrected, if ``correct``, when that helps),
-            else ``None``; and the uncorrected evaluation's first-judge merit."""
+        def attempt(step, fraction: float, result=None):
+            """``(step, result)`` if kept, else ``None``; and its first-judge merit."""
             result = evaluate(step) if result is None else result
             errors = norms(result[1][2])
-            phi = merit(errors, k)
-            if kept(errors, fraction):
-                return (step, result), phi
-            m = judges[-1][0]  # the levels above every judge
-            if (
-                correct
-                and self.inequality_method == "exact"
-                and any(e > a for e, a in zip(errors[:m], allowed, strict=False))
-            ):
-                corrected = self._second_order(result[0], result[1][0], m, q)
-                if kept(norms(corrected[1][2]), fraction):
-                    return (corrected[0] - q, corrected), phi
-            return None, phi
+            return ((step, result) if kept(errors, fraction) else None), merit(errors, k)
 
         found, phi_t = attempt(dq, 1.0, first)
+        m = judges[-1][0]  # the levels above every judge
+        if (
+            found is None
+            and self.inequality_method == "exact"
+            and any(e > a for e, a in zip(norms(first[1][2])[:m], allowed, strict=False))
+        ):
+            corrected = self._second_order(first[0], first[1][0], m, q)
+            if kept(norms(corrected[1][2]), 1.0):
+                found = (corrected[0] - q, corrected)
         if found is not None:
             return (*found, False)
         search = dq
@@ -779,7 +775,7 @@ class Solver:
         if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
             # Shorten the levels below k: base + t (dq - base); the first-order decrease of
             # level k is the same for every t (they are pinned not to change it).
-            at_base, phi_b = attempt(base, 1.0, correct=False)
+            at_base, phi_b = attempt(base, 1.0)
             if at_base is not None:
                 goal, t = phi0 - 0.1 * slope, 1.0
                 for _ in range(_BACKTRACKS):
@@ -787,7 +783,7 @@ class Solver:
                     t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
                     if t < 0.02:
                         break
-                    found, phi_t = attempt(base + t * (dq - base), 1.0, correct=False)
+                    found, phi_t = attempt(base + t * (dq - base), 1.0)
                     if found is not None:
                         return (*found, False)
                 return (*at_base, False)
@@ -799,7 +795,7 @@ class Solver:
             curvature = phi_t - phi0 + slope * fraction
             guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
             fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
-            found, phi_t = attempt(fraction * search, fraction, correct=False)
+            found, phi_t = attempt(fraction * search, fraction)
             if found is not None:
                 return (*found, True)
         step = fraction * search
