@@ -95,6 +95,31 @@ def exp_map_and_jacobian(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return eye + a[..., None, None] * K + b * K2, eye + b * K + c[..., None, None] * K2
 
 
+_EYE9 = _EYE.reshape(9)
+
+
+def exp_maps_and_right_jacobians(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For rotation vectors ``v`` of shape ``(n, 3)``: :func:`exp_map` and the right Jacobian
+    ``left_jacobian(v).T`` (the angular velocity in the rotated frame per ``dv/dt``), both
+    ``(n, 3, 3)``, in a few whole-array operations (the forward kinematics' batch)."""
+    v = np.asarray(v, dtype=float)
+    n = len(v)
+    theta2 = np.einsum("ij,ij->i", v, v)
+    a, b, c = _coefficients(np.sqrt(theta2))
+    K = v @ _HAT  # (n, 9): [v]x, row-major
+    K2 = (v[:, :, None] * v[:, None, :]).reshape(n, 9)  # [v]x^2 = v v^T - |v|^2 I
+    K2[:, ::4] -= theta2[:, None]
+    b = b[:, None]
+    bK = b * K
+    motion = a[:, None] * K
+    motion += b * K2
+    motion += _EYE9
+    right = c[:, None] * K2
+    right -= bK
+    right += _EYE9
+    return motion.reshape(n, 3, 3), right.reshape(n, 3, 3)
+
+
 def log_map(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix, angle in ``[0, pi]``."""
     R = np.asarray(R, dtype=float)

@@ -19,7 +19,8 @@ import numpy as np
 
 from .rotations import (
     cross_rows,
-    exp_map_and_jacobian,
+    exp_maps_and_right_jacobians,
+    hat,
     log_map,
     matrices_to_quaternions,
     quaternion_multiply,
@@ -119,7 +120,7 @@ class Kinematics:
     positions: np.ndarray  # (joints, 3) world position of the joint centre
     axes: np.ndarray  # (dofs, 3) world direction of each dof (rotation axis or translation)
     origins: np.ndarray  # (dofs, 3) world point each rotational dof turns about
-    _com_cache: dict = field(default_factory=dict, repr=False)
+    _cache: dict = field(default_factory=dict, repr=False)
 
     def point(self, joint: int, local: np.ndarray) -> np.ndarray:
         """World position of a point given in the joint's frame."""
@@ -134,12 +135,27 @@ class Kinematics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """World points ``(k, 3)`` and their Jacobians ``(k, 3, dofs)`` for ``k`` points, each
         fixed in the frame of its joint, in one batched pass."""
-        sk = self.skeleton
-        x = self.positions[joints] + np.einsum("kab,kb->ka", self.rotations[joints], locals_)
-        columns = cross_rows(self.axes, x[:, None, :] - self.origins)  # (k, dofs, 3)
-        columns[:, sk.dof_is_linear] = self.axes[sk.dof_is_linear]
-        columns *= sk.dof_moves_joint[joints][:, :, None]
-        return x, columns.transpose(0, 2, 1)
+        x = self.positions[joints] + (self.rotations[joints] @ locals_[:, :, None])[:, :, 0]
+        turning, base = self._point_terms()
+        # A rotational dof's column: axis x (x - origin) = -[x]x axis - axis x origin.
+        columns = base - hat(x) @ turning
+        columns *= self.skeleton.dof_moves_joint[joints][:, None, :]
+        return x, columns
+
+    def _point_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(3, dofs)`` arrays shared by every point's Jacobian: the rotational dofs' axes
+        (translations zeroed), and each column's part independent of the point (``-axis x
+        origin`` for a rotation, the axis for a translation)."""
+        terms = self._cache.get("points")
+        if terms is None:
+            linear = self.skeleton.dof_is_linear
+            turning = self.axes.T.copy()
+            base = -cross_rows(self.axes, self.origins).T
+            if linear.any():
+                turning[:, linear] = 0.0
+                base[:, linear] = self.axes[linear].T
+            terms = self._cache["points"] = (turning, base)
+        return terms
 
     def orientation_jacobian(self, joint: int) -> np.ndarray:
         """World angular velocity of the joint's frame per dof (3 x dofs)."""
@@ -148,12 +164,12 @@ class Kinematics:
         return (self.axes * mask[:, None]).T
 
     def _com_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
-        if not self._com_cache:
+        if "v" not in self._cache:
             sk = self.skeleton
             centres = self.positions + np.einsum("jab,jb->ja", self.rotations, sk.coms)
             weighted = sk.subtree @ (sk.masses[:, None] * centres)  # (joints, 3)
-            self._com_cache["v"] = (centres, weighted, sk.total_mass)
-        return self._com_cache["v"]
+            self._cache["v"] = (centres, weighted, sk.total_mass)
+        return self._cache["v"]
 
     def com(self) -> np.ndarray:
         """World centre of mass of the whole tree."""
@@ -261,6 +277,10 @@ class Skeleton:
             j = self.dof_joint[k]
             target = self._to_translation if linear[k] else self._to_rotvec
             target[3 * j : 3 * j + 3, k] = self.dof_basis[k]
+        linear_dofs = np.flatnonzero(self.dof_is_linear)
+        self._translating = (
+            (linear_dofs, self.dof_joint[linear_dofs]) if len(linear_dofs) else None
+        )
         self._rotational = np.array(
             [self.joints[j].type is not JointType.FIXED for j in range(nj)], dtype=bool
         )
@@ -363,33 +383,47 @@ class Skeleton:
     # -- kinematics ------------------------------------------------------------------------
 
     def local_transforms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per-joint motions, their exp-map derivatives, and local 4x4 transforms."""
+        """Per-joint motions, their exp-map derivatives (the left Jacobians), and local 4x4
+        transforms."""
+        motion, right, local = self._local_transforms(np.asarray(q, dtype=float))
+        return motion, np.swapaxes(right, 1, 2), local
+
+    def _local_transforms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-joint motions, their right Jacobians, and local 4x4 transforms (in the reused
+        buffer, whose last row stays ``(0, 0, 0, 1)``)."""
         nj = len(self.joints)
-        rotvecs = (self._to_rotvec @ q).reshape(nj, 3)
-        translations = (self._to_translation @ q).reshape(nj, 3)
-        motion, jacobian = exp_map_and_jacobian(rotvecs)
-        local = self._local  # reused buffer: its last row stays (0, 0, 0, 1)
+        motion, right = exp_maps_and_right_jacobians((self._to_rotvec @ q).reshape(nj, 3))
+        local = self._local
         np.matmul(self.rest_rotations, motion, out=local[:, :3, :3])
-        local[:, :3, 3] = self.offsets + np.einsum("jab,jb->ja", self.rest_rotations, translations)
-        return motion, jacobian, local
+        if self._translating is None:
+            local[:, :3, 3] = self.offsets
+        else:
+            translations = (self._to_translation @ q).reshape(nj, 3)
+            local[:, :3, 3] = self.offsets + (self.rest_rotations @ translations[:, :, None])[
+                :, :, 0
+            ]
+        return motion, right, local
 
     def forward(self, q: np.ndarray) -> Kinematics:
         """World frames of every joint and world axes of every dof, in one pass."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n_dofs,):
             raise ValueError(f"q must have {self.n_dofs} values, got shape {q.shape}")
-        motion, jacobian, local = self.local_transforms(q)
+        motion, right, local = self._local_transforms(q)
         world = local.copy()
         for idx, up in self._rounds:
             world[idx] = world[up] @ world[idx]
         rotations = world[:, :3, :3].copy()
         positions = world[:, :3, 3].copy()
-        # The frame each joint's motion applies in: world rotation before that motion.
-        frames = rotations @ np.swapaxes(motion, 1, 2)
+        # A rotational dof's world axis: the frame its motion applies in (the world rotation
+        # before that motion, R exp(v)^T) times the left Jacobian, which is R times the right
+        # Jacobian (Jl(v) = exp(v) Jr(v)); a translation's: the frame before the motion.
         j = self.dof_joint
-        spatial = np.einsum("kab,kb->ka", jacobian[j], self.dof_basis)
-        spatial[self.dof_is_linear] = self.dof_basis[self.dof_is_linear]
-        axes = np.einsum("kab,kb->ka", frames[j], spatial)
+        axes = ((rotations @ right)[j] @ self.dof_basis[:, :, None])[:, :, 0]
+        if self._translating is not None:
+            k, jl = self._translating
+            before = rotations[jl] @ np.swapaxes(motion[jl], 1, 2)
+            axes[k] = (before @ self.dof_basis[k][:, :, None])[:, :, 0]
         return Kinematics(self, q, rotations, positions, axes, positions[j])
 
     def bone_rotations(self, q: np.ndarray) -> dict[str, np.ndarray]:

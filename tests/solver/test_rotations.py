@@ -13,6 +13,7 @@ from solver.rotations import (
     cross_rows,
     exp_map,
     exp_map_and_jacobian,
+    exp_maps_and_right_jacobians,
     hat,
     left_jacobian,
     log_map,
@@ -281,6 +282,22 @@ def test_left_jacobian_batches():
     J = left_jacobian(v)
     for i in range(6):
         np.testing.assert_allclose(J[i], omega_fd(v[i], 1e-6), atol=2e-9)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 9.9e-5, 1.01e-4, 0.3, 2.8, NEAR_PI])
+def test_right_jacobians_match_finite_differences_in_the_rotated_frame(angle):
+    rng = np.random.default_rng(12)
+    v = np.stack([unit(rng) * angle for _ in range(5)])
+    R, Jr = exp_maps_and_right_jacobians(v)
+    assert R.shape == Jr.shape == (5, 3, 3)
+    h = 1e-6
+    for i in range(5):
+        np.testing.assert_allclose(R[i], expm_series(hat(v[i])), atol=1e-14)
+        # omega in the rotated frame: log(R(v)^T R(v + h e)) / h, centred.
+        fd = np.stack([(log_map(R[i].T @ exp_map(v[i] + h * e))
+                        - log_map(R[i].T @ exp_map(v[i] - h * e))) / (2 * h)
+                       for e in np.eye(3)], axis=1)
+        np.testing.assert_allclose(Jr[i], fd, atol=2e-9)
 
 
 # -- reparametrization ------------------------------------------------------------------------
