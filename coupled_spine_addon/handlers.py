@@ -9,6 +9,9 @@ The rig (bones, rest frames, limits, coupling) is read once and kept by :mod:`.r
 handlers pass it the depsgraph's updates first (an update of an armature object or its data
 forgets that armature's kept rig), and undo, redo and file loads forget every one.
 
+Live solves stop at the armature's Live Tolerance (default 1 mm), not its Tolerance (0.1 mm,
+for bakes and the Solve operator): about half the iterations a frame.
+
 A live solve that used all its iterations without converging (nor settling on an out-of-reach
 goal) is resumed from a timer, a few times a second, until it converges, settles or has had
 :data:`RESUMES` more goes: a pose left half-solved when the goal stops moving finishes itself
@@ -46,7 +49,8 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            outcome = solving.solve_armature(obj, depsgraph, scene, kept_rig=True)
+            outcome = solving.solve_armature(obj, depsgraph, scene, kept_rig=True,
+                                             tolerance=obj.coupled_spine.live_tolerance)
             _outcomes[obj.name] = outcome
             _follow_up(obj.name, outcome, fresh=True)
     finally:
@@ -95,7 +99,8 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            outcome = solving.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True)
+            outcome = solving.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True,
+                                             tolerance=obj.coupled_spine.live_tolerance)
             _outcomes[name] = outcome
             _follow_up(name, outcome, fresh=False)
             if _pending.get(name) == 0:

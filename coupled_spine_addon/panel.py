@@ -88,6 +88,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         col.prop(s, "damping")
         col.prop(s, "damping_band")
         col.prop(s, "tolerance")
+        col.prop(s, "live_tolerance")
         col.prop(s, "min_progress")
         row = col.row(align=True)
         row.prop(s, "use_posture")

@@ -221,6 +221,13 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         description="Stop below this error (world units, metres, for position goals whatever "
         "the armature's scale; radians for orientation goals)",
     )
+    live_tolerance: FloatProperty(
+        name="Live Tolerance", default=1e-3, min=0.0, precision=6,
+        description="Live solving (frame changes, goals moved in the viewport) stops below "
+        "this error, in Tolerance's units: 1 mm is less than a pixel of a whole body on screen "
+        "and takes about half the iterations a frame that 0.1 mm does. Bakes and the Solve "
+        "button use Tolerance",
+    )
     min_progress: FloatProperty(
         name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,
         description="Stop once an iteration improves no priority level's error by more than "

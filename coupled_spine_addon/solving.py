@@ -255,6 +255,7 @@ def _report(obj, outcome: Outcome) -> None:
 
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
                    report: bool = True, iterations: int | None = None,
+                   tolerance: float | None = None,
                    structure: tuple | None = None,
                    reference: np.ndarray | None = None,
                    warm_start: np.ndarray | None = None, kept_rig: bool = False,
@@ -263,7 +264,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
 
     ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
     goals recruit).  ``report``: update the armature's status properties.  ``iterations``:
-    instead of the armature's setting.  ``structure``: :func:`structure_key` read beforehand,
+    instead of the armature's setting.  ``tolerance``: instead of the armature's Tolerance (live
+    solving passes its Live Tolerance).  ``structure``: :func:`structure_key` read beforehand,
     by a caller that knows the rig has not changed since (a bake): the armature is then not
     read again.  ``reference``: the configuration the animation gives this frame, which the
     posture pull draws the recruited joints towards (default: the pose before solving, as
@@ -294,8 +296,10 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
         outcome.problems.extend(problems)
         outcome.moved = build.moved[frozenset(goals)]
         if solver is not None and solver.tasks:
-            steps = obj.coupled_spine.iterations if iterations is None else iterations
-            _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, outcome,
+            s = obj.coupled_spine
+            steps = s.iterations if iterations is None else iterations
+            tol = s.tolerance if tolerance is None else tolerance
+            _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, tol, outcome,
                    reference, build.moved_bones[frozenset(goals)], warm_start)
     outcome.milliseconds = 1e3 * (clock() - start)
     if report and not outcome.skipped:
@@ -382,7 +386,7 @@ def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
     return ref
 
 
-def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome,
+def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, tolerance, outcome,
            reference, bones, warm_start) -> None:
     s = obj.coupled_spine
     for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
@@ -396,7 +400,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
             tuple((n, goals[n].tobytes()) for n in sorted(goals)),
             arm_world,
             iterations,
-            s.tolerance,
+            tolerance,
             s.min_progress,
         )
         last = _last_state.get(obj.name)
@@ -415,7 +419,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, outcome
         solver.posture.reference = _posture_reference(s, q0, animation, moved)
     start = clock()
     try:
-        result = solver.solve(q0, max_iterations=iterations, tolerance=s.tolerance,
+        result = solver.solve(q0, max_iterations=iterations, tolerance=tolerance,
                               min_progress=s.min_progress)
     except (ValueError, np.linalg.LinAlgError) as exc:
         outcome.problems.append(f"solve failed, pose left untouched: {exc}")
