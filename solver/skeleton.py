@@ -64,6 +64,13 @@ def _unit(v: Iterable[float], what: str) -> np.ndarray:
     return v / n
 
 
+def _as_slice(index: np.ndarray) -> np.ndarray | slice:
+    """``index`` as the equivalent slice if it is a run of consecutive integers."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 def swing_basis(axis: np.ndarray) -> np.ndarray:
     """Two unit vectors (as columns) orthogonal to the twist ``axis``, right-handed with it.
 
@@ -281,6 +288,8 @@ class Skeleton:
         self._translating = (
             (linear_dofs, self.dof_joint[linear_dofs]) if len(linear_dofs) else None
         )
+        moving = np.unique(self.dof_joint[linear_dofs])
+        self._translating_joints = (moving, (3 * moving[:, None] + np.arange(3)).ravel())
         self._rotational = np.array(
             [self.joints[j].type is not JointType.FIXED for j in range(nj)], dtype=bool
         )
@@ -329,13 +338,13 @@ class Skeleton:
         # World frames by pointer jumping: after round r, each joint's frame is composed with
         # the frames of its 2^r nearest ancestors, so a tree of depth d takes ceil(log2(d + 1))
         # batched 4x4 products (instead of one per depth layer, 33 in the full humanoid).
-        self._rounds: list[tuple[np.ndarray, np.ndarray]] = []
+        self._rounds: list[tuple[np.ndarray | slice, np.ndarray | slice]] = []
         up = self.parents.copy()
         while True:
             idx = np.flatnonzero(up >= 0)
             if not len(idx):
                 break
-            self._rounds.append((idx, up[idx].copy()))
+            self._rounds.append((_as_slice(idx), _as_slice(up[idx].copy())))
             up[idx] = up[up[idx]]
 
     # -- queries ---------------------------------------------------------------------------
@@ -395,13 +404,11 @@ class Skeleton:
         motion, right = exp_maps_and_right_jacobians((self._to_rotvec @ q).reshape(nj, 3))
         local = self._local
         np.matmul(self.rest_rotations, motion, out=local[:, :3, :3])
-        if self._translating is None:
-            local[:, :3, 3] = self.offsets
-        else:
-            translations = (self._to_translation @ q).reshape(nj, 3)
-            local[:, :3, 3] = self.offsets + (self.rest_rotations @ translations[:, :, None])[
-                :, :, 0
-            ]
+        local[:, :3, 3] = self.offsets
+        if self._translating is not None:  # the joints with translations (a floating root)
+            joints, rows = self._translating_joints
+            moved = (self._to_translation[rows] @ q).reshape(-1, 3, 1)
+            local[joints, :3, 3] += (self.rest_rotations[joints] @ moved)[:, :, 0]
         return motion, right, local
 
     def forward(self, q: np.ndarray) -> Kinematics:
@@ -411,8 +418,11 @@ class Skeleton:
             raise ValueError(f"q must have {self.n_dofs} values, got shape {q.shape}")
         motion, right, local = self._local_transforms(q)
         world = local.copy()
-        for idx, up in self._rounds:
-            world[idx] = world[up] @ world[idx]
+        for idx, up in self._rounds:  # (matmul reads its operands whole before writing)
+            if isinstance(idx, slice):  # a run of joints: composed in place, no gather
+                np.matmul(world[up], world[idx], out=world[idx])
+            else:
+                world[idx] = world[up] @ world[idx]
         rotations = world[:, :3, :3].copy()
         positions = world[:, :3, 3].copy()
         # A rotational dof's world axis: the frame its motion applies in (the world rotation
