@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from mathutils import Quaternion
@@ -530,6 +530,21 @@ class _PoseLayout:
     keys: list[str]  # the pose bones' names, in their order
     kept: np.ndarray  # indices (in the rig's bone order) of the bones the pose has
     rows: np.ndarray  # their rows among the pose bones
+    #: per set of bones written (None: all): its ``(kept, rows, translated)``, the last a mask
+    #: of the bones with a translation (a floating root), written one at a time
+    selections: dict = field(default_factory=dict)
+
+    def selection(self, names, bones, translated: frozenset) -> tuple:
+        """``(kept, rows, translated)`` of the bones in ``bones`` (None: every one)."""
+        chosen = self.selections.get(bones)
+        if chosen is None:
+            kept, rows = self.kept, self.rows
+            if bones is not None:
+                only = np.array([names[k] in bones for k in kept.tolist()], dtype=bool)
+                kept, rows = kept[only], rows[only]
+            moves = np.array([names[k] in translated for k in kept.tolist()], dtype=bool)
+            chosen = self.selections[bones] = (kept, rows, moves)
+        return chosen
 
 
 _layouts: dict[str, _PoseLayout] = {}  # armature object name -> the last layout written
@@ -556,10 +571,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
     layout = _pose_layout(obj, rig, names)
-    kept, rows_all = layout.kept, layout.rows
-    if bones is not None:
-        only = np.array([names[k] in bones for k in kept.tolist()], dtype=bool)
-        kept, rows_all = kept[only], rows_all[only]
+    kept, rows_all, translated = layout.selection(names, bones, frozenset(translations))
     modes = _bulk(pose, "rotation_mode", len(layout.keys), 1, np.int32)[rows_all]
     quaternion = modes == _QUATERNION_MODE
     if quaternion.any():  # all at once: one read, one write
@@ -571,9 +583,8 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
         current[rows] = new
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for k, is_quaternion in zip(kept.tolist(), quaternion.tolist(), strict=True):
-        if is_quaternion and names[k] not in translations:
-            continue
+    for i in np.flatnonzero(~quaternion | translated).tolist():  # no bone by bone otherwise
+        k, is_quaternion = int(kept[i]), bool(quaternion[i])
         pb = pose[names[k]]
         if not is_quaternion:  # other rotation modes, one bone at a time
             mode = pb.rotation_mode

@@ -288,6 +288,8 @@ class Skeleton:
         self._translating = (
             (linear_dofs, self.dof_joint[linear_dofs]) if len(linear_dofs) else None
         )
+        self._free_bones = [(joint.bone_name, self.joint_dofs[j])
+                            for j, joint in enumerate(self.joints) if joint.type is JointType.FREE]
         moving = np.unique(self.dof_joint[linear_dofs])
         self._translating_joints = (moving, (3 * moving[:, None] + np.arange(3)).ravel())
         self._rotational = np.array(
@@ -536,8 +538,4 @@ class Skeleton:
     def bone_translations(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """Local translation of every bone that has translational dofs (floating roots)."""
         q = np.asarray(q, dtype=float)
-        out = {}
-        for j, joint in enumerate(self.joints):
-            if joint.type is JointType.FREE:
-                out[joint.bone_name] = q[self.joint_dofs[j]][:3].copy()
-        return out
+        return {bone: q[dofs][:3].copy() for bone, dofs in self._free_bones}
