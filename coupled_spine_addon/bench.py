@@ -23,7 +23,10 @@ cost to it.
 Part 2, the same for the full humanoid with 4 priority levels (centre of mass highest, both
 feet high, both hands on figure-eights middle, head orientation low), every spine model, and
 the ratio of each coupled model to its uncoupled twin; then all again with the armature's
-Damping Band setting at 0.2 (damping only the weak directions: fewer iterations a frame).
+Damping Band setting at 0.2 (damping only the weak directions: fewer iterations a frame),
+and the coupled models with Live Tolerance at Tolerance (0.1 mm instead of 1 mm, as live
+solving stopped before); with each, the farther hand's distance to its goal (median and
+largest over one untimed cycle, as Blender evaluated them).
 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
@@ -273,20 +276,43 @@ def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
     return rows
 
 
+def hand_distance(obj):
+    """``measure()`` for :func:`time_frames`: millimetres from the farther hand's tail to its
+    goal, as Blender evaluated them."""
+    hands = [t for t in obj.coupled_spine.tasks if t.priority == P_HANDS]
+
+    def distance() -> float:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        arm = obj.evaluated_get(depsgraph)
+        return max(1e3 * (arm.matrix_world @ arm.pose.bones[t.bone].tail
+                          - t.target.evaluated_get(depsgraph).matrix_world.translation).length
+                   for t in hands)
+
+    return distance
+
+
 def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES) -> list[dict]:
-    """Every spine with the default settings, then again with the Damping Band setting."""
+    """Every spine with the default settings, then again with the Damping Band setting, then
+    the coupled spines with Live Tolerance at Tolerance (0.1 mm, as before session 7)."""
     rows = []
-    for band in (0.0, DAMPING_BAND):
-        for spine in spines:
-            obj = build_full(spine)
-            obj.coupled_spine.damping_band = band
-            model = f"{spine.lower()}/full" + (f", damping band {band:g}" if band else "")
-            row = {"case": "full humanoid (live)", "model": model,
-                   "bones": len(obj.data.bones), "tasks": len(obj.coupled_spine.tasks),
-                   "levels": len({t.priority for t in obj.coupled_spine.tasks})}
-            row.update(time_frames(obj, repeats, frames))
-            _net(row, empty)
-            rows.append(row)
+    cases = [(spine, band, False) for band in (0.0, DAMPING_BAND) for spine in spines]
+    cases += [(spine, 0.0, True) for spine in spines if spine.startswith("COUPLED")]
+    for spine, band, tight in cases:
+        obj = build_full(spine)
+        s = obj.coupled_spine
+        s.damping_band = band
+        if tight:
+            s.live_tolerance = s.tolerance
+        model = (f"{spine.lower()}/full" + (f", damping band {band:g}" if band else "")
+                 + (f", live tolerance {1e3 * s.tolerance:g} mm" if tight else ""))
+        row = {"case": "full humanoid (live)", "model": model,
+               "bones": len(obj.data.bones), "tasks": len(s.tasks),
+               "levels": len({t.priority for t in s.tasks})}
+        row.update(time_frames(obj, repeats, frames, hand_distance(obj)))
+        row["hand_distance_mm"] = row.pop("measured_median")
+        row["hand_distance_max_mm"] = row.pop("measured_max")
+        _net(row, empty)
+        rows.append(row)
     by_model = {r["model"]: r for r in rows}
     for r in rows:
         twin = by_model.get("un" + r["model"])  # same settings, uncoupled
@@ -489,7 +515,8 @@ def _print_report(report: dict) -> None:
                                    "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
     if report.get("full"):
         print("\n2. full humanoid, 4 priority levels: median ms per frame")
-        print(_table(report["full"], [*live_cols[1:], "tasks", "ratio_to_uncoupled"]))
+        print(_table(report["full"], [*live_cols[1:], "hand_distance_mm",
+                                      "hand_distance_max_mm", "ratio_to_uncoupled"]))
     if report.get("bake"):
         print(f"\n3. bake, full humanoid {BAKE_SPINE.lower()}, 4 levels, figure-eight of "
               f"{PERIOD} frames (median of timed runs; memory: one traced run)")
