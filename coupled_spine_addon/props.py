@@ -213,12 +213,14 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Damping Band", default=0.0, min=0.0, soft_max=1.0, precision=3,
         description="Damp only the directions the joints move a goal less than this fraction "
         "of the level's scale per radian, fading out towards it: the exact step elsewhere, so "
-        "fewer iterations per frame (about 2 instead of 3 for a full humanoid at 0.2), but "
+        "fewer iterations per frame (a full humanoid at 0.2: 2-3.5 instead of 4-5 at 0.1 mm, "
+        "about 2 instead of 2-3 at a 1 mm Live Tolerance), but "
         "long periodic bakes drift more. 0: damp every direction",
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6,
-        description="Stop below this error (world units, metres, for position goals whatever "
+        description="Bakes and the Solve button stop below this error (live solving: Live "
+        "Tolerance), in world units (metres for position goals whatever "
         "the armature's scale; radians for orientation goals)",
     )
     live_tolerance: FloatProperty(

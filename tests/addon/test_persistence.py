@@ -13,7 +13,7 @@ from mathutils import Vector  # noqa: E402
 from coupled_spine_addon import scene  # noqa: E402
 
 SETTINGS = ("enabled", "use_coupling", "use_limits", "iterations", "damping", "tolerance",
-            "use_posture", "posture_target", "posture_gain", "active_task")
+            "live_tolerance", "use_posture", "posture_target", "posture_gain", "active_task")
 
 
 def _settings(obj):
@@ -38,7 +38,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     goal(obj, kind="COM", priority=4)
     hand.recruit_root = "vt1"
     s = obj.coupled_spine
-    s.iterations, s.damping, s.tolerance = 7, 0.2, 1e-5
+    s.iterations, s.damping, s.tolerance, s.live_tolerance = 7, 0.2, 1e-5, 2e-3
     s.use_coupling, s.use_posture, s.posture_gain = False, False, 0.2
     s.posture_target = "REST"
     obj.pose.bones["vl5"].ik_max_x = 0.2  # a user-edited limit
@@ -67,7 +67,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     hand = obj.coupled_spine.tasks[0]
     hand.target.location += Vector((0.0, -0.1, -0.1))
     bpy.context.scene.frame_set(3)
-    assert _hand_error(obj, hand) < 1e-3
+    assert _hand_error(obj, hand) <= obj.coupled_spine.live_tolerance * (1 + 1e-6)  # 2 mm
     assert obj.coupled_spine.status.startswith(("converged", "settled", "not converged"))
 
 
