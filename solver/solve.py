@@ -32,8 +32,9 @@ from .constraints import (
     compile_rows,
 )
 from .pik import Level, cascaded_step
-from .recruiting import check_recruiting, recruited_joints
+from .recruiting import ancestor_joints, check_recruiting, recruited_joints
 from .rotations import reparametrize
+from .saddle import free_directions, most_negative_curvature, orient
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -49,6 +50,11 @@ _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
+#: A saddle point: a level's error curves down faster than this times its scale squared
+#: (:func:`solver.active_set.level_scale`) along a direction free to move.
+_SADDLE = 1e-3
+_TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
+_ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,9 @@ class IterationRecord:
     #: Iterations of the exact step's primal-dual predictor, all levels (each one small
     #: factorisation that may change many rows; not counted in ``active_set_changes``).
     predictor_iterations: int = 0
+    #: A step out of a saddle point along negative curvature (:meth:`Solver.solve`), not a
+    #: prioritized step (no clamping pass, no active set).
+    escape: bool = False
 
 
 @dataclass
@@ -141,6 +150,10 @@ class Solver:
     ``damping_band``: damp only singular values below it, fading out towards it (numerical
     filtering; ``None``: damp every direction, the classic damped least squares): the exact
     Gauss-Newton step where the Jacobian is well conditioned, so fewer iterations.
+    ``escape_saddles``: where a solve would stop short of its goals at a saddle point of a
+    level's error (a symmetric pose, see :mod:`solver.saddle`), step out of it along the
+    direction of most negative curvature, to a side that does not depend on round-off, and
+    go on (``False``: stop there, as a Gauss-Newton solver does).
     """
 
     def __init__(
@@ -162,6 +175,7 @@ class Solver:
         inequality_method: str = "exact",
         step_box: float | None = STEP_BOX,
         relative_damping: bool = True,
+        escape_saddles: bool = True,
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -178,6 +192,7 @@ class Solver:
         self.step_box = step_box
         self._box = step_box  # the trust region now: step_box, shrunk where steps failed
         self.relative_damping = bool(relative_damping)
+        self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
@@ -591,7 +606,10 @@ class Solver:
         improved no level's error by more than that fraction of it with a step no longer than
         the one before, the second iteration at the earliest (``settled``: what an
         out-of-reach goal does, where every further iteration would be wasted; near a
-        singular pose the first iterations crawl with growing steps, then speed up)."""
+        singular pose the first iterations crawl with growing steps, then speed up).
+        Where it would stop short of its goals (settled, or the step vanished) at a saddle
+        point, with ``escape_saddles``, one iteration steps out of it along negative
+        curvature (:meth:`_escape`, a record with ``escape`` set) and the solve goes on."""
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
@@ -617,7 +635,20 @@ class Solver:
                     for p, e in errors.items()
                 )
             )
-            if converged or stalled or settled or len(records) >= max_iterations:
+            done = converged or stalled or settled or len(records) >= max_iterations
+            escape = (
+                self._escape(q, levels, errors, residuals, tolerance)
+                if done and not converged and feasible and len(records) < max_iterations
+                else None
+            )
+            if escape is not None:  # a saddle: step out of it, then iterate on
+                q, record = escape
+                records.append(record)
+                previous = errors
+                levels, errors, residuals = self._levels(self._forward(q))
+                start = time.perf_counter()
+                continue
+            if done:
                 return SolveResult(q, errors, converged, records, settled)
             previous = errors
             dq, record, partial = self._prioritized(q, levels, errors, start)
@@ -648,6 +679,87 @@ class Solver:
                 )
             records.append(record)
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
+
+    def _escape(self, q, levels, errors, residuals, tolerance):
+        """``(q_new, record)``: a step out of a saddle point of the most important level not
+        met, or ``None`` if ``q`` is none (or ``escape_saddles`` is off).  The curvature of
+        its error is measured within the dofs that move it, keeping the levels above, the
+        equalities and the rows at their bounds unchanged to first order; if it curves down
+        (below ``-_SADDLE`` times the level's scale squared), the step goes along that
+        direction, downhill or else to a fixed side, as far as the step box and the
+        inequalities allow, halved until the error falls by a quarter of what the quadratic
+        model predicts with the levels above no worse."""
+        if not self.escape_saddles:
+            return None
+        start = time.perf_counter()
+        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+        if k is None:
+            return None
+        s, sk = self._setup, self.skeleton
+        held = ~self._reach(levels[k].priority)
+        if self._limits:
+            held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
+        pinned = [level.jacobian for level in levels[:k]]
+        pinned.append(np.eye(sk.n_dofs)[held])
+        if len(s.U):
+            pinned.append(s.U[(s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT])
+        free = free_directions(s.basis, np.vstack(pinned))
+        if not free.shape[1]:
+            return None
+
+        def gradient(x: np.ndarray) -> np.ndarray:
+            at, _, res = self._levels(self._forward(x))
+            return -(at[k].jacobian.T @ res[k])
+
+        r = residuals[k]
+        g = -(levels[k].jacobian.T @ r)
+        curvature, direction = most_negative_curvature(gradient, q, g, free)
+        rot = ~sk.dof_is_linear
+        scale = level_scale(levels[k].jacobian[:, rot])
+        if not curvature < -_SADDLE * scale * scale:
+            return None
+        direction = orient(direction, g, scale * float(np.linalg.norm(r)))
+        slope = float(g @ direction)
+        reach = float(np.max(np.abs(direction[rot]), initial=0.0))
+        length = (self.step_box or STEP_BOX) / reach if reach > 0.0 else STEP_BOX
+        towards = s.G @ direction
+        ahead = towards > 1e-12
+        if ahead.any():  # no further than the nearest inequality (limits included)
+            length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
+        f0 = 0.5 * float(r @ r)
+        allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
+        for _ in range(_ESCAPE_TRIES):
+            q_new = self._wrap(q + length * direction)
+            if self._feasible(q_new):
+                _, new_errors, new_residuals = self._levels(self._forward(q_new))
+                drop = slope * length + 0.5 * curvature * length * length
+                rn = new_residuals[k]
+                if 0.5 * float(rn @ rn) <= f0 + 0.25 * drop and all(
+                    new_errors[lv.priority] <= a for lv, a in zip(levels[:k], allowed, strict=False)
+                ):
+                    dq = q_new - q
+                    return q_new, IterationRecord(
+                        errors=errors,
+                        step_norm=float(np.linalg.norm(dq)),
+                        clamping_passes=0,
+                        active=(),
+                        conflicting=(),
+                        seconds=time.perf_counter() - start,
+                        escape=True,
+                    )
+            length *= 0.5
+        return None
+
+    def _reach(self, priority: int) -> np.ndarray:
+        """Per dof: may it move a task of level ``priority`` (it moves the task's effector,
+        and the task recruits it)?"""
+        s, sk = self._setup, self.skeleton
+        reach = np.zeros(sk.n_dofs, dtype=bool)
+        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
+            if task.priority == priority:
+                moves = ancestor_joints(sk, task)[sk.dof_joint]
+                reach |= moves if mask is None else moves & mask
+        return reach
 
     def _correct(self, q_new, evaluated, errors, tolerance):
         """A second-order correction (exact step only): a level met where the iteration
