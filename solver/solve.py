@@ -688,7 +688,8 @@ class Solver:
         (below ``-_SADDLE`` times the level's scale squared), the step goes along that
         direction, downhill or else to a fixed side, as far as the step box and the
         inequalities allow, halved until the error falls by a quarter of what the quadratic
-        model predicts with the levels above no worse."""
+        model predicts with the levels above no worse (once put back on their goals by a
+        second-order correction, if the step pushed them off)."""
         if not self.escape_saddles:
             return None
         start = time.perf_counter()
@@ -728,14 +729,23 @@ class Solver:
             length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
         f0 = 0.5 * float(r @ r)
         allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
+
+        def holds(e) -> bool:  # the levels above end no worse
+            return all(e[lv.priority] <= a for lv, a in zip(levels, allowed, strict=False))
+
         for _ in range(_ESCAPE_TRIES):
             q_new = self._wrap(q + length * direction)
             if self._feasible(q_new):
-                _, new_errors, new_residuals = self._levels(self._forward(q_new))
+                evaluated = self._levels(self._forward(q_new))
+                if not holds(evaluated[1]):  # they move in its tangent space: put them back
+                    q_new, evaluated = self._second_order(q_new, evaluated[0], k)
+                _, new_errors, new_residuals = evaluated
                 drop = slope * length + 0.5 * curvature * length * length
                 rn = new_residuals[k]
-                if 0.5 * float(rn @ rn) <= f0 + 0.25 * drop and all(
-                    new_errors[lv.priority] <= a for lv, a in zip(levels[:k], allowed, strict=False)
+                if (
+                    0.5 * float(rn @ rn) <= f0 + 0.25 * drop
+                    and holds(new_errors)
+                    and self._feasible(q_new)
                 ):
                     dq = q_new - q
                     return q_new, IterationRecord(

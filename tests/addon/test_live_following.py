@@ -1,12 +1,17 @@
-"""Issue 12's Blender case: a coupled spine whose head goal goes 8 cm down (and 3 cm forward)
-and then follows a 6 cm figure-eight, solved live frame after frame at the defaults.  (With
-the paper's clamping loop the skull turned 53.8 degrees in one frame while the goal moved
-4 mm, and the pose froze at two limits while the error grew from 80 to 376 mm.)
+"""Issue 12's Blender case: a coupled spine whose head goal goes 8 cm down (and 3 cm forward,
+or not at all) and then follows a 6 cm figure-eight, solved live frame after frame at the
+defaults.  (With the paper's clamping loop the skull turned 53.8 degrees in one frame while
+the goal moved 4 mm, and the pose froze at two limits while the error grew from 80 to 376 mm.)
 
-The goal starts 3 cm off the straight spine's singular line: straight below it the gradient
-is zero, and the pose leaves the line at a bifurcation whose side, and the frame it happens
-in, depend on round-off (measured there: 8.7 to 16.3 degrees in one frame, in 1-2 of 96
-frames, on bpy 5.3 and 4.5)."""
+The goal is out of reach (the spine cannot lower the head 8 cm), and the poses the solve
+reaches first are saddle points of its error: the spine bent forward in its plane of symmetry
+to its limits (3 cm forward), or straight, with the goal on its singular line (no offset),
+where bending sideways (or forward) would reach lower.  A Gauss-Newton solve stops there
+(zero gradient) and left them a frame or two later in one go, once the goal's sideways motion
+or round-off broke the symmetry: 5.0-5.7 degrees in one frame with the offset, 8.7-16.3
+without (bpy 5.3 and 4.5).  The solve now steps out of a saddle along negative curvature
+(:mod:`solver.saddle`), to a side round-off does not choose, before it reports the goal out
+of reach."""
 
 from __future__ import annotations
 
@@ -23,10 +28,9 @@ PERIOD = 48  # frames per figure-eight cycle
 CYCLES = 2
 
 
-#: The largest turn of one bone (its own rotation) in one frame.  Issue 12 asks 5 degrees;
-#: measured here: 5.0 (coupled24) and 5.6-5.7 (coupled8) in one frame of 96, the goal's
-#: first frames on the eight, on bpy 5.3 and 4.5 alike.
-MAX_TURN = 7.0
+#: The largest turn of one bone (its own rotation) in one frame: issue 12 asks 5 degrees.
+#: Measured here (bpy 5.3 and 4.5): 1.5-1.6 degrees with the 3 cm offset, 0.7-1.3 without.
+MAX_TURN = 5.0
 
 
 def _world(obj) -> tuple[dict, np.ndarray]:
@@ -38,12 +42,13 @@ def _world(obj) -> tuple[dict, np.ndarray]:
     return rotations, np.array(arm.matrix_world @ arm.pose.bones["skullbase"].tail)
 
 
+@pytest.mark.parametrize("forward", [0.03, 0.0], ids=["3cm-forward", "on-the-line"])
 @pytest.mark.parametrize("spine", ["COUPLED24", "COUPLED8"])
-def test_a_head_goal_on_a_small_eight_is_followed_smoothly(humanoid, goal, spine):
+def test_a_head_goal_on_a_small_eight_is_followed_smoothly(humanoid, goal, spine, forward):
     obj = humanoid(spine, "SPINE", live=True)
     task = goal(obj, "skullbase", point="TAIL", priority=1)
     target = task.target
-    target.location += Vector((0.0, -0.03, -0.08))  # -Y: in front
+    target.location += Vector((0.0, -forward, -0.08))  # -Y: in front
     bpy.context.view_layer.objects.active = target
     for other in bpy.context.view_layer.objects:
         other.select_set(other is target)
