@@ -28,16 +28,23 @@ _RANK = 1e-10  # a pinned row's singular value below this (relatively) pins noth
 _TIE = 1e-9  # a slope this small (relatively) gives no side: the fixed sign does
 
 
+def null_space(rows: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (columns) of the vectors that every one of ``rows`` (k x p)
+    maps to zero."""
+    width = rows.shape[1]
+    if not len(rows) or not width:
+        return np.eye(width)
+    _, sigma, vt = np.linalg.svd(rows)
+    rank = int(np.sum(sigma > _RANK * max(float(sigma[0]), 1.0)))
+    return vt[rank:].T
+
+
 def free_directions(basis: np.ndarray, pinned: np.ndarray) -> np.ndarray:
     """An orthonormal basis (columns, joint space) of the directions in ``basis``'s span
-    that every row of ``pinned`` leaves unchanged."""
-    if not len(pinned):
+    (orthonormal columns) that every row of ``pinned`` leaves unchanged."""
+    if not len(pinned) or not basis.shape[1]:
         return basis
-    rows = pinned @ basis
-    _, sigma, vt = np.linalg.svd(rows)
-    top = sigma[0] if len(sigma) else 0.0
-    rank = int(np.sum(sigma > _RANK * max(top, 1.0)))
-    return basis @ vt[rank:].T
+    return basis @ null_space(pinned @ basis)
 
 
 def most_negative_curvature(

@@ -34,7 +34,7 @@ from .constraints import (
 from .pik import Level, cascaded_step
 from .recruiting import ancestor_joints, check_recruiting, recruited_joints
 from .rotations import reparametrize
-from .saddle import free_directions, most_negative_curvature, orient
+from .saddle import free_directions, most_negative_curvature, null_space, orient
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -700,17 +700,34 @@ class Solver:
         held = ~self._reach(levels[k].priority)
         if self._limits:
             held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-        pinned = [level.jacobian for level in levels[:k]]
-        pinned.append(np.eye(sk.n_dofs)[held])
-        if len(s.U):
-            pinned.append(s.U[(s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT])
-        free = free_directions(s.basis, np.vstack(pinned))
+        # Within the equalities, the held dofs and the user rows at their bounds: in the
+        # equalities' basis with the held dofs as rows, or in the dofs not held with the
+        # equalities as rows, whichever decomposition is narrower (a wide one is slow).
+        tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
+        if s.basis.shape[1] <= int(np.sum(~held)):
+            free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+        else:
+            inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
+            free = np.zeros((sk.n_dofs, inside.shape[1]))
+            free[~held] = inside
+        if k and free.shape[1]:
+            free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
         if not free.shape[1]:
             return None
 
-        def gradient(x: np.ndarray) -> np.ndarray:
-            at, _, res = self._levels(self._forward(x))
-            return -(at[k].jacobian.T @ res[k])
+        members = [
+            (task, mask)
+            for task, mask in zip(s.tasks, s.dof_masks, strict=True)
+            if task.priority == levels[k].priority
+        ]
+
+        def gradient(x: np.ndarray) -> np.ndarray:  # of level k's 1/2 |weighted error|^2
+            kin = sk.forward(x)
+            g = np.zeros(sk.n_dofs)
+            for task, mask in members:
+                error, J = task.evaluate(kin)
+                g -= task.weight * ((J if mask is None else J * mask).T @ error)
+            return g
 
         r = residuals[k]
         g = -(levels[k].jacobian.T @ r)
