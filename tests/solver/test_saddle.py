@@ -12,7 +12,9 @@ from scipy.optimize import rosen_der, rosen_hess
 from test_solve import planar
 
 from solver import PositionTask, Solver
+from solver.models import build_model
 from solver.saddle import free_directions, most_negative_curvature, orient
+from solver.scenarios import figure_eight
 
 
 @pytest.mark.parametrize("point", [(0.0, 1.0, 1.0), (0.3, 0.5, 0.2), (-0.5, 0.9, 0.4)])
@@ -104,3 +106,40 @@ def test_no_escape_from_a_minimum():
     result = solver.solve(np.zeros(2), max_iterations=20, tolerance=1e-6, min_progress=0.01)
     assert not any(r.escape for r in result.iterations)
     assert np.array_equal(result.q, np.zeros(2)) and result.errors[0] == pytest.approx(3.0)
+
+
+def _largest_turn(skeleton, q_a, q_b) -> float:
+    """The largest rotation (radians) of one bone between two configurations."""
+    a, b = skeleton.bone_rotations(q_a), skeleton.bone_rotations(q_b)
+    return max(
+        float(np.arccos(np.clip((np.trace(a[bone].T @ b[bone]) - 1.0) / 2.0, -1.0, 1.0)))
+        for bone in a
+    )
+
+
+@pytest.mark.parametrize("forward", [0.03, 0.0], ids=["3cm-forward", "on-the-line"])
+@pytest.mark.parametrize("spine", ["coupled24", "coupled8"])
+def test_issue_12_head_goal_below_the_head_on_an_eight_is_followed_smoothly(spine, forward):
+    """Issue 12's live case without Blender, at the add-on's defaults: the isolated spine's
+    head goal 8 cm down (out of reach) and 3 cm forward or on the straight spine's singular
+    line, then a 6 cm figure-eight over 48 frames, twice, each frame warm-started from the
+    last.  Without the escape the solves stop on saddle points and leave them later in one
+    frame (5.0-5.7 degrees; 9.0-16.3 on the line)."""
+    model = build_model(spine, "spine")
+    sk = model.skeleton
+    joint, point = model.sites["head"]
+    head = sk.forward(sk.zero()).point(sk.index[joint], np.array(point))
+    centre = head + np.array([0.0, -forward, -0.08])
+    task = PositionTask(name="head", effector=joint, point=np.array(point), goal=centre)
+    solver = Solver(sk, [task], model.equalities, model.inequalities, damping=0.1)
+    settings = dict(max_iterations=10, tolerance=1e-4, min_progress=0.01)
+    first = solver.solve(sk.zero(), **settings)
+    q, worst_turn, worst_error = first.q, 0.0, first.errors[0]
+    for frame in range(1, 97):
+        solver.set_goal("head", figure_eight(frame / 48, centre, 0.06))
+        result = solver.solve(q, **settings)
+        worst_turn = max(worst_turn, _largest_turn(sk, q, result.q))
+        worst_error = max(worst_error, result.errors[0])
+        q = result.q
+    assert np.degrees(worst_turn) <= 5.0
+    assert worst_error <= first.errors[0] + 0.02
