@@ -682,12 +682,13 @@ class Solver:
 
     def _escape(self, q, levels, errors, residuals, tolerance):
         """``(q_new, record)``: a step out of a saddle point of the most important level not
-        met, or ``None`` if ``q`` is none (or ``escape_saddles`` is off).  The curvature of
-        its error is measured within the dofs that move it, keeping the levels above, the
+        met, or ``None`` if ``q`` is not one (or ``escape_saddles`` is off).  The curvature
+        of its error is measured within the dofs that move it, keeping the levels above, the
         equalities and the rows at their bounds unchanged to first order; if it curves down
         (below ``-_SADDLE`` times the level's scale squared), the step goes along that
-        direction, downhill or else to a fixed side, as far as the step box and the
-        inequalities allow, halved until the error falls by a quarter of what the quadratic
+        direction, downhill or else to a fixed side, as far as ``step_box`` (on every dof,
+        metres for translations; ``STEP_BOX`` if unbounded) and the inequalities allow,
+        halved until the error falls by a quarter of what the quadratic
         model predicts with the levels above no worse (once put back on their goals by a
         second-order correction, if the step pushed them off)."""
         if not self.escape_saddles:
@@ -730,7 +731,7 @@ class Solver:
             return g
 
         r = residuals[k]
-        g = -(levels[k].jacobian.T @ r)
+        g = gradient(q)  # (= -J^T r of level k: the same evaluation as the differences')
         curvature, direction = most_negative_curvature(gradient, q, g, free)
         rot = ~sk.dof_is_linear
         scale = level_scale(levels[k].jacobian[:, rot])
@@ -738,8 +739,7 @@ class Solver:
             return None
         direction = orient(direction, g, scale * float(np.linalg.norm(r)))
         slope = float(g @ direction)
-        reach = float(np.max(np.abs(direction[rot]), initial=0.0))
-        length = (self.step_box or STEP_BOX) / reach if reach > 0.0 else STEP_BOX
+        length = (self.step_box or STEP_BOX) / float(np.max(np.abs(direction)))
         towards = s.G @ direction
         ahead = towards > 1e-12
         if ahead.any():  # no further than the nearest inequality (limits included)
