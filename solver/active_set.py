@@ -15,7 +15,9 @@ the level ends only at its KKT point (or at an iteration cap: not optimal, and f
 ill-conditioned seeds not always feasible).  In front of that primal method, a primal-dual
 predictor (:meth:`_LevelQP._predict`) changes many rows per iteration from the same seeds
 and answers only with a point it checked to be the KKT point; when it cycles or diverges,
-its best working set seeds the primal method.  Then its task value is pinned
+the dual active set of Goldfarb and Idnani (:meth:`_LevelQP._dual`) goes on from its last
+dual-feasible working set (globally convergent, one change per iteration, exact at the
+end), and the primal method remains as a last resort.  Then its task value is pinned
 (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no lower level can
 change it.  With nothing active this is exactly
 :func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
@@ -141,21 +143,29 @@ class _LevelQP:
         the predictor's iterations.
 
         ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds,
-        :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
-        its best set with one; if it reaches the KKT point that is the answer, else its best
-        working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
-        point from any well-conditioned seeds (should it stop at its cap from those, or end
-        more than :data:`_CROSSED` past a row, it is run again from the given seeds, then
-        from none)."""
+        :data:`_ADDS` rows joining at most per iteration; if it gives up (it is only locally
+        convergent: on a level whose unconstrained step crosses dozens of rows, or with
+        nearly dependent rows, it cycles or diverges), the dual method (:meth:`_dual`)
+        goes on from its last working set with no negative multiplier: it cannot cycle and
+        needs about one change per row that is active at the end and was not in that set.
+        Only if round-off stalls the dual method does the primal active set
+        (:meth:`_primal`) take over, seeded with the predictor's best working set; it ends
+        at the KKT point from any well-conditioned seeds (should it stop at its cap
+        ``cap``, or end more than :data:`_CROSSED` past a row, it is run again from the
+        given seeds, then from none).  ``cap`` bounds the primal method only: the dual
+        method has its own (``4 r + 20``), since it answers only at the KKT point."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
-        found, best, tried = self._predict(slack, seeds, _ADDS)
-        if found is None:  # once more from its best set, one row joining at a time
-            found, best, more = self._predict(slack, best, 1)
-            tried += more
+        found, best, tried, dual = self._predict(slack, seeds, _ADDS)
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
+        out = self._dual(slack, dual, 4 * len(self.zu) + 20)
+        if out is not None:
+            y, W, count = out
+            left = slack - self.AB @ y
+            if float(np.max(-left, initial=0.0)) <= _CROSSED:
+                return y, np.maximum(left, 0.0), W, count, False, tried
         # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
         # took for implied: then it runs again from the given seeds, then from none, and the
         # least violating of its answers is kept.
@@ -170,7 +180,7 @@ class _LevelQP:
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int
-    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
+    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int, list[int]]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
         {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
@@ -181,8 +191,9 @@ class _LevelQP:
         wander or cycle on a general QP), so it also stops once its largest violation grows
         to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
         (else ``None``), the rows with positive multipliers of its least violated iterate
-        (seeds for the primal method: a consistent set, unlike the rows it was about to add)
-        and the iterations."""
+        (seeds for the primal method: a consistent set, unlike the rows it was about to add),
+        the iterations, and its last working set with no negative multiplier (where the
+        dual method starts; empty if there was none)."""
         m = len(slack)
         AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
         HA = np.empty((m, len(self.zu)))  # their H^-1 images (as rows)
@@ -192,6 +203,7 @@ class _LevelQP:
         seen: set[frozenset[int]] = set()
         tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
         it, least, growth, best = 0, np.inf, np.inf, list(seeds)
+        dual: list[int] = []  # the last working set with no negative multiplier
         while it < PREDICT_CAP:
             it += 1
             seen.add(frozenset(W.tolist()))
@@ -217,11 +229,13 @@ class _LevelQP:
             violated = np.flatnonzero(over > tol)
             positive = mu > 0.0
             if positive.all() and not len(violated):
-                return (y, W.tolist()), W.tolist(), it  # W repeats: the KKT point
+                return (y, W.tolist()), W.tolist(), it, W.tolist()  # W repeats: the KKT point
+            if np.all(mu >= 0.0):
+                dual = W.tolist()
             kept = W[positive]
             worst = float(over[violated].max()) if len(violated) else 0.0
             if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
-                return None, best, it
+                return None, best, it, dual
             if worst <= least:
                 least, best = worst, kept.tolist()
             if worst > 0.0:
@@ -229,8 +243,84 @@ class _LevelQP:
             # The most violated few join: adding every violated row at once overshoots.
             W = np.concatenate([kept, violated[np.argsort(-over[violated])[:adds]]])
             if frozenset(W.tolist()) in seen:  # a cycle: the primal method takes over
-                return None, best, it
-        return None, best, it
+                return None, best, it, dual
+        return None, best, it, dual
+
+    def _dual(
+        self, slack: np.ndarray, start: Sequence[int], cap: int
+    ) -> tuple[np.ndarray, list[int], int] | None:
+        """The dual active set of Goldfarb and Idnani (1983) from ``start``, a working set
+        whose equality-constrained minimiser has no negative multiplier (dual feasible; the
+        empty set always is): the most violated row is pushed to its bound, its multiplier
+        growing while the working set's shrink, a row whose multiplier reaches zero leaving
+        on the way (a partial step), so the objective grows at every step and no working set
+        repeats.  Every iterate but the last is infeasible, so it answers only at the KKT
+        point: ``(y, W, changes)``, or ``None`` at the cap or if round-off stalls it."""
+        ws = self._independent(list(dict.fromkeys(start)))
+        W = ws.W
+        if W:
+            mu = _solve(ws.S, ws.AW @ self.zu - slack[W])
+            if np.any(mu < 0.0):  # round-off in the start: begin from nothing
+                ws, mu = _Working(self, []), np.zeros(0)
+        else:
+            mu = np.zeros(0)
+        y = self.zu - ws.X @ mu if len(ws.W) else self.zu.copy()
+        over = self.AB @ y - slack
+        tol = _ROUND * (1.0 + np.abs(slack))
+        inW = np.zeros(len(slack), dtype=bool)
+        inW[ws.W] = True
+        changes = 0
+        while changes < cap:
+            cand = np.where(inW, -np.inf, over - tol)
+            p = int(np.argmax(cand))
+            if cand[p] <= 0.0:
+                return y, list(ws.W), changes  # feasible and dual feasible: the KKT point
+            a = self.rows([p])[0]
+            if float(a @ a) < _SHORT * _SHORT:
+                return None  # violated, yet outside this level's freedom: cannot be met
+            ha = self.hinv(a)
+            whole = float(a @ ha)
+            mu_p = 0.0
+            while True:  # raise row p's multiplier until p is met (or a row must leave first)
+                if len(ws.W):
+                    v = ws.X.T @ a  # AW H^-1 a
+                    r = _solve(ws.S, v)  # how the working set's multipliers fall per unit
+                    z = ha - ws.X @ r  # the primal direction
+                else:
+                    v, r, z = np.zeros(0), np.zeros(0), ha
+                curv = float(a @ z)  # the part of a new to W, in the H^-1 metric
+                full = over[p] / curv if curv > _DEPENDENT * whole else np.inf
+                falling = np.flatnonzero(r > 1e-14 * (1.0 + np.abs(r).max(initial=0.0)))
+                part, j = np.inf, -1
+                if len(falling):
+                    ratios = mu[falling] / r[falling]
+                    k = int(np.argmin(ratios))
+                    part, j = max(float(ratios[k]), 0.0), int(falling[k])
+                t = min(full, part)
+                if not np.isfinite(t):
+                    return None  # p depends on W with nothing to release: round-off
+                if np.isfinite(full) and t > 0.0:  # (the row's multiplier pulls y back)
+                    y = y - t * z
+                    over = over - t * (self.AB @ z)
+                mu = mu - t * r
+                mu_p += t
+                changes += 1
+                if t == full:  # p reaches its bound: it joins
+                    ws.grow(p, a, ha, v, whole)
+                    inW[p] = True
+                    # The iterate afresh (no drift): the minimiser with W held as equalities.
+                    mu = _solve(ws.S, ws.AW @ self.zu - slack[ws.W])
+                    y = self.zu - ws.X @ mu
+                    over = self.AB @ y - slack
+                    over[ws.W] = 0.0
+                    break
+                keep = np.arange(len(ws.W)) != j  # row j's multiplier reached zero: it leaves
+                inW[ws.W[j]] = False
+                ws.keep(keep)
+                mu = np.maximum(mu[keep], 0.0)
+                if changes >= cap:
+                    return None
+        return None
 
     def _primal(
         self, slack: np.ndarray, seeds: Sequence[int], cap: int

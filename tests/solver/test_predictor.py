@@ -2,7 +2,8 @@
 primal active set alone and against an independent KKT solve: many active bounds, exactly
 dependent rows (duplicates, an implied combination), degenerate rows (active with a zero
 multiplier), warm and cold starts, and cold starts where the predictor cycles or diverges and
-the primal method must take over."""
+the dual method (Goldfarb-Idnani) must take over, also on an undamped level against a tight
+box (the second-order correction's case)."""
 
 from __future__ import annotations
 
@@ -86,8 +87,8 @@ def test_the_predictor_ends_where_the_primal_method_does(seed, degenerate):
 
 def test_cold_starts_that_the_predictor_cannot_finish_fall_back():
     """From no seeds the predictor adds every row the unconstrained step violates; on these
-    problems it often cycles or diverges: then the primal method, seeded with the
-    predictor's best consistent set, ends at the same point."""
+    problems it often cycles or diverges: then the dual method, from the predictor's last
+    dual-feasible set, ends at the primal method's point."""
     fell_back = 0
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
@@ -107,7 +108,7 @@ def test_a_predictor_that_gives_up_claims_no_answer():
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
         qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
-        found, best, iterations = qp._predict(b.copy(), (), 4)
+        found, best, iterations, _ = qp._predict(b.copy(), (), 4)
         assert 1 <= iterations <= PREDICT_CAP
         outcomes[found is None] += 1
         primal = solve(level, A, b, predict=False)
@@ -143,3 +144,82 @@ def test_many_levels_and_seeds_from_the_level_above():
         np.testing.assert_allclose(step.dq, primal.dq, atol=PRIMAL)
         assert np.max(A @ step.dq - b) <= PRIMAL
     assert warm.changes == 0
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_the_dual_method_ends_at_the_kkt_point(degenerate):
+    """Goldfarb-Idnani from no working set (always dual feasible) and from the predictor's
+    last dual-feasible set, on every crowded problem: the exact optimum (KKT to 1e-10, the
+    dual method relaxes nothing), the primal method's point, and a working set with which
+    the predictor confirms it at once."""
+    from_predictor = 0
+    for seed in SEEDS:
+        level, A, b = crowded_problem(seed, degenerate)
+        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        primal = solve(level, A, b, predict=False)
+        found, _, _, dual = qp._predict(b.copy(), (), 4)
+        from_predictor += found is None and len(dual) > 0
+        for start in ((), dual):
+            out = qp._dual(b.copy(), start, 200)
+            assert out is not None
+            y, W, changes = out
+            assert changes >= 1 or len(start)  # (the predictor's set may be the answer)
+            assert_kkt(level, A, b, y, 1e-10)
+            np.testing.assert_allclose(y, primal.dq, atol=PRIMAL)
+            confirmed, _, iterations, _ = qp._predict(b.copy(), W, 4)
+            if not degenerate:
+                assert confirmed is not None and iterations == 1
+    assert from_predictor >= 1  # the predictor gave up with a dual-feasible set to hand on
+
+
+def test_where_the_predictor_gives_up_the_dual_method_answers_exactly():
+    """The whole step, cold: on the problems where the predictor gives up, the step is the
+    dual method's (exact to 1e-10, where the primal method sits up to its relaxations off)
+    and feasible."""
+    gave_up = 0
+    for seed in SEEDS:
+        level, A, b = crowded_problem(seed)
+        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        if qp._predict(b.copy(), (), 4)[0] is not None:
+            continue
+        gave_up += 1
+        step = solve(level, A, b)
+        assert not step.capped and step.changes >= 1
+        assert_kkt(level, A, b, step.dq, 1e-10)
+        np.testing.assert_allclose(step.dq, solve(level, A, b, predict=False).dq, atol=PRIMAL)
+    assert gave_up >= len(SEEDS) // 4
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_an_undamped_level_against_a_tight_box(seed):
+    """Damping 0 (the second-order correction's): the level's null space costs only the
+    floor, so its unconstrained step is far outside the box and crosses most of it (as on
+    the balance workload's corrections): the predictor gives up, and the primal method
+    stopped at the correction's cap of 10 (feasible, not optimal).  Now the step is the KKT
+    point whatever the cap, against SciPy's NNLS certificate and the uncapped primal method."""
+    rng = np.random.default_rng(seed)
+    n, user = 20, 6
+    G = rng.normal(size=(user, n))
+    G /= np.linalg.norm(G, axis=1, keepdims=True)
+    A = np.vstack([G, np.eye(n), -np.eye(n)])
+    b = np.concatenate([rng.uniform(0.0, 0.02, user), np.full(2 * n, 0.02)])
+    J = rng.normal(size=(9, n))
+    level = Level(1, J, 3.0 * rng.normal(size=9))
+    floor = 1e-3 * np.sqrt(np.sum(J * J) / 9)  # exact_step's floor at damping 0
+    qp, _, _ = _damped_qp(J, level.target, 0.0, floor, 1e-6, None, A, None)
+    assert qp._predict(b.copy(), (), 4)[0] is None  # the predictor gives up here
+    rows, basis, dq0 = HardRows(A, A, b, user), np.eye(n), np.zeros(n)
+    capped = exact_step([level], basis, dq0, [0.0], rows, cap=10, predict=False)
+    step = exact_step([level], basis, dq0, [0.0], rows, cap=10)
+    free = exact_step([level], basis, dq0, [0.0], rows, cap=1000, predict=False)
+    assert capped.capped and not step.capped and not free.capped
+    assert step.changes >= 1 and len(step.active) >= 10  # the dual method changed rows
+    np.testing.assert_allclose(step.dq, free.dq, atol=PRIMAL)
+    # The objective at damping 0: ||J dq - e||^2 plus the floor on what J cannot move; minus
+    # its gradient a non-negative combination of the active rows.
+    null = np.eye(n) - np.linalg.pinv(J) @ J
+    g = J.T @ (J @ step.dq - level.target) + floor**2 * null @ step.dq
+    assert np.max(A @ step.dq - b) <= 1e-9  # (a row counts as met within 1e-10 of it)
+    act = np.flatnonzero(A @ step.dq >= b - 1e-9)
+    _, residual = nnls(A[act].T, -g)
+    assert residual <= 1e-9 * (1.0 + float(np.linalg.norm(g)))
