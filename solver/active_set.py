@@ -130,6 +130,19 @@ class _LevelQP:
         P: np.ndarray | None,
     ):
         self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
+        m, r = AB.shape
+        self._AP = np.empty((m, r))  # rows within P, filled as rows are first used
+        self._HA = np.empty((m, r))  # their H^-1 images (as rows)
+        self._known = np.zeros(m, dtype=bool)
+        self._short = np.zeros(m, dtype=bool)  # (nearly) outside this level's freedom
+
+    def _cache(self, W: np.ndarray) -> None:
+        """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level."""
+        new = W[~self._known[W]]
+        if len(new):
+            a = self.rows(new)
+            self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
+            self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
 
     def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
         A = self.AB[np.asarray(W, dtype=np.intp)]
@@ -194,11 +207,7 @@ class _LevelQP:
         (seeds for the primal method: a consistent set, unlike the rows it was about to add),
         the iterations, and its last working set with no negative multiplier (where the
         dual method starts; empty if there was none)."""
-        m = len(slack)
-        AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
-        HA = np.empty((m, len(self.zu)))  # their H^-1 images (as rows)
-        known = np.zeros(m, dtype=bool)
-        short = np.zeros(m, dtype=bool)
+        AP, HA, short = self._AP, self._HA, self._short
         W = np.fromiter(dict.fromkeys(int(i) for i in seeds), dtype=np.intp)
         seen: set[frozenset[int]] = set()
         tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
@@ -207,12 +216,8 @@ class _LevelQP:
         while it < PREDICT_CAP:
             it += 1
             seen.add(frozenset(W.tolist()))
-            new = W[~known[W]]
-            if len(new):
-                a = self.rows(new)
-                AP[new], HA[new], known[new] = a, self.hinv(a.T).T, True
-                short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
-                W = W[~short[W]]
+            self._cache(W)
+            W = W[~short[W]]
             if len(W):
                 AW, X = AP[W], HA[W]
                 S = AW @ X.T
@@ -255,72 +260,118 @@ class _LevelQP:
         growing while the working set's shrink, a row whose multiplier reaches zero leaving
         on the way (a partial step), so the objective grows at every step and no working set
         repeats.  Every iterate but the last is infeasible, so it answers only at the KKT
-        point: ``(y, W, changes)``, or ``None`` at the cap or if round-off stalls it."""
-        ws = self._independent(list(dict.fromkeys(start)))
-        W = ws.W
-        if W:
-            mu = _solve(ws.S, ws.AW @ self.zu - slack[W])
-            if np.any(mu < 0.0):  # round-off in the start: begin from nothing
-                ws, mu = _Working(self, []), np.zeros(0)
-        else:
-            mu = np.zeros(0)
-        y = self.zu - ws.X @ mu if len(ws.W) else self.zu.copy()
-        over = self.AB @ y - slack
+        point: ``(y, W, changes)``, or ``None`` at the cap or if round-off stalls it.
+
+        The path is followed with the inverse Gram matrix of the working set updated per
+        change (no factorisation); the answer is then solved afresh from its working set and
+        accepted only if it is feasible with no negative multiplier, else the method goes on
+        from there (twice at most)."""
+        AP, HA, short = self._AP, self._HA, self._short
         tol = _ROUND * (1.0 + np.abs(slack))
-        inW = np.zeros(len(slack), dtype=bool)
-        inW[ws.W] = True
+        W = np.fromiter(dict.fromkeys(int(i) for i in start), dtype=np.intp)
+        self._cache(W)
+        W = W[~short[W]]
         changes = 0
-        while changes < cap:
-            cand = np.where(inW, -np.inf, over - tol)
-            p = int(np.argmax(cand))
-            if cand[p] <= 0.0:
-                return y, list(ws.W), changes  # feasible and dual feasible: the KKT point
-            a = self.rows([p])[0]
-            if float(a @ a) < _SHORT * _SHORT:
-                return None  # violated, yet outside this level's freedom: cannot be met
-            ha = self.hinv(a)
-            whole = float(a @ ha)
-            mu_p = 0.0
-            while True:  # raise row p's multiplier until p is met (or a row must leave first)
-                if len(ws.W):
-                    v = ws.X.T @ a  # AW H^-1 a
-                    r = _solve(ws.S, v)  # how the working set's multipliers fall per unit
-                    z = ha - ws.X @ r  # the primal direction
-                else:
-                    v, r, z = np.zeros(0), np.zeros(0), ha
-                curv = float(a @ z)  # the part of a new to W, in the H^-1 metric
-                full = over[p] / curv if curv > _DEPENDENT * whole else np.inf
-                falling = np.flatnonzero(r > 1e-14 * (1.0 + np.abs(r).max(initial=0.0)))
-                part, j = np.inf, -1
-                if len(falling):
-                    ratios = mu[falling] / r[falling]
-                    k = int(np.argmin(ratios))
-                    part, j = max(float(ratios[k]), 0.0), int(falling[k])
-                t = min(full, part)
-                if not np.isfinite(t):
-                    return None  # p depends on W with nothing to release: round-off
-                if np.isfinite(full) and t > 0.0:  # (the row's multiplier pulls y back)
-                    y = y - t * z
-                    over = over - t * (self.AB @ z)
-                mu = mu - t * r
-                mu_p += t
-                changes += 1
-                if t == full:  # p reaches its bound: it joins
-                    ws.grow(p, a, ha, v, whole)
-                    inW[p] = True
-                    # The iterate afresh (no drift): the minimiser with W held as equalities.
-                    mu = _solve(ws.S, ws.AW @ self.zu - slack[ws.W])
-                    y = self.zu - ws.X @ mu
-                    over = self.AB @ y - slack
-                    over[ws.W] = 0.0
-                    break
-                keep = np.arange(len(ws.W)) != j  # row j's multiplier reached zero: it leaves
-                inW[ws.W[j]] = False
-                ws.keep(keep)
-                mu = np.maximum(mu[keep], 0.0)
+        for _ in range(3):
+            W, mu, Sinv = self._dual_start(W, slack)
+            y = self.zu - mu @ HA[W] if len(W) else self.zu.copy()
+            over = self.AB @ y - slack
+            over[W] = 0.0
+            inW = np.zeros(len(slack), dtype=bool)
+            inW[W] = True
+            while True:
+                cand = np.where(inW | short, -np.inf, over - tol)
+                p = int(np.argmax(cand))
+                if cand[p] <= 0.0:
+                    break  # feasible and dual feasible: the KKT point (checked below)
                 if changes >= cap:
                     return None
+                self._cache(np.array([p]))
+                if short[p]:
+                    return None  # violated, yet outside this level's freedom: cannot be met
+                a, ha = AP[p], HA[p]
+                whole = float(a @ ha)
+                mu_p = 0.0
+                while True:  # raise p's multiplier until p is met (or a row must leave first)
+                    if len(W):
+                        X = HA[W]
+                        v = X @ a  # AW H^-1 a
+                        r = Sinv @ v  # how the working set's multipliers fall per unit
+                        z = ha - r @ X  # how y falls per unit
+                    else:
+                        v = r = np.zeros(0)
+                        z = ha
+                    curv = float(a @ z)  # the part of a new to W, in the H^-1 metric
+                    full = over[p] / curv if curv > _DEPENDENT * whole else np.inf
+                    falling = np.flatnonzero(r > 1e-14 * (1.0 + float(np.abs(r).max(initial=0.0))))
+                    part, j = np.inf, -1
+                    if len(falling):
+                        ratios = mu[falling] / r[falling]
+                        k = int(np.argmin(ratios))
+                        part, j = max(float(ratios[k]), 0.0), int(falling[k])
+                    t = min(full, part)
+                    if not np.isfinite(t):
+                        return None  # p depends on W with nothing to release: round-off
+                    if np.isfinite(full) and t > 0.0:
+                        y = y - t * z
+                        over = over - t * (self.AB @ z)
+                    mu = mu - t * r
+                    mu_p += t
+                    changes += 1
+                    if t == full:  # p reaches its bound: it joins (S^-1 bordered)
+                        k = len(W)
+                        grown = np.empty((k + 1, k + 1))
+                        grown[:k, :k] = Sinv + np.outer(r, r) / curv
+                        grown[:k, k] = grown[k, :k] = -r / curv
+                        grown[k, k] = 1.0 / curv
+                        Sinv = grown
+                        W = np.append(W, p)
+                        mu = np.append(np.maximum(mu, 0.0), mu_p)
+                        inW[p], over[p] = True, 0.0
+                        break
+                    # Row j's multiplier reached zero: it leaves (S^-1 downdated).
+                    keep = np.arange(len(W)) != j
+                    col = Sinv[keep, j]
+                    Sinv = Sinv[np.ix_(keep, keep)] - np.outer(col, col) / Sinv[j, j]
+                    inW[W[j]] = False
+                    W, mu = W[keep], np.maximum(mu[keep], 0.0)
+                    if changes >= cap:
+                        return None
+            # The answer afresh from its working set: accepted if it is the KKT point.
+            W, mu, _ = self._dual_start(W, slack, fresh=True)
+            y = self.zu - mu @ HA[W] if len(W) else self.zu
+            left = slack - self.AB @ y
+            left[W] = np.maximum(left[W], 0.0)
+            if np.all(left >= -tol) and np.all(
+                mu >= -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
+            ):
+                return y, W.tolist(), changes
         return None
+
+    def _dual_start(
+        self, W: np.ndarray, slack: np.ndarray, fresh: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A working set (the rows of ``W`` independent of those before them), the
+        multipliers of its equality-constrained minimiser (negative ones set to zero unless
+        ``fresh``: the dual method needs them non-negative) and its inverse Gram matrix."""
+        if not len(W):
+            return W, np.zeros(0), np.zeros((0, 0))
+        AW, X = self._AP[W], self._HA[W]
+        S = AW @ X.T
+        if not _cholesky_ok(S):
+            keep = _independent_rows(S)
+            W, AW, S = W[keep], AW[keep], S[np.ix_(keep, keep)]
+        rhs = AW @ self.zu - slack[W]
+        if fresh:
+            return W, _solve(S, rhs), S
+        for _ in range(2):  # rows with negative multipliers leave (round-off in the start)
+            Sinv = _inverse(S)
+            mu = Sinv @ rhs
+            ok = mu >= 0.0
+            if ok.all():
+                return W, mu, Sinv
+            W, AW, S, rhs = W[ok], AW[ok], S[np.ix_(ok, ok)], rhs[ok]
+        return W[:0], np.zeros(0), np.zeros((0, 0))  # from nothing: always dual feasible
 
     def _primal(
         self, slack: np.ndarray, seeds: Sequence[int], cap: int
@@ -479,6 +530,15 @@ def _independent_rows(S: np.ndarray) -> np.ndarray:
             keep[k] = True
             C -= np.outer(C[:, k], C[k, :] / pivot)
     return keep
+
+
+def _inverse(S: np.ndarray) -> np.ndarray:
+    """``S^-1`` for the small Gram matrix of a working set (pseudo-inverse if round-off
+    made it singular)."""
+    try:
+        return np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(S)
 
 
 def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
