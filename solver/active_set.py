@@ -156,26 +156,29 @@ class _LevelQP:
         the predictor's iterations.
 
         ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds,
-        :data:`_ADDS` rows joining at most per iteration; if it gives up (it is only locally
-        convergent: on a level whose unconstrained step crosses dozens of rows, or with
-        nearly dependent rows, it cycles or diverges), the dual method (:meth:`_dual`)
-        goes on from its last working set with no negative multiplier: it cannot cycle and
-        needs about one change per row that is active at the end and was not in that set.
-        Only if round-off stalls the dual method does the primal active set
-        (:meth:`_primal`) take over, seeded with the predictor's best working set; it ends
-        at the KKT point from any well-conditioned seeds (should it stop at its cap
-        ``cap``, or end more than :data:`_CROSSED` past a row, it is run again from the
-        given seeds, then from none).  ``cap`` bounds the primal method only: the dual
-        method has its own (``4 r + 20``), since it answers only at the KKT point."""
+        :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
+        its best set with one.  It is only locally convergent: on a level whose
+        unconstrained step crosses dozens of rows, or with nearly dependent rows, it cycles
+        or diverges.  Then the dual method (:meth:`_dual`) goes on from its last working
+        set with no negative multiplier: it cannot cycle, needs about one change per row
+        active at the end and not in that set, and answers only at the KKT point.  Only if
+        it reaches ``cap`` changes (or round-off stalls it) does the primal active set
+        (:meth:`_primal`) take over, seeded with the predictor's best working set: a
+        feasible point at its cap (the second-order correction's budget), or the KKT point
+        (should it stop at its cap, or end more than :data:`_CROSSED` past a row, it is run
+        again from the given seeds, then from none, and the least violating answer kept)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
         found, best, tried, dual = self._predict(slack, seeds, _ADDS)
+        if found is None:  # once more from its best set, one row joining at a time
+            found, best, more, last = self._predict(slack, best, 1)
+            tried, dual = tried + more, last or dual
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
-        out = self._dual(slack, dual, 4 * len(self.zu) + 20)
-        if out is not None:
-            y, W, count = out
+        out = self._dual(slack, dual, cap)
+        if out is not None and out[3]:
+            y, W, count, _ = out
             left = slack - self.AB @ y
             if float(np.max(-left, initial=0.0)) <= _CROSSED:
                 return y, np.maximum(left, 0.0), W, count, False, tried
@@ -253,7 +256,7 @@ class _LevelQP:
 
     def _dual(
         self, slack: np.ndarray, start: Sequence[int], cap: int
-    ) -> tuple[np.ndarray, list[int], int] | None:
+    ) -> tuple[np.ndarray, list[int], int, bool] | None:
         """The dual active set of Goldfarb and Idnani (1983) from ``start``, a working set
         whose equality-constrained minimiser has no negative multiplier (dual feasible; the
         empty set always is): the most violated row is pushed to its bound, its multiplier
@@ -285,7 +288,7 @@ class _LevelQP:
                 if cand[p] <= 0.0:
                     break  # feasible and dual feasible: the KKT point (checked below)
                 if changes >= cap:
-                    return None
+                    return y, W.tolist(), changes, False
                 self._cache(np.array([p]))
                 if short[p]:
                     return None  # violated, yet outside this level's freedom: cannot be met
@@ -336,7 +339,7 @@ class _LevelQP:
                     inW[W[j]] = False
                     W, mu = W[keep], np.maximum(mu[keep], 0.0)
                     if changes >= cap:
-                        return None
+                        return y, W.tolist(), changes, False
             # The answer afresh from its working set: accepted if it is the KKT point.
             W, mu, _ = self._dual_start(W, slack, fresh=True)
             y = self.zu - mu @ HA[W] if len(W) else self.zu
@@ -345,7 +348,7 @@ class _LevelQP:
             if np.all(left >= -tol) and np.all(
                 mu >= -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
             ):
-                return y, W.tolist(), changes
+                return y, W.tolist(), changes, True
         return None
 
     def _dual_start(

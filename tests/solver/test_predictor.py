@@ -162,7 +162,8 @@ def test_the_dual_method_ends_at_the_kkt_point(degenerate):
         for start in ((), dual):
             out = qp._dual(b.copy(), start, 200)
             assert out is not None
-            y, W, changes = out
+            y, W, changes, done = out
+            assert done
             assert changes >= 1 or len(start)  # (the predictor's set may be the answer)
             assert_kkt(level, A, b, y, 1e-10)
             np.testing.assert_allclose(y, primal.dq, atol=PRIMAL)
@@ -173,15 +174,16 @@ def test_the_dual_method_ends_at_the_kkt_point(degenerate):
 
 
 def test_where_the_predictor_gives_up_the_dual_method_answers_exactly():
-    """The whole step, cold: on the problems where the predictor gives up, the step is the
-    dual method's (exact to 1e-10, where the primal method sits up to its relaxations off)
-    and feasible."""
+    """The whole step, cold: on the problems where the predictor gives up twice (adding four
+    rows at a time, then one), the step is the dual method's (exact to 1e-10, where the
+    primal method sits up to its relaxations off) and feasible."""
     gave_up = 0
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
         qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
-        if qp._predict(b.copy(), (), 4)[0] is not None:
-            continue
+        found, best, _, _ = qp._predict(b.copy(), (), 4)
+        if found is not None or qp._predict(b.copy(), best, 1)[0] is not None:
+            continue  # (the second try, one row joining at a time, found it)
         gave_up += 1
         step = solve(level, A, b)
         assert not step.capped and step.changes >= 1
@@ -194,9 +196,10 @@ def test_where_the_predictor_gives_up_the_dual_method_answers_exactly():
 def test_an_undamped_level_against_a_tight_box(seed):
     """Damping 0 (the second-order correction's): the level's null space costs only the
     floor, so its unconstrained step is far outside the box and crosses most of it (as on
-    the balance workload's corrections): the predictor gives up, and the primal method
-    stopped at the correction's cap of 10 (feasible, not optimal).  Now the step is the KKT
-    point whatever the cap, against SciPy's NNLS certificate and the uncapped primal method."""
+    the balance workload's corrections), and the predictor gives up.  The step is then the
+    dual method's KKT point, against SciPy's NNLS certificate and the primal method alone;
+    with a small cap (the correction's 10) it is either that point or, capped, a feasible
+    point no worse than not moving."""
     rng = np.random.default_rng(seed)
     n, user = 20, 6
     G = rng.normal(size=(user, n))
@@ -209,17 +212,29 @@ def test_an_undamped_level_against_a_tight_box(seed):
     qp, _, _ = _damped_qp(J, level.target, 0.0, floor, 1e-6, None, A, None)
     assert qp._predict(b.copy(), (), 4)[0] is None  # the predictor gives up here
     rows, basis, dq0 = HardRows(A, A, b, user), np.eye(n), np.zeros(n)
-    capped = exact_step([level], basis, dq0, [0.0], rows, cap=10, predict=False)
-    step = exact_step([level], basis, dq0, [0.0], rows, cap=10)
+    step = exact_step([level], basis, dq0, [0.0], rows)
     free = exact_step([level], basis, dq0, [0.0], rows, cap=1000, predict=False)
-    assert capped.capped and not step.capped and not free.capped
-    assert step.changes >= 1 and len(step.active) >= 10  # the dual method changed rows
+    assert not step.capped and not free.capped
+    assert len(step.active) >= 10
     np.testing.assert_allclose(step.dq, free.dq, atol=PRIMAL)
+    dual = qp._dual(b.copy(), (), 1000)  # from nothing, without the predictor's help
+    assert dual is not None and dual[3] and dual[2] >= 10
+    np.testing.assert_allclose(dual[0], step.dq, atol=1e-10)
     # The objective at damping 0: ||J dq - e||^2 plus the floor on what J cannot move; minus
     # its gradient a non-negative combination of the active rows.
     null = np.eye(n) - np.linalg.pinv(J) @ J
+
+    def objective(dq):
+        return float(np.sum((J @ dq - level.target) ** 2) + floor**2 * dq @ null @ dq)
+
     g = J.T @ (J @ step.dq - level.target) + floor**2 * null @ step.dq
     assert np.max(A @ step.dq - b) <= 1e-9  # (a row counts as met within 1e-10 of it)
     act = np.flatnonzero(A @ step.dq >= b - 1e-9)
     _, residual = nnls(A[act].T, -g)
     assert residual <= 1e-9 * (1.0 + float(np.linalg.norm(g)))
+    short = exact_step([level], basis, dq0, [0.0], rows, cap=10)
+    if short.capped:
+        assert np.max(A @ short.dq - b) <= 1e-9
+        assert objective(step.dq) <= objective(short.dq) <= objective(np.zeros(n))
+    else:
+        np.testing.assert_allclose(short.dq, step.dq, atol=1e-10)
