@@ -1,41 +1,62 @@
-"""Replay recorded exact steps: the primal active set alone against the predictor in front.
+"""Replay recorded exact steps: their cost against the plain recursion and a baseline.
 
-    PYTHONPATH=. python tools/qp_replay.py [--repeats 5] [--cycles 2]
+    PYTHONPATH=. python tools/qp_replay.py [--baseline main] [--repeats 5] [--cycles 2]
+        [--clock cpu|wall] [--groups balance,corrections,end,periodic]
 
-Records the inputs of every :func:`solver.active_set.exact_step` call of a balance solve
-(``solver.scenarios.balance_solver``, 20 iterations from a fresh solver, then again from the
-same solver: warm from its last solve) and of the periodic scenario's frames (3 iterations a
-frame, warm-started, after a settling solve), for the coupled spines; then runs every
-recorded step with ``predict=False`` and ``predict=True`` on the same inputs, interleaved,
-and prints the median milliseconds per step over ``--repeats`` runs, the ratio, the mean
-active-set changes and predictor iterations per step, and the largest difference of the two
-steps (they must agree to 1e-8: the same KKT point; the primal method relaxes rows it adds
-again by up to a few 1e-9).  A pair further apart is compared with the primal method run
-again from no seeds (the same QP), and a primal step that stopped at its iteration cap
-(not optimal, possibly infeasible) is reported and left out.  Speed is measured here,
-never asserted in tests.
+Records the inputs of every :func:`solver.active_set.exact_step` call of
+- ``balance``: the balance workload's iterations (``solver.scenarios.balance_solver``, the
+  full humanoid, 20 iterations from a fresh solver, then twice more from the same solver:
+  warm from its last solve), every spine;
+- ``corrections``: the second-order corrections of those solves (``Solver._second_order``:
+  damping 0, a cap of 10 changes per level);
+- ``end``: the step at the end pose of those solves, with the solver's warm seeds (where
+  the predictor used to give up and the primal fallback took 5-12 ms);
+- ``periodic``: the periodic scenario's frames (3 iterations a frame, warm-started, after a
+  settling solve), the coupled spines;
+
+then runs every recorded step with the current code, the plain recursion
+(:func:`solver.pik.prioritized_step`, no inequalities: the floor) and, with ``--baseline
+REV``, ``solver/active_set.py`` as it is at git revision ``REV``, interleaved, and prints
+the median milliseconds per step over ``--repeats`` runs (CPU time of this process by
+default: on a shared machine the wall clock counts other processes), the mean active-set
+changes and predictor iterations per step, and how far the steps are apart.  Where the
+baseline answered at its KKT point the two must agree to ``AGREE`` (the primal method
+relaxes rows it adds again by up to a few 1e-9: a pair further apart is compared with the
+primal method alone without a cap from no seeds, the same QP by an independent path); where
+the baseline stopped at its cap (feasible, not optimal) and ours did not, ours is compared
+with that uncapped primal step.  Speed is measured here, never
+asserted in tests.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import importlib.util
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 import solver.solve as solve_module
 from solver.active_set import exact_step
 from solver.models import build_model
+from solver.pik import prioritized_step
 from solver.scenarios import balance_solver, periodic
 
 AGREE = 1e-8
+SPINES = ("coupled24", "uncoupled24", "coupled8", "uncoupled8")
+Call = tuple[tuple, dict]
 
 
-def record(run) -> list[tuple[tuple, dict]]:
+def record(run: Callable[[], object]) -> list[Call]:
     """The arguments of every exact step ``run()`` makes (deep copies)."""
-    calls: list[tuple[tuple, dict]] = []
+    calls: list[Call] = []
 
     def recording(*args, **kwargs):
         calls.append(copy.deepcopy((args, kwargs)))
@@ -49,17 +70,39 @@ def record(run) -> list[tuple[tuple, dict]]:
     return calls
 
 
-def balance_calls(spine: str) -> list[tuple[tuple, dict]]:
+def balance_calls(spine: str) -> dict[str, list[Call]]:
+    """The balance workload's steps, corrections and end-pose step of one spine."""
     solver, q0 = balance_solver(build_model(spine, "full"))
+    result = None
 
     def run():
-        solver.solve(q0, max_iterations=20, tolerance=0.0)
-        solver.solve(q0, max_iterations=20, tolerance=0.0)
+        nonlocal result
+        for _ in range(3):
+            result = solver.solve(q0, max_iterations=20, tolerance=1e-6)
 
-    return record(run)
+    calls = record(run)
+    q = result.q
+    levels, _, _ = solver._levels(solver._forward(q))
+    s = solver._setup
+    end = (
+        levels,
+        s.basis,
+        solver._pull_back(q),
+        solver._level_damping(levels),
+        solve_module.HardRows(s.hard_a, s.hard_ab, solver._hard_bounds(q), len(s.U)),
+        None,
+        solver.rank_tol,
+        solver._level_bands(levels),
+        solver._warm[1],
+    )
+    return {
+        "balance": [c for c in calls if "cap" not in c[1]],
+        "corrections": [c for c in calls if "cap" in c[1]],
+        "end": [copy.deepcopy((end, {}))],
+    }
 
 
-def periodic_calls(spine: str, cycles: int, frames: int = 30) -> list[tuple[tuple, dict]]:
+def periodic_calls(spine: str, cycles: int, frames: int = 30) -> list[Call]:
     scenario = periodic(build_model(spine, "full"))
     scenario.set_phase(0.0)
     q = scenario.solver.solve(scenario.q0, max_iterations=30, tolerance=1e-6).q
@@ -74,74 +117,112 @@ def periodic_calls(spine: str, cycles: int, frames: int = 30) -> list[tuple[tupl
     return record(run)
 
 
-def replay(calls, repeats: int) -> dict:
-    """Median ms per step of each method over ``repeats`` interleaved runs, their counts
-    and the largest difference of their steps."""
-    times: dict[bool, list[float]] = {False: [], True: []}
-    steps: dict[bool, list] = {}
+def baseline_step(revision: str) -> Callable:
+    """``exact_step`` of ``solver/active_set.py`` at git ``revision`` (loaded as a module of
+    the ``solver`` package, so its relative imports are today's)."""
+    source = subprocess.run(
+        ["git", "show", f"{revision}:solver/active_set.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    path = Path(tempfile.mkdtemp()) / "baseline_active_set.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("solver._baseline_active_set", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.exact_step
+
+
+def plain(args: tuple, kwargs: dict):
+    levels, basis, dq0, damping = args[:4]
+    return prioritized_step(levels, basis, dq0, list(damping), rank_tol=args[6])
+
+
+def uncapped(args: tuple, kwargs: dict):
+    """The primal method alone, from no seeds, without a cap: the reference point."""
+    kwargs = {**kwargs, "cap": 100_000, "predict": False}
+    return exact_step(*args[:8], None, *args[9:], **kwargs)
+
+
+def replay(calls: list[Call], repeats: int, baseline: Callable | None, clock) -> dict:
+    """Median ms per step of each method over ``repeats`` interleaved runs, the counts,
+    and the distances of the steps."""
+    methods: dict[str, Callable] = {"ours": lambda a, k: exact_step(*a, **k), "plain": plain}
+    if baseline is not None:
+        methods["baseline"] = lambda a, k: baseline(*a, **k)
+    times: dict[str, list[float]] = {name: [] for name in methods}
+    steps: dict[str, list] = {}
     for _ in range(repeats):
-        for predict in (False, True):
-            start = time.perf_counter()
-            out = [exact_step(*a, **k, predict=predict) for a, k in calls]
-            times[predict].append((time.perf_counter() - start) / len(calls) * 1e3)
-            steps[predict] = out
-    old, new = steps[False], steps[True]
-    diffs = [float(np.max(np.abs(a.dq - b.dq))) for a, b in zip(old, new, strict=True)]
-    # Where they differ by more than AGREE: the primal method again from no seeds (the same
-    # QP; the seeds change the path, never the point), and how far each step is infeasible.
-    capped, worst = 0, 0.0
-    for (args, kwargs), a, b, d in zip(calls, old, new, diffs, strict=True):
-        if d > AGREE:
-            cold = exact_step(*args[:8], None, *args[9:], **kwargs, predict=False)
-            d = min(d, float(np.max(np.abs(cold.dq - b.dq))))
-            capped += a.capped
-            if a.capped:
-                rows = args[4]
-                print(
-                    f"    a primal step stopped at its cap {np.max(rows.A @ a.dq - rows.b):.2f}"
-                    f" past a hard row; with the predictor {np.max(rows.A @ b.dq - rows.b):.1e},"
-                    f" {float(np.max(np.abs(cold.dq - b.dq))):.1e} from the cold primal step"
-                )
-                continue
-        worst = max(worst, d)
-    return {
-        "steps": len(calls),
-        "primal_ms": statistics.median(times[False]),
-        "predictor_ms": statistics.median(times[True]),
-        "ratio": statistics.median(times[True]) / statistics.median(times[False]),
-        "primal_changes": float(np.mean([s.changes for s in old])),
-        "changes": float(np.mean([s.changes for s in new])),
-        "predictor_iterations": float(np.mean([s.predictor_iterations for s in new])),
-        "max_difference": worst,
-        "primal_capped": capped,
-    }
+        for name, method in methods.items():
+            start = clock()
+            out = [method(a, k) for a, k in calls]
+            times[name].append((clock() - start) / len(calls) * 1e3)
+            steps[name] = out
+    ours = steps["ours"]
+    row = {name: statistics.median(t) for name, t in times.items()}
+    row.update(
+        steps=len(calls),
+        changes=float(np.mean([s.changes for s in ours])),
+        predictor=float(np.mean([s.predictor_iterations for s in ours])),
+        capped=sum(s.capped for s in ours),
+    )
+    agree, truth = 0.0, 0.0
+    if baseline is not None:
+        old = steps["baseline"]
+        row["baseline_capped"] = sum(s.capped for s in old)
+        for (args, kwargs), a, b in zip(calls, old, ours, strict=True):
+            d = float(np.max(np.abs(a.dq - b.dq)))
+            if not a.capped and not b.capped:
+                if d > AGREE:  # the baseline's primal fallback relaxed rows: the reference
+                    d = min(d, float(np.max(np.abs(uncapped(args, kwargs).dq - b.dq))))
+                agree = max(agree, d)
+            elif not b.capped:  # the baseline stopped at its cap, ours did not
+                truth = max(truth, float(np.max(np.abs(uncapped(args, kwargs).dq - b.dq))))
+    row["agree"], row["truth"] = agree, truth
+    return row
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--baseline", help="git revision of solver/active_set.py to compare")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--cycles", type=int, default=2, help="periodic cycles of 30 frames")
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
+    parser.add_argument("--groups", default="balance,corrections,end,periodic")
     args = parser.parse_args(argv)
-    cases = {}
-    for spine in ("coupled24", "coupled8"):
-        cases[f"balance {spine}"] = balance_calls(spine)
-        cases[f"periodic {spine}"] = periodic_calls(spine, args.cycles)
-    header = (
-        f"{'workload':>18} {'steps':>5} {'primal ms':>9} {'pred ms':>8} {'ratio':>5} "
-        f"{'changes':>7} {'->':>5} {'pred it':>7} {'max |ddq|':>9} {'capped':>6}"
+    groups = args.groups.split(",")
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+    baseline = baseline_step(args.baseline) if args.baseline else None
+    cases: dict[str, list[Call]] = {}
+    for spine in SPINES:
+        recorded = balance_calls(spine) if {"balance", "corrections", "end"} & set(groups) else {}
+        for group in ("balance", "corrections", "end"):
+            if group in groups:
+                cases[f"{group} {spine}"] = recorded[group]
+        if "periodic" in groups and spine.startswith("coupled"):
+            cases[f"periodic {spine}"] = periodic_calls(spine, args.cycles)
+    print(
+        f"{'workload':>23} {'steps':>5} {'base ms':>8} {'ours ms':>8} {'plain ms':>8} "
+        f"{'changes':>7} {'pred it':>7} {'capped':>9} {'|ddq|':>8} {'|ddq| ref':>9}"
     )
-    print(header)
     worst = 0.0
     for name, calls in cases.items():
-        r = replay(calls, args.repeats)
-        worst = max(worst, r["max_difference"])
+        r = replay(calls, args.repeats, baseline, clock)
+        worst = max(worst, r["agree"], r["truth"])
+        capped = f"{r.get('baseline_capped', '-')}->{r['capped']}"
         print(
-            f"{name:>18} {r['steps']:>5} {r['primal_ms']:>9.3f} {r['predictor_ms']:>8.3f} "
-            f"{r['ratio']:>5.2f} {r['primal_changes']:>7.2f} {r['changes']:>5.2f} "
-            f"{r['predictor_iterations']:>7.2f} {r['max_difference']:>9.1e} "
-            f"{r['primal_capped']:>6}"
+            f"{name:>23} {r['steps']:>5} {r.get('baseline', float('nan')):>8.3f} "
+            f"{r['ours']:>8.3f} {r['plain']:>8.3f} {r['changes']:>7.2f} "
+            f"{r['predictor']:>7.2f} {capped:>9} {r['agree']:>8.1e} {r['truth']:>9.1e}"
         )
-    print(f"steps agree to {worst:.1e} ({'ok' if worst <= AGREE else 'NOT'} within {AGREE})")
+    if baseline is None:
+        return 0
+    print(
+        f"steps agree with the baseline (or, where it stopped at its cap, with the uncapped "
+        f"primal method) to {worst:.1e} ({'ok' if worst <= AGREE else 'NOT'} within {AGREE})"
+    )
     return 0 if worst <= AGREE else 1
 
 
