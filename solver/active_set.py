@@ -211,7 +211,7 @@ class _LevelQP:
         the iterations, and its last working set with no negative multiplier (where the
         dual method starts; empty if there was none)."""
         AP, HA, short = self._AP, self._HA, self._short
-        W = np.fromiter(dict.fromkeys(int(i) for i in seeds), dtype=np.intp)
+        W = np.array(list(dict.fromkeys(seeds)), dtype=np.intp)
         seen: set[frozenset[int]] = set()
         tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
         it, least, growth, best = 0, np.inf, np.inf, list(seeds)
@@ -271,7 +271,7 @@ class _LevelQP:
         from there (twice at most)."""
         AP, HA, short = self._AP, self._HA, self._short
         tol = _ROUND * (1.0 + np.abs(slack))
-        W = np.fromiter(dict.fromkeys(int(i) for i in start), dtype=np.intp)
+        W = np.array(list(dict.fromkeys(start)), dtype=np.intp)
         self._cache(W)
         W = W[~short[W]]
         changes = 0
@@ -619,7 +619,8 @@ def exact_step(
     # feasible) and pulled back as far as the others allow, above every task: user rows
     # first, then the box.  A row that got back keeps its bound; one still past it is held
     # where it got to.
-    for group in (np.arange(rows.user), np.arange(rows.user, len(true))):
+    past = bool(np.any(true < -_RECOVER))  # (else nothing to recover: the loop is skipped)
+    for group in (np.arange(rows.user), np.arange(rows.user, len(true))) if past else ():
         bad = group[true[group] < -_RECOVER]
         if not len(bad):
             continue
@@ -634,7 +635,7 @@ def exact_step(
     working: list[tuple[int, ...]] = []
     ranks: list[int] = []
     partial: list[np.ndarray] = []
-    bands = band if isinstance(band, Sequence) else [band] * len(levels)
+    bands = band if isinstance(band, (list, tuple)) else [band] * len(levels)
     for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
         Jz, target = _reduce(level, basis, dq0)
         M = Jz if P is None else Jz @ P
@@ -656,7 +657,7 @@ def exact_step(
         y, slack, W, count, hit, tried = qp.solve(slack, carry, cap, predict)
         z += y
         changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
-    active = tuple(int(i) for i in np.flatnonzero(slack <= 1e-10))
+    active = tuple(np.flatnonzero(slack <= 1e-10).tolist())
     return ExactStep(
         dq0 + basis @ z,
         (),
