@@ -263,7 +263,9 @@ class _LevelQP:
         growing while the working set's shrink, a row whose multiplier reaches zero leaving
         on the way (a partial step), so the objective grows at every step and no working set
         repeats.  Every iterate but the last is infeasible, so it answers only at the KKT
-        point: ``(y, W, changes)``, or ``None`` at the cap or if round-off stalls it.
+        point: ``(y, W, changes, True)``; at the cap (or where more rows are violated at its
+        start than it has changes left) its last iterate with ``False``; ``None`` if
+        round-off stalls it.
 
         The path is followed with the inverse Gram matrix of the working set updated per
         change (no factorisation); the answer is then solved afresh from its working set and
@@ -282,6 +284,10 @@ class _LevelQP:
             over[W] = 0.0
             inW = np.zeros(len(slack), dtype=bool)
             inW[W] = True
+            if np.count_nonzero((over > tol) & ~inW & ~short) > cap - changes:
+                # More rows to meet than changes left (each change meets about one: on the
+                # replay set every such start needed 3-6 times its cap): hand over at once.
+                return y, W.tolist(), changes, False
             while True:
                 cand = np.where(inW | short, -np.inf, over - tol)
                 p = int(np.argmax(cand))
