@@ -54,6 +54,10 @@ PREDICT_CAP = 12
 _ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
 _CROSSED = 1e-8  # a fallback primal answer this far past a row is tried again
 _ADDS = 4  # the most violated rows that join the predictor's working set per iteration
+#: How far past a row the dual method's answer may end: nearly dependent rows in an undamped
+#: level's working set (damping 0: a Gram matrix conditioned about 1e12) leave its equality
+#: solve up to a few 1e-7 off; the primal method from there ended 1e-3 to 0.3 past a row.
+_ILL = 1e-6
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
@@ -130,19 +134,21 @@ class _LevelQP:
         P: np.ndarray | None,
     ):
         self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
-        m, r = AB.shape
-        self._AP = np.empty((m, r))  # rows within P, filled as rows are first used
-        self._HA = np.empty((m, r))  # their H^-1 images (as rows)
-        self._known = np.zeros(m, dtype=bool)
-        self._short = np.zeros(m, dtype=bool)  # (nearly) outside this level's freedom
+        # Rows within P and their H^-1 images (as rows), filled as rows are first used; which
+        # rows are filled, and which are (nearly) outside this level's freedom.
+        self._AP, self._HA = np.empty((2, *AB.shape))
+        self._known, self._short = np.zeros((2, len(AB)), dtype=bool)
 
-    def _cache(self, W: np.ndarray) -> None:
-        """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level."""
+    def _cache(self, W: np.ndarray) -> bool:
+        """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level;
+        whether any was new."""
         new = W[~self._known[W]]
-        if len(new):
-            a = self.rows(new)
-            self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
-            self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+        if not len(new):
+            return False
+        a = self.rows(new)
+        self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
+        self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+        return True
 
     def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
         A = self.AB[np.asarray(W, dtype=np.intp)]
@@ -176,16 +182,16 @@ class _LevelQP:
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
+        tries = []
         out = self._dual(slack, dual, cap)
         if out is not None and out[3]:
             y, W, count, _ = out
             left = slack - self.AB @ y
-            if float(np.max(-left, initial=0.0)) <= _CROSSED:
+            if float(np.max(-left, initial=0.0)) <= _ILL:
                 return y, np.maximum(left, 0.0), W, count, False, tried
         # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
         # took for implied: then it runs again from the given seeds, then from none, and the
         # least violating of its answers is kept.
-        tries = []
         for start in (best, seeds, ()):
             out = self._primal(slack, start, cap)
             excess = float(np.max(self.AB @ out[0] - slack, initial=0.0))
@@ -219,8 +225,8 @@ class _LevelQP:
         while it < PREDICT_CAP:
             it += 1
             seen.add(frozenset(W.tolist()))
-            self._cache(W)
-            W = W[~short[W]]
+            if self._cache(W):
+                W = W[~short[W]]
             if len(W):
                 AW, X = AP[W], HA[W]
                 S = AW @ X.T
@@ -267,10 +273,10 @@ class _LevelQP:
         start than it has changes left) its last iterate with ``False``; ``None`` if
         round-off stalls it.
 
-        The path is followed with the inverse Gram matrix of the working set updated per
-        change (no factorisation); the answer is then solved afresh from its working set and
-        accepted only if it is feasible with no negative multiplier, else the method goes on
-        from there (twice at most)."""
+        The working set's Gram matrix is bordered or cut per change (never recomputed); the
+        answer is then solved afresh from its working set and accepted only if it is
+        feasible with no negative multiplier, else the method goes on from there (twice at
+        most)."""
         AP, HA, short = self._AP, self._HA, self._short
         tol = _ROUND * (1.0 + np.abs(slack))
         W = np.array(list(dict.fromkeys(start)), dtype=np.intp)
@@ -278,18 +284,19 @@ class _LevelQP:
         W = W[~short[W]]
         changes = 0
         for _ in range(3):
-            W, mu, Sinv = self._dual_start(W, slack)
+            W, mu, S = self._dual_start(W, slack)
             y = self.zu - mu @ HA[W] if len(W) else self.zu.copy()
             over = self.AB @ y - slack
             over[W] = 0.0
             inW = np.zeros(len(slack), dtype=bool)
             inW[W] = True
+            implied = np.zeros(len(slack), dtype=bool)  # dependent on W, barely violated
             if np.count_nonzero((over > tol) & ~inW & ~short) > cap - changes:
                 # More rows to meet than changes left (each change meets about one: on the
                 # replay set every such start needed 3-6 times its cap): hand over at once.
                 return y, W.tolist(), changes, False
             while True:
-                cand = np.where(inW | short, -np.inf, over - tol)
+                cand = np.where(inW | short | implied, -np.inf, over - tol)
                 p = int(np.argmax(cand))
                 if cand[p] <= 0.0:
                     break  # feasible and dual feasible: the KKT point (checked below)
@@ -305,7 +312,7 @@ class _LevelQP:
                     if len(W):
                         X = HA[W]
                         v = X @ a  # AW H^-1 a
-                        r = Sinv @ v  # how the working set's multipliers fall per unit
+                        r = _solve(S, v)  # how the working set's multipliers fall per unit
                         z = ha - r @ X  # how y falls per unit
                     else:
                         v = r = np.zeros(0)
@@ -319,29 +326,30 @@ class _LevelQP:
                         k = int(np.argmin(ratios))
                         part, j = max(float(ratios[k]), 0.0), int(falling[k])
                     t = min(full, part)
-                    if not np.isfinite(t):
-                        return None  # p depends on W with nothing to release: round-off
+                    if not np.isfinite(t):  # p depends on W with nothing to release
+                        if over[p] > _CROSSED:
+                            return None  # round-off: a row so far past cannot be implied
+                        implied[p] = True  # implied by W up to round-off (as the primal's)
+                        break
                     if np.isfinite(full) and t > 0.0:
                         y = y - t * z
                         over = over - t * (self.AB @ z)
                     mu = mu - t * r
                     mu_p += t
                     changes += 1
-                    if t == full:  # p reaches its bound: it joins (S^-1 bordered)
+                    if t == full:  # p reaches its bound: it joins (S bordered)
                         k = len(W)
                         grown = np.empty((k + 1, k + 1))
-                        grown[:k, :k] = Sinv + np.outer(r, r) / curv
-                        grown[:k, k] = grown[k, :k] = -r / curv
-                        grown[k, k] = 1.0 / curv
-                        Sinv = grown
+                        grown[:k, :k], grown[k, k] = S, whole
+                        grown[:k, k] = grown[k, :k] = v
+                        S = grown
                         W = np.append(W, p)
                         mu = np.append(np.maximum(mu, 0.0), mu_p)
                         inW[p], over[p] = True, 0.0
                         break
-                    # Row j's multiplier reached zero: it leaves (S^-1 downdated).
+                    # Row j's multiplier reached zero: it leaves.
                     keep = np.arange(len(W)) != j
-                    col = Sinv[keep, j]
-                    Sinv = Sinv[np.ix_(keep, keep)] - np.outer(col, col) / Sinv[j, j]
+                    S = S[np.ix_(keep, keep)]
                     inW[W[j]] = False
                     W, mu = W[keep], np.maximum(mu[keep], 0.0)
                     if changes >= cap:
@@ -351,9 +359,8 @@ class _LevelQP:
             y = self.zu - mu @ HA[W] if len(W) else self.zu
             left = slack - self.AB @ y
             left[W] = np.maximum(left[W], 0.0)
-            if np.all(left >= -tol) and np.all(
-                mu >= -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
-            ):
+            least = -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
+            if np.all(left >= -np.where(implied, _CROSSED, tol)) and np.all(mu >= least):
                 return y, W.tolist(), changes, True
         return None
 
@@ -361,8 +368,9 @@ class _LevelQP:
         self, W: np.ndarray, slack: np.ndarray, fresh: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A working set (the rows of ``W`` independent of those before them), the
-        multipliers of its equality-constrained minimiser (negative ones set to zero unless
-        ``fresh``: the dual method needs them non-negative) and its inverse Gram matrix."""
+        multipliers of its equality-constrained minimiser and its Gram matrix; unless
+        ``fresh``, rows with negative multipliers are left out (the dual method needs none),
+        or, should that not settle in two rounds, the empty set."""
         if not len(W):
             return W, np.zeros(0), np.zeros((0, 0))
         AW, X = self._AP[W], self._HA[W]
@@ -374,11 +382,10 @@ class _LevelQP:
         if fresh:
             return W, _solve(S, rhs), S
         for _ in range(2):  # rows with negative multipliers leave (round-off in the start)
-            Sinv = _inverse(S)
-            mu = Sinv @ rhs
+            mu = _solve(S, rhs)
             ok = mu >= 0.0
             if ok.all():
-                return W, mu, Sinv
+                return W, mu, S
             W, AW, S, rhs = W[ok], AW[ok], S[np.ix_(ok, ok)], rhs[ok]
         return W[:0], np.zeros(0), np.zeros((0, 0))  # from nothing: always dual feasible
 
@@ -539,15 +546,6 @@ def _independent_rows(S: np.ndarray) -> np.ndarray:
             keep[k] = True
             C -= np.outer(C[:, k], C[k, :] / pivot)
     return keep
-
-
-def _inverse(S: np.ndarray) -> np.ndarray:
-    """``S^-1`` for the small Gram matrix of a working set (pseudo-inverse if round-off
-    made it singular)."""
-    try:
-        return np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        return np.linalg.pinv(S)
 
 
 def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
