@@ -238,3 +238,31 @@ def test_an_undamped_level_against_a_tight_box(seed):
         assert objective(step.dq) <= objective(short.dq) <= objective(np.zeros(n))
     else:
         np.testing.assert_allclose(short.dq, step.dq, atol=1e-10)
+
+
+def test_an_undamped_balance_step_stays_within_its_rows():
+    """Damping 0 on the full coupled8 humanoid's balance tasks, first step: the last level's
+    working set nearly fills what the levels above leave free (a Gram matrix conditioned
+    about 1e12).  The primal fallback ended 7e-3 past a row here; the dual method's answer
+    is within 1e-6 of every row, and the levels above hold the task values the primal
+    method alone (no cap, no predictor) gives them."""
+    from solver.models import build_model
+    from solver.scenarios import balance
+
+    scenario = balance(build_model("coupled8", "full"), damping=0.0)
+    solver, q = scenario.solver, scenario.q0
+    levels, _, _ = solver._levels(solver._forward(q))
+    s = solver._setup
+    rows = HardRows(s.hard_a, s.hard_ab, solver._hard_bounds(q), len(s.U))
+    args = (levels, s.basis, solver._pull_back(q), solver._level_damping(levels), rows)
+    rest = (None, solver.rank_tol, solver._level_bands(levels))
+    assert max(solver._level_damping(levels)) == 0.0
+    step = exact_step(*args, *rest)
+    primal = exact_step(*args, *rest, cap=100_000, predict=False)
+    assert not step.capped and not step.recovered
+    assert np.max(rows.A @ step.dq - rows.b) <= 1e-6
+    # (The primal method relaxes a row added again by k 1e-10, which the undamped levels'
+    # floor of 1e-3 turns into up to ~1e-7 on their task values.)
+    for level in levels[:3]:
+        J = level.jacobian
+        np.testing.assert_allclose(J @ step.dq, J @ primal.dq, rtol=0.0, atol=1e-6)
