@@ -177,6 +177,9 @@ class _LevelQP:
             return (*self._primal(slack, seeds, cap), 0)
         found, best, tried, dual = self._predict(slack, seeds, _ADDS)
         if found is None:  # once more from its best set, one row joining at a time
+            # (Its rows computed afresh: a row's product rounds differently in another batch,
+            # and a capped step downstream amplifies that into another trajectory.)
+            self._known[:] = False
             found, best, more, last = self._predict(slack, best, 1)
             tried, dual = tried + more, last or dual
         if found is not None:
