@@ -295,8 +295,8 @@ class _LevelQP:
             inW[W] = True
             implied = np.zeros(len(slack), dtype=bool)  # dependent on W, barely violated
             if np.count_nonzero((over > tol) & ~inW & ~short) > cap - changes:
-                # More rows to meet than changes left (each change meets about one: on the
-                # replay set every such start needed 3-6 times its cap): hand over at once.
+                # More rows to meet than changes left (each change meets about one: none of
+                # the 93 such corrections on the replay set, cap 10, needed fewer than 16).
                 return y, W.tolist(), changes, False
             while True:
                 cand = np.where(inW | short | implied, -np.inf, over - tol)
