@@ -56,7 +56,8 @@ _CROSSED = 1e-8  # a fallback primal answer this far past a row is tried again
 _ADDS = 4  # the most violated rows that join the predictor's working set per iteration
 #: How far past a row the dual method's answer may end: nearly dependent rows in an undamped
 #: level's working set (damping 0: a Gram matrix conditioned about 1e12) leave its equality
-#: solve up to a few 1e-7 off; the primal method from there ended 1e-3 to 0.3 past a row.
+#: solve, and a violated row that depends on it, up to a few 1e-7 off; the primal method
+#: from there ended 1e-3 to 0.3 past a row.
 _ILL = 1e-6
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
@@ -172,7 +173,8 @@ class _LevelQP:
         (:meth:`_primal`) take over, seeded with the predictor's best working set: a
         feasible point at its cap (the second-order correction's budget), or the KKT point
         (should it stop at its cap, or end more than :data:`_CROSSED` past a row, it is run
-        again from the given seeds, then from none, and the least violating answer kept)."""
+        again from the given seeds, then from none, and the least violating answer kept,
+        the dual method's last iterate among them)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
         found, best, tried, dual = self._predict(slack, seeds, _ADDS)
@@ -185,22 +187,23 @@ class _LevelQP:
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
-        tries = []
-        out = self._dual(slack, dual, cap)
-        if out is not None and out[3]:
-            y, W, count, _ = out
-            left = slack - self.AB @ y
-            if float(np.max(-left, initial=0.0)) <= _ILL:
-                return y, np.maximum(left, 0.0), W, count, False, tried
+        y, W, count, done = self._dual(slack, dual, cap)
+        left = slack - self.AB @ y
+        excess = float(np.max(-left, initial=0.0))
+        if done and excess <= _ILL:
+            return y, np.maximum(left, 0.0), W, count, False, tried
         # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
         # took for implied: then it runs again from the given seeds, then from none, and the
-        # least violating of its answers is kept.
+        # least violating of its answers is kept (or the dual method's last iterate, should
+        # it be less violating: round-off stalled it on a nearly dependent working set).
+        tries = []
         for start in (best, seeds, ()):
             out = self._primal(slack, start, cap)
-            excess = float(np.max(self.AB @ out[0] - slack, initial=0.0))
-            if not out[4] and excess <= _CROSSED:
+            over = float(np.max(self.AB @ out[0] - slack, initial=0.0))
+            if not out[4] and over <= _CROSSED:
                 return (*out, tried)
-            tries.append((excess, len(tries), out))
+            tries.append((over, len(tries), out))
+        tries.append((excess, len(tries), (y, np.maximum(left, 0.0), W, count, False)))
         return (*min(tries)[2], tried)
 
     def _predict(
@@ -265,7 +268,7 @@ class _LevelQP:
 
     def _dual(
         self, slack: np.ndarray, start: Sequence[int], cap: int
-    ) -> tuple[np.ndarray, list[int], int, bool] | None:
+    ) -> tuple[np.ndarray, list[int], int, bool]:
         """The dual active set of Goldfarb and Idnani (1983) from ``start``, a working set
         whose equality-constrained minimiser has no negative multiplier (dual feasible; the
         empty set always is): the most violated row is pushed to its bound, its multiplier
@@ -273,8 +276,8 @@ class _LevelQP:
         on the way (a partial step), so the objective grows at every step and no working set
         repeats.  Every iterate but the last is infeasible, so it answers only at the KKT
         point: ``(y, W, changes, True)``; at the cap (or where more rows are violated at its
-        start than it has changes left) its last iterate with ``False``; ``None`` if
-        round-off stalls it.
+        start than it has changes left), or where round-off stalls it, its last iterate
+        with ``False``.
 
         The working set's Gram matrix is bordered or cut per change (never recomputed); the
         answer is then solved afresh from its working set and accepted only if it is
@@ -307,7 +310,7 @@ class _LevelQP:
                     return y, W.tolist(), changes, False
                 self._cache(np.array([p]))
                 if short[p]:
-                    return None  # violated, yet outside this level's freedom: cannot be met
+                    return y, W.tolist(), changes, False  # outside this level's freedom
                 a, ha = AP[p], HA[p]
                 whole = float(a @ ha)
                 mu_p = 0.0
@@ -330,8 +333,8 @@ class _LevelQP:
                         part, j = max(float(ratios[k]), 0.0), int(falling[k])
                     t = min(full, part)
                     if not np.isfinite(t):  # p depends on W with nothing to release
-                        if over[p] > _CROSSED:
-                            return None  # round-off: a row so far past cannot be implied
+                        if over[p] > _ILL:  # round-off: a row so far past is not implied
+                            return y, W.tolist(), changes, False
                         implied[p] = True  # implied by W up to round-off (as the primal's)
                         break
                     if np.isfinite(full) and t > 0.0:
@@ -363,9 +366,9 @@ class _LevelQP:
             left = slack - self.AB @ y
             left[W] = np.maximum(left[W], 0.0)
             least = -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
-            if np.all(left >= -np.where(implied, _CROSSED, tol)) and np.all(mu >= least):
+            if np.all(left >= -np.where(implied, _ILL, tol)) and np.all(mu >= least):
                 return y, W.tolist(), changes, True
-        return None
+        return y, W.tolist(), changes, False
 
     def _dual_start(
         self, W: np.ndarray, slack: np.ndarray, fresh: bool = False
