@@ -15,7 +15,9 @@ the level ends only at its KKT point (or at an iteration cap: not optimal, and f
 ill-conditioned seeds not always feasible).  In front of that primal method, a primal-dual
 predictor (:meth:`_LevelQP._predict`) changes many rows per iteration from the same seeds
 and answers only with a point it checked to be the KKT point; when it cycles or diverges,
-its best working set seeds the primal method.  Then its task value is pinned
+the dual active set of Goldfarb and Idnani (:meth:`_LevelQP._dual`) goes on from its last
+dual-feasible working set (globally convergent, one change per iteration, exact at the
+end), and the primal method remains as a last resort.  Then its task value is pinned
 (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no lower level can
 change it.  With nothing active this is exactly
 :func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
@@ -52,6 +54,11 @@ PREDICT_CAP = 12
 _ROUND = 1e-10  # the predictor's round-off on a violation (the bound of a row counted active)
 _CROSSED = 1e-8  # a fallback primal answer this far past a row is tried again
 _ADDS = 4  # the most violated rows that join the predictor's working set per iteration
+#: How far past a row the dual method's answer may end: nearly dependent rows in an undamped
+#: level's working set (damping 0: a Gram matrix conditioned about 1e12) leave its equality
+#: solve, and a violated row that depends on it, up to a few 1e-7 off; the primal method
+#: from there ended 1e-3 to 0.3 past a row.
+_ILL = 1e-6
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
 
 
@@ -128,6 +135,21 @@ class _LevelQP:
         P: np.ndarray | None,
     ):
         self.zu, self.hinv, self.AB, self.P = zu, hinv, AB, P
+        # Rows within P and their H^-1 images (as rows), filled as rows are first used; which
+        # rows are filled, and which are (nearly) outside this level's freedom.
+        self._AP, self._HA = np.empty((2, *AB.shape))
+        self._known, self._short = np.zeros((2, len(AB)), dtype=bool)
+
+    def _cache(self, W: np.ndarray) -> bool:
+        """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level;
+        whether any was new."""
+        new = W[~self._known[W]]
+        if not len(new):
+            return False
+        a = self.rows(new)
+        self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
+        self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+        return True
 
     def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
         A = self.AB[np.asarray(W, dtype=np.intp)]
@@ -142,35 +164,51 @@ class _LevelQP:
 
         ``predict``: first try the primal-dual predictor (:meth:`_predict`) from the seeds,
         :data:`_ADDS` rows joining at most per iteration, then, if it gave up, once more from
-        its best set with one; if it reaches the KKT point that is the answer, else its best
-        working set seeds the primal active set (:meth:`_primal`), which ends at the KKT
-        point from any well-conditioned seeds (should it stop at its cap from those, or end
-        more than :data:`_CROSSED` past a row, it is run again from the given seeds, then
-        from none)."""
+        its best set with one.  It is only locally convergent: on a level whose
+        unconstrained step crosses dozens of rows, or with nearly dependent rows, it cycles
+        or diverges.  Then the dual method (:meth:`_dual`) goes on from its last working
+        set with no negative multiplier: it cannot cycle, needs about one change per row
+        active at the end and not in that set, and answers only at the KKT point.  Only if
+        it reaches ``cap`` changes (or round-off stalls it) does the primal active set
+        (:meth:`_primal`) take over, seeded with the predictor's best working set: a
+        feasible point at its cap (the second-order correction's budget), or the KKT point
+        (should it stop at its cap, or end more than :data:`_CROSSED` past a row, it is run
+        again from the given seeds, then from none, and the least violating answer kept,
+        the dual method's last iterate among them)."""
         if not predict:
             return (*self._primal(slack, seeds, cap), 0)
-        found, best, tried = self._predict(slack, seeds, _ADDS)
+        found, best, tried, dual = self._predict(slack, seeds, _ADDS)
         if found is None:  # once more from its best set, one row joining at a time
-            found, best, more = self._predict(slack, best, 1)
-            tried += more
+            # (Its rows computed afresh: a row's product rounds differently in another batch,
+            # and a capped step downstream amplifies that into another trajectory.)
+            self._known[:] = False
+            found, best, more, last = self._predict(slack, best, 1)
+            tried, dual = tried + more, last or dual
         if found is not None:
             y, W = found
             return y, slack - self.AB @ y, W, 0, False, tried
+        y, W, count, done = self._dual(slack, dual, cap)
+        left = slack - self.AB @ y
+        excess = float(np.max(-left, initial=0.0))
+        if done and excess <= _ILL:
+            return y, np.maximum(left, 0.0), W, count, False, tried
         # From ill-conditioned seeds the primal method can stop at its cap or cross a row it
         # took for implied: then it runs again from the given seeds, then from none, and the
-        # least violating of its answers is kept.
+        # least violating of its answers is kept (or the dual method's last iterate, should
+        # it be less violating: round-off stalled it on a nearly dependent working set).
         tries = []
         for start in (best, seeds, ()):
             out = self._primal(slack, start, cap)
-            excess = float(np.max(self.AB @ out[0] - slack, initial=0.0))
-            if not out[4] and excess <= _CROSSED:
+            over = float(np.max(self.AB @ out[0] - slack, initial=0.0))
+            if not out[4] and over <= _CROSSED:
                 return (*out, tried)
-            tries.append((excess, len(tries), out))
+            tries.append((over, len(tries), out))
+        tries.append((excess, len(tries), (y, np.maximum(left, 0.0), W, count, False)))
         return (*min(tries)[2], tried)
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int
-    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int]:
+    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int, list[int]]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
         {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
@@ -181,25 +219,19 @@ class _LevelQP:
         wander or cycle on a general QP), so it also stops once its largest violation grows
         to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
         (else ``None``), the rows with positive multipliers of its least violated iterate
-        (seeds for the primal method: a consistent set, unlike the rows it was about to add)
-        and the iterations."""
-        m = len(slack)
-        AP = np.empty((m, len(self.zu)))  # rows within P, filled as rows are first used
-        HA = np.empty((m, len(self.zu)))  # their H^-1 images (as rows)
-        known = np.zeros(m, dtype=bool)
-        short = np.zeros(m, dtype=bool)
-        W = np.fromiter(dict.fromkeys(int(i) for i in seeds), dtype=np.intp)
+        (seeds for the primal method: a consistent set, unlike the rows it was about to add),
+        the iterations, and its last working set with no negative multiplier (where the
+        dual method starts; empty if there was none)."""
+        AP, HA, short = self._AP, self._HA, self._short
+        W = np.array(list(dict.fromkeys(seeds)), dtype=np.intp)
         seen: set[frozenset[int]] = set()
         tol = _ROUND * (1.0 + np.abs(slack))  # round-off allowed on each row's violation
         it, least, growth, best = 0, np.inf, np.inf, list(seeds)
+        dual: list[int] = []  # the last working set with no negative multiplier
         while it < PREDICT_CAP:
             it += 1
             seen.add(frozenset(W.tolist()))
-            new = W[~known[W]]
-            if len(new):
-                a = self.rows(new)
-                AP[new], HA[new], known[new] = a, self.hinv(a.T).T, True
-                short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+            if self._cache(W):
                 W = W[~short[W]]
             if len(W):
                 AW, X = AP[W], HA[W]
@@ -217,11 +249,13 @@ class _LevelQP:
             violated = np.flatnonzero(over > tol)
             positive = mu > 0.0
             if positive.all() and not len(violated):
-                return (y, W.tolist()), W.tolist(), it  # W repeats: the KKT point
+                return (y, W.tolist()), W.tolist(), it, W.tolist()  # W repeats: the KKT point
+            if np.all(mu >= 0.0):
+                dual = W.tolist()
             kept = W[positive]
             worst = float(over[violated].max()) if len(violated) else 0.0
             if worst > _DIVERGE * growth:  # diverging (the method is only locally convergent)
-                return None, best, it
+                return None, best, it, dual
             if worst <= least:
                 least, best = worst, kept.tolist()
             if worst > 0.0:
@@ -229,8 +263,137 @@ class _LevelQP:
             # The most violated few join: adding every violated row at once overshoots.
             W = np.concatenate([kept, violated[np.argsort(-over[violated])[:adds]]])
             if frozenset(W.tolist()) in seen:  # a cycle: the primal method takes over
-                return None, best, it
-        return None, best, it
+                return None, best, it, dual
+        return None, best, it, dual
+
+    def _dual(
+        self, slack: np.ndarray, start: Sequence[int], cap: int
+    ) -> tuple[np.ndarray, list[int], int, bool]:
+        """The dual active set of Goldfarb and Idnani (1983) from ``start``, a working set
+        whose equality-constrained minimiser has no negative multiplier (dual feasible; the
+        empty set always is): the most violated row is pushed to its bound, its multiplier
+        growing while the working set's shrink, a row whose multiplier reaches zero leaving
+        on the way (a partial step), so the objective grows at every step and no working set
+        repeats.  Every iterate but the last is infeasible, so it answers only at the KKT
+        point: ``(y, W, changes, True)``; at the cap (or where more rows are violated at its
+        start than it has changes left), or where round-off stalls it, its last iterate
+        with ``False``.
+
+        The working set's Gram matrix is bordered or cut per change (never recomputed); the
+        answer is then solved afresh from its working set and accepted only if it is
+        feasible with no negative multiplier, else the method goes on from there (twice at
+        most)."""
+        AP, HA, short = self._AP, self._HA, self._short
+        tol = _ROUND * (1.0 + np.abs(slack))
+        W = np.array(list(dict.fromkeys(start)), dtype=np.intp)
+        self._cache(W)
+        W = W[~short[W]]
+        changes = 0
+        for _ in range(3):
+            W, mu, S = self._dual_start(W, slack)
+            y = self.zu - mu @ HA[W] if len(W) else self.zu.copy()
+            over = self.AB @ y - slack
+            over[W] = 0.0
+            inW = np.zeros(len(slack), dtype=bool)
+            inW[W] = True
+            implied = np.zeros(len(slack), dtype=bool)  # dependent on W, barely violated
+            if np.count_nonzero((over > tol) & ~inW & ~short) > cap - changes:
+                # More rows to meet than changes left (each change meets about one: none of
+                # the 93 such corrections on the replay set, cap 10, needed fewer than 16).
+                return y, W.tolist(), changes, False
+            while True:
+                cand = np.where(inW | short | implied, -np.inf, over - tol)
+                p = int(np.argmax(cand))
+                if cand[p] <= 0.0:
+                    break  # feasible and dual feasible: the KKT point (checked below)
+                if changes >= cap:
+                    return y, W.tolist(), changes, False
+                self._cache(np.array([p]))
+                if short[p]:
+                    return y, W.tolist(), changes, False  # outside this level's freedom
+                a, ha = AP[p], HA[p]
+                whole = float(a @ ha)
+                mu_p = 0.0
+                while True:  # raise p's multiplier until p is met (or a row must leave first)
+                    if len(W):
+                        X = HA[W]
+                        v = X @ a  # AW H^-1 a
+                        r = _solve(S, v)  # how the working set's multipliers fall per unit
+                        z = ha - r @ X  # how y falls per unit
+                    else:
+                        v = r = np.zeros(0)
+                        z = ha
+                    curv = float(a @ z)  # the part of a new to W, in the H^-1 metric
+                    full = over[p] / curv if curv > _DEPENDENT * whole else np.inf
+                    falling = np.flatnonzero(r > 1e-14 * (1.0 + float(np.abs(r).max(initial=0.0))))
+                    part, j = np.inf, -1
+                    if len(falling):
+                        ratios = mu[falling] / r[falling]
+                        k = int(np.argmin(ratios))
+                        part, j = max(float(ratios[k]), 0.0), int(falling[k])
+                    t = min(full, part)
+                    if not np.isfinite(t):  # p depends on W with nothing to release
+                        if over[p] > _ILL:  # round-off: a row so far past is not implied
+                            return y, W.tolist(), changes, False
+                        implied[p] = True  # implied by W up to round-off (as the primal's)
+                        break
+                    if np.isfinite(full) and t > 0.0:
+                        y = y - t * z
+                        over = over - t * (self.AB @ z)
+                    mu = mu - t * r
+                    mu_p += t
+                    changes += 1
+                    if t == full:  # p reaches its bound: it joins (S bordered)
+                        k = len(W)
+                        grown = np.empty((k + 1, k + 1))
+                        grown[:k, :k], grown[k, k] = S, whole
+                        grown[:k, k] = grown[k, :k] = v
+                        S = grown
+                        W = np.append(W, p)
+                        mu = np.append(np.maximum(mu, 0.0), mu_p)
+                        inW[p], over[p] = True, 0.0
+                        break
+                    # Row j's multiplier reached zero: it leaves.
+                    keep = np.arange(len(W)) != j
+                    S = S[np.ix_(keep, keep)]
+                    inW[W[j]] = False
+                    W, mu = W[keep], np.maximum(mu[keep], 0.0)
+                    if changes >= cap:
+                        return y, W.tolist(), changes, False
+            # The answer afresh from its working set: accepted if it is the KKT point.
+            W, mu, _ = self._dual_start(W, slack, fresh=True)
+            y = self.zu - mu @ HA[W] if len(W) else self.zu
+            left = slack - self.AB @ y
+            left[W] = np.maximum(left[W], 0.0)
+            least = -1e-12 * max(1.0, float(np.abs(mu).max(initial=0.0)))
+            if np.all(left >= -np.where(implied, _ILL, tol)) and np.all(mu >= least):
+                return y, W.tolist(), changes, True
+        return y, W.tolist(), changes, False
+
+    def _dual_start(
+        self, W: np.ndarray, slack: np.ndarray, fresh: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A working set (the rows of ``W`` independent of those before them), the
+        multipliers of its equality-constrained minimiser and its Gram matrix; unless
+        ``fresh``, rows with negative multipliers are left out (the dual method needs none),
+        or, should that not settle in two rounds, the empty set."""
+        if not len(W):
+            return W, np.zeros(0), np.zeros((0, 0))
+        AW, X = self._AP[W], self._HA[W]
+        S = AW @ X.T
+        if not _cholesky_ok(S):
+            keep = _independent_rows(S)
+            W, AW, S = W[keep], AW[keep], S[np.ix_(keep, keep)]
+        rhs = AW @ self.zu - slack[W]
+        if fresh:
+            return W, _solve(S, rhs), S
+        for _ in range(2):  # rows with negative multipliers leave (round-off in the start)
+            mu = _solve(S, rhs)
+            ok = mu >= 0.0
+            if ok.all():
+                return W, mu, S
+            W, AW, S, rhs = W[ok], AW[ok], S[np.ix_(ok, ok)], rhs[ok]
+        return W[:0], np.zeros(0), np.zeros((0, 0))  # from nothing: always dual feasible
 
     def _primal(
         self, slack: np.ndarray, seeds: Sequence[int], cap: int
@@ -466,7 +629,8 @@ def exact_step(
     # feasible) and pulled back as far as the others allow, above every task: user rows
     # first, then the box.  A row that got back keeps its bound; one still past it is held
     # where it got to.
-    for group in (np.arange(rows.user), np.arange(rows.user, len(true))):
+    past = bool(np.any(true < -_RECOVER))  # (else nothing to recover: the loop is skipped)
+    for group in (np.arange(rows.user), np.arange(rows.user, len(true))) if past else ():
         bad = group[true[group] < -_RECOVER]
         if not len(bad):
             continue
@@ -481,7 +645,7 @@ def exact_step(
     working: list[tuple[int, ...]] = []
     ranks: list[int] = []
     partial: list[np.ndarray] = []
-    bands = band if isinstance(band, Sequence) else [band] * len(levels)
+    bands = band if isinstance(band, (list, tuple)) else [band] * len(levels)
     for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
         Jz, target = _reduce(level, basis, dq0)
         M = Jz if P is None else Jz @ P
@@ -503,7 +667,7 @@ def exact_step(
         y, slack, W, count, hit, tried = qp.solve(slack, carry, cap, predict)
         z += y
         changes, capped, carry, predicted = changes + count, capped or hit, W, predicted + tried
-    active = tuple(int(i) for i in np.flatnonzero(slack <= 1e-10))
+    active = tuple(np.flatnonzero(slack <= 1e-10).tolist())
     return ExactStep(
         dq0 + basis @ z,
         (),
