@@ -86,7 +86,8 @@ class HardRows:
 class ExactStep(Step):
     """A step of :func:`exact_step`: also the rows active at the end, each level's working
     set (to seed the next iteration), how many rows were added or released in all, and
-    whether a level stopped at its iteration cap (feasible, not optimal)."""
+    whether a level stopped at its iteration cap or was cut back to a row its answer
+    crossed (feasible, not optimal)."""
 
     active: tuple[int, ...] = ()
     working: tuple[tuple[int, ...], ...] = ()
@@ -204,7 +205,19 @@ class _LevelQP:
                 return (*out, tried)
             tries.append((over, len(tries), out))
         tries.append((excess, len(tries), (y, np.maximum(left, 0.0), W, count, False)))
-        return (*min(tries)[2], tried)
+        over, _, (y, left, W, count, hit) = min(tries)
+        if over > _CROSSED:  # still past a row: cut back to it (from y = 0, feasible)
+            y = self._cut_back(y, slack)
+            left, hit = np.maximum(slack - self.AB @ y, 0.0), True
+        return y, left, W, count, hit, tried
+
+    def _cut_back(self, y: np.ndarray, slack: np.ndarray) -> np.ndarray:
+        """``t y`` for the largest ``t`` in [0, 1] that crosses no row: the guard that keeps
+        every answer feasible (the start ``y = 0`` is), at the cost of its optimality."""
+        moved = self.AB @ y
+        towards = moved > slack
+        t = float(np.min(np.maximum(slack[towards], 0.0) / moved[towards], initial=1.0))
+        return min(t, 1.0) * y
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int

@@ -241,10 +241,12 @@ def test_an_undamped_level_against_a_tight_box(seed):
 def test_an_undamped_balance_step_stays_within_its_rows():
     """Damping 0 on the full coupled8 humanoid's balance tasks, first step: the last level's
     working set nearly fills what the levels above leave free (a Gram matrix conditioned
-    about 1e12).  The primal fallback ended 7e-3 past a row here; the dual method's answer
-    is within 1e-5 of every row (8e-8 with numpy 2.5's LAPACK; with numpy 1.26's round-off
-    stalls it 2.4e-6 past one, still the least violating answer), and the levels above hold
-    the task values the primal method alone (no cap, no predictor) gives them."""
+    about 1e12).  The primal fallback ended 7e-3 past a row here.  The step is within 1e-5
+    of every row, always: where the dual method reaches the optimum (8e-8 past a row with
+    numpy 2.5's LAPACK) the levels above hold the task values the primal method alone (no
+    cap, no predictor) gives them; where round-off stalls it and every fallback ends past a
+    row (numpy 1.26 on this kinematics' round-off: 6.85e-3), the answer is cut back to the
+    row it crossed and flagged ``capped`` (feasible, not optimal)."""
     from solver.models import build_model
     from solver.scenarios import balance
 
@@ -258,8 +260,14 @@ def test_an_undamped_balance_step_stays_within_its_rows():
     assert max(solver._level_damping(levels)) == 0.0
     step = exact_step(*args, *rest)
     primal = exact_step(*args, *rest, cap=100_000, predict=False)
-    assert not step.capped and not step.recovered
+    assert not step.recovered
     assert np.max(rows.A @ step.dq - rows.b) <= 1e-5
+    if step.capped:  # cut back: feasible, and it still moved towards the levels' goals
+        first = levels[0]
+        assert np.linalg.norm(first.target - first.jacobian @ step.dq) < np.linalg.norm(
+            first.target
+        )
+        return
     # (The primal method relaxes a row added again by k 1e-10, which the undamped levels'
     # floor of 1e-3 turns into up to ~1e-7 on their task values.)
     for level in levels[:3]:
