@@ -94,7 +94,10 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="coupled vs uncoupled spine on a figure-eight")
     d.add_argument("--out", required=True, help="output folder")
     d.add_argument("--cycles", type=int, default=100, help="figure-eight cycles to bake")
-    d.add_argument("--period", type=int, default=48, help="frames per cycle")
+    d.add_argument("--period", type=int, default=30,
+                   help="frames per cycle (default 30: the periodic grid's base condition)")
+    d.add_argument("--iterations", type=int, default=3,
+                   help="solver iterations a frame (default 3: the grid's base condition)")
     d.add_argument("--spine", default="8", choices=("8", "24"), help="spine joints per model")
     d.add_argument("--resolution", type=int, nargs=2, default=(1280, 720), metavar=("X", "Y"))
     d.add_argument("--quiet", "-q", action="store_true")
@@ -378,8 +381,11 @@ def cmd_demo(args, launcher: str) -> int:
         raise CliError("--cycles must be at least 1", EXIT_USAGE)
     if args.period < 4:
         raise CliError("--period must be at least 4 frames", EXIT_USAGE)
+    if args.iterations < 1:
+        raise CliError("--iterations must be at least 1", EXIT_USAGE)
     summary = demo.run(args.out, cycles=args.cycles, period=args.period, spine=args.spine,
-                       resolution=tuple(args.resolution), quiet=args.quiet)
+                       iterations=args.iterations, resolution=tuple(args.resolution),
+                       quiet=args.quiet)
     print(f"{PROG} demo: {summary}", flush=True)
     return EXIT_OK
 

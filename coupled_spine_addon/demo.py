@@ -6,6 +6,13 @@ ground (high priority), the centre of mass stays between the feet (highest prior
 are baked over N cycles in one pass; the drift per cycle (joint-space distance to the first
 cycle's posture at the same phase) shows how coupling keeps the spine from wandering.
 
+The set-up is the base condition of the periodic grid (``solver.experiments.grid``,
+docs/experiments.md), so that the picture compares what the grid measured: the exact step,
+the solver's periodic damping, an eight 0.5 m wide and half as high, 0.4 m in front of and
+0.25 m below the T-pose hands, each hand 0.35 m towards the middle (the bar), 30 frames a
+cycle, 3 iterations a frame (tolerance 1e-6), no posture task, and the first frame converged
+from the rest pose (300 iterations) before the bake.
+
 Writes ``demo.blend`` (the baked scene), ``demo.png`` (Workbench render of both postures after
 the last cycle, proxy bodies, spine highlighted) and ``drift.json``.
 """
@@ -21,16 +28,21 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from . import bake, periodic, proxy
+from . import bake, periodic, proxy, solving
 from .headless import Progress, save_blend_atomic
+from .solver.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
 FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),
         ("r_talocrural", "HEAD"), ("r_metatarsophalangeal_2", "TAIL"))
 HANDS = (("l", "l_radiocarpal"), ("r", "r_radiocarpal"))
-#: Figure-eight centre relative to each hand's rest position (x towards the body's middle).
-HAND_OFFSET = (0.45, -0.35, -0.2)
+#: Figure-eight centre relative to each hand's rest position (x towards the body's middle,
+#: -y to the front): the periodic grid's bar, for the add-on's 1.75 m humanoid.
+HAND_OFFSET = (BAR_INSET, EIGHT_CENTRE[1], EIGHT_CENTRE[2])
 PRIORITY_COM, PRIORITY_FEET, PRIORITY_HANDS = 3, 2, 0
+#: The grid's base condition: frames a cycle, iterations a frame and their tolerance, and
+#: the iterations that converge the first frame from the rest pose before the bake.
+PERIOD, ITERATIONS, TOLERANCE, WARMUP = 30, 3, 1e-6, 300
 
 SPINE_COLOR = (0.95, 0.45, 0.15, 1.0)
 BODY_COLOR = (0.72, 0.74, 0.78, 1.0)
@@ -54,8 +66,10 @@ def spine_bones(obj) -> set[str]:
     return {b.name for c in obj.data.collections if c.name in SPINE_REGIONS for b in c.bones}
 
 
-def build_humanoid(label: str, spine: str, x: float, *, size: float, period: int):
-    """One humanoid with its goals (feet, centre of mass, hands on a figure-eight)."""
+def build_humanoid(label: str, spine: str, x: float, *, size: float, period: int,
+                   iterations: int = ITERATIONS):
+    """One humanoid with its goals (feet, centre of mass, hands on a figure-eight) and the
+    grid's solver settings (``iterations`` a frame)."""
     scene = bpy.context.scene
     scene.cursor.location = (x, 0.0, 0.0)
     _run(bpy.ops.coupled_spine.add_humanoid, spine=spine, body="FULL", live=False)
@@ -63,7 +77,11 @@ def build_humanoid(label: str, spine: str, x: float, *, size: float, period: int
     obj.name = label
     settings = obj.coupled_spine
     settings.use_posture = False  # no pull towards the rest pose: it would hide the drift
-    settings.iterations = 20
+    settings.inequality_method = "EXACT"
+    settings.damping = PERIODIC_DAMPING
+    settings.iterations = iterations
+    settings.tolerance = TOLERANCE
+    settings.min_progress = 0.0  # a fixed count of iterations a frame, as the grid
     for bone, point in FEET:
         _run(bpy.ops.coupled_spine.add_goal, kind="POSITION", bone=bone, point=point,
              priority=PRIORITY_FEET)
@@ -188,7 +206,7 @@ def _stage(scene, xs, resolution) -> None:
     camera = bpy.data.objects.new("camera", cam_data)
     scene.collection.objects.link(camera)
     centre = Vector((0.5 * (xs[0] + xs[1]), 0.0, 0.92))
-    direction = Vector((0.3, -1.0, 0.12)).normalized()  # front, a little from the right
+    direction = Vector((0.75, -1.0, 0.15)).normalized()  # front right: shows a forward lean
     camera.location = centre + 7.2 * direction
     camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
     scene.camera = camera
@@ -209,16 +227,18 @@ def _stage(scene, xs, resolution) -> None:
     scene.world = world
 
 
-def build_scene(*, cycles: int, period: int, spine: str = "8", size: float = 0.5,
-                spacing: float = 1.9) -> dict:
+def build_scene(*, cycles: int, period: int, spine: str = "8", size: float = EIGHT_SIZE,
+                spacing: float = 1.9, iterations: int = ITERATIONS) -> dict:
     """A fresh file with both humanoids (not baked); returns what :func:`run` needs."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, cycles * period
     scene.render.fps = 24
     xs = (-0.5 * spacing, 0.5 * spacing)
-    coupled = build_humanoid("Coupled", f"COUPLED{spine}", xs[0], size=size, period=period)
-    uncoupled = build_humanoid("Uncoupled", f"UNCOUPLED{spine}", xs[1], size=size, period=period)
+    coupled = build_humanoid("Coupled", f"COUPLED{spine}", xs[0], size=size, period=period,
+                             iterations=iterations)
+    uncoupled = build_humanoid("Uncoupled", f"UNCOUPLED{spine}", xs[1], size=size,
+                               period=period, iterations=iterations)
     return {"scene": scene, "armatures": (coupled, uncoupled), "xs": xs}
 
 
@@ -229,23 +249,43 @@ def _spine_mask(track, obj) -> np.ndarray:
                      for k, j in enumerate(sk.dof_joint)])
 
 
-def run(out: str, *, cycles: int = 100, period: int = 48, spine: str = "8",
-        resolution=(1280, 720), quiet: bool = False, render: bool = True) -> str:
+def warm_up(scene, armatures, iterations: int = WARMUP) -> None:
+    """Converge the first frame from the rest pose (``iterations`` at most), as the grid does
+    before its first cycle; the pose shown is then where the bake starts."""
+    scene.frame_set(scene.frame_start)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    for obj in armatures:  # a new humanoid shows its rest pose
+        outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
+                                         iterations=iterations)
+        if outcome.result is None:
+            why = outcome.problems[0] if outcome.problems else "nothing to solve"
+            raise RuntimeError(f"{obj.name}: the first frame could not be solved: {why}")
+
+
+def run(out: str, *, cycles: int = 100, period: int = PERIOD, spine: str = "8",
+        iterations: int = ITERATIONS, resolution=(1280, 720), quiet: bool = False,
+        render: bool = True) -> str:
     """Build, bake, render and save the demo into folder ``out``; return a summary line."""
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    built = build_scene(cycles=cycles, period=period, spine=spine)
+    built = build_scene(cycles=cycles, period=period, spine=spine, iterations=iterations)
     scene, armatures = built["scene"], built["armatures"]
     progress = Progress("demo", quiet)  # the same progress lines as the bake command
-    # Every frame solved (no settled cycle repeated): the demo measures the solver's drift.
+    warm_up(scene, armatures)
+    # Every frame solved (no settled cycle repeated): the demo measures the solver's drift;
+    # from the converged first frame (not the rest pose), as the grid's cycle 1.
     baker = bake.Baker(scene, list(armatures), 1, cycles * period, period=period,
-                       cycle_tolerance=0.0)
+                       cycle_tolerance=0.0, from_rest=False)
     report = baker.run(progress)
 
     drift = {"cycles": cycles, "period_frames": period, "frames": report.frames,
              "bake_seconds": report.seconds, "frames_per_second": report.frames_per_second,
-             "spine_model": spine,
+             "spine_model": spine, "iterations_per_frame_setting": iterations,
+             "set_up": "the periodic grid's base condition (docs/experiments.md): exact step, "
+                       f"damping {PERIODIC_DAMPING:g}, eight {EIGHT_SIZE:g} m, "
+                       f"{iterations} iterations a frame, no posture task, first frame "
+                       f"converged ({WARMUP} iterations)",
              "metric": "drift: per cycle, RMS over the cycle's frames of the joint-space "
                        "distance (radians, rotational dofs) to the posture at the same phase of "
                        "cycle 1; change: the same distance to the cycle before (0 once the "
@@ -274,8 +314,8 @@ def run(out: str, *, cycles: int = 100, period: int = 48, spine: str = "8",
         model = drift["models"][obj.name.lower()]
         _label(f"{obj.name} spine ({obj.data.coupled_spine.model.split('/')[0]})",
                (obj.location.x, 0.0, 1.98))
-        _label(f"spine, cycle {cycles}: drift {model['spine_drift_per_cycle'][-1]:.3f} rad, "
-               f"change {model['spine_change_per_cycle'][-1]:.4f} rad",
+        _label(f"cycle {cycles}, drift from cycle 1: spine {model['spine_drift_per_cycle'][-1]:.2f}"
+               f" rad, whole body {model['drift_per_cycle'][-1]:.2f} rad",
                (obj.location.x, 0.0, 1.87), size=0.06)
     _stage(scene, built["xs"], resolution)
     scene.frame_set(cycles * period)
