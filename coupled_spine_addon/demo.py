@@ -38,7 +38,10 @@ FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),
 HANDS = (("l", "l_radiocarpal"), ("r", "r_radiocarpal"))
 #: Figure-eight centre relative to each hand's rest position (x towards the body's middle,
 #: -y to the front): the periodic grid's bar, for the add-on's 1.75 m humanoid.
-HAND_OFFSET = (BAR_INSET, EIGHT_CENTRE[1], EIGHT_CENTRE[2])
+BAR_OFFSET = (BAR_INSET, EIGHT_CENTRE[1], EIGHT_CENTRE[2])
+#: The earlier demo's hand offset, which the add-on benchmark's full humanoid still uses
+#: (``bench.build_full`` imports it), so that its figures stay comparable across sessions.
+HAND_OFFSET = (0.45, -0.35, -0.2)
 PRIORITY_COM, PRIORITY_FEET, PRIORITY_HANDS = 3, 2, 0
 #: The grid's base condition: frames a cycle, iterations a frame and their tolerance, and
 #: the iterations that converge the first frame from the rest pose before the bake.
@@ -94,8 +97,8 @@ def build_humanoid(label: str, spine: str, x: float, *, size: float, period: int
         _run(bpy.ops.coupled_spine.add_goal, kind="POSITION", bone=bone, point="TAIL",
              priority=PRIORITY_HANDS)
         goal = settings.tasks[-1].target
-        dx = -HAND_OFFSET[0] if side == "l" else HAND_OFFSET[0]
-        goal.location += Vector((dx, HAND_OFFSET[1], HAND_OFFSET[2]))
+        dx = -BAR_OFFSET[0] if side == "l" else BAR_OFFSET[0]
+        goal.location += Vector((dx, BAR_OFFSET[1], BAR_OFFSET[2]))
         _select_only(goal)
         _run(bpy.ops.coupled_spine.add_periodic_path, shape="FIGURE_EIGHT", plane="XZ",
              size=size, period=float(period), phase=1.0)
