@@ -13,8 +13,9 @@ of batches, CPU clock of this process):
   floor ``solver.bench`` reports is ``eval_ms + plain_ms``;
 - ``exact_warm_ms``: ``exact_step`` seeded with its own answer's working sets (zero
   active-set changes: the best a warm start can do), and ``exact_cold_ms`` unseeded;
-- ``soc_warm_ms``: the second-order correction's exact step (the levels above the lowest,
-  undamped), seeded the same way;
+- ``soc_ms``: the second-order correction as the solver runs it (``Solver._second_order``:
+  the exact step of the levels above the lowest, undamped, at the full step's point, seeded
+  with the step's working sets, and the evaluation of its result);
 - ``lapack_ms``: the LAPACK calls alone that any active-set cascade in numpy must make at
   this pose: per level one SVD of its reduced Jacobian and one Cholesky of its working
   set's Gram matrix (``A_W H^-1 A_W^T``) with its solve, the level's rows and sizes as found.
@@ -120,8 +121,11 @@ def measure(spine: str, export: Path | None) -> dict:
     bands = solver._level_bands(levels)
     warm = exact_step(levels, basis, dq0, damping, rows, None, rt, bands, cold.working)
     m = len(levels) - 1
-    soc_args = (levels[:m], basis, dq0, [0.0] * m, rows, None, rt, bands[:m] if bands else None)
-    soc = exact_step(*soc_args, cold.working[:m], cap=10)
+    # The second-order correction as the solver runs it: at the full step's point, the
+    # levels above the lowest, bounded around the iteration's start, its result evaluated.
+    q_new = solver._wrap(q + cold.dq)
+    new_levels = solver._levels(solver._forward(q_new))[0]
+    solver._warm = (solver._setup, cold.working)
     problems = level_problems(levels, basis, dq0, damping, rows, cold.working, rt)
     if export is not None:
         export.mkdir(parents=True, exist_ok=True)
@@ -151,7 +155,7 @@ def measure(spine: str, export: Path | None) -> dict:
             lambda: exact_step(levels, basis, dq0, damping, rows, None, rt, bands)),
         "exact_warm_ms": median_ms(
             lambda: exact_step(levels, basis, dq0, damping, rows, None, rt, bands, cold.working)),
-        "soc_warm_ms": median_ms(lambda: exact_step(*soc_args, soc.working, cap=10)),
+        "soc_ms": median_ms(lambda: solver._second_order(q_new, new_levels, m, q)),
         "lapack_ms": lapack_floor_ms(problems),
         "lapack_above_ms": lapack_floor_ms(problems[:m]),
         "iteration_ms": median_ms(
@@ -161,7 +165,7 @@ def measure(spine: str, export: Path | None) -> dict:
     row["floor_ms"] = floor
     row["target_ms"] = TARGET_OVER_FLOOR * floor
     row["cheapest_exact_ms"] = 2 * row["eval_ms"] + row["lapack_ms"] + row["lapack_above_ms"]
-    row["ours_warm_ms"] = 2 * row["eval_ms"] + row["exact_warm_ms"] + row["soc_warm_ms"]
+    row["ours_warm_ms"] = row["eval_ms"] + row["exact_warm_ms"] + row["soc_ms"]
     return row
 
 
@@ -173,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = [measure(spine, args.export) for spine in args.spines]
     keys = ["spine", "free_dofs", "hard_rows", "working_sets", "eval_ms", "plain_ms",
-            "floor_ms", "target_ms", "exact_cold_ms", "exact_warm_ms", "soc_warm_ms",
+            "floor_ms", "target_ms", "exact_cold_ms", "exact_warm_ms", "soc_ms",
             "lapack_ms", "lapack_above_ms", "cheapest_exact_ms", "ours_warm_ms",
             "iteration_ms", "warm_predictor_iterations", "warm_equals_cold"]
     for r in rows:
