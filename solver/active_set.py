@@ -144,9 +144,10 @@ class _LevelQP:
     def _cache(self, W: np.ndarray) -> bool:
         """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level;
         whether any was new."""
-        new = W[~self._known[W]]
-        if not len(new):
+        unknown = ~self._known[W]
+        if not unknown.any():
             return False
+        new = W[unknown]
         a = self.rows(new)
         self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
         self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
@@ -186,8 +187,8 @@ class _LevelQP:
             found, best, more, last = self._predict(slack, best, 1)
             tried, dual = tried + more, last or dual
         if found is not None:
-            y, W = found
-            return y, slack - self.AB @ y, W, 0, False, tried
+            y, W, left = found
+            return y, left, W, 0, False, tried
         y, W, count, done = self._dual(slack, dual, cap)
         left = slack - self.AB @ y
         excess = float(np.max(-left, initial=0.0))
@@ -221,7 +222,7 @@ class _LevelQP:
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int
-    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int, list[int]]:
+    ) -> tuple[tuple[np.ndarray, list[int], np.ndarray] | None, list[int], int, list[int]]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
         {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
@@ -230,8 +231,8 @@ class _LevelQP:
         :data:`PREDICT_CAP` iterations pass.  Many rows join or leave per iteration, each
         iteration one small factorisation.  The method is only locally convergent (it can
         wander or cycle on a general QP), so it also stops once its largest violation grows
-        to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
-        (else ``None``), the rows with positive multipliers of its least violated iterate
+        to :data:`_DIVERGE` times its least.  Returns ``(y, W, slack there)`` if it found the
+        KKT point (else ``None``), the rows with positive multipliers of its least violated iterate
         (seeds for the primal method: a consistent set, unlike the rows it was about to add),
         the iterations, and its last working set with no negative multiplier (where the
         dual method starts; empty if there was none)."""
@@ -256,14 +257,18 @@ class _LevelQP:
                 y = self.zu - mu @ X
             else:
                 mu, y = np.zeros(0), self.zu
-            over = self.AB @ y - slack
+            moved = self.AB @ y
+            over = moved - slack
             over[W] = -np.inf
             over[short] = -np.inf
             violated = np.flatnonzero(over > tol)
             positive = mu > 0.0
-            if positive.all() and not len(violated):
-                return (y, W.tolist()), W.tolist(), it, W.tolist()  # W repeats: the KKT point
-            if np.all(mu >= 0.0):
+            if positive.all():
+                if not len(violated):  # W repeats: the KKT point
+                    found = W.tolist()
+                    return (y, found, slack - moved), found, it, found
+                dual = W.tolist()
+            elif (mu >= 0.0).all():
                 dual = W.tolist()
             kept = W[positive]
             worst = float(over[violated].max()) if len(violated) else 0.0
@@ -546,10 +551,10 @@ def _cholesky_ok(S: np.ndarray) -> bool:
     """Whether the Gram matrix of a working set is positive definite with every pivot more
     than :data:`_DEPENDENT` of its diagonal (its rows independent)."""
     try:
-        L = np.linalg.cholesky(S)
+        pivots = np.linalg.cholesky(S).diagonal()
     except np.linalg.LinAlgError:
         return False
-    return bool(np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)))
+    return bool((pivots * pivots > _DEPENDENT * S.diagonal()).all())
 
 
 def _independent_rows(S: np.ndarray) -> np.ndarray:

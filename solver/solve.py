@@ -194,6 +194,10 @@ class Solver:
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
+        # The second-order corrections' own working sets, one per kind (within the line
+        # search's step bound, or after it): undamped levels, at another point, so their sets
+        # are not the iteration's.
+        self._warm_correction: dict[bool, tuple[_Setup, tuple[tuple[int, ...], ...]]] = {}
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -817,7 +821,7 @@ class Solver:
         with ``origin``, the whole iteration from there stays within the step bound."""
         s = self._setup
         damping = [0.0] * m  # undamped (Gauss-Newton): a correction is small, the box bounds it
-        seeds = self._warm[1] if self._warm is not None and self._warm[0] is s else None
+        seeds = self._correction_seeds(m, origin is None)
         step = exact_step(
             levels[:m],
             s.basis,
@@ -830,8 +834,24 @@ class Solver:
             seeds,
             cap=_CORRECTION_CAP,
         )
+        self._warm_correction[origin is None] = (s, step.working)
         q_c = self._wrap(q_new + step.dq)
         return q_c, self._levels(self._forward(q_c))
+
+    def _correction_seeds(self, m: int, after: bool) -> list[tuple[int, ...]] | None:
+        """Each of the first ``m`` levels' seeds for a second-order correction (``after``
+        the line search, or within it): the last such correction's working set of that
+        level, else the last iteration's (the KKT point is unique: the seeds change only how
+        fast it is found)."""
+        s = self._setup
+        main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
+        kept = self._warm_correction.get(after)
+        last = kept[1] if kept is not None and kept[0] is s else ()
+        seeds = [
+            last[k] if k < len(last) and last[k] else main[k] if k < len(main) else ()
+            for k in range(m)
+        ]
+        return seeds if any(seeds) else None
 
     def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
         """The trust region of the next iteration: shrunk (at most by half) to the largest
