@@ -140,18 +140,25 @@ class _LevelQP:
         # rows are filled, and which are (nearly) outside this level's freedom.
         self._AP, self._HA = np.empty((2, *AB.shape))
         self._known, self._short = np.zeros((2, len(AB)), dtype=bool)
+        self._empty = True  # no row known yet
 
     def _cache(self, W: np.ndarray) -> bool:
         """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level;
-        whether any was new."""
-        unknown = ~self._known[W]
-        if not unknown.any():
-            return False
-        new = W[unknown]
+        whether any new one is (nearly) outside this level's freedom."""
+        if self._empty:  # (the first rows of a level: all new)
+            if not len(W):
+                return False
+            new, self._empty = W, False
+        else:
+            unknown = ~self._known[W]
+            if not unknown.any():
+                return False
+            new = W[unknown]
         a = self.rows(new)
         self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
-        self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
-        return True
+        short = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+        self._short[new] = short
+        return bool(short.any())
 
     def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
         A = self.AB[np.asarray(W, dtype=np.intp)]
@@ -183,7 +190,7 @@ class _LevelQP:
         if found is None:  # once more from its best set, one row joining at a time
             # (Its rows computed afresh: a row's product rounds differently in another batch,
             # and a capped step downstream amplifies that into another trajectory.)
-            self._known[:] = False
+            self._known[:], self._empty = False, True
             found, best, more, last = self._predict(slack, best, 1)
             tried, dual = tried + more, last or dual
         if found is not None:
@@ -676,7 +683,7 @@ def exact_step(
         working.append(tuple(W))
         ranks.append(rank)
         partial.append(dq0 + basis @ z)
-        if rank:
+        if rank and (k + 1 < len(levels) or joint_space is not None):  # (else unused)
             P = (np.eye(r) if P is None else P) - Vr.T @ Vr
     if joint_space is not None:
         g = basis.T @ joint_space
