@@ -140,17 +140,25 @@ class _LevelQP:
         # rows are filled, and which are (nearly) outside this level's freedom.
         self._AP, self._HA = np.empty((2, *AB.shape))
         self._known, self._short = np.zeros((2, len(AB)), dtype=bool)
+        self._empty = True  # no row known yet
 
     def _cache(self, W: np.ndarray) -> bool:
         """Rows ``W`` within ``P`` and their ``H^-1`` images, computed once per level;
-        whether any was new."""
-        new = W[~self._known[W]]
-        if not len(new):
-            return False
+        whether any new one is (nearly) outside this level's freedom."""
+        if self._empty:  # (the first rows of a level: all new)
+            if not len(W):
+                return False
+            new, self._empty = W, False
+        else:
+            unknown = ~self._known[W]
+            if not unknown.any():
+                return False
+            new = W[unknown]
         a = self.rows(new)
         self._AP[new], self._HA[new], self._known[new] = a, self.hinv(a.T).T, True
-        self._short[new] = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
-        return True
+        short = np.einsum("ij,ij->i", a, a) < _SHORT * _SHORT
+        self._short[new] = short
+        return bool(short.any())
 
     def rows(self, W: Sequence[int] | np.ndarray) -> np.ndarray:
         A = self.AB[np.asarray(W, dtype=np.intp)]
@@ -182,12 +190,12 @@ class _LevelQP:
         if found is None:  # once more from its best set, one row joining at a time
             # (Its rows computed afresh: a row's product rounds differently in another batch,
             # and a capped step downstream amplifies that into another trajectory.)
-            self._known[:] = False
+            self._known[:], self._empty = False, True
             found, best, more, last = self._predict(slack, best, 1)
             tried, dual = tried + more, last or dual
         if found is not None:
-            y, W = found
-            return y, slack - self.AB @ y, W, 0, False, tried
+            y, W, left = found
+            return y, left, W, 0, False, tried
         y, W, count, done = self._dual(slack, dual, cap)
         left = slack - self.AB @ y
         excess = float(np.max(-left, initial=0.0))
@@ -221,7 +229,7 @@ class _LevelQP:
 
     def _predict(
         self, slack: np.ndarray, seeds: Sequence[int], adds: int
-    ) -> tuple[tuple[np.ndarray, list[int]] | None, list[int], int, list[int]]:
+    ) -> tuple[tuple[np.ndarray, list[int], np.ndarray] | None, list[int], int, list[int]]:
         """The primal-dual active set (a semismooth Newton method) from the seeds: solve the
         QP with the working set ``W`` held as equalities, then ``W := {i in W: mu_i > 0} |
         {i not in W: violated}`` (the ``adds`` most violated of those), until ``W``
@@ -230,8 +238,8 @@ class _LevelQP:
         :data:`PREDICT_CAP` iterations pass.  Many rows join or leave per iteration, each
         iteration one small factorisation.  The method is only locally convergent (it can
         wander or cycle on a general QP), so it also stops once its largest violation grows
-        to :data:`_DIVERGE` times its least.  Returns ``(y, W)`` if it found the KKT point
-        (else ``None``), the rows with positive multipliers of its least violated iterate
+        to :data:`_DIVERGE` times its least.  Returns ``(y, W, slack there)`` if it found the
+        KKT point (else ``None``), the rows with positive multipliers of its least violated iterate
         (seeds for the primal method: a consistent set, unlike the rows it was about to add),
         the iterations, and its last working set with no negative multiplier (where the
         dual method starts; empty if there was none)."""
@@ -256,14 +264,18 @@ class _LevelQP:
                 y = self.zu - mu @ X
             else:
                 mu, y = np.zeros(0), self.zu
-            over = self.AB @ y - slack
+            moved = self.AB @ y
+            over = moved - slack
             over[W] = -np.inf
             over[short] = -np.inf
             violated = np.flatnonzero(over > tol)
             positive = mu > 0.0
-            if positive.all() and not len(violated):
-                return (y, W.tolist()), W.tolist(), it, W.tolist()  # W repeats: the KKT point
-            if np.all(mu >= 0.0):
+            if positive.all():
+                if not len(violated):  # W repeats: the KKT point
+                    found = W.tolist()
+                    return (y, found, slack - moved), found, it, found
+                dual = W.tolist()
+            elif (mu >= 0.0).all():
                 dual = W.tolist()
             kept = W[positive]
             worst = float(over[violated].max()) if len(violated) else 0.0
@@ -546,10 +558,10 @@ def _cholesky_ok(S: np.ndarray) -> bool:
     """Whether the Gram matrix of a working set is positive definite with every pivot more
     than :data:`_DEPENDENT` of its diagonal (its rows independent)."""
     try:
-        L = np.linalg.cholesky(S)
+        pivots = np.linalg.cholesky(S).diagonal()
     except np.linalg.LinAlgError:
         return False
-    return bool(np.all(np.diagonal(L) ** 2 > _DEPENDENT * np.diagonal(S)))
+    return bool((pivots * pivots > _DEPENDENT * S.diagonal()).all())
 
 
 def _independent_rows(S: np.ndarray) -> np.ndarray:
@@ -671,7 +683,7 @@ def exact_step(
         working.append(tuple(W))
         ranks.append(rank)
         partial.append(dq0 + basis @ z)
-        if rank:
+        if rank and (k + 1 < len(levels) or joint_space is not None):  # (else unused)
             P = (np.eye(r) if P is None else P) - Vr.T @ Vr
     if joint_space is not None:
         g = basis.T @ joint_space
