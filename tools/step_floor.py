@@ -2,29 +2,33 @@
 
     OPENBLAS_NUM_THREADS=1 PYTHONPATH=. python tools/step_floor.py [--json FILE] [--export DIR]
 
-On the full humanoid's balance workload (``solver.bench``'s), at a pose half-way through a
-20-iteration solve, each part an iteration of the exact step needs is timed alone (median
-of batches, CPU clock of this process):
+On the full humanoid's balance workload (``solver.bench``'s), CPU clock of this process:
 
-- ``eval_ms``: forward kinematics and the levels (errors and Jacobians): once for the
-  iteration's start, and once more for each point the line search or the second-order
-  correction tries (the accepted trial's evaluation is the next iteration's start);
-- ``plain_ms``: the plain priority recursion (Baerlocher & Boulic, no inequality): the
-  floor ``solver.bench`` reports is ``eval_ms + plain_ms``;
+- ``in_solve_*``: per iteration of a 20-iteration solve from the workload's start (median of
+  3 fresh solvers), its CPU time split into the main exact steps, the second-order
+  corrections (and how many an iteration), the evaluations (forward kinematics and the
+  levels' errors and Jacobians at each point the solve tries; how many an iteration) and
+  everything else (line search, feasibility, records);
+
+then, each part timed alone at a pose half-way through the solve (median of batches):
+
+- ``eval_ms``: one evaluation at a new pose (the solver reuses its last one for the same
+  pose, so each call gets another, 1e-4 rad away);
+- ``plain_ms``: the plain priority recursion (Baerlocher & Boulic, no inequality);
+  ``bench_floor_ms``: ``solver.bench``'s floor (forward kinematics, the levels from the same
+  kinematics, the plain recursion), the one the issue's target is stated against;
 - ``exact_warm_ms``: ``exact_step`` seeded with its own answer's working sets (zero
   active-set changes: the best a warm start can do), and ``exact_cold_ms`` unseeded;
-- ``soc_ms``: the second-order correction as the solver runs it (``Solver._second_order``:
-  the exact step of the levels above the lowest, undamped, at the full step's point, seeded
-  with the step's working sets, and the evaluation of its result);
 - ``lapack_ms``: the LAPACK calls alone that any active-set cascade in numpy must make at
   this pose: per level one SVD of its reduced Jacobian and one Cholesky of its working
-  set's Gram matrix (``A_W H^-1 A_W^T``) with its solve, the level's rows and sizes as found.
+  set's Gram matrix (``A_W H^-1 A_W^T``) with its solve, the level's rows and sizes as found;
+  ``lapack_above_ms`` the same for the levels a correction solves.
 
-Then the cheapest iteration that keeps the issue's guarantees (the hard rows and strict
-priority held every iteration, which on this workload needs the second-order correction in
-9 iterations of 10) is ``eval + lapack(all levels) + eval + lapack(levels above)``, set
-against the issue's target (0.5 ms where its floor was 0.39 ms: 1.28 times ``eval + plain``)
-in the same run.  ``--export DIR`` writes the hierarchy (hard rows and slack, each level's reduced
+``cheapest_exact_ms`` is then the iteration with no Python at all in its step, at the
+solve's own rate of corrections ``c``: ``(1 + c) eval + lapack + c lapack_above``, and
+``cheapest_uncorrected_ms`` the same without corrections; ``target_ms`` the issue's target in
+this run (0.5 ms where its floor was 0.39: 1.28 times ``bench_floor_ms``).
+``--export DIR`` writes the hierarchy (hard rows and slack, each level's reduced
 Jacobian and target, our undamped answer) as .npz for ``tools/step_floor_daqp.py``, which
 solves it with DAQP's hierarchical mode (compiled) in the peer environment.
 """
@@ -40,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from solver.active_set import FLOOR, HardRows, exact_step, level_scale
+from solver.bench import iteration_floor
 from solver.models import SPINES, build_model
 from solver.pik import _reduce, prioritized_step
 from solver.scenarios import balance_solver
@@ -112,20 +117,74 @@ def lapack_floor_ms(problems) -> float:
     return total
 
 
+class _Parts:
+    """CPU time and calls of an iteration's parts inside a real solve: the exact steps
+    (main, and second-order corrections: those given a ``cap``) and the evaluations."""
+
+    def __init__(self, solver):
+        import solver.solve as module
+
+        self.module, self.original = module, module.exact_step
+        self.seconds = {"step": 0.0, "correction": 0.0, "fk": 0.0, "eval": 0.0}
+        self.calls = dict.fromkeys(self.seconds, 0)
+        forward, levels = solver._forward, solver._levels
+
+        def timed(kind, work):
+            def run(*args, **kwargs):
+                start = time.process_time()
+                try:
+                    return work(*args, **kwargs)
+                finally:
+                    self.seconds[kind] += time.process_time() - start
+                    self.calls[kind] += 1
+            return run
+
+        def step(*args, **kwargs):
+            kind = "correction" if kwargs.get("cap") is not None else "step"
+            return timed(kind, self.original)(*args, **kwargs)
+
+        module.exact_step = step
+        solver._levels = timed("eval", lambda kin: levels(kin))
+        solver._forward = timed("fk", lambda q: forward(q))
+        self.solver = solver
+
+    def close(self) -> None:
+        self.module.exact_step = self.original
+        del self.solver._levels, self.solver._forward
+
+
+def in_solve(solver, q0, iterations: int = 20) -> dict:
+    """Per iteration of a ``iterations``-iteration solve from ``q0``: CPU ms of the whole,
+    of the main steps, of the corrections, of the evaluations (with their counts)."""
+    parts = _Parts(solver)
+    try:
+        start = time.process_time()
+        result = solver.solve(q0, max_iterations=iterations, tolerance=1e-6)
+        total = time.process_time() - start
+    finally:
+        parts.close()
+    n = max(len(result.iterations), 1)
+    out = {"iteration_ms": 1e3 * total / n}
+    for kind in parts.seconds:
+        out[f"{kind}_ms"] = 1e3 * parts.seconds[kind] / n
+        out[f"{kind}s_per_iteration"] = parts.calls[kind] / n
+    out["eval_ms"] += out.pop("fk_ms")  # an evaluation: forward kinematics, then the levels
+    del out["fks_per_iteration"]
+    out["other_ms"] = out["iteration_ms"] - out["step_ms"] - out["correction_ms"] - out["eval_ms"]
+    return out
+
+
 def measure(spine: str, export: Path | None) -> dict:
     solver, q0 = balance_solver(build_model(spine, "full"))
+    runs = [in_solve(*balance_solver(build_model(spine, "full"))) for _ in range(3)]
+    inside = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     q = solver.solve(q0, max_iterations=10, tolerance=1e-6).q
     levels, basis, dq0, damping, rows = _step_args(solver, q)
     rt = solver.rank_tol
-    cold = exact_step(levels, basis, dq0, damping, rows, None, rt, solver._level_bands(levels))
     bands = solver._level_bands(levels)
+    cold = exact_step(levels, basis, dq0, damping, rows, None, rt, bands)
     warm = exact_step(levels, basis, dq0, damping, rows, None, rt, bands, cold.working)
     m = len(levels) - 1
-    # The second-order correction as the solver runs it: at the full step's point, the
-    # levels above the lowest, bounded around the iteration's start, its result evaluated.
-    q_new = solver._wrap(q + cold.dq)
-    new_levels = solver._levels(solver._forward(q_new))[0]
-    solver._warm = (solver._setup, cold.working)
     problems = level_problems(levels, basis, dq0, damping, rows, cold.working, rt)
     if export is not None:
         export.mkdir(parents=True, exist_ok=True)
@@ -138,34 +197,37 @@ def measure(spine: str, export: Path | None) -> dict:
             **{f"Jz{k}": p["Jz"] for k, p in enumerate(problems)},
             **{f"target{k}": p["target"] for k, p in enumerate(problems)},
         )
-    kin = solver._forward(q)
+    # Evaluations at distinct poses near q (the solver reuses the last one for the same q).
+    rng = np.random.default_rng(0)
+    poses = iter([q + 1e-4 * rng.standard_normal(q.size) for _ in range(1000)])
+    bench_floor = iteration_floor(solver, q, 7)  # solver.bench's floor, as it measures it
     row = {
         "spine": spine,
         "free_dofs": basis.shape[1],
         "hard_rows": len(rows.b),
         "working_sets": [len(w) for w in cold.working],
         "warm_predictor_iterations": warm.predictor_iterations,
-        "warm_changes": warm.changes,
         "warm_equals_cold": float(np.max(np.abs(warm.dq - cold.dq))),
-        "eval_ms": median_ms(lambda: solver._levels(solver._forward(q))),
-        "fk_ms": median_ms(lambda: solver._forward(q)),
-        "levels_ms": median_ms(lambda: solver._levels(kin)),
+        "eval_ms": median_ms(lambda: solver._levels(solver.skeleton.forward(next(poses))),
+                             repeats=5, calls=20),
         "plain_ms": median_ms(lambda: prioritized_step(levels, basis, dq0, damping, rank_tol=rt)),
         "exact_cold_ms": median_ms(
             lambda: exact_step(levels, basis, dq0, damping, rows, None, rt, bands)),
         "exact_warm_ms": median_ms(
             lambda: exact_step(levels, basis, dq0, damping, rows, None, rt, bands, cold.working)),
-        "soc_ms": median_ms(lambda: solver._second_order(q_new, new_levels, m, q)),
         "lapack_ms": lapack_floor_ms(problems),
         "lapack_above_ms": lapack_floor_ms(problems[:m]),
-        "iteration_ms": median_ms(
-            lambda: solver.solve(q, max_iterations=1, tolerance=1e-6), repeats=5, calls=10),
+        "bench_floor_ms": bench_floor["floor_ms"],
+        **{f"in_solve_{k}": v for k, v in inside.items()},
     }
-    floor = row["eval_ms"] + row["plain_ms"]
-    row["floor_ms"] = floor
-    row["target_ms"] = TARGET_OVER_FLOOR * floor
-    row["cheapest_exact_ms"] = 2 * row["eval_ms"] + row["lapack_ms"] + row["lapack_above_ms"]
-    row["ours_warm_ms"] = row["eval_ms"] + row["exact_warm_ms"] + row["soc_ms"]
+    row["target_ms"] = TARGET_OVER_FLOOR * row["bench_floor_ms"]
+    # The cheapest iteration with the solve's own rate of corrections: one evaluation, plus
+    # one per correction; the LAPACK calls of every level, plus those of the levels above
+    # per correction; nothing else.
+    c = row["in_solve_corrections_per_iteration"]
+    row["cheapest_exact_ms"] = (1 + c) * row["eval_ms"] + row["lapack_ms"] + (
+        c * row["lapack_above_ms"])
+    row["cheapest_uncorrected_ms"] = row["eval_ms"] + row["lapack_ms"]
     return row
 
 
@@ -177,9 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = [measure(spine, args.export) for spine in args.spines]
     keys = ["spine", "free_dofs", "hard_rows", "working_sets", "eval_ms", "plain_ms",
-            "floor_ms", "target_ms", "exact_cold_ms", "exact_warm_ms", "soc_ms",
-            "lapack_ms", "lapack_above_ms", "cheapest_exact_ms", "ours_warm_ms",
-            "iteration_ms", "warm_predictor_iterations", "warm_equals_cold"]
+            "bench_floor_ms", "target_ms", "exact_cold_ms", "exact_warm_ms", "lapack_ms",
+            "lapack_above_ms", "cheapest_exact_ms", "cheapest_uncorrected_ms",
+            "in_solve_iteration_ms", "in_solve_step_ms", "in_solve_correction_ms",
+            "in_solve_corrections_per_iteration", "in_solve_eval_ms",
+            "in_solve_evals_per_iteration", "in_solve_other_ms", "warm_predictor_iterations",
+            "warm_equals_cold"]
     for r in rows:
         print("  ".join(f"{k}={r[k]:.3f}" if isinstance(r[k], float) else f"{k}={r[k]}"
                         for k in keys))
