@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .active_set import HardRows, exact_step, level_scale
+from .active_set import FLOOR, HardRows, exact_step, level_scale
 from .constraints import (
     ConstraintError,
     LinearEquality,
@@ -90,9 +90,9 @@ class SolveResult:
     errors: dict[int, float]
     converged: bool
     iterations: list[IterationRecord] = field(default_factory=list)
-    #: Stopped because the last iteration improved no level by more than ``min_progress``:
-    #: the goals are out of reach (limits, coupling, conflicts) and further iterations would
-    #: not change the result.
+    #: Stopped because the last iteration improved no level by more than ``min_progress``
+    #: (or the next one would not, :meth:`Solver._optimal`): the goals are out of reach
+    #: (limits, coupling, conflicts) and further iterations would not change the result.
     settled: bool = False
 
     @property
@@ -604,9 +604,11 @@ class Solver:
         """Iterate from ``q0`` until every level's error is below ``tolerance``, the step
         vanishes, ``max_iterations`` is reached, or (with ``min_progress`` > 0) an iteration
         improved no level's error by more than that fraction of it with a step no longer than
-        the one before, the second iteration at the earliest (``settled``: what an
-        out-of-reach goal does, where every further iteration would be wasted; near a
-        singular pose the first iterations crawl with growing steps, then speed up).
+        the one before, the second iteration at the earliest, or (exact step) the first
+        whole iteration after which the next one, predicted from the new point, would gain
+        no more than that (:meth:`_optimal`) (``settled``: what an out-of-reach goal does,
+        where every further iteration would be wasted; near a singular pose the first
+        iterations crawl with growing steps, then speed up).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
         curvature (:meth:`_escape`, a record with ``escape`` set) and the solve goes on."""
@@ -618,21 +620,23 @@ class Solver:
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
+        optimum = False  # the last iteration reached its model's optimum (:meth:`_optimal`)
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
-            settled = (
-                not converged
-                and min_progress > 0.0
-                and previous is not None
-                and feasible
-                and not growing
-                and all(
-                    e <= tolerance or previous[p] - e <= min_progress * previous[p]
-                    for p, e in errors.items()
+            settled = not converged and feasible and (
+                optimum
+                or (
+                    min_progress > 0.0
+                    and previous is not None
+                    and not growing
+                    and all(
+                        e <= tolerance or previous[p] - e <= min_progress * previous[p]
+                        for p, e in errors.items()
+                    )
                 )
             )
             done = converged or stalled or settled or len(records) >= max_iterations
@@ -644,7 +648,7 @@ class Solver:
             if escape is not None:  # a saddle: step out of it, then iterate on
                 q, record = escape
                 records.append(record)
-                previous = errors
+                previous, optimum = errors, False
                 levels, errors, residuals = self._levels(self._forward(q))
                 start = time.perf_counter()
                 continue
@@ -678,7 +682,78 @@ class Solver:
                     seconds=record.seconds + (start - searched),  # the rejected tries
                 )
             records.append(record)
+            optimum = (
+                min_progress > 0.0
+                and taken is dq
+                and not corrected
+                and self._optimal(q, levels, residuals, dq, partial, record, new_levels,
+                                  new_residuals, new_errors, tolerance, min_progress)
+            )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
+
+    def _optimal(self, q, levels, residuals, dq, partial, record, new_levels, new_residuals,
+                 new_errors, tolerance, min_progress) -> bool:
+        """Would the next iteration improve no level by more than ``min_progress``, after a
+        whole exact step (all of it kept by the line search, no correction)?  Only when the
+        most important level is the only one not met, no row of the step bound binds and its
+        target was not clamped (else the step stopped short of its model's optimum).
+
+        The next iteration's step is predicted from the new point: the level's damped model
+        there (``min |M y - r|^2 + y^T D y``, as :func:`solver.active_set.exact_step` builds
+        it) within the rows of its working set held at their bounds (the rows are linear: they
+        stay there), valid while each of them still blocks (its multiplier is not negative;
+        else no settling).  The solve settles when that step lowers ``|r|^2 / 2`` by less
+        than ``min_progress`` of ``|r|^2`` (the rule between two iterations, in squares),
+        less than half of what this step gained, and is no longer than it: a solve that
+        crawls near a singular pose, and would speed up, goes on."""
+        if self.inequality_method != "exact" or partial is None or not levels:
+            return False
+        if any(new_errors[lv.priority] > tolerance for lv in levels[1:]):
+            return False
+        if any(name.endswith(" step") for name in record.active):
+            return False
+        level, r, r_new = levels[0], residuals[0], new_residuals[0]
+        if not np.array_equal(level.target, r):  # (the new point's feasibility: solve's)
+            return False
+        basis = self._setup.basis
+        new_level = new_levels[0]
+        if not np.array_equal(new_level.target, r_new):
+            return False
+        Jz = new_level.jacobian @ basis
+        lam = self._level_damping(new_levels[:1])[0] if np.isscalar(self.damping) else (
+            self._level_damping(new_levels)[0])
+        null = max(lam, FLOOR * level_scale(new_level.jacobian), 1e-9) ** 2
+        _, sv, Vt = np.linalg.svd(Jz, full_matrices=False)
+        rank = int(np.count_nonzero(sv > self.rank_tol))
+        sv, Vt = sv[:rank], Vt[:rank]
+        band = self._level_bands(new_levels)
+        band = band[0] if isinstance(band, list) else band
+        mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (sv / band) ** 2, 0.0)
+
+        def k_inv(x: np.ndarray) -> np.ndarray:  # (M^T M + D)^-1 x
+            xa = Vt @ x
+            scaled = xa / (sv * sv + mu) if x.ndim == 1 else xa / (sv * sv + mu)[:, None]
+            return Vt.T @ scaled + (x - Vt.T @ xa) / null
+
+        g = Jz.T @ r_new  # the level's descent direction there
+        step = k_inv(g)
+        working = self._warm[1][0] if self._warm is not None and self._warm[1] else ()
+        if working:
+            A = self._setup.hard_ab[list(working)]
+            nu = np.linalg.lstsq(A @ k_inv(A.T), A @ step, rcond=None)[0]
+            if np.any(nu < 0.0):
+                return False
+            step = k_inv(g - A.T @ nu)
+        moved = Jz @ step
+        gain_next = float(g @ step) - 0.5 * float(moved @ moved)
+        y = basis.T @ (partial[0] - self._pull_back(q))  # this iteration's own step
+        predicted = r - level.jacobian @ dq
+        gain = 0.5 * (float(r @ r) - float(predicted @ predicted))
+        return (
+            gain_next <= min_progress * float(r_new @ r_new)
+            and gain_next <= 0.5 * gain
+            and float(step @ step) <= float(y @ y)
+        )
 
     def _escape(self, q, levels, errors, residuals, tolerance):
         """``(q_new, record)``: a step out of a saddle point of the most important level not
