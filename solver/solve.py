@@ -708,6 +708,8 @@ class Solver:
         crawls near a singular pose, and would speed up, goes on."""
         if self.inequality_method != "exact" or partial is None or not levels:
             return False
+        if new_errors[levels[0].priority] <= tolerance:  # met (if all are: converged)
+            return False
         if any(new_errors[lv.priority] > tolerance for lv in levels[1:]):
             return False
         if any(name.endswith(" step") for name in record.active):
