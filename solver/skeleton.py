@@ -155,10 +155,10 @@ class Kinematics:
         origin`` for a rotation, the axis for a translation)."""
         terms = self._cache.get("points")
         if terms is None:
-            linear = self.skeleton.dof_is_linear
+            linear = self.skeleton._linear_dofs
             turning = self.axes.T.copy()
             base = -cross_rows(self.axes, self.origins).T
-            if linear.any():
+            if len(linear):
                 turning[:, linear] = 0.0
                 base[:, linear] = self.axes[linear].T
             terms = self._cache["points"] = (turning, base)
@@ -191,10 +191,10 @@ class Kinematics:
         _, weighted, total = self._com_terms()
         if total <= 0.0:
             raise ValueError("the skeleton has no mass: give joints a mass for a COM task")
-        j = sk.dof_joint
-        sub_mass = sk.subtree_mass[j]
-        columns = cross_rows(self.axes, weighted[j] - sub_mass[:, None] * self.origins)
-        columns[sk.dof_is_linear] = self.axes[sk.dof_is_linear] * sub_mass[sk.dof_is_linear, None]
+        linear = sk._linear_dofs
+        columns = cross_rows(self.axes, weighted[sk.dof_joint] - sk._dof_sub_masses * self.origins)
+        if len(linear):
+            columns[linear] = self.axes[linear] * sk._linear_sub_masses
         return columns.T / total
 
 
@@ -332,6 +332,16 @@ class Skeleton:
         self.total_mass = float(self.masses.sum())
         # dof_moves_joint[j, k]: dof k moves joint j's frame.
         self.dof_moves_joint = ancestor[:, self.dof_joint]
+        # Gathered once here rather than at every pose (the evaluation's constants).
+        self._linear_dofs = np.flatnonzero(self.dof_is_linear)
+        self._dof_sub_masses = self.subtree_mass[self.dof_joint][:, None]
+        self._linear_sub_masses = self._dof_sub_masses[self._linear_dofs]
+        self._basis_columns = self.dof_basis[:, :, None]
+        self._linear_basis_columns = self._basis_columns[self._linear_dofs]
+        moving, rows = self._translating_joints
+        self._translation_map = self._to_translation[rows]
+        self._translating_rests = self.rest_rotations[moving]
+        self._translating_slots = _as_slice(moving)
 
     def _build_rounds(self) -> None:
         nj = len(self.joints)
@@ -408,9 +418,8 @@ class Skeleton:
         np.matmul(self.rest_rotations, motion, out=local[:, :3, :3])
         local[:, :3, 3] = self.offsets
         if self._translating is not None:  # the joints with translations (a floating root)
-            joints, rows = self._translating_joints
-            moved = (self._to_translation[rows] @ q).reshape(-1, 3, 1)
-            local[joints, :3, 3] += (self.rest_rotations[joints] @ moved)[:, :, 0]
+            moved = (self._translation_map @ q).reshape(-1, 3, 1)
+            local[self._translating_slots, :3, 3] += (self._translating_rests @ moved)[:, :, 0]
         return motion, right, local
 
     def forward(self, q: np.ndarray) -> Kinematics:
@@ -431,11 +440,11 @@ class Skeleton:
         # before that motion, R exp(v)^T) times the left Jacobian, which is R times the right
         # Jacobian (Jl(v) = exp(v) Jr(v)); a translation's: the frame before the motion.
         j = self.dof_joint
-        axes = ((rotations @ right)[j] @ self.dof_basis[:, :, None])[:, :, 0]
+        axes = ((rotations @ right)[j] @ self._basis_columns)[:, :, 0]
         if self._translating is not None:
             k, jl = self._translating
             before = rotations[jl] @ np.swapaxes(motion[jl], 1, 2)
-            axes[k] = (before @ self.dof_basis[k][:, :, None])[:, :, 0]
+            axes[k] = (before @ self._linear_basis_columns)[:, :, 0]
         return Kinematics(self, q, rotations, positions, axes, positions[j])
 
     def bone_rotations(self, q: np.ndarray) -> dict[str, np.ndarray]:

@@ -405,30 +405,40 @@ class Solver:
         """Levels (weighted, clamped targets), error norm per priority, and each level's
         weighted unclamped error (what the line search measures)."""
         s = self._setup
-        rows: dict[int, list[np.ndarray]] = {p: [] for p in s.priorities}
-        targets: dict[int, list[np.ndarray]] = {p: [] for p in s.priorities}
-        sq_errors = dict.fromkeys(s.priorities, 0.0)
-        # One clamping factor per level (the smallest its tasks ask for): scaling a level's
-        # errors together keeps their direction, so conflicting tasks of one level settle on
-        # their weighted least-squares compromise whatever their max_step.
-        scale = dict.fromkeys(s.priorities, 1.0)
-        for task, mask, (error, J) in zip(s.tasks, s.dof_masks, self._evaluate(kin), strict=True):
-            if mask is not None:
-                J = J * mask
-            sq = float(error @ error)
-            sq_errors[task.priority] += sq
-            norm = math.sqrt(sq)
-            if norm > task.max_step:
-                scale[task.priority] = min(scale[task.priority], task.max_step / norm)
-            w = np.sqrt(task.weight)
-            rows[task.priority].append(w * J)
-            targets[task.priority].append(w * error)
-        residuals = [np.concatenate(targets[p]) for p in s.priorities]
-        levels = [
-            Level(p, np.vstack(rows[p]), scale[p] * r)
-            for p, r in zip(s.priorities, residuals, strict=True)
-        ]
-        return levels, {p: float(np.sqrt(v)) for p, v in sq_errors.items()}, residuals
+        evaluated = self._evaluate(kin)
+        members: dict[int, list[int]] = {p: [] for p in s.priorities}
+        for i, task in enumerate(s.tasks):
+            members[task.priority].append(i)
+        # Every level's rows written straight into one fresh stack (a level is a block of its
+        # rows): no per-task weighted copies to concatenate.
+        m = sum(len(error) for error, _ in evaluated)
+        jacobians, targets = np.empty((m, self.skeleton.n_dofs)), np.empty(m)
+        levels, norms, residuals = [], {}, []
+        stop = 0
+        for p in s.priorities:
+            start, sq_level, scale = stop, 0.0, 1.0
+            for i in members[p]:
+                task, mask, (error, J) = s.tasks[i], s.dof_masks[i], evaluated[i]
+                if mask is not None:
+                    J = J * mask
+                sq = float(error @ error)
+                sq_level += sq
+                norm = math.sqrt(sq)
+                # One clamping factor per level (the smallest its tasks ask for): scaling a
+                # level's errors together keeps their direction, so conflicting tasks of one
+                # level settle on their weighted least-squares compromise whatever their
+                # max_step.
+                if norm > task.max_step:
+                    scale = min(scale, task.max_step / norm)
+                w = math.sqrt(task.weight)
+                begin, stop = stop, stop + len(error)
+                np.multiply(J, w, out=jacobians[begin:stop])
+                np.multiply(error, w, out=targets[begin:stop])
+            residual = targets[start:stop]
+            residuals.append(residual)
+            levels.append(Level(p, jacobians[start:stop], scale * residual))
+            norms[p] = math.sqrt(sq_level)
+        return levels, norms, residuals
 
     def _forward(self, q: np.ndarray) -> Kinematics:
         """Forward kinematics, reusing the last result for the same ``q`` (a warm-started solve
