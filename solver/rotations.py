@@ -98,14 +98,24 @@ def exp_map_and_jacobian(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _EYE9 = _EYE.reshape(9)
 
 
-def exp_maps_and_right_jacobians(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def exp_maps_and_right_jacobians(
+    v: np.ndarray, still: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """For rotation vectors ``v`` of shape ``(n, 3)``: :func:`exp_map` and the right Jacobian
     ``left_jacobian(v).T`` (the angular velocity in the rotated frame per ``dv/dt``), both
-    ``(n, 3, 3)``, in a few whole-array operations (the forward kinematics' batch)."""
+    ``(n, 3, 3)``, in a few whole-array operations (the forward kinematics' batch).
+
+    ``still`` (``(n,)``, optional) is 1.0 on rows known to be exactly zero (a fixed joint's)
+    and 0.0 elsewhere: those rows take their coefficients at angle 1 instead of the small-angle
+    series, which gives the same identities (their ``[v]x`` terms are zero) without the
+    series' masked pass over the batch."""
     v = np.asarray(v, dtype=float)
     n = len(v)
     theta2 = np.einsum("ij,ij->i", v, v)
-    a, b, c = _coefficients(np.sqrt(theta2))
+    theta = np.sqrt(theta2)
+    if still is not None:
+        theta += still
+    a, b, c = _coefficients(theta)
     K = v @ _HAT  # (n, 9): [v]x, row-major
     K2 = (v[:, :, None] * v[:, None, :]).reshape(n, 9)  # [v]x^2 = v v^T - |v|^2 I
     K2[:, ::4] -= theta2[:, None]

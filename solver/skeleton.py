@@ -342,6 +342,9 @@ class Skeleton:
         self._translation_map = self._to_translation[rows]
         self._translating_rests = self.rest_rotations[moving]
         self._translating_slots = _as_slice(moving)
+        # 1.0 for the joints that never turn (their rotation vector is structurally zero).
+        still = ~np.any(self._to_rotvec.reshape(nj, 3, -1) != 0, axis=(1, 2))
+        self._still = still.astype(float) if still.any() else None
 
     def _build_rounds(self) -> None:
         nj = len(self.joints)
@@ -413,7 +416,9 @@ class Skeleton:
         """Per-joint motions, their right Jacobians, and local 4x4 transforms (in the reused
         buffer, whose last row stays ``(0, 0, 0, 1)``)."""
         nj = len(self.joints)
-        motion, right = exp_maps_and_right_jacobians((self._to_rotvec @ q).reshape(nj, 3))
+        motion, right = exp_maps_and_right_jacobians(
+            (self._to_rotvec @ q).reshape(nj, 3), self._still
+        )
         local = self._local
         np.matmul(self.rest_rotations, motion, out=local[:, :3, :3])
         local[:, :3, 3] = self.offsets

@@ -300,6 +300,20 @@ def test_right_jacobians_match_finite_differences_in_the_rotated_frame(angle):
         np.testing.assert_allclose(Jr[i], fd, atol=2e-9)
 
 
+
+def test_still_rows_are_identities_and_leave_the_others_unchanged():
+    rng = np.random.default_rng(13)
+    v = np.stack([unit(rng) * a for a in (0.5, 2.0, 1e-5, 0.0, 3.0, 0.0)])
+    still = (np.linalg.norm(v, axis=1) == 0.0).astype(float)
+    R, Jr = exp_maps_and_right_jacobians(v, still)
+    R0, Jr0 = exp_maps_and_right_jacobians(v)
+    assert R.tobytes() == R0.tobytes() and Jr.tobytes() == Jr0.tobytes()
+    for i in np.flatnonzero(still):
+        assert R[i].tobytes() == Jr[i].tobytes() == np.eye(3).tobytes()
+    for i in np.flatnonzero(still == 0.0):  # against the series, independent of both paths
+        np.testing.assert_allclose(R[i], expm_series(hat(v[i])), atol=1e-14)
+
+
 # -- reparametrization ------------------------------------------------------------------------
 
 
