@@ -146,7 +146,7 @@ class Kinematics:
         turning, base = self._point_terms()
         # A rotational dof's column: axis x (x - origin) = -[x]x axis - axis x origin.
         columns = base - hat(x) @ turning
-        columns *= self.skeleton.dof_moves_joint[joints][:, None, :]
+        columns *= self.skeleton._moves_joint[joints][:, None, :]
         return x, columns
 
     def _point_terms(self) -> tuple[np.ndarray, np.ndarray]:
@@ -166,9 +166,7 @@ class Kinematics:
 
     def orientation_jacobian(self, joint: int) -> np.ndarray:
         """World angular velocity of the joint's frame per dof (3 x dofs)."""
-        sk = self.skeleton
-        mask = sk.dof_moves_joint[joint] & ~sk.dof_is_linear
-        return (self.axes * mask[:, None]).T
+        return (self.axes * self.skeleton._turns_joint[joint][:, None]).T
 
     def _com_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
         if "v" not in self._cache:
@@ -333,6 +331,8 @@ class Skeleton:
         # dof_moves_joint[j, k]: dof k moves joint j's frame.
         self.dof_moves_joint = ancestor[:, self.dof_joint]
         # Gathered once here rather than at every pose (the evaluation's constants).
+        self._moves_joint = self.dof_moves_joint.astype(float)
+        self._turns_joint = self.dof_moves_joint & ~self.dof_is_linear
         self._linear_dofs = np.flatnonzero(self.dof_is_linear)
         self._dof_sub_masses = self.subtree_mass[self.dof_joint][:, None]
         self._linear_sub_masses = self._dof_sub_masses[self._linear_dofs]

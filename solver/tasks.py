@@ -135,7 +135,11 @@ class ComTask(Task):
         self.axes = tuple(self.axes)
 
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        axes = list(self.axes)
+        axes = self.axes
+        if axes == tuple(range(axes[0], axes[0] + len(axes))):  # a run: views, no gather
+            axes = slice(axes[0], axes[0] + len(axes))
+        else:
+            axes = list(axes)
         return (self.goal - kin.com())[axes], kin.com_jacobian()[axes]
 
 
