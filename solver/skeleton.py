@@ -146,7 +146,7 @@ class Kinematics:
         turning, base = self._point_terms()
         # A rotational dof's column: axis x (x - origin) = -[x]x axis - axis x origin.
         columns = base - hat(x) @ turning
-        columns *= self.skeleton.dof_moves_joint[joints][:, None, :]
+        columns *= self.skeleton._moves_joint[joints][:, None, :]
         return x, columns
 
     def _point_terms(self) -> tuple[np.ndarray, np.ndarray]:
@@ -155,10 +155,10 @@ class Kinematics:
         origin`` for a rotation, the axis for a translation)."""
         terms = self._cache.get("points")
         if terms is None:
-            linear = self.skeleton.dof_is_linear
+            linear = self.skeleton._linear_dofs
             turning = self.axes.T.copy()
             base = -cross_rows(self.axes, self.origins).T
-            if linear.any():
+            if len(linear):
                 turning[:, linear] = 0.0
                 base[:, linear] = self.axes[linear].T
             terms = self._cache["points"] = (turning, base)
@@ -166,9 +166,7 @@ class Kinematics:
 
     def orientation_jacobian(self, joint: int) -> np.ndarray:
         """World angular velocity of the joint's frame per dof (3 x dofs)."""
-        sk = self.skeleton
-        mask = sk.dof_moves_joint[joint] & ~sk.dof_is_linear
-        return (self.axes * mask[:, None]).T
+        return (self.axes * self.skeleton._turns_joint[joint][:, None]).T
 
     def _com_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
         if "v" not in self._cache:
@@ -191,10 +189,10 @@ class Kinematics:
         _, weighted, total = self._com_terms()
         if total <= 0.0:
             raise ValueError("the skeleton has no mass: give joints a mass for a COM task")
-        j = sk.dof_joint
-        sub_mass = sk.subtree_mass[j]
-        columns = cross_rows(self.axes, weighted[j] - sub_mass[:, None] * self.origins)
-        columns[sk.dof_is_linear] = self.axes[sk.dof_is_linear] * sub_mass[sk.dof_is_linear, None]
+        linear = sk._linear_dofs
+        columns = cross_rows(self.axes, weighted[sk.dof_joint] - sk._dof_sub_masses * self.origins)
+        if len(linear):
+            columns[linear] = self.axes[linear] * sk._linear_sub_masses
         return columns.T / total
 
 
@@ -332,6 +330,21 @@ class Skeleton:
         self.total_mass = float(self.masses.sum())
         # dof_moves_joint[j, k]: dof k moves joint j's frame.
         self.dof_moves_joint = ancestor[:, self.dof_joint]
+        # Gathered once here rather than at every pose (the evaluation's constants).
+        self._moves_joint = self.dof_moves_joint.astype(float)
+        self._turns_joint = self.dof_moves_joint & ~self.dof_is_linear
+        self._linear_dofs = np.flatnonzero(self.dof_is_linear)
+        self._dof_sub_masses = self.subtree_mass[self.dof_joint][:, None]
+        self._linear_sub_masses = self._dof_sub_masses[self._linear_dofs]
+        self._basis_columns = self.dof_basis[:, :, None]
+        self._linear_basis_columns = self._basis_columns[self._linear_dofs]
+        moving, rows = self._translating_joints
+        self._translation_map = self._to_translation[rows]
+        self._translating_rests = self.rest_rotations[moving]
+        self._translating_slots = _as_slice(moving)
+        # 1.0 for the joints that never turn (their rotation vector is structurally zero).
+        still = ~np.any(self._to_rotvec.reshape(nj, 3, -1) != 0, axis=(1, 2))
+        self._still = still.astype(float) if still.any() else None
 
     def _build_rounds(self) -> None:
         nj = len(self.joints)
@@ -403,14 +416,15 @@ class Skeleton:
         """Per-joint motions, their right Jacobians, and local 4x4 transforms (in the reused
         buffer, whose last row stays ``(0, 0, 0, 1)``)."""
         nj = len(self.joints)
-        motion, right = exp_maps_and_right_jacobians((self._to_rotvec @ q).reshape(nj, 3))
+        motion, right = exp_maps_and_right_jacobians(
+            (self._to_rotvec @ q).reshape(nj, 3), self._still
+        )
         local = self._local
         np.matmul(self.rest_rotations, motion, out=local[:, :3, :3])
         local[:, :3, 3] = self.offsets
         if self._translating is not None:  # the joints with translations (a floating root)
-            joints, rows = self._translating_joints
-            moved = (self._to_translation[rows] @ q).reshape(-1, 3, 1)
-            local[joints, :3, 3] += (self.rest_rotations[joints] @ moved)[:, :, 0]
+            moved = (self._translation_map @ q).reshape(-1, 3, 1)
+            local[self._translating_slots, :3, 3] += (self._translating_rests @ moved)[:, :, 0]
         return motion, right, local
 
     def forward(self, q: np.ndarray) -> Kinematics:
@@ -431,11 +445,11 @@ class Skeleton:
         # before that motion, R exp(v)^T) times the left Jacobian, which is R times the right
         # Jacobian (Jl(v) = exp(v) Jr(v)); a translation's: the frame before the motion.
         j = self.dof_joint
-        axes = ((rotations @ right)[j] @ self.dof_basis[:, :, None])[:, :, 0]
+        axes = ((rotations @ right)[j] @ self._basis_columns)[:, :, 0]
         if self._translating is not None:
             k, jl = self._translating
             before = rotations[jl] @ np.swapaxes(motion[jl], 1, 2)
-            axes[k] = (before @ self.dof_basis[k][:, :, None])[:, :, 0]
+            axes[k] = (before @ self._linear_basis_columns)[:, :, 0]
         return Kinematics(self, q, rotations, positions, axes, positions[j])
 
     def bone_rotations(self, q: np.ndarray) -> dict[str, np.ndarray]:
