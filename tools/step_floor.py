@@ -26,7 +26,9 @@ then, each part timed alone at a pose half-way through the solve (median of batc
 
 ``cheapest_exact_ms`` is then the iteration with no Python at all in its step, at the
 solve's own rate of corrections ``c``: ``(1 + c) eval + lapack + c lapack_above``, and
-``cheapest_uncorrected_ms`` the same without corrections; ``target_ms`` the issue's target in
+``cheapest_uncorrected_ms`` the same without corrections; ``plain_iteration_ms`` the same
+with the plain recursion as its step and its corrections' (the inequalities handled for
+free, the Python of a cascade in numpy kept); ``target_ms`` the issue's target in
 this run (0.5 ms where its floor was 0.39: 1.28 times ``bench_floor_ms``).
 ``--export DIR`` writes the hierarchy (hard rows and slack, each level's reduced
 Jacobian and target, our undamped answer) as .npz for ``tools/step_floor_daqp.py``, which
@@ -211,6 +213,8 @@ def measure(spine: str, export: Path | None) -> dict:
         "eval_ms": median_ms(lambda: solver._levels(solver.skeleton.forward(next(poses))),
                              repeats=5, calls=20),
         "plain_ms": median_ms(lambda: prioritized_step(levels, basis, dq0, damping, rank_tol=rt)),
+        "plain_above_ms": median_ms(
+            lambda: prioritized_step(levels[:m], basis, dq0, damping[:m], rank_tol=rt)),
         "exact_cold_ms": median_ms(
             lambda: exact_step(levels, basis, dq0, damping, rows, None, rt, bands)),
         "exact_warm_ms": median_ms(
@@ -228,6 +232,9 @@ def measure(spine: str, export: Path | None) -> dict:
     row["cheapest_exact_ms"] = (1 + c) * row["eval_ms"] + row["lapack_ms"] + (
         c * row["lapack_above_ms"])
     row["cheapest_uncorrected_ms"] = row["eval_ms"] + row["lapack_ms"]
+    # The same with the plain recursion as the step: inequalities handled for free.
+    row["plain_iteration_ms"] = (1 + c) * row["eval_ms"] + row["plain_ms"] + (
+        c * row["plain_above_ms"])
     return row
 
 
@@ -240,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [measure(spine, args.export) for spine in args.spines]
     keys = ["spine", "free_dofs", "hard_rows", "working_sets", "eval_ms", "plain_ms",
             "bench_floor_ms", "target_ms", "exact_cold_ms", "exact_warm_ms", "lapack_ms",
-            "lapack_above_ms", "cheapest_exact_ms", "cheapest_uncorrected_ms",
+            "lapack_above_ms", "cheapest_exact_ms", "cheapest_uncorrected_ms", "plain_iteration_ms",
             "in_solve_iteration_ms", "in_solve_step_ms", "in_solve_correction_ms",
             "in_solve_corrections_per_iteration", "in_solve_eval_ms",
             "in_solve_evals_per_iteration", "in_solve_other_ms", "warm_predictor_iterations",
