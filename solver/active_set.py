@@ -588,7 +588,7 @@ def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(S, v, rcond=None)[0]
 
 
-def _damped_qp(
+def damped_qp(
     M: np.ndarray,
     residual: np.ndarray,
     lam: float,
@@ -660,7 +660,7 @@ def exact_step(
         if not len(bad):
             continue
         recovered.extend(int(i) for i in bad)
-        qp, _, _ = _damped_qp(AB[bad], true[bad], 0.0, FLOOR, rank_tol, None, AB, None)
+        qp, _, _ = damped_qp(AB[bad], true[bad], 0.0, FLOOR, rank_tol, None, AB, None)
         y, _, W, k, hit, tried = qp.solve(np.maximum(true, 0.0), carry, cap, predict)
         z += y
         true = true - AB @ y
@@ -675,7 +675,7 @@ def exact_step(
         Jz, target = _reduce(level, basis, dq0)
         M = Jz if P is None else Jz @ P
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
-        qp, Vr, rank = _damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
+        qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y

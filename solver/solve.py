@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .active_set import FLOOR, HardRows, exact_step, level_scale
+from .active_set import FLOOR, HardRows, damped_qp, exact_step, level_scale
 from .constraints import (
     ConstraintError,
     LinearEquality,
@@ -738,18 +738,12 @@ class Solver:
         Jz = new_level.jacobian @ basis
         lam = self._level_damping(new_levels[:1])[0] if np.isscalar(self.damping) else (
             self._level_damping(new_levels)[0])
-        null = max(lam, FLOOR * level_scale(new_level.jacobian), 1e-9) ** 2
-        _, sv, Vt = np.linalg.svd(Jz, full_matrices=False)
-        rank = int(np.count_nonzero(sv > self.rank_tol))
-        sv, Vt = sv[:rank], Vt[:rank]
+        floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
         band = self._level_bands(new_levels)
         band = band[0] if isinstance(band, list) else band
-        mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (sv / band) ** 2, 0.0)
-
-        def k_inv(x: np.ndarray) -> np.ndarray:  # (M^T M + D)^-1 x
-            xa = Vt @ x
-            scaled = xa / (sv * sv + mu) if x.ndim == 1 else xa / (sv * sv + mu)[:, None]
-            return Vt.T @ scaled + (x - Vt.T @ xa) / null
+        model, _, _ = damped_qp(Jz, r_new, lam, floor, self.rank_tol, band, self._setup.hard_ab,
+                                None)
+        k_inv = model.hinv  # (M^T M + D)^-1, the level's QP as the step builds it
 
         g = Jz.T @ r_new  # the level's descent direction there
         step = k_inv(g)

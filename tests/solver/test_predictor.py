@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
-from solver.active_set import PREDICT_CAP, HardRows, _damped_qp, exact_step
+from solver.active_set import PREDICT_CAP, HardRows, damped_qp, exact_step
 from solver.pik import Level
 
 SEEDS = range(24)
@@ -107,7 +107,7 @@ def test_a_predictor_that_gives_up_claims_no_answer():
     outcomes = {True: 0, False: 0}
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
-        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        qp, _, _ = damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
         found, best, iterations, _ = qp._predict(b.copy(), (), 4)
         assert 1 <= iterations <= PREDICT_CAP
         outcomes[found is None] += 1
@@ -155,7 +155,7 @@ def test_the_dual_method_ends_at_the_kkt_point(degenerate):
     from_predictor = 0
     for seed in SEEDS:
         level, A, b = crowded_problem(seed, degenerate)
-        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        qp, _, _ = damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
         primal = solve(level, A, b, predict=False)
         found, _, _, dual = qp._predict(b.copy(), (), 4)
         from_predictor += found is None and len(dual) > 0
@@ -178,7 +178,7 @@ def test_where_the_predictor_gives_up_the_dual_method_answers_exactly():
     gave_up = 0
     for seed in SEEDS:
         level, A, b = crowded_problem(seed)
-        qp, _, _ = _damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
+        qp, _, _ = damped_qp(level.jacobian, level.target, LAM, 1e-3, 1e-6, None, A, None)
         found, best, _, _ = qp._predict(b.copy(), (), 4)
         if found is not None or qp._predict(b.copy(), best, 1)[0] is not None:
             continue  # (the second try, one row joining at a time, found it)
@@ -207,7 +207,7 @@ def test_an_undamped_level_against_a_tight_box(seed):
     J = rng.normal(size=(9, n))
     level = Level(1, J, 3.0 * rng.normal(size=9))
     floor = 1e-3 * np.sqrt(np.sum(J * J) / 9)  # exact_step's floor at damping 0
-    qp, _, _ = _damped_qp(J, level.target, 0.0, floor, 1e-6, None, A, None)
+    qp, _, _ = damped_qp(J, level.target, 0.0, floor, 1e-6, None, A, None)
     assert qp._predict(b.copy(), (), 4)[0] is None  # the predictor gives up here
     rows, basis, dq0 = HardRows(A, A, b, user), np.eye(n), np.zeros(n)
     step = exact_step([level], basis, dq0, [0.0], rows)
