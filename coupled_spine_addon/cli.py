@@ -24,6 +24,7 @@ process per file (the same command, per file).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import subprocess
@@ -82,6 +83,9 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
                    help="copy cycles once settled within this many radians of their "
                    f"periodic orbit (default {TOLERANCE:g}; 0: solve every frame)")
+    b.add_argument("--report", metavar="PATH",
+                   help="also write the bake's report (errors, drift, iterations, keys) as JSON "
+                   "to PATH (one file; with several files a folder, one FILE.json each)")
     b.add_argument("--jobs", "-j", type=int, default=1, help="files baked at once")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
@@ -200,6 +204,21 @@ def check_bake_args(args, files: list[str | None]) -> None:
         if path is not None and not Path(path).is_file():
             raise CliError(f"no such file: {path}" if not Path(path).exists()
                            else f"not a file: {path}")
+    if args.report:
+        report = Path(args.report)
+        if len(files) > 1 and not report.is_dir():
+            raise CliError(f"--report {args.report}: with several files give a folder for "
+                           "their reports", EXIT_USAGE)
+        stems = [Path(p).stem for p in files if p is not None]
+        if len(set(stems)) < len(stems):
+            raise CliError("--report: two input files have the same name, so their reports "
+                           "would overwrite each other: rename one", EXIT_USAGE)
+        if len(files) == 1 and report.is_dir():
+            raise CliError(f"--report {args.report} is a folder: give a .json file name",
+                           EXIT_USAGE)
+        if not report.resolve().parent.is_dir():
+            raise CliError(f"no such folder for the report: {report.resolve().parent}",
+                           EXIT_USAGE)
     if args.output:
         out = Path(args.output)
         if out.is_dir():
@@ -262,8 +281,34 @@ def _bake_one(path: str | None, args) -> int:
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
+    if args.report:
+        write_report(args.report, {"file": source, "output": str(Path(target).resolve()),
+                                   **report.as_dict()})
     print(f"{PROG} bake: {label}: {report.summary()} -> {target}", flush=True)
     return EXIT_OK
+
+
+def _plain(value):
+    """``value`` with every non-finite float as None (JSON has no NaN nor infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def write_report(path: str, report: dict) -> None:
+    """Write ``report`` as JSON to ``path`` through a temporary file and a rename."""
+    target = Path(path).resolve()
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(_plain(report), indent=1) + "\n")
+        os.replace(tmp, target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise CliError(f"cannot write the report {path}: {_one_line(exc)}") from None
 
 
 def _child_command(path: str, args, launcher: str, target: str | None) -> list[str]:
@@ -279,6 +324,8 @@ def _child_command(path: str, args, launcher: str, target: str | None) -> list[s
         common.append("--from-current")
     if target is not None:
         common += ["--output", target]
+    if args.report:
+        common += ["--report", str(Path(args.report) / f"{Path(path).stem}.json")]
     common.append("--quiet")
     if launcher == BLENDER:
         return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]

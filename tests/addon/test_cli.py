@@ -54,7 +54,8 @@ def test_module_bake_writes_output_and_keeps_input(tmp_path):
     src = _save_chain_scene(tmp_path / "scene.blend")
     before = src.read_bytes()
     out = tmp_path / "out.blend"
-    proc = _run_module("bake", src, "--start", 1, "--end", 3 * PERIOD, "--output", out)
+    proc = _run_module("bake", src, "--start", 1, "--end", 3 * PERIOD, "--output", out,
+                       "--report", tmp_path / "report.json")
     assert proc.returncode == 0, proc.stderr
     summary = proc.stdout.strip().splitlines()[-1]
     assert summary.startswith("coupled_spine bake: scene.blend: 36 frames (1-36)")
@@ -64,6 +65,16 @@ def test_module_bake_writes_output_and_keeps_input(tmp_path):
     assert src.read_bytes() == before
     assert _baked_keys(out) == 3 * PERIOD * 4 * 4
     assert not list(tmp_path.glob(".*tmp*"))
+    report = json.loads((tmp_path / "report.json").read_text())  # what the summary said
+    assert (report["file"], report["output"]) == (str(src), str(out.resolve()))
+    assert (report["start"], report["end"], report["frames"]) == (1, 3 * PERIOD, 3 * PERIOD)
+    chain = report["armatures"]["Chain"]
+    assert chain["keys"] == 3 * PERIOD * 4 * 4
+    assert len(chain["drift_per_cycle"]) == 3
+    assert f"{chain['unconverged_frames']} frames not converged" in summary
+    assert f"(last cycle's change {chain['change_per_cycle'][-1]:.4f})" in summary
+    for p, error in chain["final_errors"].items():
+        assert f"P{p}={error:.2e}" in summary
 
 
 def test_module_bake_in_place_uses_scene_range_and_keeps_a_backup(tmp_path):
@@ -93,6 +104,9 @@ def test_module_bake_in_place_uses_scene_range_and_keeps_a_backup(tmp_path):
     (["bake", "{scene}", "--output", "{tmp}"], "is a folder"),
     (["bake", "{scene}", "--output", "{tmp}/o.blend", "--output-dir", "{tmp}"], "not both"),
     (["solve", "{scene}", "--output", "{tmp}/missing/out.blend"], "no such folder"),
+    (["bake", "{scene}", "--report", "{tmp}"], "is a folder"),
+    (["bake", "{scene}", "--report", "{tmp}/missing/r.json"], "no such folder for the report"),
+    (["bake", "{scene}", "{scene}", "--report", "{tmp}/r.json"], "give a folder"),
 ])
 def test_bad_arguments_fail_before_any_file_is_opened(tmp_path, capsys, args, reason):
     scene = _save_chain_scene(tmp_path / "scene.blend")
@@ -169,8 +183,10 @@ def test_jobs_bake_several_files_one_process_each(tmp_path):
     bad_bytes = bad.read_bytes()
     outdir = tmp_path / "out"
     outdir.mkdir()
+    reports = tmp_path / "reports"
+    reports.mkdir()
     proc = _run_module("bake", *good, bad, "--start", 1, "--end", PERIOD, "--jobs", 2,
-                       "--output-dir", outdir)
+                       "--output-dir", outdir, "--report", reports)
     assert proc.returncode == 1
     assert "4 files, 3 baked, 1 failed" in proc.stdout
     assert sum(ln.startswith("coupled_spine bake: s") for ln in proc.stdout.splitlines()) == 3
@@ -179,6 +195,11 @@ def test_jobs_bake_several_files_one_process_each(tmp_path):
         assert _baked_keys(outdir / path.name) == PERIOD * 4 * 4
         assert _baked_keys(path) == 0  # inputs untouched
     assert not (outdir / "bad.blend").exists() and bad.read_bytes() == bad_bytes
+    assert sorted(p.name for p in reports.iterdir()) == [f"{p.stem}.json" for p in good]
+    for path in good:
+        report = json.loads((reports / f"{path.stem}.json").read_text())
+        assert report["file"] == str(path) and report["output"] == str(outdir / path.name)
+        assert report["armatures"]["Chain"]["keys"] == PERIOD * 4 * 4
 
 
 def test_solve_one_frame(tmp_path, capsys):
