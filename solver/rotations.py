@@ -113,16 +113,8 @@ def exp_maps_and_right_jacobians(
     and 0.0 elsewhere: those rows take their coefficients at angle 1 instead of the small-angle
     series, which gives the same identities (their ``[v]x`` terms are zero) without the
     series' masked pass over the batch."""
-    v = np.asarray(v, dtype=float)
     n = len(v)
-    theta2 = np.einsum("ij,ij->i", v, v)
-    theta = np.sqrt(theta2)
-    if still is not None:
-        theta += still
-    a, b, c = _coefficients(theta)
-    K = v @ _HAT  # (n, 9): [v]x, row-major
-    K2 = (v[:, :, None] * v[:, None, :]).reshape(n, 9)  # [v]x^2 = v v^T - |v|^2 I
-    K2[:, ::4] -= theta2[:, None]
+    K, K2, a, b, c = _rodrigues_terms(v, still)
     b = b[:, None]
     bK = b * K
     motion = a[:, None] * K
@@ -132,6 +124,31 @@ def exp_maps_and_right_jacobians(
     right -= bK
     right += _EYE9
     return motion.reshape(n, 3, 3), right.reshape(n, 3, 3)
+
+
+def exp_maps(v: np.ndarray, still: np.ndarray | None = None) -> np.ndarray:
+    """:func:`exp_map` of rotation vectors ``(n, 3)``, ``(n, 3, 3)``, as
+    :func:`exp_maps_and_right_jacobians` computes it (``still`` likewise)."""
+    K, K2, a, b, _ = _rodrigues_terms(v, still)
+    motion = a[:, None] * K
+    motion += b[:, None] * K2
+    motion += _EYE9
+    return motion.reshape(len(v), 3, 3)
+
+
+def _rodrigues_terms(v: np.ndarray, still: np.ndarray | None):
+    """``[v]x`` and ``[v]x^2`` (``(n, 9)``, row-major) and the three coefficients of
+    :func:`_coefficients` of rotation vectors ``(n, 3)``."""
+    v = np.asarray(v, dtype=float)
+    theta2 = np.einsum("ij,ij->i", v, v)
+    theta = np.sqrt(theta2)
+    if still is not None:
+        theta += still
+    a, b, c = _coefficients(theta)
+    K = v @ _HAT  # (n, 9): [v]x, row-major
+    K2 = (v[:, :, None] * v[:, None, :]).reshape(len(v), 9)  # [v]x^2 = v v^T - |v|^2 I
+    K2[:, ::4] -= theta2[:, None]
+    return K, K2, a, b, c
 
 
 def log_map(R: np.ndarray) -> np.ndarray:
@@ -146,6 +163,26 @@ def log_map(R: np.ndarray) -> np.ndarray:
         f = 0.5 * (1.0 + theta * theta / 6.0) if sin2 < 1e-6 else theta / sin2
         return np.array((f * wx, f * wy, f * wz))
     return quaternion_to_rotvec(matrix_to_quaternion(R))
+
+
+def log_maps(R: np.ndarray) -> np.ndarray:
+    """:func:`log_map` of a stack of rotation matrices ``(..., 3, 3)`` at once (the same
+    branches: the skew part below two thirds of a turn, the quaternion above)."""
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    w = np.stack((R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]),
+                 axis=1)  # 2 sin(t) times the axis
+    cos2 = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0  # 2 cos(t)
+    sin2 = np.sqrt(np.einsum("ij,ij->i", w, w))
+    theta = np.arctan2(sin2, cos2)
+    tiny = sin2 < 1e-6
+    f = np.where(tiny, 0.5 * (1.0 + theta * theta / 6.0), theta / np.where(tiny, 1.0, sin2))
+    out = f[:, None] * w
+    wide = cos2 <= -1.0
+    if wide.any():  # (rare: an error of two thirds of a turn or more)
+        out[wide] = [quaternion_to_rotvec(q) for q in matrices_to_quaternions(R[wide])]
+    return out.reshape(*shape, 3)
 
 
 def reparametrize(v: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ import numpy as np
 
 from .rotations import (
     cross_rows,
+    exp_maps,
     exp_maps_and_right_jacobians,
     hat,
     log_map,
@@ -171,17 +172,14 @@ class Kinematics:
     def _com_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
         if "v" not in self._cache:
             sk = self.skeleton
-            centres = self.positions + np.einsum("jab,jb->ja", self.rotations, sk.coms)
+            centres = sk.segment_centres(self.rotations, self.positions)
             weighted = sk.subtree @ (sk.masses[:, None] * centres)  # (joints, 3)
             self._cache["v"] = (centres, weighted, sk.total_mass)
         return self._cache["v"]
 
     def com(self) -> np.ndarray:
         """World centre of mass of the whole tree."""
-        centres, _, total = self._com_terms()
-        if total <= 0.0:
-            raise ValueError("the skeleton has no mass: give joints a mass for a COM task")
-        return self.skeleton.masses @ centres / total
+        return self.skeleton.centre_of_mass(self._com_terms()[0])
 
     def com_jacobian(self) -> np.ndarray:
         """``d com / dq`` (3 x dofs), mass-weighted over every segment."""
@@ -345,6 +343,8 @@ class Skeleton:
         # 1.0 for the joints that never turn (their rotation vector is structurally zero).
         still = ~np.any(self._to_rotvec.reshape(nj, 3, -1) != 0, axis=(1, 2))
         self._still = still.astype(float) if still.any() else None
+        # The joints whose rest rotation is not the identity (a few: most rest frames are).
+        self._turned_rests = np.flatnonzero(np.any(self.rest_rotations != np.eye(3), axis=(1, 2)))
 
     def _build_rounds(self) -> None:
         nj = len(self.joints)
@@ -361,6 +361,19 @@ class Skeleton:
                 break
             self._rounds.append((_as_slice(idx), _as_slice(up[idx].copy())))
             up[idx] = up[up[idx]]
+        # The same frames one depth layer at a time: one product per joint (the rounds take
+        # about log2(depth) per joint), for a batch of poses, where the products cost more
+        # than the passes (:meth:`world_frames`).  A layer of one joint indexes no array.
+        depth = np.zeros(nj, dtype=int)
+        for j, p in enumerate(self.parents):
+            depth[j] = depth[p] + 1 if p >= 0 else 0
+        self._layers: list[tuple] = []
+        for d in range(1, int(depth.max(initial=0)) + 1):
+            idx = np.flatnonzero(depth == d)
+            self._layers.append(
+                (int(idx[0]), int(self.parents[idx[0]])) if len(idx) == 1
+                else (_as_slice(idx), self.parents[idx])
+            )
 
     # -- queries ---------------------------------------------------------------------------
 
@@ -434,11 +447,7 @@ class Skeleton:
             raise ValueError(f"q must have {self.n_dofs} values, got shape {q.shape}")
         motion, right, local = self._local_transforms(q)
         world = local.copy()
-        for idx, up in self._rounds:  # (matmul reads its operands whole before writing)
-            if isinstance(idx, slice):  # a run of joints: composed in place, no gather
-                np.matmul(world[up], world[idx], out=world[idx])
-            else:
-                world[idx] = world[up] @ world[idx]
+        self._compose(world)
         rotations = world[:, :3, :3].copy()
         positions = world[:, :3, 3].copy()
         # A rotational dof's world axis: the frame its motion applies in (the world rotation
@@ -451,6 +460,58 @@ class Skeleton:
             before = rotations[jl] @ np.swapaxes(motion[jl], 1, 2)
             axes[k] = (before @ self._linear_basis_columns)[:, :, 0]
         return Kinematics(self, q, rotations, positions, axes, positions[j])
+
+    def _compose(self, world: np.ndarray) -> None:
+        """Local 4x4 transforms ``(..., joints, 4, 4)`` composed into world frames, in place."""
+        for idx, up in self._rounds:  # (matmul reads its operands whole before writing)
+            if isinstance(idx, slice):  # a run of joints: composed in place, no gather
+                np.matmul(world[..., up, :, :], world[..., idx, :, :], out=world[..., idx, :, :])
+            else:
+                world[..., idx, :, :] = world[..., up, :, :] @ world[..., idx, :, :]
+
+    def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations ``(b, joints, 3, 3)`` and positions ``(b, joints, 3)`` of every
+        joint at each of ``b`` configurations (the rows of ``qs``), in one pass: the frames
+        of :meth:`forward`, without its dof axes, at the cost of a few of its passes."""
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != self.n_dofs:
+            raise ValueError(f"qs must have shape (b, {self.n_dofs}), got {qs.shape}")
+        b, nj = len(qs), len(self.joints)
+        # Joint-major (joints, b, 4, 4): each joint's frames are one contiguous block, which
+        # numpy multiplies about twice as fast as strided ones.
+        v = (self._to_rotvec @ qs.T).reshape(nj, 3, b).transpose(0, 2, 1).reshape(nj * b, 3)
+        still = None if self._still is None else np.repeat(self._still, b)
+        motion = exp_maps(v, still).reshape(nj, b, 3, 3)
+        world = np.empty((nj, b, 4, 4))
+        world[:, :, :3, :3] = motion
+        turned = self._turned_rests
+        if len(turned):
+            world[turned, :, :3, :3] = self.rest_rotations[turned, None] @ motion[turned]
+        world[:, :, :3, 3] = self.offsets[:, None]
+        world[:, :, 3] = (0.0, 0.0, 0.0, 1.0)
+        if self._translating is not None:  # the joints with translations (a floating root)
+            moved = (self._translation_map @ qs.T).reshape(len(self._translating_rests), 3, b)
+            world[self._translating_slots, :, :3, 3] += (self._translating_rests @ moved
+                                                         ).transpose(0, 2, 1)
+        for idx, up in self._layers:
+            if isinstance(idx, np.ndarray):
+                world[idx] = world[up] @ world[idx]
+            else:  # one joint, or a run of them: composed in place
+                np.matmul(world[up], world[idx], out=world[idx])
+        world = world.transpose(1, 0, 2, 3)
+        return world[..., :3, :3], world[..., :3, 3]  # (views of a fresh array)
+
+    def segment_centres(self, rotations: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """World centre of mass of every segment ``(..., joints, 3)``, from world frames
+        ``(..., joints, 3, 3)`` and ``(..., joints, 3)`` (one pose or a batch)."""
+        return positions + np.einsum("...jab,jb->...ja", rotations, self.coms)
+
+    def centre_of_mass(self, centres: np.ndarray) -> np.ndarray:
+        """World centre of mass of the whole tree ``(..., 3)`` from its segments' centres
+        (:meth:`segment_centres`)."""
+        if self.total_mass <= 0.0:
+            raise ValueError("the skeleton has no mass: give joints a mass for a COM task")
+        return self.masses @ centres / self.total_mass
 
     def bone_rotations(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """Each bone's local rotation (product of its joints' motions), relative to its rest."""

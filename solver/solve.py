@@ -34,7 +34,14 @@ from .constraints import (
 from .pik import Level, cascaded_step
 from .recruiting import ancestor_joints, check_recruiting, recruited_joints
 from .rotations import reparametrize
-from .saddle import free_directions, most_negative_curvature, null_space, orient
+from .saddle import (
+    difference_points,
+    free_directions,
+    lowest_curvature,
+    null_space,
+    orient,
+    second_derivatives,
+)
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -801,23 +808,9 @@ class Solver:
         if not free.shape[1]:
             return None
 
-        members = [
-            (task, mask)
-            for task, mask in zip(s.tasks, s.dof_masks, strict=True)
-            if task.priority == levels[k].priority
-        ]
-
-        def gradient(x: np.ndarray) -> np.ndarray:  # of level k's 1/2 |weighted error|^2
-            kin = sk.forward(x)
-            g = np.zeros(sk.n_dofs)
-            for task, mask in members:
-                error, J = task.evaluate(kin)
-                g -= task.weight * ((J if mask is None else J * mask).T @ error)
-            return g
-
         r = residuals[k]
-        g = gradient(q)  # (= -J^T r of level k: the same evaluation as the differences')
-        curvature, direction = most_negative_curvature(gradient, q, g, free)
+        g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
+        curvature, direction = lowest_curvature(self._curvature(q, levels[k], r, free), free)
         rot = ~sk.dof_is_linear
         scale = level_scale(levels[k].jacobian[:, rot])
         if not curvature < -_SADDLE * scale * scale:
@@ -861,6 +854,66 @@ class Solver:
                     )
             length *= 0.5
         return None
+
+    def _curvature(self, q, level, r, free) -> np.ndarray:
+        """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted
+        error|^2`` at ``q`` (``r``: its weighted error there), as the derivative of its
+        gradient ``-J^T r`` (each task's Jacobian cut to the dofs it recruits): per task,
+        ``w (J D)^T (J D)`` from the level's Jacobian plus ``w e . D^T (d^2 e) D`` from second
+        differences of its error alone, at every point they need in one batched pass
+        (:func:`solver.saddle.difference_points`); of a task whose Jacobian is not its error's
+        derivative (an orientation's), both parts from second differences of ``w |e|^2 / 2``
+        (its gradient is ``-w J^T e`` all the same).  A task whose recruiting cuts a free
+        direction where it moves the task (one of several tasks of a level) differentiates its
+        cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
+        ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize."""
+        s, sk = self._setup, self.skeleton
+        JD = level.jacobian @ free
+        whole = JD  # the tasks' Jacobians along the whole directions (cut ones: their own)
+        exact = np.ones(len(r), dtype=bool)  # the rows whose Jacobian is their derivative
+        cuts: dict[bytes, np.ndarray] = {}  # the directions cut by each mask that cuts them
+        tasks = []  # (task, its rows of the level, its mask's key or None)
+        start = 0
+        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
+            if task.priority != level.priority:
+                continue
+            rows, key = slice(start, start + task.rows), None
+            start = rows.stop
+            exact[rows] = task.exact_jacobian
+            moves = ancestor_joints(sk, task)[sk.dof_joint]
+            if mask is not None and np.any(free[moves & ~mask]):
+                key = mask.tobytes()
+                cuts.setdefault(key, free * mask[:, None])
+                if task.exact_jacobian:
+                    if whole is JD:
+                        whole = JD.copy()
+                    J = task.evaluate(self._forward(q))[1]
+                    whole[rows] = math.sqrt(task.weight) * (J @ free)
+            tasks.append((task, rows, key))
+        points = [difference_points(q, free)]
+        points += [difference_points(q, free, first=cut) for cut in cuts.values()]
+        groups = [None, *cuts]
+        ends = np.cumsum([0] + [len(p) for p in points])
+        rotations, positions = sk.world_frames(np.concatenate(points))
+        # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
+        values = np.zeros(ends[-1])
+        plain = np.zeros(len(r), dtype=bool)
+        for task, rows, key in tasks:
+            g = groups.index(key)
+            at = slice(ends[g], ends[g + 1])
+            errors = task.errors(sk, rotations[at], positions[at])
+            if task.exact_jacobian:
+                values[at] += errors @ (math.sqrt(task.weight) * r[rows])
+            else:
+                values[at] += 0.5 * task.weight * np.einsum("ij,ij->i", errors, errors)
+            plain[rows] = key is None
+        m = free.shape[1]
+        slopes = -(JD[plain].T @ r[plain])  # the plain tasks' part of the gradient, along free
+        hessian = second_derivatives(values[: ends[1]], m, slopes)
+        hessian += JD[exact].T @ whole[exact]
+        for g in range(1, len(points)):
+            hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
+        return hessian
 
     def _reach(self, priority: int) -> np.ndarray:
         """Per dof: may it move a task of level ``priority`` (it moves the task's effector,

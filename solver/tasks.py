@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from .rotations import log_map
-from .skeleton import Kinematics
+from .rotations import log_map, log_maps
+from .skeleton import Kinematics, Skeleton
 
 
 class TaskError(ValueError):
@@ -49,6 +50,10 @@ class Task:
     goal: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     goal_shape: tuple[int, ...] = field(default=(3,), init=False, repr=False)
+    #: Is :meth:`evaluate`'s Jacobian the derivative of its error?  (An orientation's is its
+    #: frame's angular velocity: its error's derivative is that times the inverse Jacobian of
+    #: the logarithm, which differs from the identity by order ``|error|``.)
+    exact_jacobian: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -65,8 +70,19 @@ class Task:
         """Replace the goal; a non-finite or misshapen goal raises and changes nothing."""
         self.goal = _finite(self.name, "goal", goal, self.goal_shape)
 
+    @property
+    def rows(self) -> int:
+        """The length of the task's error."""
+        return 3
+
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
         """``(error, jacobian)``: goal minus current value, and its derivative in q."""
+        raise NotImplementedError
+
+    def errors(self, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray
+               ) -> np.ndarray:
+        """The error of :meth:`evaluate` ``(b, rows)`` at each of a batch of poses, from their
+        world frames (:meth:`~solver.skeleton.Skeleton.world_frames`), without Jacobians."""
         raise NotImplementedError
 
 
@@ -88,7 +104,14 @@ class PositionTask(Task):
 
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
         j = kin.skeleton.index[self.effector]
-        return self.goal - kin.point(j, self.point), kin.position_jacobian(j, self.point)
+        error = self.errors(kin.skeleton, kin.rotations, kin.positions)
+        return error, kin.position_jacobian(j, self.point)
+
+    def errors(self, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray
+               ) -> np.ndarray:
+        # (One pose's frames, without the batch axis, give one error: evaluate's.)
+        j = skeleton.index[self.effector]
+        return self.goal - (positions[..., j, :] + rotations[..., j, :, :] @ self.point)
 
 
 @dataclass(eq=False, kw_only=True)
@@ -98,6 +121,7 @@ class OrientationTask(Task):
     goal: np.ndarray = field(default_factory=lambda: np.eye(3))
     max_step: float = 0.2
     goal_shape: tuple[int, ...] = field(default=(3, 3), init=False, repr=False)
+    exact_jacobian: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -115,8 +139,16 @@ class OrientationTask(Task):
 
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
         j = kin.skeleton.index[self.effector]
-        error = log_map(self.goal @ kin.rotations[j].T)
+        error = log_map(self._offset(kin.rotations[j]))
         return error, kin.orientation_jacobian(j)
+
+    def errors(self, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray
+               ) -> np.ndarray:
+        return log_maps(self._offset(rotations[:, skeleton.index[self.effector]]))
+
+    def _offset(self, rotation: np.ndarray) -> np.ndarray:
+        """The rotation from the effector's world frame(s) ``(..., 3, 3)`` to the goal."""
+        return self.goal @ np.swapaxes(rotation, -1, -2)
 
 
 @dataclass(eq=False, kw_only=True)
@@ -134,13 +166,27 @@ class ComTask(Task):
             raise TaskError(f"task {self.name!r}: axes must be a non-empty subset of (0, 1, 2)")
         self.axes = tuple(self.axes)
 
+    @property
+    def rows(self) -> int:
+        return len(self.axes)
+
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        return self._error(kin.com()), kin.com_jacobian()[self._axes()]
+
+    def errors(self, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray
+               ) -> np.ndarray:
+        return self._error(skeleton.centre_of_mass(skeleton.segment_centres(rotations,
+                                                                            positions)))
+
+    def _error(self, com: np.ndarray) -> np.ndarray:
+        """The error at the centre(s) of mass ``(..., 3)``."""
+        return (self.goal - com)[..., self._axes()]
+
+    def _axes(self) -> slice | list[int]:
         axes = self.axes
         if axes == tuple(range(axes[0], axes[0] + len(axes))):  # a run: views, no gather
-            axes = slice(axes[0], axes[0] + len(axes))
-        else:
-            axes = list(axes)
-        return (self.goal - kin.com())[axes], kin.com_jacobian()[axes]
+            return slice(axes[0], axes[0] + len(axes))
+        return list(axes)
 
 
 @dataclass(eq=False)

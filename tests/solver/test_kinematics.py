@@ -18,6 +18,7 @@ from hypothesis import given
 from test_rotations import expm_series
 
 from solver import ComTask, Joint, JointType, OrientationTask, PositionTask, Skeleton, SkeletonError
+from solver.models import build_model
 from solver.rotations import hat, log_map, quaternion_to_matrix
 from solver.skeleton import swing_basis
 
@@ -237,6 +238,74 @@ def test_position_and_orientation_task_errors(seed):
     # The error is the world rotation vector taking the current frame to the goal.
     np.testing.assert_allclose(expm_series(hat(error)) @ R[j], goal_R, atol=1e-10)
     assert np.linalg.norm(error) <= np.pi + 1e-12
+
+
+# -- a batch of poses in one pass -------------------------------------------------------------
+
+
+def _body(name: str, rng: np.random.Generator) -> Skeleton:
+    if name == "free root":
+        return random_skeleton(rng, 8, free_root=True)
+    return build_model("coupled24", name).skeleton
+
+
+def _poses(rng: np.random.Generator, sk: Skeleton) -> np.ndarray:
+    return np.stack([random_q(rng, sk, regime) for regime in REGIMES for _ in range(2)])
+
+
+@pytest.mark.parametrize("body", ["spine", "full", "free root"])
+def test_world_frames_are_each_configurations_frames(body):
+    rng = np.random.default_rng(11)
+    sk = _body(body, rng)
+    qs = _poses(rng, sk)
+    rotations, positions = sk.world_frames(qs)
+    assert rotations.shape == (len(qs), len(sk), 3, 3)
+    assert positions.shape == (len(qs), len(sk), 3)
+    for i, q in enumerate(qs):
+        kin = sk.forward(q)
+        np.testing.assert_allclose(rotations[i], kin.rotations, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(positions[i], kin.positions, rtol=0, atol=1e-12)
+        R, p = naive_forward(sk, q)  # (and the textbook composition, one joint at a time)
+        np.testing.assert_allclose(rotations[i], R, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(positions[i], p, rtol=0, atol=1e-12)
+
+
+def test_world_frames_of_one_pose_and_of_none():
+    sk = build_model("coupled8", "full").skeleton
+    q = random_q(np.random.default_rng(2), sk)
+    rotations, positions = sk.world_frames(q[None])
+    np.testing.assert_allclose(rotations[0], sk.forward(q).rotations, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(positions[0], sk.forward(q).positions, rtol=0, atol=1e-12)
+    assert sk.world_frames(np.zeros((0, sk.n_dofs)))[1].shape == (0, len(sk), 3)
+    with pytest.raises(ValueError, match="shape"):
+        sk.world_frames(q)
+
+
+@pytest.mark.parametrize("body", ["spine", "full", "free root"])
+def test_batched_task_errors_are_each_configurations_errors(body):
+    rng = np.random.default_rng(12)
+    sk = _body(body, rng)
+    qs = _poses(rng, sk)
+    rotations, positions = sk.world_frames(qs)
+    effector = sk.joints[-1].name
+    tasks = [
+        PositionTask(name="p", effector=effector, point=rng.normal(size=3),
+                     goal=rng.normal(size=3)),
+        OrientationTask(name="o", effector=effector, goal=random_rotation(rng)),
+        ComTask(name="c", goal=rng.normal(size=3)),
+        ComTask(name="c2", goal=rng.normal(size=3), axes=(2, 0)),
+    ]
+    angles = []
+    for task in tasks:
+        errors = task.errors(sk, rotations, positions)
+        assert errors.shape == (len(qs), task.rows)
+        for i, q in enumerate(qs):
+            np.testing.assert_allclose(errors[i], task.evaluate(sk.forward(q))[0], rtol=0,
+                                       atol=1e-12)
+        if isinstance(task, OrientationTask):
+            angles = np.linalg.norm(errors, axis=1)
+    # Both of the logarithm's branches were taken: below and above two thirds of a turn.
+    assert np.min(angles) < 2.0 < np.max(angles)
 
 
 # -- bones ------------------------------------------------------------------------------------

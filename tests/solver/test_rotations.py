@@ -13,10 +13,12 @@ from solver.rotations import (
     cross_rows,
     exp_map,
     exp_map_and_jacobian,
+    exp_maps,
     exp_maps_and_right_jacobians,
     hat,
     left_jacobian,
     log_map,
+    log_maps,
     matrices_to_quaternions,
     matrix_to_quaternion,
     quaternion_multiply,
@@ -204,6 +206,28 @@ def test_log_map_both_branches_invert_the_exponential(angle):
         np.testing.assert_allclose(
             log_map(R), quaternion_to_rotvec(matrix_to_quaternion(R)), atol=1e-12
         )
+
+
+def test_log_maps_is_the_single_logarithm_on_both_branches():
+    rng = np.random.default_rng(12)
+    angles = [0.0, 1e-12, 1e-7, 1e-6, 0.3, 2.0, 2.0943, 2.0945, 2.5, np.pi - 1e-9, np.pi]
+    stack = np.array([exp_map(unit(rng) * a) for a in angles for _ in range(3)]
+                     + [random_rotation(rng) for _ in range(30)])
+    logs = log_maps(stack.reshape(-1, 3, 3, 3))  # any leading shape
+    assert logs.shape == (len(stack) // 3, 3, 3)
+    for R, v in zip(stack, logs.reshape(-1, 3), strict=True):
+        np.testing.assert_allclose(v, log_map(R), rtol=0, atol=1e-14)
+    assert log_maps(np.zeros((0, 3, 3))).shape == (0, 3)
+
+
+def test_exp_maps_is_the_batchs_exponential():
+    rng = np.random.default_rng(14)
+    v = np.stack([unit(rng) * a for a in (*ANGLES, 0.0, 0.0)])
+    still = (np.linalg.norm(v, axis=1) == 0.0).astype(float)
+    for mask in (None, still):
+        assert exp_maps(v, mask).tobytes() == exp_maps_and_right_jacobians(v, mask)[0].tobytes()
+    for R, x in zip(exp_maps(v), v, strict=True):  # against the series
+        np.testing.assert_allclose(R, expm_series(hat(x)), atol=1e-13)
 
 
 def test_matrices_to_quaternions_is_the_single_conversion_on_every_branch():

@@ -1,19 +1,30 @@
 """Saddle points: the curvature the solver measures, and the solve that steps out of them.
 
-Truth: scipy's analytic Rosenbrock Hessian for the curvature; for the solves, the goal the
-forward kinematics reach (a reachable goal met to the tolerance) and the mirror symmetry of
-the planar chains (both sides are equally good: which one is taken must not be round-off)."""
+Truth: scipy's analytic Rosenbrock Hessian for the curvature; for a level's Hessian, central
+differences of its gradient (the analytic Jacobians') and the forward differences the saddle
+check took before; for the solves, the goal the forward kinematics reach (a reachable goal met
+to the tolerance) and the mirror symmetry of the planar chains (both sides are equally good:
+which one is taken must not be round-off)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import rosen_der, rosen_hess
+from scipy.optimize import rosen, rosen_der, rosen_hess
 from test_solve import planar
 
-from solver import PositionTask, Solver
+from solver import ComTask, OrientationTask, PositionTask, Solver
 from solver.models import build_model
-from solver.saddle import free_directions, most_negative_curvature, orient
+from solver.rotations import exp_map
+from solver.saddle import (
+    FD_STEP,
+    difference_points,
+    free_directions,
+    lowest_curvature,
+    most_negative_curvature,
+    orient,
+    second_derivatives,
+)
 from solver.scenarios import figure_eight
 
 
@@ -37,6 +48,135 @@ def test_most_negative_curvature_within_directions_is_the_restricted_hessians():
     value, vector = most_negative_curvature(rosen_der, x, rosen_der(x), free, step=1e-7)
     assert value == pytest.approx(truth, rel=1e-4)
     assert abs(float((rows @ vector)[0])) < 1e-12
+
+
+@pytest.mark.parametrize("point", [(0.0, 1.0, 1.0, 0.5), (0.3, 0.5, 0.2, -0.4)])
+def test_second_differences_give_the_hessian_within_directions(point):
+    x = np.array(point)
+    rng = np.random.default_rng(5)
+    free = np.linalg.qr(rng.normal(size=(4, 3)))[0]
+    truth = free.T @ rosen_hess(x) @ free
+    step = 1e-4  # (the Rosenbrock function's values are ~100: the round-off is larger)
+    values = np.array([rosen(p) for p in difference_points(x, free, step)])
+    assert len(values) == 1 + 3 * 4 // 2
+    hessian = second_derivatives(values, 3, free.T @ rosen_der(x), step)
+    np.testing.assert_allclose(hessian, truth, rtol=0, atol=2e-3 * np.abs(truth).max())
+    # Between other first directions (a mask's cut of them): every pair, no symmetry.
+    cut = free * np.array([1.0, 0.0, 1.0, 1.0])[:, None]
+    values = np.array([rosen(p) for p in difference_points(x, free, step, first=cut)])
+    assert len(values) == 1 + 2 * 3 + 9
+    np.testing.assert_allclose(second_derivatives(values, 3, step=step),
+                               cut.T @ rosen_hess(x) @ free, rtol=0,
+                               atol=2e-3 * np.abs(truth).max())
+    value, vector = lowest_curvature(truth, free)
+    assert value == pytest.approx(np.linalg.eigvalsh(truth)[0], rel=1e-12)
+    assert vector @ rosen_hess(x) @ vector == pytest.approx(value, rel=1e-10)
+
+
+def _gradient(solver: Solver, priority: int):
+    """The gradient of a level's ``1/2 |weighted error|^2`` the saddle check differentiated
+    before: ``-sum_i w_i (J_i P_i)^T e_i``, every task evaluated alone (``P_i``: the dofs it
+    recruits)."""
+    s, sk = solver._setup, solver.skeleton
+    members = [(t, m) for t, m in zip(s.tasks, s.dof_masks, strict=True) if t.priority == priority]
+
+    def gradient(x: np.ndarray) -> np.ndarray:
+        kin = sk.forward(x)
+        g = np.zeros(sk.n_dofs)
+        for task, mask in members:
+            error, J = task.evaluate(kin)
+            g -= task.weight * ((J if mask is None else J * mask).T @ error)
+        return g
+
+    return gradient
+
+
+def _differentiated(gradient, q, free, step, central):
+    """The symmetrized derivative of ``gradient`` within ``free``, by differences."""
+    columns = [
+        free.T @ (gradient(q + step * d) - gradient(q - step * d if central else q))
+        / (2.0 * step if central else step)
+        for d in free.T
+    ]
+    hessian = np.array(columns).T
+    return 0.5 * (hessian + hessian.T)
+
+
+def _humanoid(rng, recruit: bool) -> Solver:
+    """The full coupled24 humanoid with four levels of every task type (the centre of mass,
+    the left foot, both hands and the right toe, the head's orientation), goals off the rest
+    pose; with ``recruit``, the left hand moves its arm only and the right hand its arm and
+    the chest: their recruiting cuts the directions through the spine below."""
+    model = build_model("coupled24", "full")
+    sk = model.skeleton
+    kin = sk.forward(sk.zero())
+
+    def position(site, priority, weight=1.0, up_to=None):
+        joint, point = model.sites[site]
+        goal = kin.point(sk.index[joint], np.array(point)) + rng.normal(scale=0.15, size=3)
+        recruited = None if up_to is None else sk.chain(joint, up_to)
+        return PositionTask(name=site, effector=joint, point=np.array(point), goal=goal,
+                            priority=priority, weight=weight, recruited=recruited)
+
+    tasks = [
+        ComTask(name="com", goal=kin.com() + rng.normal(scale=0.05, size=3), axes=(0, 1),
+                priority=3),
+        position("l_toe", 2),
+        position("l_heel", 2, weight=0.5),
+        position("l_hand", 1, up_to="l_sternoclavicular" if recruit else None),
+        position("r_hand", 1, weight=2.0, up_to="vt1" if recruit else None),
+        position("r_toe", 1),
+        OrientationTask(name="head", effector="skullbase", priority=0,
+                        goal=exp_map(rng.normal(scale=0.5, size=3))
+                        @ kin.rotations[sk.index["skullbase"]]),
+    ]
+    return Solver(sk, tasks, model.equalities, model.inequalities, check_rules=not recruit)
+
+
+def _spine(rng) -> Solver:
+    model = build_model("coupled24", "spine")
+    sk = model.skeleton
+    joint, point = model.sites["head"]
+    head = sk.forward(sk.zero()).point(sk.index[joint], np.array(point))
+    task = PositionTask(name="head", effector=joint, point=np.array(point),
+                        goal=head + rng.normal(scale=0.1, size=3))
+    return Solver(sk, [task], model.equalities, model.inequalities)
+
+
+@pytest.mark.parametrize("body", ["spine", "humanoid", "humanoid, recruited"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_levels_hessian_is_the_derivative_of_its_gradient(body, seed):
+    """Every level at a random pose, within 6 random directions of the equalities' basis and
+    within the null space of the level's Jacobian there (only the residual part counts): the
+    Hessian the saddle check measures in one batched pass against central differences of the
+    level's gradient (h = 1e-4: errors of order 1e-8) and the forward differences it took
+    before (FD_STEP)."""
+    rng = np.random.default_rng(seed)
+    solver = _spine(rng) if body == "spine" else _humanoid(rng, recruit=body != "humanoid")
+    sk = solver.skeleton
+    q = np.clip(rng.normal(scale=0.1, size=sk.n_dofs), 0.9 * sk.lower, 0.9 * sk.upper)
+    levels, _, residuals = solver._levels(sk.forward(q))
+    basis = solver._setup.basis
+    cut = False
+    for level, r in zip(levels, residuals, strict=True):
+        gradient = _gradient(solver, level.priority)
+        random = np.linalg.qr(basis @ rng.normal(size=(basis.shape[1], 6)))[0]
+        flat = free_directions(basis, level.jacobian)[:, :6]  # J D = 0
+        assert np.abs(level.jacobian @ flat).max() < 1e-12
+        for free in (random, flat):
+            hessian = solver._curvature(q, level, r, free)
+            hessian = 0.5 * (hessian + hessian.T)
+            truth = _differentiated(gradient, q, free, 1e-4, central=True)
+            before = _differentiated(gradient, q, free, FD_STEP, central=False)
+            size = np.linalg.norm(truth)
+            assert size > 1e-3
+            assert np.linalg.norm(hessian - truth) <= 1e-4 * size
+            assert np.linalg.norm(hessian - before) <= 1e-4 * size
+        s = solver._setup
+        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
+            if task.priority == level.priority and mask is not None:
+                cut |= bool(np.any(random[~mask & (sk.dof_moves_joint[sk.index[task.effector]])]))
+    assert cut == (body == "humanoid, recruited")  # (the recruiting did cut directions)
 
 
 def test_orient_goes_downhill_and_else_takes_the_fixed_side():
