@@ -100,6 +100,10 @@ def exp_map_and_jacobian(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 _EYE9 = _EYE.reshape(9)
+# ``(v @ _ROWS) * (v @ _COLUMNS)`` is ``v v^T`` row-major: two exact gathers by small products
+# and one product (a broadcast outer product loops over rows of 3, several times slower).
+_ROWS = np.kron(np.eye(3), np.ones((1, 3)))
+_COLUMNS = np.tile(np.eye(3), (1, 3))
 
 
 def exp_maps_and_right_jacobians(
@@ -146,7 +150,8 @@ def _rodrigues_terms(v: np.ndarray, still: np.ndarray | None):
         theta += still
     a, b, c = _coefficients(theta)
     K = v @ _HAT  # (n, 9): [v]x, row-major
-    K2 = (v[:, :, None] * v[:, None, :]).reshape(len(v), 9)  # [v]x^2 = v v^T - |v|^2 I
+    K2 = v @ _ROWS
+    K2 *= v @ _COLUMNS  # [v]x^2 = v v^T - |v|^2 I
     K2[:, ::4] -= theta2[:, None]
     return K, K2, a, b, c
 

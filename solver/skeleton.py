@@ -72,6 +72,11 @@ def _as_slice(index: np.ndarray) -> np.ndarray | slice:
     return index
 
 
+#: ``(n, 9) @ _PLACE`` puts row-major 3x3 matrices into the rotation block of 4x4 ones.
+_PLACE = np.zeros((9, 16))
+_PLACE[np.arange(9), [0, 1, 2, 4, 5, 6, 8, 9, 10]] = 1.0
+
+
 def swing_basis(axis: np.ndarray) -> np.ndarray:
     """Two unit vectors (as columns) orthogonal to the twist ``axis``, right-handed with it.
 
@@ -345,6 +350,11 @@ class Skeleton:
         self._still = still.astype(float) if still.any() else None
         # The joints whose rest rotation is not the identity (a few: most rest frames are).
         self._turned_rests = np.flatnonzero(np.any(self.rest_rotations != np.eye(3), axis=(1, 2)))
+        # Each joint's local 4x4 frame, row-major, but for its rotation: its offset, (0, 0, 0, 1).
+        self._frame_bases = np.zeros((nj, 4, 4))
+        self._frame_bases[:, :3, 3] = self.offsets
+        self._frame_bases[:, 3, 3] = 1.0
+        self._frame_bases = self._frame_bases.reshape(nj, 1, 16)
 
     def _build_rounds(self) -> None:
         nj = len(self.joints)
@@ -481,14 +491,13 @@ class Skeleton:
         # numpy multiplies about twice as fast as strided ones.
         v = (self._to_rotvec @ qs.T).reshape(nj, 3, b).transpose(0, 2, 1).reshape(nj * b, 3)
         still = None if self._still is None else np.repeat(self._still, b)
-        motion = exp_maps(v, still).reshape(nj, b, 3, 3)
-        world = np.empty((nj, b, 4, 4))
-        world[:, :, :3, :3] = motion
+        # The rotations placed in 4x4 frames by one exact product (a strided copy is slower).
+        world = (exp_maps(v, still).reshape(nj * b, 9) @ _PLACE).reshape(nj, b, 16)
+        world += self._frame_bases
+        world = world.reshape(nj, b, 4, 4)
         turned = self._turned_rests
         if len(turned):
-            world[turned, :, :3, :3] = self.rest_rotations[turned, None] @ motion[turned]
-        world[:, :, :3, 3] = self.offsets[:, None]
-        world[:, :, 3] = (0.0, 0.0, 0.0, 1.0)
+            world[turned, :, :3, :3] = self.rest_rotations[turned, None] @ world[turned, :, :3, :3]
         if self._translating is not None:  # the joints with translations (a floating root)
             moved = (self._translation_map @ qs.T).reshape(len(self._translating_rests), 3, b)
             world[self._translating_slots, :, :3, 3] += (self._translating_rests @ moved
