@@ -30,12 +30,12 @@ import numpy as np
 FD_STEP = 1e-5
 #: Step of the second differences of a level's errors (radians, or metres).  Their truncation
 #: error is about the step times the third derivatives (relative to the curvature: the step
-#: over the bodies' lengths); their round-off, that of the forward kinematics (measured: some
-#: 1e-15 of the errors' size, tens of ulps down a 33-joint chain) over the step squared.  The
-#: two balance near 3e-5: measured at random poses of the spine and the humanoid, within the
-#: equalities' basis and within the null space of J (only the residual part), the Hessian is
-#: within 2.3e-5 of a central-difference reference at 3e-5, 2.4e-5-6.7e-5 at 1e-5 and
-#: 3e-3-6e-3 at 1e-6 (round-off), 1.8e-5-7.6e-5 at 1e-4 (truncation).
+#: over the bodies' lengths); their round-off, the forward kinematics' (a few 1e-15 of the
+#: errors' terms, positions of about 1 m) over the step squared.  The two balance near 3e-5:
+#: at a random pose of the spine and of the humanoid, within 8 directions of the equalities'
+#: basis and 8 of the null space of J (where only the residual part counts), the Hessian is
+#: within 0.6e-5-1.7e-5 of a central-difference reference at 3e-5, 0.3e-5-6.7e-5 at 1e-5,
+#: 1.3e-4-5.7e-3 at 1e-6 (round-off) and 1.8e-5-5.7e-5 at 1e-4 (truncation).
 CURVATURE_STEP = 3e-5
 _RANK = 1e-10  # a pinned row's singular value below this (relatively) pins nothing
 _TIE = 1e-9  # a slope this small (relatively) gives no side: the fixed sign does
