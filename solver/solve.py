@@ -38,6 +38,7 @@ from .saddle import (
     difference_points,
     free_directions,
     lowest_curvature,
+    most_negative_curvature,
     null_space,
     orient,
     second_derivatives,
@@ -62,6 +63,13 @@ STEP_BOX = 0.1
 _SADDLE = 1e-3
 _TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
 _ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
+#: The saddle check's batch (:meth:`Solver._curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
+#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
+#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
+#: (session 9, the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints +
+#: 5.3`` poses.  The batch is used while it costs less: up to about 26 directions on 50 joints,
+#: 34 on 33.
+_POSES_PER_EVALUATION = (400.0, 5.3)
 
 
 @dataclass(frozen=True)
@@ -810,7 +818,12 @@ class Solver:
 
         r = residuals[k]
         g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
-        curvature, direction = lowest_curvature(self._curvature(q, levels[k], r, free), free)
+        m, per_joint = free.shape[1], _POSES_PER_EVALUATION
+        if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
+            curvature, direction = lowest_curvature(self._curvature(q, levels[k], r, free), free)
+        else:  # so many directions that their gradients' differences cost less
+            gradient = self._level_gradient(levels[k].priority)
+            curvature, direction = most_negative_curvature(gradient, q, g, free)
         rot = ~sk.dof_is_linear
         scale = level_scale(levels[k].jacobian[:, rot])
         if not curvature < -_SADDLE * scale * scale:
@@ -854,6 +867,27 @@ class Solver:
                     )
             length *= 0.5
         return None
+
+    def _level_gradient(self, priority: int):
+        """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
+        ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
+        forward kinematics and every task's evaluation."""
+        s, sk = self._setup, self.skeleton
+        members = [
+            (task, mask)
+            for task, mask in zip(s.tasks, s.dof_masks, strict=True)
+            if task.priority == priority
+        ]
+
+        def gradient(x: np.ndarray) -> np.ndarray:
+            kin = sk.forward(x)
+            g = np.zeros(sk.n_dofs)
+            for task, mask in members:
+                error, J = task.evaluate(kin)
+                g -= task.weight * ((J if mask is None else J * mask).T @ error)
+            return g
+
+        return gradient
 
     def _curvature(self, q, level, r, free) -> np.ndarray:
         """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted

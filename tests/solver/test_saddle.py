@@ -14,6 +14,7 @@ from scipy.optimize import rosen, rosen_der, rosen_hess
 from test_solve import planar
 
 from solver import ComTask, OrientationTask, PositionTask, Solver
+from solver import solve as solve_module
 from solver.models import build_model
 from solver.rotations import exp_map
 from solver.saddle import (
@@ -177,6 +178,32 @@ def test_a_levels_hessian_is_the_derivative_of_its_gradient(body, seed):
             if task.priority == level.priority and mask is not None:
                 cut |= bool(np.any(random[~mask & (sk.dof_moves_joint[sk.index[task.effector]])]))
     assert cut == (body == "humanoid, recruited")  # (the recruiting did cut directions)
+
+
+def test_a_wide_level_takes_the_same_curvature_from_its_gradients_differences():
+    """40 free directions (one hand's goal on the uncoupled humanoid): more than the batch's
+    poses pay for, so the check differentiates the level's gradient instead; both give the
+    same smallest eigenpair."""
+    model = build_model("coupled24", "full")
+    sk = model.skeleton
+    joint, point = model.sites["r_hand"]
+    task = PositionTask(name="hand", effector=joint, point=np.array(point),
+                        goal=np.array([0.3, -0.5, 1.2]))
+    solver = Solver(sk, [task])
+    rng = np.random.default_rng(4)
+    q = np.clip(rng.normal(scale=0.1, size=sk.n_dofs), 0.9 * sk.lower, 0.9 * sk.upper)
+    levels, _, residuals = solver._levels(sk.forward(q))
+    reach = solver._reach(0)
+    free = np.zeros((sk.n_dofs, 40))
+    free[reach] = np.linalg.qr(rng.normal(size=(int(reach.sum()), 40)))[0]
+    m, (per_evaluation, per_joint) = 40, solve_module._POSES_PER_EVALUATION
+    assert 1 + m * (m + 1) // 2 > m * (per_evaluation / len(sk) + per_joint)  # (the switch)
+    g = -(levels[0].jacobian.T @ residuals[0])
+    value, vector = most_negative_curvature(solver._level_gradient(0), q, g, free)
+    batched, batched_vector = lowest_curvature(
+        solver._curvature(q, levels[0], residuals[0], free), free)
+    assert value == pytest.approx(batched, rel=1e-4)
+    assert abs(vector @ batched_vector) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_orient_goes_downhill_and_else_takes_the_fixed_side():
