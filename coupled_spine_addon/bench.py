@@ -18,7 +18,11 @@ iterations, net; Blender's evaluation of the written pose included); these per f
 over a run, medians over the runs.  Side by
 side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
 (``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
-cost to it.
+cost to it.  Then the floor of a Python add-on on the same rig and path (issue 14): a
+``frame_change_post`` handler that reads the goal's world matrix and writes every pose bone's
+quaternion with one ``foreach_set`` (precomputed: this frame's pose from one cycle of live
+solving) plus the tag that makes Blender evaluate it, timed the same way; our handler's own
+cost as a ratio to its net cost (``handler_ratio_to_floor``), and the whole frame's.
 
 Part 2, the same for the full humanoid with 4 priority levels (centre of mass highest, both
 feet high, both hands on figure-eights middle, head orientation low), every spine model, and
@@ -26,7 +30,8 @@ the ratio of each coupled model to its uncoupled twin; then all again with the a
 Damping Band setting at 0.2 (damping only the weak directions: fewer iterations a frame),
 and the coupled models with Live Tolerance at Tolerance (0.1 mm instead of 1 mm, as live
 solving stopped before); with each, the farther hand's distance to its goal (median and
-largest over one untimed cycle, as Blender evaluated them).
+largest over one untimed cycle, as Blender evaluated them); the floor handler again on each
+coupled humanoid at the defaults (reading its six goals, writing all its bones).
 
 Part 3, baking (:func:`.bake.bake`) the full coupled8 humanoid over a short and a long run of
 figure-eight cycles (10 and 200; ``--cycles 2000`` for the issue's long bake, 8-11 minutes a
@@ -251,7 +256,89 @@ def _net(row: dict, empty: dict) -> None:
         row["handler_ms"] = row.pop("outside_solver_ms") - empty["ms_per_frame"]
 
 
-def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
+def _pose_cycle(obj) -> tuple[np.ndarray, np.ndarray | None]:
+    """One cycle of live solving from the frame the scene is at: every pose bone's
+    quaternion after each frame, by frame modulo :data:`PERIOD` (a figure-eight repeats), and
+    their locations if any moved (a floating root), else None."""
+    scene = bpy.context.scene
+    pose = obj.pose.bones
+    quats = np.empty((PERIOD, 4 * len(pose)), dtype=np.float32)
+    locations = np.empty((PERIOD, 3 * len(pose)), dtype=np.float32)
+    for _ in range(PERIOD):
+        frame = scene.frame_current + 1
+        scene.frame_set(frame)
+        pose.foreach_get("rotation_quaternion", quats[frame % PERIOD])
+        pose.foreach_get("location", locations[frame % PERIOD])
+    return quats, (locations if np.any(locations != locations[0]) else None)
+
+
+@contextlib.contextmanager
+def _without_live_handlers():
+    """The add-on's frame and depsgraph handlers out of Blender's lists for a while."""
+    from . import handlers
+
+    removed = [(h, fn) for h, fn in handlers._HANDLERS[:2] if fn in h]
+    for h, fn in removed:
+        h.remove(fn)
+    try:
+        yield
+    finally:
+        for h, fn in removed:
+            h.append(fn)
+
+
+def bench_floor(obj, repeats: int, frames: int, empty: dict, measure=None) -> dict:
+    """The floor of a Python add-on on ``obj``'s rig and goal path (issue 14): a
+    ``frame_change_post`` handler that reads every goal's world matrix and writes every pose
+    bone's quaternion with one ``foreach_set`` (this frame's, precomputed by one cycle of
+    live solving; a floating root's location with a second one), plus the tag that makes
+    Blender evaluate them; the add-on's own handlers
+    out of the way and live solving off.  Timed like the live rows (:func:`time_frames`)."""
+    from bpy.app.handlers import persistent
+
+    quats, locations = _pose_cycle(obj)
+    goals = [t.target for t in obj.coupled_spine.tasks]
+    obj.coupled_spine.enabled = False
+    pose = obj.pose.bones
+
+    @persistent
+    def floor_handler(scene, depsgraph=None) -> None:
+        for goal in goals:
+            goal.evaluated_get(depsgraph).matrix_world  # noqa: B018 (read, as a solve would)
+        frame = scene.frame_current % PERIOD
+        pose.foreach_set("rotation_quaternion", quats[frame])
+        if locations is not None:  # a floating root: its translation too
+            pose.foreach_set("location", locations[frame])
+        obj.update_tag(refresh={"DATA"})
+
+    post = bpy.app.handlers.frame_change_post
+    with _without_live_handlers():
+        post.append(floor_handler)
+        try:
+            row = time_frames(obj, repeats, frames, measure)
+        finally:
+            post.remove(floor_handler)
+    _net(row, empty)
+    return row
+
+
+def _floor_row(obj, model: str, repeats: int, frames: int, empty: dict, measure,
+               ours: dict) -> dict:
+    """:func:`bench_floor` on ``obj`` (just timed live as ``ours``), and ``ours``'s handler
+    cost as a ratio to it."""
+    row = {"case": "floor handler", "model": model, "bones": len(obj.pose.bones)}
+    row.update(bench_floor(obj, repeats, frames, empty, measure))
+    row["distance_mm"] = row.pop("measured_median")
+    row["distance_max_mm"] = row.pop("measured_max")
+    ours["handler_ratio_to_floor"] = ours["handler_ms"] / row["net_ms_per_frame"]
+    ours["frame_ratio_to_floor"] = ours["net_ms_per_frame"] / row["net_ms_per_frame"]
+    return row
+
+
+def bench_spine(repeats: int, frames: int, empty: dict,
+                floors: list | None = None) -> list[dict]:
+    """Ours and Blender's IK on the isolated spine; with ``floors``, the floor handler on our
+    rig appended to it."""
     rows = []
     for label, live in (("coupled spine (live)", True), ("Blender IK constraint", False)):
         obj = build_spine(live)
@@ -270,6 +357,8 @@ def bench_spine(repeats: int, frames: int, empty: dict) -> list[dict]:
         row["goal_distance_max_mm"] = row.pop("measured_max")
         _net(row, empty)
         rows.append(row)
+        if live and floors is not None:
+            floors.append(_floor_row(obj, row["model"], repeats, frames, empty, distance, row))
     ours, blender = rows
     ours["ratio_to_blender_ik"] = ours["net_ms_per_frame"] / blender["net_ms_per_frame"]
     ours["handler_ratio_to_blender_ik"] = ours["handler_ms"] / blender["net_ms_per_frame"]
@@ -291,9 +380,12 @@ def hand_distance(obj):
     return distance
 
 
-def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES) -> list[dict]:
+def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES,
+               floors: list | None = None) -> list[dict]:
     """Every spine with the default settings, then again with the Damping Band setting, then
-    the coupled spines with Live Tolerance at Tolerance (0.1 mm, as before session 7)."""
+    the coupled spines with Live Tolerance at Tolerance (0.1 mm, as before session 7); with
+    ``floors``, the floor handler on each coupled spine's rig at the defaults appended to
+    it."""
     rows = []
     cases = [(spine, band, False) for band in (0.0, DAMPING_BAND) for spine in spines]
     cases += [(spine, 0.0, True) for spine in spines if spine.startswith("COUPLED")]
@@ -313,6 +405,9 @@ def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES) -> list[di
         row["hand_distance_max_mm"] = row.pop("measured_max")
         _net(row, empty)
         rows.append(row)
+        if floors is not None and spine.startswith("COUPLED") and not (band or tight):
+            floors.append(_floor_row(obj, model, repeats, frames, empty, hand_distance(obj),
+                                     row))
     by_model = {r["model"]: r for r in rows}
     for r in rows:
         twin = by_model.get("un" + r["model"])  # same settings, uncoupled
@@ -513,6 +608,18 @@ def _print_report(report: dict) -> None:
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
     print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
                                    "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
+    if report.get("floor"):
+        print("\nfloor: a handler reading the goals and writing every quaternion at once "
+              "(precomputed), on the same rigs and paths; our handler's cost as a ratio to it")
+        ratios = {r["model"]: r for r in [*report["spine"], *report.get("full", [])]
+                  if "handler_ratio_to_floor" in r}
+        rows = [{**r, "ours_handler_ms": ratios[r["model"]]["handler_ms"],
+                 "handler_ratio_to_floor": ratios[r["model"]]["handler_ratio_to_floor"],
+                 "frame_ratio_to_floor": ratios[r["model"]]["frame_ratio_to_floor"]}
+                for r in report["floor"]]
+        print(_table(rows, ["model", "bones", "ms_per_frame", "net_ms_per_frame",
+                            "distance_mm", "ours_handler_ms", "handler_ratio_to_floor",
+                            "frame_ratio_to_floor"]))
     if report.get("full"):
         print("\n2. full humanoid, 4 priority levels: median ms per frame")
         print(_table(report["full"], [*live_cols[1:], "hand_distance_mm",
@@ -587,9 +694,10 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         report: dict = {"machine": _machine(), "period_frames": PERIOD, "clock": args.clock}
         empty = bench_empty(repeats, frames)
-        report["spine"] = bench_spine(repeats, frames, empty)
+        report["floor"] = []
+        report["spine"] = bench_spine(repeats, frames, empty, report["floor"])
         progress("isolated spine done")
-        report["full"] = bench_full(repeats, frames, empty, spines)
+        report["full"] = bench_full(repeats, frames, empty, spines, report["floor"])
         progress("full humanoid done")
         empty_end = bench_empty(repeats, frames)  # again: the machine may have changed
         report["empty"] = {**empty, "ms_per_frame_at_end": empty_end["ms_per_frame"]}
