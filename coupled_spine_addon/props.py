@@ -128,12 +128,17 @@ def _goal_poll(task, obj) -> bool:
 class CoupledSpineTask(bpy.types.PropertyGroup):
     """One goal: an object the effector bone follows, at a priority level."""
 
-    kind: EnumProperty(name="Kind", items=TASK_KIND_ITEMS, default="POSITION")
-    enabled: BoolProperty(name="Enabled", default=True)
+    # Every property a solver is built from tells the rig watch when it changes (live solving
+    # keeps the tasks it read: rigwatch.settings_changed); the goal object is read every solve.
+
+    kind: EnumProperty(name="Kind", items=TASK_KIND_ITEMS, default="POSITION",
+                       update=rigwatch.settings_changed)
+    enabled: BoolProperty(name="Enabled", default=True, update=rigwatch.settings_changed)
     target: PointerProperty(
         name="Goal", type=bpy.types.Object, poll=_goal_poll, description="The goal object"
     )
-    bone: StringProperty(name="Bone", description="The effector bone")
+    bone: StringProperty(name="Bone", description="The effector bone",
+                         update=rigwatch.settings_changed)
     point: EnumProperty(
         name="Point",
         items=[
@@ -141,17 +146,21 @@ class CoupledSpineTask(bpy.types.PropertyGroup):
             ("TAIL", "Tail", "The bone's tail"),
         ],
         default="TAIL",
+        update=rigwatch.settings_changed,
     )
     priority: IntProperty(
-        name="Priority", default=1, description="Higher is more important; levels are strict"
+        name="Priority", default=1, description="Higher is more important; levels are strict",
+        update=rigwatch.settings_changed,
     )
     weight: FloatProperty(
-        name="Weight", default=1.0, min=1e-4, soft_max=10.0, description="Weight within its level"
+        name="Weight", default=1.0, min=1e-4, soft_max=10.0, description="Weight within its level",
+        update=rigwatch.settings_changed,
     )
     recruit_root: StringProperty(
         name="Recruit From",
         description="The bone nearest the root that the task may move (empty: the armature "
         "root); joints coupled to the recruited ones are recruited too",
+        update=rigwatch.settings_changed,
     )
     com_axes: EnumProperty(
         name="Axes",
@@ -160,6 +169,7 @@ class CoupledSpineTask(bpy.types.PropertyGroup):
             ("ALL", "All", "All three coordinates"),
         ],
         default="GROUND",
+        update=rigwatch.settings_changed,
     )
 
 
@@ -184,10 +194,12 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         description="Solve on frame change and whenever a goal moves",
     )
     use_coupling: BoolProperty(
-        name="Coupling", default=True, description="Enforce the armature's coupling constraints"
+        name="Coupling", default=True, description="Enforce the armature's coupling constraints",
+        update=rigwatch.settings_changed,
     )
     use_limits: BoolProperty(
-        name="Joint Limits", default=True, description="Enforce the bones' IK limits"
+        name="Joint Limits", default=True, description="Enforce the bones' IK limits",
+        update=rigwatch.settings_changed,
     )
     iterations: IntProperty(
         name="Iterations", default=10, min=1, soft_max=100, max=1000, description="Per solve"
@@ -202,12 +214,14 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         ],
         default="EXACT",
         description="How joint limits and the coupling inequalities are enforced",
+        update=rigwatch.settings_changed,
     )
     damping: FloatProperty(
         name="Damping", default=0.1, min=0.0, soft_max=1.0, precision=3,
         description="Damped least-squares factor, relative to each priority level's own scale "
         "(the same whatever the character's size): higher is steadier near singular poses and "
         "between conflicting goals, lower converges faster",
+        update=rigwatch.settings_changed,
     )
     damping_band: FloatProperty(
         name="Damping Band", default=0.0, min=0.0, soft_max=1.0, precision=3,
@@ -216,6 +230,7 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         "fewer iterations per frame (a full humanoid at 0.2: 2-3.5 instead of 4-5 at 0.1 mm, "
         "about 2 instead of 2-3 at a 1 mm Live Tolerance), but "
         "long periodic bakes drift more. 0: damp every direction",
+        update=rigwatch.settings_changed,
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6,
@@ -240,6 +255,7 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Posture", default=True,
         description="Lowest priority: pull the joints the goals recruit gently towards a "
         "posture (Posture Target); bones no goal recruits are never moved",
+        update=rigwatch.settings_changed,
     )
     posture_target: EnumProperty(
         name="Posture Target",
@@ -250,8 +266,10 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         ],
         default="ANIMATION",
         description="What the posture pull draws the recruited joints towards",
+        update=rigwatch.settings_changed,
     )
-    posture_gain: FloatProperty(name="Posture Gain", default=0.05, min=0.0, max=1.0)
+    posture_gain: FloatProperty(name="Posture Gain", default=0.05, min=0.0, max=1.0,
+                                update=rigwatch.settings_changed)
 
     tasks: CollectionProperty(type=CoupledSpineTask)
     active_task: IntProperty(name="Active Task", default=0)

@@ -18,9 +18,14 @@ says it is still the one Blender would give, and reads (and keeps) it again othe
 * every call compares a few values read for nothing: the object and its data are the same
   data-blocks (pointers), with as many bones, pose bones and coupling constraints.
 
-The armature's settings and tasks are not kept here: :func:`.solving.structure_key` reads them
-every time (a few microseconds).  A script that removes coupling terms with
-``coefficients.remove()`` (no property set, no depsgraph update) calls :func:`changed`.
+The armature's settings and tasks (what :func:`.solving.structure_key` reads besides the rig)
+are kept with the rig by :func:`structure`, read again when the rig is, when a setting or task
+property the solver is built from calls :func:`settings_changed` from its ``update`` callback,
+or when the tasks' names (their number and order) differ: 0.1-0.2 ms a live frame otherwise.
+
+A script that removes coupling terms with ``coefficients.remove()`` (no property set, no
+depsgraph update) calls :func:`changed`; one that reorders unnamed tasks with ``tasks.move()``
+calls :func:`settings_changed`.
 """
 
 from __future__ import annotations
@@ -28,8 +33,12 @@ from __future__ import annotations
 from . import scene as crossing
 
 _generation = 0  #: bumped by every signal that may concern every armature
+_settings_generation = 0  #: bumped by every change of a setting or task the solver reads
 _kept: dict[str, tuple] = {}  # object name -> (generation, quick check, RigInputs)
+#: object name -> (settings generation, task names, the RigInputs it was read with, structure)
+_structures: dict[str, tuple] = {}
 reads = 0  #: how often the rig was read (full reads, kept or not): for tests and benchmarks
+structure_reads = 0  #: how often the settings and tasks were read (for tests)
 
 
 def changed(_owner=None, _context=None) -> None:
@@ -39,15 +48,25 @@ def changed(_owner=None, _context=None) -> None:
     _generation += 1
 
 
+def settings_changed(_owner=None, _context=None) -> None:
+    """Some setting or task the solver is built from changed: read them again (an ``update``
+    callback)."""
+    global _settings_generation
+    _settings_generation += 1
+
+
 def forget(name: str) -> None:
-    """Read armature object ``name``'s rig again at its next solve."""
+    """Read armature object ``name``'s rig (and settings) again at its next solve."""
     _kept.pop(name, None)
+    _structures.pop(name, None)
 
 
 def clear(*_args) -> None:
     """Forget every kept rig (file load, undo, redo, unregister)."""
     _kept.clear()
+    _structures.clear()
     changed()
+    settings_changed()
 
 
 _WATCHED = ("OBJECT", "ARMATURE")
@@ -73,6 +92,21 @@ def rig_inputs(obj) -> crossing.RigInputs:
     return rig
 
 
+def structure(obj, rig: crossing.RigInputs, read) -> tuple:
+    """``read(obj, rig)`` (:func:`.solving.structure_key`), kept while ``rig`` is the kept
+    rig it was read with, no setting or task changed and the tasks have the same names."""
+    global structure_reads
+    names = tuple(obj.coupled_spine.tasks.keys())  # added, removed, renamed or reordered
+    kept = _structures.get(obj.name)
+    if (kept is not None and kept[0] == _settings_generation and kept[2] is rig
+            and kept[1] == names):
+        return kept[3]
+    value = read(obj, rig)
+    structure_reads += 1
+    _structures[obj.name] = (_settings_generation, names, rig, value)
+    return value
+
+
 def note_updates(depsgraph) -> None:
     """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated."""
     if not _kept:
@@ -83,4 +117,4 @@ def note_updates(depsgraph) -> None:
                if u.id.id_type in _WATCHED}
     for name in [n for n, kept in _kept.items()
                  if kept[1][0] in updated or kept[1][1] in updated]:
-        del _kept[name]
+        forget(name)

@@ -391,6 +391,8 @@ def goal_problem(settings, index: int, scene) -> str | None:
     target = t.target
     if target is None:
         return "it has no goal object (deleted?): pick one in its Goal field"
+    if scene is not None and scene.objects.get(target.name) == target:
+        return None  # the usual case, without users_scene (which searches every scene)
     if not target.users_scene:
         return (f"its goal {target.name!r} was deleted: pick another goal object, or remove "
                 "the task")

@@ -6,8 +6,8 @@ plain values they were built from (bones, limits, coupling, tasks, settings, the
 object's scale: the solver works in world units), so editing any of them rebuilds and nothing
 holds a Blender reference.  A solve is skipped when neither those
 values, nor the goals, nor the pose changed since the last one wrote its result.  Live solves
-(``kept_rig``) take the rig's part of those values from :mod:`.rigwatch`, which reads it again
-only when something it depends on may have changed; the settings and tasks are read each time.
+(``kept_rig``) take those values from :mod:`.rigwatch`, which reads them again only when
+something they depend on may have changed.
 
 Bad input never raises: each unusable task or constraint is skipped and reported (in the
 returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
@@ -245,12 +245,14 @@ def _report(obj, outcome: Outcome) -> None:
     s.last_ms = outcome.milliseconds
     if s.converged != result.converged:
         s.converged = result.converged
-    levels = sorted(result.errors.items(), key=lambda kv: -kv[0])
-    if [(e.priority, e.error) for e in s.errors] != [(p, float(v)) for p, v in levels]:
+    # As the float (32-bit) properties give them back: else every frame rewrites the list.
+    levels = [(p, float(np.float32(v)))
+              for p, v in sorted(result.errors.items(), key=lambda kv: -kv[0])]
+    if [(e.priority, e.error) for e in s.errors] != levels:
         s.errors.clear()
         for priority, error in levels:
             item = s.errors.add()
-            item.priority, item.error = priority, float(error)
+            item.priority, item.error = priority, error
 
 
 def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
@@ -271,8 +273,8 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     posture pull draws the recruited joints towards (default: the pose before solving, as
     last seen not written by a solve).  ``warm_start``: the configuration to start from instead
     of the pose (a bake's warm start: the previous frame's solution and the animation).
-    ``kept_rig``: take the rig inputs from :mod:`.rigwatch` (live solving: read again only on
-    a change signal) instead of reading them; the settings and tasks are read either way.
+    ``kept_rig``: take the rig inputs, settings and tasks from :mod:`.rigwatch` (live solving:
+    read again only on a change signal) instead of reading them.
     ``goal_tasks``: :func:`goal_tasks` read beforehand with ``structure`` (a bake whose goal
     objects are still the same), instead of checking every goal again.  With ``force``, a
     ``warm_start`` and ``write`` off (a bake between the frames it shows), the pose is not
@@ -332,12 +334,14 @@ def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str
 def _cached_build(obj, structure: tuple | None, problems: list[str],
                   kept_rig: bool = False) -> _Build:
     """The (cached) build for ``obj``'s rig; its problems appended.  ``kept_rig``: the rig
-    inputs from :mod:`.rigwatch` instead of read now."""
+    inputs, settings and tasks from :mod:`.rigwatch` instead of read now."""
     if structure is not None:
         key, tasks, task_problems = structure
+    elif kept_rig:
+        key, tasks, task_problems = rigwatch.structure(obj, rigwatch.rig_inputs(obj),
+                                                       structure_key)
     else:
-        key, tasks, task_problems = structure_key(obj, rigwatch.rig_inputs(obj) if kept_rig
-                                                  else None)
+        key, tasks, task_problems = structure_key(obj)
     cached = _builds.get(obj.name)
     if cached is None or cached[0] != key:
         # The rig or its settings changed (or were never read): follow any bone renames into

@@ -48,7 +48,7 @@ def _angle(obj, bone: str) -> float:
 def test_nothing_changed_nothing_read(live):
     """Frames with a moving goal and an unchanged rig read the rig no more."""
     goal = live.coupled_spine.tasks[0].target
-    reads = rigwatch.reads
+    reads, structure_reads = rigwatch.reads, rigwatch.structure_reads
     for k in range(8):
         goal.location.x += 0.005
         _next_frame()
@@ -56,6 +56,7 @@ def test_nothing_changed_nothing_read(live):
         bpy.context.view_layer.update()  # as the interface does between frames
         assert live.name in rigwatch._kept, k  # the solve's own writes are no change signal
     assert rigwatch.reads == reads
+    assert rigwatch.structure_reads == structure_reads  # nor the settings and tasks
     assert _used(live.name) == _fresh(live)
     outcome = handlers.last_outcome(live.name)
     assert outcome.solved and 0 < outcome.solve_ms <= outcome.milliseconds
@@ -185,6 +186,30 @@ def _setting_limits(obj):
     obj.coupled_spine.use_limits = False
 
 
+def _setting_damping_band(obj):
+    obj.coupled_spine.damping_band = 0.2
+
+
+def _setting_posture(obj):
+    obj.coupled_spine.use_posture = False
+
+
+def _setting_posture_gain(obj):
+    obj.coupled_spine.posture_gain = 0.2
+
+
+def _setting_posture_target(obj):
+    obj.coupled_spine.posture_target = "REST"
+
+
+def _setting_inequalities(obj):
+    obj.coupled_spine.inequality_method = "CLAMPING"
+
+
+def _armature_scaled(obj):
+    obj.scale = (2.0, 2.0, 2.0)
+
+
 def _data_swapped(obj):
     other = obj.data.copy()
     other.bones["vc2"].coupled_spine.mass += 1.0
@@ -196,7 +221,9 @@ CHANGES = [
     _reparented, _ik_limit, _ik_lock, _coefficient, _term_bone, _rhs, _constraint_off,
     _constraint_kind, _constraint_renamed, _constraint_removed, _term_removed_by_operator,
     _bone_renamed, _task_priority, _task_recruit, _task_added, _setting_damping,
-    _setting_coupling, _setting_limits, _data_swapped,
+    _setting_coupling, _setting_limits, _setting_damping_band, _setting_posture,
+    _setting_posture_gain, _setting_posture_target, _setting_inequalities, _armature_scaled,
+    _data_swapped,
 ]
 
 
@@ -212,6 +239,85 @@ def test_the_next_frame_solves_with_the_change(live, change):
     assert used != before  # ... which the change did change
     outcome = handlers.last_outcome(live.name)
     assert outcome.solved and outcome.result is not None, live.coupled_spine.status
+
+
+@pytest.fixture
+def live2(live, goal):
+    """``live`` with a second task (vt1's orientation, priority 0)."""
+    goal(live, "vt1", kind="ORIENTATION", priority=0)
+    _next_frame()
+    return live
+
+
+def _task_kind(obj):
+    obj.coupled_spine.tasks[1].kind = "POSITION"
+
+
+def _task_disabled(obj):
+    obj.coupled_spine.tasks[1].enabled = False
+
+
+def _task_bone(obj):
+    obj.coupled_spine.tasks[1].bone = "vt6"
+
+
+def _task_point(obj):
+    obj.coupled_spine.tasks[0].point = "HEAD"
+
+
+def _task_weight(obj):
+    obj.coupled_spine.tasks[1].weight = 2.0
+
+
+def _task_com_axes(obj):
+    obj.coupled_spine.tasks[1].com_axes = "ALL"
+
+
+def _task_renamed(obj):
+    obj.coupled_spine.tasks[1].name = "another name"
+
+
+def _task_removed(obj):
+    obj.coupled_spine.tasks.remove(1)
+
+
+def _task_moved(obj):
+    obj.coupled_spine.tasks.move(1, 0)  # named tasks: their names' order changed
+
+
+TASK_CHANGES = [_task_kind, _task_disabled, _task_bone, _task_point, _task_weight,
+                _task_com_axes, _task_renamed, _task_removed, _task_moved]
+
+
+@pytest.mark.parametrize("change", TASK_CHANGES, ids=lambda f: f.__name__.strip("_"))
+def test_the_next_frame_solves_with_the_changed_task(live2, change):
+    """Every task field a solver is built from (kept between frames like the rig)."""
+    before = _used(live2.name)
+    assert before == _fresh(live2)
+    reads = rigwatch.structure_reads
+    change(live2)
+    live2.coupled_spine.tasks[0].target.location.x += 0.001
+    _next_frame()
+    assert rigwatch.structure_reads == reads + 1
+    used = _used(live2.name)
+    assert used == _fresh(live2) and used != before
+    outcome = handlers.last_outcome(live2.name)
+    assert outcome.solved and outcome.result is not None, live2.coupled_spine.status
+    assert set(outcome.goals) == {t.name for t in used[1]}  # solved for the tasks as they are
+
+
+def test_an_animated_setting_is_read_every_frame(live):
+    """Animation calls no update callback, but the depsgraph reports the animated object."""
+    s = live.coupled_spine
+    for frame, value in ((1, 0.05), (20, 0.5)):
+        s.damping = value
+        live.keyframe_insert("coupled_spine.damping", frame=frame)
+    seen = []
+    for frame in range(4, 9):
+        bpy.context.scene.frame_set(frame)
+        seen.append(_used(live.name)[2])
+        assert _used(live.name) == _fresh(live), frame
+    assert len(set(seen)) == len(seen)  # it did change every frame
 
 
 def _moving_bones(name: str) -> set[str]:
