@@ -442,9 +442,26 @@ def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
     return U @ Vt, None
 
 
+_ROTATIONS_KEPT = 64  #: goal rotations remembered by :func:`_goal_rotation_kept`
+_goal_rotations: dict[bytes, tuple[np.ndarray | None, str | None]] = {}
+
+
+def _goal_rotation_kept(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+    """:func:`goal_rotation` (a copy), remembered by the matrix's bytes: a goal that has not
+    turned since the last frame costs no SVD."""
+    key = matrix.tobytes()
+    found = _goal_rotations.get(key)
+    if found is None:
+        if len(_goal_rotations) >= _ROTATIONS_KEPT:
+            _goal_rotations.clear()
+        found = _goal_rotations[key] = goal_rotation(matrix)
+    rotation, why = found
+    return (None if rotation is None else rotation.copy()), why
+
+
 def _scale_warning(obj, arm_world) -> str | None:
-    scale = np.abs(arm_world.to_scale())  # the lengths of its axes (columns)
-    if np.all(scale > 0) and scale.max() > scale.min() * (1.0 + 1e-4):
+    scale = [abs(v) for v in arm_world.to_scale()]  # the lengths of its axes (columns)
+    if all(v > 0 for v in scale) and max(scale) > min(scale) * (1.0 + 1e-4):
         shown = ", ".join(f"{v:.4g}" for v in scale)
         return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
                 "orientation goals are met in its scaled space, not as they look; apply the "
@@ -486,7 +503,7 @@ def read_goals(obj, depsgraph, names: dict[str, int],
                             "(or huge) transform; fix its location/rotation/scale")
             continue
         if kind == "ORIENTATION":
-            rotation, why = goal_rotation(value[:3, :3])
+            rotation, why = _goal_rotation_kept(value[:3, :3])
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
