@@ -542,6 +542,16 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class _WritePlan:
+    """How :func:`write_pose` writes one set of bones whose pose bones have given rotation
+    modes: the quaternion bones all at once, the others (and translations) one at a time."""
+
+    kept: np.ndarray  # the quaternion bones' indices in the rig's bone order
+    rows: np.ndarray  # their rows among the pose bones
+    others: tuple[tuple[int, bool], ...]  # (bone index, is a quaternion bone) one at a time
+
+
+@dataclass(frozen=True)
 class _PoseLayout:
     """Where a rig's bones are among an armature's pose bones (built once per rig and pose)."""
 
@@ -549,21 +559,26 @@ class _PoseLayout:
     keys: list[str]  # the pose bones' names, in their order
     kept: np.ndarray  # indices (in the rig's bone order) of the bones the pose has
     rows: np.ndarray  # their rows among the pose bones
-    #: per set of bones written (None: all): its ``(kept, rows, translated)``, the last a mask
-    #: of the bones with a translation (a floating root), written one at a time
-    selections: dict = field(default_factory=dict)
+    #: per set of bones written (None: all) and the pose bones' rotation modes: its plan
+    plans: dict = field(default_factory=dict)
 
-    def selection(self, names, bones, translated: frozenset) -> tuple:
-        """``(kept, rows, translated)`` of the bones in ``bones`` (None: every one)."""
-        chosen = self.selections.get(bones)
-        if chosen is None:
+    def plan(self, names, bones, translated: frozenset, modes: np.ndarray) -> _WritePlan:
+        """The :class:`_WritePlan` of the bones in ``bones`` (None: every one), with
+        ``translated`` the bones with a translation (a floating root) and ``modes`` every
+        pose bone's rotation mode (as ``foreach_get`` reads it)."""
+        key = (bones, modes.tobytes())
+        plan = self.plans.get(key)
+        if plan is None:
             kept, rows = self.kept, self.rows
             if bones is not None:
                 only = np.array([names[k] in bones for k in kept.tolist()], dtype=bool)
                 kept, rows = kept[only], rows[only]
-            moves = np.array([names[k] in translated for k in kept.tolist()], dtype=bool)
-            chosen = self.selections[bones] = (kept, rows, moves)
-        return chosen
+            quaternion = modes[rows] == _QUATERNION_MODE
+            others = tuple((int(k), bool(is_q))
+                           for k, is_q in zip(kept.tolist(), quaternion.tolist(), strict=True)
+                           if not is_q or names[k] in translated)
+            plan = self.plans[key] = _WritePlan(kept[quaternion], rows[quaternion], others)
+        return plan
 
 
 _layouts: dict[str, _PoseLayout] = {}  # armature object name -> the last layout written
@@ -590,20 +605,18 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
     layout = _pose_layout(obj, rig, names)
-    kept, rows_all, translated = layout.selection(names, bones, frozenset(translations))
-    modes = _bulk(pose, "rotation_mode", len(layout.keys), 1, np.int32)[rows_all]
-    quaternion = modes == _QUATERNION_MODE
-    if quaternion.any():  # all at once: one read, one write
-        current = _bulk(pose, "rotation_quaternion", len(layout.keys), 4).reshape(-1, 4)
-        rows = rows_all[quaternion]
-        new = quats[kept[quaternion]]
-        flip = np.einsum("ij,ij->i", new, current[rows]) < 0  # keep the signs continuous
-        new[flip] *= -1.0
-        current[rows] = new
+    n = len(layout.keys)
+    plan = layout.plan(names, bones, frozenset(translations),
+                       _bulk(pose, "rotation_mode", n, 1, np.int32))
+    if plan.rows.size:  # all at once: one read, one write
+        current = _bulk(pose, "rotation_quaternion", n, 4).reshape(-1, 4)
+        new = quats.take(plan.kept, 0)
+        flip = np.einsum("ij,ij->i", new, current.take(plan.rows, 0)) < 0
+        np.negative(new, out=new, where=flip[:, None])  # keep the signs continuous
+        current[plan.rows] = new
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for i in np.flatnonzero(~quaternion | translated).tolist():  # no bone by bone otherwise
-        k, is_quaternion = int(kept[i]), bool(quaternion[i])
+    for k, is_quaternion in plan.others:  # no bone by bone otherwise
         pb = pose[names[k]]
         if not is_quaternion:  # other rotation modes, one bone at a time
             mode = pb.rotation_mode
@@ -614,7 +627,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
-            pb.location = translations[names[k]] / rig.unit
+            pb.location = (translations[names[k]] / rig.unit).tolist()  # a list: 2x faster
 
 
 def rest_pose(obj) -> None:

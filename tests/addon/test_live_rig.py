@@ -423,6 +423,26 @@ def test_a_written_pose_matches_blenders_evaluation(live):
     assert np.allclose(crossing.read_pose(live, rig), outcome.result.q, atol=1e-5)
 
 
+@pytest.mark.parametrize("mode", ["XYZ", "AXIS_ANGLE"])
+def test_a_bone_turned_to_another_rotation_mode_between_frames_is_written_in_it(live, mode):
+    """The write plan kept between frames follows the pose bones' rotation modes."""
+    goal = live.coupled_spine.tasks[0].target
+    rig = solving._builds[live.name][1].rig
+    for _ in range(2):
+        goal.location.z += 0.01
+        _next_frame()
+    live.pose.bones["vt6"].rotation_mode = mode
+    before = tuple(live.pose.bones["vt6"].rotation_euler) + tuple(
+        live.pose.bones["vt6"].rotation_axis_angle)
+    goal.location.z += 0.01
+    _next_frame()
+    outcome = handlers.last_outcome(live.name)
+    assert outcome.solved
+    pb = live.pose.bones["vt6"]
+    assert tuple(pb.rotation_euler) + tuple(pb.rotation_axis_angle) != before  # written in it
+    assert np.allclose(crossing.read_pose(live, rig), outcome.result.q, atol=1e-5)
+
+
 def test_a_change_seen_by_a_depsgraph_update_without_a_frame_change(live):
     """Interactive edits: the depsgraph handler solves, with the changed rig."""
     before = _used(live.name)
