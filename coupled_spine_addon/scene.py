@@ -482,7 +482,7 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
-    tasks = obj.coupled_spine.tasks
+    tasks = obj.coupled_spine.tasks[:]  # one call, not one per task
     picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
         t = tasks[index]
@@ -496,20 +496,21 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
     # Also catches NaN; Blender stores inf as 3.4e38.
-    finite = np.all(np.abs(values) < HUGE, axis=(1, 2)).tolist()
-    for (name, kind, target, _local), ok, value in zip(picked, finite, values, strict=True):
+    finite = (np.abs(values).max(axis=(1, 2)) < HUGE).tolist()
+    positions = values[:, :3, 3] * unit  # every position goal in one product
+    for k, ((name, kind, target, _local), ok) in enumerate(zip(picked, finite, strict=True)):
         if not ok:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
         if kind == "ORIENTATION":
-            rotation, why = _goal_rotation_kept(value[:3, :3])
+            rotation, why = _goal_rotation_kept(values[k, :3, :3])
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
             goals[name] = rotation
         else:
-            goals[name] = value[:3, 3] * unit
+            goals[name] = positions[k]
     return goals, problems
 
 
