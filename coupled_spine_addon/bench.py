@@ -277,7 +277,9 @@ def _without_live_handlers():
     """The add-on's frame and depsgraph handlers out of Blender's lists for a while."""
     from . import handlers
 
-    removed = [(h, fn) for h, fn in handlers._HANDLERS[:2] if fn in h]
+    live = ((bpy.app.handlers.frame_change_post, handlers.on_frame_change),
+            (bpy.app.handlers.depsgraph_update_post, handlers.on_depsgraph_update))
+    removed = [(h, fn) for h, fn in live if fn in h]
     for h, fn in removed:
         h.remove(fn)
     try:
@@ -292,8 +294,8 @@ def bench_floor(obj, repeats: int, frames: int, empty: dict, measure=None) -> di
     ``frame_change_post`` handler that reads every goal's world matrix and writes every pose
     bone's quaternion with one ``foreach_set`` (this frame's, precomputed by one cycle of
     live solving; a floating root's location with a second one), plus the tag that makes
-    Blender evaluate them; the add-on's own handlers
-    out of the way and live solving off.  Timed like the live rows (:func:`time_frames`)."""
+    Blender evaluate them; the add-on's own handlers out of the way and live solving off.
+    Timed like the live rows (:func:`time_frames`)."""
     from bpy.app.handlers import persistent
 
     quats, locations = _pose_cycle(obj)

@@ -50,6 +50,19 @@ def test_live_spine_against_blender_ik(report):
     assert ours["solver_ms"] < ours["solve_ms"]
 
 
+def test_the_floor_handler_replays_our_poses(report):
+    """The floor handler (issue 14) on the spine and each coupled humanoid at the defaults:
+    it writes the poses our live solve gave, so its goals are as far as ours."""
+    floors = {r["model"]: r for r in report["floor"]}
+    assert set(floors) == {"coupled24/spine", "coupled8/full"}  # --quick: the 8-bone spines
+    ours = {r["model"]: r for r in [report["spine"][0], *report["full"]]}
+    for model, floor in floors.items():
+        _positive(floor, "ms_per_frame", "net_ms_per_frame", "distance_mm")
+        _positive(ours[model], "handler_ratio_to_floor", "frame_ratio_to_floor")
+        distance = ours[model].get("goal_distance_mm", ours[model].get("hand_distance_mm"))
+        assert abs(floor["distance_mm"] - distance) < 0.05, (model, floor, distance)
+
+
 def test_live_full_humanoid(report):
     rows = {r["model"]: r for r in report["full"]}
     band = "coupled8/full, damping band 0.2"
