@@ -391,6 +391,8 @@ def goal_problem(settings, index: int, scene) -> str | None:
     target = t.target
     if target is None:
         return "it has no goal object (deleted?): pick one in its Goal field"
+    if scene is not None and scene.objects.get(target.name) == target:
+        return None  # the usual case, without users_scene (which searches every scene)
     if not target.users_scene:
         return (f"its goal {target.name!r} was deleted: pick another goal object, or remove "
                 "the task")
@@ -440,9 +442,26 @@ def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
     return U @ Vt, None
 
 
+_ROTATIONS_KEPT = 64  #: goal rotations remembered by :func:`_goal_rotation_kept`
+_goal_rotations: dict[bytes, tuple[np.ndarray | None, str | None]] = {}
+
+
+def _goal_rotation_kept(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+    """:func:`goal_rotation` (a copy), remembered by the matrix's bytes: a goal that has not
+    turned since the last frame costs no SVD."""
+    key = matrix.tobytes()
+    found = _goal_rotations.get(key)
+    if found is None:
+        if len(_goal_rotations) >= _ROTATIONS_KEPT:
+            _goal_rotations.clear()
+        found = _goal_rotations[key] = goal_rotation(matrix)
+    rotation, why = found
+    return (None if rotation is None else rotation.copy()), why
+
+
 def _scale_warning(obj, arm_world) -> str | None:
-    scale = np.abs(arm_world.to_scale())  # the lengths of its axes (columns)
-    if np.all(scale > 0) and scale.max() > scale.min() * (1.0 + 1e-4):
+    scale = [abs(v) for v in arm_world.to_scale()]  # the lengths of its axes (columns)
+    if all(v > 0 for v in scale) and max(scale) > min(scale) * (1.0 + 1e-4):
         shown = ", ".join(f"{v:.4g}" for v in scale)
         return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
                 "orientation goals are met in its scaled space, not as they look; apply the "
@@ -463,7 +482,7 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         to_arm = arm_world.inverted()
     except ValueError:
         return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
-    tasks = obj.coupled_spine.tasks
+    tasks = obj.coupled_spine.tasks[:]  # one call, not one per task
     picked = []  # (task name, task kind, goal object, goal in armature space)
     for name, index in names.items():
         t = tasks[index]
@@ -477,20 +496,21 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
     # Also catches NaN; Blender stores inf as 3.4e38.
-    finite = np.all(np.abs(values) < HUGE, axis=(1, 2)).tolist()
-    for (name, kind, target, _local), ok, value in zip(picked, finite, values, strict=True):
+    finite = (np.abs(values).max(axis=(1, 2)) < HUGE).tolist()
+    positions = values[:, :3, 3] * unit  # every position goal in one product
+    for k, ((name, kind, target, _local), ok) in enumerate(zip(picked, finite, strict=True)):
         if not ok:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
         if kind == "ORIENTATION":
-            rotation, why = goal_rotation(value[:3, :3])
+            rotation, why = _goal_rotation_kept(values[k, :3, :3])
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
             goals[name] = rotation
         else:
-            goals[name] = value[:3, 3] * unit
+            goals[name] = positions[k]
     return goals, problems
 
 
@@ -523,6 +543,16 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class _WritePlan:
+    """How :func:`write_pose` writes one set of bones whose pose bones have given rotation
+    modes: the quaternion bones all at once, the others (and translations) one at a time."""
+
+    kept: np.ndarray  # the quaternion bones' indices in the rig's bone order
+    rows: np.ndarray  # their rows among the pose bones
+    others: tuple[tuple[int, bool], ...]  # (bone index, is a quaternion bone) one at a time
+
+
+@dataclass(frozen=True)
 class _PoseLayout:
     """Where a rig's bones are among an armature's pose bones (built once per rig and pose)."""
 
@@ -530,21 +560,26 @@ class _PoseLayout:
     keys: list[str]  # the pose bones' names, in their order
     kept: np.ndarray  # indices (in the rig's bone order) of the bones the pose has
     rows: np.ndarray  # their rows among the pose bones
-    #: per set of bones written (None: all): its ``(kept, rows, translated)``, the last a mask
-    #: of the bones with a translation (a floating root), written one at a time
-    selections: dict = field(default_factory=dict)
+    #: per set of bones written (None: all) and the pose bones' rotation modes: its plan
+    plans: dict = field(default_factory=dict)
 
-    def selection(self, names, bones, translated: frozenset) -> tuple:
-        """``(kept, rows, translated)`` of the bones in ``bones`` (None: every one)."""
-        chosen = self.selections.get(bones)
-        if chosen is None:
+    def plan(self, names, bones, translated: frozenset, modes: np.ndarray) -> _WritePlan:
+        """The :class:`_WritePlan` of the bones in ``bones`` (None: every one), with
+        ``translated`` the bones with a translation (a floating root) and ``modes`` every
+        pose bone's rotation mode (as ``foreach_get`` reads it)."""
+        key = (bones, modes.tobytes())
+        plan = self.plans.get(key)
+        if plan is None:
             kept, rows = self.kept, self.rows
             if bones is not None:
                 only = np.array([names[k] in bones for k in kept.tolist()], dtype=bool)
                 kept, rows = kept[only], rows[only]
-            moves = np.array([names[k] in translated for k in kept.tolist()], dtype=bool)
-            chosen = self.selections[bones] = (kept, rows, moves)
-        return chosen
+            quaternion = modes[rows] == _QUATERNION_MODE
+            others = tuple((int(k), bool(is_q))
+                           for k, is_q in zip(kept.tolist(), quaternion.tolist(), strict=True)
+                           if not is_q or names[k] in translated)
+            plan = self.plans[key] = _WritePlan(kept[quaternion], rows[quaternion], others)
+        return plan
 
 
 _layouts: dict[str, _PoseLayout] = {}  # armature object name -> the last layout written
@@ -571,20 +606,18 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
     translations = sk.bone_translations(q)
     pose = obj.pose.bones
     layout = _pose_layout(obj, rig, names)
-    kept, rows_all, translated = layout.selection(names, bones, frozenset(translations))
-    modes = _bulk(pose, "rotation_mode", len(layout.keys), 1, np.int32)[rows_all]
-    quaternion = modes == _QUATERNION_MODE
-    if quaternion.any():  # all at once: one read, one write
-        current = _bulk(pose, "rotation_quaternion", len(layout.keys), 4).reshape(-1, 4)
-        rows = rows_all[quaternion]
-        new = quats[kept[quaternion]]
-        flip = np.einsum("ij,ij->i", new, current[rows]) < 0  # keep the signs continuous
-        new[flip] *= -1.0
-        current[rows] = new
+    n = len(layout.keys)
+    plan = layout.plan(names, bones, frozenset(translations),
+                       _bulk(pose, "rotation_mode", n, 1, np.int32))
+    if plan.rows.size:  # all at once: one read, one write
+        current = _bulk(pose, "rotation_quaternion", n, 4).reshape(-1, 4)
+        new = quats.take(plan.kept, 0)
+        flip = np.einsum("ij,ij->i", new, current.take(plan.rows, 0)) < 0
+        np.negative(new, out=new, where=flip[:, None])  # keep the signs continuous
+        current[plan.rows] = new
         pose.foreach_set("rotation_quaternion", current.ravel())
         obj.update_tag(refresh={"DATA"})  # foreach_set does not tag the pose for evaluation
-    for i in np.flatnonzero(~quaternion | translated).tolist():  # no bone by bone otherwise
-        k, is_quaternion = int(kept[i]), bool(quaternion[i])
+    for k, is_quaternion in plan.others:  # no bone by bone otherwise
         pb = pose[names[k]]
         if not is_quaternion:  # other rotation modes, one bone at a time
             mode = pb.rotation_mode
@@ -595,7 +628,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
-            pb.location = translations[names[k]] / rig.unit
+            pb.location = (translations[names[k]] / rig.unit).tolist()  # a list: 2x faster
 
 
 def rest_pose(obj) -> None:
