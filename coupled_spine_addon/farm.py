@@ -296,7 +296,7 @@ def _bake_options(args):
     tolerance = TOLERANCE if args.cycle_tolerance is None else args.cycle_tolerance
     return Namespace(start=args.start, end=args.end, period=args.period,
                      cycle_tolerance=tolerance, armature=args.armature,
-                     from_current=args.from_current)
+                     from_current=args.from_current, report=None)
 
 
 def write_bundle(output_dir: Path, template: dict, inputs: list[Path]) -> Path:
