@@ -588,6 +588,43 @@ def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(S, v, rcond=None)[0]
 
 
+#: The last few levels' damped models, by their matrix and settings (:func:`damped_qp`):
+#: the settle test's prediction (:meth:`solver.solve.Solver._optimal`) builds the model of
+#: the most important level at the new point, and the next iteration's step (or the next
+#: frame's first, a warm-started solve beginning where the last one ended) builds it again
+#: at the same point from the same Jacobian, only its residual changed.
+_MODELS: dict[tuple, tuple] = {}
+_MODELS_KEPT = 4
+
+
+def _damped_model(
+    M: np.ndarray, lam: float, floor: float, rank_tol: float, band: float | None
+) -> tuple:
+    """``(U_r^T, s_r / (s_r^2 + mu), V_r, rank, hinv)`` of :func:`damped_qp`, computed once
+    for the same ``M`` (bit for bit) and settings."""
+    key = (M.shape, M.tobytes(), lam, floor, rank_tol, band)
+    model = _MODELS.get(key)
+    if model is not None:
+        return model
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    rank = int(np.count_nonzero(s > rank_tol))
+    sr, Vr = s[:rank], Vt[:rank]
+    mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (sr / band) ** 2, 0.0)
+    null = max(lam, floor) ** 2
+    c = 1.0 / null - 1.0 / (sr * sr + mu)
+
+    def hinv(X: np.ndarray) -> np.ndarray:
+        if X.ndim == 1:
+            return X / null - Vr.T @ (c * (Vr @ X))
+        return X / null - Vr.T @ (c[:, None] * (Vr @ X))
+
+    model = (U[:, :rank].T, sr / (sr * sr + mu), Vr, rank, hinv)
+    if len(_MODELS) >= _MODELS_KEPT:
+        del _MODELS[next(iter(_MODELS))]  # the oldest
+    _MODELS[key] = model
+    return model
+
+
 def damped_qp(
     M: np.ndarray,
     residual: np.ndarray,
@@ -602,19 +639,8 @@ def damped_qp(
     singular values below ``band`` if given; directions below ``rank_tol`` left out, as in
     :func:`solver.pik.prioritized_step`), its null space regularised by ``floor``.  Returns
     the QP, the level's range rows ``V_r`` (to pin) and its rank."""
-    U, s, Vt = np.linalg.svd(M, full_matrices=False)
-    rank = int(np.count_nonzero(s > rank_tol))
-    sr, Vr = s[:rank], Vt[:rank]
-    mu = lam * lam if band is None else lam * lam * np.maximum(1.0 - (sr / band) ** 2, 0.0)
-    zu = Vr.T @ (sr / (sr * sr + mu) * (U[:, :rank].T @ residual))
-    null = max(lam, floor) ** 2
-    c = 1.0 / null - 1.0 / (sr * sr + mu)
-
-    def hinv(X: np.ndarray) -> np.ndarray:
-        if X.ndim == 1:
-            return X / null - Vr.T @ (c * (Vr @ X))
-        return X / null - Vr.T @ (c[:, None] * (Vr @ X))
-
+    Ut, gain, Vr, rank, hinv = _damped_model(M, lam, floor, rank_tol, band)
+    zu = Vr.T @ (gain * (Ut @ residual))
     return _LevelQP(zu, hinv, AB, P), Vr, rank
 
 
