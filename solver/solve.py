@@ -226,6 +226,10 @@ class Solver:
         self.check_rules = check_rules
         self.max_clamping_passes = max_clamping_passes
         self._last_kinematics: tuple[bytes, Kinematics] | None = None
+        # The last position tasks' points and Jacobians, by kinematics and task points (a
+        # warm-started solve begins where the last one ended: only the goals moved).
+        self._last_points: tuple | None = None
+        self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -405,8 +409,8 @@ class Solver:
         out: list = [None] * len(s.tasks)
         if s.position_tasks:
             tasks = [s.tasks[i] for i in s.position_tasks]
-            points, jacobians = kin.position_jacobians(
-                s.position_joints, np.array([t.point for t in tasks])
+            points, jacobians = self._position_jacobians(
+                kin, s.position_joints, np.array([t.point for t in tasks])
             )
             errors = np.array([t.goal for t in tasks]) - points
             for i, error, J in zip(s.position_tasks, errors, jacobians, strict=True):
@@ -415,6 +419,15 @@ class Solver:
             if out[i] is None:
                 out[i] = task.evaluate(kin)
         return out
+
+    def _position_jacobians(self, kin: Kinematics, joints: np.ndarray, points: np.ndarray):
+        """:meth:`Kinematics.position_jacobians`, reused for the same kinematics, joints and
+        points (the arrays are only read)."""
+        key = (joints.tobytes(), points.tobytes())
+        last = self._last_points
+        if last is None or last[0] is not kin or last[1] != key:
+            last = self._last_points = (kin, key, kin.position_jacobians(joints, points))
+        return last[2]
 
     def _levels(self, kin: Kinematics) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
         """Levels (weighted, clamped targets), error norm per priority, and each level's
@@ -1151,10 +1164,16 @@ class Solver:
         return [fallback] if fallback is not None else None
 
     def _feasible(self, q: np.ndarray) -> bool:
-        s = self._setup
-        if len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9:
-            return False
-        return not self._violations(q, set())
+        """Whether ``q`` meets the equalities and inequalities (the last answer reused for
+        the same set-up and ``q``: a warm-started solve begins where the last one ended)."""
+        s, key = self._setup, q.tobytes()
+        last = self._last_feasible
+        if last is not None and last[0] is s and last[1] == key:
+            return last[2]
+        feasible = not (len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9) and not (
+            self._violations(q, set()))
+        self._last_feasible = (s, key, feasible)
+        return feasible
 
     def evaluate(self, q: np.ndarray) -> dict[int, float]:
         """Task error norm per priority level at ``q``."""
