@@ -230,6 +230,7 @@ class Solver:
         # warm-started solve begins where the last one ended: only the goals moved).
         self._last_points: tuple | None = None
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
+        self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -610,7 +611,7 @@ class Solver:
             predicted = result.predictor_iterations
             active = tuple(self._hard_name(i, q) for i in result.active)
             # Rows the start was past and the step could not bring back (within its bound).
-            unfixed = tuple(name for name, _, _ in self._violations(q + result.dq, set()))
+            unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq
         record = IterationRecord(
             errors=errors,
@@ -634,6 +635,16 @@ class Solver:
             for i in np.flatnonzero(over > _VIOLATION)
             if s.g_names[i] not in taken
         ]
+
+    def _violated(self, q: np.ndarray) -> list[tuple[str, np.ndarray, float]]:
+        """:meth:`_violations` of ``q`` with none taken, the last answer reused for the same
+        set-up and ``q`` (the step's end is the next iteration's start when the line search
+        keeps all of it)."""
+        s, key = self._setup, q.tobytes()
+        last = self._last_violated
+        if last is None or last[0] is not s or last[1] != key:
+            last = self._last_violated = (s, key, self._violations(q, set()))
+        return last[2]
 
     def solve(
         self,
@@ -1171,7 +1182,7 @@ class Solver:
         if last is not None and last[0] is s and last[1] == key:
             return last[2]
         feasible = not (len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9) and not (
-            self._violations(q, set()))
+            self._violated(q))
         self._last_feasible = (s, key, feasible)
         return feasible
 

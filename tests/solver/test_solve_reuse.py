@@ -16,6 +16,7 @@ def _fresh(solver: Solver) -> None:
     active_set._MODELS.clear()
     solver._last_points = None
     solver._last_feasible = None
+    solver._last_violated = None
     solver._last_kinematics = None
 
 
