@@ -592,20 +592,29 @@ def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
 #: the settle test's prediction (:meth:`solver.solve.Solver._optimal`) builds the model of
 #: the most important level at the new point, and the next iteration's step (or the next
 #: frame's first, a warm-started solve beginning where the last one ended) builds it again
-#: at the same point from the same Jacobian, only its residual changed.
+#: at the same point from the same Jacobian, only its residual changed.  (Only levels not
+#: projected: looking a projected level up cost the humanoids 1 % a frame for nothing.)
 _MODELS: dict[tuple, tuple] = {}
 _MODELS_KEPT = 4
+
+
+def _kept_model(
+    M: np.ndarray, lam: float, floor: float, rank_tol: float, band: float | None
+) -> tuple:
+    """:func:`_damped_model`, computed once for the same ``M`` (bit for bit) and settings."""
+    key = (M.shape, M.tobytes(), lam, floor, rank_tol, band)
+    model = _MODELS.get(key)
+    if model is None:
+        if len(_MODELS) >= _MODELS_KEPT:
+            del _MODELS[next(iter(_MODELS))]  # the oldest
+        model = _MODELS[key] = _damped_model(M, lam, floor, rank_tol, band)
+    return model
 
 
 def _damped_model(
     M: np.ndarray, lam: float, floor: float, rank_tol: float, band: float | None
 ) -> tuple:
-    """``(U_r^T, s_r / (s_r^2 + mu), V_r, rank, hinv)`` of :func:`damped_qp`, computed once
-    for the same ``M`` (bit for bit) and settings."""
-    key = (M.shape, M.tobytes(), lam, floor, rank_tol, band)
-    model = _MODELS.get(key)
-    if model is not None:
-        return model
+    """``(U_r^T, s_r / (s_r^2 + mu), V_r, rank, hinv)`` of :func:`damped_qp`."""
     U, s, Vt = np.linalg.svd(M, full_matrices=False)
     rank = int(np.count_nonzero(s > rank_tol))
     sr, Vr = s[:rank], Vt[:rank]
@@ -618,11 +627,7 @@ def _damped_model(
             return X / null - Vr.T @ (c * (Vr @ X))
         return X / null - Vr.T @ (c[:, None] * (Vr @ X))
 
-    model = (U[:, :rank].T, sr / (sr * sr + mu), Vr, rank, hinv)
-    if len(_MODELS) >= _MODELS_KEPT:
-        del _MODELS[next(iter(_MODELS))]  # the oldest
-    _MODELS[key] = model
-    return model
+    return U[:, :rank].T, sr / (sr * sr + mu), Vr, rank, hinv
 
 
 def damped_qp(
@@ -638,8 +643,11 @@ def damped_qp(
     """The QP of ``min ||M y - residual||^2 + lam^2 ||y||^2`` (damping confined to
     singular values below ``band`` if given; directions below ``rank_tol`` left out, as in
     :func:`solver.pik.prioritized_step`), its null space regularised by ``floor``.  Returns
-    the QP, the level's range rows ``V_r`` (to pin) and its rank."""
-    Ut, gain, Vr, rank, hinv = _damped_model(M, lam, floor, rank_tol, band)
+    the QP, the level's range rows ``V_r`` (to pin) and its rank.  The model of a level not
+    projected (``P`` None: the most important, the one the settle test predicts) is kept by
+    its matrix; a projected level's is built afresh (it never repeats: its ``P`` moves)."""
+    build = _kept_model if P is None else _damped_model
+    Ut, gain, Vr, rank, hinv = build(M, lam, floor, rank_tol, band)
     zu = Vr.T @ (gain * (Ut @ residual))
     return _LevelQP(zu, hinv, AB, P), Vr, rank
 

@@ -16,6 +16,7 @@ import argparse
 import copy
 import cProfile
 import json
+import pickle
 import pstats
 import statistics
 import time
@@ -29,8 +30,9 @@ from coupled_spine_addon.solver import solve as solve_module
 Solver = solve_module.Solver
 
 
-def record(frames: int, warmup: int) -> tuple[Solver, list[dict]]:
-    """The spine's solver before the recorded frames and each recorded solve's inputs."""
+def record(frames: int, warmup: int, full: str | None = None) -> tuple[Solver, list[dict]]:
+    """The spine's solver before the recorded frames and each recorded solve's inputs
+    (``full``: the bench's full humanoid of that spine instead, e.g. ``"COUPLED8"``)."""
     from coupled_spine_addon import bench, register, solving
 
     register()
@@ -58,7 +60,10 @@ def record(frames: int, warmup: int) -> tuple[Solver, list[dict]]:
 
     Solver.solve = recording
     try:
-        bench.build_spine(live=True)
+        if full is None:
+            bench.build_spine(live=True)
+        else:
+            bench.build_full(full, live=True)
         import bpy
 
         scene = bpy.context.scene
@@ -153,8 +158,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--dump", default=None, help="per-frame counts as JSON")
+    parser.add_argument("--full", default=None, help="the full humanoid of this spine instead")
+    parser.add_argument("--save", default=None, help="pickle the solver and the solves' inputs")
     args = parser.parse_args()
-    snapshot, calls = record(args.frames, args.warmup)
+    snapshot, calls = record(args.frames, args.warmup, args.full)
+    if args.save:
+        with open(args.save, "wb") as out:
+            pickle.dump((snapshot, calls), out)
     timings = [replay(snapshot, calls) for _ in range(args.repeats)]
     first = timings[0]
     print(f"solves {first['solves']}, bit-identical to the live run {first['bit_identical']}, "
