@@ -78,3 +78,21 @@ def test_warm_started_solves_end_where_solves_without_anything_kept_do():
         settled += a.settled
         q_kept, q_fresh = a.q, b.q
     assert settled >= 4  # the goal goes out of reach: the settle test's model is reused
+
+
+def test_feasibility_kept_by_q_follows_q():
+    """The kept feasibility and violations answer for their own ``q`` only: a pose past a
+    joint limit after a feasible one (and back) is judged afresh each time."""
+    model = build_model("coupled24", "spine")
+    sk = model.skeleton
+    solver = Solver(sk, [PositionTask(name="head", effector="skullbase", goal=np.zeros(3))],
+                    model.equalities, model.inequalities)
+    inside = sk.zero()
+    k = int(np.flatnonzero(np.isfinite(sk.upper))[0])
+    past = inside.copy()
+    past[k] = sk.upper[k] + 0.1
+    for q, feasible in ((inside, True), (past, False), (past.copy(), False), (inside, True)):
+        assert solver._feasible(q) is feasible
+        names = [name for name, _, _ in solver._violated(q)]
+        assert (f"{sk.dof_names[k]} max" in names) is not feasible
+        assert names == [name for name, _, _ in solver._violations(q, set())]
