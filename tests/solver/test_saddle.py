@@ -74,24 +74,6 @@ def test_second_differences_give_the_hessian_within_directions(point):
     assert vector @ rosen_hess(x) @ vector == pytest.approx(value, rel=1e-10)
 
 
-def _gradient(solver: Solver, priority: int):
-    """The gradient of a level's ``1/2 |weighted error|^2`` the saddle check differentiated
-    before: ``-sum_i w_i (J_i P_i)^T e_i``, every task evaluated alone (``P_i``: the dofs it
-    recruits)."""
-    s, sk = solver._setup, solver.skeleton
-    members = [(t, m) for t, m in zip(s.tasks, s.dof_masks, strict=True) if t.priority == priority]
-
-    def gradient(x: np.ndarray) -> np.ndarray:
-        kin = sk.forward(x)
-        g = np.zeros(sk.n_dofs)
-        for task, mask in members:
-            error, J = task.evaluate(kin)
-            g -= task.weight * ((J if mask is None else J * mask).T @ error)
-        return g
-
-    return gradient
-
-
 def _differentiated(gradient, q, free, step, central):
     """The symmetrized derivative of ``gradient`` within ``free``, by differences."""
     columns = [
@@ -160,7 +142,7 @@ def test_a_levels_hessian_is_the_derivative_of_its_gradient(body, seed):
     basis = solver._setup.basis
     cut = False
     for level, r in zip(levels, residuals, strict=True):
-        gradient = _gradient(solver, level.priority)
+        gradient = solver._level_gradient(level.priority)  # as the check took it before
         random = np.linalg.qr(basis @ rng.normal(size=(basis.shape[1], 6)))[0]
         flat = free_directions(basis, level.jacobian)[:, :6]  # J D = 0
         assert np.abs(level.jacobian @ flat).max() < 1e-12
