@@ -608,6 +608,8 @@ def _kept_model(
         if len(_MODELS) >= _MODELS_KEPT:
             del _MODELS[next(iter(_MODELS))]  # the oldest
         model = _MODELS[key] = _damped_model(M, lam, floor, rank_tol, band)
+        for part in model[:3]:  # shared by every caller from now on: nobody writes into it
+            part.setflags(write=False)
     return model
 
 
