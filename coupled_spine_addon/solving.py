@@ -194,19 +194,13 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
     deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
     s = obj.coupled_spine
     names, problems = {}, []
-    objects = scene.objects if scene is not None else None
     for i, t in enumerate(s.tasks):
         name = t.name or f"task {i + 1}"
         if name not in build.tasks:
             continue
-        target = t.target
-        if (target is not None and objects is not None and target.parent is None
-                and objects.get(target.name) == target):
-            names[name] = i  # the usual case: an unparented goal in the scene
-            continue
         problem = crossing.goal_problem(s, i, scene)
-        if problem is None and target.parent is not None:
-            problem = crossing.goal_loop(obj, target, build.moving_bones())
+        if problem is None and t.target.parent is not None:
+            problem = crossing.goal_loop(obj, t.target, build.moving_bones())
         if problem is not None:
             problems.append(f"task {name!r} skipped: {problem}")
             continue

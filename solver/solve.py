@@ -421,14 +421,21 @@ class Solver:
                 out[i] = task.evaluate(kin)
         return out
 
+    def _reused(self, slot: str, owner, key, compute):
+        """``compute()``, or the value kept in attribute ``slot`` if it was computed for the
+        same ``owner`` (by identity) and ``key`` (by value): a warm-started solve begins where
+        the last one ended, so its start repeats the last end's work."""
+        last = getattr(self, slot)
+        if last is None or last[0] is not owner or last[1] != key:
+            last = (owner, key, compute())
+            setattr(self, slot, last)
+        return last[2]
+
     def _position_jacobians(self, kin: Kinematics, joints: np.ndarray, points: np.ndarray):
         """:meth:`Kinematics.position_jacobians`, reused for the same kinematics, joints and
         points (the arrays are only read)."""
-        key = (joints.tobytes(), points.tobytes())
-        last = self._last_points
-        if last is None or last[0] is not kin or last[1] != key:
-            last = self._last_points = (kin, key, kin.position_jacobians(joints, points))
-        return last[2]
+        return self._reused("_last_points", kin, (joints.tobytes(), points.tobytes()),
+                            lambda: kin.position_jacobians(joints, points))
 
     def _levels(self, kin: Kinematics) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
         """Levels (weighted, clamped targets), error norm per priority, and each level's
@@ -640,11 +647,8 @@ class Solver:
         """:meth:`_violations` of ``q`` with none taken, the last answer reused for the same
         set-up and ``q`` (the step's end is the next iteration's start when the line search
         keeps all of it)."""
-        s, key = self._setup, q.tobytes()
-        last = self._last_violated
-        if last is None or last[0] is not s or last[1] != key:
-            last = self._last_violated = (s, key, self._violations(q, set()))
-        return last[2]
+        return self._reused("_last_violated", self._setup, q.tobytes(),
+                            lambda: self._violations(q, set()))
 
     def solve(
         self,
@@ -1177,14 +1181,13 @@ class Solver:
     def _feasible(self, q: np.ndarray) -> bool:
         """Whether ``q`` meets the equalities and inequalities (the last answer reused for
         the same set-up and ``q``: a warm-started solve begins where the last one ended)."""
-        s, key = self._setup, q.tobytes()
-        last = self._last_feasible
-        if last is not None and last[0] is s and last[1] == key:
-            return last[2]
-        feasible = not (len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9) and not (
-            self._violated(q))
-        self._last_feasible = (s, key, feasible)
-        return feasible
+        s = self._setup
+
+        def feasible() -> bool:
+            return not (len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9) and not (
+                self._violated(q))
+
+        return self._reused("_last_feasible", s, q.tobytes(), feasible)
 
     def evaluate(self, q: np.ndarray) -> dict[int, float]:
         """Task error norm per priority level at ``q``."""
