@@ -19,8 +19,10 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import adopt, keyframes, scene, solving  # noqa: E402
-from coupled_spine_addon.channels import AXES  # noqa: E402
+from coupled_spine_addon.bridge import adoption, description, keyframes  # noqa: E402
+from coupled_spine_addon.bridge.channels import AXES  # noqa: E402
+from coupled_spine_addon.bridge.pose import read_pose  # noqa: E402
+from coupled_spine_addon.solving import armature  # noqa: E402
 
 _RIGIFY = []
 
@@ -152,7 +154,7 @@ def _world_tail(obj, bone):
 
 
 def _facing_world(obj, chain):
-    adopted, face, _ = adopt.describe(obj, chain)
+    adopted, face, _ = adoption.describe(obj, chain)
     m = np.array(obj.matrix_world)[:3, :3]
     up = m @ (np.array(obj.data.bones[chain.head].head_local)
               - np.array(obj.data.bones[chain.root].head_local))
@@ -177,7 +179,7 @@ def test_a_head_goal_forward_and_sideways_bends_the_adopted_spine(addon, goal, p
     make, first = RIGS[preset]
     obj = make()
     bpy.context.view_layer.objects.active = obj
-    chain = adopt.find_chain(obj.data)
+    chain = adoption.find_chain(obj.data)
     assert chain.preset == preset and chain.spine[0] == first
     rest = _evaluated(obj)
     assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
@@ -191,7 +193,7 @@ def test_a_head_goal_forward_and_sideways_bends_the_adopted_spine(addon, goal, p
     target = start + 0.05 * forward + 0.03 * left
     task.target.location = Vector(target.tolist())
     obj.coupled_spine.iterations = 60
-    outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
+    outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
                                      bpy.context.scene, force=True)
     assert outcome.solved and outcome.problems == [], outcome.problems
     reached = _world_tail(obj, chain.head)  # Blender's own evaluation of the written pose
@@ -206,8 +208,8 @@ def test_a_head_goal_forward_and_sideways_bends_the_adopted_spine(addon, goal, p
         for k in range(2):
             signs = {np.sign(angles[n][k]) for n in inside if abs(angles[n][k]) > 1e-5}
             assert len(signs) <= 1, (region, k, {n: angles[n] for n in inside})
-    rig = scene.read_rig(obj)
-    q = scene.read_pose(obj, rig)
+    rig = description.read_rig(obj)
+    q = read_pose(obj, rig)
     assert rig.inequalities and (rig.equalities or len(chain.spine) <= 3)  # 3 regions
     residual = max(abs(sum(c * q[rig.skeleton.dof_index[d]] for d, c in eq.coeffs.items()))
                    for eq in rig.equalities) if rig.equalities else 0.0
@@ -281,7 +283,7 @@ def _snapshot(obj):
 def test_adopt_then_clear_leaves_the_armature_as_it_was(addon, preset):
     obj = RIGS[preset][0]()
     bpy.context.view_layer.objects.active = obj
-    bone = obj.pose.bones[adopt.find_chain(obj.data).spine[-1]]
+    bone = obj.pose.bones[adoption.find_chain(obj.data).spine[-1]]
     bone.rotation_mode = "QUATERNION"
     bone.rotation_quaternion = (0.99, 0.1, 0.0, 0.0)
     bone.keyframe_insert("rotation_quaternion", frame=3)  # a key that must survive
@@ -301,7 +303,7 @@ def test_limits_and_coupling_are_written_on_the_bones_local_axes(addon):
     obj = _unreal()  # rolled 90 degrees: flexion is about the bones' local Z
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.coupled_spine.adopt_armature(preset="UNREAL") == {"FINISHED"}
-    adopted, _, _ = adopt.describe(obj, adopt.find_chain(obj.data))
+    adopted, _, _ = adoption.describe(obj, adoption.find_chain(obj.data))
     for b in adopted.bones[:-1]:
         k = int(np.argmax(np.abs(b.axes["sx"])))
         assert AXES[k] == "Z"
@@ -335,9 +337,9 @@ def test_a_picked_chain_and_the_vroid_names(addon):
     bones = [(n, names[i - 1] if i else None, (0, 0, 1 + 0.12 * i), (0, 0, 1.12 + 0.12 * i))
              for i, n in enumerate(names)]
     obj = _build("VRoid", bones)
-    chain = adopt.find_chain(obj.data)
+    chain = adoption.find_chain(obj.data)
     assert chain.preset == "VRM" and chain.spine == tuple(names[1:-1])
-    picked = adopt.find_chain(obj.data, "CHAIN", "J_Bip_C_Spine", "J_Bip_C_Head")
+    picked = adoption.find_chain(obj.data, "CHAIN", "J_Bip_C_Spine", "J_Bip_C_Head")
     assert picked.spine == tuple(names[2:-1])
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.coupled_spine.adopt_armature(
@@ -354,7 +356,7 @@ def test_live_solving_baking_and_a_centre_of_mass_goal_on_an_adopted_rig(addon, 
     com = goal(obj, kind="COM", recruit_root="spine", priority=1)
     start = np.array(com.target.location)
     com.target.location = Vector((start + [0.03, 0.0, 0.0]).tolist())
-    rig = scene.read_rig(obj)
+    rig = description.read_rig(obj)
     assert 30 < rig.skeleton.total_mass < 75  # estimated: trunk, head and limbs
     head = goal(obj, "head", point="TAIL", recruit_root="spine", priority=2)
     target = np.array(head.target.location) + [0.0, 0.04, -0.02]
@@ -365,7 +367,7 @@ def test_live_solving_baking_and_a_centre_of_mass_goal_on_an_adopted_rig(addon, 
     obj.coupled_spine.enabled = True
     bpy.context.scene.frame_set(5)  # live solving on a frame change
     assert np.linalg.norm(_world_tail(obj, "head") - target) < 1e-3
-    q = scene.read_pose(obj, rig)
+    q = read_pose(obj, rig)
     centre = rig.skeleton.forward(q).com()
     assert centre[0] - start[0] > 0.0  # moved towards its goal (lower priority)
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 5
@@ -403,9 +405,9 @@ def test_an_adopted_rig_is_saved_baked_headless_and_cleared_after_reloading(addo
     bag = keyframes.find_channelbag(obj)
     assert 'pose.bones["mixamorig:Spine1"].rotation_quaternion' in {fc.data_path
                                                                      for fc in bag.fcurves}
-    assert adopt.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 14
+    assert adoption.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 14
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.coupled_spine.clear_armature() == {"FINISHED"}
-    assert not adopt.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 0
+    assert not adoption.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 0
     assert obj.data.bones["mixamorig:Spine1"].coupled_spine.kind == "FIXED"
     assert not obj.pose.bones["mixamorig:Spine1"].use_ik_limit_x

@@ -12,17 +12,18 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import scene, solving  # noqa: E402
+from coupled_spine_addon.bridge import description, pose  # noqa: E402
+from coupled_spine_addon.solving import armature  # noqa: E402
 
 
 def _solve(obj):
     bpy.context.view_layer.update()
-    return solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
+    return armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
                                   force=True)
 
 
 def _pose(obj):
-    return scene.pose_fingerprint(obj)
+    return pose.pose_fingerprint(obj)
 
 
 @pytest.fixture
@@ -221,7 +222,7 @@ def test_a_constraint_on_a_missing_bone_or_axis_is_skipped(humanoid, goal):
     _one(outcome.problems, "'typo' skipped", "'vl9' does not exist")
     _one(outcome.problems, "'no twist here' skipped", "cannot rotate about Y")
     assert outcome.solved
-    assert len(scene.read_rig(obj).equalities) == count - sum(
+    assert len(description.read_rig(obj).equalities) == count - sum(
         c.kind == "INEQUALITY" for c in list(constraints)[:count])
 
 
@@ -248,7 +249,7 @@ def test_operators_refuse_a_non_armature_with_a_reason(addon):
         assert not op.poll()
         with pytest.raises(RuntimeError, match="Select an armature"):
             op()
-    outcome = solving.solve_armature(empty, bpy.context.evaluated_depsgraph_get())
+    outcome = armature.solve_armature(empty, bpy.context.evaluated_depsgraph_get())
     _one(outcome.problems, "not an armature")
 
 
@@ -291,7 +292,7 @@ def test_edit_mode_pauses_solving(rig):
 
 
 def test_a_bake_skips_a_task_whose_goal_was_deleted_and_says_so(rig):
-    from coupled_spine_addon import bake
+    from coupled_spine_addon.solving import bake
 
     head = rig.coupled_spine.tasks[1].target
     with bpy.context.temp_override(selected_objects=[head], active_object=head, object=head):

@@ -7,8 +7,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import bake, keyframes, settling, solving  # noqa: E402
-from coupled_spine_addon import scene as crossing  # noqa: E402
+from coupled_spine_addon.bridge import keyframes, pose  # noqa: E402
+from coupled_spine_addon.solving import armature, bake, settling  # noqa: E402
 
 N_BONES = 4
 PERIOD = 12
@@ -16,13 +16,8 @@ PERIOD = 12
 
 @pytest.fixture
 def baking(addon):
-    """The add-on with the bake module registered (whether or not ``__init__`` does it)."""
-    owned = not bake.COUPLED_SPINE_OT_bake.is_registered
-    if owned:
-        bake.register()
-    yield addon
-    if owned:
-        bake.unregister()
+    """The add-on registered (its registry registers the bake operator)."""
+    return addon
 
 
 def make_chain(name="Chain", kind="BALL", location=(0.0, 0.0, 0.0), period=PERIOD):
@@ -110,16 +105,16 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     expected = []
     for frame in range(1, 11):
         scene.frame_set(frame)
-        outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
+        outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
                                          force=True, report=False)
         if frame == 1:
             for _ in range(bake.SETTLE_SOLVES):
                 if outcome.result.converged:
                     break
-                outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
+                outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
                                                  scene, force=True, report=False)
         expected.append(outcome.result.q)
-    crossing.rest_pose(obj)
+    pose.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
     baker.run()
     np.testing.assert_allclose(baker.tracks[0].q, np.array(expected), atol=1e-9)
@@ -127,8 +122,8 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     cold = []
     for frame in (5, 9):
         scene.frame_set(frame)
-        crossing.rest_pose(obj)
-        cold.append(solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
+        pose.rest_pose(obj)
+        cold.append(armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
                                            force=True, report=False).result.q)
     assert np.abs(np.array(cold) - np.array(expected)[[4, 8]]).max() > 1e-3
 
@@ -139,7 +134,7 @@ def test_the_rig_is_read_once_and_edits_during_a_bake_are_reported(baking):
     reference = bake.Baker(scene, [obj], 1, 10)
     reference.run()
     obj.animation_data_clear()  # its keys would be the next bake's posture reference
-    crossing.rest_pose(obj)
+    pose.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
     for _ in range(5):
         baker.step()

@@ -11,8 +11,8 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import bake, keyframes, solving  # noqa: E402
-from coupled_spine_addon import scene as crossing  # noqa: E402
+from coupled_spine_addon.bridge import keyframes, pose  # noqa: E402
+from coupled_spine_addon.solving import armature, bake  # noqa: E402
 
 FRAMES = 16
 OLD_KEYS = ("l_shoulder", "vl5")  #: baked bones keyed before the bake
@@ -58,7 +58,7 @@ def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid,
     _figure(obj, goal)
     scene = bpy.context.scene
     scene.frame_set(3)
-    solving.clear_caches()
+    armature.clear_caches()
     # Every frame written to the pose and read back, the way a bake of several armatures does.
     written = bake.Baker(scene, [obj], 1, FRAMES, cycle_tolerance=0.0)
     track = written.tracks[0]
@@ -73,7 +73,7 @@ def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid,
     track.snapshot.restore()  # back to the keys, pose and frame before
     bake._set_pose_values(obj, track.pose_before)
     scene.frame_set(3)
-    solving.clear_caches()  # a fresh solver (it keeps working sets from solve to solve)
+    armature.clear_caches()  # a fresh solver (it keeps working sets from solve to solve)
 
     recorded = bake.Baker(scene, [obj], 1, FRAMES, cycle_tolerance=0.0)
     for _ in range(5):
@@ -85,11 +85,11 @@ def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid,
     keyed = np.array([sk.joints[j].bone_name in OLD_KEYS for j in sk.dof_joint])
     moved = recorded.tracks[0].moved & ~keyed
     first, fifth = recorded.tracks[0].q[0], recorded.tracks[0].q[4]
-    shown = crossing.read_pose(obj, rig)
+    shown = pose.read_pose(obj, rig)
     assert np.abs(shown - first)[moved].max() < 1e-6 < np.abs(first - fifth)[moved].max()
     recorded.show()
     bpy.context.view_layer.update()
-    assert np.abs(crossing.read_pose(obj, rig) - fifth)[moved].max() < 1e-6
+    assert np.abs(pose.read_pose(obj, rig) - fifth)[moved].max() < 1e-6
     while not recorded.step():
         pass
     report = recorded.finish()

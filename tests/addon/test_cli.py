@@ -15,7 +15,8 @@ bpy = pytest.importorskip("bpy")
 
 from test_bake import PERIOD, baking, make_chain  # noqa: E402, F401  (baking: a fixture)
 
-from coupled_spine_addon import cli, keyframes  # noqa: E402
+from coupled_spine_addon.bridge import keyframes  # noqa: E402
+from coupled_spine_addon.headless import cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.usefixtures("baking")  # the add-on, bake included
@@ -230,12 +231,14 @@ def test_blender_command_uses_the_open_file(tmp_path, capsys):
 
 
 def test_cli_command_registration():
-    cli.register()
+    import coupled_spine_addon
+
+    coupled_spine_addon.register_command()
     try:
-        assert cli._handle is not None
+        assert coupled_spine_addon.command_handle is not None
     finally:
-        cli.unregister()
-    assert cli._handle is None
+        coupled_spine_addon.unregister_command()
+    assert coupled_spine_addon.command_handle is None
 
 
 def test_demo_writes_blend_png_and_drift(tmp_path):

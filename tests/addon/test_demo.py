@@ -8,7 +8,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import bake, demo  # noqa: E402
+from coupled_spine_addon.headless import demo  # noqa: E402
+from coupled_spine_addon.solving import bake  # noqa: E402
 from solver import scenarios  # noqa: E402
 from solver.experiments import grid  # noqa: E402
 

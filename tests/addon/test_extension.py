@@ -56,20 +56,20 @@ out["installed_files"] = sorted(os.listdir(os.path.join(repo_dir, "coupled_spine
 out["while_enabled"] = leftovers()
 ext = sys.modules[PKG]
 out["module_file"] = ext.__file__
-for name in ("bake", "demo", "keyframes"):
+for name in ("ui.operators.bake", "headless.demo", "bridge.keyframes"):
     importlib.import_module(f"{PKG}.{name}")
 
 # The hook: the add-on's register() should register the bake module; do it here if not yet.
-own_bake = not ext.bake.COUPLED_SPINE_OT_bake.is_registered
+own_bake = not ext.ui.operators.bake.COUPLED_SPINE_OT_bake.is_registered
 out["bake_registered_by_addon"] = not own_bake
 if own_bake:
-    ext.bake.register()
+    bpy.utils.register_class(ext.ui.operators.bake.COUPLED_SPINE_OT_bake)
 
 bpy.ops.wm.read_homefile(use_empty=True)
-obj = ext.demo.build_humanoid("Body", "COUPLED8", 0.0, size=0.3, period=12)
+obj = ext.headless.demo.build_humanoid("Body", "COUPLED8", 0.0, size=0.3, period=12)
 assert bpy.ops.coupled_spine.bake(use_scene_range=False, frame_start=1,
                                   frame_end=36) == {"FINISHED"}
-bag = ext.keyframes.find_channelbag(obj)
+bag = ext.bridge.keyframes.find_channelbag(obj)
 out["keyed_bones"] = len({fc.group.name for fc in bag.fcurves})
 out["keys_per_curve"] = sorted({len(fc.keyframe_points) for fc in bag.fcurves})
 out["drift"] = [d.value for d in obj.coupled_spine_bake.drift]
@@ -80,7 +80,7 @@ out["hand_error"] = (hand - goal.matrix_world.translation).length
 bpy.ops.wm.read_homefile(use_empty=True)
 
 if own_bake:
-    ext.bake.unregister()
+    bpy.utils.unregister_class(ext.ui.operators.bake.COUPLED_SPINE_OT_bake)
 bpy.ops.preferences.addon_disable(module=PKG)
 out["after_disable"] = leftovers()
 assert bpy.ops.extensions.package_uninstall(repo_index=repo_index,
@@ -109,7 +109,7 @@ def test_zip_holds_a_clean_package(extension_zip):
     with zipfile.ZipFile(extension_zip) as zf:
         names = zf.namelist()
         manifest = zf.read("blender_manifest.toml").decode()
-    assert "__init__.py" in names and "bake.py" in names and "cli.py" in names
+    assert "__init__.py" in names and "solving/bake.py" in names and "headless/cli.py" in names
     assert "solver/__init__.py" in names and "solver/skeleton.py" in names  # symlink resolved
     assert "solver/data/spine_ranges.toml" in names
     assert "solver/data/body_limits.toml" in names

@@ -20,7 +20,8 @@ bpy = pytest.importorskip("bpy")
 
 from test_bake import baking  # noqa: E402, F401  (a fixture)
 
-from coupled_spine_addon import cli, farm, keyframes  # noqa: E402
+from coupled_spine_addon.bridge import keyframes  # noqa: E402
+from coupled_spine_addon.headless import cli, farm  # noqa: E402
 from solver.experiments import __main__ as grid_cli  # noqa: E402
 from solver.experiments import farm as gate  # noqa: E402
 from solver.experiments import grid  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import keyframes  # noqa: E402
+from coupled_spine_addon.bridge import keyframes  # noqa: E402
 
 N_BONES = 30
 N_FRAMES = 1000

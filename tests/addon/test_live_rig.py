@@ -11,8 +11,8 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import handlers, rigwatch, solving  # noqa: E402
-from coupled_spine_addon import scene as crossing  # noqa: E402
+from coupled_spine_addon.bridge import pose  # noqa: E402
+from coupled_spine_addon.solving import armature, handlers, rigwatch  # noqa: E402
 
 
 @pytest.fixture
@@ -34,11 +34,11 @@ def _next_frame() -> None:
 
 def _used(name: str) -> tuple:
     """The plain inputs the armature's current solver was built from (rig, tasks, settings)."""
-    return solving._builds[name][0]
+    return armature._builds[name][0]
 
 
 def _fresh(obj) -> tuple:
-    return solving.structure_key(obj)[0]
+    return armature.structure_key(obj)[0]
 
 
 def _angle(obj, bone: str) -> float:
@@ -154,7 +154,8 @@ def _term_removed_by_operator(obj):
     bpy.context.view_layer.objects.active = obj
     obj.data.coupled_spine.active_constraint = 0
     obj.data.coupled_spine.constraints[0].active_coefficient = 1
-    assert bpy.ops.coupled_spine.term_remove() == {"FINISHED"}
+    assert bpy.ops.coupled_spine.list_remove(
+        path="data.coupled_spine.constraints[0].coefficients") == {"FINISHED"}
 
 
 def _bone_renamed(obj):
@@ -321,7 +322,7 @@ def test_an_animated_setting_is_read_every_frame(live):
 
 
 def _moving_bones(name: str) -> set[str]:
-    skeleton = solving._builds[name][1].rig.skeleton
+    skeleton = armature._builds[name][1].rig.skeleton
     return {j.bone_name for j in skeleton.joints if j.type.name != "FIXED"}
 
 
@@ -419,15 +420,15 @@ def test_a_written_pose_matches_blenders_evaluation(live):
         goal.location.z += 0.01
         _next_frame()
     outcome = handlers.last_outcome(live.name)
-    rig = solving._builds[live.name][1].rig
-    assert np.allclose(crossing.read_pose(live, rig), outcome.result.q, atol=1e-5)
+    rig = armature._builds[live.name][1].rig
+    assert np.allclose(pose.read_pose(live, rig), outcome.result.q, atol=1e-5)
 
 
 @pytest.mark.parametrize("mode", ["XYZ", "AXIS_ANGLE"])
 def test_a_bone_turned_to_another_rotation_mode_between_frames_is_written_in_it(live, mode):
     """The write plan kept between frames follows the pose bones' rotation modes."""
     goal = live.coupled_spine.tasks[0].target
-    rig = solving._builds[live.name][1].rig
+    rig = armature._builds[live.name][1].rig
     for _ in range(2):
         goal.location.z += 0.01
         _next_frame()
@@ -440,7 +441,7 @@ def test_a_bone_turned_to_another_rotation_mode_between_frames_is_written_in_it(
     assert outcome.solved
     pb = live.pose.bones["vt6"]
     assert tuple(pb.rotation_euler) + tuple(pb.rotation_axis_angle) != before  # written in it
-    assert np.allclose(crossing.read_pose(live, rig), outcome.result.q, atol=1e-5)
+    assert np.allclose(pose.read_pose(live, rig), outcome.result.q, atol=1e-5)
 
 
 def test_a_change_seen_by_a_depsgraph_update_without_a_frame_change(live):

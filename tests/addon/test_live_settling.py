@@ -16,7 +16,7 @@ PERIOD = 48
 
 
 def test_a_one_iteration_settle_leaves_nothing_for_the_next_iteration(humanoid, goal):
-    from coupled_spine_addon import handlers, solving
+    from coupled_spine_addon.solving import armature, handlers
 
     obj = humanoid("COUPLED24", "SPINE", live=True)
     task = goal(obj, "skullbase", point="TAIL", priority=1)
@@ -45,7 +45,7 @@ def test_a_one_iteration_settle_leaves_nothing_for_the_next_iteration(humanoid, 
         once += 1
         if frame % 4:
             continue
-        build = solving._builds[obj.name][1]
+        build = armature._builds[obj.name][1]
         solver = copy.deepcopy(build.solvers[frozenset(outcome.goals)][0])
         more = solver.solve(result.q, max_iterations=1, tolerance=s.live_tolerance)
         checked += 1

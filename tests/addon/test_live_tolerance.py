@@ -9,7 +9,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import handlers  # noqa: E402
+from coupled_spine_addon.solving import handlers  # noqa: E402
 
 BONE = "l_radiocarpal"
 

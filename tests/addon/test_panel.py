@@ -4,11 +4,13 @@ checks each call against the RNA of the real data it is given."""
 
 from __future__ import annotations
 
+import types
+
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import panel  # noqa: E402
+from coupled_spine_addon.ui import lists, panels  # noqa: E402
 
 
 class Recorder:
@@ -44,6 +46,7 @@ class Recorder:
         module, op = idname.split(".")
         assert op in dir(getattr(bpy.ops, module)), idname
         self.log.append(("operator", idname))
+        return types.SimpleNamespace()  # the operator's properties, which a button may set
 
     def template_list(self, list_type, list_id, data, name, active_data, active_name, **kw):
         assert hasattr(bpy.types, list_type), list_type
@@ -60,11 +63,11 @@ class Host:
 def _draw_all(context):
     log = []
     host = Host(log)
-    for cls in (panel.COUPLED_SPINE_PT_main, panel.COUPLED_SPINE_PT_tasks,
-                panel.COUPLED_SPINE_PT_coupling, panel.COUPLED_SPINE_PT_bone):
+    for cls in (panels.COUPLED_SPINE_PT_main, panels.COUPLED_SPINE_PT_tasks,
+                panels.COUPLED_SPINE_PT_coupling, panels.COUPLED_SPINE_PT_bone):
         if cls.poll(context):
             cls.draw(host, context)
-    panel.COUPLED_SPINE_PT_main.draw_header(host, context)
+    panels.COUPLED_SPINE_PT_main.draw_header(host, context)
     return log
 
 
@@ -84,8 +87,8 @@ def test_panels_draw_everything_for_a_rig_with_goals(humanoid, goal):
                 "coupled_spine.solve", "coupled_spine.add_goal"} <= drawn
         assert ("prop_search", "bone") in log if kind == "POSITION" else ("prop", "com_axes") in log
         assert any(text.startswith("priority ") for what, text in log if what == "label")
-    for cls in (panel.COUPLED_SPINE_UL_tasks, panel.COUPLED_SPINE_UL_constraints,
-                panel.COUPLED_SPINE_UL_terms):
+    for cls in (lists.COUPLED_SPINE_UL_tasks, lists.COUPLED_SPINE_UL_constraints,
+                lists.COUPLED_SPINE_UL_terms):
         assert cls.is_registered
 
 
@@ -99,9 +102,9 @@ def test_list_rows_draw(humanoid, goal):
     task = goal(obj, "skullbase")
     con = obj.data.coupled_spine.constraints[0]
     log = []
-    for cls, data, item in ((panel.COUPLED_SPINE_UL_tasks, obj.coupled_spine, task),
-                            (panel.COUPLED_SPINE_UL_constraints, obj.data.coupled_spine, con),
-                            (panel.COUPLED_SPINE_UL_terms, con, con.coefficients[0])):
+    for cls, data, item in ((lists.COUPLED_SPINE_UL_tasks, obj.coupled_spine, task),
+                            (lists.COUPLED_SPINE_UL_constraints, obj.data.coupled_spine, con),
+                            (lists.COUPLED_SPINE_UL_terms, con, con.coefficients[0])):
         cls.draw_item(None, bpy.context, Recorder(log), data, item, 0, data, "", 0)
     texts = [text for what, text in log if what == "label"]
     assert "skullbase" in texts and any(t in ("=", "<=") for t in texts)

@@ -7,19 +7,21 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import periodic  # noqa: E402
+from coupled_spine_addon.solving import periodic  # noqa: E402
 
 
 @pytest.fixture
 def registered():
-    owned = not periodic.COUPLED_SPINE_OT_add_periodic_path.is_registered
+    import coupled_spine_addon
+
+    owned = not hasattr(bpy.types.Object, "coupled_spine_path")
     if owned:
-        periodic.register()
+        coupled_spine_addon.register()
     bpy.ops.wm.read_homefile(use_empty=True)
     yield
     bpy.ops.wm.read_homefile(use_empty=True)
     if owned:
-        periodic.unregister()
+        coupled_spine_addon.unregister()
 
 
 def _goal(name="Goal", location=(0.2, -0.1, 1.1)):

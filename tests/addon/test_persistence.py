@@ -10,7 +10,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import scene  # noqa: E402
+from coupled_spine_addon.bridge import description  # noqa: E402
 
 SETTINGS = ("enabled", "use_coupling", "use_limits", "iterations", "damping", "tolerance",
             "live_tolerance", "use_posture", "posture_target", "posture_gain", "active_task")
@@ -44,7 +44,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     obj.pose.bones["vl5"].ik_max_x = 0.2  # a user-edited limit
     term = obj.data.coupled_spine.constraints[0].coefficients[0]
     term.value = 0.5  # a user-edited coefficient
-    inputs, tasks, settings = scene.rig_inputs(obj), _tasks(obj), _settings(obj)
+    inputs, tasks, settings = description.rig_inputs(obj), _tasks(obj), _settings(obj)
     path = str(tmp_path / "rig.blend")
     assert bpy.ops.wm.save_as_mainfile(filepath=path) == {"FINISHED"}
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -52,10 +52,10 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     assert bpy.ops.wm.open_mainfile(filepath=path) == {"FINISHED"}
 
     obj = bpy.data.objects["Humanoid"]
-    assert scene.rig_inputs(obj) == inputs
+    assert description.rig_inputs(obj) == inputs
     assert _tasks(obj) == tasks
     assert _settings(obj) == settings
-    rebuilt = scene.read_rig(obj)
+    rebuilt = description.read_rig(obj)
     assert rebuilt.skeleton.upper[rebuilt.skeleton.dof_index["vl5.sx"]] == pytest.approx(0.2)
     first = obj.data.coupled_spine.constraints[0]
     assert rebuilt.equalities[0].name == first.name

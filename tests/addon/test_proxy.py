@@ -9,7 +9,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import proxy  # noqa: E402
+from coupled_spine_addon.bridge import proxy  # noqa: E402
 
 
 @pytest.fixture

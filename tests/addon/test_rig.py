@@ -10,8 +10,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import rig, scene  # noqa: E402
-from coupled_spine_addon.channels import AXES, channel_map  # noqa: E402
+from coupled_spine_addon.bridge import description, rig  # noqa: E402
+from coupled_spine_addon.bridge.channels import AXES, channel_map  # noqa: E402
 from coupled_spine_addon.solver import hanim  # noqa: E402
 from coupled_spine_addon.solver.models import SPINES, build_model  # noqa: E402
 from coupled_spine_addon.solver.skeleton import JointType  # noqa: E402
@@ -38,7 +38,7 @@ def test_every_model_becomes_its_hanim_bones_and_reads_back_as_the_model(humanoi
         assert (bone.parent.name if bone.parent else None) == parent
         assert bone.length == pytest.approx(model.bone_lengths[bone.name], abs=1e-6)
 
-    rebuilt = scene.read_rig(obj)
+    rebuilt = description.read_rig(obj)
     assert rebuilt.problems == ()
     idx = _dof_map(sk, rebuilt.skeleton)
     # limits equal (float32 storage), unlimited stays unlimited
@@ -128,7 +128,7 @@ def test_limits_live_in_the_ik_panel_within_blender_ranges(humanoid):
 
 def test_editing_an_ik_limit_changes_the_solved_skeleton(humanoid):
     obj = humanoid("COUPLED24", "FULL")
-    before = scene.read_rig(obj).skeleton
+    before = description.read_rig(obj).skeleton
     pb = obj.pose.bones["vl5"]
     pb.ik_min_x, pb.ik_max_x = -0.05, 0.07
     pb.use_ik_limit_z = False
@@ -136,7 +136,7 @@ def test_editing_an_ik_limit_changes_the_solved_skeleton(humanoid):
     elbow = obj.pose.bones["l_elbow"]
     elbow.ik_max_z = 0.0
     elbow.ik_min_z = -1.0  # the elbow's dof turns about -Z: its bounds become [0, 1]
-    after = scene.read_rig(obj).skeleton
+    after = description.read_rig(obj).skeleton
     k = after.dof_index
     assert (after.lower[k["vl5.sx"]], after.upper[k["vl5.sx"]]) == pytest.approx((-0.05, 0.07))
     assert np.isinf(after.lower[k["vl5.sz"]]) and np.isinf(after.upper[k["vl5.sz"]])
@@ -145,7 +145,7 @@ def test_editing_an_ik_limit_changes_the_solved_skeleton(humanoid):
     assert after.dof_names == before.dof_names
     # locking a free axis freezes that dof
     obj.pose.bones["skullbase"].lock_ik_y = True
-    locked = scene.read_rig(obj).skeleton
+    locked = description.read_rig(obj).skeleton
     assert locked.lower[k["skullbase.ry"]] == locked.upper[k["skullbase.ry"]] == 0.0
 
 
@@ -216,7 +216,7 @@ def _rename_bone(model, old, new):
 
 
 def test_add_humanoid_is_in_the_add_armature_menu(addon):
-    from coupled_spine_addon import operators
+    from coupled_spine_addon.ui.operators import humanoid
 
     draw_funcs = bpy.types.VIEW3D_MT_armature_add._dyn_ui_initialize()
-    assert operators.menu_add_armature in draw_funcs
+    assert humanoid.menu_add_armature in draw_funcs

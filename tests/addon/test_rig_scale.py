@@ -13,8 +13,9 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import adopt, rig, scene, solving  # noqa: E402
+from coupled_spine_addon.bridge import adoption, description, pose, rig  # noqa: E402
 from coupled_spine_addon.solver.models import build_model  # noqa: E402
+from coupled_spine_addon.solving import armature  # noqa: E402
 
 CM = 100.0  #: armature units per metre of the scaled rig
 
@@ -54,9 +55,9 @@ def _add_goals(obj, goal) -> list:
     return [hand, head, com]
 
 
-def _solve(obj) -> solving.Outcome:
+def _solve(obj) -> armature.Outcome:
     bpy.context.view_layer.update()
-    outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
+    outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
                                      bpy.context.scene, force=True)
     assert outcome.solved and outcome.problems == [], outcome.problems
     bpy.context.view_layer.update()
@@ -82,9 +83,9 @@ def _assert_same_world_pose(a, b) -> None:
 
 def test_armature_unit_is_the_object_scale(addon):
     metres, centimetres = _pair()
-    assert scene.armature_unit(metres) == 1.0
-    assert scene.armature_unit(centimetres) == 0.01  # float32 noise rounded off
-    a, b = scene.read_rig(metres), scene.read_rig(centimetres)
+    assert description.armature_unit(metres) == 1.0
+    assert description.armature_unit(centimetres) == 0.01  # float32 noise rounded off
+    a, b = description.read_rig(metres), description.read_rig(centimetres)
     assert b.unit == 0.01
     assert np.allclose(b.skeleton.forward(b.skeleton.zero()).positions,
                        a.skeleton.forward(a.skeleton.zero()).positions, rtol=0, atol=1e-6)
@@ -113,14 +114,14 @@ def test_a_centimetre_rig_solves_as_the_same_rig_in_metres(addon, goal):
     assert (tail - hand.target.matrix_world.translation).length <= tolerance * (1 + 1e-6)
     assert b.errors[2] <= tolerance
     # The root's translation (a free bone) went back to centimetres in the pose.
-    rig_b = scene.read_rig(centimetres)
-    assert np.allclose(scene.read_pose(centimetres, rig_b), b.q, atol=1e-6)
+    rig_b = description.read_rig(centimetres)
+    assert np.allclose(pose.read_pose(centimetres, rig_b), b.q, atol=1e-6)
 
 
 def test_a_goal_added_on_a_scaled_rig_sits_on_its_centre_of_mass(addon, goal):
     _metres, centimetres = _pair()
     com = goal(centimetres, kind="COM")
-    model = scene.read_rig(centimetres)
+    model = description.read_rig(centimetres)
     world = model.skeleton.forward(model.skeleton.zero()).com()  # metres, the rig's space
     assert np.allclose(np.array(com.target.matrix_world.translation), world, atol=1e-6)
 
@@ -129,8 +130,8 @@ def test_an_adopted_centimetre_rig_solves_as_in_metres(addon, goal):
     metres, centimetres = _pair()
     for obj in (metres, centimetres):
         obj.data.coupled_spine.constraints.clear()
-        adopt.adopt(obj, adopt.find_chain(obj.data, "HANIM"))
-    a_in, b_in = scene.rig_inputs(metres), scene.rig_inputs(centimetres)
+        adoption.adopt(obj, adoption.find_chain(obj.data, "HANIM"))
+    a_in, b_in = description.rig_inputs(metres), description.rig_inputs(centimetres)
     for pa, pb in zip(a_in.props, b_in.props, strict=True):
         assert pa[2] == pytest.approx(pb[2], rel=1e-5)  # kg: not scaled
         assert np.allclose(np.multiply(pa[3], CM), pb[3], rtol=1e-4, atol=1e-4)

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from coupled_spine_addon.settling import SAME_GOAL, Settling
+from coupled_spine_addon.solving.settling import SAME_GOAL, Settling
 
 P = 4  # frames per cycle
 GOALS = [{"hand": np.array([0.1 * i, 0.2, 0.3])} for i in range(P)]

@@ -12,8 +12,9 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon import handlers, scene, solving  # noqa: E402
+from coupled_spine_addon.bridge import description, goals, pose  # noqa: E402
 from coupled_spine_addon.solver.models import SPINES, build_model  # noqa: E402
+from coupled_spine_addon.solving import armature, handlers  # noqa: E402
 
 
 def _world_tail(obj, bone):
@@ -26,7 +27,7 @@ def _goal_at(task):
 
 
 def _solve(obj, **kw):
-    return solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
+    return armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
                                   force=True, **kw)
 
 
@@ -34,7 +35,7 @@ def _solved(obj):
     """Solve (it must succeed cleanly), then the rig and the solver's kinematics of the result."""
     outcome = _solve(obj)
     assert outcome.solved and outcome.problems == []
-    rig = scene.read_rig(obj)
+    rig = description.read_rig(obj)
     return outcome, rig, rig.skeleton.forward(outcome.result.q)
 
 
@@ -144,15 +145,15 @@ def test_coupling_holds_in_the_written_pose_and_can_be_switched_off(humanoid, go
     head.target.location += Vector((0.06, -0.08, -0.04))
     obj.coupled_spine.iterations = 10
     _solve(obj)
-    rig = scene.read_rig(obj)
-    q = scene.read_pose(obj, rig)  # read back from the pose bones
+    rig = description.read_rig(obj)
+    q = pose.read_pose(obj, rig)  # read back from the pose bones
     residual = [abs(sum(c * q[rig.skeleton.dof_index[d]] for d, c in eq.coeffs.items())
                     - eq.value) for eq in rig.equalities]
     assert max(residual) < 1e-5
     obj.coupled_spine.use_coupling = False
-    scene.rest_pose(obj)
+    pose.rest_pose(obj)
     _solve(obj)
-    q = scene.read_pose(obj, rig)
+    q = pose.read_pose(obj, rig)
     residual = [abs(sum(c * q[rig.skeleton.dof_index[d]] for d, c in eq.coeffs.items())
                     - eq.value) for eq in rig.equalities]
     assert max(residual) > 1e-3  # the vertebrae move on their own
@@ -180,18 +181,18 @@ def test_solving_is_skipped_when_nothing_changed(humanoid, goal):
     head = goal(obj, "skullbase")
     head.target.location.y -= 0.05
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    first = solving.solve_armature(obj, depsgraph, bpy.context.scene)
-    again = solving.solve_armature(obj, depsgraph, bpy.context.scene)
+    first = armature.solve_armature(obj, depsgraph, bpy.context.scene)
+    again = armature.solve_armature(obj, depsgraph, bpy.context.scene)
     assert first.solved and again.skipped and not again.solved
     obj.coupled_spine.damping = 0.3  # a setting changed: solve again
-    assert solving.solve_armature(obj, depsgraph, bpy.context.scene).solved
+    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
     obj.pose.bones["vl1"].rotation_quaternion = (0.99, 0.1, 0.0, 0.0)  # the pose changed
-    assert solving.solve_armature(obj, depsgraph, bpy.context.scene).solved
+    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
     head.target.location.x += 0.01  # a goal moved (seen once the depsgraph has it)
     bpy.context.view_layer.update()
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    assert solving.solve_armature(obj, depsgraph, bpy.context.scene).solved
-    assert solving.solve_armature(obj, depsgraph, bpy.context.scene).skipped
+    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
+    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).skipped
 
 
 def test_solve_operator_reports_and_uses_its_iterations(humanoid, goal):
@@ -218,7 +219,7 @@ def test_handlers_are_added_once_and_removed(addon):
                 for c, f in zip(chains, fns, strict=True)]
 
     assert count() == [1, 1, 1]
-    handlers.register()  # again (an add-on reload): still once
+    addon.add_handlers()  # again (an add-on reload): still once
     assert count() == [1, 1, 1]
     addon.unregister()
     assert count() == [0, 0, 0]
@@ -234,19 +235,19 @@ def test_enabling_locks_the_interface_for_renders(humanoid):
 
 
 def test_the_panel_finds_the_armature_of_an_active_goal(humanoid, goal):
-    from coupled_spine_addon import panel
+    from coupled_spine_addon.ui import panels
 
     obj = humanoid("UNCOUPLED8", "SPINE")
     task = goal(obj, "skullbase")
     bpy.context.view_layer.objects.active = task.target
-    assert scene.armature_of(bpy.context) == obj
-    assert panel.COUPLED_SPINE_PT_tasks.poll(bpy.context)
+    assert goals.armature_of(bpy.context) == obj
+    assert panels.COUPLED_SPINE_PT_tasks.poll(bpy.context)
     assert bpy.ops.coupled_spine.select_goal() == {"FINISHED"}
     other = bpy.data.objects.new("Lonely", None)
     bpy.context.scene.collection.objects.link(other)
     bpy.context.view_layer.objects.active = other
-    assert scene.armature_of(bpy.context) is None
-    assert not panel.COUPLED_SPINE_PT_tasks.poll(bpy.context)
+    assert goals.armature_of(bpy.context) is None
+    assert not panels.COUPLED_SPINE_PT_tasks.poll(bpy.context)
 
 
 def test_an_out_of_reach_goal_settles_instead_of_spending_every_iteration(humanoid, goal):
@@ -274,13 +275,13 @@ def test_damping_band_setting_reaches_the_solver_and_saves_iterations(humanoid, 
     s = obj.coupled_spine
     s.iterations, s.tolerance = 50, 1e-6
     classic = _solve(obj).result
-    assert solving._builds[obj.name][1].solvers  # the solver was built with the settings
-    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    assert armature._builds[obj.name][1].solvers  # the solver was built with the settings
+    (solver, _), = armature._builds[obj.name][1].solvers.values()
     assert solver.damping_band is None  # the default: classic damped least squares
     assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
     s.damping_band = 0.2
     banded = _solve(obj).result
-    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    (solver, _), = armature._builds[obj.name][1].solvers.values()
     assert solver.damping_band == pytest.approx(0.2)
     assert classic.converged and banded.converged
     assert len(banded.iterations) < len(classic.iterations)
@@ -372,7 +373,7 @@ def test_inequality_method_setting_reaches_the_solver(humanoid, goal):
         assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
         s.inequality_method = method
         result = _solve(obj).result
-        (solver, _), = solving._builds[obj.name][1].solvers.values()
+        (solver, _), = armature._builds[obj.name][1].solvers.values()
         assert solver.inequality_method == method.lower()
         assert result.converged
         assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
@@ -389,5 +390,5 @@ def test_tasks_of_one_level_keep_the_settings_order(humanoid, goal):
         goal(obj, bone, point="TAIL", priority=1)
     outcome = _solve(obj)
     assert outcome.solved
-    (solver, _), = solving._builds[obj.name][1].solvers.values()
+    (solver, _), = armature._builds[obj.name][1].solvers.values()
     assert [t.name for t in solver.tasks] == [t.name for t in obj.coupled_spine.tasks]

@@ -27,13 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import renames, rigwatch
-from . import scene as crossing
-from .solver.constraints import ConstraintError
-from .solver.recruiting import RecruitingError, recruited_joints
-from .solver.skeleton import SkeletonError
-from .solver.solve import Solver, SolveResult
-from .solver.tasks import PostureTask, Task, TaskError
+from ..bridge import description, pose, renames
+from ..bridge.goals import goal_loop, goal_problem, read_goals
+from ..solver.constraints import ConstraintError
+from ..solver.recruiting import RecruitingError, recruited_joints
+from ..solver.skeleton import SkeletonError
+from ..solver.solve import Solver, SolveResult
+from ..solver.tasks import PostureTask, Task, TaskError
+from . import rigwatch
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
 
@@ -56,7 +57,7 @@ class Outcome:
 class _Build:
     """Everything built from one set of plain inputs."""
 
-    rig: crossing.RigModel | None
+    rig: description.RigModel | None
     tasks: dict[str, Task]  # usable tasks by name
     problems: list[str]
     options: dict
@@ -88,31 +89,31 @@ def clear_caches() -> None:
     rigwatch.clear()
 
 
-def structure_key(obj, rig: crossing.RigInputs | None = None) -> tuple:
+def structure_key(obj, rig: description.RigInputs | None = None) -> tuple:
     """``(key, task inputs, task problems)``: everything a solver is built from, as plain
     values (the cache key: rig inputs, tasks, settings and the armature's unit, see
     :func:`.scene.armature_unit`), read from the armature (``rig``: its rig inputs, read
     before)."""
     s = obj.coupled_spine
-    tasks, task_problems = crossing.task_inputs(s)
+    tasks, task_problems = description.task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
-    rig = crossing.rig_inputs(obj) if rig is None else rig
-    return (rig, tasks, settings, crossing.armature_unit(obj)), tasks, task_problems
+    rig = description.rig_inputs(obj) if rig is None else rig
+    return (rig, tasks, settings, description.armature_unit(obj)), tasks, task_problems
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
     s = obj.coupled_spine
     problems = list(task_problems)
     try:
-        rig = crossing.rig_model(key[0], key[3])
+        rig = description.rig_model(key[0], key[3])
     except SkeletonError as exc:
         return _Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
     problems.extend(rig.problems)
     built: dict[str, Task] = {}
     for t in tasks:
         try:
-            built[t.name] = crossing.build_task(rig, t, s.use_coupling)
+            built[t.name] = description.build_task(rig, t, s.use_coupling)
         except TaskError as exc:
             problems.append(f"skipped: {exc}")
     posture = None
@@ -183,7 +184,7 @@ def moved_dofs(skeleton, tasks) -> np.ndarray:
     return joints[skeleton.dof_joint]
 
 
-def moved_bones(rig: crossing.RigModel, moved: np.ndarray) -> frozenset[str]:
+def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
     """The bones owning a dof of ``moved``."""
     sk = rig.skeleton
     return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
@@ -198,9 +199,9 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
         name = t.name or f"task {i + 1}"
         if name not in build.tasks:
             continue
-        problem = crossing.goal_problem(s, i, scene)
+        problem = goal_problem(s, i, scene)
         if problem is None and t.target.parent is not None:
-            problem = crossing.goal_loop(obj, t.target, build.moving_bones())
+            problem = goal_loop(obj, t.target, build.moving_bones())
         if problem is not None:
             problems.append(f"task {name!r} skipped: {problem}")
             continue
@@ -212,7 +213,7 @@ def shows(obj, q: np.ndarray) -> bool:
     """Does ``obj``'s pose still show exactly ``q``, as the last solve wrote it?"""
     last = _last_state.get(obj.name)
     return (last is not None and np.array_equal(last[2], q)
-            and last[1] == crossing.pose_fingerprint(obj))
+            and last[1] == pose.pose_fingerprint(obj))
 
 
 def result_state(result: SolveResult) -> str:
@@ -282,7 +283,7 @@ def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bo
     """
     start = clock()
     outcome = Outcome()
-    if not crossing.is_armature(obj):
+    if not description.is_armature(obj):
         outcome.problems.append("not an armature: select a Coupled Spine armature")
         return outcome
     if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
@@ -368,7 +369,7 @@ def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
     if build.rig is not None:
         names, found = _goal_tasks(obj, scene, build) if goal_tasks is None else goal_tasks
         problems.extend(found)
-        goals, found = crossing.read_goals(obj, depsgraph, names, build.rig.unit)
+        goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
         problems.extend(found)
     return build, goals
 
@@ -397,7 +398,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, toleran
         t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
     state, last, ours = None, None, False
     if write or not force or warm_start is None:  # else nothing of the pose is read or kept
-        raw = crossing.pose_fingerprint(obj)
+        raw = pose.pose_fingerprint(obj)
         arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
         state = (
             _builds[obj.name][0],
@@ -416,7 +417,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, toleran
     if warm_start is not None:
         q0 = np.array(warm_start, dtype=float)
     else:
-        q0 = last[2] if ours else crossing.read_pose(obj, rig)
+        q0 = last[2] if ours else pose.read_pose(obj, rig)
     animation = reference if reference is not None else (last[3] if ours else q0)
     moved = outcome.moved
     if solver.posture is not None:
@@ -435,7 +436,7 @@ def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, toleran
     outcome.result = result
     outcome.solve_ms = 1e3 * (clock() - start)
     if write:
-        crossing.write_pose(obj, rig, result.q, bones)
+        pose.write_pose(obj, rig, result.q, bones)
         outcome.solved = True
-        _last_state[obj.name] = (state, crossing.pose_fingerprint(obj), result.q.copy(),
+        _last_state[obj.name] = (state, pose.pose_fingerprint(obj), result.q.copy(),
                                  np.array(animation, dtype=float))

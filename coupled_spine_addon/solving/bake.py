@@ -16,7 +16,8 @@ posture and the posture at the same phase of the first cycle.  The last bake's f
 stored on the armature (``obj.coupled_spine_bake``) and drawn in the panel.
 
 :class:`Baker` does the work one frame at a time, so the operator can run it modally (progress
-bar, Esc cancels) and the command line can print progress; :func:`bake` runs it to the end.
+bar, Esc cancels: :mod:`..ui.operators.bake`) and the command line can print progress;
+:func:`bake` runs it to the end.
 """
 
 from __future__ import annotations
@@ -28,18 +29,11 @@ from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
-from bpy.props import (
-    BoolProperty,
-    CollectionProperty,
-    FloatProperty,
-    IntProperty,
-    PointerProperty,
-    StringProperty,
-)
 
-from . import keyframes, periodic, settling, solving
-from . import scene as crossing
-from .solver.skeleton import JointType, SkeletonError
+from ..bridge import description, keyframes, pose
+from ..bridge.goals import goal_problem
+from ..solver.skeleton import JointType, SkeletonError
+from . import armature, periodic, settling
 
 #: How often the first frame is re-solved (each warm-started from the last) to settle.
 SETTLE_SOLVES = 20
@@ -230,15 +224,15 @@ class _Track:
     def __init__(self, obj, scene, n_frames: int, period: int | None, cycle_tolerance: float,
                  from_rest: bool, skipped: list[str]):
         self.name = obj.name
-        self.structure = solving.structure_key(obj)  # read once: a bake does not edit the rig
-        self.rig = crossing.read_rig(obj)
+        self.structure = armature.structure_key(obj)  # read once: a bake does not edit the rig
+        self.rig = description.read_rig(obj)
         sk = self.rig.skeleton
-        moved, problems = solving.bake_plan(obj, scene, self.structure)
+        moved, problems = armature.bake_plan(obj, scene, self.structure)
         if moved is None or not moved.any():
             why = problems[0] if problems else "no goal moves a joint"
             raise BakeError(f"{obj.name}: nothing to bake: {why}")
         self.moved = moved  # per dof: solved (and keyed); the others follow the animation
-        self.bones = solving.moved_bones(self.rig, moved)
+        self.bones = armature.moved_bones(self.rig, moved)
         # Frame by frame the dofs the bake does not solve are read from the animation (when
         # their bones have any), else they hold what the armature shows now.  The posture
         # pull draws the solved ones towards the rest pose (``from_rest``) or the pose before
@@ -246,7 +240,7 @@ class _Track:
         self.animated = frozenset(_animated_bones(obj) - self.bones)
         dof_bone = [sk.joints[j].bone_name for j in sk.dof_joint]
         self.animated_dofs = np.array([b in self.animated for b in dof_bone], dtype=bool)
-        self.q_before = crossing.read_pose(obj, self.rig)
+        self.q_before = pose.read_pose(obj, self.rig)
         self.posture_reference = sk.zero() if from_rest else self.q_before
         free = {j.bone_name for j in sk.joints if j.type is JointType.FREE}
         self.props: list[tuple[str, str, int]] = []  # (bone, pose property, width)
@@ -275,7 +269,7 @@ class _Track:
         # when every solved bone is a quaternion bone; the Baker also writes every frame when
         # it bakes several armatures (one's goals may follow another's bones).
         self.write_each_frame = len(quaternions) + len(self.locations) < len(self.props)
-        self._goal_tasks = solving.goal_tasks(obj, scene, self.structure)
+        self._goal_tasks = armature.goal_tasks(obj, scene, self.structure)
         self._targets = self._goal_targets(obj)
         self.q = np.empty((n_frames, len(sk.dof_names)))
         self.converged = np.zeros(n_frames, dtype=bool)
@@ -295,7 +289,7 @@ class _Track:
         bake does not solve; the solved ones hold what the armature showed before."""
         if not self.animated:
             return self.q_before
-        now = crossing.read_pose(obj, self.rig, self.animated)
+        now = pose.read_pose(obj, self.rig, self.animated)
         return np.where(self.animated_dofs, now, self.q_before)
 
     def watched(self, goals: dict, q_now: np.ndarray) -> dict:
@@ -314,7 +308,7 @@ class _Track:
         object is no longer the one it was (deleted, replaced)."""
         targets = self._goal_targets(obj)
         if targets != self._targets:
-            self._goal_tasks = solving.goal_tasks(obj, scene, self.structure)
+            self._goal_tasks = armature.goal_tasks(obj, scene, self.structure)
             self._targets = targets
         return self._goal_tasks
 
@@ -341,7 +335,7 @@ class _Track:
     def show(self, obj, k: int) -> None:
         """Write frame ``k``'s recorded solution to the pose (the frames a bake does not write
         as it goes)."""
-        crossing.write_pose(obj, self.rig, self.q[k], self.bones)
+        pose.write_pose(obj, self.rig, self.q[k], self.bones)
 
     def count(self, outcome) -> None:
         """Add a solve's time in the solver and its iterations to the report."""
@@ -446,7 +440,7 @@ class Baker:
                reference: np.ndarray, write: bool = True):
         # ``warm``: the previous frame's solution for the solved dofs, the animation for the
         # others (None: start from the pose shown).  ``write``: show the solution in the pose.
-        outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
+        outcome = armature.solve_armature(obj, depsgraph, scene, force=True, report=False,
                                          structure=track.structure, reference=reference,
                                          warm_start=warm, write=write,
                                          goal_tasks=track.goal_tasks(obj, scene))
@@ -469,7 +463,7 @@ class Baker:
             q_now = track.animation(obj)
             watch, same = track.settling, None
             if watch is not None and watch.settled:  # copy the frame a period before?
-                goals = solving.current_goals(obj, depsgraph, scene, structure=track.structure,
+                goals = armature.current_goals(obj, depsgraph, scene, structure=track.structure,
                                               goal_tasks=track.goal_tasks(obj, scene))
                 same = watch.same_goals(self.k, track.watched(goals, q_now))
                 if same:
@@ -542,7 +536,7 @@ class Baker:
                 for values, (bone, prop, _w) in zip(track.values, track.props, strict=True):
                     poses.setdefault(bone, {})[prop] = values
                 track.report.keys = keyframes.write_pose_keys(obj, self.frames, poses)
-                if solving.structure_key(obj)[0] != track.structure[0]:
+                if armature.structure_key(obj)[0] != track.structure[0]:
                     track.report.problems.insert(
                         0,
                         "the rig, its goals or its settings were edited during the bake: the "
@@ -611,7 +605,7 @@ def check_bakeable(obj, scene) -> list[str]:
     for i, t in enumerate(obj.coupled_spine.tasks):
         if not t.enabled:
             continue
-        problem = crossing.goal_problem(obj.coupled_spine, i, scene)
+        problem = goal_problem(obj.coupled_spine, i, scene)
         if problem is not None:
             skipped.append(f"task {t.name or i + 1!r} skipped: {problem}")
     if len(skipped) == len(tasks):
@@ -639,35 +633,11 @@ def bake(
 
 
 # ---------------------------------------------------------------------------------------------
-# The last bake, stored on the armature
-
-
-class CoupledSpineDrift(bpy.types.PropertyGroup):
-    value: FloatProperty(name="Drift", precision=5, description="RMS joint distance (rad)")
-    max: FloatProperty(name="Max Drift", precision=5, description="Worst frame's distance (rad)")
-    change: FloatProperty(
-        name="Change", precision=5, description="RMS joint distance to the cycle before (rad)"
-    )
-
-
-class CoupledSpineBakeStatus(bpy.types.PropertyGroup):
-    """The last bake of this armature."""
-
-    baked: BoolProperty(name="Baked", default=False)
-    frame_start: IntProperty(name="Start")
-    frame_end: IntProperty(name="End")
-    seconds: FloatProperty(name="Seconds", precision=2)
-    frames_per_second: FloatProperty(name="Frames/s", precision=1)
-    period: FloatProperty(name="Period", description="Frames per cycle (0: not periodic)")
-    errors: StringProperty(name="Final Errors")
-    unconverged: IntProperty(name="Frames Not Converged")
-    repeated: IntProperty(name="Frames Repeated",
-                          description="Frames copied from a settled cycle instead of solved")
-    repeat_start: IntProperty(name="First Repeated Frame")
-    drift: CollectionProperty(type=CoupledSpineDrift)
+# The last bake, stored on the armature (``obj.coupled_spine_bake``)
 
 
 def store_report(obj, report: BakeReport, own: ArmatureReport) -> None:
+    """Store ``own`` (``obj``'s part of ``report``) on ``obj`` for the panel."""
     status = obj.coupled_spine_bake
     status.baked = True
     status.frame_start, status.frame_end = report.start, report.end
@@ -687,212 +657,3 @@ def store_report(obj, report: BakeReport, own: ArmatureReport) -> None:
 def drift_values(obj) -> list[float]:
     """The stored drift per cycle of ``obj``'s last bake."""
     return [d.value for d in obj.coupled_spine_bake.drift]
-
-
-def draw_bake_status(layout, obj) -> None:
-    """The bake button and ``obj``'s last bake: frames, speed, final errors, drift per cycle."""
-    row = layout.row(align=True)
-    row.operator(COUPLED_SPINE_OT_bake.bl_idname, icon="REC")
-    status = getattr(obj, "coupled_spine_bake", None)
-    if status is None or not status.baked:
-        layout.label(text="Not baked yet", icon="INFO")
-        return
-    col = layout.column(align=True)
-    col.label(
-        text=f"Frames {status.frame_start}-{status.frame_end}: {status.seconds:.1f} s "
-        f"({status.frames_per_second:.0f} frames/s)"
-    )
-    if status.errors:
-        col.label(text=f"Final error {status.errors}")
-    if status.unconverged:
-        col.label(text=f"{status.unconverged} frames not converged", icon="ERROR")
-    if status.repeated:
-        col.label(text=f"{status.repeated} frames from {status.repeat_start} on repeat a "
-                  "settled cycle")
-    if status.drift:
-        col.label(text=f"Per cycle of {status.period:g} frames (rad): drift, change")
-        items = list(status.drift)
-        shown = items if len(items) <= 8 else [*items[:4], None, *items[-3:]]
-        for i, item in enumerate(shown):
-            cycle = i + 1 if len(items) <= 8 or i < 4 else len(items) - (len(shown) - 1 - i)
-            col.label(
-                text="  ..."
-                if item is None
-                else f"  cycle {cycle}: {item.value:.4f}, {item.change:.4f}"
-            )
-
-
-# ---------------------------------------------------------------------------------------------
-# The operator
-
-
-class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
-    """Solve every frame of a range and key the solved bones (Esc cancels)"""
-
-    bl_idname = "coupled_spine.bake"
-    bl_label = "Bake"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    use_scene_range: BoolProperty(
-        name="Scene Range", default=True, description="Bake the scene's frame range"
-    )
-    frame_start: IntProperty(name="Start", default=1)
-    frame_end: IntProperty(name="End", default=250)
-    period: FloatProperty(
-        name="Period",
-        default=0.0,
-        min=0.0,
-        description="Frames per cycle for drift (0: from the periodic goals)",
-    )
-    keep_live: BoolProperty(
-        name="Keep Live Solving",
-        default=False,
-        description="Leave live solving on after the bake (it would re-solve over the keys)",
-    )
-    cycle_tolerance: FloatProperty(
-        name="Cycle Tolerance",
-        default=settling.TOLERANCE,
-        min=0.0,
-        precision=7,
-        step=0.0001,
-        description="Once a cycle of periodic goals has settled within this (radians, the "
-        "estimated distance to its periodic orbit), later frames with the same goals copy it "
-        "instead of being solved again (0: solve every frame)",
-    )
-
-    _baker = None
-    _timer = None
-
-    @classmethod
-    def poll(cls, context):
-        if crossing.armature_of(context) is None:
-            cls.poll_message_set("Select a Coupled Spine armature (or one of its goals)")
-            return False
-        return True
-
-    def _make(self, context) -> Baker:
-        scene = context.scene
-        start, end = (
-            (scene.frame_start, scene.frame_end)
-            if self.use_scene_range
-            else (self.frame_start, self.frame_end)
-        )
-        return Baker(
-            scene,
-            [crossing.armature_of(context)],
-            start,
-            end,
-            period=self.period or None,
-            keep_live=self.keep_live,
-            cycle_tolerance=self.cycle_tolerance,
-        )
-
-    def _done(self, report: BakeReport) -> None:
-        self.report({"INFO"}, f"Baked {report.summary()}")
-
-    def execute(self, context):
-        try:
-            report = self._make(context).run()
-        except BakeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self._done(report)
-        return {"FINISHED"}
-
-    def invoke(self, context, event):
-        if context.window is None:  # no event loop (background): bake at once
-            return self.execute(context)
-        try:
-            self._baker = self._make(context)
-        except BakeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        wm = context.window_manager
-        wm.progress_begin(0, len(self._baker.frames))
-        self._timer = wm.event_timer_add(0.001, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def _stop(self, context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.area is not None:
-            context.area.header_text_set(None)
-
-    def modal(self, context, event):
-        baker = self._baker
-        if event.type in {"ESC", "RIGHTMOUSE"} and event.value == "PRESS":
-            baker.cancel()
-            self._stop(context)
-            self.report({"WARNING"}, "Bake cancelled: keys left as they were")
-            return {"CANCELLED"}
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"}
-        try:
-            budget = time.perf_counter() + 1.0 / 20.0  # stay responsive to Esc
-            finished = baker.step()
-            while not finished and time.perf_counter() < budget:
-                finished = baker.step()
-            context.window_manager.progress_update(baker.k)
-            if not finished:
-                baker.show()
-            if context.area is not None:
-                context.area.header_text_set(
-                    f"Baking frame {baker.k}/{len(baker.frames)} (Esc to cancel)"
-                )
-            if not finished:
-                return {"RUNNING_MODAL"}
-            report = baker.finish()
-        except BakeError as exc:
-            baker.cancel()
-            self._stop(context)
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        except BaseException:
-            baker.cancel()
-            self._stop(context)
-            raise
-        self._stop(context)
-        self._done(report)
-        return {"FINISHED"}
-
-
-class COUPLED_SPINE_PT_bake(bpy.types.Panel):  # noqa: N801
-    bl_label = "Bake"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Coupled Spine"
-    bl_parent_id = "COUPLED_SPINE_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012
-
-    @classmethod
-    def poll(cls, context):
-        return crossing.armature_of(context) is not None
-
-    def draw(self, context):
-        draw_bake_status(self.layout, crossing.armature_of(context))
-
-
-_CLASSES = (CoupledSpineDrift, CoupledSpineBakeStatus, COUPLED_SPINE_OT_bake)
-
-
-def register() -> None:
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-    bpy.types.Object.coupled_spine_bake = PointerProperty(type=CoupledSpineBakeStatus)
-    # The sub-panel needs its parent: only when the add-on's panel is registered.
-    if getattr(bpy.types, "COUPLED_SPINE_PT_main", None) is not None:
-        bpy.utils.register_class(COUPLED_SPINE_PT_bake)
-
-
-def unregister() -> None:
-    if COUPLED_SPINE_PT_bake.is_registered:
-        bpy.utils.unregister_class(COUPLED_SPINE_PT_bake)
-    if hasattr(bpy.types.Object, "coupled_spine_bake"):
-        del bpy.types.Object.coupled_spine_bake
-    for cls in reversed(_CLASSES):
-        if cls.is_registered:
-            bpy.utils.unregister_class(cls)

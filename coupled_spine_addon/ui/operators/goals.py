@@ -1,4 +1,5 @@
-"""What the user clicks: add a humanoid, add goals, solve, and edit tasks and coupling."""
+"""The goals and the pose: add a goal (an empty placed where its bone is), remove or select one,
+solve the current frame, go back to the rest pose."""
 
 from __future__ import annotations
 
@@ -7,88 +8,25 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from mathutils import Matrix
 
-from . import rig, rigwatch, scene, solving
-from .props import TASK_KIND_ITEMS
-
-SPINE_ITEMS = [
-    ("COUPLED24", "Coupled 24", "24 vertebrae, coupled by region (the paper's model)"),
-    ("UNCOUPLED24", "Uncoupled 24", "24 independent vertebrae"),
-    ("COUPLED8", "Coupled 8", "8 spine joints, coupled by region"),
-    ("UNCOUPLED8", "Uncoupled 8", "8 independent spine joints"),
-]
-BODY_ITEMS = [
-    ("FULL", "Full Body", "Spine, head, arms and legs"),
-    ("SPINE", "Spine Only", "Pelvis, spine and head"),
-]
+from ...bridge import description, goals, pose
+from ...solving import armature
+from ..lists import active_item, add_item, remove_item
+from ..properties import TASK_KIND_ITEMS
 
 
-def _report_problems(op, problems, level="WARNING", most=5) -> None:
+def report_problems(op, problems, level="WARNING", most=5) -> None:
+    """Report the first ``most`` of ``problems`` on ``op`` and how many more there are."""
     for p in problems[:most]:
         op.report({level}, p)
     if len(problems) > most:
         op.report({level}, f"... and {len(problems) - most} more (see the Coupled Spine panel)")
 
 
-def _active_item(owner, items: str, active: str):
-    """``owner.<items>[owner.<active>]``, or None when the index is out of range."""
-    collection, index = getattr(owner, items), getattr(owner, active)
-    return collection[index] if 0 <= index < len(collection) else None
-
-
-def _add_active(owner, items: str, active: str):
-    """Append a new item to ``owner.<items>``, make it the active one and return it."""
-    item = getattr(owner, items).add()
-    setattr(owner, active, len(getattr(owner, items)) - 1)
-    return item
-
-
-def _remove_active(owner, items: str, active: str) -> bool:
-    """Remove the active item of ``owner.<items>`` and keep ``owner.<active>`` in range;
-    False (nothing removed) when no item is active."""
-    collection, index = getattr(owner, items), getattr(owner, active)
-    if not 0 <= index < len(collection):
-        return False
-    collection.remove(index)
-    setattr(owner, active, max(0, min(index, len(collection) - 1)))
-    return True
-
-
 def _armature_poll(cls, context) -> bool:
-    if scene.armature_of(context) is None:
+    if goals.armature_of(context) is None:
         cls.poll_message_set("Select an armature (or one of its goals)")
         return False
     return True
-
-
-class COUPLED_SPINE_OT_add_humanoid(bpy.types.Operator):  # noqa: N801
-    """Add an anatomic humanoid armature with a coupled spine at the 3D cursor"""
-
-    bl_idname = "coupled_spine.add_humanoid"
-    bl_label = "Coupled Spine Humanoid"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    spine: EnumProperty(name="Spine", items=SPINE_ITEMS, default="COUPLED24")
-    body: EnumProperty(name="Body", items=BODY_ITEMS, default="FULL")
-    height: FloatProperty(name="Height", default=1.75, min=0.3, max=3.0, unit="LENGTH")
-    live: BoolProperty(name="Live Solve", default=True, description="Enable live solving")
-
-    def execute(self, context):
-        from .solver.models import build_model
-
-        try:
-            model = build_model(
-                spine=self.spine.lower(), body=self.body.lower(), height=self.height
-            )
-            label = f"{self.spine.lower()}/{self.body.lower()}/{self.height:g}m"
-            obj, warnings = rig.build_rig(
-                context, model, name="Humanoid", location=context.scene.cursor.location, label=label
-            )
-        except (ValueError, RuntimeError) as exc:
-            self.report({"ERROR"}, f"Could not build the humanoid: {exc}")
-            return {"CANCELLED"}
-        obj.coupled_spine.enabled = self.live
-        _report_problems(self, list(warnings), level="INFO")
-        return {"FINISHED"}
 
 
 class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
@@ -113,7 +51,7 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
 
     def draw(self, context):
         layout = self.layout
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         layout.prop(self, "kind")
         if self.kind != "COM":
             layout.prop_search(self, "bone", obj.data, "bones")
@@ -124,7 +62,7 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
         layout.prop_search(self, "recruit_root", obj.data, "bones")
 
     def execute(self, context):
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         bones = obj.data.bones
         if self.kind != "COM" and not self.bone:
             active = context.active_pose_bone if context.active_object == obj else None
@@ -156,7 +94,7 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
         collections = obj.users_collection or (context.scene.collection,)
         collections[0].objects.link(empty)
         settings = obj.coupled_spine
-        task = _add_active(settings, "tasks", "active_task")
+        task = add_item(settings, "tasks")
         task.name = _unique_name(settings, empty.name)
         task.kind, task.target, task.bone = self.kind, empty, self.bone
         task.point, task.priority, task.weight = self.point, self.priority, self.weight
@@ -165,10 +103,10 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
 
     def _placement(self, obj) -> Matrix:
         if self.kind == "COM":
-            model = scene.read_rig(obj.original)
+            model = description.read_rig(obj.original)
             if model.skeleton.total_mass <= 0:
                 raise ValueError("The bones have no mass: a centre-of-mass goal needs masses")
-            q = scene.read_pose(obj, model)
+            q = pose.read_pose(obj, model)
             com = model.skeleton.forward(q).com()
             return _unscaled(obj.matrix_world @ Matrix.Translation((com / model.unit).tolist()))
         pb = obj.pose.bones[self.bone]
@@ -211,13 +149,13 @@ class COUPLED_SPINE_OT_remove_task(bpy.types.Operator):  # noqa: N801
     poll = classmethod(_armature_poll)
 
     def execute(self, context):
-        settings = scene.armature_of(context).coupled_spine
-        task = _active_item(settings, "tasks", "active_task")
+        settings = goals.armature_of(context).coupled_spine
+        task = active_item(settings, "tasks")
         if task is None:
             self.report({"WARNING"}, "No task selected")
             return {"CANCELLED"}
         target = task.target
-        _remove_active(settings, "tasks", "active_task")
+        remove_item(settings, "tasks")
         if self.delete_goal and target is not None and target.type == "EMPTY":
             bpy.data.objects.remove(target)
         return {"FINISHED"}
@@ -233,7 +171,7 @@ class COUPLED_SPINE_OT_select_goal(bpy.types.Operator):  # noqa: N801
     poll = classmethod(_armature_poll)
 
     def execute(self, context):
-        task = _active_item(scene.armature_of(context).coupled_spine, "tasks", "active_task")
+        task = active_item(goals.armature_of(context).coupled_spine, "tasks")
         if task is None:
             return {"CANCELLED"}
         target = task.target
@@ -263,15 +201,15 @@ class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
     poll = classmethod(_armature_poll)
 
     def execute(self, context):
-        obj = scene.armature_of(context)
-        outcome = solving.solve_armature(
+        obj = goals.armature_of(context)
+        outcome = armature.solve_armature(
             obj,
             context.evaluated_depsgraph_get(),
             context.scene,
             force=True,
             iterations=self.iterations or None,
         )
-        _report_problems(self, outcome.problems)
+        report_problems(self, outcome.problems)
         if not outcome.solved:
             if not outcome.problems:
                 self.report({"WARNING"}, "Nothing to solve: add a goal first")
@@ -290,105 +228,14 @@ class COUPLED_SPINE_OT_rest_pose(bpy.types.Operator):  # noqa: N801
     poll = classmethod(_armature_poll)
 
     def execute(self, context):
-        scene.rest_pose(scene.armature_of(context))
+        pose.rest_pose(goals.armature_of(context))
         return {"FINISHED"}
 
 
-class COUPLED_SPINE_OT_constraint_add(bpy.types.Operator):  # noqa: N801
-    """Add a coupling constraint to the armature"""
-
-    bl_idname = "coupled_spine.constraint_add"
-    bl_label = "Add Constraint"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    poll = classmethod(_armature_poll)
-
-    def execute(self, context):
-        store = scene.armature_of(context).data.coupled_spine
-        item = _add_active(store, "constraints", "active_constraint")
-        item.name = f"coupling {len(store.constraints)}"
-        return {"FINISHED"}
-
-
-class COUPLED_SPINE_OT_constraint_remove(bpy.types.Operator):  # noqa: N801
-    """Remove the active coupling constraint"""
-
-    bl_idname = "coupled_spine.constraint_remove"
-    bl_label = "Remove Constraint"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    poll = classmethod(_armature_poll)
-
-    def execute(self, context):
-        store = scene.armature_of(context).data.coupled_spine
-        if not _remove_active(store, "constraints", "active_constraint"):
-            return {"CANCELLED"}
-        return {"FINISHED"}
-
-
-class COUPLED_SPINE_OT_term_add(bpy.types.Operator):  # noqa: N801
-    """Add a term (bone, axis, coefficient) to the active coupling constraint"""
-
-    bl_idname = "coupled_spine.term_add"
-    bl_label = "Add Term"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    poll = classmethod(_armature_poll)
-
-    def execute(self, context):
-        obj = scene.armature_of(context)
-        con = _active_item(obj.data.coupled_spine, "constraints", "active_constraint")
-        if con is None:
-            return {"CANCELLED"}
-        term = _add_active(con, "coefficients", "active_coefficient")
-        active = obj.data.bones.active
-        term.bone = active.name if active else ""
-        return {"FINISHED"}
-
-
-class COUPLED_SPINE_OT_term_remove(bpy.types.Operator):  # noqa: N801
-    """Remove the active term of the active coupling constraint"""
-
-    bl_idname = "coupled_spine.term_remove"
-    bl_label = "Remove Term"
-    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
-
-    poll = classmethod(_armature_poll)
-
-    def execute(self, context):
-        store = scene.armature_of(context).data.coupled_spine
-        con = _active_item(store, "constraints", "active_constraint")
-        if con is None or not _remove_active(con, "coefficients", "active_coefficient"):
-            return {"CANCELLED"}
-        rigwatch.changed()  # removing sets no property: tell the rig watch
-        return {"FINISHED"}
-
-
-def menu_add_armature(self, context):
-    self.layout.operator(COUPLED_SPINE_OT_add_humanoid.bl_idname, icon="OUTLINER_OB_ARMATURE")
-
-
-CLASSES = (
-    COUPLED_SPINE_OT_add_humanoid,
+classes = (
     COUPLED_SPINE_OT_add_goal,
     COUPLED_SPINE_OT_remove_task,
     COUPLED_SPINE_OT_select_goal,
     COUPLED_SPINE_OT_solve,
     COUPLED_SPINE_OT_rest_pose,
-    COUPLED_SPINE_OT_constraint_add,
-    COUPLED_SPINE_OT_constraint_remove,
-    COUPLED_SPINE_OT_term_add,
-    COUPLED_SPINE_OT_term_remove,
 )
-
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-    bpy.types.VIEW3D_MT_armature_add.append(menu_add_armature)
-
-
-def unregister() -> None:
-    bpy.types.VIEW3D_MT_armature_add.remove(menu_add_armature)
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)

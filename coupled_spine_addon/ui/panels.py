@@ -1,39 +1,12 @@
-"""3D View > Sidebar > Coupled Spine: settings, status, tasks, coupling and the active bone."""
+"""The panels: 3D View > Sidebar > Coupled Spine (settings, status, goals, coupling, the active
+bone, the last bake) and the goal's periodic path in the object properties."""
 
 from __future__ import annotations
 
 import bpy
 
-from . import scene
-from .props import TASK_ICONS
-
-
-class COUPLED_SPINE_UL_tasks(bpy.types.UIList):  # noqa: N801
-    def draw_item(self, context, layout, data, item, icon, active_data, active_prop, index=0):
-        row = layout.row(align=True)
-        lost = item.target is None or not item.target.users_scene  # its goal was deleted
-        row.active = item.enabled and not lost
-        row.prop(item, "enabled", text="")
-        icon = "ERROR" if lost else TASK_ICONS.get(item.kind, "DOT")
-        row.label(text=item.name or f"task {index + 1}", icon=icon)
-        row.label(text="COM" if item.kind == "COM" else (item.bone or "?"))
-        row.label(text=f"p{item.priority}  w{item.weight:g}")
-
-
-class COUPLED_SPINE_UL_constraints(bpy.types.UIList):  # noqa: N801
-    def draw_item(self, context, layout, data, item, icon, active_data, active_prop, index=0):
-        row = layout.row(align=True)
-        row.prop(item, "enabled", text="")
-        row.prop(item, "name", text="", emboss=False)
-        row.label(text="=" if item.kind == "EQUALITY" else "<=")
-        row.label(text=f"{item.rhs:g}")
-
-
-class COUPLED_SPINE_UL_terms(bpy.types.UIList):  # noqa: N801
-    def draw_item(self, context, layout, data, item, icon, active_data, active_prop, index=0):
-        row = layout.row(align=True)
-        row.prop(item, "value", text="")
-        row.label(text=f"{item.bone or '?'} {item.axis}", icon="BONE_DATA")
+from ..bridge import goals
+from .lists import draw_list
 
 
 class _Base:
@@ -43,7 +16,7 @@ class _Base:
 
     @classmethod
     def poll(cls, context):
-        return scene.armature_of(context) is not None
+        return goals.armature_of(context) is not None
 
 
 class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
@@ -54,13 +27,13 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         return True
 
     def draw_header(self, context):
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         if obj is not None:
             self.layout.prop(obj.coupled_spine, "enabled", text="")
 
     def draw(self, context):
         layout = self.layout
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         if obj is None:
             layout.label(text="Select an armature or one of its goals", icon="INFO")
             layout.operator("coupled_spine.add_humanoid", icon="OUTLINER_OB_ARMATURE")
@@ -107,13 +80,10 @@ class COUPLED_SPINE_PT_tasks(_Base, bpy.types.Panel):  # noqa: N801
 
     def draw(self, context):
         layout = self.layout
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         s = obj.coupled_spine
-        row = layout.row()
-        row.template_list("COUPLED_SPINE_UL_tasks", "", s, "tasks", s, "active_task", rows=4)
-        col = row.column(align=True)
-        col.operator("coupled_spine.add_goal", icon="ADD", text="")
-        col.operator("coupled_spine.remove_task", icon="REMOVE", text="")
+        col = draw_list(layout, "COUPLED_SPINE_UL_tasks", s, "tasks", "coupled_spine.tasks",
+                        add="coupled_spine.add_goal", remove="coupled_spine.remove_task")
         col.operator("coupled_spine.select_goal", icon="RESTRICT_SELECT_OFF", text="")
         if not 0 <= s.active_task < len(s.tasks):
             return
@@ -140,37 +110,22 @@ class COUPLED_SPINE_PT_coupling(_Base, bpy.types.Panel):  # noqa: N801
 
     def draw(self, context):
         layout = self.layout
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         store = obj.data.coupled_spine
         layout.active = obj.coupled_spine.use_coupling
         if store.model:
             layout.label(text=f"Model: {store.model}")
-        row = layout.row()
-        row.template_list(
-            "COUPLED_SPINE_UL_constraints",
-            "",
-            store,
-            "constraints",
-            store,
-            "active_constraint",
-            rows=4,
-        )
-        col = row.column(align=True)
-        col.operator("coupled_spine.constraint_add", icon="ADD", text="")
-        col.operator("coupled_spine.constraint_remove", icon="REMOVE", text="")
+        draw_list(layout, "COUPLED_SPINE_UL_constraints", store, "constraints",
+                  "data.coupled_spine.constraints")
         if not 0 <= store.active_constraint < len(store.constraints):
             return
         con = store.constraints[store.active_constraint]
         col = layout.column()
         col.prop(con, "kind")
         col.prop(con, "rhs")
-        row = layout.row()
-        row.template_list(
-            "COUPLED_SPINE_UL_terms", "", con, "coefficients", con, "active_coefficient", rows=3
-        )
-        sub = row.column(align=True)
-        sub.operator("coupled_spine.term_add", icon="ADD", text="")
-        sub.operator("coupled_spine.term_remove", icon="REMOVE", text="")
+        draw_list(layout, "COUPLED_SPINE_UL_terms", con, "coefficients",
+                  f"data.coupled_spine.constraints[{store.active_constraint}].coefficients",
+                  rows=3)
         if 0 <= con.active_coefficient < len(con.coefficients):
             term = con.coefficients[con.active_coefficient]
             col = layout.column(align=True)
@@ -186,7 +141,7 @@ class COUPLED_SPINE_PT_bone(_Base, bpy.types.Panel):  # noqa: N801
 
     def draw(self, context):
         layout = self.layout
-        obj = scene.armature_of(context)
+        obj = goals.armature_of(context)
         bone = obj.data.bones.active
         if bone is None:
             layout.label(text="No active bone")
@@ -201,22 +156,98 @@ class COUPLED_SPINE_PT_bone(_Base, bpy.types.Panel):  # noqa: N801
         layout.label(text="Limits: Bone Properties > Inverse Kinematics", icon="INFO")
 
 
-CLASSES = (
-    COUPLED_SPINE_UL_tasks,
-    COUPLED_SPINE_UL_constraints,
-    COUPLED_SPINE_UL_terms,
+
+class COUPLED_SPINE_PT_bake(bpy.types.Panel):  # noqa: N801
+    bl_label = "Bake"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Coupled Spine"
+    bl_parent_id = "COUPLED_SPINE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012
+
+    @classmethod
+    def poll(cls, context):
+        return goals.armature_of(context) is not None
+
+    def draw(self, context):
+        draw_bake_status(self.layout, goals.armature_of(context))
+
+
+def draw_bake_status(layout, obj) -> None:
+    """The bake button and ``obj``'s last bake: frames, speed, final errors, drift per cycle."""
+    row = layout.row(align=True)
+    row.operator("coupled_spine.bake", icon="REC")
+    status = getattr(obj, "coupled_spine_bake", None)
+    if status is None or not status.baked:
+        layout.label(text="Not baked yet", icon="INFO")
+        return
+    col = layout.column(align=True)
+    col.label(
+        text=f"Frames {status.frame_start}-{status.frame_end}: {status.seconds:.1f} s "
+        f"({status.frames_per_second:.0f} frames/s)"
+    )
+    if status.errors:
+        col.label(text=f"Final error {status.errors}")
+    if status.unconverged:
+        col.label(text=f"{status.unconverged} frames not converged", icon="ERROR")
+    if status.repeated:
+        col.label(text=f"{status.repeated} frames from {status.repeat_start} on repeat a "
+                  "settled cycle")
+    if status.drift:
+        col.label(text=f"Per cycle of {status.period:g} frames (rad): drift, change")
+        items = list(status.drift)
+        shown = items if len(items) <= 8 else [*items[:4], None, *items[-3:]]
+        for i, item in enumerate(shown):
+            cycle = i + 1 if len(items) <= 8 or i < 4 else len(items) - (len(shown) - 1 - i)
+            col.label(
+                text="  ..."
+                if item is None
+                else f"  cycle {cycle}: {item.value:.4f}, {item.change:.4f}"
+            )
+
+
+class COUPLED_SPINE_PT_periodic_path(bpy.types.Panel):  # noqa: N801
+    """The periodic path of the active goal, in the object properties"""
+
+    bl_label = "Coupled Spine Path"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        return obj is not None and obj.type == "EMPTY"
+
+    def draw_header(self, context):
+        self.layout.prop(context.object.coupled_spine_path, "enabled", text="")
+
+    def draw(self, context):
+        draw_path_settings(self.layout, context.object)
+
+
+def draw_path_settings(layout, obj) -> None:
+    """Draw ``obj``'s periodic path settings (for any panel that wants them)."""
+    settings = obj.coupled_spine_path
+    if not settings.enabled:
+        layout.operator("coupled_spine.add_periodic_path", icon="CURVE_BEZCIRCLE")
+        return
+    col = layout.column()
+    col.use_property_split = True
+    col.prop(settings, "shape")
+    col.prop(settings, "plane")
+    col.prop(settings, "size")
+    col.prop(settings, "period")
+    col.prop(settings, "phase")
+    col.prop(obj, "location", text="Centre")
+
+
+classes = (
     COUPLED_SPINE_PT_main,
     COUPLED_SPINE_PT_tasks,
     COUPLED_SPINE_PT_coupling,
     COUPLED_SPINE_PT_bone,
+    COUPLED_SPINE_PT_bake,
+    COUPLED_SPINE_PT_periodic_path,
 )
-
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)

@@ -28,9 +28,10 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from . import bake, periodic, proxy, solving
-from .headless import Progress, save_blend_atomic
-from .solver.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
+from ..bridge import proxy
+from ..solver.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
+from ..solving import armature, bake, periodic
+from .common import Progress, save_blend_atomic
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
 FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),
@@ -258,7 +259,7 @@ def warm_up(scene, armatures, iterations: int = WARMUP) -> None:
     scene.frame_set(scene.frame_start)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     for obj in armatures:  # a new humanoid shows its rest pose
-        outcome = solving.solve_armature(obj, depsgraph, scene, force=True, report=False,
+        outcome = armature.solve_armature(obj, depsgraph, scene, force=True, report=False,
                                          iterations=iterations)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve"

@@ -14,7 +14,7 @@ from enum import Enum
 
 import numpy as np
 
-from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError
+from ..solver.skeleton import Joint, JointType, Skeleton, SkeletonError
 
 AXES = "XYZ"
 TWIST_SUFFIX = ".twist"  #: name of the twist joint of a swing+twist bone: "vl2" -> "vl2.twist"

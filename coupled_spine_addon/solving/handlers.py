@@ -1,8 +1,9 @@
 """Live solving: on every frame change, and whenever a goal (or the armature) changes.
 
-Both handlers are ``@persistent`` (they survive file loads), added once by :func:`register` and
-removed by :func:`unregister`.  Writing the pose from a handler triggers another depsgraph
-update: the re-entrancy guard ignores nested calls and :func:`~.solving.solve_armature` skips
+Both handlers are ``@persistent`` (they survive file loads), added once by the add-on's
+registry (:data:`HANDLERS`) and removed when it is unregistered (then :func:`stop`).
+Writing the pose from a handler triggers another depsgraph update: the re-entrancy guard
+ignores nested calls and a live frame (:meth:`.armature.ArmatureSolving.live_frame`) skips
 solves where nothing changed, so the echo costs one comparison.
 
 The rig (bones, rest frames, limits, coupling) is read once and kept by :mod:`.rigwatch`: both
@@ -23,14 +24,14 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import rigwatch, solving
+from . import armature, rigwatch
 
 _busy = False
 
 RESUMES = 20  #: at most this many resumed solves after a live solve ran out of iterations
 RESUME_INTERVAL = 0.05  #: seconds between resumed solves
 _pending: dict[str, int] = {}  # armature name -> resumed solves left
-_outcomes: dict[str, solving.Outcome] = {}  # armature name -> its last live solve's outcome
+_outcomes: dict[str, armature.Outcome] = {}  # armature name -> its last live solve's outcome
 
 
 def live_armatures(scene):
@@ -49,7 +50,7 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            outcome = solving.solve_armature(obj, depsgraph, scene, kept_rig=True,
+            outcome = armature.solve_armature(obj, depsgraph, scene, kept_rig=True,
                                              tolerance=obj.coupled_spine.live_tolerance)
             _outcomes[obj.name] = outcome
             _follow_up(obj.name, outcome, fresh=True)
@@ -57,14 +58,14 @@ def _solve_all(scene, depsgraph, armatures) -> None:
         _busy = False
 
 
-def _unfinished(outcome: solving.Outcome) -> bool:
+def _unfinished(outcome: armature.Outcome) -> bool:
     """Did the solve stop at its iteration limit, short of converging or settling?"""
     r = outcome.result
     return (outcome.solved and r is not None and bool(r.iterations)
             and not (r.converged or r.settled))
 
 
-def _follow_up(name: str, outcome: solving.Outcome, fresh: bool) -> None:
+def _follow_up(name: str, outcome: armature.Outcome, fresh: bool) -> None:
     """Schedule (``fresh``: a new solve, so a full budget) or end resuming ``name``."""
     if outcome.skipped:
         return
@@ -99,7 +100,7 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            outcome = solving.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True,
+            outcome = armature.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True,
                                              tolerance=obj.coupled_spine.live_tolerance)
             _outcomes[name] = outcome
             _follow_up(name, outcome, fresh=False)
@@ -115,7 +116,7 @@ def pending() -> dict[str, int]:
     return dict(_pending)
 
 
-def last_outcome(name: str) -> solving.Outcome | None:
+def last_outcome(name: str) -> armature.Outcome | None:
     """The outcome of armature ``name``'s last live solve (skipped ones included)."""
     return _outcomes.get(name)
 
@@ -157,7 +158,7 @@ def on_depsgraph_update(scene, depsgraph) -> None:
 def on_load(*_args) -> None:
     _pending.clear()
     _outcomes.clear()
-    solving.clear_caches()
+    armature.clear_caches()
 
 
 @persistent
@@ -166,33 +167,21 @@ def on_undo(*_args) -> None:
     rigwatch.clear()
 
 
-_HANDLERS = (
-    (bpy.app.handlers.frame_change_post, on_frame_change),
-    (bpy.app.handlers.depsgraph_update_post, on_depsgraph_update),
-    (bpy.app.handlers.load_post, on_load),
-    (bpy.app.handlers.undo_post, on_undo),
-    (bpy.app.handlers.redo_post, on_undo),
+#: (``bpy.app.handlers`` list, function): what the registry adds, and removes again.
+HANDLERS = (
+    ("frame_change_post", on_frame_change),
+    ("depsgraph_update_post", on_depsgraph_update),
+    ("load_post", on_load),
+    ("undo_post", on_undo),
+    ("redo_post", on_undo),
 )
 
 
-def _remove(handlers, fn) -> None:
-    """Drop ``fn`` from a handler list, also a copy left by an earlier load of this module."""
-    for existing in [h for h in handlers if getattr(h, "__name__", "") == fn.__name__
-                     and getattr(h, "__module__", "") == fn.__module__]:
-        handlers.remove(existing)
-
-
-def register() -> None:
-    for handlers, fn in _HANDLERS:
-        _remove(handlers, fn)  # an add-on reload: never run twice
-        handlers.append(fn)
-
-
-def unregister() -> None:
-    for handlers, fn in _HANDLERS:
-        _remove(handlers, fn)
+def stop() -> None:
+    """Stop resuming unfinished solves and forget every outcome and kept solver (the add-on is
+    unregistered)."""
     if bpy.app.timers.is_registered(resume_unfinished):
         bpy.app.timers.unregister(resume_unfinished)
     _pending.clear()
     _outcomes.clear()
-    solving.clear_caches()
+    armature.clear_caches()

@@ -15,6 +15,7 @@ from pathlib import Path
 import bpy
 
 PROG = "coupled_spine"
+ADDON = __package__.rpartition(".")[0]  #: the add-on's package (``python -m`` runs it)
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 

@@ -17,10 +17,10 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from ..solver.constraints import LinearEquality
+from ..solver.skeleton import SkeletonError
 from . import renames
 from .channels import AXES, BoneKind, bone_kind, channels, joints_by_bone, to_blender_limits
-from .solver.constraints import LinearEquality
-from .solver.skeleton import SkeletonError
 
 PI = math.pi
 REGION_COLORS = {  # Blender's bone colour theme per body region

@@ -34,7 +34,11 @@ from pathlib import Path
 
 import bpy
 
-from .headless import (
+from ..solving import armature, bake
+from ..solving.settling import TOLERANCE
+from . import demo
+from .common import (
+    ADDON,
     EXIT_FAILED,
     EXIT_OK,
     EXIT_USAGE,
@@ -43,9 +47,8 @@ from .headless import (
     blender_output_to_stderr,
     save_blend_atomic,
 )
-from .headless import Progress as _Progress
-from .headless import one_line as _one_line
-from .settling import TOLERANCE
+from .common import Progress as _Progress
+from .common import one_line as _one_line
 
 COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
 MODULE = "module"  #: launched as ``python -m``: files are opened by the command
@@ -58,7 +61,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser(launcher: str) -> argparse.ArgumentParser:
     prog = (f"blender -b FILE --command {COMMAND_ID}" if launcher == BLENDER
-            else f"python -m {__package__}")
+            else f"python -m {ADDON}")
     parser = _Parser(prog=prog, description="Coupled Spine headless commands.")
     sub = parser.add_subparsers(dest="command", metavar="{bake,solve,demo,farm}",
                                 parser_class=_Parser)
@@ -123,15 +126,12 @@ def ensure_registered() -> list:
     ``bpy`` 4.5 module hangs at interpreter exit while Python classes or handlers are
     registered).
     """
-    from . import bake, register, unregister
+    from .. import register, unregister
 
     undo = []
     if not hasattr(bpy.types.Object, "coupled_spine"):
         register()
         undo.append(unregister)
-    if not bake.COUPLED_SPINE_OT_bake.is_registered:  # until ``__init__`` registers it
-        bake.register()
-        undo.insert(0, bake.unregister)
     return undo
 
 
@@ -150,8 +150,6 @@ def open_blend(path: str) -> None:
 
 
 def _armatures(scene, names: list[str] | None, what: str):
-    from . import bake
-
     if names:
         out = []
         for name in names:
@@ -254,8 +252,6 @@ def cmd_bake(args, launcher: str) -> int:
 
 
 def _bake_one(path: str | None, args) -> int:
-    from . import bake
-
     if path is not None:
         open_blend(path)
     elif not bpy.data.filepath:
@@ -329,7 +325,7 @@ def _child_command(path: str, args, launcher: str, target: str | None) -> list[s
     common.append("--quiet")
     if launcher == BLENDER:
         return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]
-    return [sys.executable, "-m", __package__, "bake", path, *common]
+    return [sys.executable, "-m", ADDON, "bake", path, *common]
 
 
 def _child_env() -> dict[str, str]:
@@ -377,8 +373,6 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
 
 
 def cmd_solve(args, launcher: str) -> int:
-    from . import bake, solving
-
     files = _files(args, launcher)
     if len(files) > 1:
         raise CliError("solve takes one .blend file", EXIT_USAGE)
@@ -403,7 +397,7 @@ def cmd_solve(args, launcher: str) -> int:
     scene.frame_set(frame)
     lines = []
     for obj in armatures:
-        outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
+        outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
                                          force=True)
         obj.coupled_spine.enabled = live[obj.name]
         result = outcome.result
@@ -411,7 +405,7 @@ def cmd_solve(args, launcher: str) -> int:
             why = outcome.problems[0] if outcome.problems else "nothing to solve"
             raise CliError(f"{label}: {obj.name}, frame {frame}: {why}")
         errs = " ".join(f"P{p}={e:.2e}" for p, e in sorted(result.errors.items(), reverse=True))
-        state = solving.result_state(result)
+        state = armature.result_state(result)
         lines.append(f"{obj.name}: {state} after {len(result.iterations)} iterations "
                      f"({outcome.milliseconds:.1f} ms), error {errs}")
     if args.output:
@@ -422,8 +416,6 @@ def cmd_solve(args, launcher: str) -> int:
 
 
 def cmd_demo(args, launcher: str) -> int:
-    from . import demo
-
     if args.cycles < 1:
         raise CliError("--cycles must be at least 1", EXIT_USAGE)
     if args.period < 4:
@@ -477,19 +469,3 @@ def blender_command(argv: list[str]) -> int:
     """The ``--command coupled_spine`` entry point inside Blender."""
     return main(list(argv), BLENDER)
 
-
-_handle = None
-
-
-def register() -> None:
-    """Register ``blender --command coupled_spine`` (Blender 4.2+)."""
-    global _handle
-    if _handle is None and hasattr(bpy.utils, "register_cli_command"):
-        _handle = bpy.utils.register_cli_command(COMMAND_ID, blender_command)
-
-
-def unregister() -> None:
-    global _handle
-    if _handle is not None:
-        bpy.utils.unregister_cli_command(_handle)
-        _handle = None

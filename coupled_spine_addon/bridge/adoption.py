@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..solver.adoption import AdoptionError, ChainBone, adopt_spine, limb_mass, limb_segment
 from . import renames
 from .channels import BoneKind
-from .solver.adoption import AdoptionError, ChainBone, adopt_spine, limb_mass, limb_segment
 
 RECORD = "coupled_spine_adoption"  #: the object custom property holding what adopting changed
 _IK_ATTRS = tuple(

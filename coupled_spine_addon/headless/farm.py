@@ -30,7 +30,8 @@ from pathlib import Path
 
 import bpy
 
-from . import cli, keyframes
+from ..bridge import keyframes
+from . import cli
 
 SPEC = "jobtemplate-2023-09"
 BUNDLE = "job"  #: the bundle's folder inside the output folder
@@ -278,10 +279,10 @@ def bake_job(files: list[Path], output_dir: Path, args,
         + ": `bake` into OutputDir/Part. " + _BAKE_HELP, ranges,
         "(" + ", ".join(ranges) + ")", command[1:])
     manifest = {"kind": "bake", "created": time.time(), "files": entries}
-    merge_args = ["-m", __package__, "farm", "merge-bake", "{{Task.File.Manifest}}",
+    merge_args = ["-m", cli.ADDON, "farm", "merge-bake", "{{Task.File.Manifest}}",
                   "--output-dir", "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
     name = args.name or f"coupled-spine bake: {len(files)} file(s), {len(parts)} task(s)"
-    code_dir = Path(sys.modules[__package__].__file__).resolve().parent.parent
+    code_dir = Path(sys.modules[cli.ADDON].__file__).resolve().parent.parent
     template = _template(name, "Bake .blend files with Coupled Spine, then merge the parts.",
                          _common_parameters(args.python, code_dir, output_dir), step,
                          merge_args, manifest)
@@ -291,7 +292,7 @@ def bake_job(files: list[Path], output_dir: Path, args,
 def _bake_options(args):
     from argparse import Namespace
 
-    from .settling import TOLERANCE
+    from ..solving.settling import TOLERANCE
 
     tolerance = TOLERANCE if args.cycle_tolerance is None else args.cycle_tolerance
     return Namespace(start=args.start, end=args.end, period=args.period,
@@ -482,9 +483,9 @@ def grid_tasks(args) -> tuple[list[str], int, list[str]]:
     import io
 
     try:
-        from .solver.experiments import __main__ as grid_cli
-        from .solver.experiments.periodic import CYCLES
-        from .solver.solve import METHODS
+        from ..solver.experiments import __main__ as grid_cli
+        from ..solver.experiments.periodic import CYCLES
+        from ..solver.solve import METHODS
     except ImportError:  # the extension zip leaves the experiments out
         raise cli.CliError("farm experiments needs the repository's solver/experiments (the "
                            "installed extension leaves them out)") from None
@@ -526,7 +527,7 @@ def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
     """The OpenJD template and manifest of the periodic grid: one task per condition and
     start, each the grid's own command; the merge writes ``output_dir/metrics.json``."""
     names, starts, options = grid_tasks(args)
-    from .solver.experiments import farm as gate
+    from ..solver.experiments import farm as gate
 
     if len(names) > MAX_TASKS or starts > MAX_TASKS:
         raise cli.CliError(f"{len(names)} conditions, {starts} starts: OpenJD takes at most "

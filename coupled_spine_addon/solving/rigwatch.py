@@ -30,7 +30,7 @@ calls :func:`settings_changed`.
 
 from __future__ import annotations
 
-from . import scene as crossing
+from ..bridge import description
 
 _generation = 0  #: bumped by every signal that may concern every armature
 _settings_generation = 0  #: bumped by every change of a setting or task the solver reads
@@ -79,20 +79,20 @@ def _quick(obj) -> tuple:
             len(data.coupled_spine.constraints))
 
 
-def rig_inputs(obj) -> crossing.RigInputs:
+def rig_inputs(obj) -> description.RigInputs:
     """``obj``'s rig inputs: the kept ones if nothing says they changed, else read again."""
     global reads
     quick = _quick(obj)
     kept = _kept.get(obj.name)
     if kept is not None and kept[0] == _generation and kept[1] == quick:
         return kept[2]
-    rig = crossing.rig_inputs(obj)
+    rig = description.rig_inputs(obj)
     reads += 1
     _kept[obj.name] = (_generation, quick, rig)
     return rig
 
 
-def structure(obj, rig: crossing.RigInputs, read) -> tuple:
+def structure(obj, rig: description.RigInputs, read) -> tuple:
     """``read(obj, rig)`` (:func:`.solving.structure_key`), kept while ``rig`` is the kept
     rig it was read with, no setting or task changed and the tasks have the same names."""
     global structure_reads

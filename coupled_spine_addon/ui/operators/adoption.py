@@ -5,13 +5,13 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, FloatProperty, StringProperty
 
-from . import adopt, scene
-from .solver.adoption import AdoptionError
+from ...bridge import adoption, description
+from ...solver.adoption import AdoptionError
 
 
 def _active_armature(context):
     obj = context.active_object
-    return obj if scene.is_armature(obj) else None
+    return obj if description.is_armature(obj) else None
 
 
 class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
@@ -21,10 +21,10 @@ class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
     bl_label = "Adopt Armature (Coupled Spine)"
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
 
-    preset: EnumProperty(name="Preset", items=adopt.PRESET_ITEMS, default="AUTO")
+    preset: EnumProperty(name="Preset", items=adoption.PRESET_ITEMS, default="AUTO")
     root_bone: StringProperty(name="Root", description="Picked Chain: the pelvis bone")
     tip_bone: StringProperty(name="Tip", description="Picked Chain: the head bone")
-    facing: EnumProperty(name="Facing", items=adopt.FACING_ITEMS, default="AUTO")
+    facing: EnumProperty(name="Facing", items=adoption.FACING_ITEMS, default="AUTO")
     body_mass: FloatProperty(name="Body Mass", default=75.0, min=1.0, soft_max=200.0,
                              unit="MASS", description="For the estimated segment masses")
 
@@ -51,8 +51,8 @@ class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
             self.report({"ERROR"}, f"{obj.name!r} is in Edit Mode: switch to Object or Pose Mode")
             return {"CANCELLED"}
         try:
-            chain = adopt.find_chain(obj.data, self.preset, self.root_bone, self.tip_bone)
-            notes = adopt.adopt(obj, chain, self.facing, self.body_mass)
+            chain = adoption.find_chain(obj.data, self.preset, self.root_bone, self.tip_bone)
+            notes = adoption.adopt(obj, chain, self.facing, self.body_mass)
         except AdoptionError as exc:
             self.report({"ERROR"}, f"Could not adopt {obj.name!r}: {exc}")
             return {"CANCELLED"}
@@ -73,7 +73,7 @@ class COUPLED_SPINE_OT_clear_armature(bpy.types.Operator):  # noqa: N801
 
     @classmethod
     def poll(cls, context):
-        if not adopt.is_adopted(_active_armature(context)):
+        if not adoption.is_adopted(_active_armature(context)):
             cls.poll_message_set("Select an adopted armature")
             return False
         return True
@@ -81,7 +81,7 @@ class COUPLED_SPINE_OT_clear_armature(bpy.types.Operator):  # noqa: N801
     def execute(self, context):
         obj = _active_armature(context)
         obj.coupled_spine.enabled = False
-        adopt.clear(obj)
+        adoption.clear(obj)
         self.report({"INFO"}, f"Cleared the coupled spine of {obj.name!r}")
         return {"FINISHED"}
 
@@ -92,19 +92,6 @@ def draw_menu(self, context):
     layout.operator(COUPLED_SPINE_OT_clear_armature.bl_idname, icon="X")
 
 
-CLASSES = (COUPLED_SPINE_OT_adopt_armature, COUPLED_SPINE_OT_clear_armature)
-MENUS = ("VIEW3D_MT_armature_add", "VIEW3D_MT_pose")  # Add > Armature, and the Pose menu
-
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-    for menu in MENUS:
-        getattr(bpy.types, menu).append(draw_menu)
-
-
-def unregister() -> None:
-    for menu in MENUS:
-        getattr(bpy.types, menu).remove(draw_menu)
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+classes = (COUPLED_SPINE_OT_adopt_armature, COUPLED_SPINE_OT_clear_armature)
+#: (menu, draw function): Add > Armature, and the Pose menu.
+menus = (("VIEW3D_MT_armature_add", draw_menu), ("VIEW3D_MT_pose", draw_menu))

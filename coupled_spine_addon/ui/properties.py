@@ -7,7 +7,10 @@ so a saved .blend carries the whole rig.
 * ``Armature.coupled_spine``: the coupling, equalities ``sum c*q = value`` and inequalities
   ``sum c*q <= bound``, each coefficient naming a bone and a local rotation axis.
 * ``Object.coupled_spine`` (on the armature object): live solving settings, the task list (each
-  task bound to a goal empty) and the last solve's report.
+  task bound to a goal empty) and the last solve's report; ``Object.coupled_spine_bake``: the
+  last bake's figures.
+* ``Object.coupled_spine_path`` (on a goal object): its periodic path (drivers, see
+  :mod:`..solving.periodic`).
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from bpy.props import (
     StringProperty,
 )
 
-from . import rigwatch
-from .channels import AXES, BoneKind
+from ..bridge.channels import AXES, BoneKind
+from ..solving import rigwatch
+from ..solving.periodic import PLANES, SHAPES, apply_path
 
 KIND_DESCRIPTIONS = {
     BoneKind.FIXED: "Does not move relative to its parent",
@@ -281,7 +285,58 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     errors: CollectionProperty(type=CoupledSpineLevelError)
 
 
-CLASSES = (
+# -- the last bake, on the armature object (``Object.coupled_spine_bake``) ----------------------
+
+
+class CoupledSpineDrift(bpy.types.PropertyGroup):
+    value: FloatProperty(name="Drift", precision=5, description="RMS joint distance (rad)")
+    max: FloatProperty(name="Max Drift", precision=5, description="Worst frame's distance (rad)")
+    change: FloatProperty(
+        name="Change", precision=5, description="RMS joint distance to the cycle before (rad)"
+    )
+
+
+class CoupledSpineBakeStatus(bpy.types.PropertyGroup):
+    """The last bake of this armature."""
+
+    baked: BoolProperty(name="Baked", default=False)
+    frame_start: IntProperty(name="Start")
+    frame_end: IntProperty(name="End")
+    seconds: FloatProperty(name="Seconds", precision=2)
+    frames_per_second: FloatProperty(name="Frames/s", precision=1)
+    period: FloatProperty(name="Period", description="Frames per cycle (0: not periodic)")
+    errors: StringProperty(name="Final Errors")
+    unconverged: IntProperty(name="Frames Not Converged")
+    repeated: IntProperty(name="Frames Repeated",
+                          description="Frames copied from a settled cycle instead of solved")
+    repeat_start: IntProperty(name="First Repeated Frame")
+    drift: CollectionProperty(type=CoupledSpineDrift)
+
+
+# -- a goal's periodic path, on the goal object (``Object.coupled_spine_path``) ----------------
+
+
+def _rebuild(self, context):
+    obj = self.id_data
+    if isinstance(obj, bpy.types.Object):
+        apply_path(obj)
+
+
+class PeriodicPathSettings(bpy.types.PropertyGroup):
+    """A goal's periodic path; the object's location is its centre."""
+
+    enabled: BoolProperty(name="Periodic Path", default=False, update=_rebuild)
+    shape: EnumProperty(name="Shape", items=SHAPES, default="FIGURE_EIGHT", update=_rebuild)
+    plane: EnumProperty(name="Plane", items=PLANES, default="XZ", update=_rebuild)
+    size: FloatProperty(name="Size", description="Width of the path along the plane's first axis",
+                        default=0.3, min=0.0, soft_max=2.0, unit="LENGTH", update=_rebuild)
+    period: FloatProperty(name="Period", description="Frames per cycle", default=48.0,
+                          min=1.0, soft_max=1000.0, update=_rebuild)
+    phase: FloatProperty(name="Start Frame", description="Frame at which a cycle starts",
+                         default=1.0, update=_rebuild)
+
+
+classes = (
     CoupledSpineBone,
     CoupledSpineCoefficient,
     CoupledSpineConstraint,
@@ -289,24 +344,16 @@ CLASSES = (
     CoupledSpineTask,
     CoupledSpineLevelError,
     CoupledSpineSettings,
+    CoupledSpineDrift,
+    CoupledSpineBakeStatus,
+    PeriodicPathSettings,
 )
 
-_POINTERS = (
-    (bpy.types.Bone, CoupledSpineBone),
-    (bpy.types.Armature, CoupledSpineRig),
-    (bpy.types.Object, CoupledSpineSettings),
+#: (owner type, attribute, property group): the pointers the registry adds after the classes.
+pointers = (
+    (bpy.types.Bone, "coupled_spine", CoupledSpineBone),
+    (bpy.types.Armature, "coupled_spine", CoupledSpineRig),
+    (bpy.types.Object, "coupled_spine", CoupledSpineSettings),
+    (bpy.types.Object, "coupled_spine_bake", CoupledSpineBakeStatus),
+    (bpy.types.Object, "coupled_spine_path", PeriodicPathSettings),
 )
-
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-    for owner, group in _POINTERS:
-        owner.coupled_spine = PointerProperty(type=group)
-
-
-def unregister() -> None:
-    for owner, _ in reversed(_POINTERS):
-        del owner.coupled_spine
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)

@@ -1,0 +1,1 @@
+"""Solving the armatures: one solve, live handlers, the bake and periodic engines, settling."""

@@ -1,0 +1,1 @@
+"""What the user sees and clicks: stored properties, panels, lists and operators."""

@@ -1,0 +1,1 @@
+"""The operators, one module per subject (goals, adoption, bake, periodic paths)."""

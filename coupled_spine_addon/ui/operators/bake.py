@@ -1,0 +1,150 @@
+"""The Bake operator: solve every frame of a range and key the solved bones, modally in the
+interface (progress bar, Esc cancels), at once in the background."""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+from bpy.props import BoolProperty, FloatProperty, IntProperty
+
+from ...bridge import goals
+from ...solving import settling
+from ...solving.bake import BakeError, Baker, BakeReport
+
+
+class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
+    """Solve every frame of a range and key the solved bones (Esc cancels)"""
+
+    bl_idname = "coupled_spine.bake"
+    bl_label = "Bake"
+    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
+
+    use_scene_range: BoolProperty(
+        name="Scene Range", default=True, description="Bake the scene's frame range"
+    )
+    frame_start: IntProperty(name="Start", default=1)
+    frame_end: IntProperty(name="End", default=250)
+    period: FloatProperty(
+        name="Period",
+        default=0.0,
+        min=0.0,
+        description="Frames per cycle for drift (0: from the periodic goals)",
+    )
+    keep_live: BoolProperty(
+        name="Keep Live Solving",
+        default=False,
+        description="Leave live solving on after the bake (it would re-solve over the keys)",
+    )
+    cycle_tolerance: FloatProperty(
+        name="Cycle Tolerance",
+        default=settling.TOLERANCE,
+        min=0.0,
+        precision=7,
+        step=0.0001,
+        description="Once a cycle of periodic goals has settled within this (radians, the "
+        "estimated distance to its periodic orbit), later frames with the same goals copy it "
+        "instead of being solved again (0: solve every frame)",
+    )
+
+    _baker = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        if goals.armature_of(context) is None:
+            cls.poll_message_set("Select a Coupled Spine armature (or one of its goals)")
+            return False
+        return True
+
+    def _make(self, context) -> Baker:
+        scene = context.scene
+        start, end = (
+            (scene.frame_start, scene.frame_end)
+            if self.use_scene_range
+            else (self.frame_start, self.frame_end)
+        )
+        return Baker(
+            scene,
+            [goals.armature_of(context)],
+            start,
+            end,
+            period=self.period or None,
+            keep_live=self.keep_live,
+            cycle_tolerance=self.cycle_tolerance,
+        )
+
+    def _done(self, report: BakeReport) -> None:
+        self.report({"INFO"}, f"Baked {report.summary()}")
+
+    def execute(self, context):
+        try:
+            report = self._make(context).run()
+        except BakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._done(report)
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        if context.window is None:  # no event loop (background): bake at once
+            return self.execute(context)
+        try:
+            self._baker = self._make(context)
+        except BakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.progress_begin(0, len(self._baker.frames))
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _stop(self, context) -> None:
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.area is not None:
+            context.area.header_text_set(None)
+
+    def modal(self, context, event):
+        baker = self._baker
+        if event.type in {"ESC", "RIGHTMOUSE"} and event.value == "PRESS":
+            baker.cancel()
+            self._stop(context)
+            self.report({"WARNING"}, "Bake cancelled: keys left as they were")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        try:
+            budget = time.perf_counter() + 1.0 / 20.0  # stay responsive to Esc
+            finished = baker.step()
+            while not finished and time.perf_counter() < budget:
+                finished = baker.step()
+            context.window_manager.progress_update(baker.k)
+            if not finished:
+                baker.show()
+            if context.area is not None:
+                context.area.header_text_set(
+                    f"Baking frame {baker.k}/{len(baker.frames)} (Esc to cancel)"
+                )
+            if not finished:
+                return {"RUNNING_MODAL"}
+            report = baker.finish()
+        except BakeError as exc:
+            baker.cancel()
+            self._stop(context)
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except BaseException:
+            baker.cancel()
+            self._stop(context)
+            raise
+        self._stop(context)
+        self._done(report)
+        return {"FINISHED"}
+
+
+classes = (COUPLED_SPINE_OT_bake,)
