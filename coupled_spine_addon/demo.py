@@ -6,7 +6,7 @@ ground (high priority), the centre of mass stays between the feet (highest prior
 are baked over N cycles in one pass; the drift per cycle (joint-space distance to the first
 cycle's posture at the same phase) shows how coupling keeps the spine from wandering.
 
-The set-up is the base condition of the periodic grid (``solver.experiments.grid``,
+The set-up is the base condition of the periodic grid (``experiments.grid``,
 docs/experiments.md), so that the picture compares what the grid measured: the exact step,
 the solver's periodic damping, an eight 0.5 m wide and half as high, 0.4 m in front of and
 0.25 m below the T-pose hands, each hand 0.35 m towards the middle (the bar), 30 frames a
@@ -40,7 +40,7 @@ HANDS = (("l", "l_radiocarpal"), ("r", "r_radiocarpal"))
 #: -y to the front): the periodic grid's bar, for the add-on's 1.75 m humanoid.
 BAR_OFFSET = (BAR_INSET, EIGHT_CENTRE[1], EIGHT_CENTRE[2])
 #: The earlier demo's hand offset, which the add-on benchmark's full humanoid still uses
-#: (``bench.build_full`` imports it), so that its figures stay comparable across sessions.
+#: (``benchmarks.addon.build_full`` imports it), so that its figures stay comparable.
 HAND_OFFSET = (0.45, -0.35, -0.2)
 PRIORITY_COM, PRIORITY_FEET, PRIORITY_HANDS = 3, 2, 0
 #: The grid's base condition: frames a cycle, iterations a frame and their tolerance, and

@@ -38,7 +38,7 @@ MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 20
 MAX_NAME = 64  #: the longest job name (OpenJD 2023-09 without extensions)
 CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older parts are stale)
 PARTIAL = ("refuse", "allow")
-#: The options of ``python -m solver.experiments periodic --grid`` a grid job takes (the same
+#: The options of ``python -m experiments periodic --grid`` a grid job takes (the same
 #: syntax: comma lists), given to its --list-conditions and to every task.
 GRID_OPTIONS = {
     "--cycles": "cycles per task (default: the grid's, 2000)",
@@ -91,9 +91,9 @@ def add_parser(sub) -> None:
 
     e = kinds.add_parser("experiments", help="the periodic grid, one task per condition and "
                          "start, merged into one metrics.json",
-                         description="One task per condition (python -m solver.experiments "
+                         description="One task per condition (python -m experiments "
                          "periodic --list-conditions with the same axes) and start, each "
-                         "running `python -m solver.experiments periodic --grid --condition C "
+                         "running `python -m experiments periodic --grid --condition C "
                          "--start K`; a task runs its cycles in order (every frame warm-starts "
                          "from the last), so the grid splits by condition and start, never by "
                          "cycles. The Merge step checks the tasks' files, then runs the grid's "
@@ -482,11 +482,12 @@ def grid_tasks(args) -> tuple[list[str], int, list[str]]:
     import io
 
     try:
-        from .solver.experiments import __main__ as grid_cli
-        from .solver.experiments.periodic import CYCLES
+        from experiments import __main__ as grid_cli
+        from experiments.periodic import CYCLES
+
         from .solver.solve import METHODS
     except ImportError:  # the extension zip leaves the experiments out
-        raise cli.CliError("farm experiments needs the repository's solver/experiments (the "
+        raise cli.CliError("farm experiments needs the repository's experiments/ (the "
                            "installed extension leaves them out)") from None
     try:
         cycles = CYCLES if args.cycles is None else int(args.cycles)
@@ -526,18 +527,18 @@ def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
     """The OpenJD template and manifest of the periodic grid: one task per condition and
     start, each the grid's own command; the merge writes ``output_dir/metrics.json``."""
     names, starts, options = grid_tasks(args)
-    from .solver.experiments import farm as gate
+    from experiments import farm as gate
 
     if len(names) > MAX_TASKS or starts > MAX_TASKS:
         raise cli.CliError(f"{len(names)} conditions, {starts} starts: OpenJD takes at most "
                            f"{MAX_TASKS} of each in one job", cli.EXIT_USAGE)
-    task_args = ["-m", "solver.experiments", "periodic", "--grid", "--condition",
+    task_args = ["-m", "experiments", "periodic", "--grid", "--condition",
                  "{{Task.Param.Condition}}", "--start", "{{Task.Param.Start}}", *options,
                  "--jobs", "1", "--no-figures", "--out", "{{Param.OutputDir}}"]
     step = {
         "name": "Periodic",
         "description": "One task per condition and start of the periodic grid "
-                       "(python -m solver.experiments periodic --grid --condition C --start K); "
+                       "(python -m experiments periodic --grid --condition C --start K); "
                        "each runs its cycles in order (every frame warm-starts from the last).",
         "parameterSpace": {
             "taskParameterDefinitions": [
@@ -556,9 +557,9 @@ def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
                   "{{Param.Partial}}", *([] if args.figures else ["--no-figures"])]
     tasks = len(manifest["tasks"])
     name = args.name or f"coupled-spine periodic grid: {tasks} task(s)"
-    code_dir = Path(gate.__file__).resolve().parents[2]  # the folder holding `solver`
-    template = _template(name, "The periodic claim over a grid of conditions and starts "
-                         "(issue 16), merged into one metrics.json.",
+    code_dir = Path(gate.__file__).resolve().parents[1]  # holds `experiments`, `solver`
+    template = _template(name, "The periodic claim over a grid of conditions and starts, "
+                         "merged into one metrics.json.",
                          _common_parameters(args.python, code_dir, output_dir), step,
                          merge_args, manifest)
     return template, manifest

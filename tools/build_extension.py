@@ -5,7 +5,7 @@ Run with any Python that has the ``bpy`` wheel installed::
     python tools/build_extension.py [--output-dir dist]
 
 It stages a clean copy of ``coupled_spine_addon/`` into ``build/stage/coupled_spine`` (the
-``solver`` symlink resolved into a real copy, no ``__pycache__``, no tests, no benchmarks)
+``solver`` symlink resolved into a real copy, no ``__pycache__``, no dotfiles)
 together with ``blender_manifest.toml``, runs ``blender_ext.py build`` on it, then
 ``blender_ext.py validate`` on the zip, and prints the zip's path.  The exit code is non-zero
 on any failure.
@@ -26,9 +26,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = REPO / "coupled_spine_addon"
 MANIFEST = REPO / "blender_manifest.toml"
-IGNORED = ("__pycache__", "*.pyc", "*.pyo", "tests", ".*", "*.blend1", "*.zip",
-           "experiments",  # the paper's figures need matplotlib: not part of the add-on
-           "bench.py")  # the benchmarks (add-on and solver) are development tools
+IGNORED = ("__pycache__", "*.pyc", "*.pyo", "tests", ".*", "*.blend1", "*.zip")
 
 
 class BuildError(RuntimeError):

@@ -3,10 +3,12 @@
 #   tools/dev.sh demo [DIR]   headless demo bake with real Blender (bpy 5.3); writes DIR (out/demo)
 #   tools/dev.sh test         ruff, the peer benchmark's test (in .venv-peer/), then the whole
 #                             test suite on Blender 5.3 and on Blender 4.5 LTS
-#   tools/dev.sh bench        the solver and in-Blender benchmarks
+#   tools/dev.sh bench        the solver and in-Blender benchmarks (python -m benchmarks.solver,
+#                             python -m benchmarks.addon)
 #   tools/dev.sh build        the installable extension zip in dist/
 #   tools/dev.sh setup        only create the two environments in .venv/
-#   tools/dev.sh peer [ARGS]  our solver against mink on the same humanoid, in its own .venv-peer/
+#   tools/dev.sh peer [ARGS]  our solver against mink on the same humanoid (python -m
+#                             benchmarks.peer), in its own .venv-peer/
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -57,20 +59,20 @@ case "${1:-}" in
   setup) current >/dev/null; lts >/dev/null ;;
   test)
     py_current="$(current)"; py_lts="$(lts)"; py_peer="$(ensure_peer_venv)"
-    "$(dirname "$py_current")/ruff" check solver coupled_spine_addon tests tools
+    "$(dirname "$py_current")/ruff" check solver coupled_spine_addon benchmarks experiments tests tools
     status=0
     echo "== the peer benchmark's test (mink, MuJoCo) ==" >&2
     COUPLED_SPINE_REQUIRE_PEER=1 "$py_peer" -m pytest -q -p no:cacheprovider \
-      tests/solver/test_peer_bench.py || status=$?
+      tests/benchmarks/test_peer.py || status=$?
     run_tests "$py_current" "Blender 5.3 (Python 3.13)" || status=$?
     run_tests "$py_lts" "Blender 4.5 LTS (Python 3.11)" || status=$?
     exit "$status" ;;
   demo) "$(current)" -m coupled_spine_addon demo --out "${2:-out/demo}" "${@:3}" ;;
   bench)
     py="$(current)"
-    "$py" -m solver.bench "${@:2}"
-    "$py" -m coupled_spine_addon.bench "${@:2}" ;;
+    "$py" -m benchmarks.solver "${@:2}"
+    "$py" -m benchmarks.addon "${@:2}" ;;
   build) "$(current)" tools/build_extension.py --output-dir dist ;;
-  peer) "$(ensure_peer_venv)" -m tools.peer_bench "${@:2}" ;;
-  *) sed -n '2,10p' "$0" >&2; exit 2 ;;
+  peer) "$(ensure_peer_venv)" -m benchmarks.peer "${@:2}" ;;
+  *) sed -n '2,11p' "$0" >&2; exit 2 ;;
 esac

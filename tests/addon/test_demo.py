@@ -9,8 +9,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from coupled_spine_addon import bake, demo  # noqa: E402
+from experiments import grid  # noqa: E402
 from solver import scenarios  # noqa: E402
-from solver.experiments import grid  # noqa: E402
 
 
 def _hand_errors(obj) -> list[float]:

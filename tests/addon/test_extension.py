@@ -117,6 +117,8 @@ def test_zip_holds_a_clean_package(extension_zip):
                 or n.startswith("tests/") or "/." in n or n.startswith(".")]
     assert not [n for n in names if "numpy" in n or n.endswith(".whl")]
     assert not [n for n in names if n.endswith("bench.py")]  # development tools stay out
+    assert not [n for n in names if n.split("/")[0] in ("benchmarks", "experiments")
+                or "/experiments/" in n or n.endswith("mjcf.py")]  # nor the lab's packages
     assert 'id = "coupled_spine"' in manifest and 'blender_version_min = "4.5.0"' in manifest
     assert "SPDX:GPL-3.0-or-later" in manifest
 

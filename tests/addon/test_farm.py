@@ -2,7 +2,7 @@
 
 The jobs are validated with ``openjd check`` and run with ``openjd run`` (openjd-cli, the same
 runner a farm worker uses); every output is compared with a local run of the same work (a local
-``bake``; the local ``python -m solver.experiments periodic --grid``).
+``bake``; the local ``python -m experiments periodic --grid``).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ bpy = pytest.importorskip("bpy")
 from test_bake import baking  # noqa: E402, F401  (a fixture)
 
 from coupled_spine_addon import cli, farm, keyframes  # noqa: E402
-from solver.experiments import __main__ as grid_cli  # noqa: E402
-from solver.experiments import farm as gate  # noqa: E402
-from solver.experiments import grid  # noqa: E402
+from experiments import __main__ as grid_cli  # noqa: E402
+from experiments import farm as gate  # noqa: E402
+from experiments import grid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 OPENJD = Path(sys.executable).parent / "openjd"
@@ -297,7 +297,7 @@ def test_experiment_grid_runs_under_openjd_like_the_local_grid(tmp_path, capsys)
     assert check.returncode == 0 and "passes validation" in check.stdout, check.stdout
 
     # The tasks are the grid's own: its --list-conditions times the starts, its own command.
-    listed = subprocess.run([sys.executable, "-m", "solver.experiments", "periodic",
+    listed = subprocess.run([sys.executable, "-m", "experiments", "periodic",
                              "--list-conditions", *REDUCED], capture_output=True, text=True,
                             cwd=ROOT, check=True, timeout=60).stdout.split()
     assert listed == ["spine8_iter1_size0.5_frames4_none", "spine8_iter2_size0.5_frames4_none"]
@@ -307,7 +307,7 @@ def test_experiment_grid_runs_under_openjd_like_the_local_grid(tmp_path, capsys)
     assert [d["range"] for d in space["taskParameterDefinitions"]] == [listed, [0]]
     assert space["combination"] == "Condition * Start"
     args = job["steps"][0]["script"]["actions"]["onRun"]["args"]
-    assert args[:8] == ["-m", "solver.experiments", "periodic", "--grid", "--condition",
+    assert args[:8] == ["-m", "experiments", "periodic", "--grid", "--condition",
                         "{{Task.Param.Condition}}", "--start", "{{Task.Param.Start}}"]
     assert args[8:8 + len(REDUCED)] == REDUCED
 

@@ -213,7 +213,7 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
     """The paper's periodic set-up as the experiment runs it (warm-up, then a few frames of
     3 warm-started iterations each): no iteration over 0.3 rad, centre of mass and feet within
     1 mm at the end of every frame (the clamping loop took 1.38 rad and slid 16 mm)."""
-    from solver.experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
+    from experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
     from solver.models import build_model
     from solver.scenarios import HIGH, periodic
 

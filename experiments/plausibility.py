@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from ..models import Model
-from . import metrics as mt
+from experiments import metrics as mt
+from solver.models import Model
 
 #: Trunk, head and gaze bounds of a plausible standing posture, and why:
 #: - trunk within 30 deg of the vertical: a person working a bar in front of the chest

@@ -15,11 +15,11 @@ from itertools import pairwise
 
 import numpy as np
 
-from ..constraints import compile_rows
-from ..hanim import SPINE_REGIONS
-from ..models import Model
-from ..rotations import swing_twist
-from ..skeleton import Skeleton
+from solver.constraints import compile_rows
+from solver.hanim import SPINE_REGIONS
+from solver.models import Model
+from solver.rotations import swing_twist
+from solver.skeleton import Skeleton
 
 #: Angles (radians) smaller than this are taken as "no bending" by the sign-change counts.
 THRESHOLD = 1e-3
@@ -162,7 +162,7 @@ def rotating_bones(skeleton: Skeleton) -> list[str]:
 
 def level_names(priorities: Sequence[int]) -> dict[int, str]:
     """Names of the scenarios' priorities (:mod:`solver.scenarios`)."""
-    from ..scenarios import HIGH, HIGHEST, LOW, MIDDLE
+    from solver.scenarios import HIGH, HIGHEST, LOW, MIDDLE
 
     names = {HIGHEST: "highest", HIGH: "high", MIDDLE: "middle", LOW: "low"}
     return {p: names.get(p, str(p)) for p in priorities}

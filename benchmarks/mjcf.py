@@ -1,7 +1,7 @@
 """A skeleton as MuJoCo MJCF text, and configurations between the two parameterisations.
 
 Pure Python and numpy (MuJoCo is not needed to build the text): the peer benchmark
-(``tools/peer_bench.py``) loads it with ``mujoco`` and drives it with ``mink``.
+(:mod:`benchmarks.peer`) loads it with ``mujoco`` and drives it with ``mink``.
 
 One MuJoCo body per joint, placed by the joint's rest offset and rotation; its segment's mass
 and centre of mass as the body's inertial.  Joint motions:
@@ -42,14 +42,14 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .constraints import LinearEquality
-from .rotations import (
+from solver.constraints import LinearEquality
+from solver.rotations import (
     exp_map_and_jacobian,
     matrices_to_quaternions,
     quaternion_multiply,
     rotvec_to_quaternion,
 )
-from .skeleton import JointType, Skeleton
+from solver.skeleton import JointType, Skeleton
 
 #: Mass (kg) given to a moving body that carries none.
 TINY_MASS = 1e-9

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import balance as balance_scenario
-from . import metrics as mt
-from .metrics import method_options as _method
+from experiments import metrics as mt
+from experiments.metrics import method_options as _method
+from solver.models import build_model
+from solver.scenarios import balance as balance_scenario
 
 MODELS = ("coupled8", "uncoupled8")
 MAX_ITERATIONS = 300
@@ -93,7 +93,7 @@ def _goals(scenario) -> list[np.ndarray]:
 
 
 def _figures(out: Path, runs: dict) -> None:
-    from . import figures as plots
+    from experiments import figures as plots
 
     first = runs[MODELS[0]]
     columns = [("initial (rest)", first["model"], first["scenario"].q0, _goals(first["scenario"]))]

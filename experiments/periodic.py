@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constraints import compile_rows
-from ..models import build_model
-from ..scenarios import HIGH
-from ..scenarios import periodic as periodic_scenario
-from . import metrics as mt
+from experiments import metrics as mt
+from solver.constraints import compile_rows
+from solver.models import build_model
+from solver.scenarios import HIGH
+from solver.scenarios import periodic as periodic_scenario
 
 MODELS = ("coupled8", "uncoupled8")
 CYCLES = 2000
@@ -250,7 +250,7 @@ def run(
 
 
 def _figures(out: Path, sims: dict, marks: list[int]) -> None:
-    from . import figures as plots
+    from experiments import figures as plots
 
     grid = []
     for name in ("uncoupled8", "coupled8"):

@@ -17,8 +17,8 @@ import json
 import numpy as np
 import pytest
 
-from solver.experiments import metrics as mt
-from solver.experiments.__main__ import main
+from experiments import metrics as mt
+from experiments.__main__ import main
 from solver.models import build_model
 from solver.rotations import exp_map, log_map
 

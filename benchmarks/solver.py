@@ -1,6 +1,6 @@
 """Solver benchmark: median time per iteration, printed as a table (or ``--json``).
 
-    python -m solver.bench [--json] [--repeats 7] [--iterations 20] [--quick]
+    python -m benchmarks.solver [--json] [--repeats 7] [--iterations 20] [--quick]
 
 Part 1, chains of swing joints (10, 30, 100 and 300 dofs) with 1 to 5 priority levels, each
 with and without equality coupling, so both the cost and its growth can be read; ratios are
@@ -24,11 +24,12 @@ import time
 
 import numpy as np
 
-from .constraints import LinearEquality
-from .pik import prioritized_step
-from .skeleton import Joint, JointType, Skeleton
-from .solve import METHODS, Solver
-from .tasks import PositionTask
+from benchmarks.measure import median_seconds, table
+from solver.constraints import LinearEquality
+from solver.pik import prioritized_step
+from solver.skeleton import Joint, JointType, Skeleton
+from solver.solve import METHODS, Solver
+from solver.tasks import PositionTask
 
 DOFS = (10, 30, 100, 300)
 LEVELS = (1, 2, 3, 4, 5)
@@ -98,18 +99,6 @@ def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats:
     return statistics.median(times), mean(passes), mean(changes), mean(predicted)
 
 
-def _median_us(work, repeats: int, calls: int = 50) -> float:
-    """Median microseconds per call of ``work()`` over ``repeats`` batches of ``calls``."""
-    work()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            work()
-        times.append((time.perf_counter() - start) / calls)
-    return statistics.median(times) * 1e6
-
-
 def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     """What every iteration must do before any clamping, timed alone at ``q`` (ms): forward
     kinematics, the tasks' errors and Jacobians stacked into levels, and the plain priority
@@ -120,13 +109,13 @@ def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     levels = solver._levels(kin)[0]
     dq0, damping, basis = solver._pull_back(q), solver._level_damping(levels), solver._setup.basis
     parts = {
-        "fk_ms": _median_us(lambda: solver.skeleton.forward(q), repeats) / 1e3,
-        "levels_ms": _median_us(lambda: solver._levels(kin), repeats) / 1e3,
-        "plain_step_ms": _median_us(
+        "fk_ms": median_seconds(lambda: solver.skeleton.forward(q), repeats) * 1e3,
+        "levels_ms": median_seconds(lambda: solver._levels(kin), repeats) * 1e3,
+        "plain_step_ms": median_seconds(
             lambda: prioritized_step(levels, basis, dq0, damping, rank_tol=solver.rank_tol),
             repeats,
         )
-        / 1e3,
+        * 1e3,
     }
     parts["floor_ms"] = sum(parts.values())
     return parts
@@ -160,8 +149,8 @@ def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
 
 def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     """The full humanoid with each spine model and the balance experiment's tasks."""
-    from .models import SPINES, build_model
-    from .scenarios import balance_solver
+    from solver.models import SPINES, build_model
+    from solver.scenarios import balance_solver
 
     rows = []
     for spine, method in ((s, m) for m in METHODS for s in SPINES):
@@ -195,24 +184,9 @@ def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     return rows
 
 
-def _table(rows: list[dict], columns: list[str]) -> str:
-    def cell(v):
-        if isinstance(v, float):
-            return f"{v:.3f}"
-        return str(v)
-
-    widths = [max(len(c), *(len(cell(r.get(c, ""))) for r in rows)) for c in columns]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True))]
-    lines += [
-        "  ".join(cell(r.get(c, "")).rjust(w) for c, w in zip(columns, widths, strict=True))
-        for r in rows
-    ]
-    return "\n".join(lines)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m solver.bench", description=__doc__.split("\n")[0]
+        prog="python -m benchmarks.solver", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
     parser.add_argument("--repeats", type=int, default=7, help="solves per case (median)")
@@ -239,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"python {report['machine']['python']}, numpy {report['machine']['numpy']}")
     print("\nswing chains: median ms per iteration (ratio to 10 dofs, 1 level, uncoupled)")
     print(
-        _table(
+        table(
             report["chains"],
             ["dofs", "levels", "coupled", "free_dofs", "ms_per_iteration", "ratio_to_base"],
         )
@@ -247,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     if "humanoid" in report:
         print("\nfull humanoid, balance tasks: median ms per iteration")
         print(
-            _table(
+            table(
                 report["humanoid"],
                 [
                     "model",
@@ -268,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             "\ntask errors and Jacobians by level, the plain priority recursion; their sum"
         )
         print(
-            _table(
+            table(
                 report["humanoid"],
                 [
                     "model",

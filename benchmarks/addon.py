@@ -1,6 +1,6 @@
 """Add-on benchmark: live solving per frame, against Blender's IK constraint, and baking.
 
-    python -m coupled_spine_addon.bench [--json] [--repeats 5] [--quick] [--cycles 200]
+    python -m benchmarks.addon [--json] [--repeats 5] [--quick] [--cycles 200]
 
 Everything is built with the add-on's own operators (``add_humanoid``, ``add_goal``,
 ``add_periodic_path``) and its defaults, as a user would, in fresh empty files.
@@ -18,7 +18,7 @@ iterations, net; Blender's evaluation of the written pose included); these per f
 over a run, medians over the runs.  Side by
 side, the same armature with live solving off and Blender's IK constraint on ``skullbase``
 (``chain_count`` 24) following the same path; the ratio of the two, and of the handler's own
-cost to it.  Then the floor of a Python add-on on the same rig and path (issue 14): a
+cost to it.  Then the floor of a Python add-on on the same rig and path: a
 ``frame_change_post`` handler that reads the goal's world matrix and writes every pose bone's
 quaternion with one ``foreach_set`` (precomputed: this frame's pose from one cycle of live
 solving) plus the tag that makes Blender evaluate it, timed the same way; our handler's own
@@ -74,7 +74,8 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from .settling import TOLERANCE
+from benchmarks.measure import CLOCKS, table
+from coupled_spine_addon.settling import TOLERANCE
 
 PERIOD = 48  #: frames per figure-eight cycle
 SPINE_PATH_SIZE = 0.2  #: width (m) of the skullbase goal's figure-eight (horizontal)
@@ -96,7 +97,6 @@ RSS_NOISE_MB = 32.0  #: resident-set growth below this is not compared between b
 ROOT = Path(__file__).resolve().parents[1]
 
 _STATUS = re.compile(r"(\d+) iterations")
-_CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 _clock = time.perf_counter  #: the live timings' clock (``--clock``)
 
 
@@ -117,7 +117,7 @@ def _select_only(obj) -> None:
 
 
 def _fresh_file() -> None:
-    from . import solving
+    from coupled_spine_addon import solving
 
     bpy.ops.wm.read_homefile(use_empty=True)
     solving.clear_caches()
@@ -158,7 +158,7 @@ def build_spine(live: bool):
 def build_full(spine: str, live: bool = True):
     """The full humanoid: centre of mass (highest), both feet (high), both hands on a
     figure-eight (middle), head orientation (low)."""
-    from .demo import FEET, HAND_OFFSET, HANDS
+    from coupled_spine_addon.demo import FEET, HAND_OFFSET, HANDS
 
     _fresh_file()
     _run(bpy.ops.coupled_spine.add_humanoid, spine=spine, body="FULL", live=False)
@@ -192,7 +192,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     one cycle of warm-up; with live solving also the solve (``solve_ms``) and the solver's
     iterations in it (``solver_ms``), from the frame handler's last outcome.  Then, untimed,
     one more cycle calling ``measure()`` after each frame (its median and maximum)."""
-    from . import handlers
+    from coupled_spine_addon import handlers
 
     scene = bpy.context.scene
     live = obj is not None and obj.coupled_spine.enabled
@@ -275,7 +275,7 @@ def _pose_cycle(obj) -> tuple[np.ndarray, np.ndarray | None]:
 @contextlib.contextmanager
 def _without_live_handlers():
     """The add-on's frame and depsgraph handlers out of Blender's lists for a while."""
-    from . import handlers
+    from coupled_spine_addon import handlers
 
     live = ((bpy.app.handlers.frame_change_post, handlers.on_frame_change),
             (bpy.app.handlers.depsgraph_update_post, handlers.on_depsgraph_update))
@@ -290,7 +290,7 @@ def _without_live_handlers():
 
 
 def bench_floor(obj, repeats: int, frames: int, empty: dict, measure=None) -> dict:
-    """The floor of a Python add-on on ``obj``'s rig and goal path (issue 14): a
+    """The floor of a Python add-on on ``obj``'s rig and goal path: a
     ``frame_change_post`` handler that reads every goal's world matrix and writes every pose
     bone's quaternion with one ``foreach_set`` (this frame's, precomputed by one cycle of
     live solving; a floating root's location with a second one), plus the tag that makes
@@ -385,7 +385,7 @@ def hand_distance(obj):
 def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES,
                floors: list | None = None) -> list[dict]:
     """Every spine with the default settings, then again with the Damping Band setting, then
-    the coupled spines with Live Tolerance at Tolerance (0.1 mm, as before session 7); with
+    the coupled spines with Live Tolerance at Tolerance (0.1 mm, the earlier default); with
     ``floors``, the floor handler on each coupled spine's rig at the defaults appended to
     it."""
     rows = []
@@ -444,7 +444,7 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
     process: call it in a fresh one for a meaningful resident-set growth), with the bake's
     ``cycle_tolerance`` (0: every frame solved)."""
-    from . import bake
+    from coupled_spine_addon import bake
 
     obj = build_full(BAKE_SPINE, live=False)
     scene = bpy.context.scene
@@ -475,7 +475,7 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
 def _worker(cycles: int, trace: bool, cycle_tolerance: float) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, "-m", f"{__package__}.bench", "--bake-worker", str(cycles),
+    cmd = [sys.executable, "-m", "benchmarks.addon", "--bake-worker", str(cycles),
            "--cycle-tolerance", repr(cycle_tolerance)]
     if trace:
         cmd.append("--trace")
@@ -554,19 +554,6 @@ def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) 
 # Report
 
 
-def _table(rows: list[dict], columns: list[str]) -> str:
-    def cell(v):
-        if isinstance(v, float):
-            return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.0f}"
-        return "" if v is None else str(v)
-
-    widths = [max(len(c), *(len(cell(r.get(c))) for r in rows)) for c in columns]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True))]
-    lines += ["  ".join(cell(r.get(c)).rjust(w) for c, w in zip(columns, widths, strict=True))
-              for r in rows]
-    return "\n".join(lines)
-
-
 def _source() -> dict:
     """The commit measured, and whether the solver or add-on had uncommitted changes."""
     def git(*args: str) -> str | None:
@@ -608,7 +595,7 @@ def _print_report(report: dict) -> None:
                  "solver_ms", "around_solver_ms", "handler_ms", "mean_iterations",
                  "converged_fraction", "settled_fraction"]
     print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
-    print(_table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
+    print(table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
                                    "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
     if report.get("floor"):
         print("\nfloor: a handler reading the goals and writing every quaternion at once "
@@ -619,17 +606,17 @@ def _print_report(report: dict) -> None:
                  "handler_ratio_to_floor": ratios[r["model"]]["handler_ratio_to_floor"],
                  "frame_ratio_to_floor": ratios[r["model"]]["frame_ratio_to_floor"]}
                 for r in report["floor"]]
-        print(_table(rows, ["model", "bones", "ms_per_frame", "net_ms_per_frame",
+        print(table(rows, ["model", "bones", "ms_per_frame", "net_ms_per_frame",
                             "distance_mm", "ours_handler_ms", "handler_ratio_to_floor",
                             "frame_ratio_to_floor"]))
     if report.get("full"):
         print("\n2. full humanoid, 4 priority levels: median ms per frame")
-        print(_table(report["full"], [*live_cols[1:], "hand_distance_mm",
+        print(table(report["full"], [*live_cols[1:], "hand_distance_mm",
                                       "hand_distance_max_mm", "ratio_to_uncoupled"]))
     if report.get("bake"):
         print(f"\n3. bake, full humanoid {BAKE_SPINE.lower()}, 4 levels, figure-eight of "
               f"{PERIOD} frames (median of timed runs; memory: one traced run)")
-        print(_table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
+        print(table(report["bake"], ["cycles", "mode", "frames", "solved_frames",
                                       "repeat_start", "keys", "runs", "seconds",
                                       "frames_per_second", "frames_per_cpu_second",
                                       "solver_ms_per_frame", "other_ms_per_frame",
@@ -650,7 +637,7 @@ def _print_report(report: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"python -m {__package__}.bench",
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.addon",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
     parser.add_argument("--repeats", type=int, default=None, help="runs per case (median); 5")
@@ -666,7 +653,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="2 repeats, coupled8 and uncoupled8 only, bakes of 2 and 20 cycles")
     parser.add_argument("--no-bake", action="store_true", help="live solving only")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
-    parser.add_argument("--clock", choices=tuple(_CLOCKS), default="wall",
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="time live frames by the wall clock (default) or by the process's "
                              "CPU time, all threads (steadier on a busy machine)")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
@@ -675,10 +662,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
-    from . import register, solving, unregister
+    from coupled_spine_addon import register, solving, unregister
 
     global _clock
-    _clock = solving.clock = _CLOCKS[args.clock]
+    _clock = solving.clock = CLOCKS[args.clock]
     register()
     try:
         if args.bake_worker is not None:

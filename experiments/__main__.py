@@ -1,7 +1,7 @@
-"""``python -m solver.experiments {isolated,balance,periodic,all} --out DIR``.
+"""``python -m experiments {isolated,balance,periodic,all} --out DIR``.
 
 ``periodic --grid`` runs the periodic claim over a grid of set-ups and starts
-(:mod:`solver.experiments.grid`); ``--condition NAME --start K`` runs one task of it,
+(:mod:`experiments.grid`); ``--condition NAME --start K`` runs one task of it,
 ``--merge`` merges the task files into ``metrics.json``, ``--list-conditions`` prints the
 grid's condition names (one task per condition and start, for a farm).
 """
@@ -12,8 +12,8 @@ import argparse
 import time
 from pathlib import Path
 
-from . import EXPERIMENTS, grid, run, write_metrics
-from .periodic import CYCLES, FRAMES, ITERATIONS
+from experiments import EXPERIMENTS, grid, run, write_metrics
+from experiments.periodic import CYCLES, FRAMES, ITERATIONS
 
 
 def _items(kind):
@@ -29,7 +29,7 @@ def _iterations(text: str) -> int | str:
 
 def _add_grid_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group(
-        "periodic grid (issue 16)",
+        "periodic grid",
         "periodic --grid: coupled against uncoupled over every combination of the axes below "
         "and --starts perturbed starts; writes DIR/grid_tasks/*.json (one per condition and "
         "start), merges them into DIR/metrics.json under periodic_grid, and draws "
@@ -104,7 +104,7 @@ def _grid_conditions(args) -> list:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m solver.experiments",
+        prog="python -m experiments",
         description="Reproduce the paper's section 5: figures (PNG) and DIR/metrics.json.",
     )
     parser.add_argument("experiment", choices=[*EXPERIMENTS, "all"])

@@ -1,12 +1,12 @@
 """Peer benchmark: our prioritized solver and mink (MuJoCo + a QP per step) on one humanoid.
 
-    python -m tools.peer_bench [--json] [--repeats 7] [--steps 300] [--models coupled8 ...]
+    python -m benchmarks.peer [--json] [--repeats 7] [--steps 300] [--models coupled8 ...]
 
 Needs ``requirements/peer.txt`` (mink, mujoco, daqp), in its own venv: ``tools/dev.sh peer``.
 
 Per spine model, in one run:
 
-1. the same humanoid exported to MJCF (:mod:`solver.mjcf`: swing joints as balls whose twist
+1. the same humanoid exported to MJCF (:mod:`benchmarks.mjcf`: swing joints as balls whose twist
    is held at zero) and checked against our forward kinematics at random configurations
    within the limits, every site within :data:`AGREEMENT` m before anything is timed; the
    same check on two hinges per swing shows why they were not used;
@@ -17,7 +17,7 @@ Per spine model, in one run:
    (:data:`REACHES`).  The coupling equalities are hard
    in both: MJCF joint equalities (mink's ``EqualityConstraintTask`` as a constraint) where
    pairwise, the rest and the swings' zero twist as linear constraints on our coordinates
-   through :meth:`solver.mjcf.MjcfModel.tangent_map`; per-component limits of ball and swing
+   through :meth:`benchmarks.mjcf.MjcfModel.tangent_map`; per-component limits of ball and swing
    joints and the coupling inequalities as a mink limit the same way, hinge ranges by mink's
    ``ConfigurationLimit``;
 3. the median time of one IK step (ours one iteration of ``Solver.solve``; mink's
@@ -48,10 +48,10 @@ import mink
 import mujoco
 import numpy as np
 
+from benchmarks.measure import table
+from benchmarks.mjcf import MjcfModel, export
 from solver import ComTask, OrientationTask, PositionTask, Solver
-from solver.bench import _table
 from solver.constraints import compile_rows
-from solver.mjcf import MjcfModel, export
 from solver.models import Model, build_model
 from solver.scenarios import HIGH, HIGHEST, LOW, MIDDLE, balance_solver
 from solver.skeleton import JointType
@@ -436,7 +436,7 @@ def _display(rows: list[dict]) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m tools.peer_bench", description=__doc__.split("\n")[0]
+        prog="python -m benchmarks.peer", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
     parser.add_argument("--repeats", type=int, default=7, help="timed runs per case (median)")
@@ -487,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
         for scenario in entry["scenarios"]:
             print(f"balance, middle goals at {scenario['reach']:g} x the paper's reach:")
             print(
-                _table(
+                table(
                     _display(scenario["rows"]),
                     [
                         "solver",

@@ -1,4 +1,4 @@
-"""The periodic claim over a grid of set-ups and perturbed starts (issue 16).
+"""The periodic claim over a grid of set-ups and perturbed starts.
 
 The paper (5.2.2) shows one run; its outcome depends on the set-up, so this reruns the
 figure-eight (:func:`solver.scenarios.periodic`) over a grid of **conditions** and, in each,
@@ -46,13 +46,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import HIGH
-from ..scenarios import periodic as periodic_scenario
-from ..tasks import PostureTask
-from . import metrics as mt
-from . import plausibility as pl
-from .periodic import MEASURES, drift_row
+from experiments import metrics as mt
+from experiments import plausibility as pl
+from experiments.periodic import MEASURES, drift_row
+from solver.models import build_model
+from solver.scenarios import HIGH
+from solver.scenarios import periodic as periodic_scenario
+from solver.tasks import PostureTask
 
 SPINES = {8: ("coupled8", "uncoupled8"), 24: ("coupled24", "uncoupled24")}
 CONVERGED = "converged"
@@ -491,7 +491,7 @@ def merge(paths: Iterable[Path]) -> dict:
 def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
     """One posture grid per condition (start 0 if present, else the first): uncoupled above,
     coupled below, front and side views at every checkpoint."""
-    from . import figures as plots
+    from experiments import figures as plots
 
     first: dict[str, dict] = {}
     for path in paths:

@@ -1,16 +1,16 @@
 """The Merge step of the periodic grid's farm job: check the tasks' files, then the grid's merge.
 
-    python -m solver.experiments.farm merge MANIFEST --dir DIR [--partial allow] [--no-figures]
+    python -m experiments.farm merge MANIFEST --dir DIR [--partial allow] [--no-figures]
 
 The job (``python -m coupled_spine_addon farm experiments --grid``) runs one task per
-condition and start, each ``python -m solver.experiments periodic --grid --condition C
+condition and start, each ``python -m experiments periodic --grid --condition C
 --start K`` into ``DIR/grid_tasks`` (:mod:`.grid`).  The grid's own ``--merge`` merges every
 file it finds there, so this step first checks the files against the job's manifest: every
 expected task's file exists, is newer than the job (an older one was left by an earlier job),
 reads as JSON and is of the expected condition, start, cycles and solver method; a file of no
 task of the job is refused too.  Unless ``--partial allow``, any such problem stops the merge,
 naming every file, and nothing is written.  The accepted files (with ``allow``, only those) are
-then merged by the grid's own ``python -m solver.experiments periodic --merge`` in a staging
+then merged by the grid's own ``python -m experiments periodic --merge`` in a staging
 folder, whose ``metrics.json`` (the other keys of ``DIR/metrics.json`` kept) and figures are
 then renamed into ``DIR``; ``DIR/farm-grid.json`` lists the merged and the missing tasks.
 """
@@ -25,7 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from . import grid
+from experiments import grid
 
 CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older files are stale)
 SUMMARY = "farm-grid.json"  #: the merged and missing tasks, beside metrics.json
@@ -108,10 +108,10 @@ def merge(manifest: dict, folder: Path, partial: bool = False, figures: bool = T
         metrics = folder / "metrics.json"
         if metrics.exists():  # the grid's merge keeps its other keys
             shutil.copy2(metrics, stage / "metrics.json")
-        command = [python, "-m", "solver.experiments", "periodic", "--merge", "--out", str(stage)]
+        command = [python, "-m", "experiments", "periodic", "--merge", "--out", str(stage)]
         if not figures:
             command.append("--no-figures")
-        code = str(Path(grid.__file__).resolve().parents[2])  # the folder holding `solver`
+        code = str(Path(grid.__file__).resolve().parents[1])  # holds `experiments`, `solver`
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
             [code, *filter(None, [os.environ.get("PYTHONPATH")])])}
         proc = subprocess.run(command, capture_output=True, text=True, check=False, env=env)
@@ -133,7 +133,7 @@ def merge(manifest: dict, folder: Path, partial: bool = False, figures: bool = T
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m solver.experiments.farm",
+    parser = argparse.ArgumentParser(prog="python -m experiments.farm",
                                      description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     m = sub.add_parser("merge", help="check the job's task files, then the grid's --merge")

@@ -1,7 +1,7 @@
 """The exact step on the periodic set-up: how large an iteration gets, and whether the high
-priorities hold at the end of every frame (issue 12's check, a benchmark row, not a test).
+priorities hold at the end of every frame (a benchmark row, not a test).
 
-    python -m solver.experiments.steps [--cycles 60] [--json FILE]
+    python -m experiments.steps [--cycles 60] [--json FILE]
 
 For each spine model and damping: the periodic scenario warmed up, then ``cycles`` cycles of
 ``FRAMES`` frames at ``ITERATIONS`` iterations a frame (warm-started, as the experiment runs
@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import HIGH, periodic
-from .periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
+from benchmarks.measure import table
+from experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
+from solver.models import build_model
+from solver.scenarios import HIGH, periodic
 
 MODELS = ("coupled8", "coupled24", "uncoupled8")
 DAMPINGS = (0.05, 0.1, 0.2)
@@ -60,7 +62,7 @@ def run_case(spine: str, damping: float, cycles: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m solver.experiments.steps",
+    parser = argparse.ArgumentParser(prog="python -m experiments.steps",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--cycles", type=int, default=60)
     parser.add_argument("--models", default=",".join(MODELS))
@@ -72,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         for damping in map(float, args.dampings.split(",")):
             row = run_case(spine, damping, args.cycles)
             rows.append(row)
-            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                           for k, v in row.items()), flush=True)
+            print(f"{spine}, damping {damping:g} done", file=sys.stderr, flush=True)
+    shown = [{k: f"{v:.4g}" if isinstance(v, float) else v for k, v in r.items()} for r in rows]
+    print(table(shown, list(rows[0]) if rows else []))  # errors span 1e-9 to 1e-2 m
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

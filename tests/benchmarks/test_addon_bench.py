@@ -22,7 +22,7 @@ ARGS = ("--quick", "--json", "--repeats", "1", "--frames", "3", "--short-cycles"
 def report() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    done = subprocess.run([sys.executable, "-m", "coupled_spine_addon.bench", *ARGS],
+    done = subprocess.run([sys.executable, "-m", "benchmarks.addon", *ARGS],
                           capture_output=True, text=True, timeout=600, env=env, cwd=ROOT,
                           check=False)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -51,7 +51,7 @@ def test_live_spine_against_blender_ik(report):
 
 
 def test_the_floor_handler_replays_our_poses(report):
-    """The floor handler (issue 14) on the spine and each coupled humanoid at the defaults:
+    """The floor handler on the spine and each coupled humanoid at the defaults:
     it writes the poses our live solve gave, so its goals are as far as ours."""
     floors = {r["model"]: r for r in report["floor"]}
     assert set(floors) == {"coupled24/spine", "coupled8/full"}  # --quick: the 8-bone spines

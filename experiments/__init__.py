@@ -1,6 +1,6 @@
 """The paper's experiments (Raunhardt & Boulic, section 5), as figures and metrics.
 
-    python -m solver.experiments {isolated,balance,periodic,all} --out DIR [--cycles N]
+    python -m experiments {isolated,balance,periodic,all} --out DIR [--cycles N]
 
 Each experiment writes PNG figures into ``DIR`` and its metrics into ``DIR/metrics.json``
 under its own key (other experiments' keys are kept); docs/experiments.md documents them.
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import balance, isolated, periodic
+from experiments import balance, isolated, periodic
 
 EXPERIMENTS: dict[str, Callable[..., dict]] = {
     "isolated": isolated.run,

@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from solver import bench
+from benchmarks import solver as bench
 
 
 @pytest.fixture(scope="module")

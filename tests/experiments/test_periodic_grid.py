@@ -1,4 +1,4 @@
-"""The periodic grid (issue 16) at a reduced size: the command runs, its keys are there, a farm's
+"""The periodic grid at a reduced size: the command runs, its keys are there, a farm's
 one-task runs merge into the same result, and the posture measures match geometry.
 
 The verdict itself is not checked here (it is what the full-size run reports,
@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 
-from solver.experiments import grid
-from solver.experiments import plausibility as pl
-from solver.experiments.__main__ import main
-from solver.experiments.periodic import simulate as periodic_simulate
+from experiments import grid
+from experiments import plausibility as pl
+from experiments.__main__ import main
+from experiments.periodic import simulate as periodic_simulate
 from solver.models import build_model
 from solver.solve import Solver
 

@@ -15,9 +15,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..hanim import SPINE_REGIONS
-from ..models import Model
-from .metrics import bone_regions, spine_bones
+from experiments.metrics import bone_regions, spine_bones
+from solver.hanim import SPINE_REGIONS
+from solver.models import Model
 
 REGION_COLOURS = {
     "lumbar": "tab:orange",

@@ -2,7 +2,7 @@
 
 These run without MuJoCo: the maps are checked against each other and against an independent
 numpy integration of ``qvel`` (MuJoCo's convention: a ball's angular velocity in its moved
-frame, a free joint's linear velocity in the world).  tests/solver/test_peer_bench.py checks
+frame, a free joint's linear velocity in the world).  tests/benchmarks/test_peer.py checks
 the same against MuJoCo itself when it is installed.
 """
 
@@ -13,8 +13,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from benchmarks.mjcf import TINY_MASS, MjcfModel, export, quaternions_to_rotvecs
 from solver import Joint, JointType, Skeleton
-from solver.mjcf import TINY_MASS, MjcfModel, export, quaternions_to_rotvecs
 from solver.models import SPINES, build_model
 from solver.rotations import quaternion_multiply, quaternion_to_rotvec, rotvec_to_quaternion
 
