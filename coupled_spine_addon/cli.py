@@ -108,7 +108,7 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
 
     from . import farm
 
-    farm.add_parser(sub)  # farm bake | farm experiments: OpenJD jobs
+    farm.add_parser(sub)  # farm bake: OpenJD jobs
     return parser
 
 

@@ -1,21 +1,19 @@
-"""Bakes and experiment grids as Open Job Description (OpenJD) jobs, for a render farm.
+"""Bakes as Open Job Description (OpenJD) jobs, for a render farm.
 
     python -m coupled_spine_addon farm bake FILES... --output-dir DIR [--per-armature] [options]
-    python -m coupled_spine_addon farm experiments --grid --output-dir DIR [grid options]
 
-Each writes a job bundle into ``DIR/job`` (``template.json``, an OpenJD ``jobtemplate-2023-09``
+It writes a job bundle into ``DIR/job`` (``template.json``, an OpenJD ``jobtemplate-2023-09``
 job template; ``parameter_values.json`` for ``deadline bundle submit``; ``parameters.json`` for
 ``openjd run -p file://...``; ``asset_references.json``) and does no baking itself.  The job has
-two steps: one task per file (per file and armature with ``--per-armature``; per condition and
-start of the periodic grid), each running our own command, then one ``Merge`` task.
+two steps: one task per file (per file and armature with ``--per-armature``), each running our
+own command, then one ``Merge`` task.
 
 A bake is sequential in frames (each frame warm-starts from the one before), so tasks split
 work by file, armature or variant, never by frame range.  Every task writes its own part
 atomically (a temporary file, then a rename) into the output folder and reads only its input,
-so a retried task writes the same part again (a grid task writes its file as the grid does, and
-the merge refuses one it cannot read).  The merge builds the final files from the parts; it
-refuses to merge when a part is missing or older than the job (naming its file and armature, or
-task) unless the job's ``Partial`` parameter is ``allow``.  JSON is valid YAML; OpenJD reads
+so a retried task writes the same part again.  The merge builds the final files from the parts;
+it refuses to merge when a part is missing or older than the job (naming its file and armature)
+unless the job's ``Partial`` parameter is ``allow``.  JSON is valid YAML; OpenJD reads
 both.
 """
 
@@ -38,18 +36,6 @@ MAX_TASKS = 1024  #: the most values a task parameter's list may hold (OpenJD 20
 MAX_NAME = 64  #: the longest job name (OpenJD 2023-09 without extensions)
 CLOCK_SLACK = 5.0  #: seconds a worker's clock may lag the submitter's (older parts are stale)
 PARTIAL = ("refuse", "allow")
-#: The options of ``python -m experiments periodic --grid`` a grid job takes (the same
-#: syntax: comma lists), given to its --list-conditions and to every task.
-GRID_OPTIONS = {
-    "--cycles": "cycles per task (default: the grid's, 2000)",
-    "--starts": "starts 0..N-1 per condition (default: the grid's, 3)",
-    "--grid-spines": "comma list of 8, 24 (default: both)",
-    "--grid-iterations": "comma list of counts and 'converged'",
-    "--grid-sizes": "comma list of the eight's widths (m at 1.75 m)",
-    "--grid-frames": "comma list of frames per cycle",
-    "--grid-postures": "comma list of none, rest, cyclic",
-    "--inequality-method": "the solver's inequality method (exact, clamping)",
-}
 
 _BAKE_HELP = (
     "A bake is sequential in frames (every frame warm-starts from the one before): the job "
@@ -62,10 +48,10 @@ _BAKE_HELP = (
 
 
 def add_parser(sub) -> None:
-    """Add ``farm {bake,experiments,merge-bake}`` to the CLI's sub-parsers ``sub``."""
+    """Add ``farm {bake,merge-bake}`` to the CLI's sub-parsers ``sub``."""
     farm = sub.add_parser("farm", help="write an Open Job Description job for a render farm",
                           description="Write an OpenJD job bundle (DIR/job). " + _BAKE_HELP)
-    kinds = farm.add_subparsers(dest="farm_command", metavar="{bake,experiments,merge-bake}",
+    kinds = farm.add_subparsers(dest="farm_command", metavar="{bake,merge-bake}",
                                 parser_class=cli._Parser)
     kinds.required = True
 
@@ -89,26 +75,6 @@ def add_parser(sub) -> None:
     b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
                    help="as for bake (0: solve every frame)")
 
-    e = kinds.add_parser("experiments", help="the periodic grid, one task per condition and "
-                         "start, merged into one metrics.json",
-                         description="One task per condition (python -m experiments "
-                         "periodic --list-conditions with the same axes) and start, each "
-                         "running `python -m experiments periodic --grid --condition C "
-                         "--start K`; a task runs its cycles in order (every frame warm-starts "
-                         "from the last), so the grid splits by condition and start, never by "
-                         "cycles. The Merge step checks the tasks' files, then runs the grid's "
-                         "own --merge into OUTPUT_DIR/metrics.json (key periodic_grid).")
-    e.add_argument("--grid", action="store_true", required=True,
-                   help="the periodic grid (the only kind of experiment job so far)")
-    e.add_argument("--output-dir", required=True, help="where metrics.json and the job go")
-    for flag, text in GRID_OPTIONS.items():  # passed as they are to the grid's command
-        e.add_argument(flag, help=text)
-    e.add_argument("--no-figures", dest="figures", action="store_false",
-                   help="the Merge step draws no figures (metrics only)")
-    e.add_argument("--python", default=None,
-                   help="the interpreter with numpy on the workers (default: this one)")
-    e.add_argument("--name", help="job name")
-
     m = kinds.add_parser("merge-bake", help="the bake job's last step: parts to final files")
     m.add_argument("manifest", help="the job's manifest (embedded in the template)")
     m.add_argument("--output-dir", required=True)
@@ -118,15 +84,13 @@ def add_parser(sub) -> None:
 
 def run(args, launcher: str = cli.MODULE) -> int:
     """Run ``farm ...`` (``args`` from :func:`add_parser`)."""
-    if args.farm_command in ("bake", "experiments") and args.python is None:
+    if args.farm_command == "bake" and args.python is None:
         if launcher != cli.MODULE:  # Blender's own Python cannot import bpy as a module
             raise cli.CliError("inside Blender, give --python: the workers' interpreter with "
                                "the bpy module (pip install bpy)", cli.EXIT_USAGE)
         args.python = sys.executable
     if args.farm_command == "bake":
         return _write_bake_job(args)
-    if args.farm_command == "experiments":
-        return _write_experiments_job(args)
     return merge_bake(Path(args.manifest), Path(args.output_dir), args.partial)
 
 
@@ -187,8 +151,7 @@ def _check_bake_options(args) -> None:
 def _common_parameters(python: str, code_dir: Path, output_dir: Path) -> list[dict]:
     return [
         {"name": "Python", "type": "STRING", "default": python,
-         "description": "The Python interpreter on the worker (bpy for bakes, numpy for the "
-                        "experiments)."},
+         "description": "The Python interpreter on the worker (with the bpy module)."},
         {"name": "CodeDir", "type": "PATH", "objectType": "DIRECTORY", "dataFlow": "NONE",
          "default": str(code_dir),
          "description": "The folder that holds the coupled_spine_addon and solver packages "
@@ -468,109 +431,3 @@ def _copy_group(src, dst) -> None:
                 _copy_group(item, items.add())
         elif prop.type != "POINTER":
             setattr(dst, key, getattr(src, key))
-
-
-# ---------------------------------------------------------------------------------------------
-# The periodic experiment's grid
-
-
-def grid_tasks(args) -> tuple[list[str], int, list[str]]:
-    """The grid's conditions (its own ``--list-conditions``), the starts per condition and
-    the options for its command (``--cycles`` and ``--starts`` first), from ``args``; every
-    check before any work."""
-    import contextlib
-    import io
-
-    try:
-        from experiments import __main__ as grid_cli
-        from experiments.periodic import CYCLES
-
-        from .solver.solve import METHODS
-    except ImportError:  # the extension zip leaves the experiments out
-        raise cli.CliError("farm experiments needs the repository's experiments/ (the "
-                           "installed extension leaves them out)") from None
-    try:
-        cycles = CYCLES if args.cycles is None else int(args.cycles)
-        starts = 3 if args.starts is None else int(args.starts)
-    except ValueError as exc:
-        raise cli.CliError(f"--cycles and --starts take a whole number: {exc}",
-                           cli.EXIT_USAGE) from None
-    if cycles < 2 or starts < 1:
-        raise cli.CliError("the grid needs --cycles >= 2 and --starts >= 1", cli.EXIT_USAGE)
-    method = args.inequality_method
-    if method is not None and method not in METHODS:
-        raise cli.CliError(f"--inequality-method {method!r}: one of {', '.join(METHODS)}",
-                           cli.EXIT_USAGE)
-    options = ["--cycles", str(cycles), "--starts", str(starts)]
-    for flag in list(GRID_OPTIONS)[2:]:
-        value = getattr(args, flag[2:].replace("-", "_"))
-        if value is not None:
-            options += [flag, value]
-    out, err = io.StringIO(), io.StringIO()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = grid_cli.main(["periodic", "--list-conditions", *options])
-    except SystemExit as exc:  # the grid's argument parser
-        code, why = exc.code, (err.getvalue().strip().splitlines() or [str(exc.code)])[-1]
-    except ValueError as exc:  # a condition the grid refuses
-        code, why = 2, str(exc)
-    if code:
-        raise cli.CliError(f"the grid's conditions: {why}", cli.EXIT_USAGE)
-    names = out.getvalue().split()
-    if len(set(names)) != len(names):
-        raise cli.CliError("a condition twice: a value repeated in a --grid-* list",
-                           cli.EXIT_USAGE)
-    return names, starts, options
-
-
-def experiments_job(output_dir: Path, args) -> tuple[dict, dict]:
-    """The OpenJD template and manifest of the periodic grid: one task per condition and
-    start, each the grid's own command; the merge writes ``output_dir/metrics.json``."""
-    names, starts, options = grid_tasks(args)
-    from experiments import farm as gate
-
-    if len(names) > MAX_TASKS or starts > MAX_TASKS:
-        raise cli.CliError(f"{len(names)} conditions, {starts} starts: OpenJD takes at most "
-                           f"{MAX_TASKS} of each in one job", cli.EXIT_USAGE)
-    task_args = ["-m", "experiments", "periodic", "--grid", "--condition",
-                 "{{Task.Param.Condition}}", "--start", "{{Task.Param.Start}}", *options,
-                 "--jobs", "1", "--no-figures", "--out", "{{Param.OutputDir}}"]
-    step = {
-        "name": "Periodic",
-        "description": "One task per condition and start of the periodic grid "
-                       "(python -m experiments periodic --grid --condition C --start K); "
-                       "each runs its cycles in order (every frame warm-starts from the last).",
-        "parameterSpace": {
-            "taskParameterDefinitions": [
-                {"name": "Condition", "type": "STRING", "range": names},
-                {"name": "Start", "type": "INT", "range": list(range(starts))},
-            ],
-            "combination": "Condition * Start",
-        },
-        "script": {"actions": {"onRun": {"command": "{{Param.Python}}", "args": task_args}}},
-    }
-    manifest = {"kind": "periodic_grid", "created": time.time(), "cycles": int(options[1]),
-                "inequality_method": args.inequality_method,
-                "tasks": [{"condition": c, "start": k} for c in names for k in range(starts)]}
-    merge_args = ["-m", gate.__name__.removeprefix(f"{__package__}."), "merge",
-                  "{{Task.File.Manifest}}", "--dir", "{{Param.OutputDir}}", "--partial",
-                  "{{Param.Partial}}", *([] if args.figures else ["--no-figures"])]
-    tasks = len(manifest["tasks"])
-    name = args.name or f"coupled-spine periodic grid: {tasks} task(s)"
-    code_dir = Path(gate.__file__).resolve().parents[1]  # holds `experiments`, `solver`
-    template = _template(name, "The periodic claim over a grid of conditions and starts, "
-                         "merged into one metrics.json.",
-                         _common_parameters(args.python, code_dir, output_dir), step,
-                         merge_args, manifest)
-    return template, manifest
-
-
-def _write_experiments_job(args) -> int:
-    output_dir = _output_dir(args.output_dir)
-    template, manifest = experiments_job(output_dir, args)
-    output_dir.mkdir(exist_ok=True)
-    path = write_bundle(output_dir, template, [])
-    print(f"{cli.PROG} farm: {path}: {len(manifest['tasks'])} periodic grid task(s), then "
-          f"Merge into {output_dir / 'metrics.json'}; run here with: openjd run {path} "
-          f"-p file://{path.parent / 'parameters.json'}", flush=True)
-    return cli.EXIT_OK

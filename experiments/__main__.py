@@ -3,16 +3,18 @@
 ``periodic --grid`` runs the periodic claim over a grid of set-ups and starts
 (:mod:`experiments.grid`); ``--condition NAME --start K`` runs one task of it,
 ``--merge`` merges the task files into ``metrics.json``, ``--list-conditions`` prints the
-grid's condition names (one task per condition and start, for a farm).
+grid's condition names (one task per condition and start, for a farm).  ``farm --output-dir
+DIR [grid options]`` writes that farm's OpenJD job (:mod:`experiments.job`).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from experiments import EXPERIMENTS, grid, run, write_metrics
+from experiments import EXPERIMENTS, grid, job, run, write_metrics
 from experiments.periodic import CYCLES, FRAMES, ITERATIONS
 
 
@@ -103,9 +105,13 @@ def _grid_conditions(args) -> list:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["farm"]:
+        return job.main(argv[1:])
     parser = argparse.ArgumentParser(
         prog="python -m experiments",
-        description="Reproduce the paper's section 5: figures (PNG) and DIR/metrics.json.",
+        description="Reproduce the paper's section 5: figures (PNG) and DIR/metrics.json. "
+        "'python -m experiments farm --help': the periodic grid as an OpenJD farm job.",
     )
     parser.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     parser.add_argument(
