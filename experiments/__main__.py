@@ -1,19 +1,21 @@
-"""``python -m solver.experiments {isolated,balance,periodic,all} --out DIR``.
+"""``python -m experiments {isolated,balance,periodic,all} --out DIR``.
 
 ``periodic --grid`` runs the periodic claim over a grid of set-ups and starts
-(:mod:`solver.experiments.grid`); ``--condition NAME --start K`` runs one task of it,
+(:mod:`experiments.grid`); ``--condition NAME --start K`` runs one task of it,
 ``--merge`` merges the task files into ``metrics.json``, ``--list-conditions`` prints the
-grid's condition names (one task per condition and start, for a farm).
+grid's condition names (one task per condition and start, for a farm).  ``farm --output-dir
+DIR [grid options]`` writes that farm's OpenJD job (:mod:`experiments.job`).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from . import EXPERIMENTS, grid, run, write_metrics
-from .periodic import CYCLES, FRAMES, ITERATIONS
+from experiments import EXPERIMENTS, grid, job, run, write_metrics
+from experiments.periodic import CYCLES, FRAMES, ITERATIONS
 
 
 def _items(kind):
@@ -29,7 +31,7 @@ def _iterations(text: str) -> int | str:
 
 def _add_grid_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group(
-        "periodic grid (issue 16)",
+        "periodic grid",
         "periodic --grid: coupled against uncoupled over every combination of the axes below "
         "and --starts perturbed starts; writes DIR/grid_tasks/*.json (one per condition and "
         "start), merges them into DIR/metrics.json under periodic_grid, and draws "
@@ -103,9 +105,13 @@ def _grid_conditions(args) -> list:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["farm"]:
+        return job.main(argv[1:])
     parser = argparse.ArgumentParser(
-        prog="python -m solver.experiments",
-        description="Reproduce the paper's section 5: figures (PNG) and DIR/metrics.json.",
+        prog="python -m experiments",
+        description="Reproduce the paper's section 5: figures (PNG) and DIR/metrics.json. "
+        "'python -m experiments farm --help': the periodic grid as an OpenJD farm job.",
     )
     parser.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     parser.add_argument(
