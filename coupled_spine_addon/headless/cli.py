@@ -36,35 +36,34 @@ import bpy
 
 from ..solving import armature, bake
 from ..solving.settling import TOLERANCE
-from . import demo
+from . import demo, farm
 from .common import (
     ADDON,
+    BLENDER,
+    COMMAND_ID,
     EXIT_FAILED,
     EXIT_OK,
     EXIT_USAGE,
+    MODULE,
     PROG,
     CliError,
+    Parser,
+    bake_command,
     blender_output_to_stderr,
+    find_armatures,
+    open_blend,
     save_blend_atomic,
 )
 from .common import Progress as _Progress
 from .common import one_line as _one_line
 
-COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
-MODULE = "module"  #: launched as ``python -m``: files are opened by the command
-BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, not usage + message
-        raise CliError(f"{message} (see --help)", EXIT_USAGE)
-
 
 def _parser(launcher: str) -> argparse.ArgumentParser:
     prog = (f"blender -b FILE --command {COMMAND_ID}" if launcher == BLENDER
             else f"python -m {ADDON}")
-    parser = _Parser(prog=prog, description="Coupled Spine headless commands.")
+    parser = Parser(prog=prog, description="Coupled Spine headless commands.")
     sub = parser.add_subparsers(dest="command", metavar="{bake,solve,demo,farm}",
-                                parser_class=_Parser)
+                                parser_class=Parser)
     sub.required = True
     files_help = ".blend file(s)" + (" (default: the open file)" if launcher == BLENDER else "")
 
@@ -109,8 +108,6 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     d.add_argument("--resolution", type=int, nargs=2, default=(1280, 720), metavar=("X", "Y"))
     d.add_argument("--quiet", "-q", action="store_true")
 
-    from . import farm
-
     farm.add_parser(sub)  # farm bake: OpenJD jobs
     return parser
 
@@ -133,35 +130,6 @@ def ensure_registered() -> list:
         register()
         undo.append(unregister)
     return undo
-
-
-def open_blend(path: str) -> None:
-    """Open ``path`` or raise a one-line :class:`CliError`."""
-    p = Path(path)
-    if not p.exists():
-        raise CliError(f"no such file: {path}")
-    if not p.is_file():
-        raise CliError(f"not a file: {path}")
-    try:
-        with blender_output_to_stderr(python=True):
-            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
-    except RuntimeError as exc:
-        raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
-
-
-def _armatures(scene, names: list[str] | None, what: str):
-    if names:
-        out = []
-        for name in names:
-            obj = scene.objects.get(name)
-            if obj is None or obj.type != "ARMATURE":
-                raise CliError(f"no armature {name!r} in {what}")
-            out.append(obj)
-        return out
-    out = bake.bakeable_armatures(scene)
-    if not out:
-        raise CliError(f"no armature with Coupled Spine goals in {what}")
-    return out
 
 
 def _label() -> str:
@@ -263,7 +231,7 @@ def _bake_one(path: str | None, args) -> int:
     end = scene.frame_end if args.end is None else args.end
     if end < start:
         raise CliError(f"bad frame range {start}..{end}: the end is before the start")
-    armatures = _armatures(scene, args.armature, label)
+    armatures = find_armatures(scene, args.armature, label)
     if args.output:
         target = args.output
     elif args.output_dir:
@@ -307,27 +275,6 @@ def write_report(path: str, report: dict) -> None:
         raise CliError(f"cannot write the report {path}: {_one_line(exc)}") from None
 
 
-def _child_command(path: str, args, launcher: str, target: str | None) -> list[str]:
-    common = []
-    for flag, value in (("--start", args.start), ("--end", args.end),
-                        ("--period", args.period or None),
-                        ("--cycle-tolerance", args.cycle_tolerance)):
-        if value is not None:
-            common += [flag, str(value)]
-    for name in args.armature or ():
-        common += ["--armature", name]
-    if args.from_current:
-        common.append("--from-current")
-    if target is not None:
-        common += ["--output", target]
-    if args.report:
-        common += ["--report", str(Path(args.report) / f"{Path(path).stem}.json")]
-    common.append("--quiet")
-    if launcher == BLENDER:
-        return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]
-    return [sys.executable, "-m", ADDON, "bake", path, *common]
-
-
 def _child_env() -> dict[str, str]:
     env = dict(os.environ)
     top = Path(sys.modules[__package__.split(".")[0]].__file__).resolve().parent.parent
@@ -346,7 +293,7 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
         while pending and len(running) < args.jobs:
             path = pending.pop(0)
             target = str(Path(args.output_dir) / Path(path).name) if args.output_dir else None
-            proc = subprocess.Popen(_child_command(path, args, launcher, target), env=env,
+            proc = subprocess.Popen(bake_command(path, args, launcher, target), env=env,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             running.append((path, proc))
         path, proc = running.pop(0)
@@ -385,7 +332,7 @@ def cmd_solve(args, launcher: str) -> int:
     label = _label()
     scene = bpy.context.scene
     frame = scene.frame_current if args.frame is None else args.frame
-    armatures = _armatures(scene, args.armature, label)
+    armatures = find_armatures(scene, args.armature, label)
     for obj in armatures:
         try:
             bake.check_bakeable(obj, scene)
@@ -430,8 +377,6 @@ def cmd_demo(args, launcher: str) -> int:
 
 
 def cmd_farm(args, launcher: str) -> int:
-    from . import farm
-
     return farm.run(args, launcher)
 
 

@@ -1,9 +1,12 @@
-"""What the headless commands (:mod:`.cli`) and the demo (:mod:`.demo`) share: one-line
-errors and exit codes, progress lines on stderr, saving a .blend atomically (keeping the file
-it replaces as ``.blend1``) and Blender's own output sent to stderr."""
+"""What the headless commands (:mod:`.cli`), the farm jobs (:mod:`.farm`) and the demo
+(:mod:`.demo`) share: one-line errors and exit codes, the argument parser, opening a .blend and
+finding its armatures, the command baking one file, progress lines on stderr, saving a .blend
+atomically (keeping the file it replaces as ``.blend1``) and Blender's own output sent to
+stderr."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import os
@@ -14,9 +17,14 @@ from pathlib import Path
 
 import bpy
 
+from ..solving import bake
+
 PROG = "coupled_spine"
 ADDON = __package__.rpartition(".")[0]  #: the add-on's package (``python -m`` runs it)
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
+MODULE = "module"  #: launched as ``python -m``: files are opened by the command
+BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
 
 
 class CliError(Exception):
@@ -122,3 +130,64 @@ class Progress:
         rate = done / (now - self.t0) if now > self.t0 else 0.0
         print(f"{PROG}: {self.label}: frame {done}/{total} ({100 * done // total}%), "
               f"{rate:.1f} frames/s", file=sys.stderr, flush=True)
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one-line :class:`CliError` s (exit status 2)."""
+
+    def error(self, message):  # one line, not usage + message
+        raise CliError(f"{message} (see --help)", EXIT_USAGE)
+
+
+def open_blend(path: str) -> None:
+    """Open ``path`` or raise a one-line :class:`CliError`."""
+    p = Path(path)
+    if not p.exists():
+        raise CliError(f"no such file: {path}")
+    if not p.is_file():
+        raise CliError(f"not a file: {path}")
+    try:
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+    except RuntimeError as exc:
+        raise CliError(f"cannot open {path}: {one_line(exc)}") from None
+
+
+def find_armatures(scene, names: list[str] | None, what: str) -> list:
+    """The armatures ``names`` of ``scene`` (default: every one with goals); ``what`` names the
+    file in the error."""
+    if names:
+        out = []
+        for name in names:
+            obj = scene.objects.get(name)
+            if obj is None or obj.type != "ARMATURE":
+                raise CliError(f"no armature {name!r} in {what}")
+            out.append(obj)
+        return out
+    out = bake.bakeable_armatures(scene)
+    if not out:
+        raise CliError(f"no armature with Coupled Spine goals in {what}")
+    return out
+
+
+def bake_command(path: str, args, launcher: str, target: str | None) -> list[str]:
+    """The command line baking ``path`` alone with the bake options of ``args`` (into ``target``
+    if given), for a child process or a farm task."""
+    common = []
+    for flag, value in (("--start", args.start), ("--end", args.end),
+                        ("--period", args.period or None),
+                        ("--cycle-tolerance", args.cycle_tolerance)):
+        if value is not None:
+            common += [flag, str(value)]
+    for name in args.armature or ():
+        common += ["--armature", name]
+    if args.from_current:
+        common.append("--from-current")
+    if target is not None:
+        common += ["--output", target]
+    if args.report:
+        common += ["--report", str(Path(args.report) / f"{Path(path).stem}.json")]
+    common.append("--quiet")
+    if launcher == BLENDER:
+        return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]
+    return [sys.executable, "-m", ADDON, "bake", path, *common]

@@ -29,7 +29,19 @@ from pathlib import Path
 import bpy
 
 from ..bridge import keyframes
-from . import cli
+from .common import (
+    ADDON,
+    EXIT_OK,
+    EXIT_USAGE,
+    MODULE,
+    PROG,
+    CliError,
+    Parser,
+    bake_command,
+    find_armatures,
+    open_blend,
+    save_blend_atomic,
+)
 
 SPEC = "jobtemplate-2023-09"
 BUNDLE = "job"  #: the bundle's folder inside the output folder
@@ -53,7 +65,7 @@ def add_parser(sub) -> None:
     farm = sub.add_parser("farm", help="write an Open Job Description job for a render farm",
                           description="Write an OpenJD job bundle (DIR/job). " + _BAKE_HELP)
     kinds = farm.add_subparsers(dest="farm_command", metavar="{bake,merge-bake}",
-                                parser_class=cli._Parser)
+                                parser_class=Parser)
     kinds.required = True
 
     b = kinds.add_parser("bake", help="one task per file (or per armature) running `bake`",
@@ -83,12 +95,12 @@ def add_parser(sub) -> None:
                    help="allow: merge the complete files and report the rest (exit 0)")
 
 
-def run(args, launcher: str = cli.MODULE) -> int:
+def run(args, launcher: str = MODULE) -> int:
     """Run ``farm ...`` (``args`` from :func:`add_parser`)."""
     if args.farm_command == "bake" and args.python is None:
-        if launcher != cli.MODULE:  # Blender's own Python cannot import bpy as a module
-            raise cli.CliError("inside Blender, give --python: the workers' interpreter with "
-                               "the bpy module (pip install bpy)", cli.EXIT_USAGE)
+        if launcher != MODULE:  # Blender's own Python cannot import bpy as a module
+            raise CliError("inside Blender, give --python: the workers' interpreter with "
+                               "the bpy module (pip install bpy)", EXIT_USAGE)
         args.python = sys.executable
     if args.farm_command == "bake":
         return _write_bake_job(args)
@@ -102,9 +114,9 @@ def run(args, launcher: str = cli.MODULE) -> int:
 def _output_dir(text: str) -> Path:
     path = Path(text).resolve()
     if path.exists() and not path.is_dir():
-        raise cli.CliError(f"--output-dir {text} is a file, not a folder", cli.EXIT_USAGE)
+        raise CliError(f"--output-dir {text} is a file, not a folder", EXIT_USAGE)
     if not path.parent.is_dir():
-        raise cli.CliError(f"--output-dir {text}: no such folder {path.parent}", cli.EXIT_USAGE)
+        raise CliError(f"--output-dir {text}: no such folder {path.parent}", EXIT_USAGE)
     return path
 
 
@@ -114,35 +126,35 @@ def _input_files(files: list[str]) -> list[Path]:
     for text in files:
         path = Path(text)
         if not path.exists():
-            raise cli.CliError(f"no such file: {text}")
+            raise CliError(f"no such file: {text}")
         if not path.is_file():
-            raise cli.CliError(f"not a file: {text}")
+            raise CliError(f"not a file: {text}")
         real = path.resolve()
         if real in seen:
-            raise cli.CliError(f"the same file twice: {seen[real]} and {text}", cli.EXIT_USAGE)
+            raise CliError(f"the same file twice: {seen[real]} and {text}", EXIT_USAGE)
         if real.name in names:
-            raise cli.CliError(f"{names[real.name]} and {text} would both be baked to "
-                               f"{real.name}: rename one", cli.EXIT_USAGE)
+            raise CliError(f"{names[real.name]} and {text} would both be baked to "
+                               f"{real.name}: rename one", EXIT_USAGE)
         seen[real], names[real.name] = text, text
     return list(seen)
 
 
 def _armature_names(path: Path, wanted: list[str] | None) -> list[str]:
     """The armatures a bake of ``path`` would bake (opens the file; checks ``wanted``)."""
-    cli.open_blend(str(path))
-    return [obj.name for obj in cli._armatures(bpy.context.scene, wanted, path.name)]
+    open_blend(str(path))
+    return [obj.name for obj in find_armatures(bpy.context.scene, wanted, path.name)]
 
 
 def _check_bake_options(args) -> None:
     if args.start is not None and args.end is not None and args.end < args.start:
-        raise cli.CliError(f"bad frame range {args.start}..{args.end}: the end is before the "
-                           "start", cli.EXIT_USAGE)
+        raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the "
+                           "start", EXIT_USAGE)
     if args.cycle_tolerance is not None and not args.cycle_tolerance >= 0.0:
-        raise cli.CliError(f"bad cycle tolerance {args.cycle_tolerance}: it must be 0 or a "
-                           "positive number of radians", cli.EXIT_USAGE)
+        raise CliError(f"bad cycle tolerance {args.cycle_tolerance}: it must be 0 or a "
+                           "positive number of radians", EXIT_USAGE)
     if args.period < 0:
-        raise cli.CliError(f"bad period {args.period}: frames per cycle, 0 for the goals'",
-                           cli.EXIT_USAGE)
+        raise CliError(f"bad period {args.period}: frames per cycle, 0 for the goals'",
+                           EXIT_USAGE)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,8 +181,8 @@ def _common_parameters(python: str, code_dir: Path, output_dir: Path) -> list[di
 def _template(name: str, description: str, parameters: list[dict], work: dict,
               merge_args: list[str], manifest: dict) -> dict:
     if not 0 < len(name) <= MAX_NAME:
-        raise cli.CliError(f"--name {name!r}: a job name has 1 to {MAX_NAME} characters",
-                           cli.EXIT_USAGE)
+        raise CliError(f"--name {name!r}: a job name has 1 to {MAX_NAME} characters",
+                           EXIT_USAGE)
     merge = {
         "name": "Merge",
         "description": "Join the tasks' parts; refuses a partial result unless Partial=allow.",
@@ -198,8 +210,8 @@ def _task_step(name: str, description: str, ranges: dict[str, tuple[str, list]],
             for key, (kind, values) in ranges.items()]
     n = len(next(iter(ranges.values()))[1])
     if n > MAX_TASKS:
-        raise cli.CliError(f"{n} tasks in one step: OpenJD takes at most {MAX_TASKS} values per "
-                           "task parameter; split the files over several jobs", cli.EXIT_USAGE)
+        raise CliError(f"{n} tasks in one step: OpenJD takes at most {MAX_TASKS} values per "
+                           "task parameter; split the files over several jobs", EXIT_USAGE)
     space = {"taskParameterDefinitions": defs}
     if len(defs) > 1:
         space["combination"] = combination
@@ -217,7 +229,7 @@ def bake_job(files: list[Path], output_dir: Path, args,
     """The OpenJD template and the merge manifest of a bake of ``files`` into ``output_dir``.
 
     ``armatures`` (file -> armature names) makes one task per armature; without it, one task
-    per file.  ``args`` holds the bake options (as :func:`cli._child_command` reads them).
+    per file.  ``args`` holds the bake options (as :func:`.bake_command` reads them).
     """
     sources, parts, names, entries = [], [], [], []
     for path in files:
@@ -232,7 +244,7 @@ def bake_job(files: list[Path], output_dir: Path, args,
     options = _bake_options(args)
     if armatures is not None:
         options.armature = ["{{Task.Param.Armature}}"]
-    command = cli._child_command("{{Task.Param.File}}", options, cli.MODULE,
+    command = bake_command("{{Task.Param.File}}", options, MODULE,
                                  "{{Param.OutputDir}}/{{Task.Param.Part}}")
     ranges: dict[str, tuple[str, list]] = {"File": ("PATH", sources), "Part": ("STRING", parts)}
     if armatures is not None:
@@ -242,10 +254,10 @@ def bake_job(files: list[Path], output_dir: Path, args,
         + ": `bake` into OutputDir/Part. " + _BAKE_HELP, ranges,
         "(" + ", ".join(ranges) + ")", command[1:])
     manifest = {"kind": "bake", "created": time.time(), "files": entries}
-    merge_args = ["-m", cli.ADDON, "farm", "merge-bake", "{{Task.File.Manifest}}",
+    merge_args = ["-m", ADDON, "farm", "merge-bake", "{{Task.File.Manifest}}",
                   "--output-dir", "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
     name = args.name or f"coupled-spine bake: {len(files)} file(s), {len(parts)} task(s)"
-    code_dir = Path(sys.modules[cli.ADDON].__file__).resolve().parent.parent
+    code_dir = Path(sys.modules[ADDON].__file__).resolve().parent.parent
     template = _template(name, "Bake .blend files with Coupled Spine, then merge the parts.",
                          _common_parameters(args.python, code_dir, output_dir), step,
                          merge_args, manifest)
@@ -299,10 +311,10 @@ def _write_bake_job(args) -> int:
     output_dir.mkdir(exist_ok=True)
     path = write_bundle(output_dir, template, files)
     tasks = sum(len(e["parts"]) for e in manifest["files"])
-    print(f"{cli.PROG} farm: {path}: {tasks} bake task(s) for {len(files)} file(s), then "
+    print(f"{PROG} farm: {path}: {tasks} bake task(s) for {len(files)} file(s), then "
           f"Merge; run here with: openjd run {path} -p file://{path.parent / 'parameters.json'}",
           flush=True)
-    return cli.EXIT_OK
+    return EXIT_OK
 
 
 # ---------------------------------------------------------------------------------------------
@@ -314,9 +326,9 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
     try:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise cli.CliError(f"cannot read the manifest {manifest_path}: {exc}") from None
+        raise CliError(f"cannot read the manifest {manifest_path}: {exc}") from None
     if not output_dir.is_dir():
-        raise cli.CliError(f"no such folder: {output_dir}")
+        raise CliError(f"no such folder: {output_dir}")
     missing, complete = [], []
     for entry in manifest["files"]:
         gone = []
@@ -330,7 +342,7 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
             complete.append(entry)
     tasks = sum(len(e["parts"]) for e in manifest["files"])
     if missing and partial != "allow":
-        raise cli.CliError(f"{len(missing)} of {tasks} bake task(s) left no part, nothing "
+        raise CliError(f"{len(missing)} of {tasks} bake task(s) left no part, nothing "
                            f"merged: {', '.join(missing)}; rerun those tasks, or merge with "
                            "Partial=allow (--partial allow)")
     for entry in complete:
@@ -340,12 +352,12 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
             _copy_atomic(parts[0], target)
         else:
             _join_armature_parts(parts, [p["armature"] for p in entry["parts"]], target)
-        print(f"{cli.PROG} farm merge: {entry['source']} -> {target}", flush=True)
+        print(f"{PROG} farm merge: {entry['source']} -> {target}", flush=True)
     summary = {"merged": [e["source"] for e in complete], "missing": missing}
     _write_json(output_dir / "farm-bake.json", summary)
-    print(f"{cli.PROG} farm merge: {len(complete)} of {len(manifest['files'])} file(s) merged"
+    print(f"{PROG} farm merge: {len(complete)} of {len(manifest['files'])} file(s) merged"
           + (f"; missing: {', '.join(missing)}" if missing else ""), flush=True)
-    return cli.EXIT_OK
+    return EXIT_OK
 
 
 def part_problem(path: Path, created: float | None) -> str | None:
@@ -373,29 +385,29 @@ def _copy_atomic(source: Path, target: Path) -> None:
 def _join_armature_parts(parts: list[Path], armatures: list[str], target: Path) -> None:
     """Open the first part (its armature baked) and take each other armature's keys, bake
     status and pose from its own part; save as ``target``."""
-    cli.open_blend(str(parts[0]))
+    open_blend(str(parts[0]))
     for part, name in zip(parts[1:], armatures[1:], strict=True):
         _take_armature(part, name)
-    cli.save_blend_atomic(str(target))
+    save_blend_atomic(str(target))
 
 
 def _take_armature(part: Path, name: str) -> None:
     """Copy armature ``name``'s baked keys, status and pose from ``part`` into the open file."""
     target = bpy.data.objects.get(name)
     if target is None or target.type != "ARMATURE":
-        raise cli.CliError(f"{part.name}: no armature {name!r} in the merged file")
+        raise CliError(f"{part.name}: no armature {name!r} in the merged file")
     had_action = target.animation_data is not None and target.animation_data.action is not None
     keyframes.ensure_channelbag(target)  # before the load: the action's name a local bake gives
     before = set(bpy.data.user_map())
     with bpy.data.libraries.load(str(part), link=False) as (src, dst):
         if name not in src.objects:
-            raise cli.CliError(f"{part.name}: no object {name!r} in the part")
+            raise CliError(f"{part.name}: no object {name!r} in the part")
         dst.objects = [name]
     appended = [i for i in bpy.data.user_map() if i not in before]  # removed again below
     try:
         loaded = dst.objects[0]
         if loaded is None or loaded == target:
-            raise cli.CliError(f"{part.name}: could not load armature {name!r}")
+            raise CliError(f"{part.name}: could not load armature {name!r}")
         bag = keyframes.find_channelbag(loaded)
         into = keyframes.find_channelbag(target)
         if bag is None and not had_action:
