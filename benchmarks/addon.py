@@ -117,10 +117,10 @@ def _select_only(obj) -> None:
 
 
 def _fresh_file() -> None:
-    from coupled_spine_addon.solving import armature as solving
+    from coupled_spine_addon.solving import armature
 
     bpy.ops.wm.read_homefile(use_empty=True)
-    solving.clear_caches()
+    armature.clear_caches()
 
 
 def _add_goal(obj, **kwargs):
@@ -663,10 +663,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from coupled_spine_addon import register, unregister
-    from coupled_spine_addon.solving import armature as solving
+    from coupled_spine_addon.solving import armature
 
     global _clock
-    _clock = solving.clock = CLOCKS[args.clock]
+    _clock = armature.clock = CLOCKS[args.clock]
     register()
     try:
         if args.bake_worker is not None:

@@ -379,3 +379,25 @@ def build_task(rig: RigModel, t: TaskInput, with_coupling: bool) -> Task:
         raise TaskError(f"task {t.name!r}: the bones have no mass; give bones a mass first")
     axes = (0, 1) if t.com_axes == "GROUND" else (0, 1, 2)
     return ComTask(axes=axes, **common)
+
+
+# -- everything a solver is built from ------------------------------------------------------------
+
+
+def solver_inputs(obj, rig: RigInputs | None = None) -> tuple:
+    """``(key, task inputs, task problems)``: everything a solver is built from, as plain
+    values, read from armature ``obj``.
+
+    Args:
+        rig: its rig inputs, read before (default: read now).
+
+    Returns:
+        ``key`` (compare with ``==``: rig inputs, tasks, settings and the armature's unit,
+        :func:`armature_unit`), the usable task inputs and the problems of the others.
+    """
+    s = obj.coupled_spine
+    tasks, task_problems = task_inputs(s)
+    settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
+                s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
+    rig = rig_inputs(obj) if rig is None else rig
+    return (rig, tasks, settings, armature_unit(obj)), tasks, task_problems

@@ -344,8 +344,7 @@ def cmd_solve(args, launcher: str) -> int:
     scene.frame_set(frame)
     lines = []
     for obj in armatures:
-        outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                         force=True)
+        outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene)
         obj.coupled_spine.enabled = live[obj.name]
         result = outcome.result
         if result is None:

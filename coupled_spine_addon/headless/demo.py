@@ -259,7 +259,7 @@ def warm_up(scene, armatures, iterations: int = WARMUP) -> None:
     scene.frame_set(scene.frame_start)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     for obj in armatures:  # a new humanoid shows its rest pose
-        outcome = armature.solve_armature(obj, depsgraph, scene, force=True, report=False,
+        outcome = armature.solve(obj, depsgraph, scene, report=False,
                                          iterations=iterations)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve"

@@ -1,13 +1,17 @@
-"""One solve of one armature: read it, build (or reuse) the solver, iterate, write the pose and
-report.  Used by the live handlers, the Solve operator and baking.
+"""Solving one armature: one :class:`ArmatureSolving` per armature object (by name) holds its
+kept rig (:class:`.rigwatch.KeptRig`), the solvers built from it and the state its last solve
+left, with its entry points: :meth:`~ArmatureSolving.live_frame` (the live handlers),
+:meth:`~ArmatureSolving.bake_frame` (a bake, after :meth:`~ArmatureSolving.bake_plan`) and
+:meth:`~ArmatureSolving.solve` (on demand: the Solve operator, the command line).
 
-The solver and everything derived from the rig are cached per armature *name*, keyed by the
-plain values they were built from (bones, limits, coupling, tasks, settings, the armature
-object's scale: the solver works in world units), so editing any of them rebuilds and nothing
-holds a Blender reference.  A solve is skipped when neither those
-values, nor the goals, nor the pose changed since the last one wrote its result.  Live solves
-(``kept_rig``) take those values from :mod:`.rigwatch`, which reads them again only when
-something they depend on may have changed.
+Data flows one way: the scene is read into a plain description (:mod:`..bridge.description`,
+:mod:`..bridge.goals`), the solver iterates, the pose bones are written (:mod:`..bridge.pose`).
+The solvers are keyed by the plain values they were built from (bones, limits, coupling,
+tasks, settings, the armature object's scale: the solver works in world units), so editing
+any of them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither
+those values, nor the goals, nor the pose changed since the last one wrote its result.  Live
+frames take those values from the kept rig, read again only when something they depend on may
+have changed.
 
 Bad input never raises: each unusable task or constraint is skipped and reported (in the
 returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
@@ -78,28 +82,266 @@ class _Build:
 #: ``time.process_time`` to measure CPU time on a busy machine).
 clock = time.perf_counter
 
-_builds: dict[str, tuple[tuple, _Build]] = {}
-_last_state: dict[str, tuple] = {}
+
+@dataclass(frozen=True, eq=False)
+class _Request:
+    """How one solve runs; the entry points of :class:`ArmatureSolving` fill it in."""
+
+    force: bool = False  #: solve even if nothing changed
+    write: bool = True  #: set the pose bones (only those the goals recruit)
+    report: bool = True  #: update the armature's status properties
+    iterations: int | None = None  #: instead of the armature's setting
+    tolerance: float | None = None  #: instead of the armature's Tolerance
+    kept_rig: bool = False  #: the rig inputs, settings and tasks as kept (live frames)
+    plan: BakePlan | None = None  #: a bake's: its solver inputs and usable tasks, read before
+    #: the configuration the posture pull draws the recruited joints towards (default: the
+    #: pose before solving, as last seen not written by a solve)
+    reference: np.ndarray | None = None
+    #: the configuration to start from instead of the pose (a bake's warm start)
+    warm_start: np.ndarray | None = None
 
 
-def clear_caches() -> None:
-    """Forget every cached solver and pose (after a file load or unregister)."""
-    _builds.clear()
-    _last_state.clear()
-    rigwatch.clear()
+@dataclass(eq=False)
+class BakePlan:
+    """What a bake of one armature solves with, read once at its start (a bake does not edit
+    the rig): its solver inputs, the dofs it solves and keys, and its usable tasks."""
+
+    structure: tuple  #: :func:`..bridge.description.solver_inputs` at the start
+    rig: description.RigModel | None  #: None: the rig cannot be read
+    moved: np.ndarray | None  #: per dof: solved (and keyed); None: the rig cannot be read
+    bones: frozenset[str]  #: the bones owning those dofs
+    problems: list[str]  #: of the tasks it skips (deleted goals, ...)
+    goal_tasks: tuple[dict[str, int], list[str]]  #: usable task name -> index, and problems
+    targets: tuple  #: every task's goal object when ``goal_tasks`` was read
+
+    def edited(self, obj) -> bool:
+        """Were the rig, its goals or its settings edited since the plan was read?"""
+        return description.solver_inputs(obj)[0] != self.structure[0]
 
 
-def structure_key(obj, rig: description.RigInputs | None = None) -> tuple:
-    """``(key, task inputs, task problems)``: everything a solver is built from, as plain
-    values (the cache key: rig inputs, tasks, settings and the armature's unit, see
-    :func:`.scene.armature_unit`), read from the armature (``rig``: its rig inputs, read
-    before)."""
-    s = obj.coupled_spine
-    tasks, task_problems = description.task_inputs(s)
-    settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
-                s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
-    rig = description.rig_inputs(obj) if rig is None else rig
-    return (rig, tasks, settings, description.armature_unit(obj)), tasks, task_problems
+def moved_dofs(skeleton, tasks) -> np.ndarray:
+    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
+    tasks are built with them)?  Every other dof is left as the pose has it."""
+    joints = np.zeros(len(skeleton), dtype=bool)
+    for t in tasks:
+        joints |= recruited_joints(skeleton, t)
+    return joints[skeleton.dof_joint]
+
+
+def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
+    """The bones owning a dof of ``moved``."""
+    sk = rig.skeleton
+    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
+
+
+class ArmatureSolving:
+    """One armature's solving: its kept rig, the solvers built from it, its last state.
+
+    Holds no Blender reference: every entry point takes the armature object again.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.kept = rigwatch.KeptRig()  #: the rig inputs and solver inputs live frames keep
+        self.build: tuple[tuple, _Build] | None = None  #: (solver inputs' key, what it built)
+        #: (the state solved for, the pose it wrote, its solution, the animation's pose)
+        self.last: tuple | None = None
+
+    # -- entry points ----------------------------------------------------------------------
+
+    def live_frame(self, obj, depsgraph, scene, *, resume: bool = False) -> Outcome:
+        """A live solve at the armature's Live Tolerance, from the kept rig; skipped when
+        nothing changed.
+
+        Args:
+            resume: solve again even if nothing changed (a solve that ran out of iterations
+                goes on from where it stopped).
+        """
+        return self._frame(obj, depsgraph, scene, _Request(
+            force=resume, kept_rig=True, tolerance=obj.coupled_spine.live_tolerance))
+
+    def bake_frame(self, obj, depsgraph, scene, plan: BakePlan, *,
+                   warm_start: np.ndarray | None, reference: np.ndarray,
+                   write: bool = True) -> Outcome:
+        """One frame of a bake: always solved, with the plan's inputs, not reported.
+
+        Args:
+            plan: :meth:`bake_plan` at the bake's start.
+            warm_start: the configuration to start from (None: the pose shown).
+            reference: the posture pull's configuration.
+            write: show the solution in the pose; with it off and a ``warm_start`` the pose
+                is not read at all.
+        """
+        return self._frame(obj, depsgraph, scene, _Request(
+            force=True, report=False, plan=self._refreshed(obj, scene, plan),
+            reference=reference, warm_start=warm_start, write=write))
+
+    def solve(self, obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
+              iterations: int | None = None) -> Outcome:
+        """One solve on demand at the armature's Tolerance, everything read now.
+
+        Args:
+            force: solve even if nothing changed since the last solve.
+            report: update the armature's status properties.
+            iterations: instead of the armature's setting.
+        """
+        return self._frame(obj, depsgraph, scene,
+                           _Request(force=force, report=report, iterations=iterations))
+
+    def bake_plan(self, obj, scene) -> BakePlan:
+        """What a bake of ``obj`` in ``scene`` solves with (see :class:`BakePlan`)."""
+        structure = description.solver_inputs(obj)
+        problems: list[str] = []
+        build = self._cached_build(obj, structure, problems)
+        targets = tuple(t.target for t in obj.coupled_spine.tasks)
+        if build.rig is None:
+            return BakePlan(structure, None, None, frozenset(), problems, ({}, []), targets)
+        names, found = _goal_tasks(obj, scene, build)
+        problems.extend(found)
+        problems.extend(_solver(build, frozenset(names))[1])
+        moved = build.moved[frozenset(names)]
+        return BakePlan(structure, build.rig, moved, moved_bones(build.rig, moved), problems,
+                        (names, found), targets)
+
+    def bake_goals(self, obj, depsgraph, scene, plan: BakePlan) -> dict:
+        """The goals (in the rig's space) a bake frame would solve for now, by task name."""
+        plan = self._refreshed(obj, scene, plan)
+        return self._inputs(obj, depsgraph, scene, _Request(plan=plan), [])[1]
+
+    def shows(self, obj, q: np.ndarray) -> bool:
+        """Does ``obj``'s pose still show exactly ``q``, as the last solve wrote it?"""
+        last = self.last
+        return (last is not None and np.array_equal(last[2], q)
+                and last[1] == pose.pose_fingerprint(obj))
+
+    # -- one solve -------------------------------------------------------------------------
+
+    def _refreshed(self, obj, scene, plan: BakePlan) -> BakePlan:
+        """``plan`` with its usable tasks checked again if a task's goal object is no longer
+        the one it was (deleted, replaced)."""
+        targets = tuple(t.target for t in obj.coupled_spine.tasks)
+        if targets != plan.targets:
+            build = self._cached_build(obj, plan.structure, [])
+            plan.goal_tasks = ({}, []) if build.rig is None else _goal_tasks(obj, scene, build)
+            plan.targets = targets
+        return plan
+
+    def _frame(self, obj, depsgraph, scene, request: _Request) -> Outcome:
+        """Solve ``obj``'s tasks for the current goals, warm-started from its pose."""
+        start = clock()
+        outcome = Outcome()
+        if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
+            self.kept.forget()
+            outcome.skipped = True
+            outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
+            return outcome
+        build, goals = self._inputs(obj, depsgraph, scene, request, outcome.problems)
+        outcome.goals = goals
+        if build.rig is not None:
+            solver, problems = _solver(build, frozenset(goals))
+            outcome.problems.extend(problems)
+            outcome.moved = build.moved[frozenset(goals)]
+            if solver is not None and solver.tasks:
+                self._solve(obj, build.rig, solver, goals, depsgraph, request, outcome,
+                            build.moved_bones[frozenset(goals)])
+        outcome.milliseconds = 1e3 * (clock() - start)
+        if request.report and not outcome.skipped:
+            _report(obj, outcome)
+        return outcome
+
+    def _cached_build(self, obj, structure: tuple | None, problems: list[str],
+                      kept_rig: bool = False) -> _Build:
+        """The (cached) build for ``obj``'s rig; its problems appended.  ``structure``: the
+        solver inputs read before (a bake's), else read now (``kept_rig``: as kept)."""
+        if structure is not None:
+            key, tasks, task_problems = structure
+        elif kept_rig:
+            key, tasks, task_problems = self.kept.solver_inputs(obj)
+        else:
+            key, tasks, task_problems = description.solver_inputs(obj)
+        cached = self.build
+        if cached is None or cached[0] != key:
+            # The rig or its settings changed (or were never read): follow any bone renames
+            # into the tasks and coupling terms first.
+            if structure is None and renames.follow(obj):
+                self.kept.forget()
+                key, tasks, task_problems = description.solver_inputs(obj)
+            cached = (key, _build(obj, key, tasks, task_problems))
+            self.build = cached
+        elif cached[0] is not key and cached[0][0] is not key[0]:
+            cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
+            self.build = cached
+        build = cached[1]
+        problems.extend(build.problems)
+        return build
+
+    def _inputs(self, obj, depsgraph, scene, request: _Request,
+                problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+        """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+        plan = request.plan
+        build = self._cached_build(obj, None if plan is None else plan.structure, problems,
+                                   request.kept_rig)
+        goals: dict[str, np.ndarray] = {}
+        if build.rig is not None:
+            names, found = _goal_tasks(obj, scene, build) if plan is None else plan.goal_tasks
+            problems.extend(found)
+            goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
+            problems.extend(found)
+        return build, goals
+
+    def _solve(self, obj, rig, solver, goals, depsgraph, request: _Request, outcome: Outcome,
+               bones) -> None:
+        s = obj.coupled_spine
+        force, write, warm_start = request.force, request.write, request.warm_start
+        iterations = s.iterations if request.iterations is None else request.iterations
+        tolerance = s.tolerance if request.tolerance is None else request.tolerance
+        for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
+            t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
+        state, last, ours = None, None, False
+        if write or not force or warm_start is None:  # else nothing of the pose is read or kept
+            raw = pose.pose_fingerprint(obj)
+            arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
+            state = (
+                self.build[0],
+                tuple((n, goals[n].tobytes()) for n in sorted(goals)),
+                arm_world,
+                iterations,
+                tolerance,
+                s.min_progress,
+            )
+            last = self.last
+            ours = last is not None and last[1] == raw and last[0][0] == state[0]
+            if not force and ours and last[0] == state:
+                outcome.skipped = True
+                return
+        # Our own last result, exactly, if the pose is still the one it wrote.
+        if warm_start is not None:
+            q0 = np.array(warm_start, dtype=float)
+        else:
+            q0 = last[2] if ours else pose.read_pose(obj, rig)
+        animation = (request.reference if request.reference is not None
+                     else (last[3] if ours else q0))
+        moved = outcome.moved
+        if solver.posture is not None:
+            solver.posture.reference = _posture_reference(s, q0, animation, moved)
+        start = clock()
+        try:
+            result = solver.solve(q0, max_iterations=iterations, tolerance=tolerance,
+                                  min_progress=s.min_progress)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            outcome.problems.append(f"solve failed, pose left untouched: {exc}")
+            return
+        if not np.all(np.isfinite(result.q)):
+            outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
+            return
+        result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
+        outcome.result = result
+        outcome.solve_ms = 1e3 * (clock() - start)
+        if write:
+            pose.write_pose(obj, rig, result.q, bones)
+            outcome.solved = True
+            self.last = (state, pose.pose_fingerprint(obj), result.q.copy(),
+                         np.array(animation, dtype=float))
 
 
 def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
@@ -175,21 +417,6 @@ def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[s
     return solver, problems
 
 
-def moved_dofs(skeleton, tasks) -> np.ndarray:
-    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
-    tasks are built with them)?  Every other dof is left as the pose has it."""
-    joints = np.zeros(len(skeleton), dtype=bool)
-    for t in tasks:
-        joints |= recruited_joints(skeleton, t)
-    return joints[skeleton.dof_joint]
-
-
-def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
-    """The bones owning a dof of ``moved``."""
-    sk = rig.skeleton
-    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
-
-
 def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
     """Usable task names -> index in the settings, and problems.  A task whose goal was
     deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
@@ -207,13 +434,6 @@ def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
             continue
         names[name] = i
     return names, problems
-
-
-def shows(obj, q: np.ndarray) -> bool:
-    """Does ``obj``'s pose still show exactly ``q``, as the last solve wrote it?"""
-    last = _last_state.get(obj.name)
-    return (last is not None and np.array_equal(last[2], q)
-            and last[1] == pose.pose_fingerprint(obj))
 
 
 def result_state(result: SolveResult) -> str:
@@ -256,132 +476,6 @@ def _report(obj, outcome: Outcome) -> None:
             item.priority, item.error = priority, error
 
 
-def solve_armature(obj, depsgraph, scene=None, *, force: bool = False, write: bool = True,
-                   report: bool = True, iterations: int | None = None,
-                   tolerance: float | None = None,
-                   structure: tuple | None = None,
-                   reference: np.ndarray | None = None,
-                   warm_start: np.ndarray | None = None, kept_rig: bool = False,
-                   goal_tasks: tuple[dict[str, int], list[str]] | None = None) -> Outcome:
-    """Solve ``obj``'s tasks for the current goals, warm-started from its pose.
-
-    ``force``: solve even if nothing changed.  ``write``: set the pose bones (only those the
-    goals recruit).  ``report``: update the armature's status properties.  ``iterations``:
-    instead of the armature's setting.  ``tolerance``: instead of the armature's Tolerance (live
-    solving passes its Live Tolerance).  ``structure``: :func:`structure_key` read beforehand,
-    by a caller that knows the rig has not changed since (a bake): the armature is then not
-    read again.  ``reference``: the configuration the animation gives this frame, which the
-    posture pull draws the recruited joints towards (default: the pose before solving, as
-    last seen not written by a solve).  ``warm_start``: the configuration to start from instead
-    of the pose (a bake's warm start: the previous frame's solution and the animation).
-    ``kept_rig``: take the rig inputs, settings and tasks from :mod:`.rigwatch` (live solving:
-    read again only on a change signal) instead of reading them.
-    ``goal_tasks``: :func:`goal_tasks` read beforehand with ``structure`` (a bake whose goal
-    objects are still the same), instead of checking every goal again.  With ``force``, a
-    ``warm_start`` and ``write`` off (a bake between the frames it shows), the pose is not
-    read at all.
-    """
-    start = clock()
-    outcome = Outcome()
-    if not description.is_armature(obj):
-        outcome.problems.append("not an armature: select a Coupled Spine armature")
-        return outcome
-    if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
-        rigwatch.forget(obj.name)
-        outcome.skipped = True
-        outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
-        return outcome
-    build, goals = _inputs(obj, depsgraph, scene, structure, outcome.problems, kept_rig,
-                           goal_tasks)
-    outcome.goals = goals
-    if build.rig is not None:
-        solver, problems = _solver(build, frozenset(goals))
-        outcome.problems.extend(problems)
-        outcome.moved = build.moved[frozenset(goals)]
-        if solver is not None and solver.tasks:
-            s = obj.coupled_spine
-            steps = s.iterations if iterations is None else iterations
-            tol = s.tolerance if tolerance is None else tolerance
-            _solve(obj, build.rig, solver, goals, depsgraph, force, write, steps, tol, outcome,
-                   reference, build.moved_bones[frozenset(goals)], warm_start)
-    outcome.milliseconds = 1e3 * (clock() - start)
-    if report and not outcome.skipped:
-        _report(obj, outcome)
-    return outcome
-
-
-def goal_tasks(obj, scene, structure: tuple) -> tuple[dict[str, int], list[str]]:
-    """The usable tasks now (name -> index in the settings) and the problems of the others
-    (for :func:`solve_armature`'s ``goal_tasks``); none if the rig cannot be read."""
-    build = _cached_build(obj, structure, [])
-    if build.rig is None:
-        return {}, []
-    return _goal_tasks(obj, scene, build)
-
-
-def bake_plan(obj, scene, structure: tuple) -> tuple[np.ndarray | None, list[str]]:
-    """For a bake: the dofs a solve of ``obj``'s usable tasks moves (None: the rig cannot be
-    read) and the problems of the tasks it skips (deleted goals, ...)."""
-    problems: list[str] = []
-    build = _cached_build(obj, structure, problems)
-    if build.rig is None:
-        return None, problems
-    names, found = _goal_tasks(obj, scene, build)
-    problems.extend(found)
-    problems.extend(_solver(build, frozenset(names))[1])
-    return build.moved[frozenset(names)], problems
-
-
-def _cached_build(obj, structure: tuple | None, problems: list[str],
-                  kept_rig: bool = False) -> _Build:
-    """The (cached) build for ``obj``'s rig; its problems appended.  ``kept_rig``: the rig
-    inputs, settings and tasks from :mod:`.rigwatch` instead of read now."""
-    if structure is not None:
-        key, tasks, task_problems = structure
-    elif kept_rig:
-        key, tasks, task_problems = rigwatch.structure(obj, rigwatch.rig_inputs(obj),
-                                                       structure_key)
-    else:
-        key, tasks, task_problems = structure_key(obj)
-    cached = _builds.get(obj.name)
-    if cached is None or cached[0] != key:
-        # The rig or its settings changed (or were never read): follow any bone renames into
-        # the tasks and coupling terms first.
-        if structure is None and renames.follow(obj):
-            rigwatch.forget(obj.name)
-            key, tasks, task_problems = structure_key(obj)
-        cached = (key, _build(obj, key, tasks, task_problems))
-        _builds[obj.name] = cached
-    elif cached[0] is not key and cached[0][0] is not key[0]:
-        cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
-        _builds[obj.name] = cached
-    build = cached[1]
-    problems.extend(build.problems)
-    return build
-
-
-def _inputs(obj, depsgraph, scene, structure: tuple | None, problems: list[str],
-            kept_rig: bool = False, goal_tasks: tuple | None = None,
-            ) -> tuple[_Build, dict[str, np.ndarray]]:
-    """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
-    build = _cached_build(obj, structure, problems, kept_rig)
-    goals: dict[str, np.ndarray] = {}
-    if build.rig is not None:
-        names, found = _goal_tasks(obj, scene, build) if goal_tasks is None else goal_tasks
-        problems.extend(found)
-        goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
-        problems.extend(found)
-    return build, goals
-
-
-def current_goals(obj, depsgraph, scene=None, *, structure: tuple | None = None,
-                  goal_tasks: tuple | None = None) -> dict:
-    """The goals (in the rig's space: armature space in world units) a solve of ``obj`` would
-    follow now, by task name; tasks that cannot be solved are left out.  ``structure`` and
-    ``goal_tasks``: as in :func:`solve_armature`."""
-    return _inputs(obj, depsgraph, scene, structure, [], goal_tasks=goal_tasks)[1]
-
-
 def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
                        moved: np.ndarray) -> np.ndarray:
     """The posture pull's target: ``q0`` (no pull) outside the recruited dofs, the animation's
@@ -391,52 +485,48 @@ def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
     return ref
 
 
-def _solve(obj, rig, solver, goals, depsgraph, force, write, iterations, tolerance, outcome,
-           reference, bones, warm_start) -> None:
-    s = obj.coupled_spine
-    for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
-        t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
-    state, last, ours = None, None, False
-    if write or not force or warm_start is None:  # else nothing of the pose is read or kept
-        raw = pose.pose_fingerprint(obj)
-        arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
-        state = (
-            _builds[obj.name][0],
-            tuple((n, goals[n].tobytes()) for n in sorted(goals)),
-            arm_world,
-            iterations,
-            tolerance,
-            s.min_progress,
-        )
-        last = _last_state.get(obj.name)
-        ours = last is not None and last[1] == raw and last[0][0] == state[0]
-        if not force and ours and last[0] == state:
-            outcome.skipped = True
-            return
-    # Our own last result, exactly, if the pose is still the one it wrote.
-    if warm_start is not None:
-        q0 = np.array(warm_start, dtype=float)
-    else:
-        q0 = last[2] if ours else pose.read_pose(obj, rig)
-    animation = reference if reference is not None else (last[3] if ours else q0)
-    moved = outcome.moved
-    if solver.posture is not None:
-        solver.posture.reference = _posture_reference(s, q0, animation, moved)
-    start = clock()
-    try:
-        result = solver.solve(q0, max_iterations=iterations, tolerance=tolerance,
-                              min_progress=s.min_progress)
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        outcome.problems.append(f"solve failed, pose left untouched: {exc}")
+_solvings: dict[str, ArmatureSolving] = {}  # armature object name -> its solving
+
+
+def solving_of(obj) -> ArmatureSolving:
+    """The :class:`ArmatureSolving` of armature object ``obj`` (or of that name), made at its
+    first use."""
+    name = obj if isinstance(obj, str) else obj.name
+    found = _solvings.get(name)
+    if found is None:
+        found = _solvings[name] = ArmatureSolving(name)
+    return found
+
+
+def solve(obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
+          iterations: int | None = None) -> Outcome:
+    """:meth:`ArmatureSolving.solve` of ``obj``; an outcome naming the problem if ``obj`` is
+    not an armature."""
+    if not description.is_armature(obj):
+        return Outcome(problems=["not an armature: select a Coupled Spine armature"])
+    return solving_of(obj).solve(obj, depsgraph, scene, force=force, report=report,
+                                 iterations=iterations)
+
+
+def note_updates(depsgraph) -> None:
+    """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated."""
+    if not any(s.kept.rig is not None for s in _solvings.values()):
         return
-    if not np.all(np.isfinite(result.q)):
-        outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
-        return
-    result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
-    outcome.result = result
-    outcome.solve_ms = 1e3 * (clock() - start)
-    if write:
-        pose.write_pose(obj, rig, result.q, bones)
-        outcome.solved = True
-        _last_state[obj.name] = (state, pose.pose_fingerprint(obj), result.q.copy(),
-                                 np.array(animation, dtype=float))
+    pointers = rigwatch.updated_pointers(depsgraph)
+    if pointers:
+        for solving in _solvings.values():
+            if solving.kept.updated(pointers):
+                solving.kept.forget()
+
+
+def forget_rigs(*_args) -> None:
+    """Read every armature's rig, settings and tasks again (undo, redo)."""
+    for solving in _solvings.values():
+        solving.kept.forget()
+    rigwatch.clear()
+
+
+def clear_caches() -> None:
+    """Forget every armature's solving: kept rigs, solvers and poses (a file load, unregister)."""
+    _solvings.clear()
+    rigwatch.clear()

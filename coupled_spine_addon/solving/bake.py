@@ -1,7 +1,8 @@
 """Baking: solve a frame range in order and key the bones the goals move.
 
-Each frame is solved by the add-on's own one-solve path (:func:`.solving.solve_armature`: scene
--> solver description -> solve -> pose bones), warm-started from the previous frame's solution,
+Each frame is solved by the armature's own solving
+(:meth:`.armature.ArmatureSolving.bake_frame`: scene -> solver description -> solve -> pose
+bones), warm-started from the previous frame's solution,
 and the pose it writes is recorded.  At the end every channel of the bones the goals recruit
 (their coupled joints included) is keyed in bulk (:mod:`.keyframes`), so playing the animation
 back (live solving off) shows the solved poses.  Every other bone keeps its keys and pose
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..bridge import description, keyframes, pose
+from ..bridge import keyframes, pose
 from ..bridge.goals import goal_problem
 from ..solver.skeleton import JointType, SkeletonError
 from . import armature, periodic, settling
@@ -224,15 +225,18 @@ class _Track:
     def __init__(self, obj, scene, n_frames: int, period: int | None, cycle_tolerance: float,
                  from_rest: bool, skipped: list[str]):
         self.name = obj.name
-        self.structure = armature.structure_key(obj)  # read once: a bake does not edit the rig
-        self.rig = description.read_rig(obj)
+        # Read once: a bake does not edit the rig.
+        self.plan = armature.solving_of(obj).bake_plan(obj, scene)
+        if self.plan.rig is None:
+            raise SkeletonError(self.plan.problems[0].removeprefix(f"armature {obj.name!r}: "))
+        self.rig = self.plan.rig
         sk = self.rig.skeleton
-        moved, problems = armature.bake_plan(obj, scene, self.structure)
-        if moved is None or not moved.any():
+        moved, problems = self.plan.moved, self.plan.problems
+        if not moved.any():
             why = problems[0] if problems else "no goal moves a joint"
             raise BakeError(f"{obj.name}: nothing to bake: {why}")
         self.moved = moved  # per dof: solved (and keyed); the others follow the animation
-        self.bones = armature.moved_bones(self.rig, moved)
+        self.bones = self.plan.bones
         # Frame by frame the dofs the bake does not solve are read from the animation (when
         # their bones have any), else they hold what the armature shows now.  The posture
         # pull draws the solved ones towards the rest pose (``from_rest``) or the pose before
@@ -269,8 +273,6 @@ class _Track:
         # when every solved bone is a quaternion bone; the Baker also writes every frame when
         # it bakes several armatures (one's goals may follow another's bones).
         self.write_each_frame = len(quaternions) + len(self.locations) < len(self.props)
-        self._goal_tasks = armature.goal_tasks(obj, scene, self.structure)
-        self._targets = self._goal_targets(obj)
         self.q = np.empty((n_frames, len(sk.dof_names)))
         self.converged = np.zeros(n_frames, dtype=bool)
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
@@ -298,19 +300,6 @@ class _Track:
         if not self.animated:
             return goals
         return {**goals, "\0animation": q_now[self.animated_dofs]}
-
-    @staticmethod
-    def _goal_targets(obj) -> tuple:
-        return tuple(t.target for t in obj.coupled_spine.tasks)
-
-    def goal_tasks(self, obj, scene) -> tuple[dict[str, int], list[str]]:
-        """The usable tasks (:func:`.solving.goal_tasks`), checked again only if a task's goal
-        object is no longer the one it was (deleted, replaced)."""
-        targets = self._goal_targets(obj)
-        if targets != self._targets:
-            self._goal_tasks = armature.goal_tasks(obj, scene, self.structure)
-            self._targets = targets
-        return self._goal_tasks
 
     def record(self, obj, k: int, q: np.ndarray, written: bool = True) -> None:
         """Record frame ``k``'s solution ``q``: read back from the pose bones (``written``)
@@ -440,10 +429,9 @@ class Baker:
                reference: np.ndarray, write: bool = True):
         # ``warm``: the previous frame's solution for the solved dofs, the animation for the
         # others (None: start from the pose shown).  ``write``: show the solution in the pose.
-        outcome = armature.solve_armature(obj, depsgraph, scene, force=True, report=False,
-                                         structure=track.structure, reference=reference,
-                                         warm_start=warm, write=write,
-                                         goal_tasks=track.goal_tasks(obj, scene))
+        outcome = armature.solving_of(obj).bake_frame(obj, depsgraph, scene, track.plan,
+                                                      warm_start=warm, reference=reference,
+                                                      write=write)
         if outcome.result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve: add a goal"
             raise BakeError(f"{obj.name}, frame {scene.frame_current}: {why}")
@@ -463,8 +451,7 @@ class Baker:
             q_now = track.animation(obj)
             watch, same = track.settling, None
             if watch is not None and watch.settled:  # copy the frame a period before?
-                goals = armature.current_goals(obj, depsgraph, scene, structure=track.structure,
-                                              goal_tasks=track.goal_tasks(obj, scene))
+                goals = armature.solving_of(obj).bake_goals(obj, depsgraph, scene, track.plan)
                 same = watch.same_goals(self.k, track.watched(goals, q_now))
                 if same:
                     track.repeat(self.k, frame)
@@ -536,7 +523,7 @@ class Baker:
                 for values, (bone, prop, _w) in zip(track.values, track.props, strict=True):
                     poses.setdefault(bone, {})[prop] = values
                 track.report.keys = keyframes.write_pose_keys(obj, self.frames, poses)
-                if armature.structure_key(obj)[0] != track.structure[0]:
+                if track.plan.edited(obj):
                     track.report.problems.insert(
                         0,
                         "the rig, its goals or its settings were edited during the bake: the "

@@ -6,8 +6,8 @@ Writing the pose from a handler triggers another depsgraph update: the re-entran
 ignores nested calls and a live frame (:meth:`.armature.ArmatureSolving.live_frame`) skips
 solves where nothing changed, so the echo costs one comparison.
 
-The rig (bones, rest frames, limits, coupling) is read once and kept by :mod:`.rigwatch`: both
-handlers pass it the depsgraph's updates first (an update of an armature object or its data
+The rig (bones, rest frames, limits, coupling) is read once and kept (:mod:`.rigwatch`): both
+handlers pass the depsgraph's updates first (an update of an armature object or its data
 forgets that armature's kept rig), and undo, redo and file loads forget every one.
 
 Live solves stop at the armature's Live Tolerance (default 1 mm), not its Tolerance (0.1 mm,
@@ -24,7 +24,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import armature, rigwatch
+from . import armature
 
 _busy = False
 
@@ -50,8 +50,7 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            outcome = armature.solve_armature(obj, depsgraph, scene, kept_rig=True,
-                                             tolerance=obj.coupled_spine.live_tolerance)
+            outcome = armature.solving_of(obj).live_frame(obj, depsgraph, scene)
             _outcomes[obj.name] = outcome
             _follow_up(obj.name, outcome, fresh=True)
     finally:
@@ -100,8 +99,7 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            outcome = armature.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True,
-                                             tolerance=obj.coupled_spine.live_tolerance)
+            outcome = armature.solving_of(obj).live_frame(obj, depsgraph, scene, resume=True)
             _outcomes[name] = outcome
             _follow_up(name, outcome, fresh=False)
             if _pending.get(name) == 0:
@@ -125,13 +123,13 @@ def last_outcome(name: str) -> armature.Outcome | None:
 def on_frame_change(scene, depsgraph=None) -> None:
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    rigwatch.note_updates(depsgraph)
+    armature.note_updates(depsgraph)
     _solve_all(scene, depsgraph, live_armatures(scene))
 
 
 @persistent
 def on_depsgraph_update(scene, depsgraph) -> None:
-    rigwatch.note_updates(depsgraph)  # also while busy, and for armatures not live now
+    armature.note_updates(depsgraph)  # also while busy, and for armatures not live now
     if _busy:
         return
     armatures = live_armatures(scene)
@@ -164,7 +162,7 @@ def on_load(*_args) -> None:
 @persistent
 def on_undo(*_args) -> None:
     """Undo and redo put back older data without telling the add-on what: read rigs again."""
-    rigwatch.clear()
+    armature.forget_rigs()
 
 
 #: (``bpy.app.handlers`` list, function): what the registry adds, and removes again.

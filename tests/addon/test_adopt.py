@@ -193,8 +193,8 @@ def test_a_head_goal_forward_and_sideways_bends_the_adopted_spine(addon, goal, p
     target = start + 0.05 * forward + 0.03 * left
     task.target.location = Vector(target.tolist())
     obj.coupled_spine.iterations = 60
-    outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
-                                     bpy.context.scene, force=True)
+    outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(),
+                                     bpy.context.scene)
     assert outcome.solved and outcome.problems == [], outcome.problems
     reached = _world_tail(obj, chain.head)  # Blender's own evaluation of the written pose
     assert np.linalg.norm(reached - target) < 1e-3, (reached - target)

@@ -18,8 +18,7 @@ from coupled_spine_addon.solving import armature  # noqa: E402
 
 def _solve(obj):
     bpy.context.view_layer.update()
-    return armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
-                                  force=True)
+    return armature.solve(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene)
 
 
 def _pose(obj):
@@ -249,7 +248,7 @@ def test_operators_refuse_a_non_armature_with_a_reason(addon):
         assert not op.poll()
         with pytest.raises(RuntimeError, match="Select an armature"):
             op()
-    outcome = armature.solve_armature(empty, bpy.context.evaluated_depsgraph_get())
+    outcome = armature.solve(empty, bpy.context.evaluated_depsgraph_get(), force=False)
     _one(outcome.problems, "not an armature")
 
 

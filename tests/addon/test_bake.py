@@ -105,14 +105,13 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     expected = []
     for frame in range(1, 11):
         scene.frame_set(frame)
-        outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                         force=True, report=False)
+        outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene, report=False)
         if frame == 1:
             for _ in range(bake.SETTLE_SOLVES):
                 if outcome.result.converged:
                     break
-                outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
-                                                 scene, force=True, report=False)
+                outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(),
+                                                 scene, report=False)
         expected.append(outcome.result.q)
     pose.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
@@ -123,8 +122,8 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     for frame in (5, 9):
         scene.frame_set(frame)
         pose.rest_pose(obj)
-        cold.append(armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                           force=True, report=False).result.q)
+        cold.append(armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene,
+                                   report=False).result.q)
     assert np.abs(np.array(cold) - np.array(expected)[[4, 8]]).max() > 1e-3
 
 

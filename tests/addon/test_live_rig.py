@@ -11,7 +11,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from coupled_spine_addon.bridge import pose  # noqa: E402
+from coupled_spine_addon.bridge import description, pose  # noqa: E402
 from coupled_spine_addon.solving import armature, handlers, rigwatch  # noqa: E402
 
 
@@ -34,11 +34,11 @@ def _next_frame() -> None:
 
 def _used(name: str) -> tuple:
     """The plain inputs the armature's current solver was built from (rig, tasks, settings)."""
-    return armature._builds[name][0]
+    return armature.solving_of(name).build[0]
 
 
 def _fresh(obj) -> tuple:
-    return armature.structure_key(obj)[0]
+    return description.solver_inputs(obj)[0]
 
 
 def _angle(obj, bone: str) -> float:
@@ -54,7 +54,8 @@ def test_nothing_changed_nothing_read(live):
         _next_frame()
         assert live.coupled_spine.status.startswith(("converged", "settled")), k
         bpy.context.view_layer.update()  # as the interface does between frames
-        assert live.name in rigwatch._kept, k  # the solve's own writes are no change signal
+        # the solve's own writes are no change signal
+        assert armature.solving_of(live).kept.rig is not None, k
     assert rigwatch.reads == reads
     assert rigwatch.structure_reads == structure_reads  # nor the settings and tasks
     assert _used(live.name) == _fresh(live)
@@ -322,7 +323,7 @@ def test_an_animated_setting_is_read_every_frame(live):
 
 
 def _moving_bones(name: str) -> set[str]:
-    skeleton = armature._builds[name][1].rig.skeleton
+    skeleton = armature.solving_of(name).build[1].rig.skeleton
     return {j.bone_name for j in skeleton.joints if j.type.name != "FIXED"}
 
 
@@ -396,7 +397,7 @@ def test_edit_mode_skips_and_leaving_it_reads_again(live):
     bpy.ops.object.mode_set(mode="EDIT")
     live.data.edit_bones["vt1"].tail += Vector((0.0, -0.03, 0.0))
     _next_frame()  # in Edit Mode: skipped, nothing kept
-    assert live.name not in rigwatch._kept
+    assert armature.solving_of(live).kept.rig is None
     bpy.ops.object.mode_set(mode="OBJECT")
     _next_frame()
     assert _used(live.name) == _fresh(live)
@@ -420,7 +421,7 @@ def test_a_written_pose_matches_blenders_evaluation(live):
         goal.location.z += 0.01
         _next_frame()
     outcome = handlers.last_outcome(live.name)
-    rig = armature._builds[live.name][1].rig
+    rig = armature.solving_of(live.name).build[1].rig
     assert np.allclose(pose.read_pose(live, rig), outcome.result.q, atol=1e-5)
 
 
@@ -428,7 +429,7 @@ def test_a_written_pose_matches_blenders_evaluation(live):
 def test_a_bone_turned_to_another_rotation_mode_between_frames_is_written_in_it(live, mode):
     """The write plan kept between frames follows the pose bones' rotation modes."""
     goal = live.coupled_spine.tasks[0].target
-    rig = armature._builds[live.name][1].rig
+    rig = armature.solving_of(live.name).build[1].rig
     for _ in range(2):
         goal.location.z += 0.01
         _next_frame()

@@ -45,7 +45,7 @@ def test_a_one_iteration_settle_leaves_nothing_for_the_next_iteration(humanoid, 
         once += 1
         if frame % 4:
             continue
-        build = armature._builds[obj.name][1]
+        build = armature.solving_of(obj.name).build[1]
         solver = copy.deepcopy(build.solvers[frozenset(outcome.goals)][0])
         more = solver.solve(result.q, max_iterations=1, tolerance=s.live_tolerance)
         checked += 1

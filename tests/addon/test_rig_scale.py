@@ -57,8 +57,8 @@ def _add_goals(obj, goal) -> list:
 
 def _solve(obj) -> armature.Outcome:
     bpy.context.view_layer.update()
-    outcome = armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
-                                     bpy.context.scene, force=True)
+    outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(),
+                                     bpy.context.scene)
     assert outcome.solved and outcome.problems == [], outcome.problems
     bpy.context.view_layer.update()
     return outcome

@@ -27,8 +27,7 @@ def _goal_at(task):
 
 
 def _solve(obj, **kw):
-    return armature.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
-                                  force=True, **kw)
+    return armature.solve(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene, **kw)
 
 
 def _solved(obj):
@@ -181,18 +180,18 @@ def test_solving_is_skipped_when_nothing_changed(humanoid, goal):
     head = goal(obj, "skullbase")
     head.target.location.y -= 0.05
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    first = armature.solve_armature(obj, depsgraph, bpy.context.scene)
-    again = armature.solve_armature(obj, depsgraph, bpy.context.scene)
+    first = armature.solve(obj, depsgraph, bpy.context.scene, force=False)
+    again = armature.solve(obj, depsgraph, bpy.context.scene, force=False)
     assert first.solved and again.skipped and not again.solved
     obj.coupled_spine.damping = 0.3  # a setting changed: solve again
-    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
+    assert armature.solve(obj, depsgraph, bpy.context.scene, force=False).solved
     obj.pose.bones["vl1"].rotation_quaternion = (0.99, 0.1, 0.0, 0.0)  # the pose changed
-    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
+    assert armature.solve(obj, depsgraph, bpy.context.scene, force=False).solved
     head.target.location.x += 0.01  # a goal moved (seen once the depsgraph has it)
     bpy.context.view_layer.update()
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).solved
-    assert armature.solve_armature(obj, depsgraph, bpy.context.scene).skipped
+    assert armature.solve(obj, depsgraph, bpy.context.scene, force=False).solved
+    assert armature.solve(obj, depsgraph, bpy.context.scene, force=False).skipped
 
 
 def test_solve_operator_reports_and_uses_its_iterations(humanoid, goal):
@@ -275,13 +274,13 @@ def test_damping_band_setting_reaches_the_solver_and_saves_iterations(humanoid, 
     s = obj.coupled_spine
     s.iterations, s.tolerance = 50, 1e-6
     classic = _solve(obj).result
-    assert armature._builds[obj.name][1].solvers  # the solver was built with the settings
-    (solver, _), = armature._builds[obj.name][1].solvers.values()
+    assert armature.solving_of(obj.name).build[1].solvers  # the solver was built with the settings
+    (solver, _), = armature.solving_of(obj.name).build[1].solvers.values()
     assert solver.damping_band is None  # the default: classic damped least squares
     assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
     s.damping_band = 0.2
     banded = _solve(obj).result
-    (solver, _), = armature._builds[obj.name][1].solvers.values()
+    (solver, _), = armature.solving_of(obj.name).build[1].solvers.values()
     assert solver.damping_band == pytest.approx(0.2)
     assert classic.converged and banded.converged
     assert len(banded.iterations) < len(classic.iterations)
@@ -373,7 +372,7 @@ def test_inequality_method_setting_reaches_the_solver(humanoid, goal):
         assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
         s.inequality_method = method
         result = _solve(obj).result
-        (solver, _), = armature._builds[obj.name][1].solvers.values()
+        (solver, _), = armature.solving_of(obj.name).build[1].solvers.values()
         assert solver.inequality_method == method.lower()
         assert result.converged
         assert np.linalg.norm(_world_tail(obj, "r_radiocarpal") - _goal_at(hand)) < 1e-5
@@ -390,5 +389,5 @@ def test_tasks_of_one_level_keep_the_settings_order(humanoid, goal):
         goal(obj, bone, point="TAIL", priority=1)
     outcome = _solve(obj)
     assert outcome.solved
-    (solver, _), = armature._builds[obj.name][1].solvers.values()
+    (solver, _), = armature.solving_of(obj.name).build[1].solvers.values()
     assert [t.name for t in solver.tasks] == [t.name for t in obj.coupled_spine.tasks]

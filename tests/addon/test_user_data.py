@@ -214,7 +214,7 @@ def test_the_posture_pull_draws_towards_the_keys_unless_asked_for_rest(humanoid,
         assert np.abs(_chain_angles(obj, arm) - keyed).max() < 1e-6
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for _ in range(20):
-            outcome = armature.solve_armature(obj, depsgraph, scene, force=True)
+            outcome = armature.solve(obj, depsgraph, scene)
         assert outcome.result.errors[1] < 1e-3, target  # the goal is met either way ...
         away[target] = float(np.abs(_chain_angles(obj, arm) - keyed).max())
     # ... but the arm stays nearer its keys when drawn towards them than towards rest.

@@ -202,11 +202,10 @@ class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
 
     def execute(self, context):
         obj = goals.armature_of(context)
-        outcome = armature.solve_armature(
+        outcome = armature.solve(
             obj,
             context.evaluated_depsgraph_get(),
             context.scene,
-            force=True,
             iterations=self.iterations or None,
         )
         report_problems(self, outcome.problems)
