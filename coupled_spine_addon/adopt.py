@@ -1,7 +1,7 @@
 """The coupled spine on an armature the user already has (Rigify, Mixamo, Unreal, VRM, ...).
 
 Adopting finds the spine chain (pelvis to head) by a naming preset or a picked root and tip
-bone, asks :func:`solver.adoption.adopt_spine` what each spine bone stands for, and writes the
+bone, asks :func:`solver.body.adoption.adopt_spine` what each spine bone stands for, and writes the
 same description a built humanoid carries: ``Bone.coupled_spine`` (joint kind, twist axis,
 estimated mass and centre of mass), the pose bones' IK locks and limits, and the coupling
 constraints on the armature data.  Deforming and limb bones become ball joints goals may
@@ -25,7 +25,7 @@ import numpy as np
 
 from . import renames
 from .channels import BoneKind
-from .solver.adoption import AdoptionError, ChainBone, adopt_spine, limb_mass, limb_segment
+from .solver.body.adoption import AdoptionError, ChainBone, adopt_spine, limb_mass, limb_segment
 
 RECORD = "coupled_spine_adoption"  #: the object custom property holding what adopting changed
 _IK_ATTRS = tuple(

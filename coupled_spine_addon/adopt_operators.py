@@ -6,7 +6,7 @@ import bpy
 from bpy.props import EnumProperty, FloatProperty, StringProperty
 
 from . import adopt, scene
-from .solver.adoption import AdoptionError
+from .solver.body.adoption import AdoptionError
 
 
 def _active_armature(context):

@@ -30,7 +30,7 @@ from mathutils import Vector
 
 from . import bake, periodic, proxy, solving
 from .headless import Progress, save_blend_atomic
-from .solver.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
+from .solver.body.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
 FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),

@@ -73,7 +73,7 @@ class COUPLED_SPINE_OT_add_humanoid(bpy.types.Operator):  # noqa: N801
     live: BoolProperty(name="Live Solve", default=True, description="Enable live solving")
 
     def execute(self, context):
-        from .solver.models import build_model
+        from .solver.body.models import build_model
 
         try:
             model = build_model(

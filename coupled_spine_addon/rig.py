@@ -115,7 +115,7 @@ def _terms(model_skeleton, con, by_dof) -> tuple[tuple[str, str, float], ...]:
 
 
 def describe(model) -> RigSpec:
-    """Everything the armature will hold, checked; ``model`` is a ``solver.models.Model``."""
+    """Everything the armature will hold, checked; ``model`` is a ``solver.body.models.Model``."""
     sk = model.skeleton
     warnings: list[str] = []
     rest = sk.forward(sk.zero())

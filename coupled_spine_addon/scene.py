@@ -27,7 +27,7 @@ import numpy as np
 from mathutils import Quaternion
 
 from .channels import AXES, BoneKind, Channel, channel_map, from_blender_limits, joint_layout
-from .solver.adoption import Coupling
+from .solver.body.adoption import Coupling
 from .solver.constraints import LinearEquality, LinearInequality, compile_rows
 from .solver.recruiting import coupling_groups
 from .solver.skeleton import Joint, JointType, Skeleton, SkeletonError

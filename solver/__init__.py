@@ -8,7 +8,7 @@ Pure Python and numpy, no Blender.  The pieces, in the order data flows through 
 - :mod:`solver.constraints`: linear equalities ``c^T q = b`` and inequalities ``c^T q <= b``;
 - :mod:`solver.recruiting`: which joints each task moves, and the rules (3)-(5);
 - :mod:`solver.pik`: one prioritized step; :mod:`solver.solve`: the solver and its loop;
-- :mod:`solver.models`: the H-Anim humanoid and the four spine models;
+- :mod:`solver.body.models`: the H-Anim humanoid and the four spine models;
 - :mod:`solver.mjcf`: a skeleton as MuJoCo MJCF text (for the peer benchmark, no MuJoCo needed).
 """
 

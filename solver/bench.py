@@ -160,8 +160,8 @@ def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
 
 def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     """The full humanoid with each spine model and the balance experiment's tasks."""
-    from .models import SPINES, build_model
-    from .scenarios import balance_solver
+    from .body.models import SPINES, build_model
+    from .body.scenarios import balance_solver
 
     rows = []
     for spine, method in ((s, m) for m in METHODS for s in SPINES):

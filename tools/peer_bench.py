@@ -10,7 +10,7 @@ Per spine model, in one run:
    is held at zero) and checked against our forward kinematics at random configurations
    within the limits, every site within :data:`AGREEMENT` m before anything is timed; the
    same check on two hinges per swing shows why they were not used;
-2. the paper's balance set-up (:func:`solver.scenarios.balance`) in both: ours as strict
+2. the paper's balance set-up (:func:`solver.body.scenarios.balance`) in both: ours as strict
    levels, mink's as weighted tasks, one cost per level (:data:`WEIGHTINGS`; mink's cost
    multiplies the residual, so the QP weighs its square), each without and with mink's
    per-task damping (:data:`LM_DAMPINGS`), and the middle goals as the paper's or farther
@@ -50,10 +50,10 @@ import numpy as np
 
 from solver import ComTask, OrientationTask, PositionTask, Solver
 from solver.bench import _table
+from solver.body.models import Model, build_model
+from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE, balance_solver
 from solver.constraints import compile_rows
 from solver.mjcf import MjcfModel, export
-from solver.models import Model, build_model
-from solver.scenarios import HIGH, HIGHEST, LOW, MIDDLE, balance_solver
 from solver.skeleton import JointType
 
 MODELS = ("coupled8", "uncoupled8", "coupled24", "uncoupled24")

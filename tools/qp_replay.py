@@ -4,7 +4,7 @@
         [--clock cpu|wall] [--groups balance,corrections,end,periodic]
 
 Records the inputs of every :func:`solver.active_set.exact_step` call of
-- ``balance``: the balance workload's iterations (``solver.scenarios.balance_solver``, the
+- ``balance``: the balance workload's iterations (``solver.body.scenarios.balance_solver``, the
   full humanoid, 20 iterations from a fresh solver, then twice more from the same solver:
   warm from its last solve), every spine;
 - ``corrections``: the second-order corrections of those solves (``Solver._second_order``:
@@ -45,9 +45,9 @@ import numpy as np
 
 import solver.solve as solve_module
 from solver.active_set import exact_step
-from solver.models import build_model
+from solver.body.models import build_model
+from solver.body.scenarios import balance_solver, periodic
 from solver.pik import prioritized_step
-from solver.scenarios import balance_solver, periodic
 
 AGREE = 1e-8
 SPINES = ("coupled24", "uncoupled24", "coupled8", "uncoupled8")

@@ -47,9 +47,9 @@ import numpy as np
 
 from solver.active_set import FLOOR, HardRows, exact_step, level_scale
 from solver.bench import iteration_floor
-from solver.models import SPINES, build_model
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import balance_solver
 from solver.pik import _reduce, prioritized_step
-from solver.scenarios import balance_solver
 
 #: The issue's target as a multiple of its floor: 0.5 ms where eval + plain was 0.39 ms.
 TARGET_OVER_FLOOR = 0.5 / 0.39

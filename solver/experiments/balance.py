@@ -2,7 +2,7 @@
 
 Centre of mass over the left foot (highest), left toes and heel on the ground (high), both
 hands forward and the right toes backward (middle), the head looking forward (low)
-(:func:`solver.scenarios.balance`).  The metric of interest is the torsion of each vertebra
+(:func:`solver.body.scenarios.balance`).  The metric of interest is the torsion of each vertebra
 and how often its direction changes inside a region.
 """
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import balance as balance_scenario
+from ..body.models import build_model
+from ..body.scenarios import balance as balance_scenario
 from . import metrics as mt
 from .metrics import method_options as _method
 

@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..hanim import SPINE_REGIONS
-from ..models import Model
+from ..body.hanim import SPINE_REGIONS
+from ..body.models import Model
 from .metrics import bone_regions, spine_bones
 
 REGION_COLOURS = {

@@ -1,7 +1,7 @@
 """The periodic claim over a grid of set-ups and perturbed starts (issue 16).
 
 The paper (5.2.2) shows one run; its outcome depends on the set-up, so this reruns the
-figure-eight (:func:`solver.scenarios.periodic`) over a grid of **conditions** and, in each,
+figure-eight (:func:`solver.body.scenarios.periodic`) over a grid of **conditions** and, in each,
 several **starts**, and reports the coupled/uncoupled comparison as distributions.
 
 A condition (:class:`Condition`, named like ``spine8_iter3_size0.5_frames30_none``) is:
@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import HIGH
-from ..scenarios import periodic as periodic_scenario
+from ..body.models import build_model
+from ..body.scenarios import HIGH
+from ..body.scenarios import periodic as periodic_scenario
 from ..tasks import PostureTask
 from . import metrics as mt
 from . import plausibility as pl

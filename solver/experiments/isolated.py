@@ -1,7 +1,7 @@
 """The isolated spine (paper Fig. 4-6): coupled24 against uncoupled24.
 
 The 24-vertebra spine alone (``body="spine"``), the head's orientation at high priority and a
-conflicting head position at low priority (:func:`solver.scenarios.isolated`).  Each model is
+conflicting head position at low priority (:func:`solver.body.scenarios.isolated`).  Each model is
 solved from the straight rest pose; the per-iteration records give the convergence figure,
 the final pose the posture and swing figures and the curvature metrics.
 """
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import isolated as isolated_scenario
+from ..body.models import build_model
+from ..body.scenarios import isolated as isolated_scenario
 from . import metrics as mt
 from .metrics import method_options as _method
 

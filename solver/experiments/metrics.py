@@ -15,9 +15,9 @@ from itertools import pairwise
 
 import numpy as np
 
+from ..body.hanim import SPINE_REGIONS
+from ..body.models import Model
 from ..constraints import compile_rows
-from ..hanim import SPINE_REGIONS
-from ..models import Model
 from ..rotations import swing_twist
 from ..skeleton import Skeleton
 
@@ -161,8 +161,8 @@ def rotating_bones(skeleton: Skeleton) -> list[str]:
 
 
 def level_names(priorities: Sequence[int]) -> dict[int, str]:
-    """Names of the scenarios' priorities (:mod:`solver.scenarios`)."""
-    from ..scenarios import HIGH, HIGHEST, LOW, MIDDLE
+    """Names of the scenarios' priorities (:mod:`solver.body.scenarios`)."""
+    from ..body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
 
     names = {HIGHEST: "highest", HIGH: "high", MIDDLE: "middle", LOW: "low"}
     return {p: names.get(p, str(p)) for p in priorities}

@@ -3,7 +3,7 @@ uncoupled8.
 
 Both hands follow a vertical figure-eight (low priority), the four foot sites stay on the
 ground (high), the centre of mass stays between the feet (highest)
-(:func:`solver.scenarios.periodic`).  Each cycle is ``frames`` frames; at each frame the goals
+(:func:`solver.body.scenarios.periodic`).  Each cycle is ``frames`` frames; at each frame the goals
 move to the next phase and the solver takes at most ``iterations`` iterations, warm-started
 from the previous frame and never reset, as an animator's rig would be (Klein & Huang 1983:
 a cyclic task does not give a cyclic joint motion).
@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..body.models import build_model
+from ..body.scenarios import HIGH
+from ..body.scenarios import periodic as periodic_scenario
 from ..constraints import compile_rows
-from ..models import build_model
-from ..scenarios import HIGH
-from ..scenarios import periodic as periodic_scenario
 from . import metrics as mt
 
 MODELS = ("coupled8", "uncoupled8")

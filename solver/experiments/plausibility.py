@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ..models import Model
+from ..body.models import Model
 from . import metrics as mt
 
 #: Trunk, head and gaze bounds of a plausible standing posture, and why:

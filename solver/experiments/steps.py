@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
-from ..models import build_model
-from ..scenarios import HIGH, periodic
+from ..body.models import build_model
+from ..body.scenarios import HIGH, periodic
 from .periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
 
 MODELS = ("coupled8", "coupled24", "uncoupled8")

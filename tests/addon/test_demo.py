@@ -9,7 +9,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from coupled_spine_addon import bake, demo  # noqa: E402
-from solver import scenarios  # noqa: E402
+from solver.body import scenarios  # noqa: E402
 from solver.experiments import grid  # noqa: E402
 
 

@@ -111,8 +111,8 @@ def test_zip_holds_a_clean_package(extension_zip):
         manifest = zf.read("blender_manifest.toml").decode()
     assert "__init__.py" in names and "bake.py" in names and "cli.py" in names
     assert "solver/__init__.py" in names and "solver/skeleton.py" in names  # symlink resolved
-    assert "solver/data/spine_ranges.toml" in names
-    assert "solver/data/body_limits.toml" in names
+    assert "solver/body/data/spine_ranges.toml" in names
+    assert "solver/body/data/body_limits.toml" in names
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")
                 or n.startswith("tests/") or "/." in n or n.startswith(".")]
     assert not [n for n in names if "numpy" in n or n.endswith(".whl")]

@@ -12,8 +12,8 @@ bpy = pytest.importorskip("bpy")
 
 from coupled_spine_addon import rig, scene  # noqa: E402
 from coupled_spine_addon.channels import AXES, channel_map  # noqa: E402
-from coupled_spine_addon.solver import hanim  # noqa: E402
-from coupled_spine_addon.solver.models import SPINES, build_model  # noqa: E402
+from coupled_spine_addon.solver.body import hanim  # noqa: E402
+from coupled_spine_addon.solver.body.models import SPINES, build_model  # noqa: E402
 from coupled_spine_addon.solver.skeleton import JointType  # noqa: E402
 
 MODELS = [(s, b) for s in SPINES for b in ("full", "spine")]

@@ -14,7 +14,7 @@ bpy = pytest.importorskip("bpy")
 from mathutils import Vector  # noqa: E402
 
 from coupled_spine_addon import adopt, rig, scene, solving  # noqa: E402
-from coupled_spine_addon.solver.models import build_model  # noqa: E402
+from coupled_spine_addon.solver.body.models import build_model  # noqa: E402
 
 CM = 100.0  #: armature units per metre of the scaled rig
 

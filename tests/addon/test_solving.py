@@ -13,7 +13,7 @@ bpy = pytest.importorskip("bpy")
 from mathutils import Vector  # noqa: E402
 
 from coupled_spine_addon import handlers, scene, solving  # noqa: E402
-from coupled_spine_addon.solver.models import SPINES, build_model  # noqa: E402
+from coupled_spine_addon.solver.body.models import SPINES, build_model  # noqa: E402
 
 
 def _world_tail(obj, bone):

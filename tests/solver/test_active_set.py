@@ -193,7 +193,7 @@ def test_the_same_relative_goal_converges_whatever_the_size(height):
     """The README's lean of the coupled24 spine, scaled with the character: relative damping
     makes it converge to 1e-4 x height at the defaults (absolute damping left a 0.3 m spine
     0.63 % of its height off)."""
-    from solver.models import build_model
+    from solver.body.models import build_model
 
     model = build_model("coupled24", body="spine", height=height)
     sk = model.skeleton
@@ -213,9 +213,9 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
     """The paper's periodic set-up as the experiment runs it (warm-up, then a few frames of
     3 warm-started iterations each): no iteration over 0.3 rad, centre of mass and feet within
     1 mm at the end of every frame (the clamping loop took 1.38 rad and slid 16 mm)."""
+    from solver.body.models import build_model
+    from solver.body.scenarios import HIGH, periodic
     from solver.experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
-    from solver.models import build_model
-    from solver.scenarios import HIGH, periodic
 
     scenario = periodic(build_model(spine, "full"), damping=damping)
     solver = scenario.solver
@@ -231,8 +231,8 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
 def test_warm_start_from_the_last_solve_gives_the_cold_step():
     """The working sets carried from one call to the next (the add-on solves frame after
     frame with one solver) change how the step is found, never the step."""
-    from solver.models import build_model
-    from solver.scenarios import balance
+    from solver.body.models import build_model
+    from solver.body.scenarios import balance
 
     scenario = balance(build_model("coupled8", "full"))
     warm = scenario.solver

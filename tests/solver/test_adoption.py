@@ -1,4 +1,4 @@
-"""solver.adoption without Blender: levels per bone, limits, coupling and estimates for chains
+"""solver.body.adoption without Blender: levels per bone, limits, coupling and estimates for chains
 of the user's own armatures, against hand-computed values and the coupled24 model."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from solver.adoption import (
+from solver.body.adoption import (
     AdoptionError,
     ChainBone,
     adopt_spine,
@@ -16,9 +16,9 @@ from solver.adoption import (
     level_fractions,
     limb_segment,
 )
-from solver.data import load_spine_ranges
-from solver.hanim import VERTEBRAE, roll0_frame
-from solver.spine import build_spine
+from solver.body.data import load_spine_ranges
+from solver.body.hanim import VERTEBRAE, roll0_frame
+from solver.body.spine import build_spine
 
 UP = (0.0, 0.0, 1.0)
 FACING = (0.0, -1.0, 0.0)  # Blender's front view: the character's left is +X

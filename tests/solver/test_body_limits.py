@@ -11,8 +11,8 @@ import math
 
 import pytest
 
-from solver.data import load_body_limits
-from solver.models import build_model
+from solver.body.data import load_body_limits
+from solver.body.models import build_model
 
 LIMITS = load_body_limits()
 #: Each enforced limit joint and the normal-range table it is built from.

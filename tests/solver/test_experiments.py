@@ -17,9 +17,9 @@ import json
 import numpy as np
 import pytest
 
+from solver.body.models import build_model
 from solver.experiments import metrics as mt
 from solver.experiments.__main__ import main
-from solver.models import build_model
 from solver.rotations import exp_map, log_map
 
 EQUALITY_TOL = 1e-9

@@ -18,7 +18,7 @@ from hypothesis import given
 from test_rotations import expm_series
 
 from solver import ComTask, Joint, JointType, OrientationTask, PositionTask, Skeleton, SkeletonError
-from solver.models import build_model
+from solver.body.models import build_model
 from solver.rotations import hat, log_map, quaternion_to_matrix
 from solver.skeleton import swing_basis
 

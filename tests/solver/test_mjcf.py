@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from solver import Joint, JointType, Skeleton
+from solver.body.models import SPINES, build_model
 from solver.mjcf import TINY_MASS, MjcfModel, export, quaternions_to_rotvecs
-from solver.models import SPINES, build_model
 from solver.rotations import quaternion_multiply, quaternion_to_rotvec, rotvec_to_quaternion
 
 

@@ -1,4 +1,4 @@
-"""The H-Anim humanoid and the four spine models (solver.hanim, solver.spine, solver.models)."""
+"""The H-Anim humanoid and the four spine models (solver.body: hanim, spine, models)."""
 
 from __future__ import annotations
 
@@ -7,18 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from solver.constraints import compile_rows
-from solver.data import load_spine_ranges
-from solver.hanim import (
+from solver.body.data import load_spine_ranges
+from solver.body.hanim import (
     JointMotion,
     build_humanoid,
     canonical_name,
     canonical_names,
     nearest_existing_ancestor,
 )
-from solver.models import SPINES, build_model
+from solver.body.models import SPINES, build_model
+from solver.body.spine import build_spine
+from solver.constraints import compile_rows
 from solver.skeleton import JointType
-from solver.spine import build_spine
 
 # The H-Anim chain and LOA 2 spine, written out here independently of the code under test.
 CHAIN = (

@@ -30,9 +30,9 @@ mink = pytest.importorskip(
     "mink", reason="the peer benchmark needs mink (requirements/peer.txt, tools/dev.sh peer)"
 )
 
+from solver.body.models import SPINES, build_model  # noqa: E402
 from solver.constraints import compile_rows  # noqa: E402
 from solver.mjcf import export  # noqa: E402
-from solver.models import SPINES, build_model  # noqa: E402
 from tools import peer_bench  # noqa: E402
 
 

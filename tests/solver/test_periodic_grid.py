@@ -14,11 +14,11 @@ import math
 import numpy as np
 import pytest
 
+from solver.body.models import build_model
 from solver.experiments import grid
 from solver.experiments import plausibility as pl
 from solver.experiments.__main__ import main
 from solver.experiments.periodic import simulate as periodic_simulate
-from solver.models import build_model
 from solver.solve import Solver
 
 CONDITION = "spine8_iter1_size0.5_frames8_none"

@@ -247,8 +247,8 @@ def test_an_undamped_balance_step_stays_within_its_rows():
     cap, no predictor) gives them; where round-off stalls it and every fallback ends past a
     row (numpy 1.26 on this kinematics' round-off: 6.85e-3), the answer is cut back to the
     row it crossed and flagged ``capped`` (feasible, not optimal)."""
-    from solver.models import build_model
-    from solver.scenarios import balance
+    from solver.body.models import build_model
+    from solver.body.scenarios import balance
 
     scenario = balance(build_model("coupled8", "full"), damping=0.0)
     solver, q = scenario.solver, scenario.q0

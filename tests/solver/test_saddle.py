@@ -15,7 +15,8 @@ from test_solve import planar
 
 from solver import ComTask, OrientationTask, PositionTask, Solver
 from solver import solve as solve_module
-from solver.models import build_model
+from solver.body.models import build_model
+from solver.body.scenarios import figure_eight
 from solver.rotations import exp_map
 from solver.saddle import (
     FD_STEP,
@@ -26,7 +27,6 @@ from solver.saddle import (
     orient,
     second_derivatives,
 )
-from solver.scenarios import figure_eight
 
 
 @pytest.mark.parametrize("point", [(0.0, 1.0, 1.0), (0.3, 0.5, 0.2), (-0.5, 0.9, 0.4)])

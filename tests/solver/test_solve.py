@@ -628,8 +628,8 @@ def test_low_priority_task_pushing_a_limit_leaves_the_high_one_free():
 def test_isolated_coupled_spine_meets_its_high_priority_orientation():
     """The paper's isolated-spine set-up: with coupling, the high-priority head orientation is
     met although the conflicting low-priority head position is not (Sec. 5.1)."""
-    from solver.models import build_model
-    from solver.scenarios import HIGH, LOW, isolated
+    from solver.body.models import build_model
+    from solver.body.scenarios import HIGH, LOW, isolated
 
     scenario = isolated(build_model("coupled24", "spine"))
     result = scenario.solver.solve(scenario.q0, max_iterations=150, tolerance=1e-6)

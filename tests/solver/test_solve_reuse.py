@@ -8,7 +8,7 @@ import numpy as np
 
 from solver import PositionTask, PostureTask, Solver, active_set
 from solver.active_set import damped_qp
-from solver.models import build_model
+from solver.body.models import build_model
 
 
 def _fresh(solver: Solver) -> None:

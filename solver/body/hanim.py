@@ -8,7 +8,7 @@ towards its main child, rolled like a Blender bone of roll 0; the right side mir
 
 All numbers (proportions, masses, spine limits) come from ``data/spine_ranges.toml``, the
 limb limits from ``data/body_limits.toml``.  Which motion
-each spine bone has is the caller's choice (:mod:`solver.spine`): one joint named after the
+each spine bone has is the caller's choice (:mod:`solver.body.spine`): one joint named after the
 bone, or a swing then a revolute twist named ``"<bone>.twist"``.
 
 Reduced levels of articulation: a joint's parent is its nearest existing ancestor in the full
@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ..skeleton import Joint, JointType, Skeleton
 from .data import load_body_limits, load_spine_ranges
-from .skeleton import Joint, JointType, Skeleton
 
 VERTEBRAE: tuple[str, ...] = (
     *(f"vl{i}" for i in range(5, 0, -1)),

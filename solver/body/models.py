@@ -4,7 +4,7 @@
 >>> model.counts()["free"]                     # doctest: +SKIP
 9
 
-Run ``python -m solver.models`` to print the counts of every model.
+Run ``python -m solver.body.models`` to print the counts of every model.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from .constraints import LinearEquality, LinearInequality
+from ..constraints import LinearEquality, LinearInequality
+from ..skeleton import Skeleton
 from .hanim import SPINE_REGIONS, build_humanoid
-from .skeleton import Skeleton
 from .spine import SPINES, build_spine, coupling_counts
 
 __all__ = ["BODIES", "SPINES", "Model", "build_model"]

@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from .constraints import LinearEquality, LinearInequality
+from ..constraints import LinearEquality, LinearInequality
+from ..skeleton import JointType
 from .data import load_spine_ranges
 from .hanim import (
     HEAD,
@@ -54,7 +55,6 @@ from .hanim import (
     JointMotion,
     spine_chain,
 )
-from .skeleton import JointType
 
 SPINES = ("coupled24", "uncoupled24", "coupled8", "uncoupled8")
 #: Coupled components: dof suffix and column of the per-level table [FE, LB, AR].
@@ -106,7 +106,7 @@ class SpineModel:
     """A spine model: the joints of each bone, their ranges and the coupling constraints.
 
     ``motions`` maps each bone (the present vertebrae and ``skullbase``) to its joints, as
-    :func:`solver.hanim.build_humanoid` takes them.  ``ranges`` gives, per coupled spine dof,
+    :func:`solver.body.hanim.build_humanoid` takes them.  ``ranges`` gives, per coupled spine dof,
     the one-side range ``r`` (radians) its coupling is normalised by.
     """
 

@@ -1,6 +1,6 @@
 """The paper's three set-ups (its section 5) as ready-made solvers.
 
-Each function takes a :class:`~solver.models.Model` and returns a :class:`Scenario`: the
+Each function takes a :class:`~solver.body.models.Model` and returns a :class:`Scenario`: the
 solver with its tasks, the starting configuration, and for moving goals a function that sets
 them for a phase in ``[0, 1)``.  The experiments, the benchmarks and the Blender demo all
 build on these, so every figure comes from the same tasks.
@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..rotations import exp_map
+from ..solve import Solver
+from ..tasks import ComTask, OrientationTask, PositionTask
 from .models import Model
-from .rotations import exp_map
-from .solve import Solver
-from .tasks import ComTask, OrientationTask, PositionTask
 
 #: Priorities, higher is more important.
 HIGHEST, HIGH, MIDDLE, LOW = 3, 2, 1, 0
