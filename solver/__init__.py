@@ -7,8 +7,12 @@ Pure Python and numpy, no Blender.  The pieces, in the order data flows through 
 - :mod:`solver.tasks`: position, orientation, centre-of-mass and posture tasks;
 - :mod:`solver.constraints`: linear equalities ``c^T q = b`` and inequalities ``c^T q <= b``;
 - :mod:`solver.recruiting`: which joints each task moves, and the rules (3)-(5);
-- :mod:`solver.pik`: one prioritized step; :mod:`solver.solve`: the solver and its loop;
-- :mod:`solver.body.models`: the H-Anim humanoid and the four spine models;
+- :mod:`solver.levels`: the tasks at one configuration, stacked by priority;
+- :mod:`solver.active_set`: the exact prioritized step; :mod:`solver.clamping`: the paper's
+  clamping step (and the plain prioritized recursion);
+- :mod:`solver.solve`: the solver and its loop;
+- :mod:`solver.body`: the H-Anim humanoid, the four spine models, adoption of a user's chain
+  and the paper's set-ups;
 - :mod:`solver.mjcf`: a skeleton as MuJoCo MJCF text (for the peer benchmark, no MuJoCo needed).
 """
 

@@ -2,7 +2,7 @@
 
 Hard rows first (level 0): every inequality ``A dq <= b`` (user coupling rows normalized,
 then the per-dof box that merges the joint limits with the step bound), with the equalities
-folded into ``dq = dq0 + B z`` as in :mod:`solver.pik`.  Then each task level ``k`` in turn
+folded into ``dq = dq0 + B z`` as in :mod:`solver.clamping`.  Then each task level ``k`` in turn
 solves the strictly convex QP
 
     min ||J_k dq - e_k||^2 + lam_k^2 ||dq - dq_{k-1}||^2   over what the levels above leave free,
@@ -20,8 +20,8 @@ dual-feasible working set (globally convergent, one change per iteration, exact 
 end), and the primal method remains as a last resort.  Then its task value is pinned
 (``P -= V_r V_r^T``, the undamped projector of Baerlocher & Boulic), so no lower level can
 change it.  With nothing active this is exactly
-:func:`solver.pik.prioritized_step`; with rows active it is the lexicographic optimum, which
-the paper's clamping loop (:func:`solver.pik.cascaded_step`) is not: it never releases a row
+:func:`solver.clamping.prioritized_step`; with rows active it is the lexicographic optimum, which
+the paper's clamping loop (:func:`solver.clamping.cascaded_step`) is not: it never releases a row
 and re-solves higher levels under clamps that lower levels caused.
 
 A row already violated where the step starts (an infeasible start) cannot be a hard
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .pik import Level, Step, _reduce
+from .levels import Level, Step
 
 #: Null-space regularisation of a level, relative to its scale (:func:`level_scale`): the QP
 #: must be strictly convex, also for an undamped level; directions the level cannot move cost
@@ -644,7 +644,7 @@ def damped_qp(
 ) -> tuple[_LevelQP, np.ndarray, int]:
     """The QP of ``min ||M y - residual||^2 + lam^2 ||y||^2`` (damping confined to
     singular values below ``band`` if given; directions below ``rank_tol`` left out, as in
-    :func:`solver.pik.prioritized_step`), its null space regularised by ``floor``.  Returns
+    :func:`solver.clamping.prioritized_step`), its null space regularised by ``floor``.  Returns
     the QP, the level's range rows ``V_r`` (to pin) and its rank.  The model of a level not
     projected (``P`` None: the most important, the one the settle test predicts) is kept by
     its matrix; a projected level's is built afresh (it never repeats: its ``P`` moves)."""
@@ -708,7 +708,7 @@ def exact_step(
     partial: list[np.ndarray] = []
     bands = band if isinstance(band, (list, tuple)) else [band] * len(levels)
     for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
-        Jz, target = _reduce(level, basis, dq0)
+        Jz, target = level.reduced(basis, dq0)
         M = Jz if P is None else Jz @ P
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
         qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)

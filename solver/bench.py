@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
+from .clamping import prioritized_step
 from .constraints import LinearEquality
-from .pik import prioritized_step
 from .skeleton import Joint, JointType, Skeleton
 from .solve import METHODS, Solver
 from .tasks import PositionTask

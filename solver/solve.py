@@ -9,7 +9,7 @@ the user inequalities, the joint limits and a per-dof trust region are hard rows
 priority level is a damped least-squares QP in what the levels above leave free, solved by a
 primal active set (add the first blocking row, release by the multiplier's sign), warm-started
 from the last iteration and the last solve.  ``inequality_method="clamping"`` gives the paper's
-clamping loop of its Fig. 2 instead (:func:`solver.pik.cascaded_step`: violated inequalities
+clamping loop of its Fig. 2 instead (:func:`solver.clamping.cascaded_step`: violated inequalities
 are clamped at their bound, user-defined first, and the stage solved again, never released).
 Then a lexicographic line search: the most important level not yet met decides.
 """
@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .active_set import FLOOR, HardRows, damped_qp, exact_step, level_scale
+from .clamping import cascaded_step
 from .constraints import (
     ConstraintError,
     LinearEquality,
@@ -31,7 +32,7 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
-from .pik import Level, cascaded_step
+from .levels import Level
 from .recruiting import ancestor_joints, check_recruiting, recruited_joints
 from .rotations import reparametrize
 from .saddle import (
@@ -154,7 +155,7 @@ class Solver:
     absolute units (radians per metre), as before.  ``limits``: enforce the skeleton's per-dof
     bounds.  ``inequality_method``: ``"exact"`` (the default: one active set per level,
     :func:`solver.active_set.exact_step`, warm-started from the last iteration and the last
-    solve) or ``"clamping"`` (the paper's clamping loop, :func:`solver.pik.cascaded_step`).
+    solve) or ``"clamping"`` (the paper's clamping loop, :func:`solver.clamping.cascaded_step`).
     ``step_box``: the exact step's bound on every rotational dof's change in one iteration
     (radians, a trust region; ``None``: unbounded).  ``step_limit`` and
     ``max_clamping_passes`` belong to the clamping loop.  ``reduced``: work

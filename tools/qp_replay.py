@@ -15,7 +15,7 @@ Records the inputs of every :func:`solver.active_set.exact_step` call of
   settling solve), the coupled spines;
 
 then runs every recorded step with the current code, the plain recursion
-(:func:`solver.pik.prioritized_step`, no inequalities: the floor) and, with ``--baseline
+(:func:`solver.clamping.prioritized_step`, no inequalities: the floor) and, with ``--baseline
 REV``, ``solver/active_set.py`` as it is at git revision ``REV``, interleaved, and prints
 the median milliseconds per step over ``--repeats`` runs (CPU time of this process by
 default: on a shared machine the wall clock counts other processes), the mean active-set
@@ -47,7 +47,7 @@ import solver.solve as solve_module
 from solver.active_set import exact_step
 from solver.body.models import build_model
 from solver.body.scenarios import balance_solver, periodic
-from solver.pik import prioritized_step
+from solver.clamping import prioritized_step
 
 AGREE = 1e-8
 SPINES = ("coupled24", "uncoupled24", "coupled8", "uncoupled8")

@@ -49,7 +49,7 @@ from solver.active_set import FLOOR, HardRows, exact_step, level_scale
 from solver.bench import iteration_floor
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance_solver
-from solver.pik import _reduce, prioritized_step
+from solver.clamping import prioritized_step
 
 #: The issue's target as a multiple of its floor: 0.5 ms where eval + plain was 0.39 ms.
 TARGET_OVER_FLOOR = 0.5 / 0.39
@@ -83,7 +83,7 @@ def level_problems(levels, basis, dq0, damping, rows, working, rank_tol):
     slack = np.maximum(rows.b - rows.A @ dq0, 0.0)
     pins = np.zeros((0, basis.shape[1]))
     for k, (level, lam) in enumerate(zip(levels, damping, strict=True)):
-        Jz, target = _reduce(level, basis, dq0)
+        Jz, target = level.reduced(basis, dq0)
         M = Jz if P is None else Jz @ P
         residual = target - Jz @ z
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)

@@ -13,7 +13,8 @@ from scipy.optimize import minimize
 
 from solver import Joint, JointType, PositionTask, Skeleton, Solver
 from solver.active_set import HardRows, exact_step
-from solver.pik import Level, prioritized_step
+from solver.clamping import prioritized_step
+from solver.levels import Level
 
 SEEDS = range(16)
 

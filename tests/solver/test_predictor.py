@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import nnls
 
 from solver.active_set import PREDICT_CAP, HardRows, damped_qp, exact_step
-from solver.pik import Level
+from solver.levels import Level
 
 SEEDS = range(24)
 N, USER, DELTA, LAM = 10, 5, 0.04, 0.1

@@ -16,8 +16,9 @@ from conftest import (
 )
 
 from solver import LinearInequality, PositionTask, PostureTask, Solver
+from solver.clamping import prioritized_step
 from solver.constraints import compile_rows
-from solver.pik import Level, prioritized_step
+from solver.levels import Level
 
 SEEDS = range(12)
 #: The plain recursion through the solver: no trust region, damping in absolute units (with

@@ -1,4 +1,5 @@
-"""One prioritized step (Baerlocher & Boulic 2004) inside the equality-constrained subspace.
+"""The paper's clamping step, and the plain prioritized recursion (Baerlocher & Boulic 2004)
+it is built on, inside the equality-constrained subspace.
 
 The equality constraints are folded in before any task: ``dq = dq0 + B dz`` where ``dq0``
 moves ``q`` back onto ``C q = b`` and the columns of ``B`` span what the constraints leave
@@ -30,24 +31,7 @@ from typing import Protocol
 import numpy as np
 
 from .constraints import accept_rows
-
-
-@dataclass(frozen=True)
-class Level:
-    """The stacked (weighted) rows of one priority level."""
-
-    priority: int
-    jacobian: np.ndarray  # (m, n)
-    target: np.ndarray  # (m,) desired task-space change this iteration
-
-
-@dataclass(frozen=True)
-class Step:
-    """The joint step and what shaped it."""
-
-    dq: np.ndarray
-    conflicting: tuple[int, ...]  # working-set rows left out: they contradict earlier ones
-    ranks: tuple[int, ...]  # rank used per level
+from .levels import Level, Step
 
 
 class Violations(Protocol):
@@ -122,12 +106,6 @@ def _clamp_independent(state: _State, A: np.ndarray, M: np.ndarray, residual: np
     return True
 
 
-def _reduce(level: Level, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
-    (the pull back onto the equalities moves the tasks too: each level must make up for it)."""
-    return level.jacobian @ basis, level.target - level.jacobian @ dq0
-
-
 def _solve_level(
     state: _State,
     reduced: tuple[np.ndarray, np.ndarray],
@@ -136,8 +114,8 @@ def _solve_level(
     step_limit: float | None,
     band: float | None = None,
 ) -> int:
-    """Add one level's damped contribution (``reduced``: from :func:`_reduce`) and remove its
-    directions from ``P``.  ``band``: damp only singular values below it (see
+    """Add one level's damped contribution (``reduced``: from :meth:`Level.reduced`) and remove
+    its directions from ``P``.  ``band``: damp only singular values below it (see
     :func:`prioritized_step`)."""
     r = len(state.dz)
     Jz, target = reduced
@@ -197,7 +175,7 @@ def prioritized_step(
     if working_rows is not None and len(working_rows):
         conflicting = _clamp(state, working_rows @ basis, working_rhs - working_rows @ dq0)
     ranks = [
-        _solve_level(state, _reduce(level, basis, dq0), lam, rank_tol, step_limit, band)
+        _solve_level(state, level.reduced(basis, dq0), lam, rank_tol, step_limit, band)
         for level, lam in zip(levels, _dampings(damping, levels), strict=True)
     ]
     if joint_space is not None:
@@ -249,7 +227,7 @@ def cascaded_step(
     unfixable: list[str] = []
     touching: list[tuple[str, np.ndarray, float]] = []
     dampings = _dampings(damping, levels)
-    reduced = [_reduce(level, basis, dq0) for level in levels]
+    reduced = [level.reduced(basis, dq0) for level in levels]
     x0 = q + dq0
     for stage in range(n_stages):
         if stage == n_stages - 1 and joint_space is None:
