@@ -31,8 +31,9 @@ from . import renames, rigwatch
 from . import scene as crossing
 from .solver.constraints import ConstraintError
 from .solver.recruiting import RecruitingError, recruited_joints
+from .solver.results import SolveResult
 from .solver.skeleton import SkeletonError
-from .solver.solve import Solver, SolveResult
+from .solver.solve import Solver
 from .solver.tasks import PostureTask, Task, TaskError
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)

@@ -18,8 +18,9 @@ Pure Python and numpy, no Blender.  The pieces, in the order data flows through 
 
 from .constraints import ConstraintError, LinearEquality, LinearInequality
 from .recruiting import RecruitingError
+from .results import IterationRecord, SolveResult
 from .skeleton import Joint, JointType, Kinematics, Skeleton, SkeletonError
-from .solve import IterationRecord, Solver, SolveResult
+from .solve import Solver
 from .tasks import ComTask, OrientationTask, PositionTask, PostureTask, Task, TaskError
 
 __all__ = [

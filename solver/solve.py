@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,6 +34,7 @@ from .constraints import (
 )
 from .levels import Level
 from .recruiting import ancestor_joints, check_recruiting, recruited_joints
+from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
 from .saddle import (
     difference_points,
@@ -71,49 +72,6 @@ _ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it 
 #: 5.3`` poses.  The batch is used while it costs less: up to about 26 directions on 50 joints,
 #: 34 on 33.
 _POSES_PER_EVALUATION = (400.0, 5.3)
-
-
-@dataclass(frozen=True)
-class IterationRecord:
-    """What one iteration did.  ``errors``: task error norm per priority level at its start.
-
-    ``step_fraction``: the part of the prioritized step that :meth:`Solver.solve`'s line
-    search kept (1 unless the full step made things worse; :meth:`Solver.step` takes it all).
-    """
-
-    errors: dict[int, float]
-    step_norm: float
-    clamping_passes: int
-    active: tuple[str, ...]
-    conflicting: tuple[str, ...]
-    seconds: float
-    step_fraction: float = 1.0
-    #: Rows added to or released from the working sets (the exact step; 0 for clamping).
-    active_set_changes: int = 0
-    #: Iterations of the exact step's primal-dual predictor, all levels (each one small
-    #: factorisation that may change many rows; not counted in ``active_set_changes``).
-    predictor_iterations: int = 0
-    #: A step out of a saddle point along negative curvature (:meth:`Solver.solve`), not a
-    #: prioritized step (no clamping pass, no active set).
-    escape: bool = False
-
-
-@dataclass
-class SolveResult:
-    """The final configuration, its errors per level, and a record per iteration."""
-
-    q: np.ndarray
-    errors: dict[int, float]
-    converged: bool
-    iterations: list[IterationRecord] = field(default_factory=list)
-    #: Stopped because the last iteration improved no level by more than ``min_progress``
-    #: (or the next one would not, :meth:`Solver._optimal`): the goals are out of reach
-    #: (limits, coupling, conflicts) and further iterations would not change the result.
-    settled: bool = False
-
-    @property
-    def seconds(self) -> float:
-        return sum(r.seconds for r in self.iterations)
 
 
 @dataclass(frozen=True)

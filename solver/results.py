@@ -1,0 +1,52 @@
+"""What a solve returns: a record per iteration and the result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """What one iteration did.  ``errors``: task error norm per priority level at its start.
+
+    ``step_fraction``: the part of the prioritized step that the line search of
+    :meth:`solver.solve.Solver.solve` kept (1 unless the full step made things worse;
+    :meth:`~solver.solve.Solver.step` takes it all).
+    """
+
+    errors: dict[int, float]
+    step_norm: float
+    clamping_passes: int
+    active: tuple[str, ...]
+    conflicting: tuple[str, ...]
+    seconds: float
+    step_fraction: float = 1.0
+    #: Rows added to or released from the working sets (the exact step; 0 for clamping).
+    active_set_changes: int = 0
+    #: Iterations of the exact step's primal-dual predictor, all levels (each one small
+    #: factorisation that may change many rows; not counted in ``active_set_changes``).
+    predictor_iterations: int = 0
+    #: A step out of a saddle point along negative curvature (:func:`solver.saddle.escape`),
+    #: not a prioritized step (no clamping pass, no active set).
+    escape: bool = False
+
+
+@dataclass
+class SolveResult:
+    """The final configuration, its errors per level, and a record per iteration."""
+
+    q: np.ndarray
+    errors: dict[int, float]
+    converged: bool
+    iterations: list[IterationRecord] = field(default_factory=list)
+    #: Stopped because the last iteration improved no level by more than ``min_progress``
+    #: (or the next one would not: :mod:`solver.settle`): the goals are out of reach (limits,
+    #: coupling, conflicts) and further iterations would not change the result.
+    settled: bool = False
+
+    @property
+    def seconds(self) -> float:
+        """The solve's time: its iterations' seconds summed."""
+        return sum(r.seconds for r in self.iterations)
