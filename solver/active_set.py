@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .levels import Level, Step
+from .levels import Level, Step, level_scale
 
 #: Null-space regularisation of a level, relative to its scale (:func:`level_scale`): the QP
 #: must be strictly convex, also for an undamped level; directions the level cannot move cost
@@ -60,14 +60,6 @@ _ADDS = 4  # the most violated rows that join the predictor's working set per it
 #: from there ended 1e-3 to 0.3 past a row.
 _ILL = 1e-6
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
-
-
-def level_scale(jacobian: np.ndarray) -> float:
-    """A level's own scale: the root mean square norm of its rows (metres per radian for
-    positions, about 1 for orientations), so damping relative to it means the same on a
-    0.3 m and a 2.5 m character."""
-    m = jacobian.shape[0]
-    return float(np.sqrt(np.einsum("ij,ij->", jacobian, jacobian) / m)) if m else 0.0
 
 
 @dataclass(frozen=True)

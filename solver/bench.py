@@ -26,6 +26,7 @@ import numpy as np
 
 from .clamping import prioritized_step
 from .constraints import LinearEquality
+from .levels import level_damping
 from .skeleton import Joint, JointType, Skeleton
 from .solve import METHODS, Solver
 from .tasks import PositionTask
@@ -118,7 +119,9 @@ def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     clamping loop costs on top."""
     kin = solver.skeleton.forward(q)
     levels = solver._levels(kin)[0]
-    dq0, damping, basis = solver._pull_back(q), solver._level_damping(levels), solver._setup.basis
+    dq0, basis = solver._pull_back(q), solver._setup.basis
+    rot = ~solver.skeleton.dof_is_linear
+    damping = level_damping(levels, solver.damping, solver.relative_damping, rot)
     parts = {
         "fk_ms": _median_us(lambda: solver.skeleton.forward(q), repeats) / 1e3,
         "levels_ms": _median_us(lambda: solver._levels(kin), repeats) / 1e3,

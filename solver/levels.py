@@ -1,14 +1,21 @@
-"""The tasks at one configuration, stacked by priority: each level's weighted rows and target.
+"""The tasks at one configuration, stacked by priority: each level's weighted rows and target,
+its damping and its damping band.
 
 A :class:`Level` is what a prioritized step takes (:func:`solver.active_set.exact_step`,
-:func:`solver.clamping.cascaded_step`); a :class:`Step` is what it returns.
+:func:`solver.clamping.cascaded_step`); a :class:`Step` is what it returns.  The solver builds
+its levels from the kinematics with :func:`task_rows` and :func:`stack_levels`.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from .skeleton import Kinematics
+from .tasks import Task
 
 
 @dataclass(frozen=True)
@@ -33,3 +40,133 @@ class Step:
     dq: np.ndarray
     conflicting: tuple[int, ...]  # working-set rows left out: they contradict earlier ones
     ranks: tuple[int, ...]  # rank used per level
+
+
+def level_scale(jacobian: np.ndarray) -> float:
+    """A level's own scale: the root mean square norm of its rows (metres per radian for
+    positions, about 1 for orientations), so damping relative to it means the same on a
+    0.3 m and a 2.5 m character."""
+    m = jacobian.shape[0]
+    return float(np.sqrt(np.einsum("ij,ij->", jacobian, jacobian) / m)) if m else 0.0
+
+
+def task_rows(
+    kin: Kinematics,
+    tasks: Sequence[Task],
+    position_tasks: Sequence[int],
+    position_joints: np.ndarray,
+    position_jacobians: Callable[[Kinematics, np.ndarray, np.ndarray], tuple],
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every task's ``(error, jacobian)`` at ``kin``; the plain position tasks in one pass.
+
+    Args:
+        position_tasks: indices of the plain position tasks in ``tasks``.
+        position_joints: their effector joints.
+        position_jacobians: ``(kin, joints, points) -> (points, jacobians)``, as
+            :meth:`solver.skeleton.Kinematics.position_jacobians` (the solver's reuses its
+            last answer).
+    """
+    out: list = [None] * len(tasks)
+    if position_tasks:
+        chosen = [tasks[i] for i in position_tasks]
+        points, jacobians = position_jacobians(
+            kin, position_joints, np.array([t.point for t in chosen])
+        )
+        errors = np.array([t.goal for t in chosen]) - points
+        for i, error, J in zip(position_tasks, errors, jacobians, strict=True):
+            out[i] = (error, J)
+    for i, task in enumerate(tasks):
+        if out[i] is None:
+            out[i] = task.evaluate(kin)
+    return out
+
+
+def stack_levels(
+    tasks: Sequence[Task],
+    dof_masks: Sequence[np.ndarray | None],
+    priorities: Sequence[int],
+    rows: Sequence[tuple[np.ndarray, np.ndarray]],
+    n_dofs: int,
+) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
+    """The tasks' rows stacked by priority, weighted, each level's target clamped.
+
+    Args:
+        dof_masks: per task, the dofs it may move (``None``: all it can).
+        priorities: the distinct priorities, most important first.
+        rows: every task's ``(error, jacobian)`` (:func:`task_rows`).
+
+    Returns:
+        The levels (weighted rows, clamped targets), the error norm per priority, and each
+        level's weighted unclamped error (what the line search measures).
+    """
+    members: dict[int, list[int]] = {p: [] for p in priorities}
+    for i, task in enumerate(tasks):
+        members[task.priority].append(i)
+    # Every level's rows written straight into one fresh stack (a level is a block of its
+    # rows): no per-task weighted copies to concatenate.
+    m = sum(len(error) for error, _ in rows)
+    jacobians, targets = np.empty((m, n_dofs)), np.empty(m)
+    levels, norms, residuals = [], {}, []
+    stop = 0
+    for p in priorities:
+        start, sq_level, scale = stop, 0.0, 1.0
+        for i in members[p]:
+            task, mask, (error, J) = tasks[i], dof_masks[i], rows[i]
+            if mask is not None:
+                J = J * mask
+            sq = float(error @ error)
+            sq_level += sq
+            norm = math.sqrt(sq)
+            # One clamping factor per level (the smallest its tasks ask for): scaling a
+            # level's errors together keeps their direction, so conflicting tasks of one
+            # level settle on their weighted least-squares compromise whatever their
+            # max_step.
+            if norm > task.max_step:
+                scale = min(scale, task.max_step / norm)
+            w = math.sqrt(task.weight)
+            begin, stop = stop, stop + len(error)
+            np.multiply(J, w, out=jacobians[begin:stop])
+            np.multiply(error, w, out=targets[begin:stop])
+        residual = targets[start:stop]
+        residuals.append(residual)
+        levels.append(Level(p, jacobians[start:stop], scale * residual))
+        norms[p] = math.sqrt(sq_level)
+    return levels, norms, residuals
+
+
+def level_damping(
+    levels: Sequence[Level],
+    damping: float | Sequence[float],
+    relative: bool,
+    rotational: np.ndarray,
+) -> list[float]:
+    """The absolute damping of each level.
+
+    Args:
+        damping: one factor for every level, or one per level (most important first).
+        relative: the factors are relative to each level's own scale
+            (:func:`level_scale` over the ``rotational`` dofs).
+        rotational: per dof, whether it rotates (a floating root's translations move every
+            point one metre per metre, whatever the character's size).
+    """
+    values = (
+        [float(damping)] * len(levels) if np.isscalar(damping) else list(map(float, damping))
+    )
+    if len(values) != len(levels):
+        raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
+    if relative:
+        values = [
+            d * level_scale(level.jacobian[:, rotational])
+            for d, level in zip(values, levels, strict=True)
+        ]
+    return values
+
+
+def level_bands(
+    levels: Sequence[Level], band: float | None, relative: bool, rotational: np.ndarray
+) -> list[float] | float | None:
+    """The exact step's damping band per level: like :func:`level_damping`, relative to each
+    level's scale when ``relative`` (else ``band`` itself; ``None``: no band)."""
+    if band is None or not relative:
+        return band
+    return [band * level_scale(level.jacobian[:, rotational]) for level in levels]

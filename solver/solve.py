@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .active_set import FLOOR, HardRows, damped_qp, exact_step, level_scale
+from .active_set import FLOOR, HardRows, damped_qp, exact_step
 from .clamping import cascaded_step
 from .constraints import (
     ConstraintError,
@@ -32,7 +32,7 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
-from .levels import Level
+from .levels import Level, level_bands, level_damping, level_scale, stack_levels, task_rows
 from .recruiting import ancestor_joints, check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
@@ -61,7 +61,7 @@ METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 #: A saddle point: a level's error curves down faster than this times its scale squared
-#: (:func:`solver.active_set.level_scale`) along a direction free to move.
+#: (:func:`solver.levels.level_scale`) along a direction free to move.
 _SADDLE = 1e-3
 _TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
 _ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
@@ -179,6 +179,7 @@ class Solver:
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
         self.skeleton = skeleton
+        self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
         self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
@@ -363,23 +364,6 @@ class Solver:
 
     # -- iterating -------------------------------------------------------------------------
 
-    def _evaluate(self, kin: Kinematics) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Every task's ``(error, jacobian)``; position tasks in one batched pass."""
-        s = self._setup
-        out: list = [None] * len(s.tasks)
-        if s.position_tasks:
-            tasks = [s.tasks[i] for i in s.position_tasks]
-            points, jacobians = self._position_jacobians(
-                kin, s.position_joints, np.array([t.point for t in tasks])
-            )
-            errors = np.array([t.goal for t in tasks]) - points
-            for i, error, J in zip(s.position_tasks, errors, jacobians, strict=True):
-                out[i] = (error, J)
-        for i, task in enumerate(s.tasks):
-            if out[i] is None:
-                out[i] = task.evaluate(kin)
-        return out
-
     def _reused(self, slot: str, owner, key, compute):
         """``compute()``, or the value kept in attribute ``slot`` if it was computed for the
         same ``owner`` (by identity) and ``key`` (by value): a warm-started solve begins where
@@ -397,43 +381,12 @@ class Solver:
                             lambda: kin.position_jacobians(joints, points))
 
     def _levels(self, kin: Kinematics) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
-        """Levels (weighted, clamped targets), error norm per priority, and each level's
-        weighted unclamped error (what the line search measures)."""
+        """:func:`solver.levels.stack_levels` at ``kin``: the levels, the error norm per
+        priority, each level's weighted unclamped error."""
         s = self._setup
-        evaluated = self._evaluate(kin)
-        members: dict[int, list[int]] = {p: [] for p in s.priorities}
-        for i, task in enumerate(s.tasks):
-            members[task.priority].append(i)
-        # Every level's rows written straight into one fresh stack (a level is a block of its
-        # rows): no per-task weighted copies to concatenate.
-        m = sum(len(error) for error, _ in evaluated)
-        jacobians, targets = np.empty((m, self.skeleton.n_dofs)), np.empty(m)
-        levels, norms, residuals = [], {}, []
-        stop = 0
-        for p in s.priorities:
-            start, sq_level, scale = stop, 0.0, 1.0
-            for i in members[p]:
-                task, mask, (error, J) = s.tasks[i], s.dof_masks[i], evaluated[i]
-                if mask is not None:
-                    J = J * mask
-                sq = float(error @ error)
-                sq_level += sq
-                norm = math.sqrt(sq)
-                # One clamping factor per level (the smallest its tasks ask for): scaling a
-                # level's errors together keeps their direction, so conflicting tasks of one
-                # level settle on their weighted least-squares compromise whatever their
-                # max_step.
-                if norm > task.max_step:
-                    scale = min(scale, task.max_step / norm)
-                w = math.sqrt(task.weight)
-                begin, stop = stop, stop + len(error)
-                np.multiply(J, w, out=jacobians[begin:stop])
-                np.multiply(error, w, out=targets[begin:stop])
-            residual = targets[start:stop]
-            residuals.append(residual)
-            levels.append(Level(p, jacobians[start:stop], scale * residual))
-            norms[p] = math.sqrt(sq_level)
-        return levels, norms, residuals
+        rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
+                         self._position_jacobians)
+        return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
 
     def _forward(self, q: np.ndarray) -> Kinematics:
         """Forward kinematics, reusing the last result for the same ``q`` (a warm-started solve
@@ -475,34 +428,6 @@ class Solver:
         s = self._setup
         return s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(self.skeleton.n_dofs)
 
-    def _level_damping(self, levels: list[Level]) -> list[float]:
-        """The absolute damping of each level: the setting (one, or one per level), times
-        each level's own scale when the damping is relative."""
-        values = (
-            [float(self.damping)] * len(levels)
-            if np.isscalar(self.damping)
-            else list(map(float, self.damping))
-        )
-        if len(values) != len(levels):
-            raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
-        if self.relative_damping:
-            # Over the rotational dofs only: a floating root's translations move every point
-            # one metre per metre, whatever the character's size.
-            rot = ~self.skeleton.dof_is_linear
-            values = [
-                d * level_scale(level.jacobian[:, rot])
-                for d, level in zip(values, levels, strict=True)
-            ]
-        return values
-
-    def _level_bands(self, levels: list[Level]) -> list[float] | float | None:
-        """The exact step's damping band per level: like the damping, relative to each
-        level's scale when the damping is."""
-        if self.damping_band is None or not self.relative_damping:
-            return self.damping_band
-        rot = ~self.skeleton.dof_is_linear
-        return [self.damping_band * level_scale(level.jacobian[:, rot]) for level in levels]
-
     def _hard_bounds(self, q: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
         """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
         rows, then each dof's box (its limits, if enforced, within the step bound; the step
@@ -542,7 +467,7 @@ class Solver:
         s = self._setup
         dq0 = self._pull_back(q)
         posture = self.posture.step(q) if self.posture is not None else None
-        damping = self._level_damping(levels)
+        damping = level_damping(levels, self.damping, self.relative_damping, self._rotational)
         if self.inequality_method == "clamping":
             result = cascaded_step(
                 levels,
@@ -569,7 +494,7 @@ class Solver:
                 HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
                 posture,
                 self.rank_tol,
-                self._level_bands(levels),
+                level_bands(levels, self.damping_band, self.relative_damping, self._rotational),
                 seeds,
             )
             self._warm = (s, result.working)
@@ -738,10 +663,11 @@ class Solver:
         if not np.array_equal(new_level.target, r_new):
             return False
         Jz = new_level.jacobian @ basis
-        lam = self._level_damping(new_levels[:1])[0] if np.isscalar(self.damping) else (
-            self._level_damping(new_levels)[0])
+        lam = level_damping(new_levels[:1] if np.isscalar(self.damping) else new_levels,
+                            self.damping, self.relative_damping, self._rotational)[0]
         floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
-        band = self._level_bands(new_levels)
+        band = level_bands(new_levels, self.damping_band, self.relative_damping,
+                           self._rotational)
         band = band[0] if isinstance(band, list) else band
         model, _, _ = damped_qp(Jz, r_new, lam, floor, self.rank_tol, band, self._setup.hard_ab,
                                 None)
@@ -985,7 +911,9 @@ class Solver:
             HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
             None,
             self.rank_tol,
-            self._level_bands(levels)[:m] if self.damping_band is not None else None,
+            level_bands(levels, self.damping_band, self.relative_damping, self._rotational)[:m]
+            if self.damping_band is not None
+            else None,
             seeds,
             cap=_CORRECTION_CAP,
         )

@@ -48,6 +48,7 @@ from solver.active_set import exact_step
 from solver.body.models import build_model
 from solver.body.scenarios import balance_solver, periodic
 from solver.clamping import prioritized_step
+from solver.levels import level_bands, level_damping
 
 AGREE = 1e-8
 SPINES = ("coupled24", "uncoupled24", "coupled8", "uncoupled8")
@@ -84,15 +85,16 @@ def balance_calls(spine: str) -> dict[str, list[Call]]:
     q = result.q
     levels, _, _ = solver._levels(solver._forward(q))
     s = solver._setup
+    rot = ~solver.skeleton.dof_is_linear
     end = (
         levels,
         s.basis,
         solver._pull_back(q),
-        solver._level_damping(levels),
+        level_damping(levels, solver.damping, solver.relative_damping, rot),
         solve_module.HardRows(s.hard_a, s.hard_ab, solver._hard_bounds(q), len(s.U)),
         None,
         solver.rank_tol,
-        solver._level_bands(levels),
+        level_bands(levels, solver.damping_band, solver.relative_damping, rot),
         solver._warm[1],
     )
     return {

@@ -45,11 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from solver.active_set import FLOOR, HardRows, exact_step, level_scale
+from solver.active_set import FLOOR, HardRows, exact_step
 from solver.bench import iteration_floor
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance_solver
 from solver.clamping import prioritized_step
+from solver.levels import level_bands, level_damping, level_scale
 
 #: The issue's target as a multiple of its floor: 0.5 ms where eval + plain was 0.39 ms.
 TARGET_OVER_FLOOR = 0.5 / 0.39
@@ -71,7 +72,9 @@ def _step_args(solver, q):
     s = solver._setup
     levels = solver._levels(solver._forward(q))[0]
     rows = HardRows(s.hard_a, s.hard_ab, solver._hard_bounds(q), len(s.U))
-    return levels, s.basis, solver._pull_back(q), solver._level_damping(levels), rows
+    rot = ~solver.skeleton.dof_is_linear
+    damping = level_damping(levels, solver.damping, solver.relative_damping, rot)
+    return levels, s.basis, solver._pull_back(q), damping, rows
 
 
 def level_problems(levels, basis, dq0, damping, rows, working, rank_tol):
@@ -183,7 +186,8 @@ def measure(spine: str, export: Path | None) -> dict:
     q = solver.solve(q0, max_iterations=10, tolerance=1e-6).q
     levels, basis, dq0, damping, rows = _step_args(solver, q)
     rt = solver.rank_tol
-    bands = solver._level_bands(levels)
+    rot = ~solver.skeleton.dof_is_linear
+    bands = level_bands(levels, solver.damping_band, solver.relative_damping, rot)
     cold = exact_step(levels, basis, dq0, damping, rows, None, rt, bands)
     warm = exact_step(levels, basis, dq0, damping, rows, None, rt, bands, cold.working)
     m = len(levels) - 1

@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import nnls
 
 from solver.active_set import PREDICT_CAP, HardRows, damped_qp, exact_step
-from solver.levels import Level
+from solver.levels import Level, level_bands, level_damping
 
 SEEDS = range(24)
 N, USER, DELTA, LAM = 10, 5, 0.04, 0.1
@@ -255,9 +255,12 @@ def test_an_undamped_balance_step_stays_within_its_rows():
     levels, _, _ = solver._levels(solver._forward(q))
     s = solver._setup
     rows = HardRows(s.hard_a, s.hard_ab, solver._hard_bounds(q), len(s.U))
-    args = (levels, s.basis, solver._pull_back(q), solver._level_damping(levels), rows)
-    rest = (None, solver.rank_tol, solver._level_bands(levels))
-    assert max(solver._level_damping(levels)) == 0.0
+    rot = ~solver.skeleton.dof_is_linear
+    damping = level_damping(levels, solver.damping, solver.relative_damping, rot)
+    args = (levels, s.basis, solver._pull_back(q), damping, rows)
+    rest = (None, solver.rank_tol,
+            level_bands(levels, solver.damping_band, solver.relative_damping, rot))
+    assert max(damping) == 0.0
     step = exact_step(*args, *rest)
     primal = exact_step(*args, *rest, cap=100_000, predict=False)
     assert not step.recovered
