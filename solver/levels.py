@@ -33,6 +33,11 @@ class Level:
         return self.jacobian @ basis, self.target - self.jacobian @ dq0
 
 
+#: The levels at a configuration, the error norm per priority, and each level's weighted
+#: unclamped error (:func:`stack_levels`).
+Evaluated = tuple[list[Level], dict[int, float], list[np.ndarray]]
+
+
 @dataclass(frozen=True)
 class Step:
     """The joint step and what shaped it."""

@@ -16,15 +16,28 @@ Jacobian it has) plus its residual part, from second differences of the errors a
 points :func:`difference_points` gives, all of them evaluated in one batched pass
 (:func:`second_derivatives`); :func:`lowest_curvature` takes either Hessian's smallest
 eigenpair.  :func:`orient` gives the step along it a sign that does not depend on round-off.
-:meth:`solver.solve.Solver.solve` takes that step where a solve would stop short of its goals.
+:func:`escape` takes that step where a solve would stop short of its goals: it measures the
+Hessian of the most important level not met (:func:`level_curvature`, or the differences of
+:func:`level_gradient` where many directions are free) within the dofs that move it
+(:func:`reach`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from functools import cache
+from typing import Protocol
 
 import numpy as np
+
+from .levels import Evaluated, Level, level_scale
+from .recruiting import ancestor_joints
+from .results import IterationRecord
+from .skeleton import Kinematics, Skeleton
+from .tasks import Task
 
 #: Finite-difference step of the gradient (radians, or metres along a translation).
 FD_STEP = 1e-5
@@ -39,6 +52,45 @@ FD_STEP = 1e-5
 CURVATURE_STEP = 3e-5
 _RANK = 1e-10  # a pinned row's singular value below this (relatively) pins nothing
 _TIE = 1e-9  # a slope this small (relatively) gives no side: the fixed sign does
+#: A saddle point: a level's error curves down faster than this times its scale squared
+#: (:func:`solver.levels.level_scale`) along a direction free to move.
+_SADDLE = 1e-3
+_TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
+_ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
+#: The saddle check's batch (:func:`level_curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
+#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
+#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
+#: (the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints + 5.3`` poses.
+#: The batch is used while it costs less: up to about 26 directions on 50 joints, 34 on 33.
+POSES_PER_EVALUATION = (400.0, 5.3)
+
+
+class Problem(Protocol):
+    """What the escape reads of the solver's set-up: the tasks and the dofs each may move,
+    the equalities ``E`` (and the basis of what they leave free), the user inequalities
+    ``U q <= u_rhs`` (row norms ``user_norms``) and every inequality ``G q <= h``."""
+
+    tasks: tuple[Task, ...]
+    dof_masks: tuple[np.ndarray | None, ...]
+    basis: np.ndarray
+    E: np.ndarray
+    U: np.ndarray
+    u_rhs: np.ndarray
+    user_norms: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+
+
+@dataclass(frozen=True)
+class Moves:
+    """The solver's own operations the escape uses (each reuses the solver's last answers)."""
+
+    forward: Callable[[np.ndarray], Kinematics]
+    wrap: Callable[[np.ndarray], np.ndarray]  # reparametrizes free rotations, in place
+    feasible: Callable[[np.ndarray], bool]
+    evaluate: Callable[[np.ndarray], Evaluated]  # the levels at a configuration
+    #: ``(q, levels, m) -> (q_c, evaluated)``: the first ``m`` levels put back on their goals.
+    correct: Callable[[np.ndarray, list[Level], int], tuple[np.ndarray, Evaluated]]
 
 
 def null_space(rows: np.ndarray) -> np.ndarray:
@@ -150,3 +202,230 @@ def orient(direction: np.ndarray, gradient: np.ndarray, size: float) -> np.ndarr
     size = np.abs(direction)
     first = int(np.argmax(size >= (1.0 - 1e-6) * float(np.max(size))))
     return -direction if direction[first] < 0.0 else direction
+
+
+def escape(
+    q: np.ndarray,
+    levels: list[Level],
+    errors: dict[int, float],
+    residuals: list[np.ndarray],
+    tolerance: float,
+    skeleton: Skeleton,
+    problem: Problem,
+    limits: bool,
+    step_box: float,
+    moves: Moves,
+) -> tuple[np.ndarray, IterationRecord] | None:
+    """A step out of a saddle point of the most important level not met.
+
+    The curvature of its error is measured within the dofs that move it, keeping the levels
+    above, the equalities and the rows at their bounds unchanged to first order; if it curves
+    down (below ``-_SADDLE`` times the level's scale squared), the step goes along that
+    direction, downhill or else to a fixed side, as far as ``step_box`` and the inequalities
+    allow, halved until the error falls by a quarter of what the quadratic model predicts
+    with the levels above no worse (once put back on their goals by a second-order
+    correction, if the step pushed them off).
+
+    Args:
+        levels, errors, residuals: the levels at ``q``, their error norms by priority and
+            their weighted errors (:func:`solver.levels.stack_levels`).
+        problem: the solver's set-up (tasks, equalities, inequalities).
+        limits: whether the skeleton's limits are enforced (a dof at one is held).
+        step_box: the longest step on any dof (radians, metres for translations).
+        moves: the solver's own forward kinematics, wrap, feasibility test, evaluation and
+            second-order correction.
+
+    Returns:
+        ``(q_new, record)`` (the record's ``escape`` set), or ``None`` if ``q`` is no saddle
+        point or no step out of it keeps the levels above.
+    """
+    start = time.perf_counter()
+    k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+    if k is None:
+        return None
+    s, sk = problem, skeleton
+    held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
+    if limits:
+        held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
+    # Within the equalities, the held dofs and the user rows at their bounds: in the
+    # equalities' basis with the held dofs as rows, or in the dofs not held with the
+    # equalities as rows, whichever decomposition is narrower (a wide one is slow).
+    tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
+    if s.basis.shape[1] <= int(np.sum(~held)):
+        free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+    else:
+        inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
+        free = np.zeros((sk.n_dofs, inside.shape[1]))
+        free[~held] = inside
+    if k and free.shape[1]:
+        free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
+    if not free.shape[1]:
+        return None
+
+    r = residuals[k]
+    g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
+    m, per_joint = free.shape[1], POSES_PER_EVALUATION
+    if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
+        curvature, direction = lowest_curvature(
+            level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward), free
+        )
+    else:  # so many directions that their gradients' differences cost less
+        gradient = level_gradient(sk, s.tasks, s.dof_masks, levels[k].priority)
+        curvature, direction = most_negative_curvature(gradient, q, g, free)
+    rot = ~sk.dof_is_linear
+    scale = level_scale(levels[k].jacobian[:, rot])
+    if not curvature < -_SADDLE * scale * scale:
+        return None
+    direction = orient(direction, g, scale * float(np.linalg.norm(r)))
+    slope = float(g @ direction)
+    length = step_box / float(np.max(np.abs(direction)))
+    towards = s.G @ direction
+    ahead = towards > 1e-12
+    if ahead.any():  # no further than the nearest inequality (limits included)
+        length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
+    f0 = 0.5 * float(r @ r)
+    allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
+
+    def holds(e) -> bool:  # the levels above end no worse
+        return all(e[lv.priority] <= a for lv, a in zip(levels, allowed, strict=False))
+
+    for _ in range(_ESCAPE_TRIES):
+        q_new = moves.wrap(q + length * direction)
+        if moves.feasible(q_new):
+            evaluated = moves.evaluate(q_new)
+            if not holds(evaluated[1]):  # they move in its tangent space: put them back
+                q_new, evaluated = moves.correct(q_new, evaluated[0], k)
+            _, new_errors, new_residuals = evaluated
+            drop = slope * length + 0.5 * curvature * length * length
+            rn = new_residuals[k]
+            if (
+                0.5 * float(rn @ rn) <= f0 + 0.25 * drop
+                and holds(new_errors)
+                and moves.feasible(q_new)
+            ):
+                dq = q_new - q
+                return q_new, IterationRecord(
+                    errors=errors,
+                    step_norm=float(np.linalg.norm(dq)),
+                    clamping_passes=0,
+                    active=(),
+                    conflicting=(),
+                    seconds=time.perf_counter() - start,
+                    escape=True,
+                )
+        length *= 0.5
+    return None
+
+
+def level_gradient(
+    skeleton: Skeleton,
+    tasks: Sequence[Task],
+    dof_masks: Sequence[np.ndarray | None],
+    priority: int,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
+    ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
+    forward kinematics and every task's evaluation."""
+    sk = skeleton
+    members = [
+        (task, mask)
+        for task, mask in zip(tasks, dof_masks, strict=True)
+        if task.priority == priority
+    ]
+
+    def gradient(x: np.ndarray) -> np.ndarray:
+        kin = sk.forward(x)
+        g = np.zeros(sk.n_dofs)
+        for task, mask in members:
+            error, J = task.evaluate(kin)
+            g -= task.weight * ((J if mask is None else J * mask).T @ error)
+        return g
+
+    return gradient
+
+
+def level_curvature(
+    skeleton: Skeleton,
+    tasks: Sequence[Task],
+    dof_masks: Sequence[np.ndarray | None],
+    q: np.ndarray,
+    level: Level,
+    r: np.ndarray,
+    free: np.ndarray,
+    forward: Callable[[np.ndarray], Kinematics],
+) -> np.ndarray:
+    """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted
+    error|^2`` at ``q`` (``r``: its weighted error there), as the derivative of its
+    gradient ``-J^T r`` (each task's Jacobian cut to the dofs it recruits): per task,
+    ``w (J D)^T (J D)`` from the level's Jacobian plus ``w e . D^T (d^2 e) D`` from second
+    differences of its error alone, at every point they need in one batched pass
+    (:func:`difference_points`); of a task whose Jacobian is not its error's
+    derivative (an orientation's), both parts from second differences of ``w |e|^2 / 2``
+    (its gradient is ``-w J^T e`` all the same).  A task whose recruiting cuts a free
+    direction where it moves the task (one of several tasks of a level) differentiates its
+    cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
+    ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize."""
+    sk = skeleton
+    JD = level.jacobian @ free
+    whole = JD  # the tasks' Jacobians along the whole directions (cut ones: their own)
+    exact = np.ones(len(r), dtype=bool)  # the rows whose Jacobian is their derivative
+    cuts: dict[bytes, np.ndarray] = {}  # the directions cut by each mask that cuts them
+    members = []  # (task, its rows of the level, its mask's key or None)
+    start = 0
+    for task, mask in zip(tasks, dof_masks, strict=True):
+        if task.priority != level.priority:
+            continue
+        rows, key = slice(start, start + task.rows), None
+        start = rows.stop
+        exact[rows] = task.exact_jacobian
+        moves = ancestor_joints(sk, task)[sk.dof_joint]
+        if mask is not None and np.any(free[moves & ~mask]):
+            key = mask.tobytes()
+            cuts.setdefault(key, free * mask[:, None])
+            if task.exact_jacobian:
+                if whole is JD:
+                    whole = JD.copy()
+                J = task.evaluate(forward(q))[1]
+                whole[rows] = math.sqrt(task.weight) * (J @ free)
+        members.append((task, rows, key))
+    points = [difference_points(q, free)]
+    points += [difference_points(q, free, first=cut) for cut in cuts.values()]
+    groups = [None, *cuts]
+    ends = np.cumsum([0] + [len(p) for p in points])
+    rotations, positions = sk.world_frames(np.concatenate(points))
+    # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
+    values = np.zeros(ends[-1])
+    plain = np.zeros(len(r), dtype=bool)
+    for task, rows, key in members:
+        g = groups.index(key)
+        at = slice(ends[g], ends[g + 1])
+        errors = task.errors(sk, rotations[at], positions[at])
+        if task.exact_jacobian:
+            values[at] += errors @ (math.sqrt(task.weight) * r[rows])
+        else:
+            values[at] += 0.5 * task.weight * np.einsum("ij,ij->i", errors, errors)
+        plain[rows] = key is None
+    m = free.shape[1]
+    slopes = -(JD[plain].T @ r[plain])  # the plain tasks' part of the gradient, along free
+    hessian = second_derivatives(values[: ends[1]], m, slopes)
+    hessian += JD[exact].T @ whole[exact]
+    for g in range(1, len(points)):
+        hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
+    return hessian
+
+
+def reach(
+    skeleton: Skeleton,
+    tasks: Sequence[Task],
+    dof_masks: Sequence[np.ndarray | None],
+    priority: int,
+) -> np.ndarray:
+    """Per dof: may it move a task of level ``priority`` (it moves the task's effector,
+    and the task recruits it)?"""
+    sk = skeleton
+    out = np.zeros(sk.n_dofs, dtype=bool)
+    for task, mask in zip(tasks, dof_masks, strict=True):
+        if task.priority == priority:
+            moves = ancestor_joints(sk, task)[sk.dof_joint]
+            out |= moves if mask is None else moves & mask
+    return out

@@ -33,18 +33,10 @@ from .constraints import (
     compile_rows,
 )
 from .levels import Level, level_bands, level_damping, level_scale, stack_levels, task_rows
-from .recruiting import ancestor_joints, check_recruiting, recruited_joints
+from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
-from .saddle import (
-    difference_points,
-    free_directions,
-    lowest_curvature,
-    most_negative_curvature,
-    null_space,
-    orient,
-    second_derivatives,
-)
+from .saddle import Moves, escape
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -60,18 +52,6 @@ _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
-#: A saddle point: a level's error curves down faster than this times its scale squared
-#: (:func:`solver.levels.level_scale`) along a direction free to move.
-_SADDLE = 1e-3
-_TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
-_ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
-#: The saddle check's batch (:meth:`Solver._curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
-#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
-#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
-#: (session 9, the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints +
-#: 5.3`` poses.  The batch is used while it costs less: up to about 26 directions on 50 joints,
-#: 34 on 33.
-_POSES_PER_EVALUATION = (400.0, 5.3)
 
 
 @dataclass(frozen=True)
@@ -396,6 +376,11 @@ class Solver:
             self._last_kinematics = (key, self.skeleton.forward(q))
         return self._last_kinematics[1]
 
+    def _moves(self) -> Moves:
+        """The solver's own operations, for the escape from a saddle point."""
+        return Moves(self._forward, self._wrap, self._feasible,
+                     lambda x: self._levels(self._forward(x)), self._second_order)
+
     def _check_q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
@@ -552,7 +537,8 @@ class Solver:
         iterations crawl with growing steps, then speed up).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
-        curvature (:meth:`_escape`, a record with ``escape`` set) and the solve goes on."""
+        curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
+        goes on."""
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
@@ -581,13 +567,18 @@ class Solver:
                 )
             )
             done = converged or stalled or settled or len(records) >= max_iterations
-            escape = (
-                self._escape(q, levels, errors, residuals, tolerance)
-                if done and not converged and feasible and len(records) < max_iterations
+            escaped = (
+                escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
+                       self._limits, self.step_box or STEP_BOX, self._moves())
+                if self.escape_saddles
+                and done
+                and not converged
+                and feasible
+                and len(records) < max_iterations
                 else None
             )
-            if escape is not None:  # a saddle: step out of it, then iterate on
-                q, record = escape
+            if escaped is not None:  # a saddle: step out of it, then iterate on
+                q, record = escaped
                 records.append(record)
                 previous, optimum = errors, False
                 levels, errors, residuals = self._levels(self._forward(q))
@@ -692,186 +683,6 @@ class Solver:
             and gain_next <= 0.5 * gain
             and float(step @ step) <= float(y @ y)
         )
-
-    def _escape(self, q, levels, errors, residuals, tolerance):
-        """``(q_new, record)``: a step out of a saddle point of the most important level not
-        met, or ``None`` if ``q`` is not one (or ``escape_saddles`` is off).  The curvature
-        of its error is measured within the dofs that move it, keeping the levels above, the
-        equalities and the rows at their bounds unchanged to first order; if it curves down
-        (below ``-_SADDLE`` times the level's scale squared), the step goes along that
-        direction, downhill or else to a fixed side, as far as ``step_box`` (on every dof,
-        metres for translations; ``STEP_BOX`` if unbounded) and the inequalities allow,
-        halved until the error falls by a quarter of what the quadratic
-        model predicts with the levels above no worse (once put back on their goals by a
-        second-order correction, if the step pushed them off)."""
-        if not self.escape_saddles:
-            return None
-        start = time.perf_counter()
-        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
-        if k is None:
-            return None
-        s, sk = self._setup, self.skeleton
-        held = ~self._reach(levels[k].priority)
-        if self._limits:
-            held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-        # Within the equalities, the held dofs and the user rows at their bounds: in the
-        # equalities' basis with the held dofs as rows, or in the dofs not held with the
-        # equalities as rows, whichever decomposition is narrower (a wide one is slow).
-        tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
-        if s.basis.shape[1] <= int(np.sum(~held)):
-            free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
-        else:
-            inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
-            free = np.zeros((sk.n_dofs, inside.shape[1]))
-            free[~held] = inside
-        if k and free.shape[1]:
-            free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
-        if not free.shape[1]:
-            return None
-
-        r = residuals[k]
-        g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
-        m, per_joint = free.shape[1], _POSES_PER_EVALUATION
-        if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
-            curvature, direction = lowest_curvature(self._curvature(q, levels[k], r, free), free)
-        else:  # so many directions that their gradients' differences cost less
-            gradient = self._level_gradient(levels[k].priority)
-            curvature, direction = most_negative_curvature(gradient, q, g, free)
-        rot = ~sk.dof_is_linear
-        scale = level_scale(levels[k].jacobian[:, rot])
-        if not curvature < -_SADDLE * scale * scale:
-            return None
-        direction = orient(direction, g, scale * float(np.linalg.norm(r)))
-        slope = float(g @ direction)
-        length = (self.step_box or STEP_BOX) / float(np.max(np.abs(direction)))
-        towards = s.G @ direction
-        ahead = towards > 1e-12
-        if ahead.any():  # no further than the nearest inequality (limits included)
-            length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
-        f0 = 0.5 * float(r @ r)
-        allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
-
-        def holds(e) -> bool:  # the levels above end no worse
-            return all(e[lv.priority] <= a for lv, a in zip(levels, allowed, strict=False))
-
-        for _ in range(_ESCAPE_TRIES):
-            q_new = self._wrap(q + length * direction)
-            if self._feasible(q_new):
-                evaluated = self._levels(self._forward(q_new))
-                if not holds(evaluated[1]):  # they move in its tangent space: put them back
-                    q_new, evaluated = self._second_order(q_new, evaluated[0], k)
-                _, new_errors, new_residuals = evaluated
-                drop = slope * length + 0.5 * curvature * length * length
-                rn = new_residuals[k]
-                if (
-                    0.5 * float(rn @ rn) <= f0 + 0.25 * drop
-                    and holds(new_errors)
-                    and self._feasible(q_new)
-                ):
-                    dq = q_new - q
-                    return q_new, IterationRecord(
-                        errors=errors,
-                        step_norm=float(np.linalg.norm(dq)),
-                        clamping_passes=0,
-                        active=(),
-                        conflicting=(),
-                        seconds=time.perf_counter() - start,
-                        escape=True,
-                    )
-            length *= 0.5
-        return None
-
-    def _level_gradient(self, priority: int):
-        """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
-        ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
-        forward kinematics and every task's evaluation."""
-        s, sk = self._setup, self.skeleton
-        members = [
-            (task, mask)
-            for task, mask in zip(s.tasks, s.dof_masks, strict=True)
-            if task.priority == priority
-        ]
-
-        def gradient(x: np.ndarray) -> np.ndarray:
-            kin = sk.forward(x)
-            g = np.zeros(sk.n_dofs)
-            for task, mask in members:
-                error, J = task.evaluate(kin)
-                g -= task.weight * ((J if mask is None else J * mask).T @ error)
-            return g
-
-        return gradient
-
-    def _curvature(self, q, level, r, free) -> np.ndarray:
-        """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted
-        error|^2`` at ``q`` (``r``: its weighted error there), as the derivative of its
-        gradient ``-J^T r`` (each task's Jacobian cut to the dofs it recruits): per task,
-        ``w (J D)^T (J D)`` from the level's Jacobian plus ``w e . D^T (d^2 e) D`` from second
-        differences of its error alone, at every point they need in one batched pass
-        (:func:`solver.saddle.difference_points`); of a task whose Jacobian is not its error's
-        derivative (an orientation's), both parts from second differences of ``w |e|^2 / 2``
-        (its gradient is ``-w J^T e`` all the same).  A task whose recruiting cuts a free
-        direction where it moves the task (one of several tasks of a level) differentiates its
-        cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
-        ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize."""
-        s, sk = self._setup, self.skeleton
-        JD = level.jacobian @ free
-        whole = JD  # the tasks' Jacobians along the whole directions (cut ones: their own)
-        exact = np.ones(len(r), dtype=bool)  # the rows whose Jacobian is their derivative
-        cuts: dict[bytes, np.ndarray] = {}  # the directions cut by each mask that cuts them
-        tasks = []  # (task, its rows of the level, its mask's key or None)
-        start = 0
-        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
-            if task.priority != level.priority:
-                continue
-            rows, key = slice(start, start + task.rows), None
-            start = rows.stop
-            exact[rows] = task.exact_jacobian
-            moves = ancestor_joints(sk, task)[sk.dof_joint]
-            if mask is not None and np.any(free[moves & ~mask]):
-                key = mask.tobytes()
-                cuts.setdefault(key, free * mask[:, None])
-                if task.exact_jacobian:
-                    if whole is JD:
-                        whole = JD.copy()
-                    J = task.evaluate(self._forward(q))[1]
-                    whole[rows] = math.sqrt(task.weight) * (J @ free)
-            tasks.append((task, rows, key))
-        points = [difference_points(q, free)]
-        points += [difference_points(q, free, first=cut) for cut in cuts.values()]
-        groups = [None, *cuts]
-        ends = np.cumsum([0] + [len(p) for p in points])
-        rotations, positions = sk.world_frames(np.concatenate(points))
-        # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
-        values = np.zeros(ends[-1])
-        plain = np.zeros(len(r), dtype=bool)
-        for task, rows, key in tasks:
-            g = groups.index(key)
-            at = slice(ends[g], ends[g + 1])
-            errors = task.errors(sk, rotations[at], positions[at])
-            if task.exact_jacobian:
-                values[at] += errors @ (math.sqrt(task.weight) * r[rows])
-            else:
-                values[at] += 0.5 * task.weight * np.einsum("ij,ij->i", errors, errors)
-            plain[rows] = key is None
-        m = free.shape[1]
-        slopes = -(JD[plain].T @ r[plain])  # the plain tasks' part of the gradient, along free
-        hessian = second_derivatives(values[: ends[1]], m, slopes)
-        hessian += JD[exact].T @ whole[exact]
-        for g in range(1, len(points)):
-            hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
-        return hessian
-
-    def _reach(self, priority: int) -> np.ndarray:
-        """Per dof: may it move a task of level ``priority`` (it moves the task's effector,
-        and the task recruits it)?"""
-        s, sk = self._setup, self.skeleton
-        reach = np.zeros(sk.n_dofs, dtype=bool)
-        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
-            if task.priority == priority:
-                moves = ancestor_joints(sk, task)[sk.dof_joint]
-                reach |= moves if mask is None else moves & mask
-        return reach
 
     def _correct(self, q_new, evaluated, errors, tolerance):
         """A second-order correction (exact step only): a level met where the iteration

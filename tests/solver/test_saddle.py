@@ -13,8 +13,7 @@ import pytest
 from scipy.optimize import rosen, rosen_der, rosen_hess
 from test_solve import planar
 
-from solver import ComTask, OrientationTask, PositionTask, Solver
-from solver import solve as solve_module
+from solver import ComTask, OrientationTask, PositionTask, Solver, saddle
 from solver.body.models import build_model
 from solver.body.scenarios import figure_eight
 from solver.rotations import exp_map
@@ -22,9 +21,12 @@ from solver.saddle import (
     FD_STEP,
     difference_points,
     free_directions,
+    level_curvature,
+    level_gradient,
     lowest_curvature,
     most_negative_curvature,
     orient,
+    reach,
     second_derivatives,
 )
 
@@ -139,15 +141,16 @@ def test_a_levels_hessian_is_the_derivative_of_its_gradient(body, seed):
     sk = solver.skeleton
     q = np.clip(rng.normal(scale=0.1, size=sk.n_dofs), 0.9 * sk.lower, 0.9 * sk.upper)
     levels, _, residuals = solver._levels(sk.forward(q))
-    basis = solver._setup.basis
+    s = solver._setup
+    basis = s.basis
     cut = False
     for level, r in zip(levels, residuals, strict=True):
-        gradient = solver._level_gradient(level.priority)  # as the check took it before
+        gradient = level_gradient(sk, s.tasks, s.dof_masks, level.priority)  # as taken before
         random = np.linalg.qr(basis @ rng.normal(size=(basis.shape[1], 6)))[0]
         flat = free_directions(basis, level.jacobian)[:, :6]  # J D = 0
         assert np.abs(level.jacobian @ flat).max() < 1e-12
         for free in (random, flat):
-            hessian = solver._curvature(q, level, r, free)
+            hessian = level_curvature(sk, s.tasks, s.dof_masks, q, level, r, free, sk.forward)
             hessian = 0.5 * (hessian + hessian.T)
             truth = _differentiated(gradient, q, free, 1e-4, central=True)
             before = _differentiated(gradient, q, free, FD_STEP, central=False)
@@ -175,15 +178,17 @@ def test_a_wide_level_takes_the_same_curvature_from_its_gradients_differences():
     rng = np.random.default_rng(4)
     q = np.clip(rng.normal(scale=0.1, size=sk.n_dofs), 0.9 * sk.lower, 0.9 * sk.upper)
     levels, _, residuals = solver._levels(sk.forward(q))
-    reach = solver._reach(0)
+    s = solver._setup
+    reach_ = reach(sk, s.tasks, s.dof_masks, 0)
     free = np.zeros((sk.n_dofs, 40))
-    free[reach] = np.linalg.qr(rng.normal(size=(int(reach.sum()), 40)))[0]
-    m, (per_evaluation, per_joint) = 40, solve_module._POSES_PER_EVALUATION
+    free[reach_] = np.linalg.qr(rng.normal(size=(int(reach_.sum()), 40)))[0]
+    m, (per_evaluation, per_joint) = 40, saddle.POSES_PER_EVALUATION
     assert 1 + m * (m + 1) // 2 > m * (per_evaluation / len(sk) + per_joint)  # (the switch)
     g = -(levels[0].jacobian.T @ residuals[0])
-    value, vector = most_negative_curvature(solver._level_gradient(0), q, g, free)
+    value, vector = most_negative_curvature(level_gradient(sk, s.tasks, s.dof_masks, 0), q, g, free)
     batched, batched_vector = lowest_curvature(
-        solver._curvature(q, levels[0], residuals[0], free), free)
+        level_curvature(sk, s.tasks, s.dof_masks, q, levels[0], residuals[0], free, sk.forward),
+        free)
     assert value == pytest.approx(batched, rel=1e-4)
     assert abs(vector @ batched_vector) == pytest.approx(1.0, abs=1e-6)
 
