@@ -581,7 +581,7 @@ def _solve(S: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 #: The last few levels' damped models, by their matrix and settings (:func:`damped_qp`):
-#: the settle test's prediction (:meth:`solver.solve.Solver._optimal`) builds the model of
+#: the settle test's prediction (:func:`solver.settle.at_optimum`) builds the model of
 #: the most important level at the new point, and the next iteration's step (or the next
 #: frame's first, a warm-started solve beginning where the last one ended) builds it again
 #: at the same point from the same Jacobian, only its residual changed.  (Only levels not

@@ -16,14 +16,13 @@ Then a lexicographic line search: the most important level not yet met decides.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .active_set import FLOOR, HardRows, damped_qp, exact_step
+from .active_set import HardRows, exact_step
 from .clamping import cascaded_step
 from .constraints import (
     ConstraintError,
@@ -32,23 +31,25 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
-from .levels import Level, level_bands, level_damping, level_scale, stack_levels, task_rows
+from .levels import (
+    Evaluated,
+    Level,
+    level_bands,
+    level_damping,
+    stack_levels,
+    task_rows,
+)
+from .line_search import Corrections, TrustRegion, correct, judging_levels, search
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
 from .saddle import Moves, escape
+from .settle import at_optimum, no_progress
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
 _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
 # a row it adds again by 1e-10 a time against cycling: that is not a violation)
-_BACKTRACKS = 12  # most step reductions in solve()'s line search
-_DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
-_PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
-#: Most active-set iterations of a level in a second-order correction: an undamped level's QP
-#: is ill-conditioned, and a capped correction is still feasible (kept only if it helps).
-_CORRECTION_CAP = 10
-_MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
@@ -144,14 +145,11 @@ class Solver:
             )
         self.inequality_method = inequality_method
         self.step_box = step_box
-        self._box = step_box  # the trust region now: step_box, shrunk where steps failed
+        self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
-        # The second-order corrections' own working sets, one per kind (within the line
-        # search's step bound, or after it): undamped levels, at another point, so their sets
-        # are not the iteration's.
-        self._warm_correction: dict[bool, tuple[_Setup, tuple[tuple[int, ...], ...]]] = {}
+        self._corrections = Corrections()
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -393,7 +391,7 @@ class Solver:
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
         """One iteration from ``q``: the new configuration and its record."""
         q = self._check_q(q)
-        self._box = self.step_box  # the trust region a solve shrank is that solve's own
+        self._trust.reset(self.step_box)  # the trust region a solve shrank is its own
         start = time.perf_counter()
         kin = self.skeleton.forward(q)
         levels, errors, _ = self._levels(kin)
@@ -420,8 +418,8 @@ class Solver:
         s, sk = self._setup, self.skeleton
         n = sk.n_dofs
         box = np.full(n, np.inf)
-        if self._box is not None:
-            box[~sk.dof_is_linear] = self._box
+        if self._trust.box is not None:
+            box[~sk.dof_is_linear] = self._trust.box
         moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
         # (Never an empty box: a correction may always stay where it is.)
         upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
@@ -439,7 +437,7 @@ class Solver:
             return s.u_names[i]
         k, side = (i - len(s.U)) % sk.n_dofs, (i - len(s.U)) // sk.n_dofs
         limit = sk.upper[k] - q[k] if side == 0 else q[k] - sk.lower[k]
-        box = np.inf if self._box is None or sk.dof_is_linear[k] else self._box
+        box = np.inf if self._trust.box is None or sk.dof_is_linear[k] else self._trust.box
         if self._limits and limit <= box:
             return f"{sk.dof_names[k]} {'max' if side == 0 else 'min'}"
         return f"{sk.dof_names[k]} step"
@@ -532,8 +530,8 @@ class Solver:
         improved no level's error by more than that fraction of it with a step no longer than
         the one before, the second iteration at the earliest, or (exact step) the first
         whole iteration after which the next one, predicted from the new point, would gain
-        no more than that (:meth:`_optimal`) (``settled``: what an out-of-reach goal does,
-        where every further iteration would be wasted; near a singular pose the first
+        no more than that (:mod:`solver.settle`) (``settled``: what an out-of-reach goal
+        does, where every further iteration would be wasted; near a singular pose the first
         iterations crawl with growing steps, then speed up).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
@@ -542,12 +540,13 @@ class Solver:
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
+        exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
-        self._box = self.step_box
+        self._trust.reset(self.step_box)
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
-        optimum = False  # the last iteration reached its model's optimum (:meth:`_optimal`)
+        optimum = False  # the last iteration reached its model's optimum (at_optimum)
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
@@ -560,10 +559,7 @@ class Solver:
                     min_progress > 0.0
                     and previous is not None
                     and not growing
-                    and all(
-                        e <= tolerance or previous[p] - e <= min_progress * previous[p]
-                        for p, e in errors.items()
-                    )
+                    and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
             done = converged or stalled or settled or len(records) >= max_iterations
@@ -596,12 +592,15 @@ class Solver:
             # linearisation fails (an unreachable goal pulling across a singularity, say) is
             # shortened instead of oscillating.  Only from a feasible q: then every point
             # between feasible steps is feasible too, the constraints being linear.
-            judge = self._judge(levels, residuals, errors, dq, tolerance) if feasible else None
+            judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
-            taken, trial, whole = self._search(q, dq, judge, residuals, partial, tolerance)
-            self._adapt_box(dq, taken, whole)
+            second_order = self._second_order if exact else None
+            taken, trial, whole = search(q, dq, judge, residuals, partial, tolerance,
+                                         self._trial, second_order)
+            if exact:
+                self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
-            q_new, evaluated = self._correct(q_tried, evaluated, errors, tolerance)
+            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
@@ -616,265 +615,47 @@ class Solver:
             records.append(record)
             optimum = (
                 min_progress > 0.0
+                and exact
                 and taken is dq
                 and not corrected
-                and self._optimal(q, levels, residuals, dq, partial, record, new_levels,
-                                  new_residuals, new_errors, tolerance, min_progress)
+                and at_optimum(
+                    q, levels, residuals, dq, partial, record.active, evaluated, tolerance,
+                    min_progress, basis=self._setup.basis, hard_ab=self._setup.hard_ab,
+                    working=self._warm[1][0] if self._warm is not None and self._warm[1] else (),
+                    rank_tol=self.rank_tol, damping=self.damping, band=self.damping_band,
+                    relative=self.relative_damping, rotational=self._rotational,
+                    pull_back=self._pull_back,
+                )
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
 
-    def _optimal(self, q, levels, residuals, dq, partial, record, new_levels, new_residuals,
-                 new_errors, tolerance, min_progress) -> bool:
-        """Would the next iteration improve no level by more than ``min_progress``, after a
-        whole exact step (all of it kept by the line search, no correction)?  Only when the
-        most important level is the only one not met, no row of the step bound binds and its
-        target was not clamped (else the step stopped short of its model's optimum).
-
-        The next iteration's step is predicted from the new point: the level's damped model
-        there (``min |M y - r|^2 + y^T D y``, as :func:`solver.active_set.exact_step` builds
-        it) within the rows of its working set held at their bounds (the rows are linear: they
-        stay there), valid while each of them still blocks (its multiplier is not negative;
-        else no settling).  The solve settles when that step lowers ``|r|^2 / 2`` by less
-        than ``min_progress`` of ``|r|^2`` (the rule between two iterations, in squares),
-        less than half of what this step gained, and is no longer than it: a solve that
-        crawls near a singular pose, and would speed up, goes on."""
-        if self.inequality_method != "exact" or partial is None or not levels:
-            return False
-        if new_errors[levels[0].priority] <= tolerance:  # met (if all are: converged)
-            return False
-        if any(new_errors[lv.priority] > tolerance for lv in levels[1:]):
-            return False
-        if any(name.endswith(" step") for name in record.active):
-            return False
-        level, r, r_new = levels[0], residuals[0], new_residuals[0]
-        if not np.array_equal(level.target, r):  # (the new point's feasibility: solve's)
-            return False
-        basis = self._setup.basis
-        new_level = new_levels[0]
-        if not np.array_equal(new_level.target, r_new):
-            return False
-        Jz = new_level.jacobian @ basis
-        lam = level_damping(new_levels[:1] if np.isscalar(self.damping) else new_levels,
-                            self.damping, self.relative_damping, self._rotational)[0]
-        floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
-        band = level_bands(new_levels, self.damping_band, self.relative_damping,
-                           self._rotational)
-        band = band[0] if isinstance(band, list) else band
-        model, _, _ = damped_qp(Jz, r_new, lam, floor, self.rank_tol, band, self._setup.hard_ab,
-                                None)
-        k_inv = model.hinv  # (M^T M + D)^-1, the level's QP as the step builds it
-
-        g = Jz.T @ r_new  # the level's descent direction there
-        step = k_inv(g)
-        working = self._warm[1][0] if self._warm is not None and self._warm[1] else ()
-        if working:
-            A = self._setup.hard_ab[list(working)]
-            nu = np.linalg.lstsq(A @ k_inv(A.T), A @ step, rcond=None)[0]
-            if np.any(nu < 0.0):
-                return False
-            step = k_inv(g - A.T @ nu)
-        moved = Jz @ step
-        gain_next = float(g @ step) - 0.5 * float(moved @ moved)
-        y = basis.T @ (partial[0] - self._pull_back(q))  # this iteration's own step
-        predicted = r - level.jacobian @ dq
-        gain = 0.5 * (float(r @ r) - float(predicted @ predicted))
-        return (
-            gain_next <= min_progress * float(r_new @ r_new)
-            and gain_next <= 0.5 * gain
-            and float(step @ step) <= float(y @ y)
-        )
-
-    def _correct(self, q_new, evaluated, errors, tolerance):
-        """A second-order correction (exact step only): a level met where the iteration
-        started that the lower levels' motion pushed off (they move in its tangent space,
-        not on its manifold) is put back at once by a step of the levels down to it, so
-        every iteration ends with the higher levels met.  Kept only if it helps them."""
-        levels, new_errors, _ = evaluated
-        if self.inequality_method != "exact":
-            return q_new, evaluated
-        broken = [
-            i
-            for i, level in enumerate(levels)
-            if errors[level.priority] <= tolerance < new_errors[level.priority]
-        ]
-        if not broken or max(broken) == len(levels) - 1:
-            return q_new, evaluated
-        m = max(broken) + 1
-        q_c, corrected = self._second_order(q_new, levels, m)
-        before = [new_errors[level.priority] for level in levels[:m]]
-        after = [corrected[1][level.priority] for level in levels[:m]]
-        if after <= before:  # lexicographically no worse for the corrected levels
-            return q_c, corrected
-        return q_new, evaluated
-
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
-        step from there, the lower levels left out) and its evaluation ``(q_c, levels)``;
-        with ``origin``, the whole iteration from there stays within the step bound."""
+        step from there, the lower levels left out, :meth:`Corrections.step`) and its
+        evaluation ``(q_c, levels)``; with ``origin``, the whole iteration from there stays
+        within the step bound."""
         s = self._setup
-        damping = [0.0] * m  # undamped (Gauss-Newton): a correction is small, the box bounds it
-        seeds = self._correction_seeds(m, origin is None)
-        step = exact_step(
-            levels[:m],
+        main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
+        step = self._corrections.step(
+            levels,
+            m,
             s.basis,
             self._pull_back(q_new),
-            damping,
             HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
-            None,
             self.rank_tol,
             level_bands(levels, self.damping_band, self.relative_damping, self._rotational)[:m]
             if self.damping_band is not None
             else None,
-            seeds,
-            cap=_CORRECTION_CAP,
+            s,
+            main,
+            origin is None,
         )
-        self._warm_correction[origin is None] = (s, step.working)
-        q_c = self._wrap(q_new + step.dq)
-        return q_c, self._levels(self._forward(q_c))
+        return self._trial(q_new + step.dq)
 
-    def _correction_seeds(self, m: int, after: bool) -> list[tuple[int, ...]] | None:
-        """Each of the first ``m`` levels' seeds for a second-order correction (``after``
-        the line search, or within it): the last such correction's working set of that
-        level, else the last iteration's (the KKT point is unique: the seeds change only how
-        fast it is found)."""
-        s = self._setup
-        main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
-        kept = self._warm_correction.get(after)
-        last = kept[1] if kept is not None and kept[0] is s else ()
-        seeds = [
-            last[k] if k < len(last) and last[k] else main[k] if k < len(main) else ()
-            for k in range(m)
-        ]
-        return seeds if any(seeds) else None
-
-    def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
-        """The trust region of the next iteration: shrunk (at most by half) to the largest
-        dof change the line search kept when it had to shorten the whole step (``whole``:
-        the deciding level's own linearisation failed), grown back (up to ``step_box``)
-        when a full step filled it."""
-        if self._box is None or self.inequality_method != "exact":
-            return
-        rot = ~self.skeleton.dof_is_linear
-        kept = float(np.max(np.abs(taken[rot]), initial=0.0))
-        if whole:
-            self._box = max(kept, 0.5 * self._box, _MIN_BOX * self.step_box)
-        elif kept >= 0.5 * self._box:
-            self._box = min(2.0 * self._box, self.step_box)
-
-    def _search(self, q, dq, judges, residuals, partial, tolerance):
-        """The step the line search keeps, its evaluation ``(q_new, levels)``, and whether
-        the whole step had to be shortened (its linearisation failed).
-
-        A trial is kept if one of the judging levels (:meth:`_judge`) decreases its merit
-        by a tenth of what it predicts: its error plus ``_PENALTY`` times how far the
-        levels above it end worse than they were (or than the tolerance).  The first
-        judge is the most important; a lower one decides when it cannot, so a level that
-        gains little (damped, or held by its rows) does not freeze the levels below it.
-        With the exact step, a full step that pushed the levels above a judge off (the lower
-        levels move in their tangent space, not on their manifold: the Maratos effect) is
-        judged again once they are corrected (:meth:`_second_order`); shortened steps are
-        not corrected (each correction is a step of its own)."""
-
-        def evaluate(step):
-            q_new = self._wrap(q + step)
-            return q_new, self._levels(self._forward(q_new))
-
-        first = evaluate(dq)
-        if judges is None:
-            return dq, first, False
-        def norms(levels_residuals) -> list[float]:
-            return [math.sqrt(float(r @ r)) for r in levels_residuals]
-
-        start = norms(residuals)
-        allowed = [max(e, tolerance) for e in start]
-
-        def merit(errors: list[float], k: int) -> float:
-            excess = sum(max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False))
-            return errors[k] + _PENALTY * excess
-
-        k, slope = judges[0]
-        phi0 = merit(start, k)
-
-        def kept(errors: list[float], fraction: float) -> bool:
-            if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
-                return True
-            # A lower judge decides only if no level above it ends any worse.
-            return any(
-                errors[j] <= start[j] - 0.1 * fraction * rate
-                and all(e <= a for e, a in zip(errors[:j], allowed, strict=False))
-                for j, rate in judges[1:]
-            )
-
-        def attempt(step, fraction: float, result=None):
-            """``(step, result)`` if kept, else ``None``; and its first-judge merit."""
-            result = evaluate(step) if result is None else result
-            errors = norms(result[1][2])
-            return ((step, result) if kept(errors, fraction) else None), merit(errors, k)
-
-        found, phi_t = attempt(dq, 1.0, first)
-        m = judges[-1][0]  # the levels above every judge
-        if (
-            found is None
-            and self.inequality_method == "exact"
-            and any(e > a for e, a in zip(norms(first[1][2])[:m], allowed, strict=False))
-        ):
-            corrected = self._second_order(first[0], first[1][0], m, q)
-            if kept(norms(corrected[1][2]), 1.0):
-                found = (corrected[0] - q, corrected)
-        if found is not None:
-            return (*found, False)
-        search = dq
-        base = partial[k] if partial is not None else None
-        if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
-            # Shorten the levels below k: base + t (dq - base); the first-order decrease of
-            # level k is the same for every t (they are pinned not to change it).
-            at_base, phi_b = attempt(base, 1.0)
-            if at_base is not None:
-                goal, t = phi0 - 0.1 * slope, 1.0
-                for _ in range(_BACKTRACKS):
-                    # The t where a parabola in t through phi_b and phi_t meets the goal.
-                    t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
-                    if t < 0.02:
-                        break
-                    found, phi_t = attempt(base + t * (dq - base), 1.0)
-                    if found is not None:
-                        return (*found, False)
-                return (*at_base, False)
-            search, phi_t = base, phi_b  # the same first-order decrease as dq
-        fraction = 1.0
-        for _ in range(_BACKTRACKS):
-            # The minimiser of the parabola through phi0 (slope -slope) and phi, kept
-            # within [0.1, 0.5] of the fraction tried.
-            curvature = phi_t - phi0 + slope * fraction
-            guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
-            fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
-            found, phi_t = attempt(fraction * search, fraction)
-            if found is not None:
-                return (*found, True)
-        step = fraction * search
-        return step, evaluate(step), True
-
-    @staticmethod
-    def _judge(levels, residuals, errors, dq, tolerance) -> list[tuple[int, float]] | None:
-        """The levels that may judge ``dq``, each with its rate: those not yet within
-        ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
-        small fraction of it, most important first (the first decides; the others may when
-        it cannot).  If there is none, the most important level the step improves at all;
-        ``None`` if the step improves none.  A level at its optimum out of reach (no
-        first-order decrease) does not judge; the levels below it may still progress."""
-        judges, fallback = [], None
-        for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-            norm = float(np.linalg.norm(r))
-            if errors[level.priority] <= tolerance or norm <= 0.0:
-                continue
-            slope = float(r @ (level.jacobian @ dq)) / norm
-            if slope > _DECIDES * norm and slope > 1e-14:
-                judges.append((k, slope))
-            elif fallback is None and slope > 1e-14:
-                fallback = (k, slope)
-        if judges:
-            return judges
-        return [fallback] if fallback is not None else None
+    def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
+        """``q`` reparametrized (in place) and its evaluation."""
+        q = self._wrap(q)
+        return q, self._levels(self._forward(q))
 
     def _feasible(self, q: np.ndarray) -> bool:
         """Whether ``q`` meets the equalities and inequalities (the last answer reused for
