@@ -3,15 +3,18 @@
 >>> solver = Solver(skeleton, tasks, equalities, inequalities)    # doctest: +SKIP
 >>> result = solver.solve(q0, max_iterations=50, tolerance=1e-6)  # doctest: +SKIP
 
-Each iteration: forward kinematics, every task's error and Jacobian, then one prioritized step
-with the inequalities.  By default that step is exact (:func:`solver.active_set.exact_step`):
-the user inequalities, the joint limits and a per-dof trust region are hard rows, and each
-priority level is a damped least-squares QP in what the levels above leave free, solved by a
-primal active set (add the first blocking row, release by the multiplier's sign), warm-started
-from the last iteration and the last solve.  ``inequality_method="clamping"`` gives the paper's
-clamping loop of its Fig. 2 instead (:func:`solver.clamping.cascaded_step`: violated inequalities
-are clamped at their bound, user-defined first, and the stage solved again, never released).
-Then a lexicographic line search: the most important level not yet met decides.
+Each iteration: forward kinematics, every task's error and Jacobian stacked by priority
+(:mod:`solver.levels`), then one prioritized step with the inequalities.  By default that step
+is exact (:func:`solver.active_set.exact_step`): the user inequalities, the joint limits and a
+per-dof trust region are hard rows, and each priority level is a damped least-squares QP in
+what the levels above leave free, solved by a primal active set (add the first blocking row,
+release by the multiplier's sign), warm-started from the last iteration and the last solve.
+``inequality_method="clamping"`` gives the paper's clamping loop of its Fig. 2 instead
+(:func:`solver.clamping.cascaded_step`: violated inequalities are clamped at their bound,
+user-defined first, and the stage solved again, never released).  Then a lexicographic line
+search (:mod:`solver.line_search`): the most important level not yet met decides.  Where a
+solve would stop short of its goals at a saddle point it steps out of it (:mod:`solver.saddle`);
+where they are out of reach it settles (:mod:`solver.settle`).
 """
 
 from __future__ import annotations
