@@ -1,4 +1,4 @@
-"""The periodic grid (issue 16) at a reduced size: the command runs, its keys are there, a farm's
+"""The periodic grid at a reduced size: the command runs, its keys are there, a farm's
 one-task runs merge into the same result, and the posture measures match geometry.
 
 The verdict itself is not checked here (it is what the full-size run reports,

@@ -273,8 +273,8 @@ def _largest_turn(skeleton, q_a, q_b) -> float:
 
 @pytest.mark.parametrize("forward", [0.03, 0.0], ids=["3cm-forward", "on-the-line"])
 @pytest.mark.parametrize("spine", ["coupled24", "coupled8"])
-def test_issue_12_head_goal_below_the_head_on_an_eight_is_followed_smoothly(spine, forward):
-    """Issue 12's live case without Blender, at the add-on's defaults: the isolated spine's
+def test_a_head_goal_below_the_head_on_an_eight_is_followed_smoothly(spine, forward):
+    """The live head-goal case without Blender, at the add-on's defaults: the isolated spine's
     head goal 8 cm down (out of reach) and 3 cm forward or on the straight spine's singular
     line, then a 6 cm figure-eight over 48 frames, twice, each frame warm-started from the
     last.  Without the escape the solves stop on saddle points and leave them later in one

@@ -1,4 +1,4 @@
-"""What a warm-started solve reuses from the last one (issue 14, session 9): the damped model
+"""What a warm-started solve reuses from the last one: the damped model
 of a level by its matrix, the position Jacobians by the kinematics, the feasibility by the
 configuration.  Each must give exactly what computing afresh gives."""
 
