@@ -668,6 +668,16 @@ def exact_step(
     ``cap``: most active-set iterations per level (default ``4 r + 20``).  ``predict``:
     each level first tries the primal-dual predictor (``False``: the primal method alone;
     the step is the same, only found more slowly).
+
+    Args:
+        levels: the levels, most important first.
+        basis: an orthonormal basis of what the equalities leave free (columns).
+        dq0: the step back onto the equalities.
+        band: the damping band, one for all levels or one per level (``None``: none).
+
+    Returns:
+        The step, with each level's working set (the next iteration's seeds), the step once
+        each level was solved (``partial``) and what the active sets did.
     """
     r = basis.shape[1]
     AB = rows.AB

@@ -169,6 +169,16 @@ def prioritized_step(
     filtering); ``None`` damps every direction (classic damped least squares).  Away from
     singularities the step is then the exact Gauss-Newton one and converges in fewer
     iterations; near them it is as safe.
+
+    Args:
+        levels: the levels, most important first.
+        basis: what the equalities leave free (orthonormal columns, or the projector ``P0``).
+        dq0: the step back onto the equalities.
+        damping: one absolute damping for every level, or one per level.
+        rank_tol: singular values at or below it are left out.
+
+    Returns:
+        The step ``dq``, the working rows left out, and each level's rank.
     """
     state = _State(np.zeros(basis.shape[1]), None)
     conflicting: tuple[int, ...] = ()
@@ -214,7 +224,17 @@ def cascaded_step(
     directions (steps of hundreds of radians), a constraint that only a lower level pushes
     against never restricts a higher level (priorities stay strict with inequalities too),
     and a constraint is in the working set only while a step pushes against it.
-    ``band``: as in :func:`prioritized_step`.
+
+    Args:
+        levels, basis, dq0, damping, joint_space, rank_tol, step_limit, band: as in
+            :func:`prioritized_step`.
+        violations: the inequalities a candidate step breaks, most important first.
+        q: the configuration the step starts from.
+        max_passes: most stages solved in all; what is still violated then is reported.
+
+    Returns:
+        The step, the names of the rows left out or left violated (``conflicting``), each
+        level's rank, the names of the clamped rows (``active``) and the passes.
     """
     n_stages = len(levels) + 2
     state = _State(np.zeros(basis.shape[1]), None)

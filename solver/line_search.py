@@ -129,7 +129,16 @@ def judging_levels(
     small fraction of it, most important first (the first decides; the others may when
     it cannot).  If there is none, the most important level the step improves at all;
     ``None`` if the step improves none.  A level at its optimum out of reach (no
-    first-order decrease) does not judge; the levels below it may still progress."""
+    first-order decrease) does not judge; the levels below it may still progress.
+
+    Args:
+        levels, residuals, errors: the levels at the iteration's start, their weighted
+            errors and their error norms by priority.
+
+    Returns:
+        ``(k, rate)`` per judge (``k``: its index in ``levels``; ``rate``: the first-order
+        decrease of its weighted error along ``dq``), or ``None``.
+    """
     chosen, fallback = [], None
     for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
         norm = float(np.linalg.norm(r))

@@ -325,7 +325,15 @@ def level_gradient(
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
     ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
-    forward kinematics and every task's evaluation."""
+    forward kinematics and every task's evaluation.
+
+    Args:
+        tasks, dof_masks: the solver's tasks and, per task, the dofs it may move (``None``:
+            all it can).
+
+    Returns:
+        The gradient as a function of the configuration.
+    """
     sk = skeleton
     members = [
         (task, mask)
@@ -364,7 +372,16 @@ def level_curvature(
     (its gradient is ``-w J^T e`` all the same).  A task whose recruiting cuts a free
     direction where it moves the task (one of several tasks of a level) differentiates its
     cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
-    ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize."""
+    ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize.
+
+    Args:
+        tasks, dof_masks: as in :func:`level_gradient`.
+        free: the directions (orthonormal columns, joint space).
+        forward: forward kinematics (the solver's reuses its last answer).
+
+    Returns:
+        The ``(m, m)`` Hessian for ``m`` free directions, not yet symmetrized.
+    """
     sk = skeleton
     JD = level.jacobian @ free
     whole = JD  # the tasks' Jacobians along the whole directions (cut ones: their own)
@@ -420,8 +437,9 @@ def reach(
     dof_masks: Sequence[np.ndarray | None],
     priority: int,
 ) -> np.ndarray:
-    """Per dof: may it move a task of level ``priority`` (it moves the task's effector,
-    and the task recruits it)?"""
+    """Per dof (a boolean mask): may it move a task of level ``priority`` (it moves the
+    task's effector, and the task recruits it)?  ``tasks``, ``dof_masks``: as in
+    :func:`level_gradient`."""
     sk = skeleton
     out = np.zeros(sk.n_dofs, dtype=bool)
     for task, mask in zip(tasks, dof_masks, strict=True):

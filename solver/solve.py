@@ -539,7 +539,19 @@ class Solver:
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
         curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
-        goes on."""
+        goes on.
+
+        Args:
+            q0: the start (its dofs in the skeleton's order; not changed).
+            tolerance: a level is met when its error norm is at most this.
+            min_step: a step shorter than this (its norm) ends the solve.
+            min_progress: the fraction of its error a level must gain an iteration (0: no
+                settle test).
+
+        Returns:
+            The last configuration, its error per level, whether it converged or settled,
+            and a record per iteration.
+        """
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()

@@ -349,7 +349,18 @@ def adopt_spine(
     """The coupled spine for a chain: ``pelvis`` is the pelvis bone's head (taken at the hip
     joints' height), ``spine`` the bones from the pelvis up (each turning at its head),
     ``head`` the head bone (its head is the skull base).  ``stature`` defaults to the one the
-    chain's height implies."""
+    chain's height implies.
+
+    Args:
+        up, facing: the body's up and facing directions, in the bones' space (normalized
+            here; only the part of ``facing`` square to ``up`` counts).
+        body_mass: the whole body's mass (kg), for the spine bones' masses.
+        data: replaces ``data/spine_ranges.toml`` (:func:`solver.body.data.load_spine_ranges`).
+
+    Returns:
+        The spine bones (pelvis to head) then the head bone, each with what it stands for and
+        its limits; the coupling between them; the pelvis's mass and the estimates.
+    """
     data = load_spine_ranges() if data is None else data
     if not spine:
         raise AdoptionError("the chain has no spine bone between the pelvis and the head")
