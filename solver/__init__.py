@@ -10,10 +10,11 @@ Pure Python and numpy, no Blender.  The pieces, in the order data flows through 
 - :mod:`solver.levels`: the tasks at one configuration, stacked by priority;
 - :mod:`solver.active_set`: the exact prioritized step; :mod:`solver.clamping`: the paper's
   clamping step (and the plain prioritized recursion);
-- :mod:`solver.solve`: the solver and its loop;
+- :mod:`solver.line_search`, :mod:`solver.saddle`, :mod:`solver.settle`: what an iteration
+  keeps of its step, the escape from saddle points, when a solve out of reach stops;
+- :mod:`solver.solve`: the solver and its loop (:mod:`solver.results`: what it returns);
 - :mod:`solver.body`: the H-Anim humanoid, the four spine models, adoption of a user's chain
-  and the paper's set-ups;
-- :mod:`solver.mjcf`: a skeleton as MuJoCo MJCF text (for the peer benchmark, no MuJoCo needed).
+  and the paper's set-ups.
 """
 
 from .constraints import ConstraintError, LinearEquality, LinearInequality

@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body.models import build_model
-from ..body.scenarios import HIGH
-from ..body.scenarios import periodic as periodic_scenario
-from ..constraints import compile_rows
-from . import metrics as mt
+from experiments import metrics as mt
+from solver.body.models import build_model
+from solver.body.scenarios import HIGH
+from solver.body.scenarios import periodic as periodic_scenario
+from solver.constraints import compile_rows
 
 MODELS = ("coupled8", "uncoupled8")
 CYCLES = 2000
@@ -250,7 +250,7 @@ def run(
 
 
 def _figures(out: Path, sims: dict, marks: list[int]) -> None:
-    from . import figures as plots
+    from experiments import figures as plots
 
     grid = []
     for name in ("uncoupled8", "coupled8"):

@@ -15,9 +15,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..body.hanim import SPINE_REGIONS
-from ..body.models import Model
-from .metrics import bone_regions, spine_bones
+from experiments.metrics import bone_regions, spine_bones
+from solver.body.hanim import SPINE_REGIONS
+from solver.body.models import Model
 
 REGION_COLOURS = {
     "lumbar": "tab:orange",

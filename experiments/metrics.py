@@ -15,11 +15,11 @@ from itertools import pairwise
 
 import numpy as np
 
-from ..body.hanim import SPINE_REGIONS
-from ..body.models import Model
-from ..constraints import compile_rows
-from ..rotations import swing_twist
-from ..skeleton import Skeleton
+from solver.body.hanim import SPINE_REGIONS
+from solver.body.models import Model
+from solver.constraints import compile_rows
+from solver.rotations import swing_twist
+from solver.skeleton import Skeleton
 
 #: Angles (radians) smaller than this are taken as "no bending" by the sign-change counts.
 THRESHOLD = 1e-3
@@ -162,7 +162,7 @@ def rotating_bones(skeleton: Skeleton) -> list[str]:
 
 def level_names(priorities: Sequence[int]) -> dict[int, str]:
     """Names of the scenarios' priorities (:mod:`solver.body.scenarios`)."""
-    from ..body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
+    from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
 
     names = {HIGHEST: "highest", HIGH: "high", MIDDLE: "middle", LOW: "low"}
     return {p: names.get(p, str(p)) for p in priorities}
