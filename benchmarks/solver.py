@@ -25,8 +25,9 @@ import time
 import numpy as np
 
 from benchmarks.measure import median_seconds, table
+from solver.clamping import prioritized_step
 from solver.constraints import LinearEquality
-from solver.pik import prioritized_step
+from solver.levels import level_damping
 from solver.skeleton import Joint, JointType, Skeleton
 from solver.solve import METHODS, Solver
 from solver.tasks import PositionTask
@@ -107,7 +108,9 @@ def iteration_floor(solver: Solver, q: np.ndarray, repeats: int) -> dict:
     clamping loop costs on top."""
     kin = solver.skeleton.forward(q)
     levels = solver._levels(kin)[0]
-    dq0, damping, basis = solver._pull_back(q), solver._level_damping(levels), solver._setup.basis
+    dq0, basis = solver._pull_back(q), solver._setup.basis
+    rot = ~solver.skeleton.dof_is_linear
+    damping = level_damping(levels, solver.damping, solver.relative_damping, rot)
     parts = {
         "fk_ms": median_seconds(lambda: solver.skeleton.forward(q), repeats) * 1e3,
         "levels_ms": median_seconds(lambda: solver._levels(kin), repeats) * 1e3,
@@ -149,8 +152,8 @@ def bench_chains(dofs, levels, iterations: int, repeats: int) -> list[dict]:
 
 def bench_humanoid(iterations: int, repeats: int) -> list[dict]:
     """The full humanoid with each spine model and the balance experiment's tasks."""
-    from solver.models import SPINES, build_model
-    from solver.scenarios import balance_solver
+    from solver.body.models import SPINES, build_model
+    from solver.body.scenarios import balance_solver
 
     rows = []
     for spine, method in ((s, m) for m in METHODS for s in SPINES):

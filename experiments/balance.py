@@ -2,7 +2,7 @@
 
 Centre of mass over the left foot (highest), left toes and heel on the ground (high), both
 hands forward and the right toes backward (middle), the head looking forward (low)
-(:func:`solver.scenarios.balance`).  The metric of interest is the torsion of each vertebra
+(:func:`solver.body.scenarios.balance`).  The metric of interest is the torsion of each vertebra
 and how often its direction changes inside a region.
 """
 
@@ -15,8 +15,8 @@ import numpy as np
 
 from experiments import metrics as mt
 from experiments.metrics import method_options as _method
-from solver.models import build_model
-from solver.scenarios import balance as balance_scenario
+from solver.body.models import build_model
+from solver.body.scenarios import balance as balance_scenario
 
 MODELS = ("coupled8", "uncoupled8")
 MAX_ITERATIONS = 300

@@ -16,8 +16,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from experiments.metrics import bone_regions, spine_bones
-from solver.hanim import SPINE_REGIONS
-from solver.models import Model
+from solver.body.hanim import SPINE_REGIONS
+from solver.body.models import Model
 
 REGION_COLOURS = {
     "lumbar": "tab:orange",

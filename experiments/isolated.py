@@ -1,7 +1,7 @@
 """The isolated spine (paper Fig. 4-6): coupled24 against uncoupled24.
 
 The 24-vertebra spine alone (``body="spine"``), the head's orientation at high priority and a
-conflicting head position at low priority (:func:`solver.scenarios.isolated`).  Each model is
+conflicting head position at low priority (:func:`solver.body.scenarios.isolated`).  Each model is
 solved from the straight rest pose; the per-iteration records give the convergence figure,
 the final pose the posture and swing figures and the curvature metrics.
 """
@@ -15,8 +15,8 @@ import numpy as np
 
 from experiments import metrics as mt
 from experiments.metrics import method_options as _method
-from solver.models import build_model
-from solver.scenarios import isolated as isolated_scenario
+from solver.body.models import build_model
+from solver.body.scenarios import isolated as isolated_scenario
 
 MODELS = ("coupled24", "uncoupled24")
 MAX_ITERATIONS = 150

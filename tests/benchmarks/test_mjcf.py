@@ -15,7 +15,7 @@ import pytest
 
 from benchmarks.mjcf import TINY_MASS, MjcfModel, export, quaternions_to_rotvecs
 from solver import Joint, JointType, Skeleton
-from solver.models import SPINES, build_model
+from solver.body.models import SPINES, build_model
 from solver.rotations import quaternion_multiply, quaternion_to_rotvec, rotvec_to_quaternion
 
 
