@@ -1,7 +1,7 @@
 """The periodic claim over a grid of set-ups and perturbed starts.
 
 The paper (5.2.2) shows one run; its outcome depends on the set-up, so this reruns the
-figure-eight (:func:`solver.scenarios.periodic`) over a grid of **conditions** and, in each,
+figure-eight (:func:`solver.body.scenarios.periodic`) over a grid of **conditions** and, in each,
 several **starts**, and reports the coupled/uncoupled comparison as distributions.
 
 A condition (:class:`Condition`, named like ``spine8_iter3_size0.5_frames30_none``) is:
@@ -49,9 +49,9 @@ import numpy as np
 from experiments import metrics as mt
 from experiments import plausibility as pl
 from experiments.periodic import MEASURES, drift_row
-from solver.models import build_model
-from solver.scenarios import HIGH
-from solver.scenarios import periodic as periodic_scenario
+from solver.body.models import build_model
+from solver.body.scenarios import HIGH
+from solver.body.scenarios import periodic as periodic_scenario
 from solver.tasks import PostureTask
 
 SPINES = {8: ("coupled8", "uncoupled8"), 24: ("coupled24", "uncoupled24")}

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..solver.adoption import Coupling
+from ..solver.body.adoption import Coupling
 from ..solver.constraints import LinearEquality, LinearInequality, compile_rows
 from ..solver.recruiting import coupling_groups
 from ..solver.skeleton import Joint, Skeleton, SkeletonError

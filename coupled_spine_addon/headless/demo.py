@@ -29,7 +29,7 @@ import numpy as np
 from mathutils import Vector
 
 from ..bridge import proxy
-from ..solver.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
+from ..solver.body.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
 from ..solving import armature, bake, periodic
 from .common import Progress, save_blend_atomic
 

@@ -35,8 +35,9 @@ from ..bridge import description, pose, renames
 from ..bridge.goals import goal_loop, goal_problem, read_goals
 from ..solver.constraints import ConstraintError
 from ..solver.recruiting import RecruitingError, recruited_joints
+from ..solver.results import SolveResult
 from ..solver.skeleton import SkeletonError
-from ..solver.solve import Solver, SolveResult
+from ..solver.solve import Solver
 from ..solver.tasks import PostureTask, Task, TaskError
 from . import rigwatch
 

@@ -18,7 +18,7 @@ from experiments import grid
 from experiments import plausibility as pl
 from experiments.__main__ import main
 from experiments.periodic import simulate as periodic_simulate
-from solver.models import build_model
+from solver.body.models import build_model
 from solver.solve import Solver
 
 CONDITION = "spine8_iter1_size0.5_frames8_none"

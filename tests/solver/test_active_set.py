@@ -13,7 +13,8 @@ from scipy.optimize import minimize
 
 from solver import Joint, JointType, PositionTask, Skeleton, Solver
 from solver.active_set import HardRows, exact_step
-from solver.pik import Level, prioritized_step
+from solver.clamping import prioritized_step
+from solver.levels import Level
 
 SEEDS = range(16)
 
@@ -193,7 +194,7 @@ def test_the_same_relative_goal_converges_whatever_the_size(height):
     """The README's lean of the coupled24 spine, scaled with the character: relative damping
     makes it converge to 1e-4 x height at the defaults (absolute damping left a 0.3 m spine
     0.63 % of its height off)."""
-    from solver.models import build_model
+    from solver.body.models import build_model
 
     model = build_model("coupled24", body="spine", height=height)
     sk = model.skeleton
@@ -214,8 +215,8 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
     3 warm-started iterations each): no iteration over 0.3 rad, centre of mass and feet within
     1 mm at the end of every frame (the clamping loop took 1.38 rad and slid 16 mm)."""
     from experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
-    from solver.models import build_model
-    from solver.scenarios import HIGH, periodic
+    from solver.body.models import build_model
+    from solver.body.scenarios import HIGH, periodic
 
     scenario = periodic(build_model(spine, "full"), damping=damping)
     solver = scenario.solver
@@ -231,8 +232,8 @@ def test_periodic_motion_has_no_jumps_and_keeps_its_feet(spine, damping):
 def test_warm_start_from_the_last_solve_gives_the_cold_step():
     """The working sets carried from one call to the next (the add-on solves frame after
     frame with one solver) change how the step is found, never the step."""
-    from solver.models import build_model
-    from solver.scenarios import balance
+    from solver.body.models import build_model
+    from solver.body.scenarios import balance
 
     scenario = balance(build_model("coupled8", "full"))
     warm = scenario.solver

@@ -6,7 +6,7 @@ import bpy
 from bpy.props import EnumProperty, FloatProperty, StringProperty
 
 from ...bridge import adoption, description
-from ...solver.adoption import AdoptionError
+from ...solver.body.adoption import AdoptionError
 
 
 def _active_armature(context):
