@@ -116,22 +116,6 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
 # Helpers
 
 
-def ensure_registered() -> list:
-    """Register the add-on if it is not (``python -m``); inside Blender it already is.
-
-    Returns the unregister functions to call before exiting, last registered first (the
-    ``bpy`` 4.5 module hangs at interpreter exit while Python classes or handlers are
-    registered).
-    """
-    from .. import register, unregister
-
-    undo = []
-    if not hasattr(bpy.types.Object, "coupled_spine"):
-        register()
-        undo.append(unregister)
-    return undo
-
-
 def _label() -> str:
     return Path(bpy.data.filepath).name if bpy.data.filepath else "the open file"
 
@@ -383,12 +367,11 @@ _COMMANDS = {"bake": cmd_bake, "solve": cmd_solve, "demo": cmd_demo, "farm": cmd
 
 
 def main(argv: list[str], launcher: str = MODULE) -> int:
-    """Run one command; return the exit status (errors are printed as one line)."""
-    undo = []
+    """Run one command with the add-on registered (``python -m`` registers it first: see
+    :mod:`..__main__`); return the exit status (errors are printed as one line)."""
     try:
         args = _parser(launcher).parse_args(argv)
         with blender_output_to_stderr():
-            undo = ensure_registered()
             return _COMMANDS[args.command](args, launcher)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
@@ -404,9 +387,6 @@ def main(argv: list[str], launcher: str = MODULE) -> int:
         print(f"{PROG}: error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr,
               flush=True)
         return EXIT_FAILED
-    finally:
-        for fn in undo:
-            fn()
 
 
 def blender_command(argv: list[str]) -> int:
