@@ -3,9 +3,9 @@
 Blender describes a bone's freedom per local axis (``lock_ik_x``, ``use_ik_limit_x``,
 ``ik_min_x``/``ik_max_x``, ``lock_rotation[0]``) while the solver has dofs along arbitrary
 directions of a joint frame.  Every joint frame here IS its bone's frame (the twist joint of a
-swing+twist bone turns about the bone's own Y), so a rotational dof whose direction is (close to)
-local ``+X`` or ``-X`` is the bone's X channel, with that sign.  No bpy: used on both crossings.
-"""
+swing+twist bone turns about the bone's own Y), so a rotational dof whose direction is (close
+to) local ``+X`` or ``-X`` is the bone's X channel, with that sign.  No bpy: used both ways,
+Blender to the solver and back."""
 
 from __future__ import annotations
 

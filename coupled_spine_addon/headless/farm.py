@@ -229,7 +229,7 @@ def bake_job(files: list[Path], output_dir: Path, args,
     """The OpenJD template and the merge manifest of a bake of ``files`` into ``output_dir``.
 
     ``armatures`` (file -> armature names) makes one task per armature; without it, one task
-    per file.  ``args`` holds the bake options (as :func:`.bake_command` reads them).
+    per file.  ``args`` holds the bake options (as :func:`.common.bake_command` reads them).
     """
     sources, parts, names, entries = [], [], [], []
     for path in files:

@@ -1,5 +1,5 @@
-"""A script that registers the add-on in the ``bpy`` module and exits, exits cleanly (issue 13:
-on bpy 4.5 it crashed with signal 11 or hung while the add-on's classes were registered)."""
+"""A script that registers the add-on in the ``bpy`` module and exits, exits cleanly (on bpy
+4.5 such a script crashed with signal 11 or hung while the add-on's classes were registered)."""
 
 from __future__ import annotations
 

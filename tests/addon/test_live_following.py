@@ -1,6 +1,6 @@
-"""Issue 12's Blender case: a coupled spine whose head goal goes 8 cm down (and 3 cm forward,
-or not at all) and then follows a 6 cm figure-eight, solved live frame after frame at the
-defaults.  (With the paper's clamping loop the skull turned 53.8 degrees in one frame while
+"""A head goal out of reach, followed live: a coupled spine whose head goal goes 8 cm down (and
+3 cm forward, or not at all) and then follows a 6 cm figure-eight, solved live frame after frame
+at the defaults.  (With the paper's clamping loop the skull turned 53.8 degrees in one frame while
 the goal moved 4 mm, and the pose froze at two limits while the error grew from 80 to 376 mm.)
 
 The goal is out of reach (the spine cannot lower the head 8 cm), and the poses the solve
@@ -28,7 +28,7 @@ PERIOD = 48  # frames per figure-eight cycle
 CYCLES = 2
 
 
-#: The largest turn of one bone (its own rotation) in one frame: issue 12 asks 5 degrees.
+#: The largest turn of one bone (its own rotation) in one frame that is asked for: 5 degrees.
 #: Measured here (bpy 5.3 and 4.5): 1.5-1.6 degrees with the 3 cm offset, 0.7-1.3 without.
 MAX_TURN = 5.0
 

@@ -1,4 +1,4 @@
-"""The user's animation and set-up are never lost (issue 13): a bake keys only the bones its
+"""The user's animation and set-up are never lost: a bake keys only the bones its
 goals recruit, live solving leaves every other bone as the animation (or the hand) poses it,
 and the posture pull inside the chains draws towards the animation unless asked for rest."""
 
@@ -92,7 +92,7 @@ def _coupled(obj, bones: set[str]) -> set[str]:
 
 @pytest.fixture
 def keyed_humanoid(humanoid, goal):
-    """The issue's set-up: a COUPLED24 humanoid whose right knee is keyed (45.8 degrees at
+    """A keyed knee: a COUPLED24 humanoid whose right knee is keyed (45.8 degrees at
     frame 1, 20 at frame 30) and whose right shoulder has a key outside the baked range; a
     right-hand goal recruiting from the right shoulder, moving over frames 1..5."""
     obj = humanoid("COUPLED24", "FULL")
