@@ -1,12 +1,15 @@
 """Coupled Spine: anatomic spine rigging with prioritized IK and coupled vertebrae.
 
 Raunhardt & Boulic, "Exploiting Coupled Joints".  This module is the registry: it registers
-every module's classes in one ordered pass (property groups first, then the pointer properties
-that hold them, the other classes, menu entries, the live handlers and the ``blender --command``
-entry) and unregisters them in reverse.  The floors below it, each importing only the ones
-further down: ``ui`` (properties, panels, lists, operators), ``solving`` (one solve per
-armature, live handlers, bake, periodic paths, settling), ``bridge`` (Blender <-> the solver's
-plain description) and ``solver`` (no Blender at all); ``headless`` is the command line.
+every module's ``classes`` in one ordered pass (property groups first, then the pointer
+properties that hold them, the lists, operators and panels, menu entries, the live handlers and
+the ``blender --command`` entry) and unregisters them in reverse.
+
+The floors below it, each importing only the ones further down: ``ui`` (properties, panels,
+lists, operators), ``solving`` (one :class:`~.solving.armature.ArmatureSolving` per armature,
+live handlers, bake, periodic paths, settling), ``bridge`` (the scene read into the solver's
+plain description and the pose written back) and ``solver`` (no Blender at all).  ``headless``
+(the command line) stands beside ``ui``, on ``solving`` and ``bridge``.
 
 In the ``bpy`` module (``import bpy`` in a plain Python, ``bpy.app.module``), a script that
 registers the add-on and exits would crash the interpreter's exit on Blender 4.5 (signal 11,
@@ -27,10 +30,11 @@ from .solving import handlers
 from .ui import lists, panels, properties
 from .ui.operators import adoption, bake, goals, humanoid, periodic
 
-#: Every class, in registration order: property groups first (the ones a group points to
-#: before it), then lists and operators, then panels (a sub-panel after its parent).
+#: Every class, in registration order: the property groups (one a group points to before it),
+#: then, once the pointer properties hold them, lists, operators and panels (a sub-panel after
+#: its parent).
+PROPERTY_GROUPS = properties.classes
 CLASSES = (
-    *properties.classes,
     *lists.classes,
     *humanoid.classes,
     *goals.classes,
@@ -88,10 +92,13 @@ def unregister_command() -> None:
 def _unregister_classes() -> None:
     for menu, draw in reversed(MENUS):
         getattr(bpy.types, menu).remove(draw)
+    for cls in reversed(CLASSES):
+        if cls.is_registered:
+            bpy.utils.unregister_class(cls)
     for owner, attr, _group in reversed(properties.pointers):
         if hasattr(owner, attr):
             delattr(owner, attr)
-    for cls in reversed(CLASSES):
+    for cls in reversed(PROPERTY_GROUPS):
         if cls.is_registered:
             bpy.utils.unregister_class(cls)
 
@@ -100,10 +107,12 @@ def register() -> None:
     """Register every class, pointer property, menu entry, handler and the command."""
     global _registered
     try:
-        for cls in CLASSES:
+        for cls in PROPERTY_GROUPS:
             bpy.utils.register_class(cls)
         for owner, attr, group in properties.pointers:
             setattr(owner, attr, PointerProperty(type=group))
+        for cls in CLASSES:
+            bpy.utils.register_class(cls)
         for menu, draw in MENUS:
             getattr(bpy.types, menu).append(draw)
     except Exception:

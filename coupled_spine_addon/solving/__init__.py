@@ -1,1 +1,2 @@
-"""Solving the armatures: one solve, live handlers, the bake and periodic engines, settling."""
+"""Solving the armatures: one :class:`.armature.ArmatureSolving` per armature, the live
+handlers, the bake and periodic-path engines, settling."""
