@@ -97,10 +97,18 @@ def _pose_layout(obj, rig: RigModel, names: list[str]) -> _PoseLayout:
     return layout
 
 
-def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
-    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous);
-    ``bones``: only these (default: every moving bone).  Every quaternion bone with one read
-    and one write; bones in other rotation modes, and translations, one at a time."""
+def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> bytes:
+    """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous).
+
+    Every quaternion bone with one read and one write; bones in other rotation modes, and
+    translations, one at a time.
+
+    Args:
+        bones: only these (default: every moving bone).
+
+    Returns:
+        The pose as written (:func:`pose_fingerprint`).
+    """
     sk = rig.skeleton
     names, quats = sk.bone_quaternions(q)
     translations = sk.bone_translations(q)
@@ -129,9 +137,11 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> None:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
             pb.location = (translations[names[k]] / rig.unit).tolist()  # a list: 2x faster
+    return pose_fingerprint(obj)
 
 
 def rest_pose(obj) -> None:
+    """Put every pose bone of ``obj`` back to its rest pose."""
     for pb in obj.pose.bones:
         pb.rotation_quaternion = Quaternion()
         pb.rotation_euler = (0.0, 0.0, 0.0)

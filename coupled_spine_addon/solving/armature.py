@@ -339,9 +339,9 @@ class ArmatureSolving:
         outcome.result = result
         outcome.solve_ms = 1e3 * (clock() - start)
         if write:
-            pose.write_pose(obj, rig, result.q, bones)
+            written = pose.write_pose(obj, rig, result.q, bones)
             outcome.solved = True
-            self.last = (state, pose.pose_fingerprint(obj), result.q.copy(),
+            self.last = (state, written, result.q.copy(),
                          np.array(animation, dtype=float))
 
 
@@ -509,15 +509,14 @@ def solve(obj, depsgraph, scene=None, *, force: bool = True, report: bool = True
                                  iterations=iterations)
 
 
+def live_frame(obj, depsgraph, scene, *, resume: bool = False) -> Outcome:
+    """:meth:`ArmatureSolving.live_frame` of armature ``obj``."""
+    return solving_of(obj).live_frame(obj, depsgraph, scene, resume=resume)
+
+
 def note_updates(depsgraph) -> None:
     """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated."""
-    if not any(s.kept.rig is not None for s in _solvings.values()):
-        return
-    pointers = rigwatch.updated_pointers(depsgraph)
-    if pointers:
-        for solving in _solvings.values():
-            if solving.kept.updated(pointers):
-                solving.kept.forget()
+    rigwatch.forget_updated([s.kept for s in _solvings.values()], depsgraph)
 
 
 def forget_rigs(*_args) -> None:

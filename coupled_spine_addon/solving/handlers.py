@@ -50,7 +50,7 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            outcome = armature.solving_of(obj).live_frame(obj, depsgraph, scene)
+            outcome = armature.live_frame(obj, depsgraph, scene)
             _outcomes[obj.name] = outcome
             _follow_up(obj.name, outcome, fresh=True)
     finally:
@@ -99,7 +99,7 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            outcome = armature.solving_of(obj).live_frame(obj, depsgraph, scene, resume=True)
+            outcome = armature.live_frame(obj, depsgraph, scene, resume=True)
             _outcomes[name] = outcome
             _follow_up(name, outcome, fresh=False)
             if _pending.get(name) == 0:

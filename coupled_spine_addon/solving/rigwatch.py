@@ -11,9 +11,9 @@ one Blender would give, and reads (and keeps) it again otherwise:
   coupling constraints and their terms) call :func:`changed` from their ``update`` callbacks,
   as do the operators that remove or move list items (Blender's depsgraph sees none of these:
   measured in docs/benchmarks.md);
-* :meth:`KeptRig.updated` tells whether the depsgraph updated the armature object or its data
-  (renamed bones, IK limits and locks, leaving Edit Mode, animated rig data): the frame and
-  depsgraph handlers then forget it;
+* :func:`forget_updated` forgets a kept rig whose armature object or data the depsgraph updated
+  (renamed bones, IK limits and locks, leaving Edit Mode, animated rig data), called by the
+  frame and depsgraph handlers;
 * :meth:`KeptRig.forget` is called when an armature is seen in Edit Mode, :func:`clear` on
   file load, undo and redo;
 * every call compares a few values read for nothing: the object and its data are the same
@@ -63,12 +63,19 @@ def clear(*_args) -> None:
 _WATCHED = ("OBJECT", "ARMATURE")
 
 
-def updated_pointers(depsgraph) -> set[int]:
-    """The data-blocks (pointers of the originals) of the armature objects and armature data
-    ``depsgraph`` has just updated."""
+def forget_updated(kept: list[KeptRig], depsgraph) -> None:
+    """Forget those of the ``kept`` rigs whose armature object or data ``depsgraph`` has just
+    updated."""
+    kept = [k for k in kept if k.rig is not None]
+    if not kept:
+        return
     if not (depsgraph.id_type_updated("OBJECT") or depsgraph.id_type_updated("ARMATURE")):
-        return set()
-    return {u.id.original.as_pointer() for u in depsgraph.updates if u.id.id_type in _WATCHED}
+        return
+    updated = {u.id.original.as_pointer() for u in depsgraph.updates
+               if u.id.id_type in _WATCHED}
+    for k in kept:
+        if k.rig[1][0] in updated or k.rig[1][1] in updated:
+            k.forget()
 
 
 def _quick(obj) -> tuple:
@@ -89,11 +96,6 @@ class KeptRig:
     def forget(self) -> None:
         """Read the rig (and the settings) again at the next solve."""
         self.rig = self.structure = None
-
-    def updated(self, pointers: set[int]) -> bool:
-        """Is the kept rig's object or data among ``pointers`` (:func:`updated_pointers`)?"""
-        return self.rig is not None and (self.rig[1][0] in pointers
-                                         or self.rig[1][1] in pointers)
 
     def rig_inputs(self, obj) -> description.RigInputs:
         """``obj``'s rig inputs: the kept ones if nothing says they changed, else read again."""
