@@ -3,7 +3,7 @@ then build it in one go, removing everything again if Blender refuses any step.
 
 Bones get their joint's rest frame (``edit_bone.matrix``), their length, a bone collection and
 colour per body region, rotation locks and IK locks/limits matching their dofs, and the joint
-kind, mass and centre of mass in :class:`~..ui.properties.CoupledSpineBone`. The coupling goes
+kind, mass and centre of mass in :class:`~..ui.properties.CoupledSpineBone`.  The coupling goes
 to the armature data as equalities and inequalities over ``(bone, axis)`` terms."""
 
 from __future__ import annotations

@@ -2,12 +2,12 @@
 
 Each frame is solved by the armature's own solving
 (:meth:`.armature.ArmatureSolving.bake_frame`: scene -> solver description -> solve -> pose
-bones), warm-started from the previous frame's solution, and the pose it writes is recorded. At
+bones), warm-started from the previous frame's solution, and the pose it writes is recorded.  At
 the end every channel of the bones the goals recruit (their coupled joints included) is keyed in
 bulk (:mod:`..bridge.keyframes`), so playing the animation back (live solving off) shows the
-solved poses. Every other bone keeps its keys and pose exactly, and so do keys outside the baked
-range: the bake reads those bones' animation on every frame (they move the goals' chains too). A
-task whose goal was deleted is skipped and named in the report. A cancelled or failed bake
+solved poses.  Every other bone keeps its keys and pose exactly, and so do keys outside the baked
+range: the bake reads those bones' animation on every frame (they move the goals' chains too).  A
+task whose goal was deleted is skipped and named in the report.  A cancelled or failed bake
 restores the keys, the pose and the frame as they were before.
 
 With periodic goals, the bake also measures **drift**: for every cycle, the joint-space

@@ -102,6 +102,14 @@ def resolve(obj, path: str):
     return (owner, items) if hasattr(owner, items) else None
 
 
+def armature_poll(cls, context) -> bool:
+    """An operator's poll: is there an armature to work on (:func:`..bridge.goals.armature_of`)?"""
+    if goals.armature_of(context) is None:
+        cls.poll_message_set("Select an armature (or one of its goals)")
+        return False
+    return True
+
+
 def _new_constraint(obj, owner, item) -> None:
     item.name = f"coupling {len(owner.constraints)}"
 
@@ -123,10 +131,7 @@ class _ListOperator:
 
     @classmethod
     def poll(cls, context):
-        if goals.armature_of(context) is None:
-            cls.poll_message_set("Select an armature (or one of its goals)")
-            return False
-        return True
+        return armature_poll(cls, context)
 
     def _list(self, context):
         obj = goals.armature_of(context)

@@ -10,7 +10,7 @@ from mathutils import Matrix
 
 from ...bridge import description, goals, pose
 from ...solving import armature
-from ..lists import active_item, add_item, remove_item
+from ..lists import active_item, add_item, armature_poll, remove_item
 from ..properties import TASK_KIND_ITEMS
 
 
@@ -20,13 +20,6 @@ def report_problems(op, problems, level="WARNING", most=5) -> None:
         op.report({level}, p)
     if len(problems) > most:
         op.report({level}, f"... and {len(problems) - most} more (see the Coupled Spine panel)")
-
-
-def _armature_poll(cls, context) -> bool:
-    if goals.armature_of(context) is None:
-        cls.poll_message_set("Select an armature (or one of its goals)")
-        return False
-    return True
 
 
 class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
@@ -47,7 +40,7 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
     weight: FloatProperty(name="Weight", default=1.0, min=1e-4, soft_max=10.0)
     recruit_root: StringProperty(name="Recruit From", description="Empty: the armature root")
 
-    poll = classmethod(_armature_poll)
+    poll = classmethod(armature_poll)
 
     def draw(self, context):
         layout = self.layout
@@ -146,7 +139,7 @@ class COUPLED_SPINE_OT_remove_task(bpy.types.Operator):  # noqa: N801
 
     delete_goal: BoolProperty(name="Delete Goal", default=True)
 
-    poll = classmethod(_armature_poll)
+    poll = classmethod(armature_poll)
 
     def execute(self, context):
         settings = goals.armature_of(context).coupled_spine
@@ -168,7 +161,7 @@ class COUPLED_SPINE_OT_select_goal(bpy.types.Operator):  # noqa: N801
     bl_label = "Select Goal"
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
 
-    poll = classmethod(_armature_poll)
+    poll = classmethod(armature_poll)
 
     def execute(self, context):
         task = active_item(goals.armature_of(context).coupled_spine, "tasks")
@@ -198,7 +191,7 @@ class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
         name="Iterations", default=0, min=0, description="0: the armature's setting"
     )
 
-    poll = classmethod(_armature_poll)
+    poll = classmethod(armature_poll)
 
     def execute(self, context):
         obj = goals.armature_of(context)
@@ -224,7 +217,7 @@ class COUPLED_SPINE_OT_rest_pose(bpy.types.Operator):  # noqa: N801
     bl_label = "Rest Pose"
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
 
-    poll = classmethod(_armature_poll)
+    poll = classmethod(armature_poll)
 
     def execute(self, context):
         pose.rest_pose(goals.armature_of(context))
