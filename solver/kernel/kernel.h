@@ -1,0 +1,90 @@
+/* The solver's compiled kernel: forward kinematics, task errors and Jacobians.
+ *
+ * A flat C ABI (pointers to double and int arrays, int sizes, no structs) so that one ctypes
+ * binding calls it the same way on every platform.  The numpy path of solver/skeleton.py and
+ * solver/tasks.py is the reference: every function here computes what its numpy counterpart
+ * does, to round-off.
+ *
+ * A skeleton is described by two packed arrays (built by solver/kernel/compiled.py):
+ *   ints:    nj, nd, parents[nj] (-1 for a root), dof_joint[nd], dof_linear[nd] (0/1)
+ *   doubles: offsets[nj*3], rest_rotations[nj*9] (row-major), dof_basis[nd*3],
+ *            masses[nj], coms[nj*3]
+ * Joints are listed parents first and each joint's dofs are consecutive, in joint order.  A
+ * joint's rotation vector is the sum of basis * q over its rotational dofs (revolute: the
+ * axis; swing: two vectors orthogonal to the twist axis; ball, free: the unit vectors), its
+ * translation the sum over its linear dofs (a free joint's first three), applied in its rest
+ * frame.
+ *
+ * The kinematics buffer written by cs_forward (CS_KINEMATICS_SIZE doubles):
+ *   rotations[nj*9]  world orientation of each joint after its motion (row-major)
+ *   positions[nj*3]  world position of each joint centre
+ *   axes[nd*3]       world direction of each dof (rotation axis or translation)
+ *   subtrees[nj*4]   per joint, the mass-weighted sum of its subtree's segment centres (3)
+ *                    and the subtree's mass (1)
+ *   com[4]           the world centre of mass (3) and the total mass (1)
+ *
+ * Return codes: CS_OK, CS_BAD_SIZE (a size or index out of range), CS_NO_MASS (a centre of
+ * mass asked of a massless skeleton).
+ */
+#ifndef COUPLED_SPINE_KERNEL_H
+#define COUPLED_SPINE_KERNEL_H
+
+#ifdef _WIN32
+#define CS_EXPORT __declspec(dllexport)
+#else
+#define CS_EXPORT __attribute__((visibility("default")))
+#endif
+
+/* Bumped whenever a signature, a packed layout or a meaning changes. */
+#define CS_ABI_VERSION 1
+
+#define CS_OK 0
+#define CS_BAD_SIZE -1
+#define CS_NO_MASS -2
+
+#define CS_KINEMATICS_SIZE(nj, nd) (16 * (nj) + 3 * (nd) + 4)
+
+/* Task kinds of cs_tasks. */
+#define CS_POSITION 0
+#define CS_ORIENTATION 1
+#define CS_COM 2
+
+/* Values per task in cs_tasks' spec arrays. */
+#define CS_TASK_INTS 6
+#define CS_TASK_DOUBLES 12
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* The version of this ABI (CS_ABI_VERSION). */
+CS_EXPORT int cs_abi_version(void);
+
+/* Forward kinematics at configuration q[nd] into kin (CS_KINEMATICS_SIZE doubles). */
+CS_EXPORT int cs_forward(const int *ints, const double *doubles, const double *q, double *kin);
+
+/* World points x[k*3] of k points, each fixed in its joint's frame (joints[k], locals[k*3]),
+ * and their Jacobians jac[k*3*nd] (point-major, then row, then dof). */
+CS_EXPORT int cs_point_jacobians(const int *ints, const double *doubles, const double *kin,
+                                 int k, const int *joints, const double *locals, double *x,
+                                 double *jac);
+
+/* Errors and Jacobians of nt tasks stacked by rows, into err[rows] and jac[rows*nd].
+ *   spec_ints[nt*CS_TASK_INTS]:       kind, joint (-1 for a centre of mass), rows, and the
+ *                                     world components kept (three entries; a centre of mass
+ *                                     may keep fewer than three, in any order)
+ *   spec_doubles[nt*CS_TASK_DOUBLES]: the goal (9: a 3x3 row-major rotation for an
+ *                                     orientation, else a point in the first 3) and the
+ *                                     point fixed on the effector (3, position tasks)
+ * rows must be the sum of the tasks' rows.  Errors are goal minus current value (an
+ * orientation's: the rotation vector of goal times the current rotation's transpose); an
+ * orientation's Jacobian is its frame's angular velocity per dof. */
+CS_EXPORT int cs_tasks(const int *ints, const double *doubles, const double *kin, int nt,
+                       const int *spec_ints, const double *spec_doubles, int rows, double *err,
+                       double *jac);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
