@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # The project's commands.  Each sets up what it needs first (idempotent):
 #   tools/dev.sh demo [DIR]   headless demo bake with real Blender (bpy 5.3); writes DIR (out/demo)
-#   tools/dev.sh test         ruff, the peer benchmark's test (in .venv-peer/), then the whole
-#                             test suite on Blender 5.3 and on Blender 4.5 LTS
+#   tools/dev.sh test         ruff, the linux-x64 kernel, the peer benchmark's test (in
+#                             .venv-peer/), then the whole test suite on Blender 5.3 and on
+#                             Blender 4.5 LTS (the kernel's parity tests required)
 #   tools/dev.sh bench        the solver and in-Blender benchmarks (python -m benchmarks.solver,
 #                             python -m benchmarks.addon)
 #   tools/dev.sh build        the installable extension zip in dist/
-#   tools/dev.sh setup        only create the two environments in .venv/
+#   tools/dev.sh setup        only create the environments in .venv/
+#   tools/dev.sh kernel       the solver's compiled kernel for every platform
+#                             (solver/kernel/bin/, with the pinned zig cc of .venv/build/)
+#   tools/dev.sh cross        the kernel's parity driver under qemu-aarch64 and wine, and the
+#                             macOS libraries' exported symbols (installs qemu-user, wine64)
 #   tools/dev.sh peer [ARGS]  our solver against mink on the same humanoid (python -m
 #                             benchmarks.peer), in its own .venv-peer/
 set -euo pipefail
@@ -34,7 +39,7 @@ make_venv() {  # make_venv DIR REQUIREMENTS PYTHON_VERSION -> DIR's python, buil
   stamp="$(sha256sum "$req" | cut -d' ' -f1)"
   if [ ! -f "$venv/.stamp" ] || [ "$(cat "$venv/.stamp")" != "$stamp" ]; then
     local py; py="$(find_python "$version")"
-    echo "setting up $venv (Python $version, $(grep -m1 -E '^(bpy|mink)' "$req"))" >&2
+    echo "setting up $venv (Python $version, $(grep -m1 -E '^(bpy|mink|ziglang)' "$req"))" >&2
     rm -rf "$venv"
     "$py" -m venv "$venv"
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" \
@@ -49,17 +54,34 @@ ensure_peer_venv() { make_venv .venv-peer requirements/peer.txt 3.13; }  # never
 
 current() { ensure_venv blender-5.3 3.13; }
 lts() { ensure_venv blender-4.5 3.11; }
+build_env() { ensure_venv build 3.13; }  # the pinned compiler (ziglang)
 
 run_tests() {  # run_tests PYTHON LABEL
   echo "== tests on $2 ==" >&2
-  COUPLED_SPINE_REQUIRE_BPY=1 "$1" -m pytest -q -p no:cacheprovider tests
+  COUPLED_SPINE_REQUIRE_BPY=1 COUPLED_SPINE_REQUIRE_KERNEL=1 \
+    "$1" -m pytest -q -p no:cacheprovider tests
+}
+
+build_kernel() {  # build_kernel [PLATFORM...]: the compiled kernel (up-to-date ones skipped)
+  local py; py="$(build_env)"
+  if [ "$#" -gt 0 ]; then "$py" tools/build_kernel.py build --targets "$@"
+  else "$py" tools/build_kernel.py build; fi
+}
+
+cross_tools() {  # qemu-user and wine64 from the Debian packages, once
+  if command -v qemu-aarch64 >/dev/null 2>&1 && command -v wine >/dev/null 2>&1; then return 0; fi
+  echo "installing qemu-user and wine64" >&2
+  local sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  $sudo apt-get update -qq >&2
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq qemu-user wine64 >&2
 }
 
 case "${1:-}" in
-  setup) current >/dev/null; lts >/dev/null ;;
+  setup) current >/dev/null; lts >/dev/null; build_env >/dev/null ;;
   test)
     py_current="$(current)"; py_lts="$(lts)"; py_peer="$(ensure_peer_venv)"
     "$(dirname "$py_current")/ruff" check solver coupled_spine_addon benchmarks experiments tests tools
+    build_kernel linux-x64
     status=0
     echo "== the peer benchmark's test (mink, MuJoCo) ==" >&2
     COUPLED_SPINE_REQUIRE_PEER=1 "$py_peer" -m pytest -q -p no:cacheprovider \
@@ -73,6 +95,10 @@ case "${1:-}" in
     "$py" -m benchmarks.solver "${@:2}"
     "$py" -m benchmarks.addon "${@:2}" ;;
   build) "$(current)" tools/build_extension.py --output-dir dist ;;
+  kernel) build_kernel ;;
+  cross)
+    cross_tools
+    "$(current)" tools/build_kernel.py cross --zig-python "$(build_env)" ;;
   peer) "$(ensure_peer_venv)" -m benchmarks.peer "${@:2}" ;;
-  *) sed -n '2,11p' "$0" >&2; exit 2 ;;
+  *) sed -n '2,16p' "$0" >&2; exit 2 ;;
 esac

@@ -1,0 +1,219 @@
+"""The compiled kernel against its oracle, the numpy path, and its fallback to numpy.
+
+Parity: forward kinematics (world frames, positions, dof axes), point Jacobians and the task
+errors and Jacobians, to 1e-10, over random trees, the four humanoid models and every
+scenario's tasks.  Without a built kernel these tests skip, unless
+``COUPLED_SPINE_REQUIRE_KERNEL=1`` (``tools/dev.sh test``) makes them fail.
+
+Fallback: a missing binary, a failed load, a wrong ABI version, a forced numpy and a failed
+self-check each give the numpy path with its reason, never an exception.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import random_q, random_skeleton, random_tasks, seeds
+from hypothesis import given
+from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
+
+from solver import kernel
+from solver.kernel import loader
+from solver.kernel.compiled import CompiledSkeleton
+
+TOLERANCE = 1e-10
+KERNEL_DIR = Path(loader.__file__).parent
+
+
+@pytest.fixture(scope="module")
+def library():
+    """The kernel built for this platform, loaded and self-checked (whatever the
+    environment forces)."""
+    loaded = loader.load(environ={})
+    if not loaded.compiled:
+        if os.environ.get("COUPLED_SPINE_REQUIRE_KERNEL") == "1":
+            pytest.fail(f"the compiled kernel is required: {loaded.description}")
+        pytest.skip(loaded.description)
+    return loaded.library
+
+
+def worst(a: np.ndarray, b: np.ndarray) -> float:
+    assert a.shape == b.shape
+    return float(np.max(np.abs(a - b), initial=0.0))
+
+
+def assert_parity(library, sk, q, tasks) -> None:
+    compiled = CompiledSkeleton(sk, library)
+    reference = sk.forward(q)
+    kin = compiled.forward(q)
+    assert worst(kin.rotations, reference.rotations) <= TOLERANCE
+    assert worst(kin.positions, reference.positions) <= TOLERANCE
+    assert worst(kin.axes, reference.axes) <= TOLERANCE
+    assert worst(kin.origins, reference.origins) <= TOLERANCE
+    joints = np.arange(len(sk.joints))
+    points = np.random.default_rng(0).normal(scale=0.1, size=(len(joints), 3))
+    x, jac = compiled.point_jacobians(kin, joints, points)
+    x_ref, jac_ref = reference.position_jacobians(joints, points)
+    assert worst(x, x_ref) <= TOLERANCE
+    assert worst(jac, jac_ref) <= TOLERANCE
+    errors, jacobian = compiled.tasks(kin, tasks)
+    _, errors_ref, jacobian_ref = expected(Case("", sk, q, tasks))
+    assert worst(errors, errors_ref) <= TOLERANCE
+    assert worst(jacobian, jacobian_ref) <= TOLERANCE
+
+
+# -- parity ----------------------------------------------------------------------------------
+
+
+@given(seed=seeds)
+def test_random_trees_match_numpy(library, seed):
+    rng = np.random.default_rng(seed)
+    sk = random_skeleton(rng, int(rng.integers(1, 10)), free_root=bool(rng.integers(2)))
+    tasks = random_tasks(rng, sk, levels=2, per_level=(1, 3))
+    assert_parity(library, sk, random_q(rng, sk), tasks)
+
+
+@pytest.mark.parametrize("regime", ["tiny", "small", "normal", "near_pi"])
+def test_every_angle_regime_matches_numpy(library, regime):
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        sk = random_skeleton(rng, 8, free_root=True)
+        tasks = random_tasks(rng, sk, levels=2, per_level=(1, 3))
+        assert_parity(library, sk, random_q(rng, sk, regime), tasks)
+
+
+@pytest.mark.parametrize("case", list(model_cases()), ids=lambda case: case.name)
+def test_humanoid_models_match_numpy(library, case):
+    assert_parity(library, case.skeleton, case.q, case.tasks)
+
+
+@pytest.mark.parametrize("case", list(scenario_cases()), ids=lambda case: case.name)
+def test_scenarios_match_numpy(library, case):
+    assert_parity(library, case.skeleton, case.q, case.tasks)
+
+
+def test_the_kinematics_are_the_numpy_type_and_feed_its_tasks(library):
+    case = next(iter(model_cases()))
+    kin = CompiledSkeleton(case.skeleton, library).forward(case.q)
+    reference = case.skeleton.forward(case.q)
+    for task in case.tasks:
+        error, jacobian = task.evaluate(kin)
+        error_ref, jacobian_ref = task.evaluate(reference)
+        assert worst(error, error_ref) <= TOLERANCE
+        assert worst(jacobian, jacobian_ref) <= TOLERANCE
+
+
+def test_the_self_check_passes(library):
+    from solver.kernel.check import self_check
+
+    self_check(library)
+
+
+def test_a_massless_centre_of_mass_raises_like_numpy(library):
+    from solver import ComTask
+
+    sk = random_skeleton(np.random.default_rng(3), 4, mass=False)
+    compiled = CompiledSkeleton(sk, library)
+    kin = compiled.forward(sk.zero())
+    with pytest.raises(ValueError, match="no mass"):
+        compiled.tasks(kin, [ComTask(name="com", goal=(0, 0, 0))])
+
+
+def test_the_case_file_covers_every_kind_of_case():
+    names = [case.name for case in all_cases()]
+    assert any(name.startswith("random tree") for name in names)
+    assert sum("at rest" in name for name in names) == 4
+    assert any("periodic at phase" in name for name in names)
+
+
+# -- ABI and fallback ------------------------------------------------------------------------
+
+
+def test_the_binding_and_the_header_agree_on_the_abi_version():
+    header = (KERNEL_DIR / "kernel.h").read_text()
+    assert int(re.search(r"#define CS_ABI_VERSION (\d+)", header).group(1)) == loader.ABI_VERSION
+
+
+def test_forced_numpy():
+    loaded = loader.load(environ={"COUPLED_SPINE_KERNEL": "numpy"})
+    assert not loaded.compiled
+    assert loaded.description == "numpy: forced by COUPLED_SPINE_KERNEL=numpy"
+
+
+def test_a_missing_binary_falls_back(tmp_path):
+    loaded = loader.load(tmp_path / "coupled_spine_kernel.so", environ={})
+    assert not loaded.compiled
+    assert loaded.description.startswith("numpy: no compiled kernel for")
+    assert "is missing" in loaded.description
+
+
+def test_no_binary_for_an_unknown_platform(monkeypatch):
+    monkeypatch.setattr(loader, "platform_tag", lambda: None)
+    loaded = loader.load(environ={})
+    assert not loaded.compiled
+    assert loaded.description.startswith("numpy: no compiled kernel for")
+
+
+def test_a_library_that_does_not_load_falls_back(tmp_path):
+    broken = tmp_path / "coupled_spine_kernel.so"
+    broken.write_bytes(b"not a shared library")
+    loaded = loader.load(broken, environ={})
+    assert not loaded.compiled
+    assert "failed to load" in loaded.description
+
+
+def test_a_wrong_abi_version_falls_back(library):
+    loaded = loader.load(abi=loader.ABI_VERSION + 1, environ={})
+    assert not loaded.compiled
+    assert loaded.description == (f"numpy: the compiled kernel's ABI version is "
+                                  f"{loader.ABI_VERSION}, this solver needs "
+                                  f"{loader.ABI_VERSION + 1}")
+
+
+def test_a_failed_self_check_falls_back(library):
+    def mismatch(_library):
+        raise AssertionError("rotations differ from numpy by 0.1")
+
+    loaded = loader.load(check=mismatch, environ={})
+    assert not loaded.compiled
+    assert loaded.description == ("numpy: the compiled kernel failed its self-check "
+                                  "(rotations differ from numpy by 0.1)")
+
+
+def test_status_states_the_reason_once(monkeypatch, caplog):
+    monkeypatch.setenv("COUPLED_SPINE_KERNEL", "numpy")
+    kernel.reset()
+    try:
+        with caplog.at_level(logging.INFO, logger="solver.kernel"):
+            assert kernel.status() == "numpy: forced by COUPLED_SPINE_KERNEL=numpy"
+            assert not kernel.available()
+            assert kernel.prepare(random_skeleton(np.random.default_rng(0), 3)) is None
+            kernel.status()
+        assert [r.getMessage() for r in caplog.records] == [
+            "solver: numpy: forced by COUPLED_SPINE_KERNEL=numpy"]
+    finally:
+        kernel.reset()
+
+
+def test_status_names_the_platform_when_compiled(library, monkeypatch):
+    monkeypatch.delenv("COUPLED_SPINE_KERNEL", raising=False)
+    kernel.reset()
+    try:
+        assert kernel.status() == f"compiled kernel ({loader.platform_tag()})"
+        assert kernel.prepare(random_skeleton(np.random.default_rng(0), 3)) is not None
+    finally:
+        kernel.reset()
+
+
+@pytest.mark.parametrize(("system", "machine", "tag"), [
+    ("linux", "x86_64", "linux-x64"), ("linux", "aarch64", "linux-arm64"),
+    ("win32", "AMD64", "windows-x64"), ("darwin", "arm64", "macos-arm64"),
+    ("darwin", "x86_64", "macos-x64"), ("linux", "riscv64", None), ("sunos5", "x86_64", None),
+])
+def test_platform_tags(system, machine, tag):
+    assert loader.platform_tag(system, machine) == tag
