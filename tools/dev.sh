@@ -70,10 +70,10 @@ build_kernel() {  # build_kernel [PLATFORM...]: the compiled kernel (up-to-date 
 
 cross_tools() {  # qemu-user and wine64 from the Debian packages, once
   if command -v qemu-aarch64 >/dev/null 2>&1 && command -v wine >/dev/null 2>&1; then return 0; fi
-  echo "installing qemu-user and wine64" >&2
+  echo "installing qemu-user and wine64 (apt-get)" >&2
   local sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  $sudo apt-get update -qq >&2
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq qemu-user wine64 >&2
+  $sudo apt-get update -qq >/dev/null
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq qemu-user wine64 >/dev/null
 }
 
 case "${1:-}" in

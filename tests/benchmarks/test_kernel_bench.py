@@ -1,0 +1,25 @@
+"""The kernel benchmark runs and reports every figure (its speed is measured, never asserted)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+
+from benchmarks import kernel as bench
+
+
+def test_the_report_has_every_figure():
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert bench.main(["--json", "--repeats", "2", "--calls", "2"]) == 0
+    report = json.loads(out.getvalue())
+    (row,) = report["rows"]
+    assert row["spine"] == "coupled24"
+    keys = ["numpy_forward_us", "numpy_jacobians_us"]
+    if report["kernel"].startswith("compiled kernel"):
+        keys += ["kernel_forward_us", "kernel_jacobians_us", "forward_ratio", "jacobians_ratio"]
+        assert row["worst_difference"] <= 1e-10
+    for key in keys:
+        assert isinstance(row[key], float) and math.isfinite(row[key]) and row[key] > 0, key
