@@ -85,10 +85,14 @@ def build(platform: str, python: str, force: bool = False) -> tuple[Path, bool]:
 
 
 def build_driver(platform: str, python: str, directory: Path) -> Path:
-    """The parity driver for ``platform`` compiled with the kernel's source."""
-    out = directory / ("kernel_driver" + (".exe" if platform.startswith("windows") else ""))
+    """The parity driver for ``platform``: on Windows one that loads the built DLL, elsewhere
+    one compiled with the kernel's source (a static executable, which qemu-user runs without
+    the platform's C library)."""
+    windows = platform.startswith("windows")
+    out = directory / ("kernel_driver" + (".exe" if windows else ""))
+    linked = ("-DCS_DRIVER_LOADS_LIBRARY",) if windows else (str(SOURCES[0]), "-lm")
     zig(python, *FLAGS, "-I", str(KERNEL), "-target", DRIVER_TARGETS[platform], str(DRIVER),
-        str(SOURCES[0]), "-o", str(out), "-lm")
+        *linked, "-o", str(out))
     return out
 
 
@@ -114,6 +118,42 @@ def macho_exports(path: Path) -> set[str]:
 
 
 MACHO_CPUS = {"macos-arm64": 0x0100000C, "macos-x64": 0x01000007}
+ELF_MACHINES = {"linux-x64": 62, "linux-arm64": 183}
+
+
+def elf_exports(path: Path) -> tuple[int, set[str]]:
+    """The machine of a 64-bit little-endian ELF shared object and the names of the default
+    visibility global symbols it defines (its .dynsym)."""
+    data = path.read_bytes()
+    if data[:6] != b"\x7fELF\x02\x01":
+        raise BuildError(f"{path.name}: not a 64-bit little-endian ELF file")
+    header = struct.unpack_from("<16sHHIQQQIHHHHHH", data)
+    machine, shoff, shentsize, shnum = header[2], header[6], header[11], header[12]
+    sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize)
+                for i in range(shnum)]
+    names = set()
+    for _name, kind, _flags, _addr, offset, size, link, _info, _align, entsize in sections:
+        if kind != 11:  # SHT_DYNSYM
+            continue
+        strings = sections[link][4]
+        for at in range(offset, offset + size, entsize):
+            strx, info, other, shndx, _value, _size = struct.unpack_from("<IBBHQQ", data, at)
+            if info >> 4 == 1 and shndx != 0 and other & 3 == 0:  # GLOBAL, defined, DEFAULT
+                end = data.index(b"\0", strings + strx)
+                names.add(data[strings + strx:end].decode())
+    return machine, names
+
+
+def check_elf(platform: str) -> str:
+    """What the built Linux library exports (and that it is built for ``platform``)."""
+    path = library_path(platform)
+    machine, exported = elf_exports(path)
+    if machine != ELF_MACHINES[platform]:
+        raise BuildError(f"{path.name} for {platform}: ELF machine {machine}")
+    missing = [name for name in EXPORTS if name not in exported]
+    if missing:
+        raise BuildError(f"{platform}: {', '.join(missing)} not exported")
+    return f"its library exports the {len(EXPORTS)} cs_ functions"
 
 
 def check_macos(platform: str) -> str:
@@ -144,14 +184,16 @@ def run_driver(platform: str, driver: Path, cases: Path) -> str:
                          "installs it)")
     environment = dict(os.environ, WINEDEBUG="-all")
     start = time.perf_counter()
-    done = subprocess.run([*runner, str(driver), str(cases)], capture_output=True, text=True,
-                          env=environment, timeout=600)
+    library = (str(library_path(platform)),) if platform.startswith("windows") else ()
+    done = subprocess.run([*runner, str(driver), str(cases), *library], capture_output=True,
+                          text=True, env=environment, timeout=600)
     seconds = time.perf_counter() - start
     lines = done.stdout.strip().splitlines()
     summary = lines[-1] if lines else done.stderr.strip()[-300:]
     if done.returncode:
         raise BuildError(f"{platform} under {runner[0]}: exit {done.returncode}: {summary}")
-    return f"{platform}: {summary} (under {runner[0]}, {seconds:.1f} s)"
+    what = "its DLL" if library else "the kernel linked in"
+    return f"{platform}: {summary} ({what}, under {runner[0]}, {seconds:.1f} s)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -188,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
                         line = run_driver(platform, driver, cases)
                     else:
                         line = check_macos(platform)
+                    if platform in ELF_MACHINES:
+                        line += "; " + check_elf(platform)
                 except (BuildError, subprocess.TimeoutExpired) as exc:
                     failures += 1
                     line = f"{platform}: FAILED: {exc}"

@@ -1,8 +1,10 @@
 /* The kernel's parity driver for platforms where Python cannot run it (linux-arm64 under
- * qemu-user, windows-x64 under wine): compiled with kernel.c, it reads a case file written by
- * kernel_cases.py from the numpy path and checks the kernel against it.
+ * qemu-user, windows-x64 under wine): it reads a case file written by kernel_cases.py from
+ * the numpy path and checks the kernel against it.
  *
- *     kernel_driver CASES
+ *     kernel_driver CASES            (compiled with kernel.c)
+ *     kernel_driver CASES LIBRARY    (compiled with -DCS_DRIVER_LOADS_LIBRARY, Windows: the
+ *                                     shipped DLL itself, loaded as the Python binding does)
  *
  * Prints the worst differences and exits 0 if every case is within TOLERANCE, 1 if not, 2 on a
  * malformed file. */
@@ -13,6 +15,47 @@
 #include "kernel.h"
 
 #define TOLERANCE 1e-10
+
+typedef int (*AbiVersion)(void);
+typedef int (*Forward)(const int *, const double *, const double *, double *);
+typedef int (*Tasks)(const int *, const double *, const double *, int, const int *,
+                     const double *, int, double *, double *);
+
+#ifdef CS_DRIVER_LOADS_LIBRARY
+#define WIN32_LEAN_AND_MEAN
+#include <windows.h>
+
+static AbiVersion abi_version;
+static Forward forward;
+static Tasks tasks;
+
+static int bind_kernel(const char *path) {
+    HMODULE library = LoadLibraryA(path);
+    if (!library) {
+        printf("%s failed to load (error %lu)\n", path, (unsigned long)GetLastError());
+        return 0;
+    }
+    abi_version = (AbiVersion)(void (*)(void))GetProcAddress(library, "cs_abi_version");
+    forward = (Forward)(void (*)(void))GetProcAddress(library, "cs_forward");
+    tasks = (Tasks)(void (*)(void))GetProcAddress(library, "cs_tasks");
+    if (!abi_version || !forward || !tasks || !GetProcAddress(library, "cs_point_jacobians")) {
+        printf("%s does not export every cs_ function\n", path);
+        return 0;
+    }
+    return 1;
+}
+#define ARGUMENTS 3
+#else
+static const AbiVersion abi_version = cs_abi_version;
+static const Forward forward = cs_forward;
+static const Tasks tasks = cs_tasks;
+
+static int bind_kernel(const char *unused) {
+    (void)unused;
+    return 1;
+}
+#define ARGUMENTS 2
+#endif
 
 static FILE *input;
 
@@ -50,12 +93,14 @@ static double worst_difference(const double *a, const double *b, int n) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 2) {
-        fprintf(stderr, "usage: kernel_driver CASES\n");
+    if (argc != ARGUMENTS) {
+        fprintf(stderr, ARGUMENTS == 2 ? "usage: kernel_driver CASES\n"
+                                       : "usage: kernel_driver CASES LIBRARY\n");
         return 2;
     }
-    if (cs_abi_version() != CS_ABI_VERSION) {
-        printf("ABI version %d, expected %d\n", cs_abi_version(), CS_ABI_VERSION);
+    if (!bind_kernel(argv[ARGUMENTS - 1])) return 1;
+    if (abi_version() != CS_ABI_VERSION) {
+        printf("ABI version %d, expected %d\n", abi_version(), CS_ABI_VERSION);
         return 1;
     }
     input = fopen(argv[1], "r");
@@ -81,10 +126,9 @@ int main(int argc, char **argv) {
         double *jac = malloc(sizeof(double) * (size_t)(rows * nd + 1));
         if (!kin || !err || !jac) malformed("out of memory");
         double frame_error = INFINITY, task_error = INFINITY;
-        if (cs_forward(ints, doubles, q, kin) == CS_OK) {
+        if (forward(ints, doubles, q, kin) == CS_OK) {
             frame_error = worst_difference(kin, frames, n_frames);
-            if (cs_tasks(ints, doubles, kin, nt, spec_ints, spec_doubles, rows, err, jac) ==
-                CS_OK) {
+            if (tasks(ints, doubles, kin, nt, spec_ints, spec_doubles, rows, err, jac) == CS_OK) {
                 double e = worst_difference(err, errors, rows);
                 double j = worst_difference(jac, jacobian, rows * nd);
                 task_error = e > j ? e : j;
