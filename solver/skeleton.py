@@ -148,6 +148,9 @@ class Kinematics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """World points ``(k, 3)`` and their Jacobians ``(k, 3, dofs)`` for ``k`` points, each
         fixed in the frame of its joint, in one batched pass."""
+        compiled = self.skeleton._compiled
+        if compiled is not None and "kernel" in self._cache:  # frames of the compiled kernel
+            return compiled.point_jacobians(self, joints, locals_)
         x = self.positions[joints] + (self.rotations[joints] @ locals_[:, :, None])[:, :, 0]
         turning, base = self._point_terms()
         # A rotational dof's column: axis x (x - origin) = -[x]x axis - axis x origin.
@@ -227,6 +230,9 @@ class Skeleton:
         self._build_geometry()
         self._build_rounds()
         self._bone_slot_cache = None
+        #: The compiled kernel's evaluation of this skeleton (:func:`solver.kernel.attach`);
+        #: ``None``, the default, keeps the numpy path.
+        self._compiled = None
 
     # -- construction ----------------------------------------------------------------------
 
@@ -452,6 +458,8 @@ class Skeleton:
 
     def forward(self, q: np.ndarray) -> Kinematics:
         """World frames of every joint and world axes of every dof, in one pass."""
+        if self._compiled is not None:  # the compiled kernel, if attached
+            return self._compiled.forward(q)
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n_dofs,):
             raise ValueError(f"q must have {self.n_dofs} values, got shape {q.shape}")

@@ -68,9 +68,10 @@ def library_path(platform: str) -> Path:
 
 
 def build(platform: str, python: str, force: bool = False) -> tuple[Path, bool]:
-    """Build the kernel for ``platform``; returns its path and whether it was rebuilt."""
+    """Build the kernel for ``platform``; returns its path and whether it was rebuilt (it is
+    up to date if newer than its sources and this script, which holds the flags)."""
     out = library_path(platform)
-    newest = max(source.stat().st_mtime for source in SOURCES)
+    newest = max(source.stat().st_mtime for source in (*SOURCES, Path(__file__)))
     if not force and out.is_file() and out.stat().st_mtime >= newest:
         return out, False
     target, _ = TARGETS[platform]
@@ -78,7 +79,7 @@ def build(platform: str, python: str, force: bool = False) -> tuple[Path, bool]:
     with tempfile.TemporaryDirectory() as scratch:  # (Windows also writes .lib and .pdb)
         built = Path(scratch) / out.name
         pic = () if platform.startswith("windows") else ("-fPIC",)
-        zig(python, *FLAGS, *pic, "-shared", "-target", target, str(SOURCES[0]), "-o",
+        zig(python, *FLAGS, *pic, "-shared", "-s", "-target", target, str(SOURCES[0]), "-o",
             str(built), *(() if platform.startswith("windows") else ("-lm",)))
         shutil.move(built, out)
     return out, True

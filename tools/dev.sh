@@ -6,7 +6,8 @@
 #                             Blender 4.5 LTS (the kernel's parity tests required)
 #   tools/dev.sh bench        the solver and in-Blender benchmarks (python -m benchmarks.solver,
 #                             python -m benchmarks.addon)
-#   tools/dev.sh build        the installable extension zip in dist/
+#   tools/dev.sh build        the installable extension zip in dist/ (with the kernel's source
+#                             and its library for each platform)
 #   tools/dev.sh setup        only create the environments in .venv/
 #   tools/dev.sh kernel       the solver's compiled kernel for every platform
 #                             (solver/kernel/bin/, with the pinned zig cc of .venv/build/)
@@ -94,11 +95,11 @@ case "${1:-}" in
     py="$(current)"
     "$py" -m benchmarks.solver "${@:2}"
     "$py" -m benchmarks.addon "${@:2}" ;;
-  build) "$(current)" tools/build_extension.py --output-dir dist ;;
+  build) build_kernel; "$(current)" tools/build_extension.py --output-dir dist ;;
   kernel) build_kernel ;;
   cross)
     cross_tools
     "$(current)" tools/build_kernel.py cross --zig-python "$(build_env)" ;;
   peer) "$(ensure_peer_venv)" -m benchmarks.peer "${@:2}" ;;
-  *) sed -n '2,16p' "$0" >&2; exit 2 ;;
+  *) sed -n '2,17p' "$0" >&2; exit 2 ;;
 esac

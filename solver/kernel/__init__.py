@@ -16,6 +16,8 @@ Usage::
     if compiled is not None:
         kin = compiled.forward(q)         # a Kinematics, as Skeleton.forward returns
         errors, jacobian = compiled.tasks(kin, tasks)
+    kernel.attach(skeleton)               # Skeleton.forward and its point Jacobians compiled
+                                          # (off by default: the numpy path's numbers)
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ __all__ = [
     "CompiledSkeleton",
     "KernelError",
     "Loaded",
+    "attach",
     "available",
+    "detach",
     "load",
     "platform_tag",
     "prepare",
@@ -69,6 +73,22 @@ def prepare(skeleton: Skeleton) -> CompiledSkeleton | None:
     """``skeleton`` packed for the kernel, or ``None`` on the numpy path."""
     state = _state()
     return CompiledSkeleton(skeleton, state.library) if state.compiled else None
+
+
+def attach(skeleton: Skeleton) -> bool:
+    """Make ``skeleton``'s forward kinematics and point Jacobians (and so every solver that
+    uses it) go through the kernel; on the numpy path nothing changes.
+
+    Returns:
+        Whether the kernel is attached.
+    """
+    skeleton._compiled = prepare(skeleton)
+    return skeleton._compiled is not None
+
+
+def detach(skeleton: Skeleton) -> None:
+    """Back to the numpy path for ``skeleton``."""
+    skeleton._compiled = None
 
 
 def reset(loaded: Loaded | None = None) -> None:

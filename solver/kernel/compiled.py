@@ -59,10 +59,11 @@ class CompiledSkeleton:
 
     Args:
         skeleton: the skeleton to evaluate.
-        library: the loaded kernel (see :func:`declare`).
+        library: the loaded kernel (see :func:`declare`); ``None`` only packs (the arrays
+            and :meth:`pack_tasks`, e.g. to write cases for another platform).
     """
 
-    def __init__(self, skeleton: Skeleton, library: ctypes.CDLL):
+    def __init__(self, skeleton: Skeleton, library: ctypes.CDLL | None):
         self.skeleton = skeleton
         self.library = library
         nj, nd = len(skeleton.joints), skeleton.n_dofs

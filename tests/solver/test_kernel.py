@@ -25,6 +25,8 @@ from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
 from solver import kernel
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
+from solver.models import SPINES, build_model
+from solver.scenarios import isolated, periodic
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
@@ -217,3 +219,46 @@ def test_status_names_the_platform_when_compiled(library, monkeypatch):
 ])
 def test_platform_tags(system, machine, tag):
     assert loader.platform_tag(system, machine) == tag
+
+
+# -- the kernel attached to a solver's skeleton ----------------------------------------------
+
+
+@pytest.mark.parametrize("scenario", ["isolated", "periodic"])
+@pytest.mark.parametrize("spine", SPINES)
+def test_an_attached_kernel_solves_as_numpy_does(library, spine, scenario):
+    make, body = {"isolated": (isolated, "spine"), "periodic": (periodic, "full")}[scenario]
+    reference = make(build_model(spine, body))
+    expected_result = reference.solver.solve(reference.q0, max_iterations=20)
+    compiled = make(build_model(spine, body))
+    kernel.reset(loader.load(environ={}))
+    try:
+        assert kernel.attach(compiled.solver.skeleton)
+        result = compiled.solver.solve(compiled.q0, max_iterations=20)
+    finally:
+        kernel.reset()
+    assert len(result.iterations) == len(expected_result.iterations)
+    assert worst(result.q, expected_result.q) <= 1e-9
+
+
+def test_attach_on_the_numpy_path_changes_nothing(monkeypatch):
+    monkeypatch.setenv("COUPLED_SPINE_KERNEL", "numpy")
+    kernel.reset()
+    try:
+        sk = random_skeleton(np.random.default_rng(1), 4)
+        assert not kernel.attach(sk)
+        assert "kernel" not in sk.forward(sk.zero())._cache
+    finally:
+        kernel.reset()
+
+
+def test_detach_returns_to_numpy(library):
+    sk = random_skeleton(np.random.default_rng(2), 4)
+    kernel.reset(loader.load(environ={}))
+    try:
+        assert kernel.attach(sk)
+        assert "kernel" in sk.forward(sk.zero())._cache
+        kernel.detach(sk)
+        assert "kernel" not in sk.forward(sk.zero())._cache
+    finally:
+        kernel.reset()
