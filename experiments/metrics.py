@@ -15,9 +15,9 @@ from itertools import pairwise
 
 import numpy as np
 
+from solver.body.hanim import SPINE_REGIONS
+from solver.body.models import Model
 from solver.constraints import compile_rows
-from solver.hanim import SPINE_REGIONS
-from solver.models import Model
 from solver.rotations import swing_twist
 from solver.skeleton import Skeleton
 
@@ -161,8 +161,8 @@ def rotating_bones(skeleton: Skeleton) -> list[str]:
 
 
 def level_names(priorities: Sequence[int]) -> dict[int, str]:
-    """Names of the scenarios' priorities (:mod:`solver.scenarios`)."""
-    from solver.scenarios import HIGH, HIGHEST, LOW, MIDDLE
+    """Names of the scenarios' priorities (:mod:`solver.body.scenarios`)."""
+    from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
 
     names = {HIGHEST: "highest", HIGH: "high", MIDDLE: "middle", LOW: "low"}
     return {p: names.get(p, str(p)) for p in priorities}

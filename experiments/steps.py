@@ -21,8 +21,8 @@ import numpy as np
 
 from benchmarks.measure import table
 from experiments.periodic import FRAMES, ITERATIONS, TOLERANCE, WARMUP
-from solver.models import build_model
-from solver.scenarios import HIGH, periodic
+from solver.body.models import build_model
+from solver.body.scenarios import HIGH, periodic
 
 MODELS = ("coupled8", "coupled24", "uncoupled8")
 DAMPINGS = (0.05, 0.1, 0.2)

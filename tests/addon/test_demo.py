@@ -10,7 +10,7 @@ bpy = pytest.importorskip("bpy")
 
 from coupled_spine_addon import bake, demo  # noqa: E402
 from experiments import grid  # noqa: E402
-from solver import scenarios  # noqa: E402
+from solver.body import scenarios  # noqa: E402
 
 
 def _hand_errors(obj) -> list[float]:
