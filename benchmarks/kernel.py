@@ -19,8 +19,8 @@ import numpy as np
 
 from benchmarks.measure import median_seconds, table
 from solver import PositionTask, kernel
-from solver.models import SPINES, build_model
-from solver.scenarios import balance
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import balance
 
 
 def numpy_evaluation(skeleton, tasks):

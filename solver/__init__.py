@@ -1,6 +1,8 @@
 """coupled-spine's solver: prioritized inverse kinematics with linearly coupled joints.
 
-Pure Python and numpy, no Blender.  The pieces, in the order data flows through them:
+Pure Python and numpy, no Blender (an optional compiled kernel, :mod:`solver.kernel`, does
+the forward kinematics and the tasks' Jacobians in C where it loads; numpy is its fallback and
+its oracle).  The pieces, in the order data flows through them:
 
 - :mod:`solver.skeleton`: joints (revolute, swing, ball, free), the tree, forward kinematics
   and analytic Jacobians;

@@ -17,10 +17,10 @@ import numpy as np
 from conftest import random_q, random_skeleton, random_tasks, within_limits
 
 from solver import ComTask, OrientationTask, PositionTask, Skeleton, Task
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import balance, isolated, periodic
 from solver.kernel.compiled import CompiledSkeleton
-from solver.models import SPINES, build_model
 from solver.rotations import exp_map
-from solver.scenarios import balance, isolated, periodic
 
 
 @dataclass

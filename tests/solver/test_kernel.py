@@ -23,10 +23,10 @@ from hypothesis import given
 from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
 
 from solver import kernel
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
-from solver.models import SPINES, build_model
-from solver.scenarios import isolated, periodic
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
