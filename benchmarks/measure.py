@@ -26,6 +26,23 @@ def median_seconds(work: Callable[[], object], repeats: int, calls: int = 50,
     return statistics.median(times)
 
 
+def paired_median_seconds(first: Callable[[], object], second: Callable[[], object],
+                          repeats: int, calls: int = 50,
+                          clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
+    """:func:`median_seconds` of two works timed in alternating batches, so that a change in
+    the machine's load reaches both alike (a comparison in one process)."""
+    first()
+    second()
+    times: tuple[list[float], list[float]] = ([], [])
+    for _ in range(repeats):
+        for work, out in ((first, times[0]), (second, times[1])):
+            start = clock()
+            for _ in range(calls):
+                work()
+            out.append((clock() - start) / calls)
+    return statistics.median(times[0]), statistics.median(times[1])
+
+
 def cell(value: object) -> str:
     """A table cell: floats to 3 decimals (whole numbers from 10 000 on), ``None`` empty."""
     if isinstance(value, float):

@@ -19,7 +19,8 @@ def test_the_report_has_every_figure():
     assert row["spine"] == "coupled24"
     keys = ["numpy_forward_us", "numpy_jacobians_us"]
     if report["kernel"].startswith("compiled kernel"):
-        keys += ["kernel_forward_us", "kernel_jacobians_us", "forward_ratio", "jacobians_ratio"]
+        keys += ["kernel_forward_us", "kernel_jacobians_us", "forward_ratio", "jacobians_ratio",
+                 "numpy_step_us", "kernel_step_us", "step_ratio"]
         assert row["worst_difference"] <= 1e-10
     for key in keys:
         assert isinstance(row[key], float) and math.isfinite(row[key]) and row[key] > 0, key
