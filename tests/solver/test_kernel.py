@@ -262,3 +262,31 @@ def test_detach_returns_to_numpy(library):
         assert "kernel" not in sk.forward(sk.zero())._cache
     finally:
         kernel.reset()
+
+
+# -- the built libraries ---------------------------------------------------------------------
+
+
+def _build_tool():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "tools" / "build_kernel.py"
+    spec = importlib.util.spec_from_file_location("build_kernel", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("platform", sorted(loader.SUFFIXES))
+def test_each_built_library_exports_the_kernel(platform):
+    tool = _build_tool()
+    path = tool.library_path(platform)
+    if not path.is_file():
+        pytest.skip(f"{platform}: not built (tools/dev.sh kernel)")
+    assert path == loader.binary_path(platform)
+    if platform.startswith("linux"):
+        assert "exports the 4 cs_ functions" in tool.check_elf(platform)
+    elif platform.startswith("macos"):
+        assert tool.check_macos(platform).startswith(f"{platform}: exports cs_abi_version")
+    else:
+        assert path.read_bytes()[:2] == b"MZ"
