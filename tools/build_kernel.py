@@ -97,24 +97,32 @@ def build_driver(platform: str, python: str, directory: Path) -> Path:
     return out
 
 
+def macho_commands(data: bytes) -> list[tuple[int, int]]:
+    """``(command, offset)`` of each load command of a 64-bit Mach-O file."""
+    magic, _cpu, _sub, _kind, ncmds = struct.unpack_from("<5I", data)
+    if magic != 0xFEEDFACF:
+        raise BuildError("not a 64-bit Mach-O file")
+    out, offset = [], 32
+    for _ in range(ncmds):
+        command, size = struct.unpack_from("<2I", data, offset)
+        out.append((command, offset))
+        offset += size
+    return out
+
+
 def macho_exports(path: Path) -> set[str]:
     """Names of the external symbols defined in a 64-bit Mach-O file (its LC_SYMTAB)."""
     data = path.read_bytes()
-    magic, _cpu, _sub, _kind, ncmds, _size, _flags, _reserved = struct.unpack_from("<8I", data)
-    if magic != 0xFEEDFACF:
-        raise BuildError(f"{path.name}: not a 64-bit Mach-O file")
-    offset, names = 32, set()
-    for _ in range(ncmds):
-        command, size = struct.unpack_from("<2I", data, offset)
-        if command == 0x2:  # LC_SYMTAB
-            symoff, nsyms, stroff, _strsize = struct.unpack_from("<4I", data, offset + 8)
-            for i in range(nsyms):
-                strx, kind, _sect, _desc, _value = struct.unpack_from("<IBBHQ", data,
-                                                                      symoff + 16 * i)
-                if kind & 0x01 and kind & 0x0E == 0x0E:  # N_EXT, defined in a section (N_SECT)
-                    end = data.index(b"\0", stroff + strx)
-                    names.add(data[stroff + strx:end].decode().removeprefix("_"))
-        offset += size
+    names = set()
+    for command, offset in macho_commands(data):
+        if command != 0x2:  # LC_SYMTAB
+            continue
+        symoff, nsyms, stroff, _strsize = struct.unpack_from("<4I", data, offset + 8)
+        for i in range(nsyms):
+            strx, kind, _sect, _desc, _value = struct.unpack_from("<IBBHQ", data, symoff + 16 * i)
+            if kind & 0x01 and kind & 0x0E == 0x0E:  # N_EXT, defined in a section (N_SECT)
+                end = data.index(b"\0", stroff + strx)
+                names.add(data[stroff + strx:end].decode().removeprefix("_"))
     return names
 
 
@@ -166,7 +174,11 @@ def check_macos(platform: str) -> str:
     missing = [name for name in EXPORTS if name not in exported]
     if missing:
         raise BuildError(f"{platform}: {', '.join(missing)} not exported")
-    return f"{platform}: exports {', '.join(sorted(exported & set(EXPORTS)))} (not run)"
+    signed = any(command == 0x1D for command, _ in macho_commands(path.read_bytes()))
+    if platform == "macos-arm64" and not signed:  # Apple silicon loads signed code only
+        raise BuildError(f"{platform}: {path.name} has no (ad-hoc) code signature")
+    note = ", ad-hoc signed" if signed else ""
+    return f"{platform}: exports {', '.join(sorted(exported & set(EXPORTS)))}{note} (not run)"
 
 
 def write_cases(path: Path) -> int:
