@@ -230,8 +230,9 @@ class Skeleton:
         self._build_geometry()
         self._build_rounds()
         self._bone_slot_cache = None
-        #: The compiled kernel's evaluation of this skeleton (:func:`solver.kernel.attach`);
-        #: ``None``, the default, keeps the numpy path.
+        #: The compiled kernel's evaluation of this skeleton (:func:`solver.kernel.attach`:
+        #: forward kinematics, world frames, point Jacobians); ``None``, the default, keeps
+        #: the numpy path.
         self._compiled = None
 
     # -- construction ----------------------------------------------------------------------
@@ -491,6 +492,8 @@ class Skeleton:
         """World rotations ``(b, joints, 3, 3)`` and positions ``(b, joints, 3)`` of every
         joint at each of ``b`` configurations (the rows of ``qs``), in one pass: the frames
         of :meth:`forward`, without its dof axes, at the cost of a few of its passes."""
+        if self._compiled is not None:  # the compiled kernel, if attached
+            return self._compiled.world_frames(qs)
         qs = np.asarray(qs, dtype=float)
         if qs.ndim != 2 or qs.shape[1] != self.n_dofs:
             raise ValueError(f"qs must have shape (b, {self.n_dofs}), got {qs.shape}")

@@ -16,8 +16,9 @@ Usage::
     if compiled is not None:
         kin = compiled.forward(q)         # a Kinematics, as Skeleton.forward returns
         errors, jacobian = compiled.tasks(kin, tasks)
-    kernel.attach(skeleton)               # Skeleton.forward and its point Jacobians compiled
-                                          # (off by default: the numpy path's numbers)
+    kernel.attach(skeleton)               # Skeleton.forward, world_frames and the point
+                                          # Jacobians compiled (off by default: the numpy
+                                          # path's numbers)
 """
 
 from __future__ import annotations
@@ -76,8 +77,8 @@ def prepare(skeleton: Skeleton) -> CompiledSkeleton | None:
 
 
 def attach(skeleton: Skeleton) -> bool:
-    """Make ``skeleton``'s forward kinematics and point Jacobians (and so every solver that
-    uses it) go through the kernel; on the numpy path nothing changes.
+    """Make ``skeleton``'s forward kinematics, world frames and point Jacobians (and so every
+    solver that uses it) go through the kernel; on the numpy path nothing changes.
 
     Returns:
         Whether the kernel is attached.

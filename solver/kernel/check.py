@@ -51,12 +51,16 @@ def worst_errors(compiled: CompiledSkeleton, q: np.ndarray, tasks: list) -> dict
     kin = compiled.forward(q)
     err, jac = compiled.tasks(kin, tasks)
     evaluated = [task.evaluate(reference) for task in tasks]
+    poses = np.stack([q, -q])
+    frames, frames_ref = compiled.world_frames(poses), sk.world_frames(poses)
     expected_err = np.concatenate([e for e, _ in evaluated])
     expected_jac = np.concatenate([J for _, J in evaluated])
     return {
         "rotations": float(np.max(np.abs(kin.rotations - reference.rotations))),
         "positions": float(np.max(np.abs(kin.positions - reference.positions))),
         "axes": float(np.max(np.abs(kin.axes - reference.axes))),
+        "world frames": float(max(np.max(np.abs(a - b)) for a, b in zip(frames, frames_ref,
+                                                                         strict=True))),
         "task errors": float(np.max(np.abs(err - expected_err))),
         "task Jacobians": float(np.max(np.abs(jac - expected_jac))),
     }

@@ -31,6 +31,8 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
     library.cs_abi_version.restype = _INT
     library.cs_forward.argtypes = [_POINTER] * 4
     library.cs_forward.restype = _INT
+    library.cs_world_frames.argtypes = [_POINTER] * 2 + [_INT] + [_POINTER] * 3
+    library.cs_world_frames.restype = _INT
     library.cs_point_jacobians.argtypes = [_POINTER] * 3 + [_INT] + [_POINTER] * 4
     library.cs_point_jacobians.restype = _INT
     library.cs_tasks.argtypes = [_POINTER] * 3 + [_INT] + [_POINTER] * 2 + [_INT] + [_POINTER] * 2
@@ -102,6 +104,21 @@ class CompiledSkeleton:
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
         return kin
+
+    def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`Skeleton.world_frames` computed by the kernel: world rotations
+        ``(b, joints, 3, 3)`` and positions ``(b, joints, 3)`` at each row of ``qs``."""
+        sk = self.skeleton
+        qs = np.ascontiguousarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != sk.n_dofs:
+            raise ValueError(f"qs must have shape (b, {sk.n_dofs}), got {qs.shape}")
+        b, nj = len(qs), len(sk.joints)
+        rotations = np.empty((b, nj, 3, 3))
+        positions = np.empty((b, nj, 3))
+        _checked(self.library.cs_world_frames(*self._model, b, qs.ctypes.data,
+                                              rotations.ctypes.data, positions.ctypes.data),
+                 "world frames")
+        return rotations, positions
 
     def _buffer(self, kin: Kinematics) -> np.ndarray:
         buffer = kin._cache.get("kernel")

@@ -92,6 +92,39 @@ static void exp_and_right(const double *v, double *motion, double *right) {
 
 CS_EXPORT int cs_abi_version(void) { return CS_ABI_VERSION; }
 
+/* Joint j's motion at q (its dofs from *k on, *k left after them): the rotation exp(v) and
+ * its right Jacobian, the local rotation rest exp(v) and the local offset offset + rest t. */
+static void joint_motion(const Model *m, int j, const double *q, int *k, double *motion,
+                         double *right, double *local, double *offset) {
+    double v[3] = {0.0, 0.0, 0.0}, t[3] = {0.0, 0.0, 0.0}, moved[3];
+    for (; *k < m->nd && m->dof_joint[*k] == j; ++*k) {
+        double *into = m->dof_linear[*k] ? t : v;
+        for (int i = 0; i < 3; ++i) into[i] += m->basis[3 * *k + i] * q[*k];
+    }
+    exp_and_right(v, motion, right);
+    const double *rest = m->rests + 9 * j;
+    mat_mul(rest, motion, local);
+    mat_vec(rest, t, moved);
+    for (int i = 0; i < 3; ++i) offset[i] = m->offsets[3 * j + i] + moved[i];
+}
+
+/* Joint j's world frame R, p from its local one and its parent's (already in R, p). */
+static void compose(const Model *m, int j, const double *local, const double *offset,
+                    double *rotations, double *positions) {
+    double *R = rotations + 9 * j, *p = positions + 3 * j;
+    int parent = m->parents[j];
+    if (parent < 0) {
+        memcpy(R, local, sizeof(double) * 9);
+        memcpy(p, offset, sizeof(double) * 3);
+        return;
+    }
+    const double *Rp = rotations + 9 * parent, *pp = positions + 3 * parent;
+    double turned[3];
+    mat_mul(Rp, local, R);
+    mat_vec(Rp, offset, turned);
+    for (int i = 0; i < 3; ++i) p[i] = pp[i] + turned[i];
+}
+
 CS_EXPORT int cs_forward(const int *ints, const double *doubles, const double *q, double *kin) {
     Model m;
     int status = unpack(ints, doubles, &m);
@@ -100,29 +133,10 @@ CS_EXPORT int cs_forward(const int *ints, const double *doubles, const double *q
     int k = 0;
     for (int j = 0; j < m.nj; ++j) {
         int first = k;
-        double v[3] = {0.0, 0.0, 0.0}, t[3] = {0.0, 0.0, 0.0};
-        for (; k < m.nd && m.dof_joint[k] == j; ++k) {
-            double *into = m.dof_linear[k] ? t : v;
-            for (int i = 0; i < 3; ++i) into[i] += m.basis[3 * k + i] * q[k];
-        }
-        double motion[9], right[9], local[9], moved[3], offset[3];
-        exp_and_right(v, motion, right);
-        const double *rest = m.rests + 9 * j;
-        mat_mul(rest, motion, local);
-        mat_vec(rest, t, moved);
-        for (int i = 0; i < 3; ++i) offset[i] = m.offsets[3 * j + i] + moved[i];
-        double *R = f.rotations + 9 * j, *p = f.positions + 3 * j;
-        int parent = m.parents[j];
-        if (parent < 0) {
-            memcpy(R, local, sizeof local);
-            memcpy(p, offset, sizeof offset);
-        } else {
-            const double *Rp = f.rotations + 9 * parent, *pp = f.positions + 3 * parent;
-            double turned[3];
-            mat_mul(Rp, local, R);
-            mat_vec(Rp, offset, turned);
-            for (int i = 0; i < 3; ++i) p[i] = pp[i] + turned[i];
-        }
+        double motion[9], right[9], local[9], offset[3];
+        joint_motion(&m, j, q, &k, motion, right, local, offset);
+        compose(&m, j, local, offset, f.rotations, f.positions);
+        const double *R = f.rotations + 9 * j;
         /* A rotational dof turns about R Jr(v) basis (R exp(v)^T times the left Jacobian); a
          * translation moves along the frame before the motion, R exp(v)^T basis. */
         double Rright[9], before[9];
@@ -152,6 +166,26 @@ CS_EXPORT int cs_forward(const int *ints, const double *doubles, const double *q
     }
     for (int i = 0; i < 3; ++i) f.com[i] = total[3] > 0.0 ? total[i] / total[3] : 0.0;
     f.com[3] = total[3];
+    return CS_OK;
+}
+
+CS_EXPORT int cs_world_frames(const int *ints, const double *doubles, int b, const double *qs,
+                              double *rotations, double *positions) {
+    Model m;
+    int status = unpack(ints, doubles, &m);
+    if (status != CS_OK) return status;
+    if (b < 0) return CS_BAD_SIZE;
+    for (int pose = 0; pose < b; ++pose) {
+        const double *q = qs + (size_t)m.nd * pose;
+        double *R = rotations + (size_t)9 * m.nj * pose, *p = positions + (size_t)3 * m.nj * pose;
+        int k = 0;
+        for (int j = 0; j < m.nj; ++j) {
+            double motion[9], right[9], local[9], offset[3];
+            joint_motion(&m, j, q, &k, motion, right, local, offset);
+            compose(&m, j, local, offset, R, p);
+        }
+        if (k != m.nd) return CS_BAD_SIZE;
+    }
     return CS_OK;
 }
 

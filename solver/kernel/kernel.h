@@ -63,6 +63,11 @@ CS_EXPORT int cs_abi_version(void);
 /* Forward kinematics at configuration q[nd] into kin (CS_KINEMATICS_SIZE doubles). */
 CS_EXPORT int cs_forward(const int *ints, const double *doubles, const double *q, double *kin);
 
+/* World rotations[b*nj*9] and positions[b*nj*3] of every joint at each of b configurations
+ * qs[b*nd] (pose-major): the frames of cs_forward, without its axes and centres of mass. */
+CS_EXPORT int cs_world_frames(const int *ints, const double *doubles, int b, const double *qs,
+                              double *rotations, double *positions);
+
 /* World points x[k*3] of k points, each fixed in its joint's frame (joints[k], locals[k*3]),
  * and their Jacobians jac[k*3*nd] (point-major, then row, then dof). */
 CS_EXPORT int cs_point_jacobians(const int *ints, const double *doubles, const double *kin,

@@ -18,6 +18,8 @@
 
 typedef int (*AbiVersion)(void);
 typedef int (*Forward)(const int *, const double *, const double *, double *);
+typedef int (*WorldFrames)(const int *, const double *, int, const double *, double *,
+                           double *);
 typedef int (*Tasks)(const int *, const double *, const double *, int, const int *,
                      const double *, int, double *, double *);
 
@@ -28,6 +30,7 @@ typedef int (*Tasks)(const int *, const double *, const double *, int, const int
 static AbiVersion abi_version;
 static Forward forward;
 static Tasks tasks;
+static WorldFrames world_frames;
 
 static int bind_kernel(const char *path) {
     HMODULE library = LoadLibraryA(path);
@@ -38,7 +41,9 @@ static int bind_kernel(const char *path) {
     abi_version = (AbiVersion)(void (*)(void))GetProcAddress(library, "cs_abi_version");
     forward = (Forward)(void (*)(void))GetProcAddress(library, "cs_forward");
     tasks = (Tasks)(void (*)(void))GetProcAddress(library, "cs_tasks");
-    if (!abi_version || !forward || !tasks || !GetProcAddress(library, "cs_point_jacobians")) {
+    world_frames = (WorldFrames)(void (*)(void))GetProcAddress(library, "cs_world_frames");
+    if (!abi_version || !forward || !tasks || !world_frames ||
+        !GetProcAddress(library, "cs_point_jacobians")) {
         printf("%s does not export every cs_ function\n", path);
         return 0;
     }
@@ -49,6 +54,7 @@ static int bind_kernel(const char *path) {
 static const AbiVersion abi_version = cs_abi_version;
 static const Forward forward = cs_forward;
 static const Tasks tasks = cs_tasks;
+static const WorldFrames world_frames = cs_world_frames;
 
 static int bind_kernel(const char *unused) {
     (void)unused;
@@ -124,10 +130,14 @@ int main(int argc, char **argv) {
         double *kin = malloc(sizeof(double) * (size_t)CS_KINEMATICS_SIZE(nj, nd));
         double *err = malloc(sizeof(double) * (size_t)(rows + 1));
         double *jac = malloc(sizeof(double) * (size_t)(rows * nd + 1));
-        if (!kin || !err || !jac) malformed("out of memory");
+        double *batch_frames = malloc(sizeof(double) * (size_t)(12 * nj + 1));
+        if (!kin || !err || !jac || !batch_frames) malformed("out of memory");
         double frame_error = INFINITY, task_error = INFINITY;
-        if (forward(ints, doubles, q, kin) == CS_OK) {
+        if (forward(ints, doubles, q, kin) == CS_OK &&
+            world_frames(ints, doubles, 1, q, batch_frames, batch_frames + 9 * nj) == CS_OK) {
+            double once = worst_difference(batch_frames, frames, 12 * nj); /* the batch of one */
             frame_error = worst_difference(kin, frames, n_frames);
+            if (!(once <= frame_error)) frame_error = once;
             if (tasks(ints, doubles, kin, nt, spec_ints, spec_doubles, rows, err, jac) == CS_OK) {
                 double e = worst_difference(err, errors, rows);
                 double j = worst_difference(jac, jacobian, rows * nd);
@@ -142,7 +152,7 @@ int main(int argc, char **argv) {
         if (!(frame_error <= worst_frames)) worst_frames = frame_error;
         if (!(task_error <= worst_tasks)) worst_tasks = task_error;
         free(ints), free(doubles), free(q), free(spec_ints), free(spec_doubles), free(frames);
-        free(errors), free(jacobian), free(kin), free(err), free(jac);
+        free(errors), free(jacobian), free(kin), free(err), free(jac), free(batch_frames);
     }
     fclose(input);
     printf("%d/%d cases match numpy (worst difference: kinematics %.2g, tasks %.2g)\n",

@@ -63,6 +63,11 @@ def assert_parity(library, sk, q, tasks) -> None:
     x_ref, jac_ref = reference.position_jacobians(joints, points)
     assert worst(x, x_ref) <= TOLERANCE
     assert worst(jac, jac_ref) <= TOLERANCE
+    poses = np.stack([q, q + 0.1, q - 0.2])
+    rotations, positions = compiled.world_frames(poses)
+    rotations_ref, positions_ref = sk.world_frames(poses)
+    assert worst(rotations, rotations_ref) <= TOLERANCE
+    assert worst(positions, positions_ref) <= TOLERANCE
     errors, jacobian = compiled.tasks(kin, tasks)
     _, errors_ref, jacobian_ref = expected(Case("", sk, q, tasks))
     assert worst(errors, errors_ref) <= TOLERANCE
@@ -285,7 +290,7 @@ def test_each_built_library_exports_the_kernel(platform):
         pytest.skip(f"{platform}: not built (tools/dev.sh kernel)")
     assert path == loader.binary_path(platform)
     if platform.startswith("linux"):
-        assert "exports the 4 cs_ functions" in tool.check_elf(platform)
+        assert f"exports the {len(tool.EXPORTS)} cs_ functions" in tool.check_elf(platform)
     elif platform.startswith("macos"):
         assert tool.check_macos(platform).startswith(f"{platform}: exports cs_abi_version")
     else:
