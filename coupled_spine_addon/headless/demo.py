@@ -30,7 +30,7 @@ from mathutils import Vector
 
 from ..bridge import proxy
 from ..solver.body.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
-from ..solving import armature, bake, periodic
+from ..solving import armature, bake, bake_report, periodic
 from .common import Progress, save_blend_atomic
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
@@ -298,13 +298,13 @@ def run(out: str, *, cycles: int = 100, period: int = PERIOD, spine: str = "8",
     for track, obj in zip(baker.tracks, armatures, strict=True):
         own = next(a for a in report.armatures if a.name == obj.name)
         mask = _spine_mask(track, obj)
-        spine_rms, spine_max = bake.cycle_drift(track.q, period, mask)
+        spine_rms, spine_max = bake_report.cycle_drift(track.q, period, mask)
         drift["models"][obj.name.lower()] = {
             "armature": obj.name, "spine": obj.data.coupled_spine.model,
             "drift_per_cycle": own.drift, "drift_max_per_cycle": own.drift_max,
-            "change_per_cycle": bake.cycle_change(track.q, period, track.rotational),
+            "change_per_cycle": bake_report.cycle_change(track.q, period, track.rotational),
             "spine_drift_per_cycle": spine_rms, "spine_drift_max_per_cycle": spine_max,
-            "spine_change_per_cycle": bake.cycle_change(track.q, period, mask),
+            "spine_change_per_cycle": bake_report.cycle_change(track.q, period, mask),
             "final_errors": {str(p): e for p, e in own.errors.items()},
             "unconverged_frames": own.unconverged,
         }

@@ -6,12 +6,12 @@ left, with its entry points: :meth:`~ArmatureSolving.live_frame` (the live handl
 
 Data flows one way: the scene is read into a plain description (:mod:`..bridge.description`,
 :mod:`..bridge.goals`), the solver iterates, the pose bones are written (:mod:`..bridge.pose`).
-The solvers are keyed by the plain values they were built from (bones, limits, coupling,
-tasks, settings, the armature object's scale: the solver works in world units), so editing
-any of them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither
-those values, nor the goals, nor the pose changed since the last one wrote its result.  Live
-frames take those values from the kept rig, read again only when something they depend on may
-have changed.
+The solvers (:mod:`.build`) are keyed by the plain values they were built from (bones,
+limits, coupling, tasks, settings, the armature object's scale: the solver works in world
+units), so editing any of them rebuilds and nothing holds a Blender reference.  A solve is
+skipped when neither those values, nor the goals, nor the pose changed since the last one wrote
+its result.  Live frames take those values from the kept rig, read again only when something
+they depend on may have changed.
 
 Bad input never raises: each unusable task or constraint is skipped and reported (in the
 returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
@@ -32,16 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..bridge import description, pose, renames
-from ..bridge.goals import goal_loop, goal_problem, read_goals
-from ..solver.constraints import ConstraintError
-from ..solver.recruiting import RecruitingError, recruited_joints
+from ..bridge.goals import read_goals
 from ..solver.results import SolveResult
-from ..solver.skeleton import SkeletonError
-from ..solver.solve import Solver
-from ..solver.tasks import PostureTask, Task, TaskError
 from . import rigwatch
-
-_SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
+from .build import Build, make_build, moved_bones, solver_for, usable_tasks
 
 
 @dataclass
@@ -56,27 +50,6 @@ class Outcome:
     solve_ms: float = 0.0  # of which in the solver's iterations (the rest: reading, writing)
     goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
     moved: np.ndarray | None = None  # per dof: may the solve move it (recruited)?
-
-
-@dataclass
-class _Build:
-    """Everything built from one set of plain inputs."""
-
-    rig: description.RigModel | None
-    tasks: dict[str, Task]  # usable tasks by name
-    problems: list[str]
-    options: dict
-    solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
-    moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
-    moved_bones: dict = field(default_factory=dict)  # frozenset of task names -> bone names
-    moving: frozenset | None = None  # the bones any of its tasks moves (read lazily)
-
-    def moving_bones(self) -> frozenset[str]:
-        """The bones any usable task of this build moves (a goal parented to one loops)."""
-        if self.moving is None:
-            self.moving = moved_bones(self.rig, moved_dofs(self.rig.skeleton,
-                                                           self.tasks.values()))
-        return self.moving
 
 
 #: The clock of :attr:`Outcome.milliseconds` and :attr:`Outcome.solve_ms` (the benchmark sets
@@ -120,21 +93,6 @@ class BakePlan:
         return description.solver_inputs(obj)[0] != self.structure[0]
 
 
-def moved_dofs(skeleton, tasks) -> np.ndarray:
-    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
-    tasks are built with them)?  Every other dof is left as the pose has it."""
-    joints = np.zeros(len(skeleton), dtype=bool)
-    for t in tasks:
-        joints |= recruited_joints(skeleton, t)
-    return joints[skeleton.dof_joint]
-
-
-def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
-    """The bones owning a dof of ``moved``."""
-    sk = rig.skeleton
-    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
-
-
 class ArmatureSolving:
     """One armature's solving: its kept rig, the solvers built from it, its last state.
 
@@ -144,7 +102,7 @@ class ArmatureSolving:
     def __init__(self, name: str) -> None:
         self.name = name
         self.kept = rigwatch.KeptRig()  #: the rig inputs and solver inputs live frames keep
-        self.build: tuple[tuple, _Build] | None = None  #: (solver inputs' key, what it built)
+        self.build: tuple[tuple, Build] | None = None  #: (solver inputs' key, what it built)
         #: (the state solved for, the pose it wrote, its solution, the animation's pose)
         self.last: tuple | None = None
 
@@ -197,9 +155,9 @@ class ArmatureSolving:
         targets = tuple(t.target for t in obj.coupled_spine.tasks)
         if build.rig is None:
             return BakePlan(structure, None, None, frozenset(), problems, ({}, []), targets)
-        names, found = _goal_tasks(obj, scene, build)
+        names, found = usable_tasks(obj, scene, build)
         problems.extend(found)
-        problems.extend(_solver(build, frozenset(names))[1])
+        problems.extend(solver_for(build, frozenset(names))[1])
         moved = build.moved[frozenset(names)]
         return BakePlan(structure, build.rig, moved, moved_bones(build.rig, moved), problems,
                         (names, found), targets)
@@ -223,7 +181,7 @@ class ArmatureSolving:
         targets = tuple(t.target for t in obj.coupled_spine.tasks)
         if targets != plan.targets:
             build = self._cached_build(obj, plan.structure, [])
-            plan.goal_tasks = ({}, []) if build.rig is None else _goal_tasks(obj, scene, build)
+            plan.goal_tasks = ({}, []) if build.rig is None else usable_tasks(obj, scene, build)
             plan.targets = targets
         return plan
 
@@ -239,7 +197,7 @@ class ArmatureSolving:
         build, goals = self._inputs(obj, depsgraph, scene, request, outcome.problems)
         outcome.goals = goals
         if build.rig is not None:
-            solver, problems = _solver(build, frozenset(goals))
+            solver, problems = solver_for(build, frozenset(goals))
             outcome.problems.extend(problems)
             outcome.moved = build.moved[frozenset(goals)]
             if solver is not None and solver.tasks:
@@ -251,7 +209,7 @@ class ArmatureSolving:
         return outcome
 
     def _cached_build(self, obj, structure: tuple | None, problems: list[str],
-                      kept_rig: bool = False) -> _Build:
+                      kept_rig: bool = False) -> Build:
         """The (cached) build for ``obj``'s rig; its problems appended.  ``structure``: the
         solver inputs read before (a bake's), else read now (``kept_rig``: as kept)."""
         if structure is not None:
@@ -267,7 +225,7 @@ class ArmatureSolving:
             if structure is None and renames.follow(obj):
                 self.kept.forget()
                 key, tasks, task_problems = description.solver_inputs(obj)
-            cached = (key, _build(obj, key, tasks, task_problems))
+            cached = (key, make_build(obj, key, tasks, task_problems))
             self.build = cached
         elif cached[0] is not key and cached[0][0] is not key[0]:
             cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
@@ -277,14 +235,14 @@ class ArmatureSolving:
         return build
 
     def _inputs(self, obj, depsgraph, scene, request: _Request,
-                problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+                problems: list[str]) -> tuple[Build, dict[str, np.ndarray]]:
         """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
         plan = request.plan
         build = self._cached_build(obj, None if plan is None else plan.structure, problems,
                                    request.kept_rig)
         goals: dict[str, np.ndarray] = {}
         if build.rig is not None:
-            names, found = _goal_tasks(obj, scene, build) if plan is None else plan.goal_tasks
+            names, found = usable_tasks(obj, scene, build) if plan is None else plan.goal_tasks
             problems.extend(found)
             goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
             problems.extend(found)
@@ -343,98 +301,6 @@ class ArmatureSolving:
             outcome.solved = True
             self.last = (state, written, result.q.copy(),
                          np.array(animation, dtype=float))
-
-
-def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
-    s = obj.coupled_spine
-    problems = list(task_problems)
-    try:
-        rig = description.rig_model(key[0], key[3])
-    except SkeletonError as exc:
-        return _Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
-    problems.extend(rig.problems)
-    built: dict[str, Task] = {}
-    for t in tasks:
-        try:
-            built[t.name] = description.build_task(rig, t, s.use_coupling)
-        except TaskError as exc:
-            problems.append(f"skipped: {exc}")
-    posture = None
-    if s.use_posture and s.posture_gain > 0:
-        posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
-    band = s.damping_band if s.damping_band > 0 else None
-    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower())
-    if s.use_coupling:
-        options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
-    return _Build(rig, built, problems, options)
-
-
-def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:
-    """A solver over the named tasks; whatever it refuses is left out and reported."""
-    if names in build.solvers:
-        return build.solvers[names]
-    sk = build.rig.skeleton
-    opts = dict(build.options)
-    # In the settings' order within a level (not the set's, which follows the string hash):
-    # the same rows in the same order in every process.
-    tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
-    problems: list[str] = []
-    try:
-        solver = Solver(sk, tasks, **opts)
-    except _SOLVER_ERRORS:
-        solver = None
-    if solver is None:  # find the culprits: constraints alone, then tasks by priority
-        kept: dict[str, list] = {"equalities": [], "inequalities": []}
-        for group in kept:
-            for con in opts.get(group, ()):
-                try:
-                    Solver(sk, (), **{**opts, **kept, group: [*kept[group], con]})
-                except _SOLVER_ERRORS as exc:
-                    problems.append(f"constraint {con.name!r} skipped: {exc}")
-                else:
-                    kept[group].append(con)
-        opts.update(kept)
-        accepted: list[Task] = []
-        for t in tasks:
-            try:
-                Solver(sk, [*accepted, t], **opts)
-            except _SOLVER_ERRORS as exc:
-                problems.append(f"task {t.name!r} skipped: {exc}")
-            else:
-                accepted.append(t)
-        try:
-            solver = Solver(sk, accepted, **opts)
-        except _SOLVER_ERRORS as exc:  # cannot happen once every piece was accepted alone
-            problems.append(str(exc))
-    if solver is not None:
-        problems.extend(
-            f"equality {name!r} left out: it contradicts an earlier one"
-            for name in solver.conflicts
-        )
-    build.solvers[names] = (solver, problems)
-    build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
-    build.moved_bones[names] = moved_bones(build.rig, build.moved[names])
-    return solver, problems
-
-
-def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
-    """Usable task names -> index in the settings, and problems.  A task whose goal was
-    deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
-    s = obj.coupled_spine
-    names, problems = {}, []
-    for i, t in enumerate(s.tasks):
-        name = t.name or f"task {i + 1}"
-        if name not in build.tasks:
-            continue
-        problem = goal_problem(s, i, scene)
-        if problem is None and t.target.parent is not None:
-            problem = goal_loop(obj, t.target, build.moving_bones())
-        if problem is not None:
-            problems.append(f"task {name!r} skipped: {problem}")
-            continue
-        names[name] = i
-    return names, problems
 
 
 def result_state(result: SolveResult) -> str:

@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from coupled_spine_addon.bridge import keyframes, pose  # noqa: E402
-from coupled_spine_addon.solving import armature, bake, settling  # noqa: E402
+from coupled_spine_addon.solving import armature, bake, bake_report, settling  # noqa: E402
 
 N_BONES = 4
 PERIOD = 12
@@ -220,7 +220,7 @@ def test_drift_per_cycle_is_reported_and_stored(baking):
     drift = report.armatures[0].drift
     assert len(drift) == 4 and drift[0] == 0.0
     assert all(np.isfinite(drift))
-    assert bake.drift_values(obj) == pytest.approx(drift)
+    assert bake_report.drift_values(obj) == pytest.approx(drift)
     change = report.armatures[0].change
     assert len(change) == 4 and change[0] == 0.0
     assert [d.change for d in obj.coupled_spine_bake.drift] == pytest.approx(change)
@@ -234,14 +234,14 @@ def test_cycle_drift_measures_distance_at_same_phase():
     period = 5
     base = np.random.default_rng(0).normal(size=(period, 3))
     q = np.concatenate([base, base + np.array([0.1, 0.0, 0.0]), base + np.array([0.0, 0.3, 0.4])])
-    rms, worst = bake.cycle_drift(q[: 3 * period + 2], period)  # a partial cycle is ignored
+    rms, worst = bake_report.cycle_drift(q[: 3 * period + 2], period)  # a partial cycle is ignored
     np.testing.assert_allclose(rms, [0.0, 0.1, 0.5])
     np.testing.assert_allclose(worst, [0.0, 0.1, 0.5])
-    rms, _ = bake.cycle_drift(q, period, mask=np.array([True, False, False]))
+    rms, _ = bake_report.cycle_drift(q, period, mask=np.array([True, False, False]))
     np.testing.assert_allclose(rms, [0.0, 0.1, 0.0])
-    assert bake.cycle_drift(q[:3], period) == ([], [])
-    np.testing.assert_allclose(bake.cycle_change(q, period), [0.0, 0.1, np.sqrt(0.26)])
-    assert bake.cycle_change(q[:3], period) == []
+    assert bake_report.cycle_drift(q[:3], period) == ([], [])
+    np.testing.assert_allclose(bake_report.cycle_change(q, period), [0.0, 0.1, np.sqrt(0.26)])
+    assert bake_report.cycle_change(q[:3], period) == []
 
 
 def test_operator_bakes_and_reports_errors(baking):

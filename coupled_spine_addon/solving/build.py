@@ -1,0 +1,154 @@
+"""What one set of plain inputs builds: the rig's model, the usable tasks and the solver's
+options (:class:`Build`, from :func:`..bridge.description.solver_inputs`), then one solver per
+set of tasks whose goals can be read (:func:`solver_for`), with the dofs it may move.
+
+Whatever cannot be used is left out and reported, never raised: a task the rig cannot carry, a
+constraint or task the solver refuses (found by adding them one at a time), an equality that
+contradicts an earlier one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..bridge import description
+from ..bridge.goals import goal_loop, goal_problem
+from ..solver.constraints import ConstraintError
+from ..solver.recruiting import RecruitingError, recruited_joints
+from ..solver.skeleton import SkeletonError
+from ..solver.solve import Solver
+from ..solver.tasks import PostureTask, Task, TaskError
+
+_SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
+
+
+@dataclass
+class Build:
+    """Everything built from one set of plain inputs."""
+
+    rig: description.RigModel | None  # None: its bones cannot form a skeleton
+    tasks: dict[str, Task]  # usable tasks by name
+    problems: list[str]
+    options: dict
+    solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
+    moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
+    moved_bones: dict = field(default_factory=dict)  # frozenset of task names -> bone names
+    moving: frozenset | None = None  # the bones any of its tasks moves (read lazily)
+
+    def moving_bones(self) -> frozenset[str]:
+        """The bones any usable task of this build moves (a goal parented to one loops)."""
+        if self.moving is None:
+            self.moving = moved_bones(self.rig, moved_dofs(self.rig.skeleton,
+                                                           self.tasks.values()))
+        return self.moving
+
+
+def moved_dofs(skeleton, tasks) -> np.ndarray:
+    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
+    tasks are built with them)?  Every other dof is left as the pose has it."""
+    joints = np.zeros(len(skeleton), dtype=bool)
+    for t in tasks:
+        joints |= recruited_joints(skeleton, t)
+    return joints[skeleton.dof_joint]
+
+
+def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
+    """The bones owning a dof of ``moved``."""
+    sk = rig.skeleton
+    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
+
+
+def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build:
+    """What armature ``obj``'s solver inputs (``key``, ``tasks``, ``task_problems``: see
+    :func:`..bridge.description.solver_inputs`) build; ``obj`` gives the settings read with them."""
+    s = obj.coupled_spine
+    problems = list(task_problems)
+    try:
+        rig = description.rig_model(key[0], key[3])
+    except SkeletonError as exc:
+        return Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
+    problems.extend(rig.problems)
+    built: dict[str, Task] = {}
+    for t in tasks:
+        try:
+            built[t.name] = description.build_task(rig, t, s.use_coupling)
+        except TaskError as exc:
+            problems.append(f"skipped: {exc}")
+    posture = None
+    if s.use_posture and s.posture_gain > 0:
+        posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
+    band = s.damping_band if s.damping_band > 0 else None
+    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
+                   inequality_method=s.inequality_method.lower())
+    if s.use_coupling:
+        options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
+    return Build(rig, built, problems, options)
+
+
+def solver_for(build: Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:
+    """A solver over the named tasks; whatever it refuses is left out and reported."""
+    if names in build.solvers:
+        return build.solvers[names]
+    sk = build.rig.skeleton
+    opts = dict(build.options)
+    # In the settings' order within a level (not the set's, which follows the string hash):
+    # the same rows in the same order in every process.
+    tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
+    problems: list[str] = []
+    try:
+        solver = Solver(sk, tasks, **opts)
+    except _SOLVER_ERRORS:
+        solver = None
+    if solver is None:  # find the culprits: constraints alone, then tasks by priority
+        kept: dict[str, list] = {"equalities": [], "inequalities": []}
+        for group in kept:
+            for con in opts.get(group, ()):
+                try:
+                    Solver(sk, (), **{**opts, **kept, group: [*kept[group], con]})
+                except _SOLVER_ERRORS as exc:
+                    problems.append(f"constraint {con.name!r} skipped: {exc}")
+                else:
+                    kept[group].append(con)
+        opts.update(kept)
+        accepted: list[Task] = []
+        for t in tasks:
+            try:
+                Solver(sk, [*accepted, t], **opts)
+            except _SOLVER_ERRORS as exc:
+                problems.append(f"task {t.name!r} skipped: {exc}")
+            else:
+                accepted.append(t)
+        try:
+            solver = Solver(sk, accepted, **opts)
+        except _SOLVER_ERRORS as exc:  # cannot happen once every piece was accepted alone
+            problems.append(str(exc))
+    if solver is not None:
+        problems.extend(
+            f"equality {name!r} left out: it contradicts an earlier one"
+            for name in solver.conflicts
+        )
+    build.solvers[names] = (solver, problems)
+    build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
+    build.moved_bones[names] = moved_bones(build.rig, build.moved[names])
+    return solver, problems
+
+
+def usable_tasks(obj, scene, build: Build) -> tuple[dict[str, int], list[str]]:
+    """Usable task names -> index in the settings, and problems.  A task whose goal was
+    deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
+    s = obj.coupled_spine
+    names, problems = {}, []
+    for i, t in enumerate(s.tasks):
+        name = t.name or f"task {i + 1}"
+        if name not in build.tasks:
+            continue
+        problem = goal_problem(s, i, scene)
+        if problem is None and t.target.parent is not None:
+            problem = goal_loop(obj, t.target, build.moving_bones())
+        if problem is not None:
+            problems.append(f"task {name!r} skipped: {problem}")
+            continue
+        names[name] = i
+    return names, problems
