@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from experiments import metrics as mt
-from solver.models import Model
+from solver.body.models import Model
 
 #: Trunk, head and gaze bounds of a plausible standing posture, and why:
 #: - trunk within 30 deg of the vertical: a person working a bar in front of the chest

@@ -3,27 +3,30 @@
 >>> solver = Solver(skeleton, tasks, equalities, inequalities)    # doctest: +SKIP
 >>> result = solver.solve(q0, max_iterations=50, tolerance=1e-6)  # doctest: +SKIP
 
-Each iteration: forward kinematics, every task's error and Jacobian, then one prioritized step
-with the inequalities.  By default that step is exact (:func:`solver.active_set.exact_step`):
-the user inequalities, the joint limits and a per-dof trust region are hard rows, and each
-priority level is a damped least-squares QP in what the levels above leave free, solved by a
-primal active set (add the first blocking row, release by the multiplier's sign), warm-started
-from the last iteration and the last solve.  ``inequality_method="clamping"`` gives the paper's
-clamping loop of its Fig. 2 instead (:func:`solver.pik.cascaded_step`: violated inequalities
-are clamped at their bound, user-defined first, and the stage solved again, never released).
-Then a lexicographic line search: the most important level not yet met decides.
+Each iteration: forward kinematics, every task's error and Jacobian stacked by priority
+(:mod:`solver.levels`), then one prioritized step with the inequalities.  By default that step
+is exact (:func:`solver.active_set.exact_step`): the user inequalities, the joint limits and a
+per-dof trust region are hard rows, and each priority level is a damped least-squares QP in
+what the levels above leave free, solved by a primal active set (add the first blocking row,
+release by the multiplier's sign), warm-started from the last iteration and the last solve.
+``inequality_method="clamping"`` gives the paper's clamping loop of its Fig. 2 instead
+(:func:`solver.clamping.cascaded_step`: violated inequalities are clamped at their bound,
+user-defined first, and the stage solved again, never released).  Then a lexicographic line
+search (:mod:`solver.line_search`): the most important level not yet met decides.  Where a
+solve would stop short of its goals at a saddle point it steps out of it (:mod:`solver.saddle`);
+where they are out of reach it settles (:mod:`solver.settle`).
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .active_set import FLOOR, HardRows, damped_qp, exact_step, level_scale
+from .active_set import HardRows, exact_step
+from .clamping import cascaded_step
 from .constraints import (
     ConstraintError,
     LinearEquality,
@@ -31,88 +34,28 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
-from .pik import Level, cascaded_step
-from .recruiting import ancestor_joints, check_recruiting, recruited_joints
-from .rotations import reparametrize
-from .saddle import (
-    difference_points,
-    free_directions,
-    lowest_curvature,
-    most_negative_curvature,
-    null_space,
-    orient,
-    second_derivatives,
+from .levels import (
+    Evaluated,
+    Level,
+    level_bands,
+    level_damping,
+    stack_levels,
+    task_rows,
 )
+from .line_search import Corrections, TrustRegion, correct, judging_levels, search
+from .recruiting import check_recruiting, recruited_joints
+from .results import IterationRecord, SolveResult
+from .rotations import reparametrize
+from .saddle import Moves, escape
+from .settle import at_optimum, no_progress
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
 _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
 # a row it adds again by 1e-10 a time against cycling: that is not a violation)
-_BACKTRACKS = 12  # most step reductions in solve()'s line search
-_DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
-_PENALTY = 100.0  # the weight of the higher levels' errors in the line search's merit
-#: Most active-set iterations of a level in a second-order correction: an undamped level's QP
-#: is ill-conditioned, and a capped correction is still feasible (kept only if it helps).
-_CORRECTION_CAP = 10
-_MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
-#: A saddle point: a level's error curves down faster than this times its scale squared
-#: (:func:`solver.active_set.level_scale`) along a direction free to move.
-_SADDLE = 1e-3
-_TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
-_ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
-#: The saddle check's batch (:meth:`Solver._curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
-#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
-#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
-#: (session 9, the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints +
-#: 5.3`` poses.  The batch is used while it costs less: up to about 26 directions on 50 joints,
-#: 34 on 33.
-_POSES_PER_EVALUATION = (400.0, 5.3)
-
-
-@dataclass(frozen=True)
-class IterationRecord:
-    """What one iteration did.  ``errors``: task error norm per priority level at its start.
-
-    ``step_fraction``: the part of the prioritized step that :meth:`Solver.solve`'s line
-    search kept (1 unless the full step made things worse; :meth:`Solver.step` takes it all).
-    """
-
-    errors: dict[int, float]
-    step_norm: float
-    clamping_passes: int
-    active: tuple[str, ...]
-    conflicting: tuple[str, ...]
-    seconds: float
-    step_fraction: float = 1.0
-    #: Rows added to or released from the working sets (the exact step; 0 for clamping).
-    active_set_changes: int = 0
-    #: Iterations of the exact step's primal-dual predictor, all levels (each one small
-    #: factorisation that may change many rows; not counted in ``active_set_changes``).
-    predictor_iterations: int = 0
-    #: A step out of a saddle point along negative curvature (:meth:`Solver.solve`), not a
-    #: prioritized step (no clamping pass, no active set).
-    escape: bool = False
-
-
-@dataclass
-class SolveResult:
-    """The final configuration, its errors per level, and a record per iteration."""
-
-    q: np.ndarray
-    errors: dict[int, float]
-    converged: bool
-    iterations: list[IterationRecord] = field(default_factory=list)
-    #: Stopped because the last iteration improved no level by more than ``min_progress``
-    #: (or the next one would not, :meth:`Solver._optimal`): the goals are out of reach
-    #: (limits, coupling, conflicts) and further iterations would not change the result.
-    settled: bool = False
-
-    @property
-    def seconds(self) -> float:
-        return sum(r.seconds for r in self.iterations)
 
 
 @dataclass(frozen=True)
@@ -154,7 +97,7 @@ class Solver:
     absolute units (radians per metre), as before.  ``limits``: enforce the skeleton's per-dof
     bounds.  ``inequality_method``: ``"exact"`` (the default: one active set per level,
     :func:`solver.active_set.exact_step`, warm-started from the last iteration and the last
-    solve) or ``"clamping"`` (the paper's clamping loop, :func:`solver.pik.cascaded_step`).
+    solve) or ``"clamping"`` (the paper's clamping loop, :func:`solver.clamping.cascaded_step`).
     ``step_box``: the exact step's bound on every rotational dof's change in one iteration
     (radians, a trust region; ``None``: unbounded).  ``step_limit`` and
     ``max_clamping_passes`` belong to the clamping loop.  ``reduced``: work
@@ -205,14 +148,11 @@ class Solver:
             )
         self.inequality_method = inequality_method
         self.step_box = step_box
-        self._box = step_box  # the trust region now: step_box, shrunk where steps failed
+        self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
-        # The second-order corrections' own working sets, one per kind (within the line
-        # search's step bound, or after it): undamped levels, at another point, so their sets
-        # are not the iteration's.
-        self._warm_correction: dict[bool, tuple[_Setup, tuple[tuple[int, ...], ...]]] = {}
+        self._corrections = Corrections()
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -220,6 +160,7 @@ class Solver:
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
         self.skeleton = skeleton
+        self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
         self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
@@ -404,23 +345,6 @@ class Solver:
 
     # -- iterating -------------------------------------------------------------------------
 
-    def _evaluate(self, kin: Kinematics) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Every task's ``(error, jacobian)``; position tasks in one batched pass."""
-        s = self._setup
-        out: list = [None] * len(s.tasks)
-        if s.position_tasks:
-            tasks = [s.tasks[i] for i in s.position_tasks]
-            points, jacobians = self._position_jacobians(
-                kin, s.position_joints, np.array([t.point for t in tasks])
-            )
-            errors = np.array([t.goal for t in tasks]) - points
-            for i, error, J in zip(s.position_tasks, errors, jacobians, strict=True):
-                out[i] = (error, J)
-        for i, task in enumerate(s.tasks):
-            if out[i] is None:
-                out[i] = task.evaluate(kin)
-        return out
-
     def _reused(self, slot: str, owner, key, compute):
         """``compute()``, or the value kept in attribute ``slot`` if it was computed for the
         same ``owner`` (by identity) and ``key`` (by value): a warm-started solve begins where
@@ -438,43 +362,12 @@ class Solver:
                             lambda: kin.position_jacobians(joints, points))
 
     def _levels(self, kin: Kinematics) -> tuple[list[Level], dict[int, float], list[np.ndarray]]:
-        """Levels (weighted, clamped targets), error norm per priority, and each level's
-        weighted unclamped error (what the line search measures)."""
+        """:func:`solver.levels.stack_levels` at ``kin``: the levels, the error norm per
+        priority, each level's weighted unclamped error."""
         s = self._setup
-        evaluated = self._evaluate(kin)
-        members: dict[int, list[int]] = {p: [] for p in s.priorities}
-        for i, task in enumerate(s.tasks):
-            members[task.priority].append(i)
-        # Every level's rows written straight into one fresh stack (a level is a block of its
-        # rows): no per-task weighted copies to concatenate.
-        m = sum(len(error) for error, _ in evaluated)
-        jacobians, targets = np.empty((m, self.skeleton.n_dofs)), np.empty(m)
-        levels, norms, residuals = [], {}, []
-        stop = 0
-        for p in s.priorities:
-            start, sq_level, scale = stop, 0.0, 1.0
-            for i in members[p]:
-                task, mask, (error, J) = s.tasks[i], s.dof_masks[i], evaluated[i]
-                if mask is not None:
-                    J = J * mask
-                sq = float(error @ error)
-                sq_level += sq
-                norm = math.sqrt(sq)
-                # One clamping factor per level (the smallest its tasks ask for): scaling a
-                # level's errors together keeps their direction, so conflicting tasks of one
-                # level settle on their weighted least-squares compromise whatever their
-                # max_step.
-                if norm > task.max_step:
-                    scale = min(scale, task.max_step / norm)
-                w = math.sqrt(task.weight)
-                begin, stop = stop, stop + len(error)
-                np.multiply(J, w, out=jacobians[begin:stop])
-                np.multiply(error, w, out=targets[begin:stop])
-            residual = targets[start:stop]
-            residuals.append(residual)
-            levels.append(Level(p, jacobians[start:stop], scale * residual))
-            norms[p] = math.sqrt(sq_level)
-        return levels, norms, residuals
+        rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
+                         self._position_jacobians)
+        return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
 
     def _forward(self, q: np.ndarray) -> Kinematics:
         """Forward kinematics, reusing the last result for the same ``q`` (a warm-started solve
@@ -483,6 +376,11 @@ class Solver:
         if self._last_kinematics is None or self._last_kinematics[0] != key:
             self._last_kinematics = (key, self.skeleton.forward(q))
         return self._last_kinematics[1]
+
+    def _moves(self) -> Moves:
+        """The solver's own operations, for the escape from a saddle point."""
+        return Moves(self._forward, self._wrap, self._feasible,
+                     lambda x: self._levels(self._forward(x)), self._second_order)
 
     def _check_q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
@@ -496,7 +394,7 @@ class Solver:
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
         """One iteration from ``q``: the new configuration and its record."""
         q = self._check_q(q)
-        self._box = self.step_box  # the trust region a solve shrank is that solve's own
+        self._trust.reset(self.step_box)  # the trust region a solve shrank is its own
         start = time.perf_counter()
         kin = self.skeleton.forward(q)
         levels, errors, _ = self._levels(kin)
@@ -516,34 +414,6 @@ class Solver:
         s = self._setup
         return s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(self.skeleton.n_dofs)
 
-    def _level_damping(self, levels: list[Level]) -> list[float]:
-        """The absolute damping of each level: the setting (one, or one per level), times
-        each level's own scale when the damping is relative."""
-        values = (
-            [float(self.damping)] * len(levels)
-            if np.isscalar(self.damping)
-            else list(map(float, self.damping))
-        )
-        if len(values) != len(levels):
-            raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
-        if self.relative_damping:
-            # Over the rotational dofs only: a floating root's translations move every point
-            # one metre per metre, whatever the character's size.
-            rot = ~self.skeleton.dof_is_linear
-            values = [
-                d * level_scale(level.jacobian[:, rot])
-                for d, level in zip(values, levels, strict=True)
-            ]
-        return values
-
-    def _level_bands(self, levels: list[Level]) -> list[float] | float | None:
-        """The exact step's damping band per level: like the damping, relative to each
-        level's scale when the damping is."""
-        if self.damping_band is None or not self.relative_damping:
-            return self.damping_band
-        rot = ~self.skeleton.dof_is_linear
-        return [self.damping_band * level_scale(level.jacobian[:, rot]) for level in levels]
-
     def _hard_bounds(self, q: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
         """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
         rows, then each dof's box (its limits, if enforced, within the step bound; the step
@@ -551,8 +421,8 @@ class Solver:
         s, sk = self._setup, self.skeleton
         n = sk.n_dofs
         box = np.full(n, np.inf)
-        if self._box is not None:
-            box[~sk.dof_is_linear] = self._box
+        if self._trust.box is not None:
+            box[~sk.dof_is_linear] = self._trust.box
         moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
         # (Never an empty box: a correction may always stay where it is.)
         upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
@@ -570,7 +440,7 @@ class Solver:
             return s.u_names[i]
         k, side = (i - len(s.U)) % sk.n_dofs, (i - len(s.U)) // sk.n_dofs
         limit = sk.upper[k] - q[k] if side == 0 else q[k] - sk.lower[k]
-        box = np.inf if self._box is None or sk.dof_is_linear[k] else self._box
+        box = np.inf if self._trust.box is None or sk.dof_is_linear[k] else self._trust.box
         if self._limits and limit <= box:
             return f"{sk.dof_names[k]} {'max' if side == 0 else 'min'}"
         return f"{sk.dof_names[k]} step"
@@ -583,7 +453,7 @@ class Solver:
         s = self._setup
         dq0 = self._pull_back(q)
         posture = self.posture.step(q) if self.posture is not None else None
-        damping = self._level_damping(levels)
+        damping = level_damping(levels, self.damping, self.relative_damping, self._rotational)
         if self.inequality_method == "clamping":
             result = cascaded_step(
                 levels,
@@ -610,7 +480,7 @@ class Solver:
                 HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
                 posture,
                 self.rank_tol,
-                self._level_bands(levels),
+                level_bands(levels, self.damping_band, self.relative_damping, self._rotational),
                 seeds,
             )
             self._warm = (s, result.working)
@@ -663,21 +533,35 @@ class Solver:
         improved no level's error by more than that fraction of it with a step no longer than
         the one before, the second iteration at the earliest, or (exact step) the first
         whole iteration after which the next one, predicted from the new point, would gain
-        no more than that (:meth:`_optimal`) (``settled``: what an out-of-reach goal does,
-        where every further iteration would be wasted; near a singular pose the first
+        no more than that (:mod:`solver.settle`) (``settled``: what an out-of-reach goal
+        does, where every further iteration would be wasted; near a singular pose the first
         iterations crawl with growing steps, then speed up).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
-        curvature (:meth:`_escape`, a record with ``escape`` set) and the solve goes on."""
+        curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
+        goes on.
+
+        Args:
+            q0: the start (its dofs in the skeleton's order; not changed).
+            tolerance: a level is met when its error norm is at most this.
+            min_step: a step shorter than this (its norm) ends the solve.
+            min_progress: the fraction of its error a level must gain an iteration (0: no
+                settle test).
+
+        Returns:
+            The last configuration, its error per level, whether it converged or settled,
+            and a record per iteration.
+        """
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
+        exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
-        self._box = self.step_box
+        self._trust.reset(self.step_box)
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
-        optimum = False  # the last iteration reached its model's optimum (:meth:`_optimal`)
+        optimum = False  # the last iteration reached its model's optimum (at_optimum)
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
@@ -690,20 +574,22 @@ class Solver:
                     min_progress > 0.0
                     and previous is not None
                     and not growing
-                    and all(
-                        e <= tolerance or previous[p] - e <= min_progress * previous[p]
-                        for p, e in errors.items()
-                    )
+                    and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
             done = converged or stalled or settled or len(records) >= max_iterations
-            escape = (
-                self._escape(q, levels, errors, residuals, tolerance)
-                if done and not converged and feasible and len(records) < max_iterations
+            escaped = (
+                escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
+                       self._limits, self.step_box or STEP_BOX, self._moves())
+                if self.escape_saddles
+                and done
+                and not converged
+                and feasible
+                and len(records) < max_iterations
                 else None
             )
-            if escape is not None:  # a saddle: step out of it, then iterate on
-                q, record = escape
+            if escaped is not None:  # a saddle: step out of it, then iterate on
+                q, record = escaped
                 records.append(record)
                 previous, optimum = errors, False
                 levels, errors, residuals = self._levels(self._forward(q))
@@ -721,12 +607,15 @@ class Solver:
             # linearisation fails (an unreachable goal pulling across a singularity, say) is
             # shortened instead of oscillating.  Only from a feasible q: then every point
             # between feasible steps is feasible too, the constraints being linear.
-            judge = self._judge(levels, residuals, errors, dq, tolerance) if feasible else None
+            judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
-            taken, trial, whole = self._search(q, dq, judge, residuals, partial, tolerance)
-            self._adapt_box(dq, taken, whole)
+            second_order = self._second_order if exact else None
+            taken, trial, whole = search(q, dq, judge, residuals, partial, tolerance,
+                                         self._trial, second_order)
+            if exact:
+                self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
-            q_new, evaluated = self._correct(q_tried, evaluated, errors, tolerance)
+            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
@@ -741,442 +630,47 @@ class Solver:
             records.append(record)
             optimum = (
                 min_progress > 0.0
+                and exact
                 and taken is dq
                 and not corrected
-                and self._optimal(q, levels, residuals, dq, partial, record, new_levels,
-                                  new_residuals, new_errors, tolerance, min_progress)
+                and at_optimum(
+                    q, levels, residuals, dq, partial, record.active, evaluated, tolerance,
+                    min_progress, basis=self._setup.basis, hard_ab=self._setup.hard_ab,
+                    working=self._warm[1][0] if self._warm is not None and self._warm[1] else (),
+                    rank_tol=self.rank_tol, damping=self.damping, band=self.damping_band,
+                    relative=self.relative_damping, rotational=self._rotational,
+                    pull_back=self._pull_back,
+                )
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
 
-    def _optimal(self, q, levels, residuals, dq, partial, record, new_levels, new_residuals,
-                 new_errors, tolerance, min_progress) -> bool:
-        """Would the next iteration improve no level by more than ``min_progress``, after a
-        whole exact step (all of it kept by the line search, no correction)?  Only when the
-        most important level is the only one not met, no row of the step bound binds and its
-        target was not clamped (else the step stopped short of its model's optimum).
-
-        The next iteration's step is predicted from the new point: the level's damped model
-        there (``min |M y - r|^2 + y^T D y``, as :func:`solver.active_set.exact_step` builds
-        it) within the rows of its working set held at their bounds (the rows are linear: they
-        stay there), valid while each of them still blocks (its multiplier is not negative;
-        else no settling).  The solve settles when that step lowers ``|r|^2 / 2`` by less
-        than ``min_progress`` of ``|r|^2`` (the rule between two iterations, in squares),
-        less than half of what this step gained, and is no longer than it: a solve that
-        crawls near a singular pose, and would speed up, goes on."""
-        if self.inequality_method != "exact" or partial is None or not levels:
-            return False
-        if new_errors[levels[0].priority] <= tolerance:  # met (if all are: converged)
-            return False
-        if any(new_errors[lv.priority] > tolerance for lv in levels[1:]):
-            return False
-        if any(name.endswith(" step") for name in record.active):
-            return False
-        level, r, r_new = levels[0], residuals[0], new_residuals[0]
-        if not np.array_equal(level.target, r):  # (the new point's feasibility: solve's)
-            return False
-        basis = self._setup.basis
-        new_level = new_levels[0]
-        if not np.array_equal(new_level.target, r_new):
-            return False
-        Jz = new_level.jacobian @ basis
-        lam = self._level_damping(new_levels[:1])[0] if np.isscalar(self.damping) else (
-            self._level_damping(new_levels)[0])
-        floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
-        band = self._level_bands(new_levels)
-        band = band[0] if isinstance(band, list) else band
-        model, _, _ = damped_qp(Jz, r_new, lam, floor, self.rank_tol, band, self._setup.hard_ab,
-                                None)
-        k_inv = model.hinv  # (M^T M + D)^-1, the level's QP as the step builds it
-
-        g = Jz.T @ r_new  # the level's descent direction there
-        step = k_inv(g)
-        working = self._warm[1][0] if self._warm is not None and self._warm[1] else ()
-        if working:
-            A = self._setup.hard_ab[list(working)]
-            nu = np.linalg.lstsq(A @ k_inv(A.T), A @ step, rcond=None)[0]
-            if np.any(nu < 0.0):
-                return False
-            step = k_inv(g - A.T @ nu)
-        moved = Jz @ step
-        gain_next = float(g @ step) - 0.5 * float(moved @ moved)
-        y = basis.T @ (partial[0] - self._pull_back(q))  # this iteration's own step
-        predicted = r - level.jacobian @ dq
-        gain = 0.5 * (float(r @ r) - float(predicted @ predicted))
-        return (
-            gain_next <= min_progress * float(r_new @ r_new)
-            and gain_next <= 0.5 * gain
-            and float(step @ step) <= float(y @ y)
-        )
-
-    def _escape(self, q, levels, errors, residuals, tolerance):
-        """``(q_new, record)``: a step out of a saddle point of the most important level not
-        met, or ``None`` if ``q`` is not one (or ``escape_saddles`` is off).  The curvature
-        of its error is measured within the dofs that move it, keeping the levels above, the
-        equalities and the rows at their bounds unchanged to first order; if it curves down
-        (below ``-_SADDLE`` times the level's scale squared), the step goes along that
-        direction, downhill or else to a fixed side, as far as ``step_box`` (on every dof,
-        metres for translations; ``STEP_BOX`` if unbounded) and the inequalities allow,
-        halved until the error falls by a quarter of what the quadratic
-        model predicts with the levels above no worse (once put back on their goals by a
-        second-order correction, if the step pushed them off)."""
-        if not self.escape_saddles:
-            return None
-        start = time.perf_counter()
-        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
-        if k is None:
-            return None
-        s, sk = self._setup, self.skeleton
-        held = ~self._reach(levels[k].priority)
-        if self._limits:
-            held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-        # Within the equalities, the held dofs and the user rows at their bounds: in the
-        # equalities' basis with the held dofs as rows, or in the dofs not held with the
-        # equalities as rows, whichever decomposition is narrower (a wide one is slow).
-        tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
-        if s.basis.shape[1] <= int(np.sum(~held)):
-            free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
-        else:
-            inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
-            free = np.zeros((sk.n_dofs, inside.shape[1]))
-            free[~held] = inside
-        if k and free.shape[1]:
-            free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
-        if not free.shape[1]:
-            return None
-
-        r = residuals[k]
-        g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
-        m, per_joint = free.shape[1], _POSES_PER_EVALUATION
-        if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
-            curvature, direction = lowest_curvature(self._curvature(q, levels[k], r, free), free)
-        else:  # so many directions that their gradients' differences cost less
-            gradient = self._level_gradient(levels[k].priority)
-            curvature, direction = most_negative_curvature(gradient, q, g, free)
-        rot = ~sk.dof_is_linear
-        scale = level_scale(levels[k].jacobian[:, rot])
-        if not curvature < -_SADDLE * scale * scale:
-            return None
-        direction = orient(direction, g, scale * float(np.linalg.norm(r)))
-        slope = float(g @ direction)
-        length = (self.step_box or STEP_BOX) / float(np.max(np.abs(direction)))
-        towards = s.G @ direction
-        ahead = towards > 1e-12
-        if ahead.any():  # no further than the nearest inequality (limits included)
-            length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
-        f0 = 0.5 * float(r @ r)
-        allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
-
-        def holds(e) -> bool:  # the levels above end no worse
-            return all(e[lv.priority] <= a for lv, a in zip(levels, allowed, strict=False))
-
-        for _ in range(_ESCAPE_TRIES):
-            q_new = self._wrap(q + length * direction)
-            if self._feasible(q_new):
-                evaluated = self._levels(self._forward(q_new))
-                if not holds(evaluated[1]):  # they move in its tangent space: put them back
-                    q_new, evaluated = self._second_order(q_new, evaluated[0], k)
-                _, new_errors, new_residuals = evaluated
-                drop = slope * length + 0.5 * curvature * length * length
-                rn = new_residuals[k]
-                if (
-                    0.5 * float(rn @ rn) <= f0 + 0.25 * drop
-                    and holds(new_errors)
-                    and self._feasible(q_new)
-                ):
-                    dq = q_new - q
-                    return q_new, IterationRecord(
-                        errors=errors,
-                        step_norm=float(np.linalg.norm(dq)),
-                        clamping_passes=0,
-                        active=(),
-                        conflicting=(),
-                        seconds=time.perf_counter() - start,
-                        escape=True,
-                    )
-            length *= 0.5
-        return None
-
-    def _level_gradient(self, priority: int):
-        """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
-        ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
-        forward kinematics and every task's evaluation."""
-        s, sk = self._setup, self.skeleton
-        members = [
-            (task, mask)
-            for task, mask in zip(s.tasks, s.dof_masks, strict=True)
-            if task.priority == priority
-        ]
-
-        def gradient(x: np.ndarray) -> np.ndarray:
-            kin = sk.forward(x)
-            g = np.zeros(sk.n_dofs)
-            for task, mask in members:
-                error, J = task.evaluate(kin)
-                g -= task.weight * ((J if mask is None else J * mask).T @ error)
-            return g
-
-        return gradient
-
-    def _curvature(self, q, level, r, free) -> np.ndarray:
-        """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted
-        error|^2`` at ``q`` (``r``: its weighted error there), as the derivative of its
-        gradient ``-J^T r`` (each task's Jacobian cut to the dofs it recruits): per task,
-        ``w (J D)^T (J D)`` from the level's Jacobian plus ``w e . D^T (d^2 e) D`` from second
-        differences of its error alone, at every point they need in one batched pass
-        (:func:`solver.saddle.difference_points`); of a task whose Jacobian is not its error's
-        derivative (an orientation's), both parts from second differences of ``w |e|^2 / 2``
-        (its gradient is ``-w J^T e`` all the same).  A task whose recruiting cuts a free
-        direction where it moves the task (one of several tasks of a level) differentiates its
-        cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
-        ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize."""
-        s, sk = self._setup, self.skeleton
-        JD = level.jacobian @ free
-        whole = JD  # the tasks' Jacobians along the whole directions (cut ones: their own)
-        exact = np.ones(len(r), dtype=bool)  # the rows whose Jacobian is their derivative
-        cuts: dict[bytes, np.ndarray] = {}  # the directions cut by each mask that cuts them
-        tasks = []  # (task, its rows of the level, its mask's key or None)
-        start = 0
-        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
-            if task.priority != level.priority:
-                continue
-            rows, key = slice(start, start + task.rows), None
-            start = rows.stop
-            exact[rows] = task.exact_jacobian
-            moves = ancestor_joints(sk, task)[sk.dof_joint]
-            if mask is not None and np.any(free[moves & ~mask]):
-                key = mask.tobytes()
-                cuts.setdefault(key, free * mask[:, None])
-                if task.exact_jacobian:
-                    if whole is JD:
-                        whole = JD.copy()
-                    J = task.evaluate(self._forward(q))[1]
-                    whole[rows] = math.sqrt(task.weight) * (J @ free)
-            tasks.append((task, rows, key))
-        points = [difference_points(q, free)]
-        points += [difference_points(q, free, first=cut) for cut in cuts.values()]
-        groups = [None, *cuts]
-        ends = np.cumsum([0] + [len(p) for p in points])
-        rotations, positions = sk.world_frames(np.concatenate(points))
-        # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
-        values = np.zeros(ends[-1])
-        plain = np.zeros(len(r), dtype=bool)
-        for task, rows, key in tasks:
-            g = groups.index(key)
-            at = slice(ends[g], ends[g + 1])
-            errors = task.errors(sk, rotations[at], positions[at])
-            if task.exact_jacobian:
-                values[at] += errors @ (math.sqrt(task.weight) * r[rows])
-            else:
-                values[at] += 0.5 * task.weight * np.einsum("ij,ij->i", errors, errors)
-            plain[rows] = key is None
-        m = free.shape[1]
-        slopes = -(JD[plain].T @ r[plain])  # the plain tasks' part of the gradient, along free
-        hessian = second_derivatives(values[: ends[1]], m, slopes)
-        hessian += JD[exact].T @ whole[exact]
-        for g in range(1, len(points)):
-            hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
-        return hessian
-
-    def _reach(self, priority: int) -> np.ndarray:
-        """Per dof: may it move a task of level ``priority`` (it moves the task's effector,
-        and the task recruits it)?"""
-        s, sk = self._setup, self.skeleton
-        reach = np.zeros(sk.n_dofs, dtype=bool)
-        for task, mask in zip(s.tasks, s.dof_masks, strict=True):
-            if task.priority == priority:
-                moves = ancestor_joints(sk, task)[sk.dof_joint]
-                reach |= moves if mask is None else moves & mask
-        return reach
-
-    def _correct(self, q_new, evaluated, errors, tolerance):
-        """A second-order correction (exact step only): a level met where the iteration
-        started that the lower levels' motion pushed off (they move in its tangent space,
-        not on its manifold) is put back at once by a step of the levels down to it, so
-        every iteration ends with the higher levels met.  Kept only if it helps them."""
-        levels, new_errors, _ = evaluated
-        if self.inequality_method != "exact":
-            return q_new, evaluated
-        broken = [
-            i
-            for i, level in enumerate(levels)
-            if errors[level.priority] <= tolerance < new_errors[level.priority]
-        ]
-        if not broken or max(broken) == len(levels) - 1:
-            return q_new, evaluated
-        m = max(broken) + 1
-        q_c, corrected = self._second_order(q_new, levels, m)
-        before = [new_errors[level.priority] for level in levels[:m]]
-        after = [corrected[1][level.priority] for level in levels[:m]]
-        if after <= before:  # lexicographically no worse for the corrected levels
-            return q_c, corrected
-        return q_new, evaluated
-
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
-        step from there, the lower levels left out) and its evaluation ``(q_c, levels)``;
-        with ``origin``, the whole iteration from there stays within the step bound."""
-        s = self._setup
-        damping = [0.0] * m  # undamped (Gauss-Newton): a correction is small, the box bounds it
-        seeds = self._correction_seeds(m, origin is None)
-        step = exact_step(
-            levels[:m],
-            s.basis,
-            self._pull_back(q_new),
-            damping,
-            HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
-            None,
-            self.rank_tol,
-            self._level_bands(levels)[:m] if self.damping_band is not None else None,
-            seeds,
-            cap=_CORRECTION_CAP,
-        )
-        self._warm_correction[origin is None] = (s, step.working)
-        q_c = self._wrap(q_new + step.dq)
-        return q_c, self._levels(self._forward(q_c))
-
-    def _correction_seeds(self, m: int, after: bool) -> list[tuple[int, ...]] | None:
-        """Each of the first ``m`` levels' seeds for a second-order correction (``after``
-        the line search, or within it): the last such correction's working set of that
-        level, else the last iteration's (the KKT point is unique: the seeds change only how
-        fast it is found)."""
+        step from there, the lower levels left out, :meth:`Corrections.step`) and its
+        evaluation ``(q_c, levels)``; with ``origin``, the whole iteration from there stays
+        within the step bound."""
         s = self._setup
         main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
-        kept = self._warm_correction.get(after)
-        last = kept[1] if kept is not None and kept[0] is s else ()
-        seeds = [
-            last[k] if k < len(last) and last[k] else main[k] if k < len(main) else ()
-            for k in range(m)
-        ]
-        return seeds if any(seeds) else None
+        step = self._corrections.step(
+            levels,
+            m,
+            s.basis,
+            self._pull_back(q_new),
+            HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
+            self.rank_tol,
+            level_bands(levels, self.damping_band, self.relative_damping, self._rotational)[:m]
+            if self.damping_band is not None
+            else None,
+            s,
+            main,
+            origin is None,
+        )
+        return self._trial(q_new + step.dq)
 
-    def _adapt_box(self, dq: np.ndarray, taken: np.ndarray, whole: bool) -> None:
-        """The trust region of the next iteration: shrunk (at most by half) to the largest
-        dof change the line search kept when it had to shorten the whole step (``whole``:
-        the deciding level's own linearisation failed), grown back (up to ``step_box``)
-        when a full step filled it."""
-        if self._box is None or self.inequality_method != "exact":
-            return
-        rot = ~self.skeleton.dof_is_linear
-        kept = float(np.max(np.abs(taken[rot]), initial=0.0))
-        if whole:
-            self._box = max(kept, 0.5 * self._box, _MIN_BOX * self.step_box)
-        elif kept >= 0.5 * self._box:
-            self._box = min(2.0 * self._box, self.step_box)
-
-    def _search(self, q, dq, judges, residuals, partial, tolerance):
-        """The step the line search keeps, its evaluation ``(q_new, levels)``, and whether
-        the whole step had to be shortened (its linearisation failed).
-
-        A trial is kept if one of the judging levels (:meth:`_judge`) decreases its merit
-        by a tenth of what it predicts: its error plus ``_PENALTY`` times how far the
-        levels above it end worse than they were (or than the tolerance).  The first
-        judge is the most important; a lower one decides when it cannot, so a level that
-        gains little (damped, or held by its rows) does not freeze the levels below it.
-        With the exact step, a full step that pushed the levels above a judge off (the lower
-        levels move in their tangent space, not on their manifold: the Maratos effect) is
-        judged again once they are corrected (:meth:`_second_order`); shortened steps are
-        not corrected (each correction is a step of its own)."""
-
-        def evaluate(step):
-            q_new = self._wrap(q + step)
-            return q_new, self._levels(self._forward(q_new))
-
-        first = evaluate(dq)
-        if judges is None:
-            return dq, first, False
-        def norms(levels_residuals) -> list[float]:
-            return [math.sqrt(float(r @ r)) for r in levels_residuals]
-
-        start = norms(residuals)
-        allowed = [max(e, tolerance) for e in start]
-
-        def merit(errors: list[float], k: int) -> float:
-            excess = sum(max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False))
-            return errors[k] + _PENALTY * excess
-
-        k, slope = judges[0]
-        phi0 = merit(start, k)
-
-        def kept(errors: list[float], fraction: float) -> bool:
-            if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
-                return True
-            # A lower judge decides only if no level above it ends any worse.
-            return any(
-                errors[j] <= start[j] - 0.1 * fraction * rate
-                and all(e <= a for e, a in zip(errors[:j], allowed, strict=False))
-                for j, rate in judges[1:]
-            )
-
-        def attempt(step, fraction: float, result=None):
-            """``(step, result)`` if kept, else ``None``; and its first-judge merit."""
-            result = evaluate(step) if result is None else result
-            errors = norms(result[1][2])
-            return ((step, result) if kept(errors, fraction) else None), merit(errors, k)
-
-        found, phi_t = attempt(dq, 1.0, first)
-        m = judges[-1][0]  # the levels above every judge
-        if (
-            found is None
-            and self.inequality_method == "exact"
-            and any(e > a for e, a in zip(norms(first[1][2])[:m], allowed, strict=False))
-        ):
-            corrected = self._second_order(first[0], first[1][0], m, q)
-            if kept(norms(corrected[1][2]), 1.0):
-                found = (corrected[0] - q, corrected)
-        if found is not None:
-            return (*found, False)
-        search = dq
-        base = partial[k] if partial is not None else None
-        if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
-            # Shorten the levels below k: base + t (dq - base); the first-order decrease of
-            # level k is the same for every t (they are pinned not to change it).
-            at_base, phi_b = attempt(base, 1.0)
-            if at_base is not None:
-                goal, t = phi0 - 0.1 * slope, 1.0
-                for _ in range(_BACKTRACKS):
-                    # The t where a parabola in t through phi_b and phi_t meets the goal.
-                    t = min(0.5 * t, t * np.sqrt(max(goal - phi_b, 0.0) / (phi_t - phi_b)))
-                    if t < 0.02:
-                        break
-                    found, phi_t = attempt(base + t * (dq - base), 1.0)
-                    if found is not None:
-                        return (*found, False)
-                return (*at_base, False)
-            search, phi_t = base, phi_b  # the same first-order decrease as dq
-        fraction = 1.0
-        for _ in range(_BACKTRACKS):
-            # The minimiser of the parabola through phi0 (slope -slope) and phi, kept
-            # within [0.1, 0.5] of the fraction tried.
-            curvature = phi_t - phi0 + slope * fraction
-            guess = slope * fraction * fraction / (2.0 * curvature) if curvature > 0 else 0.0
-            fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
-            found, phi_t = attempt(fraction * search, fraction)
-            if found is not None:
-                return (*found, True)
-        step = fraction * search
-        return step, evaluate(step), True
-
-    @staticmethod
-    def _judge(levels, residuals, errors, dq, tolerance) -> list[tuple[int, float]] | None:
-        """The levels that may judge ``dq``, each with its rate: those not yet within
-        ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
-        small fraction of it, most important first (the first decides; the others may when
-        it cannot).  If there is none, the most important level the step improves at all;
-        ``None`` if the step improves none.  A level at its optimum out of reach (no
-        first-order decrease) does not judge; the levels below it may still progress."""
-        judges, fallback = [], None
-        for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-            norm = float(np.linalg.norm(r))
-            if errors[level.priority] <= tolerance or norm <= 0.0:
-                continue
-            slope = float(r @ (level.jacobian @ dq)) / norm
-            if slope > _DECIDES * norm and slope > 1e-14:
-                judges.append((k, slope))
-            elif fallback is None and slope > 1e-14:
-                fallback = (k, slope)
-        if judges:
-            return judges
-        return [fallback] if fallback is not None else None
+    def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
+        """``q`` reparametrized (in place) and its evaluation."""
+        q = self._wrap(q)
+        return q, self._levels(self._forward(q))
 
     def _feasible(self, q: np.ndarray) -> bool:
         """Whether ``q`` meets the equalities and inequalities (the last answer reused for

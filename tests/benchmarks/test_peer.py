@@ -32,8 +32,8 @@ mink = pytest.importorskip(
 
 from benchmarks import peer as peer_bench  # noqa: E402
 from benchmarks.mjcf import export  # noqa: E402
+from solver.body.models import SPINES, build_model  # noqa: E402
 from solver.constraints import compile_rows  # noqa: E402
-from solver.models import SPINES, build_model  # noqa: E402
 
 
 @pytest.mark.parametrize("spine", SPINES)

@@ -19,7 +19,7 @@ import pytest
 
 from experiments import metrics as mt
 from experiments.__main__ import main
-from solver.models import build_model
+from solver.body.models import build_model
 from solver.rotations import exp_map, log_map
 
 EQUALITY_TOL = 1e-9

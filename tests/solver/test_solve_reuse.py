@@ -1,4 +1,4 @@
-"""What a warm-started solve reuses from the last one (issue 14, session 9): the damped model
+"""What a warm-started solve reuses from the last one: the damped model
 of a level by its matrix, the position Jacobians by the kinematics, the feasibility by the
 configuration.  Each must give exactly what computing afresh gives."""
 
@@ -8,7 +8,7 @@ import numpy as np
 
 from solver import PositionTask, PostureTask, Solver, active_set
 from solver.active_set import damped_qp
-from solver.models import build_model
+from solver.body.models import build_model
 
 
 def _fresh(solver: Solver) -> None:
