@@ -75,7 +75,7 @@ import numpy as np
 from mathutils import Vector
 
 from benchmarks.measure import CLOCKS, table
-from coupled_spine_addon.settling import TOLERANCE
+from coupled_spine_addon.solving.settling import TOLERANCE
 
 PERIOD = 48  #: frames per figure-eight cycle
 SPINE_PATH_SIZE = 0.2  #: width (m) of the skullbase goal's figure-eight (horizontal)
@@ -117,10 +117,10 @@ def _select_only(obj) -> None:
 
 
 def _fresh_file() -> None:
-    from coupled_spine_addon import solving
+    from coupled_spine_addon.solving import armature
 
     bpy.ops.wm.read_homefile(use_empty=True)
-    solving.clear_caches()
+    armature.clear_caches()
 
 
 def _add_goal(obj, **kwargs):
@@ -158,7 +158,7 @@ def build_spine(live: bool):
 def build_full(spine: str, live: bool = True):
     """The full humanoid: centre of mass (highest), both feet (high), both hands on a
     figure-eight (middle), head orientation (low)."""
-    from coupled_spine_addon.demo import FEET, HAND_OFFSET, HANDS
+    from coupled_spine_addon.headless.demo import FEET, HAND_OFFSET, HANDS
 
     _fresh_file()
     _run(bpy.ops.coupled_spine.add_humanoid, spine=spine, body="FULL", live=False)
@@ -192,7 +192,7 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     one cycle of warm-up; with live solving also the solve (``solve_ms``) and the solver's
     iterations in it (``solver_ms``), from the frame handler's last outcome.  Then, untimed,
     one more cycle calling ``measure()`` after each frame (its median and maximum)."""
-    from coupled_spine_addon import handlers
+    from coupled_spine_addon.solving import handlers
 
     scene = bpy.context.scene
     live = obj is not None and obj.coupled_spine.enabled
@@ -275,7 +275,7 @@ def _pose_cycle(obj) -> tuple[np.ndarray, np.ndarray | None]:
 @contextlib.contextmanager
 def _without_live_handlers():
     """The add-on's frame and depsgraph handlers out of Blender's lists for a while."""
-    from coupled_spine_addon import handlers
+    from coupled_spine_addon.solving import handlers
 
     live = ((bpy.app.handlers.frame_change_post, handlers.on_frame_change),
             (bpy.app.handlers.depsgraph_update_post, handlers.on_depsgraph_update))
@@ -444,7 +444,7 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
     process: call it in a fresh one for a meaningful resident-set growth), with the bake's
     ``cycle_tolerance`` (0: every frame solved)."""
-    from coupled_spine_addon import bake
+    from coupled_spine_addon.solving import bake
 
     obj = build_full(BAKE_SPINE, live=False)
     scene = bpy.context.scene
@@ -662,10 +662,11 @@ def main(argv: list[str] | None = None) -> int:
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
-    from coupled_spine_addon import register, solving, unregister
+    from coupled_spine_addon import register, unregister
+    from coupled_spine_addon.solving import armature
 
     global _clock
-    _clock = solving.clock = CLOCKS[args.clock]
+    _clock = armature.clock = CLOCKS[args.clock]
     register()
     try:
         if args.bake_worker is not None:

@@ -34,34 +34,36 @@ from pathlib import Path
 
 import bpy
 
-from .headless import (
+from ..solving import armature, bake
+from ..solving.settling import TOLERANCE
+from . import demo, farm
+from .common import (
+    ADDON,
+    BLENDER,
+    COMMAND_ID,
     EXIT_FAILED,
     EXIT_OK,
     EXIT_USAGE,
+    MODULE,
     PROG,
     CliError,
+    Parser,
+    bake_command,
     blender_output_to_stderr,
+    find_armatures,
+    open_blend,
     save_blend_atomic,
 )
-from .headless import Progress as _Progress
-from .headless import one_line as _one_line
-from .settling import TOLERANCE
-
-COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
-MODULE = "module"  #: launched as ``python -m``: files are opened by the command
-BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, not usage + message
-        raise CliError(f"{message} (see --help)", EXIT_USAGE)
+from .common import Progress as _Progress
+from .common import one_line as _one_line
 
 
 def _parser(launcher: str) -> argparse.ArgumentParser:
     prog = (f"blender -b FILE --command {COMMAND_ID}" if launcher == BLENDER
-            else f"python -m {__package__}")
-    parser = _Parser(prog=prog, description="Coupled Spine headless commands.")
+            else f"python -m {ADDON}")
+    parser = Parser(prog=prog, description="Coupled Spine headless commands.")
     sub = parser.add_subparsers(dest="command", metavar="{bake,solve,demo,farm}",
-                                parser_class=_Parser)
+                                parser_class=Parser)
     sub.required = True
     files_help = ".blend file(s)" + (" (default: the open file)" if launcher == BLENDER else "")
 
@@ -106,64 +108,12 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     d.add_argument("--resolution", type=int, nargs=2, default=(1280, 720), metavar=("X", "Y"))
     d.add_argument("--quiet", "-q", action="store_true")
 
-    from . import farm
-
     farm.add_parser(sub)  # farm bake: OpenJD jobs
     return parser
 
 
 # ---------------------------------------------------------------------------------------------
 # Helpers
-
-
-def ensure_registered() -> list:
-    """Register the add-on if it is not (``python -m``); inside Blender it already is.
-
-    Returns the unregister functions to call before exiting, last registered first (the
-    ``bpy`` 4.5 module hangs at interpreter exit while Python classes or handlers are
-    registered).
-    """
-    from . import bake, register, unregister
-
-    undo = []
-    if not hasattr(bpy.types.Object, "coupled_spine"):
-        register()
-        undo.append(unregister)
-    if not bake.COUPLED_SPINE_OT_bake.is_registered:  # until ``__init__`` registers it
-        bake.register()
-        undo.insert(0, bake.unregister)
-    return undo
-
-
-def open_blend(path: str) -> None:
-    """Open ``path`` or raise a one-line :class:`CliError`."""
-    p = Path(path)
-    if not p.exists():
-        raise CliError(f"no such file: {path}")
-    if not p.is_file():
-        raise CliError(f"not a file: {path}")
-    try:
-        with blender_output_to_stderr(python=True):
-            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
-    except RuntimeError as exc:
-        raise CliError(f"cannot open {path}: {_one_line(exc)}") from None
-
-
-def _armatures(scene, names: list[str] | None, what: str):
-    from . import bake
-
-    if names:
-        out = []
-        for name in names:
-            obj = scene.objects.get(name)
-            if obj is None or obj.type != "ARMATURE":
-                raise CliError(f"no armature {name!r} in {what}")
-            out.append(obj)
-        return out
-    out = bake.bakeable_armatures(scene)
-    if not out:
-        raise CliError(f"no armature with Coupled Spine goals in {what}")
-    return out
 
 
 def _label() -> str:
@@ -254,8 +204,6 @@ def cmd_bake(args, launcher: str) -> int:
 
 
 def _bake_one(path: str | None, args) -> int:
-    from . import bake
-
     if path is not None:
         open_blend(path)
     elif not bpy.data.filepath:
@@ -267,7 +215,7 @@ def _bake_one(path: str | None, args) -> int:
     end = scene.frame_end if args.end is None else args.end
     if end < start:
         raise CliError(f"bad frame range {start}..{end}: the end is before the start")
-    armatures = _armatures(scene, args.armature, label)
+    armatures = find_armatures(scene, args.armature, label)
     if args.output:
         target = args.output
     elif args.output_dir:
@@ -311,27 +259,6 @@ def write_report(path: str, report: dict) -> None:
         raise CliError(f"cannot write the report {path}: {_one_line(exc)}") from None
 
 
-def _child_command(path: str, args, launcher: str, target: str | None) -> list[str]:
-    common = []
-    for flag, value in (("--start", args.start), ("--end", args.end),
-                        ("--period", args.period or None),
-                        ("--cycle-tolerance", args.cycle_tolerance)):
-        if value is not None:
-            common += [flag, str(value)]
-    for name in args.armature or ():
-        common += ["--armature", name]
-    if args.from_current:
-        common.append("--from-current")
-    if target is not None:
-        common += ["--output", target]
-    if args.report:
-        common += ["--report", str(Path(args.report) / f"{Path(path).stem}.json")]
-    common.append("--quiet")
-    if launcher == BLENDER:
-        return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]
-    return [sys.executable, "-m", __package__, "bake", path, *common]
-
-
 def _child_env() -> dict[str, str]:
     env = dict(os.environ)
     top = Path(sys.modules[__package__.split(".")[0]].__file__).resolve().parent.parent
@@ -350,7 +277,7 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
         while pending and len(running) < args.jobs:
             path = pending.pop(0)
             target = str(Path(args.output_dir) / Path(path).name) if args.output_dir else None
-            proc = subprocess.Popen(_child_command(path, args, launcher, target), env=env,
+            proc = subprocess.Popen(bake_command(path, args, launcher, target), env=env,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             running.append((path, proc))
         path, proc = running.pop(0)
@@ -377,8 +304,6 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
 
 
 def cmd_solve(args, launcher: str) -> int:
-    from . import bake, solving
-
     files = _files(args, launcher)
     if len(files) > 1:
         raise CliError("solve takes one .blend file", EXIT_USAGE)
@@ -391,7 +316,7 @@ def cmd_solve(args, launcher: str) -> int:
     label = _label()
     scene = bpy.context.scene
     frame = scene.frame_current if args.frame is None else args.frame
-    armatures = _armatures(scene, args.armature, label)
+    armatures = find_armatures(scene, args.armature, label)
     for obj in armatures:
         try:
             bake.check_bakeable(obj, scene)
@@ -403,15 +328,14 @@ def cmd_solve(args, launcher: str) -> int:
     scene.frame_set(frame)
     lines = []
     for obj in armatures:
-        outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                         force=True)
+        outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene)
         obj.coupled_spine.enabled = live[obj.name]
         result = outcome.result
         if result is None:
             why = outcome.problems[0] if outcome.problems else "nothing to solve"
             raise CliError(f"{label}: {obj.name}, frame {frame}: {why}")
         errs = " ".join(f"P{p}={e:.2e}" for p, e in sorted(result.errors.items(), reverse=True))
-        state = solving.result_state(result)
+        state = armature.result_state(result)
         lines.append(f"{obj.name}: {state} after {len(result.iterations)} iterations "
                      f"({outcome.milliseconds:.1f} ms), error {errs}")
     if args.output:
@@ -422,8 +346,6 @@ def cmd_solve(args, launcher: str) -> int:
 
 
 def cmd_demo(args, launcher: str) -> int:
-    from . import demo
-
     if args.cycles < 1:
         raise CliError("--cycles must be at least 1", EXIT_USAGE)
     if args.period < 4:
@@ -438,8 +360,6 @@ def cmd_demo(args, launcher: str) -> int:
 
 
 def cmd_farm(args, launcher: str) -> int:
-    from . import farm
-
     return farm.run(args, launcher)
 
 
@@ -447,12 +367,11 @@ _COMMANDS = {"bake": cmd_bake, "solve": cmd_solve, "demo": cmd_demo, "farm": cmd
 
 
 def main(argv: list[str], launcher: str = MODULE) -> int:
-    """Run one command; return the exit status (errors are printed as one line)."""
-    undo = []
+    """Run one command with the add-on registered (``python -m`` registers it first: see
+    :mod:`..__main__`); return the exit status (errors are printed as one line)."""
     try:
         args = _parser(launcher).parse_args(argv)
         with blender_output_to_stderr():
-            undo = ensure_registered()
             return _COMMANDS[args.command](args, launcher)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
@@ -468,28 +387,9 @@ def main(argv: list[str], launcher: str = MODULE) -> int:
         print(f"{PROG}: error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr,
               flush=True)
         return EXIT_FAILED
-    finally:
-        for fn in undo:
-            fn()
 
 
 def blender_command(argv: list[str]) -> int:
     """The ``--command coupled_spine`` entry point inside Blender."""
     return main(list(argv), BLENDER)
 
-
-_handle = None
-
-
-def register() -> None:
-    """Register ``blender --command coupled_spine`` (Blender 4.2+)."""
-    global _handle
-    if _handle is None and hasattr(bpy.utils, "register_cli_command"):
-        _handle = bpy.utils.register_cli_command(COMMAND_ID, blender_command)
-
-
-def unregister() -> None:
-    global _handle
-    if _handle is not None:
-        bpy.utils.unregister_cli_command(_handle)
-        _handle = None

@@ -1,12 +1,13 @@
 """Live solving: on every frame change, and whenever a goal (or the armature) changes.
 
-Both handlers are ``@persistent`` (they survive file loads), added once by :func:`register` and
-removed by :func:`unregister`.  Writing the pose from a handler triggers another depsgraph
-update: the re-entrancy guard ignores nested calls and :func:`~.solving.solve_armature` skips
+Both handlers are ``@persistent`` (they survive file loads), added once by the add-on's
+registry (:data:`HANDLERS`) and removed when it is unregistered (then :func:`stop`).
+Writing the pose from a handler triggers another depsgraph update: the re-entrancy guard
+ignores nested calls and a live frame (:meth:`.armature.ArmatureSolving.live_frame`) skips
 solves where nothing changed, so the echo costs one comparison.
 
-The rig (bones, rest frames, limits, coupling) is read once and kept by :mod:`.rigwatch`: both
-handlers pass it the depsgraph's updates first (an update of an armature object or its data
+The rig (bones, rest frames, limits, coupling) is read once and kept (:mod:`.rigwatch`): both
+handlers pass the depsgraph's updates first (an update of an armature object or its data
 forgets that armature's kept rig), and undo, redo and file loads forget every one.
 
 Live solves stop at the armature's Live Tolerance (default 1 mm), not its Tolerance (0.1 mm,
@@ -23,14 +24,14 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import rigwatch, solving
+from . import armature
 
 _busy = False
 
 RESUMES = 20  #: at most this many resumed solves after a live solve ran out of iterations
 RESUME_INTERVAL = 0.05  #: seconds between resumed solves
 _pending: dict[str, int] = {}  # armature name -> resumed solves left
-_outcomes: dict[str, solving.Outcome] = {}  # armature name -> its last live solve's outcome
+_outcomes: dict[str, armature.Outcome] = {}  # armature name -> its last live solve's outcome
 
 
 def live_armatures(scene):
@@ -49,22 +50,21 @@ def _solve_all(scene, depsgraph, armatures) -> None:
     _busy = True
     try:
         for obj in armatures:
-            outcome = solving.solve_armature(obj, depsgraph, scene, kept_rig=True,
-                                             tolerance=obj.coupled_spine.live_tolerance)
+            outcome = armature.live_frame(obj, depsgraph, scene)
             _outcomes[obj.name] = outcome
             _follow_up(obj.name, outcome, fresh=True)
     finally:
         _busy = False
 
 
-def _unfinished(outcome: solving.Outcome) -> bool:
+def _unfinished(outcome: armature.Outcome) -> bool:
     """Did the solve stop at its iteration limit, short of converging or settling?"""
     r = outcome.result
     return (outcome.solved and r is not None and bool(r.iterations)
             and not (r.converged or r.settled))
 
 
-def _follow_up(name: str, outcome: solving.Outcome, fresh: bool) -> None:
+def _follow_up(name: str, outcome: armature.Outcome, fresh: bool) -> None:
     """Schedule (``fresh``: a new solve, so a full budget) or end resuming ``name``."""
     if outcome.skipped:
         return
@@ -99,8 +99,7 @@ def resume_unfinished() -> float | None:
                 _pending.pop(name, None)
                 continue
             _pending[name] = left - 1
-            outcome = solving.solve_armature(obj, depsgraph, scene, force=True, kept_rig=True,
-                                             tolerance=obj.coupled_spine.live_tolerance)
+            outcome = armature.live_frame(obj, depsgraph, scene, resume=True)
             _outcomes[name] = outcome
             _follow_up(name, outcome, fresh=False)
             if _pending.get(name) == 0:
@@ -115,7 +114,7 @@ def pending() -> dict[str, int]:
     return dict(_pending)
 
 
-def last_outcome(name: str) -> solving.Outcome | None:
+def last_outcome(name: str) -> armature.Outcome | None:
     """The outcome of armature ``name``'s last live solve (skipped ones included)."""
     return _outcomes.get(name)
 
@@ -124,13 +123,13 @@ def last_outcome(name: str) -> solving.Outcome | None:
 def on_frame_change(scene, depsgraph=None) -> None:
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    rigwatch.note_updates(depsgraph)
+    armature.note_updates(depsgraph)
     _solve_all(scene, depsgraph, live_armatures(scene))
 
 
 @persistent
 def on_depsgraph_update(scene, depsgraph) -> None:
-    rigwatch.note_updates(depsgraph)  # also while busy, and for armatures not live now
+    armature.note_updates(depsgraph)  # also while busy, and for armatures not live now
     if _busy:
         return
     armatures = live_armatures(scene)
@@ -157,42 +156,30 @@ def on_depsgraph_update(scene, depsgraph) -> None:
 def on_load(*_args) -> None:
     _pending.clear()
     _outcomes.clear()
-    solving.clear_caches()
+    armature.clear_caches()
 
 
 @persistent
 def on_undo(*_args) -> None:
     """Undo and redo put back older data without telling the add-on what: read rigs again."""
-    rigwatch.clear()
+    armature.forget_rigs()
 
 
-_HANDLERS = (
-    (bpy.app.handlers.frame_change_post, on_frame_change),
-    (bpy.app.handlers.depsgraph_update_post, on_depsgraph_update),
-    (bpy.app.handlers.load_post, on_load),
-    (bpy.app.handlers.undo_post, on_undo),
-    (bpy.app.handlers.redo_post, on_undo),
+#: (``bpy.app.handlers`` list, function): what the registry adds, and removes again.
+HANDLERS = (
+    ("frame_change_post", on_frame_change),
+    ("depsgraph_update_post", on_depsgraph_update),
+    ("load_post", on_load),
+    ("undo_post", on_undo),
+    ("redo_post", on_undo),
 )
 
 
-def _remove(handlers, fn) -> None:
-    """Drop ``fn`` from a handler list, also a copy left by an earlier load of this module."""
-    for existing in [h for h in handlers if getattr(h, "__name__", "") == fn.__name__
-                     and getattr(h, "__module__", "") == fn.__module__]:
-        handlers.remove(existing)
-
-
-def register() -> None:
-    for handlers, fn in _HANDLERS:
-        _remove(handlers, fn)  # an add-on reload: never run twice
-        handlers.append(fn)
-
-
-def unregister() -> None:
-    for handlers, fn in _HANDLERS:
-        _remove(handlers, fn)
+def stop() -> None:
+    """Stop resuming unfinished solves and forget every outcome and kept solver (the add-on is
+    unregistered)."""
     if bpy.app.timers.is_registered(resume_unfinished):
         bpy.app.timers.unregister(resume_unfinished)
     _pending.clear()
     _outcomes.clear()
-    solving.clear_caches()
+    armature.clear_caches()
