@@ -19,7 +19,8 @@ bpy = pytest.importorskip("bpy")
 
 from test_bake import baking  # noqa: E402, F401  (a fixture)
 
-from coupled_spine_addon import cli, farm, keyframes  # noqa: E402
+from coupled_spine_addon.bridge import keyframes  # noqa: E402
+from coupled_spine_addon.headless import cli, farm  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 OPENJD = Path(sys.executable).parent / "openjd"

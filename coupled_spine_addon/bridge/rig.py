@@ -3,9 +3,8 @@ then build it in one go, removing everything again if Blender refuses any step.
 
 Bones get their joint's rest frame (``edit_bone.matrix``), their length, a bone collection and
 colour per body region, rotation locks and IK locks/limits matching their dofs, and the joint
-kind, mass and centre of mass in :class:`~.props.CoupledSpineBone`.  The coupling goes to the
-armature data as equalities and inequalities over ``(bone, axis)`` terms.
-"""
+kind, mass and centre of mass in :class:`~..ui.properties.CoupledSpineBone`.  The coupling goes
+to the armature data as equalities and inequalities over ``(bone, axis)`` terms."""
 
 from __future__ import annotations
 
@@ -17,10 +16,10 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from ..solver.constraints import LinearEquality
+from ..solver.skeleton import SkeletonError
 from . import renames
 from .channels import AXES, BoneKind, bone_kind, channels, joints_by_bone, to_blender_limits
-from .solver.constraints import LinearEquality
-from .solver.skeleton import SkeletonError
 
 PI = math.pi
 REGION_COLORS = {  # Blender's bone colour theme per body region

@@ -1,0 +1,532 @@
+"""Solving one armature: one :class:`ArmatureSolving` per armature object (by name) holds its
+kept rig (:class:`.rigwatch.KeptRig`), the solvers built from it and the state its last solve
+left, with its entry points: :meth:`~ArmatureSolving.live_frame` (the live handlers),
+:meth:`~ArmatureSolving.bake_frame` (a bake, after :meth:`~ArmatureSolving.bake_plan`) and
+:meth:`~ArmatureSolving.solve` (on demand: the Solve operator, the command line).
+
+Data flows one way: the scene is read into a plain description (:mod:`..bridge.description`,
+:mod:`..bridge.goals`), the solver iterates, the pose bones are written (:mod:`..bridge.pose`).
+The solvers are keyed by the plain values they were built from (bones, limits, coupling,
+tasks, settings, the armature object's scale: the solver works in world units), so editing
+any of them rebuilds and nothing holds a Blender reference.  A solve is skipped when neither
+those values, nor the goals, nor the pose changed since the last one wrote its result.  Live
+frames take those values from the kept rig, read again only when something they depend on may
+have changed.
+
+Bad input never raises: each unusable task or constraint is skipped and reported (in the
+returned :class:`Outcome` and on the armature's status line) and the pose is left untouched
+when nothing can be solved.  A task whose goal object was deleted stays in the list (as a
+constraint whose target is deleted does in Blender), reported and skipped.
+
+A solve moves only the joints its goals recruit (with the joints coupled to them): every
+other bone keeps the pose it has (its keys, or what the user gave it), and the posture pull
+(lowest priority) acts inside the recruited joints only, towards the pose the animation gives
+them before solving (or the rest pose, ``posture_target = "REST"``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..bridge import description, pose, renames
+from ..bridge.goals import goal_loop, goal_problem, read_goals
+from ..solver.constraints import ConstraintError
+from ..solver.recruiting import RecruitingError, recruited_joints
+from ..solver.results import SolveResult
+from ..solver.skeleton import SkeletonError
+from ..solver.solve import Solver
+from ..solver.tasks import PostureTask, Task, TaskError
+from . import rigwatch
+
+_SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
+
+
+@dataclass
+class Outcome:
+    """What a solve did: ``solved`` (pose written), ``skipped`` (nothing changed), problems."""
+
+    solved: bool = False
+    skipped: bool = False
+    problems: list[str] = field(default_factory=list)
+    result: SolveResult | None = None
+    milliseconds: float = 0.0
+    solve_ms: float = 0.0  # of which in the solver's iterations (the rest: reading, writing)
+    goals: dict[str, np.ndarray] = field(default_factory=dict)  # what was solved for
+    moved: np.ndarray | None = None  # per dof: may the solve move it (recruited)?
+
+
+@dataclass
+class _Build:
+    """Everything built from one set of plain inputs."""
+
+    rig: description.RigModel | None
+    tasks: dict[str, Task]  # usable tasks by name
+    problems: list[str]
+    options: dict
+    solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
+    moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
+    moved_bones: dict = field(default_factory=dict)  # frozenset of task names -> bone names
+    moving: frozenset | None = None  # the bones any of its tasks moves (read lazily)
+
+    def moving_bones(self) -> frozenset[str]:
+        """The bones any usable task of this build moves (a goal parented to one loops)."""
+        if self.moving is None:
+            self.moving = moved_bones(self.rig, moved_dofs(self.rig.skeleton,
+                                                           self.tasks.values()))
+        return self.moving
+
+
+#: The clock of :attr:`Outcome.milliseconds` and :attr:`Outcome.solve_ms` (the benchmark sets
+#: ``time.process_time`` to measure CPU time on a busy machine).
+clock = time.perf_counter
+
+
+@dataclass(frozen=True, eq=False)
+class _Request:
+    """How one solve runs; the entry points of :class:`ArmatureSolving` fill it in."""
+
+    force: bool = False  #: solve even if nothing changed
+    write: bool = True  #: set the pose bones (only those the goals recruit)
+    report: bool = True  #: update the armature's status properties
+    iterations: int | None = None  #: instead of the armature's setting
+    tolerance: float | None = None  #: instead of the armature's Tolerance
+    kept_rig: bool = False  #: the rig inputs, settings and tasks as kept (live frames)
+    plan: BakePlan | None = None  #: a bake's: its solver inputs and usable tasks, read before
+    #: the configuration the posture pull draws the recruited joints towards (default: the
+    #: pose before solving, as last seen not written by a solve)
+    reference: np.ndarray | None = None
+    #: the configuration to start from instead of the pose (a bake's warm start)
+    warm_start: np.ndarray | None = None
+
+
+@dataclass(eq=False)
+class BakePlan:
+    """What a bake of one armature solves with, read once at its start (a bake does not edit
+    the rig): its solver inputs, the dofs it solves and keys, and its usable tasks."""
+
+    structure: tuple  #: :func:`..bridge.description.solver_inputs` at the start
+    rig: description.RigModel | None  #: None: the rig cannot be read
+    moved: np.ndarray | None  #: per dof: solved (and keyed); None: the rig cannot be read
+    bones: frozenset[str]  #: the bones owning those dofs
+    problems: list[str]  #: of the tasks it skips (deleted goals, ...)
+    goal_tasks: tuple[dict[str, int], list[str]]  #: usable task name -> index, and problems
+    targets: tuple  #: every task's goal object when ``goal_tasks`` was read
+
+    def edited(self, obj) -> bool:
+        """Were the rig, its goals or its settings edited since the plan was read?"""
+        return description.solver_inputs(obj)[0] != self.structure[0]
+
+
+def moved_dofs(skeleton, tasks) -> np.ndarray:
+    """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
+    tasks are built with them)?  Every other dof is left as the pose has it."""
+    joints = np.zeros(len(skeleton), dtype=bool)
+    for t in tasks:
+        joints |= recruited_joints(skeleton, t)
+    return joints[skeleton.dof_joint]
+
+
+def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
+    """The bones owning a dof of ``moved``."""
+    sk = rig.skeleton
+    return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
+
+
+class ArmatureSolving:
+    """One armature's solving: its kept rig, the solvers built from it, its last state.
+
+    Holds no Blender reference: every entry point takes the armature object again.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.kept = rigwatch.KeptRig()  #: the rig inputs and solver inputs live frames keep
+        self.build: tuple[tuple, _Build] | None = None  #: (solver inputs' key, what it built)
+        #: (the state solved for, the pose it wrote, its solution, the animation's pose)
+        self.last: tuple | None = None
+
+    # -- entry points ----------------------------------------------------------------------
+
+    def live_frame(self, obj, depsgraph, scene, *, resume: bool = False) -> Outcome:
+        """A live solve at the armature's Live Tolerance, from the kept rig; skipped when
+        nothing changed.
+
+        Args:
+            resume: solve again even if nothing changed (a solve that ran out of iterations
+                goes on from where it stopped).
+        """
+        return self._frame(obj, depsgraph, scene, _Request(
+            force=resume, kept_rig=True, tolerance=obj.coupled_spine.live_tolerance))
+
+    def bake_frame(self, obj, depsgraph, scene, plan: BakePlan, *,
+                   warm_start: np.ndarray | None, reference: np.ndarray,
+                   write: bool = True) -> Outcome:
+        """One frame of a bake: always solved, with the plan's inputs, not reported.
+
+        Args:
+            plan: :meth:`bake_plan` at the bake's start.
+            warm_start: the configuration to start from (None: the pose shown).
+            reference: the posture pull's configuration.
+            write: show the solution in the pose; with it off and a ``warm_start`` the pose
+                is not read at all.
+        """
+        return self._frame(obj, depsgraph, scene, _Request(
+            force=True, report=False, plan=self._refreshed(obj, scene, plan),
+            reference=reference, warm_start=warm_start, write=write))
+
+    def solve(self, obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
+              iterations: int | None = None) -> Outcome:
+        """One solve on demand at the armature's Tolerance, everything read now.
+
+        Args:
+            force: solve even if nothing changed since the last solve.
+            report: update the armature's status properties.
+            iterations: instead of the armature's setting.
+        """
+        return self._frame(obj, depsgraph, scene,
+                           _Request(force=force, report=report, iterations=iterations))
+
+    def bake_plan(self, obj, scene) -> BakePlan:
+        """What a bake of ``obj`` in ``scene`` solves with (see :class:`BakePlan`)."""
+        structure = description.solver_inputs(obj)
+        problems: list[str] = []
+        build = self._cached_build(obj, structure, problems)
+        targets = tuple(t.target for t in obj.coupled_spine.tasks)
+        if build.rig is None:
+            return BakePlan(structure, None, None, frozenset(), problems, ({}, []), targets)
+        names, found = _goal_tasks(obj, scene, build)
+        problems.extend(found)
+        problems.extend(_solver(build, frozenset(names))[1])
+        moved = build.moved[frozenset(names)]
+        return BakePlan(structure, build.rig, moved, moved_bones(build.rig, moved), problems,
+                        (names, found), targets)
+
+    def bake_goals(self, obj, depsgraph, scene, plan: BakePlan) -> dict:
+        """The goals (in the rig's space) a bake frame would solve for now, by task name."""
+        plan = self._refreshed(obj, scene, plan)
+        return self._inputs(obj, depsgraph, scene, _Request(plan=plan), [])[1]
+
+    def shows(self, obj, q: np.ndarray) -> bool:
+        """Does ``obj``'s pose still show exactly ``q``, as the last solve wrote it?"""
+        last = self.last
+        return (last is not None and np.array_equal(last[2], q)
+                and last[1] == pose.pose_fingerprint(obj))
+
+    # -- one solve -------------------------------------------------------------------------
+
+    def _refreshed(self, obj, scene, plan: BakePlan) -> BakePlan:
+        """``plan`` with its usable tasks checked again if a task's goal object is no longer
+        the one it was (deleted, replaced)."""
+        targets = tuple(t.target for t in obj.coupled_spine.tasks)
+        if targets != plan.targets:
+            build = self._cached_build(obj, plan.structure, [])
+            plan.goal_tasks = ({}, []) if build.rig is None else _goal_tasks(obj, scene, build)
+            plan.targets = targets
+        return plan
+
+    def _frame(self, obj, depsgraph, scene, request: _Request) -> Outcome:
+        """Solve ``obj``'s tasks for the current goals, warm-started from its pose."""
+        start = clock()
+        outcome = Outcome()
+        if obj.mode == "EDIT":  # bones are being edited: the rig is not readable yet
+            self.kept.forget()
+            outcome.skipped = True
+            outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
+            return outcome
+        build, goals = self._inputs(obj, depsgraph, scene, request, outcome.problems)
+        outcome.goals = goals
+        if build.rig is not None:
+            solver, problems = _solver(build, frozenset(goals))
+            outcome.problems.extend(problems)
+            outcome.moved = build.moved[frozenset(goals)]
+            if solver is not None and solver.tasks:
+                self._solve(obj, build.rig, solver, goals, depsgraph, request, outcome,
+                            build.moved_bones[frozenset(goals)])
+        outcome.milliseconds = 1e3 * (clock() - start)
+        if request.report and not outcome.skipped:
+            _report(obj, outcome)
+        return outcome
+
+    def _cached_build(self, obj, structure: tuple | None, problems: list[str],
+                      kept_rig: bool = False) -> _Build:
+        """The (cached) build for ``obj``'s rig; its problems appended.  ``structure``: the
+        solver inputs read before (a bake's), else read now (``kept_rig``: as kept)."""
+        if structure is not None:
+            key, tasks, task_problems = structure
+        elif kept_rig:
+            key, tasks, task_problems = self.kept.solver_inputs(obj)
+        else:
+            key, tasks, task_problems = description.solver_inputs(obj)
+        cached = self.build
+        if cached is None or cached[0] != key:
+            # The rig or its settings changed (or were never read): follow any bone renames
+            # into the tasks and coupling terms first.
+            if structure is None and renames.follow(obj):
+                self.kept.forget()
+                key, tasks, task_problems = description.solver_inputs(obj)
+            cached = (key, _build(obj, key, tasks, task_problems))
+            self.build = cached
+        elif cached[0] is not key and cached[0][0] is not key[0]:
+            cached = (key, cached[1])  # equal, now also identical: the next comparisons are cheap
+            self.build = cached
+        build = cached[1]
+        problems.extend(build.problems)
+        return build
+
+    def _inputs(self, obj, depsgraph, scene, request: _Request,
+                problems: list[str]) -> tuple[_Build, dict[str, np.ndarray]]:
+        """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+        plan = request.plan
+        build = self._cached_build(obj, None if plan is None else plan.structure, problems,
+                                   request.kept_rig)
+        goals: dict[str, np.ndarray] = {}
+        if build.rig is not None:
+            names, found = _goal_tasks(obj, scene, build) if plan is None else plan.goal_tasks
+            problems.extend(found)
+            goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
+            problems.extend(found)
+        return build, goals
+
+    def _solve(self, obj, rig, solver, goals, depsgraph, request: _Request, outcome: Outcome,
+               bones) -> None:
+        s = obj.coupled_spine
+        force, write, warm_start = request.force, request.write, request.warm_start
+        iterations = s.iterations if request.iterations is None else request.iterations
+        tolerance = s.tolerance if request.tolerance is None else request.tolerance
+        for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
+            t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here
+        state, last, ours = None, None, False
+        if write or not force or warm_start is None:  # else nothing of the pose is read or kept
+            raw = pose.pose_fingerprint(obj)
+            arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
+            state = (
+                self.build[0],
+                tuple((n, goals[n].tobytes()) for n in sorted(goals)),
+                arm_world,
+                iterations,
+                tolerance,
+                s.min_progress,
+            )
+            last = self.last
+            ours = last is not None and last[1] == raw and last[0][0] == state[0]
+            if not force and ours and last[0] == state:
+                outcome.skipped = True
+                return
+        # Our own last result, exactly, if the pose is still the one it wrote.
+        if warm_start is not None:
+            q0 = np.array(warm_start, dtype=float)
+        else:
+            q0 = last[2] if ours else pose.read_pose(obj, rig)
+        animation = (request.reference if request.reference is not None
+                     else (last[3] if ours else q0))
+        moved = outcome.moved
+        if solver.posture is not None:
+            solver.posture.reference = _posture_reference(s, q0, animation, moved)
+        start = clock()
+        try:
+            result = solver.solve(q0, max_iterations=iterations, tolerance=tolerance,
+                                  min_progress=s.min_progress)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            outcome.problems.append(f"solve failed, pose left untouched: {exc}")
+            return
+        if not np.all(np.isfinite(result.q)):
+            outcome.problems.append("solve diverged, pose left untouched: lower the damping?")
+            return
+        result.q = np.where(moved, result.q, q0)  # bones no goal recruits keep their pose exactly
+        outcome.result = result
+        outcome.solve_ms = 1e3 * (clock() - start)
+        if write:
+            written = pose.write_pose(obj, rig, result.q, bones)
+            outcome.solved = True
+            self.last = (state, written, result.q.copy(),
+                         np.array(animation, dtype=float))
+
+
+def _build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> _Build:
+    s = obj.coupled_spine
+    problems = list(task_problems)
+    try:
+        rig = description.rig_model(key[0], key[3])
+    except SkeletonError as exc:
+        return _Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
+    problems.extend(rig.problems)
+    built: dict[str, Task] = {}
+    for t in tasks:
+        try:
+            built[t.name] = description.build_task(rig, t, s.use_coupling)
+        except TaskError as exc:
+            problems.append(f"skipped: {exc}")
+    posture = None
+    if s.use_posture and s.posture_gain > 0:
+        posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
+    band = s.damping_band if s.damping_band > 0 else None
+    options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
+                   inequality_method=s.inequality_method.lower())
+    if s.use_coupling:
+        options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
+    return _Build(rig, built, problems, options)
+
+
+def _solver(build: _Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:
+    """A solver over the named tasks; whatever it refuses is left out and reported."""
+    if names in build.solvers:
+        return build.solvers[names]
+    sk = build.rig.skeleton
+    opts = dict(build.options)
+    # In the settings' order within a level (not the set's, which follows the string hash):
+    # the same rows in the same order in every process.
+    tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
+    problems: list[str] = []
+    try:
+        solver = Solver(sk, tasks, **opts)
+    except _SOLVER_ERRORS:
+        solver = None
+    if solver is None:  # find the culprits: constraints alone, then tasks by priority
+        kept: dict[str, list] = {"equalities": [], "inequalities": []}
+        for group in kept:
+            for con in opts.get(group, ()):
+                try:
+                    Solver(sk, (), **{**opts, **kept, group: [*kept[group], con]})
+                except _SOLVER_ERRORS as exc:
+                    problems.append(f"constraint {con.name!r} skipped: {exc}")
+                else:
+                    kept[group].append(con)
+        opts.update(kept)
+        accepted: list[Task] = []
+        for t in tasks:
+            try:
+                Solver(sk, [*accepted, t], **opts)
+            except _SOLVER_ERRORS as exc:
+                problems.append(f"task {t.name!r} skipped: {exc}")
+            else:
+                accepted.append(t)
+        try:
+            solver = Solver(sk, accepted, **opts)
+        except _SOLVER_ERRORS as exc:  # cannot happen once every piece was accepted alone
+            problems.append(str(exc))
+    if solver is not None:
+        problems.extend(
+            f"equality {name!r} left out: it contradicts an earlier one"
+            for name in solver.conflicts
+        )
+    build.solvers[names] = (solver, problems)
+    build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
+    build.moved_bones[names] = moved_bones(build.rig, build.moved[names])
+    return solver, problems
+
+
+def _goal_tasks(obj, scene, build: _Build) -> tuple[dict[str, int], list[str]]:
+    """Usable task names -> index in the settings, and problems.  A task whose goal was
+    deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
+    s = obj.coupled_spine
+    names, problems = {}, []
+    for i, t in enumerate(s.tasks):
+        name = t.name or f"task {i + 1}"
+        if name not in build.tasks:
+            continue
+        problem = goal_problem(s, i, scene)
+        if problem is None and t.target.parent is not None:
+            problem = goal_loop(obj, t.target, build.moving_bones())
+        if problem is not None:
+            problems.append(f"task {name!r} skipped: {problem}")
+            continue
+        names[name] = i
+    return names, problems
+
+
+def result_state(result: SolveResult) -> str:
+    """``converged``, ``settled (out of reach)`` or ``not converged``, for status lines."""
+    if result.converged:
+        return "converged"
+    return "settled (out of reach)" if result.settled else "not converged"
+
+
+def _report(obj, outcome: Outcome) -> None:
+    """Write the outcome to the armature's settings (only what changed)."""
+    s = obj.coupled_spine
+    result = outcome.result
+    if result is not None:
+        status = (f"{result_state(result)}, {len(result.iterations)} iterations, "
+                  f"{outcome.milliseconds:.1f} ms")
+        if outcome.problems:
+            status = f"{len(outcome.problems)} problem(s), {status}"
+    elif outcome.problems:
+        status = f"not solved: {outcome.problems[0]}"
+    else:
+        status = "nothing to solve: add a goal"
+    problems = "\n".join(outcome.problems)
+    if s.status != status:
+        s.status = status
+    if s.problems != problems:
+        s.problems = problems
+    if result is None:
+        return
+    s.last_ms = outcome.milliseconds
+    if s.converged != result.converged:
+        s.converged = result.converged
+    # As the float (32-bit) properties give them back: else every frame rewrites the list.
+    levels = [(p, float(np.float32(v)))
+              for p, v in sorted(result.errors.items(), key=lambda kv: -kv[0])]
+    if [(e.priority, e.error) for e in s.errors] != levels:
+        s.errors.clear()
+        for priority, error in levels:
+            item = s.errors.add()
+            item.priority, item.error = priority, error
+
+
+def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
+                       moved: np.ndarray) -> np.ndarray:
+    """The posture pull's target: ``q0`` (no pull) outside the recruited dofs, the animation's
+    configuration (or rest, zero) inside them."""
+    ref = q0.copy()
+    ref[moved] = 0.0 if s.posture_target == "REST" else animation[moved]
+    return ref
+
+
+_solvings: dict[str, ArmatureSolving] = {}  # armature object name -> its solving
+
+
+def solving_of(obj) -> ArmatureSolving:
+    """The :class:`ArmatureSolving` of armature object ``obj`` (or of that name), made at its
+    first use."""
+    name = obj if isinstance(obj, str) else obj.name
+    found = _solvings.get(name)
+    if found is None:
+        found = _solvings[name] = ArmatureSolving(name)
+    return found
+
+
+def solve(obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
+          iterations: int | None = None) -> Outcome:
+    """:meth:`ArmatureSolving.solve` of ``obj``; an outcome naming the problem if ``obj`` is
+    not an armature."""
+    if not description.is_armature(obj):
+        return Outcome(problems=["not an armature: select a Coupled Spine armature"])
+    return solving_of(obj).solve(obj, depsgraph, scene, force=force, report=report,
+                                 iterations=iterations)
+
+
+def live_frame(obj, depsgraph, scene, *, resume: bool = False) -> Outcome:
+    """:meth:`ArmatureSolving.live_frame` of armature ``obj``."""
+    return solving_of(obj).live_frame(obj, depsgraph, scene, resume=resume)
+
+
+def note_updates(depsgraph) -> None:
+    """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated."""
+    rigwatch.forget_updated([s.kept for s in _solvings.values()], depsgraph)
+
+
+def forget_rigs(*_args) -> None:
+    """Read every armature's rig, settings and tasks again (undo, redo)."""
+    for solving in _solvings.values():
+        solving.kept.forget()
+    rigwatch.clear()
+
+
+def clear_caches() -> None:
+    """Forget every armature's solving: kept rigs, solvers and poses (a file load, unregister)."""
+    _solvings.clear()
+    rigwatch.clear()
