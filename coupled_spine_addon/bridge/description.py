@@ -6,11 +6,14 @@ turn those into a :class:`RigModel` (a ``Skeleton`` with its constraints) and so
 collecting a readable problem for anything that cannot be used instead of raising.  The goals
 are read by :mod:`.goals`, the pose by :mod:`.pose`.
 
-The rig's space is the armature's own space with lengths in world units (metres): an armature
-object scaled by 0.01 with bones in centimetres (a Mixamo or Unreal import) gives the solver
-the same skeleton, goals and thresholds as the same rig at scale 1 in metres.  Its factor,
-:attr:`RigModel.unit` (:func:`armature_unit`), scales every length on the way in (rest
-offsets, bone lengths, centres of mass, goal positions, bone translations) and back out.
+The rig's space is the armature's own space with its lengths scaled to one size: the solver
+sees every character at the size of the humanoid the add-on builds (:data:`REFERENCE_SIZE`),
+so every tolerance, step and damping it applies is relative to the character's size.  A 5 cm
+figure, a 100 m giant and an armature object scaled by 0.01 with bones in centimetres (a Mixamo
+or Unreal import) solve as the same character at 1.75 m would.  The factor,
+:attr:`RigModel.to_solver` (:func:`solver_unit`), scales every length on the way in (rest
+offsets, bone lengths, centres of mass, goal positions, bone translations) and back out;
+rotations have no size.
 
 Nothing here keeps a Python reference to Blender data: every function takes the object again.
 """
@@ -132,10 +135,71 @@ def armature_unit(obj) -> float:
     return unit if math.isfinite(unit) and unit > 0.0 else 1.0
 
 
+#: The size every character is solved at (:func:`rest_size`, in the solver's lengths): that
+#: of the humanoid the add-on builds (1.75 m tall, 1.99 m from hand to hand in its rest pose).
+REFERENCE_SIZE = 1.993249907731986
+
+
+def rest_size(inputs: RigInputs) -> float:
+    """The rig's size in armature units: the largest extent of the box around its bones' rest
+    heads and tails (a humanoid: its height or its arm span).  0.0 without bones."""
+    if not len(inputs.names):
+        return 0.0
+    heads = inputs.matrices[:, :3, 3]
+    tails = heads + inputs.matrices[:, :3, 1] * inputs.lengths[:, None]
+    points = np.vstack([heads, tails])
+    return float(np.max(points.max(axis=0) - points.min(axis=0)))
+
+
+def solver_unit(inputs: RigInputs) -> float:
+    """The solver's length of one armature unit: the rig scaled to :data:`REFERENCE_SIZE`
+    whatever its size and its object's scale (1.0 for a rig of no size)."""
+    size = rest_size(inputs)
+    unit = REFERENCE_SIZE / size if size > 0.0 else 1.0
+    return unit if math.isfinite(unit) and unit > 0.0 else 1.0
+
+
+#: A rig stands (has feet) if its rest pose is at least this fraction of its size tall.
+STANDING = 0.5
+#: Its feet: the bones without children within this fraction of its height of its lowest point.
+GROUND = 0.05
+
+
+def world_up(obj) -> tuple[float, float, float]:
+    """The world's up (+Z) as a direction in ``obj``'s armature space (to 4 digits, so a
+    turned object rebuilds only when it turns)."""
+    row = np.array(obj.matrix_world.to_3x3()[2], dtype=float)  # world z of each armature axis
+    norm = float(np.linalg.norm(row))
+    if not (math.isfinite(norm) and norm > 0.0):
+        return (0.0, 0.0, 1.0)
+    return tuple(round(float(v), 4) + 0.0 for v in row / norm)
+
+
+def planted_bones(inputs: RigInputs, up=(0.0, 0.0, 1.0)) -> tuple[str, ...]:
+    """The rig's feet: the bones without children whose rest head or tail lies on the ground
+    (within :data:`GROUND` of its height of the lowest point along ``up``, armature space),
+    if its rest pose stands (:data:`STANDING`); none otherwise."""
+    n = len(inputs.names)
+    if not n:
+        return ()
+    heads = inputs.matrices[:, :3, 3]
+    tails = heads + inputs.matrices[:, :3, 1] * inputs.lengths[:, None]
+    up = np.asarray(up, dtype=float)
+    low = np.minimum(heads @ up, tails @ up)
+    high = np.maximum(heads @ up, tails @ up)
+    ground, height = float(low.min()), float(high.max() - low.min())
+    if not height > STANDING * rest_size(inputs):
+        return ()
+    parents = set(inputs.parents)
+    return tuple(name for name, bottom in zip(inputs.names, low.tolist(), strict=True)
+                 if name not in parents and bottom <= ground + GROUND * height)
+
+
 @dataclass(frozen=True)
 class RigModel:
-    """What the solver sees of an armature: lengths in armature units times ``unit`` (world
-    units, see :func:`armature_unit`)."""
+    """What the solver sees of an armature: lengths in armature units times :attr:`to_solver`
+    (the rig at :data:`REFERENCE_SIZE`); ``unit``: the world length of one armature unit (see
+    :func:`armature_unit`)."""
 
     skeleton: Skeleton
     channels: dict[tuple[str, int], Channel]
@@ -146,6 +210,13 @@ class RigModel:
     inequalities: tuple[LinearInequality, ...]
     problems: tuple[str, ...]
     unit: float = 1.0  # world length of one armature unit
+    to_solver: float = 1.0  # solver length of one armature unit (:func:`solver_unit`)
+    planted: tuple[str, ...] = ()  # the bones standing on the ground (:func:`planted_bones`)
+
+    @property
+    def to_world(self) -> float:
+        """World length of one solver length (solver errors and lengths times this: metres)."""
+        return self.unit / self.to_solver
 
     def coupled_closure(self, joints: set[str]) -> set[str]:
         """``joints`` and every joint tied to them by an equality (transitively)."""
@@ -165,7 +236,8 @@ def nearest_rotations(matrices: np.ndarray) -> np.ndarray:
 
 
 def _joints(inputs: RigInputs, unit: float) -> tuple[list[Joint], dict, dict, list[str]]:
-    """Limit-free joints of every bone, parents first, lengths times ``unit``."""
+    """Limit-free joints of every bone, parents first, lengths times ``unit`` (solver lengths
+    per armature unit)."""
     problems: list[str] = []
     rotations = nearest_rotations(inputs.matrices[:, :3, :3])
     heads = inputs.matrices[:, :3, 3] * unit
@@ -255,12 +327,14 @@ def _constraints(skeleton, chans, inputs: tuple[Coupling, ...], problems: list[s
     return tuple(equalities), tuple(inequalities)
 
 
-def rig_model(inputs: RigInputs, unit: float = 1.0) -> RigModel:
-    """The solver's view of an armature, its lengths times ``unit`` (:func:`armature_unit`);
+def rig_model(inputs: RigInputs, unit: float = 1.0, up=(0.0, 0.0, 1.0)) -> RigModel:
+    """The solver's view of an armature, its lengths times :func:`solver_unit` (``unit``: the
+    world length of one armature unit, :func:`armature_unit`; ``up``: :func:`world_up`);
     ``SkeletonError`` (naming the bone) if its bones cannot form a skeleton at all."""
     if not (math.isfinite(unit) and unit > 0.0):
         raise ValueError(f"unit must be a positive number, got {unit!r}")
-    joints, first, last, problems = _joints(inputs, unit)
+    to_solver = solver_unit(inputs)
+    joints, first, last, problems = _joints(inputs, to_solver)
     if not joints:
         raise SkeletonError("the armature has no bones")
     bare = Skeleton(joints)
@@ -277,17 +351,19 @@ def rig_model(inputs: RigInputs, unit: float = 1.0) -> RigModel:
         channels=chans,
         effectors=last,
         first_joint=first,
-        lengths=dict(zip(inputs.names, (inputs.lengths * unit).tolist(), strict=True)),
+        lengths=dict(zip(inputs.names, (inputs.lengths * to_solver).tolist(), strict=True)),
         equalities=equalities,
         inequalities=inequalities,
         problems=tuple(problems),
         unit=unit,
+        to_solver=to_solver,
+        planted=planted_bones(inputs, up),
     )
 
 
 def read_rig(obj) -> RigModel:
-    """``obj``'s rig now, in world units (its object's scale as it is)."""
-    return rig_model(rig_inputs(obj), armature_unit(obj))
+    """``obj``'s rig now, at :data:`REFERENCE_SIZE`."""
+    return rig_model(rig_inputs(obj), armature_unit(obj), world_up(obj))
 
 
 # -- tasks ---------------------------------------------------------------------------------------
@@ -323,16 +399,35 @@ def task_inputs(settings) -> tuple[tuple[TaskInput, ...], list[str]]:
     return tuple(out), problems
 
 
-def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool) -> list[str] | None:
+def _standing(rig: RigModel, joints: set[str], effector: str | None) -> set[str]:
+    """``joints`` without those a foot hangs from (every joint above a planted bone, the
+    pelvis and the root among them) unless the foot is the goal's own (at or below its
+    ``effector`` joint, or above it: its leg moves); ``joints`` as they are if nothing would
+    be left."""
+    sk = rig.skeleton
+    held = np.zeros(len(sk.joints), dtype=bool)
+    e = None if effector is None else sk.index[effector]
+    for bone in rig.planted:
+        foot = sk.index[rig.effectors[bone]]
+        if e is None or not (sk.ancestor[foot, e] or sk.ancestor[e, foot]):
+            held |= sk.ancestor[foot]
+    kept = {j for j in joints if not held[sk.index[j]]}
+    return kept if kept else joints
+
+
+def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool,
+               whole_body: bool = True) -> list[str] | None:
     sk = rig.skeleton
     root = t.recruit_root
     if root and root not in rig.first_joint:
         raise TaskError(f"task {t.name!r}: recruit bone {root!r} does not exist; pick another")
+    stand = not (root or whole_body) and bool(rig.planted)
     if t.kind == "COM":
-        if not root:
+        if not (root or stand):
             return None
-        top = sk.index[rig.first_joint[root]]
-        joints = {joint.name for j, joint in enumerate(sk.joints) if sk.ancestor[j, top]}
+        top = sk.index[rig.first_joint[root]] if root else None
+        joints = {joint.name for j, joint in enumerate(sk.joints)
+                  if top is None or sk.ancestor[j, top]}
         full = len(joints) == len(sk.joints)
     else:
         effector = rig.effectors[t.bone]
@@ -348,17 +443,27 @@ def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool) -> list[str] | 
         extended = rig.coupled_closure(joints)
         full = full and extended == joints
         joints = extended
+    if stand:
+        standing = _standing(rig, joints, None if t.kind == "COM" else rig.effectors[t.bone])
+        full = full and standing == joints
+        joints = standing
     return None if full else [j.name for j in sk.joints if j.name in joints]
 
 
-def build_task(rig: RigModel, t: TaskInput, with_coupling: bool) -> Task:
-    """A solver task with a placeholder goal; raises ``TaskError`` naming what is wrong."""
+def build_task(rig: RigModel, t: TaskInput, with_coupling: bool,
+               whole_body: bool = True) -> Task:
+    """A solver task with a placeholder goal; raises ``TaskError`` naming what is wrong.
+
+    Args:
+        whole_body: a task recruiting from the root (empty Recruit From) may move every joint
+            up to its bone; off, the rig's feet stay where they are (see :func:`_standing`).
+    """
     if t.kind != "COM" and t.bone not in rig.effectors:
         raise TaskError(
             f"task {t.name!r}: bone {t.bone!r} does not exist (renamed or removed?); pick "
             "another bone"
         )
-    recruited = _recruited(rig, t, with_coupling)
+    recruited = _recruited(rig, t, with_coupling, whole_body)
     if t.kind != "COM":
         sk = rig.skeleton
         chain = recruited if recruited is not None else sk.chain(rig.effectors[t.bone])
@@ -392,12 +497,14 @@ def solver_inputs(obj, rig: RigInputs | None = None) -> tuple:
         rig: its rig inputs, read before (default: read now).
 
     Returns:
-        ``key`` (compare with ``==``: rig inputs, tasks, settings and the armature's unit,
-        :func:`armature_unit`), the usable task inputs and the problems of the others.
+        ``key`` (compare with ``==``: rig inputs, tasks, settings, the armature's unit,
+        :func:`armature_unit`, and the world's up in its space, :func:`world_up`), the usable
+        task inputs and the problems of the others.
     """
     s = obj.coupled_spine
     tasks, task_problems = task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
-                s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method)
+                s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method,
+                s.whole_body)
     rig = rig_inputs(obj) if rig is None else rig
-    return (rig, tasks, settings, armature_unit(obj)), tasks, task_problems
+    return (rig, tasks, settings, armature_unit(obj), world_up(obj)), tasks, task_problems

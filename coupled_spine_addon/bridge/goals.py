@@ -103,7 +103,8 @@ def read_goals(obj, depsgraph, names: dict[str, int],
     """Each task's goal in the rig's space: ``{task name: 3-vector or 3x3}``, and problems.
 
     ``names`` maps task names to their index in the settings' task list; ``unit``: the rig's
-    (:attr:`RigModel.unit`), which positions in armature units are multiplied by.
+    :attr:`~.description.RigModel.to_solver`, which positions in armature units are
+    multiplied by.
     """
     arm_world = obj.evaluated_get(depsgraph).matrix_world
     goals, problems = {}, []

@@ -37,7 +37,7 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
     basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
     rotations = dict(zip(moving, nearest_rotations(basis[:, :3, :3]), strict=True))
-    translations = dict(zip(moving, basis[:, :3, 3] * rig.unit, strict=True))
+    translations = dict(zip(moving, basis[:, :3, 3] * rig.to_solver, strict=True))
     q = rig.skeleton.configuration_from_bones(rotations, translations)
     return np.where(np.isfinite(q), q, 0.0)
 
@@ -136,7 +136,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> bytes:
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:
-            pb.location = (translations[names[k]] / rig.unit).tolist()  # a list: 2x faster
+            pb.location = (translations[names[k]] / rig.to_solver).tolist()  # a list: 2x faster
     return pose_fingerprint(obj)
 
 

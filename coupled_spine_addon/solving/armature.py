@@ -244,7 +244,7 @@ class ArmatureSolving:
         if build.rig is not None:
             names, found = usable_tasks(obj, scene, build) if plan is None else plan.goal_tasks
             problems.extend(found)
-            goals, found = read_goals(obj, depsgraph, names, build.rig.unit)
+            goals, found = read_goals(obj, depsgraph, names, build.rig.to_solver)
             problems.extend(found)
         return build, goals
 

@@ -183,7 +183,7 @@ class _Track:
         if self.locations:
             translations = sk.bone_translations(q)
             for values, bone in self.locations:
-                values[k] = translations[bone] / self.rig.unit
+                values[k] = translations[bone] / self.rig.to_solver
 
     def show(self, obj, k: int) -> None:
         """Write frame ``k``'s recorded solution to the pose (the frames a bake does not write

@@ -66,14 +66,14 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     s = obj.coupled_spine
     problems = list(task_problems)
     try:
-        rig = description.rig_model(key[0], key[3])
+        rig = description.rig_model(key[0], key[3], key[4])
     except SkeletonError as exc:
         return Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
     problems.extend(rig.problems)
     built: dict[str, Task] = {}
     for t in tasks:
         try:
-            built[t.name] = description.build_task(rig, t, s.use_coupling)
+            built[t.name] = description.build_task(rig, t, s.use_coupling, s.whole_body)
         except TaskError as exc:
             problems.append(f"skipped: {exc}")
     posture = None

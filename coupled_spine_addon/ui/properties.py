@@ -163,7 +163,8 @@ class CoupledSpineTask(bpy.types.PropertyGroup):
     recruit_root: StringProperty(
         name="Recruit From",
         description="The bone nearest the root that the task may move (empty: the armature "
-        "root); joints coupled to the recruited ones are recruited too",
+        "root, the feet kept where they are unless the armature's Whole Body Follows is on); "
+        "joints coupled to the recruited ones are recruited too",
         update=rigwatch.settings_changed,
     )
     com_axes: EnumProperty(
@@ -205,6 +206,14 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Joint Limits", default=True, description="Enforce the bones' IK limits",
         update=rigwatch.settings_changed,
     )
+    whole_body: BoolProperty(
+        name="Whole Body Follows", default=False,
+        description="Off (the default): a goal without its own Recruit From moves the body "
+        "above the pelvis, and the feet, the legs holding them, the pelvis and the root stay "
+        "where they are (a goal on a foot moves its own leg). On: a goal may move everything "
+        "from the armature's root up to its bone, the root sliding and the feet with it",
+        update=rigwatch.settings_changed,
+    )
     iterations: IntProperty(
         name="Iterations", default=10, min=1, soft_max=100, max=1000, description="Per solve"
     )
@@ -231,23 +240,26 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Damping Band", default=0.0, min=0.0, soft_max=1.0, precision=3,
         description="Damp only the directions the joints move a goal less than this fraction "
         "of the level's scale per radian, fading out towards it: the exact step elsewhere, so "
-        "fewer iterations per frame (a full humanoid at 0.2: 2-3.5 instead of 4-5 at 0.1 mm, "
-        "about 2 instead of 2-3 at a 1 mm Live Tolerance), but "
+        "fewer iterations per frame (a full humanoid at 0.2: 2-3.5 instead of 4-5 at a "
+        "Tolerance of 0.0001, about 2 instead of 2-3 at a Live Tolerance of 0.001), but "
         "long periodic bakes drift more. 0: damp every direction",
         update=rigwatch.settings_changed,
     )
     tolerance: FloatProperty(
         name="Tolerance", default=1e-4, min=0.0, precision=6,
         description="Bakes and the Solve button stop below this error (live solving: Live "
-        "Tolerance), in world units (metres for position goals whatever "
-        "the armature's scale; radians for orientation goals)",
+        "Tolerance). Relative to the character's size: lengths are those of the character "
+        "scaled to the add-on's humanoid (1.75 m tall), so 0.0001 is 0.1 mm on a 1.75 m "
+        "character, 0.003 mm on a 5 cm one and 5.7 mm on a 100 m one, whatever the armature's "
+        "scale; radians for orientation goals",
     )
     live_tolerance: FloatProperty(
         name="Live Tolerance", default=1e-3, min=0.0, precision=6,
         description="Live solving (frame changes, goals moved in the viewport) stops below "
-        "this error, in Tolerance's units: 1 mm is less than a pixel of a whole body on screen "
-        "and takes about half the iterations a frame that 0.1 mm does. Bakes and the Solve "
-        "button use Tolerance",
+        "this error, relative to the character's size as Tolerance: 0.001 is 1 mm on a 1.75 m "
+        "character (1/1750 of its height at any size), less than a pixel of a whole body on "
+        "screen, and takes about half the iterations a frame that 0.0001 does. Bakes and the "
+        "Solve button use Tolerance",
     )
     min_progress: FloatProperty(
         name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,

@@ -38,7 +38,11 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
     )
     priority: IntProperty(name="Priority", default=1, description="Higher is more important")
     weight: FloatProperty(name="Weight", default=1.0, min=1e-4, soft_max=10.0)
-    recruit_root: StringProperty(name="Recruit From", description="Empty: the armature root")
+    recruit_root: StringProperty(
+        name="Recruit From",
+        description="Empty: the armature root, the feet kept where they are unless Whole Body "
+        "Follows is on",
+    )
 
     poll = classmethod(armature_poll)
 
@@ -101,7 +105,8 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
                 raise ValueError("The bones have no mass: a centre-of-mass goal needs masses")
             q = pose.read_pose(obj, model)
             com = model.skeleton.forward(q).com()
-            return _unscaled(obj.matrix_world @ Matrix.Translation((com / model.unit).tolist()))
+            at = Matrix.Translation((com / model.to_solver).tolist())
+            return _unscaled(obj.matrix_world @ at)
         pb = obj.pose.bones[self.bone]
         local = pb.matrix.copy()
         if self.kind == "POSITION" and self.point == "TAIL":
