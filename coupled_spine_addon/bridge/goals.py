@@ -71,19 +71,78 @@ def goal_rotation(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
     return U @ Vt, None
 
 
-_ROTATIONS_KEPT = 64  #: goal rotations remembered by :func:`_goal_rotation_kept`
+def axes_rotation(matrix: np.ndarray) -> np.ndarray | None:
+    """The rotation whose Y axis points along ``matrix``'s Y column and whose Z axis is the
+    nearest to its Z column (square to Y): a mirrored or sheared frame's axes as a rotation
+    (its X axis is Y x Z, the mirror of a mirrored frame's).  None if Y or Z is degenerate."""
+    m = np.asarray(matrix, dtype=float)
+    y, z = m[:, 1], m[:, 2]
+    ny = float(np.linalg.norm(y))
+    if not ny > 0.0:
+        return None
+    y = y / ny
+    z = z - np.dot(z, y) * y
+    nz = float(np.linalg.norm(z))
+    if not nz > MIN_GOAL_SCALE * float(np.linalg.norm(m[:, 2])) or not nz > 0.0:
+        return None
+    z = z / nz
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+def frame_kind(matrix: np.ndarray) -> str:
+    """``"plain"`` (a rotation times a uniform positive scale, to 1e-4), ``"mirrored"``
+    (negative determinant) or ``"sheared"`` (a non-uniform scale): of a 3x3 world matrix."""
+    m = np.asarray(matrix, dtype=float)
+    if np.linalg.det(m) < 0:
+        return "mirrored"
+    sv = np.linalg.svd(m, compute_uv=False)
+    return "plain" if sv[-1] > 0 and sv[0] <= sv[-1] * (1.0 + 1e-4) else "sheared"
+
+
+def orientation_goal(local: np.ndarray, goal_world: np.ndarray,
+                     armature: str) -> tuple[np.ndarray | None, str | None]:
+    """The rotation an orientation goal asks of its bone, in the armature's space, or
+    ``(None, why)``.
+
+    Args:
+        local: the goal's 3x3 in the armature's space (the armature's inverse times its world
+            matrix).
+        goal_world: the goal's world 3x3.
+        armature: :func:`frame_kind` of the armature's world matrix.
+
+    Returns:
+        On a plain armature the rotation of ``local`` (:func:`goal_rotation`).  On a mirrored
+        or non-uniformly scaled one, whose bones are mirror images or sheared in the world, the
+        bone's Y axis is turned exactly onto the goal's, its Z axis as near the goal's as the
+        armature's shear allows (exactly, without shear) and its X axis follows: the rotation
+        of :func:`axes_rotation` of ``local``.  A goal of zero scale is refused, and so is a
+        mirrored goal on an armature that is not mirrored.
+    """
+    _rotation, why = goal_rotation(goal_world)
+    if why is not None and (armature != "mirrored" or "singular" in why):
+        return None, why
+    if armature == "plain":
+        return goal_rotation(local)
+    rotation = axes_rotation(local)
+    if rotation is None:
+        return None, "a zero (singular) scale: give it a non-zero scale on every axis"
+    return rotation, None
+
+
+_ROTATIONS_KEPT = 64  #: goal rotations remembered by :func:`_orientation_kept`
 _goal_rotations: dict[bytes, tuple[np.ndarray | None, str | None]] = {}
 
 
-def _goal_rotation_kept(matrix: np.ndarray) -> tuple[np.ndarray | None, str | None]:
-    """:func:`goal_rotation` (a copy), remembered by the matrix's bytes: a goal that has not
-    turned since the last frame costs no SVD."""
-    key = matrix.tobytes()
+def _orientation_kept(local: np.ndarray, goal_world: np.ndarray,
+                      armature: str) -> tuple[np.ndarray | None, str | None]:
+    """:func:`orientation_goal` (a copy), remembered by the matrices' bytes: a goal that has
+    not turned since the last frame costs no SVD."""
+    key = local.tobytes() + goal_world.tobytes() + armature.encode()
     found = _goal_rotations.get(key)
     if found is None:
         if len(_goal_rotations) >= _ROTATIONS_KEPT:
             _goal_rotations.clear()
-        found = _goal_rotations[key] = goal_rotation(matrix)
+        found = _goal_rotations[key] = orientation_goal(local, goal_world, armature)
     rotation, why = found
     return (None if rotation is None else rotation.copy()), why
 
@@ -92,9 +151,10 @@ def _scale_warning(obj, arm_world) -> str | None:
     scale = [abs(v) for v in arm_world.to_scale()]  # the lengths of its axes (columns)
     if all(v > 0 for v in scale) and max(scale) > min(scale) * (1.0 + 1e-4):
         shown = ", ".join(f"{v:.4g}" for v in scale)
-        return (f"armature {obj.name!r} has a non-uniform scale ({shown}): "
-                "orientation goals are met in its scaled space, not as they look; apply the "
-                "scale (Object > Apply > Scale)")
+        return (f"armature {obj.name!r} has a non-uniform scale ({shown}): its bones are "
+                "sheared, so orientation goals turn each bone's Y axis onto the goal's and its "
+                "Z axis only as near as the shear allows; apply the scale (Object > Apply > "
+                "Scale) for every axis exact")
     return None
 
 
@@ -117,24 +177,29 @@ def read_goals(obj, depsgraph, names: dict[str, int],
     for name, index in names.items():
         t = tasks[index]
         target = t.target
-        picked.append((name, t.kind, target, to_arm @ target.evaluated_get(depsgraph).matrix_world))
+        world = target.evaluated_get(depsgraph).matrix_world
+        picked.append((name, t.kind, target, to_arm @ world, world))
+    armature = "plain"
     if any(p[1] == "ORIENTATION" for p in picked):
         warning = _scale_warning(obj, arm_world)
         if warning is not None:
             problems.append(warning)
+        armature = frame_kind(np.array(arm_world.to_3x3(), dtype=float))
     if not picked:
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
     # Also catches NaN; Blender stores inf as 3.4e38.
     finite = (np.abs(values).max(axis=(1, 2)) < HUGE).tolist()
     positions = values[:, :3, 3] * unit  # every position goal in one product
-    for k, ((name, kind, target, _local), ok) in enumerate(zip(picked, finite, strict=True)):
+    for k, ((name, kind, target, _local, world), ok) in enumerate(zip(picked, finite,
+                                                                        strict=True)):
         if not ok:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
         if kind == "ORIENTATION":
-            rotation, why = _goal_rotation_kept(values[k, :3, :3])
+            rotation, why = _orientation_kept(values[k, :3, :3],
+                                              np.array(world.to_3x3(), dtype=float), armature)
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue

@@ -121,9 +121,15 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
 
 def _unscaled(matrix: Matrix) -> Matrix:
     """``matrix`` without its scale: a goal on a scaled armature (a centimetre rig at 0.01)
-    is drawn at its usual size, not the armature's."""
-    location, rotation, _scale = matrix.decompose()
-    return Matrix.LocRotScale(location, rotation, None)
+    is drawn at its usual size, not the armature's; on a mirrored or non-uniformly scaled one
+    its axes are those the orientation goal reads back (:func:`..bridge.goals.axes_rotation`:
+    the bone's Y and Z axes), so the goal asks for the pose it was added at."""
+    m3 = np.array(matrix.to_3x3(), dtype=float)
+    rotation = None if goals.frame_kind(m3) == "plain" else goals.axes_rotation(m3)
+    if rotation is None:
+        location, turn, _scale = matrix.decompose()
+        return Matrix.LocRotScale(location, turn, None)
+    return Matrix.LocRotScale(matrix.translation, Matrix(rotation.tolist()), None)
 
 
 def _unique_name(settings, name: str) -> str:
