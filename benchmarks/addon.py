@@ -89,7 +89,7 @@ P_COM, P_FEET, P_HANDS, P_HEAD = 3, 2, 1, 0
 BAKE_SPINE = "COUPLED8"
 SHORT_CYCLES = 10
 #: Cycles of the long bake.  2000 cycles (96000 frames) took 11 minutes per bake on the 2-core
-#: machine of docs/benchmarks.md, 3 timed bakes plus a traced one (2.4 times slower) well over
+#: machine of docs/performance.md, 3 timed bakes plus a traced one (2.4 times slower) well over
 #: an hour: the default is 200 (9600 frames, about 7 minutes for the whole benchmark there);
 #: ``--cycles 2000`` runs the issue's long bake.
 LONG_CYCLES = 200

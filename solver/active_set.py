@@ -27,8 +27,8 @@ and re-solves higher levels under clamps that lower levels caused.
 A row already violated where the step starts (an infeasible start) cannot be a hard
 constraint: its bound is widened to where it is, and a recovery level above every task pulls
 it back as far as the box allows (user rows first, then joint limits: the user's coupling
-keeps precedence).  See ``/work/shared/reference/inequality-notes.md`` for the method and its
-sources (Kanoun 2011, Escande et al. 2014).
+keeps precedence).  The method follows Kanoun et al. (2011) and Escande, Mansard & Wieber (2014);
+docs/method.md describes it.
 """
 
 from __future__ import annotations

@@ -651,6 +651,7 @@ class Solver:
         within the step bound."""
         s = self._setup
         main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
+        bands = level_bands(levels, self.damping_band, self.relative_damping, self._rotational)
         step = self._corrections.step(
             levels,
             m,
@@ -658,9 +659,7 @@ class Solver:
             self._pull_back(q_new),
             HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
             self.rank_tol,
-            level_bands(levels, self.damping_band, self.relative_damping, self._rotational)[:m]
-            if self.damping_band is not None
-            else None,
+            bands[:m] if isinstance(bands, list) else bands,  # per level, or one for all
             s,
             main,
             origin is None,

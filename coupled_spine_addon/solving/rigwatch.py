@@ -9,8 +9,7 @@ one Blender would give, and reads (and keeps) it again otherwise:
 
 * the add-on's own rig properties (a bone's joint kind, axis, mass and centre of mass; the
   coupling constraints and their terms) call :func:`changed` from their ``update`` callbacks,
-  as do the operators that remove or move list items (Blender's depsgraph sees none of these:
-  measured in docs/benchmarks.md);
+  as do the operators that remove or move list items (Blender's depsgraph sees none of these);
 * :func:`forget_updated` forgets a kept rig whose armature object or data the depsgraph updated
   (renamed bones, IK limits and locks, leaving Edit Mode, animated rig data), called by the
   frame and depsgraph handlers;

@@ -252,8 +252,8 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
     min_progress: FloatProperty(
         name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,
         description="Stop once an iteration improves no priority level's error by more than "
-        "this fraction of it (or the next one would not): a goal out of reach then costs one or "
-        "two iterations, not all of them (0: always run every iteration)",
+        "this fraction of it (or the next one would not): a goal out of reach then stops "
+        "early instead of running every iteration (0: always run every iteration)",
     )
     use_posture: BoolProperty(
         name="Posture", default=True,

@@ -635,3 +635,18 @@ def test_isolated_coupled_spine_meets_its_high_priority_orientation():
     result = scenario.solver.solve(scenario.q0, max_iterations=150, tolerance=1e-6)
     assert result.errors[HIGH] < 1e-5
     assert result.errors[LOW] > 1e-2
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_a_damping_band_in_absolute_units_works_through_the_corrections(relative):
+    """The balance set-up with a damping band, relative to each level's scale or in absolute
+    units: the second-order corrections take the band as the main step does, and the most
+    important level (the centre of mass over the foot) stays met."""
+    from solver.body.models import build_model
+    from solver.body.scenarios import balance
+
+    scenario = balance(build_model("coupled8", "full"), damping_band=0.2,
+                       relative_damping=relative)
+    result = scenario.solver.solve(scenario.q0, max_iterations=15, tolerance=1e-6)
+    errors = scenario.solver.evaluate(result.q)
+    assert errors[max(errors)] < 1e-6
