@@ -15,58 +15,13 @@ import time
 from pathlib import Path
 
 from experiments import EXPERIMENTS, grid, job, run, write_metrics
+from experiments.grid_options import add_grid_options, grid_conditions
 from experiments.periodic import CYCLES, FRAMES, ITERATIONS
-
-
-def _items(kind):
-    def parse(text: str) -> tuple:
-        return tuple(kind(t) for t in text.split(",") if t)
-
-    return parse
-
-
-def _iterations(text: str) -> int | str:
-    return text if text == grid.CONVERGED else int(text)
-
-
-def _add_grid_options(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group(
-        "periodic grid",
-        "periodic --grid: coupled against uncoupled over every combination of the axes below "
-        "and --starts perturbed starts; writes DIR/grid_tasks/*.json (one per condition and "
-        "start), merges them into DIR/metrics.json under periodic_grid, and draws "
-        "DIR/periodic_grid_<condition>.png",
-    )
-    g.add_argument("--grid", action="store_true", help="run the grid instead of one pair")
-    g.add_argument("--starts", type=int, default=3, help="starts 0..N-1 (default 3; 0: rest pose)")
-    g.add_argument("--grid-spines", type=_items(int), help="comma list of 8, 24 (default both)")
-    g.add_argument(
-        "--grid-iterations",
-        type=_items(_iterations),
-        help=f"comma list of counts and '{grid.CONVERGED}' (default 1,3,{grid.CONVERGED})",
-    )
-    g.add_argument(
-        "--grid-sizes", type=_items(float), help="eight widths, m at 1.75 m (default 0.5,0.25)"
-    )
-    g.add_argument("--grid-frames", type=_items(int), help="frames per cycle (default 30,60)")
-    g.add_argument(
-        "--grid-postures", type=_items(str), help="comma list of none, rest (default none)"
-    )
-    g.add_argument(
-        "--inequality-method",
-        help="the solver's inequality method (exact, clamping; default: the solver's own)",
-    )
-    g.add_argument("--condition", help="run only this condition (a name from --list-conditions)")
-    g.add_argument("--start", type=int, help="with --condition: run only this start")
-    g.add_argument(
-        "--merge", action="store_true", help="only merge DIR/grid_tasks/*.json into metrics.json"
-    )
-    g.add_argument("--list-conditions", action="store_true", help="print the condition names")
 
 
 def _grid(args) -> int:
     if args.list_conditions:
-        for c in _grid_conditions(args):
+        for c in grid_conditions(args):
             print(c.name)
         return 0
     if not args.merge:
@@ -75,7 +30,7 @@ def _grid(args) -> int:
         if args.start is not None and args.condition is None:
             raise SystemExit("--start needs --condition")
         chosen = (
-            [grid.Condition.parse(args.condition)] if args.condition else _grid_conditions(args)
+            [grid.Condition.parse(args.condition)] if args.condition else grid_conditions(args)
         )
         starts = [args.start] if args.start is not None else list(range(args.starts))
         written = grid.run(
@@ -92,16 +47,6 @@ def _grid(args) -> int:
         grid.figures(args.out, files)
     print(f"merged {len(files)} task file(s) into {args.out / 'metrics.json'} (periodic_grid)")
     return 0
-
-
-def _grid_conditions(args) -> list:
-    return grid.conditions(
-        spine=args.grid_spines,
-        iterations=args.grid_iterations,
-        size=args.grid_sizes,
-        frames=args.grid_frames,
-        posture=args.grid_postures,
-    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=2, help="periodic: processes, one model each (default 2)"
     )
     parser.add_argument("--no-figures", dest="figures", action="store_false", help="metrics only")
-    _add_grid_options(parser)
+    add_grid_options(parser)
     args = parser.parse_args(argv)
     if args.grid or args.merge or args.condition or args.list_conditions:
         if args.experiment != "periodic":

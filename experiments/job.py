@@ -69,11 +69,21 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _conditions(options: list[str]) -> list:
+    """The conditions the grid's own command line chooses from ``options`` (its parser, its
+    checks and its messages)."""
+    from experiments.grid_options import add_grid_options, grid_conditions
+
+    p = argparse.ArgumentParser(prog="python -m experiments")
+    p.add_argument("--cycles", type=int)
+    add_grid_options(p)
+    return grid_conditions(p.parse_args(options))
+
+
 def grid_tasks(args) -> tuple[list[str], int, list[str]]:
     """The grid's conditions (its own ``--list-conditions``), the starts per condition and
     the options for its command (``--cycles`` and ``--starts`` first), from ``args``; every
     check before any work."""
-    from experiments import __main__ as grid_cli
     from experiments.periodic import CYCLES
     from solver.solve import METHODS
 
@@ -92,17 +102,15 @@ def grid_tasks(args) -> tuple[list[str], int, list[str]]:
         value = getattr(args, flag[2:].replace("-", "_"))
         if value is not None:
             options += [flag, value]
-    out, err = io.StringIO(), io.StringIO()
+    err = io.StringIO()
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = grid_cli.main(["periodic", "--list-conditions", *options])
+        with contextlib.redirect_stderr(err):
+            names = [c.name for c in _conditions(options)]
     except SystemExit as exc:  # the grid's argument parser
-        code, why = exc.code, (err.getvalue().strip().splitlines() or [str(exc.code)])[-1]
+        why = (err.getvalue().strip().splitlines() or [str(exc.code)])[-1]
+        raise JobError(f"the grid's conditions: {why}") from None
     except ValueError as exc:  # a condition the grid refuses
-        code, why = 2, str(exc)
-    if code:
-        raise JobError(f"the grid's conditions: {why}")
-    names = out.getvalue().split()
+        raise JobError(f"the grid's conditions: {exc}") from None
     if len(set(names)) != len(names):
         raise JobError("a condition twice: a value repeated in a --grid-* list")
     return names, starts, options
