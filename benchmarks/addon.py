@@ -45,6 +45,15 @@ during the bake.  Each bake runs in a fresh process; on Linux the resident-set h
 mark is reset when the bake starts (``/proc/self/clear_refs``), so building the scene does
 not hide the bake's own growth.
 
+Part 4, out of reach and conflicting goals on the full coupled8 humanoid with the defaults (the
+feet planted): a reachable hand goal on a figure-eight, both hands pulled 1 m beyond reach and
+moving, and two goals on one hand at different priorities (0.3 m apart, both moving); each
+also with the solver's saddle escape off (``Solver.escape_saddles``, not a setting of the
+add-on); per frame the same figures as above and the ratio to the reachable frame; and, from
+one more cycle under ``cProfile``, the share of the solver's time spent in each of its modules
+(``line_search``, ``saddle``, ``active_set``, ...): where an out-of-reach frame's time goes.
+``--only reach`` runs this part alone.
+
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
 shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
 by the process's CPU time instead (every thread, Blender's evaluation included), which waiting
@@ -419,6 +428,101 @@ def bench_full(repeats: int, frames: int, empty: dict, spines=SPINES,
 
 
 # ---------------------------------------------------------------------------------------------
+# Out of reach and conflicting goals
+
+REACH_SPINE = "COUPLED8"
+REACH_PATH_SIZE = 0.3  #: width (m) of each goal's figure-eight in part 4
+BEYOND = 1.0  #: metres past the stretched arm's reach of the out-of-reach hand goals
+#: A reachable hand goal: its figure-eight's centre from the left hand's rest tail (m; -Y:
+#: front; the arm stretched along +X).
+IN_REACH = (-0.3, -0.3, -0.35)
+CONFLICT = (0.0, 0.0, 0.3)  #: the lower-priority goal on the same hand, from the higher one
+
+
+def build_reach(case: str):
+    """The full humanoid with the goals of a part-4 ``case``: ``reachable``,
+    ``both hands beyond reach`` or ``two goals on one hand``."""
+    _fresh_file()
+    _run(bpy.ops.coupled_spine.add_humanoid, spine=REACH_SPINE, body="FULL", live=False)
+    obj = bpy.context.active_object
+    if case == "both hands beyond reach":
+        for side, bone in (("l", "l_radiocarpal"), ("r", "r_radiocarpal")):
+            goal = _add_goal(obj, kind="POSITION", bone=bone, point="TAIL", priority=1)
+            goal.location.x += BEYOND if side == "l" else -BEYOND
+            _add_path(goal, REACH_PATH_SIZE)
+    else:
+        goal = _add_goal(obj, kind="POSITION", bone="l_radiocarpal", point="TAIL", priority=2)
+        goal.location += Vector(IN_REACH)
+        _add_path(goal, REACH_PATH_SIZE)
+        if case == "two goals on one hand":
+            other = _add_goal(obj, kind="POSITION", bone="l_radiocarpal", point="TAIL",
+                              priority=1)
+            other.location += Vector(IN_REACH) + Vector(CONFLICT)
+            _add_path(other, REACH_PATH_SIZE)
+    obj.coupled_spine.enabled = True
+    _select_only(obj)
+    return obj
+
+
+@contextlib.contextmanager
+def _saddle_escape(on: bool):
+    """Solvers built meanwhile escape saddle points (the default) or not."""
+    from coupled_spine_addon.solving import build
+
+    solver = build.Solver
+    if not on:
+        build.Solver = lambda *args, **kwargs: solver(*args, escape_saddles=False, **kwargs)
+    try:
+        yield
+    finally:
+        build.Solver = solver
+
+
+def _solver_shares(obj, frames: int) -> dict[str, float]:
+    """Per solver module: its share of the time spent in the solver's code (own time) over
+    ``frames`` more live frames under ``cProfile``."""
+    import cProfile
+    import pstats
+
+    scene = bpy.context.scene
+    profile = cProfile.Profile()
+    frame = scene.frame_current
+    profile.enable()
+    for k in range(frames):
+        scene.frame_set(frame + 1 + k)
+    profile.disable()
+    own: dict[str, float] = {}
+    for (path, _line, _name), (_cc, _nc, tottime, _ct, _callers) in (
+            pstats.Stats(profile).stats.items()):
+        parts = Path(path).parts
+        if "solver" in parts:
+            module = "/".join(parts[parts.index("solver") + 1:]).removesuffix(".py")
+            own[module] = own.get(module, 0.0) + tottime
+    total = sum(own.values()) or 1.0
+    shares = sorted(own.items(), key=lambda kv: -kv[1])
+    return {m: round(t / total, 3) for m, t in shares[:6]}
+
+
+def bench_reach(repeats: int, frames: int, empty: dict) -> list[dict]:
+    """Part 4 (see the module): per case and saddle escape, the live frame's figures."""
+    rows = []
+    for case in ("reachable", "both hands beyond reach", "two goals on one hand"):
+        for escape in (True, False):
+            with _saddle_escape(escape):
+                obj = build_reach(case)
+                row = {"case": case, "saddle_escape": escape, "tasks": len(obj.coupled_spine.tasks)}
+                row.update(time_frames(obj, repeats, frames))
+                _net(row, empty)
+                row["solver_shares"] = _solver_shares(obj, PERIOD // 2)
+            rows.append(row)
+    reachable = {r["saddle_escape"]: r for r in rows if r["case"] == "reachable"}
+    for r in rows:
+        r["ratio_to_reachable"] = (r["ms_per_frame"]
+                                   / reachable[r["saddle_escape"]]["ms_per_frame"])
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
 # Baking, one fresh process per bake
 
 
@@ -594,13 +698,14 @@ def _print_report(report: dict) -> None:
     live_cols = ["case", "model", "bones", "ms_per_frame", "net_ms_per_frame", "solve_ms",
                  "solver_ms", "around_solver_ms", "handler_ms", "mean_iterations",
                  "converged_fraction", "settled_fraction"]
-    print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
-    print(table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
-                                   "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
+    if report.get("spine"):
+        print("\n1. isolated spine, skullbase goal on a figure-eight: median ms per frame")
+        print(table(report["spine"], [*live_cols, "goal_distance_mm", "goal_distance_max_mm",
+                                       "ratio_to_blender_ik", "handler_ratio_to_blender_ik"]))
     if report.get("floor"):
         print("\nfloor: a handler reading the goals and writing every quaternion at once "
               "(precomputed), on the same rigs and paths; our handler's cost as a ratio to it")
-        ratios = {r["model"]: r for r in [*report["spine"], *report.get("full", [])]
+        ratios = {r["model"]: r for r in [*report.get("spine", []), *report.get("full", [])]
                   if "handler_ratio_to_floor" in r}
         rows = [{**r, "ours_handler_ms": ratios[r["model"]]["handler_ms"],
                  "handler_ratio_to_floor": ratios[r["model"]]["handler_ratio_to_floor"],
@@ -633,6 +738,17 @@ def _print_report(report: dict) -> None:
             print(f"{long['mode']}: memory growth from the short to the long bake, relative "
                   f"to the keyframes' growth (1 = proportional): tracemalloc peak "
                   f"{long['peak_growth_vs_keys']:.3f}, max RSS {rss}")
+    if report.get("reach"):
+        print("\n4. out of reach and conflicting goals, full humanoid "
+              f"{REACH_SPINE.lower()}: median ms per frame, the solver's time by module")
+        print(table(report["reach"], ["case", "saddle_escape", "tasks", "ms_per_frame",
+                                       "solve_ms", "solver_ms", "around_solver_ms",
+                                       "mean_iterations", "converged_fraction",
+                                       "settled_fraction", "ratio_to_reachable"]))
+        for r in report["reach"]:
+            shares = ", ".join(f"{m} {v:.0%}" for m, v in r["solver_shares"].items())
+            print(f"  {r['case']}, saddle escape {'on' if r['saddle_escape'] else 'off'}: "
+                  f"{shares}")
     print(f"\ntotal {report['seconds']:.0f} s")
 
 
@@ -652,6 +768,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true",
                         help="2 repeats, coupled8 and uncoupled8 only, bakes of 2 and 20 cycles")
     parser.add_argument("--no-bake", action="store_true", help="live solving only")
+    parser.add_argument("--only", choices=("reach",), default=None,
+                        help="run one part alone: reach (part 4, out of reach)")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="time live frames by the wall clock (default) or by the process's "
@@ -684,11 +802,20 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         report: dict = {"machine": _machine(), "period_frames": PERIOD, "clock": args.clock}
         empty = bench_empty(repeats, frames)
+        if args.only == "reach":
+            report["empty"] = empty
+            report["reach"] = bench_reach(repeats, frames, empty)
+            report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+            report["seconds"] = time.perf_counter() - t0
+            _fresh_file()
+            return _output(report, args)
         report["floor"] = []
         report["spine"] = bench_spine(repeats, frames, empty, report["floor"])
         progress("isolated spine done")
         report["full"] = bench_full(repeats, frames, empty, spines, report["floor"])
         progress("full humanoid done")
+        report["reach"] = bench_reach(repeats, frames, empty)
+        progress("out of reach done")
         empty_end = bench_empty(repeats, frames)  # again: the machine may have changed
         report["empty"] = {**empty, "ms_per_frame_at_end": empty_end["ms_per_frame"]}
         if not args.no_bake:
@@ -699,6 +826,10 @@ def main(argv: list[str] | None = None) -> int:
         _fresh_file()
     finally:
         unregister()
+    return _output(report, args)
+
+
+def _output(report: dict, args) -> int:
     text = json.dumps(_clean(report), indent=2, allow_nan=False)
     if args.save:
         Path(args.save).write_text(text + "\n")

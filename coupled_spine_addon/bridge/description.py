@@ -399,35 +399,40 @@ def task_inputs(settings) -> tuple[tuple[TaskInput, ...], list[str]]:
     return tuple(out), problems
 
 
-def _standing(rig: RigModel, joints: set[str], effector: str | None) -> set[str]:
+def _standing(rig: RigModel, joints: set[str], effector: str,
+              held_by_goals: set[str]) -> set[str]:
     """``joints`` without those a foot hangs from (every joint above a planted bone, the
-    pelvis and the root among them) unless the foot is the goal's own (at or below its
-    ``effector`` joint, or above it: its leg moves); ``joints`` as they are if nothing would
+    pelvis and the root among them), except the feet a goal holds: the goal's own (at or
+    below its ``effector`` joint, or above it: its leg moves) and those below a bone of
+    ``held_by_goals`` (a goal on a foot keeps it); ``joints`` as they are if nothing would
     be left."""
     sk = rig.skeleton
     held = np.zeros(len(sk.joints), dtype=bool)
-    e = None if effector is None else sk.index[effector]
+    e = sk.index[effector]
+    kept_by_goal = [sk.index[rig.effectors[b]] for b in held_by_goals if b in rig.effectors]
     for bone in rig.planted:
         foot = sk.index[rig.effectors[bone]]
-        if e is None or not (sk.ancestor[foot, e] or sk.ancestor[e, foot]):
-            held |= sk.ancestor[foot]
+        if sk.ancestor[foot, e] or sk.ancestor[e, foot]:
+            continue
+        if any(sk.ancestor[foot, g] and not sk.ancestor[e, g] for g in kept_by_goal):
+            continue
+        held |= sk.ancestor[foot]
     kept = {j for j in joints if not held[sk.index[j]]}
     return kept if kept else joints
 
 
 def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool,
-               whole_body: bool = True) -> list[str] | None:
+               planted: set[str] | None = None) -> list[str] | None:
     sk = rig.skeleton
     root = t.recruit_root
     if root and root not in rig.first_joint:
         raise TaskError(f"task {t.name!r}: recruit bone {root!r} does not exist; pick another")
-    stand = not (root or whole_body) and bool(rig.planted)
+    stand = planted is not None and not root and t.kind != "COM" and bool(rig.planted)
     if t.kind == "COM":
-        if not (root or stand):
+        if not root:
             return None
-        top = sk.index[rig.first_joint[root]] if root else None
-        joints = {joint.name for j, joint in enumerate(sk.joints)
-                  if top is None or sk.ancestor[j, top]}
+        top = sk.index[rig.first_joint[root]]
+        joints = {joint.name for j, joint in enumerate(sk.joints) if sk.ancestor[j, top]}
         full = len(joints) == len(sk.joints)
     else:
         effector = rig.effectors[t.bone]
@@ -444,26 +449,33 @@ def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool,
         full = full and extended == joints
         joints = extended
     if stand:
-        standing = _standing(rig, joints, None if t.kind == "COM" else rig.effectors[t.bone])
+        standing = _standing(rig, joints, rig.effectors[t.bone], planted)
         full = full and standing == joints
         joints = standing
     return None if full else [j.name for j in sk.joints if j.name in joints]
 
 
+def planted_goal_bones(tasks, whole_body: bool) -> set[str] | None:
+    """:func:`build_task`'s ``planted`` for these task inputs: None (the whole body follows)
+    with Whole Body Follows on or with a centre-of-mass goal recruiting from the root (it
+    moves the root: its feet follow unless goals hold them), else every goal's bone."""
+    if whole_body or any(t.kind == "COM" and not t.recruit_root for t in tasks):
+        return None
+    return {t.bone for t in tasks if t.kind != "COM"}
+
+
 def build_task(rig: RigModel, t: TaskInput, with_coupling: bool,
-               whole_body: bool = True) -> Task:
+               planted: set[str] | None = None) -> Task:
     """A solver task with a placeholder goal; raises ``TaskError`` naming what is wrong.
 
     Args:
-        whole_body: a task recruiting from the root (empty Recruit From) may move every joint
-            up to its bone; off, the rig's feet stay where they are (see :func:`_standing`).
+        planted: None (Whole Body Follows): a task recruiting from the root (empty Recruit
+            From) may move every joint up to its bone.  Else the bones of every goal: such a
+            task leaves the rig's feet where they are (the root, the pelvis and the legs
+            holding them), but those a goal on or above them holds (see :func:`_standing`).
+            A centre-of-mass goal moves the whole body (see :func:`planted_goal_bones`).
     """
-    if t.kind != "COM" and t.bone not in rig.effectors:
-        raise TaskError(
-            f"task {t.name!r}: bone {t.bone!r} does not exist (renamed or removed?); pick "
-            "another bone"
-        )
-    recruited = _recruited(rig, t, with_coupling, whole_body)
+    recruited = _recruited(rig, t, with_coupling, planted)
     if t.kind != "COM":
         sk = rig.skeleton
         chain = recruited if recruited is not None else sk.chain(rig.effectors[t.bone])

@@ -71,9 +71,10 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
         return Build(None, {}, [f"armature {obj.name!r}: {exc}"], {})
     problems.extend(rig.problems)
     built: dict[str, Task] = {}
+    planted = description.planted_goal_bones(tasks, s.whole_body)
     for t in tasks:
         try:
-            built[t.name] = description.build_task(rig, t, s.use_coupling, s.whole_body)
+            built[t.name] = description.build_task(rig, t, s.use_coupling, planted)
         except TaskError as exc:
             problems.append(f"skipped: {exc}")
     posture = None

@@ -210,8 +210,10 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Whole Body Follows", default=False,
         description="Off (the default): a goal without its own Recruit From moves the body "
         "above the pelvis, and the feet, the legs holding them, the pelvis and the root stay "
-        "where they are (a goal on a foot moves its own leg). On: a goal may move everything "
-        "from the armature's root up to its bone, the root sliding and the feet with it",
+        "where they are (a goal on a foot moves its own leg; feet with goals of their own are "
+        "held by them). A centre-of-mass goal moves the whole body, the root with it: give "
+        "the feet goals to keep them then. On: a goal may move everything from the "
+        "armature's root up to its bone, the root sliding and the feet with it",
         update=rigwatch.settings_changed,
     )
     iterations: IntProperty(

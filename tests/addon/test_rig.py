@@ -51,9 +51,10 @@ def test_every_model_becomes_its_hanim_bones_and_reads_back_as_the_model(humanoi
     a, b = sk.forward(q), rebuilt.skeleton.forward(q_rebuilt)
     for j in sk.joints:
         k = rebuilt.skeleton.index[j.name]
-        np.testing.assert_allclose(b.positions[k], a.positions[sk.index[j.name]], atol=1e-6)
+        np.testing.assert_allclose(b.positions[k] * rebuilt.to_world,  # in metres again
+                                   a.positions[sk.index[j.name]], atol=1e-6)
         np.testing.assert_allclose(b.rotations[k], a.rotations[sk.index[j.name]], atol=1e-6)
-    np.testing.assert_allclose(b.com(), a.com(), atol=1e-6)
+    np.testing.assert_allclose(b.com() * rebuilt.to_world, a.com(), atol=1e-6)
     assert rebuilt.skeleton.total_mass == pytest.approx(sk.total_mass, rel=1e-6)
     # the coupling, term by term
     for mine, theirs in ((rebuilt.equalities, model.equalities),

@@ -105,8 +105,10 @@ def test_solver_kinematics_equal_blenders_evaluation(humanoid, goal, spine, body
     worst = 0.0
     for pb in obj.pose.bones:
         j = rig.skeleton.index[rig.effectors[pb.name]]
-        mine = world[:3, :3] @ kin.positions[j] + world[:3, 3]
-        tail = world[:3, :3] @ kin.point(j, np.array([0.0, pb.bone.length, 0.0])) + world[:3, 3]
+        # The solver's lengths are the rig's at the reference size: back to armature units.
+        mine = world[:3, :3] @ (kin.positions[j] / rig.to_solver) + world[:3, 3]
+        point = np.array([0.0, pb.bone.length * rig.to_solver, 0.0])
+        tail = world[:3, :3] @ (kin.point(j, point) / rig.to_solver) + world[:3, 3]
         worst = max(worst, np.abs(mine - np.array(obj.matrix_world @ pb.head)).max(),
                     np.abs(tail - np.array(obj.matrix_world @ pb.tail)).max())
         np.testing.assert_allclose(np.array(pb.matrix)[:3, :3], kin.rotations[j], atol=1e-5)
@@ -117,7 +119,8 @@ def test_solver_kinematics_equal_blenders_evaluation(humanoid, goal, spine, body
     theirs = model.skeleton.forward(q)
     for j in model.skeleton.joints:
         np.testing.assert_allclose(theirs.positions[model.skeleton.index[j.name]],
-                                   kin.positions[rig.skeleton.index[j.name]], atol=1e-5)
+                                   kin.positions[rig.skeleton.index[j.name]] * rig.to_world,
+                                   atol=1e-5)
 
 
 def test_priorities_are_strict_in_blender(humanoid, goal):

@@ -104,3 +104,13 @@ def test_bake(report):
         _positive(long, "peak_growth_vs_keys")
     # Solving every frame solves every frame; two cycles are too few to settle.
     assert all(r["solved_frames"] == r["frames"] and r["repeat_start"] is None for r in rows)
+
+
+def test_out_of_reach_and_conflicting_goals(report):
+    rows = report["reach"]
+    cases = {(r["case"], r["saddle_escape"]) for r in rows}
+    assert cases == {(c, e) for c in ("reachable", "both hands beyond reach",
+                                      "two goals on one hand") for e in (True, False)}
+    for row in rows:
+        _positive(row, "ms_per_frame", "solve_ms", "solver_ms", "ratio_to_reachable")
+        assert row["solver_shares"] and 0 < sum(row["solver_shares"].values()) <= 1.001
