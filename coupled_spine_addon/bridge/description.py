@@ -136,19 +136,21 @@ def armature_unit(obj) -> float:
 
 
 #: The size every character is solved at (:func:`rest_size`, in the solver's lengths): that
-#: of the humanoid the add-on builds (1.75 m tall, 1.99 m from hand to hand in its rest pose).
-REFERENCE_SIZE = 1.993249907731986
+#: of the humanoid the add-on builds (1.75 m tall: 1.12 m from its pelvis to its fingertips).
+REFERENCE_SIZE = 1.1168156726864085
 
 
 def rest_size(inputs: RigInputs) -> float:
-    """The rig's size in armature units: the largest extent of the box around its bones' rest
-    heads and tails (a humanoid: its height or its arm span).  0.0 without bones."""
+    """The rig's size in armature units: the farthest any bone's rest head or tail lies from
+    the head of its root bone (the rig's reach from its root; a humanoid rooted at its
+    pelvis: from there to its fingertips).  0.0 without bones."""
     if not len(inputs.names):
         return 0.0
     heads = inputs.matrices[:, :3, 3]
     tails = heads + inputs.matrices[:, :3, 1] * inputs.lengths[:, None]
     points = np.vstack([heads, tails])
-    return float(np.max(points.max(axis=0) - points.min(axis=0)))
+    roots = [i for i, parent in enumerate(inputs.parents) if parent is None]
+    return max(float(np.max(np.linalg.norm(points - heads[r], axis=1))) for r in roots)
 
 
 def solver_unit(inputs: RigInputs) -> float:
