@@ -477,6 +477,11 @@ def build_task(rig: RigModel, t: TaskInput, with_coupling: bool,
             holding them), but those a goal on or above them holds (see :func:`_standing`).
             A centre-of-mass goal moves the whole body (see :func:`planted_goal_bones`).
     """
+    if t.kind != "COM" and t.bone not in rig.effectors:
+        raise TaskError(
+            f"task {t.name!r}: bone {t.bone!r} does not exist (renamed or removed?); pick "
+            "another bone"
+        )
     recruited = _recruited(rig, t, with_coupling, planted)
     if t.kind != "COM":
         sk = rig.skeleton

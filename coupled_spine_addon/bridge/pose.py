@@ -6,6 +6,7 @@ Nothing here keeps a Python reference to Blender data: every function takes the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,19 @@ def _pose_layout(obj, rig: RigModel, names: list[str]) -> _PoseLayout:
     return layout
 
 
+def axis_angle(quaternion: np.ndarray) -> tuple[float, float, float, float]:
+    """``(angle, x, y, z)`` of a unit quaternion ``(w, x, y, z)``, in double precision (the
+    angle from ``atan2``, exact at small angles where ``acos`` of a float32 ``w`` is not)."""
+    w, v = float(quaternion[0]), np.asarray(quaternion[1:], dtype=float)
+    if w < 0.0:
+        w, v = -w, -v
+    norm = float(np.linalg.norm(v))
+    if norm == 0.0:
+        return (0.0, 0.0, 1.0, 0.0)
+    axis = v / norm
+    return (2.0 * math.atan2(norm, w), float(axis[0]), float(axis[1]), float(axis[2]))
+
+
 def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> bytes:
     """Set the pose bones to configuration ``q`` (keeping quaternion signs continuous).
 
@@ -131,8 +145,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> bytes:
             mode = pb.rotation_mode
             quat = Quaternion(quats[k].tolist())
             if mode == "AXIS_ANGLE":
-                axis, angle = quat.to_axis_angle()
-                pb.rotation_axis_angle = (angle, *axis)
+                pb.rotation_axis_angle = axis_angle(quats[k])
             else:
                 pb.rotation_euler = quat.to_euler(mode, pb.rotation_euler)
         if names[k] in translations:

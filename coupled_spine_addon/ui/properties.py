@@ -180,7 +180,9 @@ class CoupledSpineTask(bpy.types.PropertyGroup):
 
 class CoupledSpineLevelError(bpy.types.PropertyGroup):
     priority: IntProperty(name="Priority")
-    error: FloatProperty(name="Error", precision=6)
+    error: FloatProperty(name="Error", precision=6,
+                         description="In Tolerance's units: lengths relative to the character's "
+                         "size (those of a 1.75 m character), radians")
 
 
 def _enabled_update(settings, context) -> None:
