@@ -9,15 +9,20 @@ legacy ``Action.fcurves``; everything here goes through the channelbag of the ob
 slot, which exists on 4.5 and on 5.x.
 
 * :func:`write_channels` writes plain ``(data_path, index) -> values`` channels over a frame
-  range: keys inside the range are replaced, keys outside it are kept untouched.
+  range: keys inside the range are replaced, keys outside it are kept untouched.  A channel
+  can be written as one **cycle** that Blender repeats: keys on one cycle, a Cycles modifier,
+  and the frames before the cycle (its warm-up) as the points of an Envelope modifier, which
+  sets the curve's value exactly there (a Cycles modifier repeats every key of its curve, so
+  warm-up keys would be repeated with the cycle).
 * :func:`write_pose_keys` is the pose-bone front end (``location``, ``rotation_quaternion``,
   ``rotation_euler``, ``scale``) that keeps quaternion signs continuous.
-* :class:`KeySnapshot` records every channel of an object's slot and puts it back exactly, so a
-  cancelled bake leaves the keys as they were.
+* :class:`KeySnapshot` records every channel of an object's slot (keys and modifiers) and puts
+  it back exactly, so a cancelled bake leaves the keys as they were.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -172,43 +177,116 @@ def _merge(old: dict, new: dict, start: float, end: float) -> dict:
 # Writing
 
 
+#: The names of the modifiers a cycle is written with (a later bake replaces them).
+CYCLE_MODIFIER = "Coupled Spine cycle"
+WARMUP_MODIFIER = "Coupled Spine warm-up"
+
+
 @dataclass
 class Channel:
-    """Values of one animated property component over the baked frames."""
+    """Values of one animated property component over the baked frames.
+
+    ``frames``: this channel's own key frames (default: the frames given to
+    :func:`write_channels`).  ``warmup``: ``(frames, values)`` before the first key: the keys
+    are then one cycle that Blender repeats to the end, the warm-up held by an Envelope
+    modifier (``None``: plain keys).
+    """
 
     data_path: str
     index: int
     values: np.ndarray
     group: str | None = None
+    frames: np.ndarray | None = None
+    warmup: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def write_channels(obj: bpy.types.Object, frames: Sequence[float], channels: Iterable[Channel],
-                   interpolation: str = "LINEAR") -> int:
-    """Key ``channels`` at ``frames`` into ``obj``'s action; return the number of keys written.
+def own_modifiers(fcurve) -> list:
+    """The modifiers a cycle bake added to ``fcurve``."""
+    return [m for m in fcurve.modifiers if m.name in (CYCLE_MODIFIER, WARMUP_MODIFIER)]
 
-    Existing keys of those channels inside ``[min(frames), max(frames)]`` are replaced; keys
-    outside that range, and every other channel, are left as they were.
-    """
+
+def can_cycle(bag, data_path: str, index: int, start: float, end: float) -> bool:
+    """Whether a channel can be written as a repeated cycle over ``start..end``: it has no key
+    outside that range and no modifier of the user's (a Cycles modifier repeats every key of
+    its curve and must come first)."""
+    fcurve = bag.fcurves.find(data_path, index=index) if bag is not None else None
+    if fcurve is None:
+        return True
+    mine = own_modifiers(fcurve)
+    if any(m not in mine for m in fcurve.modifiers):
+        return False
+    if not len(fcurve.keyframe_points):
+        return True
+    co = read_keys(fcurve)["co"][:, 0]
+    return bool(np.all((co >= start - FRAME_EPS) & (co <= end + FRAME_EPS)))
+
+
+def _add_cycle(fcurve, warmup: tuple[np.ndarray, np.ndarray] | None) -> None:
+    cycles = fcurve.modifiers.new("CYCLES")
+    cycles.name = CYCLE_MODIFIER
+    cycles.mode_before, cycles.mode_after = "NONE", "REPEAT"
+    frames, values = warmup if warmup is not None else ((), ())
+    if not len(frames):
+        return
+    # At each warm-up frame min = max = the value: the curve is that value there, linear in
+    # between (as linear keys are); at the cycle's first key the envelope is the identity.
+    # Before the first key the Cycles modifier leaves the time as it is (mode_before NONE), so
+    # the envelope sees the warm-up's own frames.
+    envelope = fcurve.modifiers.new("ENVELOPE")
+    envelope.name = WARMUP_MODIFIER
+    envelope.reference_value, envelope.default_min, envelope.default_max = 0.0, -1.0, 1.0
+    points = envelope.control_points
+    for frame in frames:
+        points.add(float(frame))
+    points.add(float(fcurve.keyframe_points[0].co[0]))
+    # Set through foreach_set: writing to a point ``add`` returned crashes Blender once the
+    # points have been reallocated.
+    low = np.append(np.asarray(values, dtype=np.float32), -1.0).astype(np.float32)
+    high = low.copy()
+    high[-1] = 1.0
+    points.foreach_set("min", low)
+    points.foreach_set("max", high)
+
+
+def _check_frames(frames) -> np.ndarray:
     frames = np.asarray(frames, dtype=float)
     if frames.ndim != 1 or len(frames) == 0:
         raise ValueError("frames: expected a non-empty 1-D sequence")
     if np.any(np.diff(frames) <= 0):
         raise ValueError("frames must be strictly increasing")
-    start, end = float(frames[0]), float(frames[-1])
+    return frames
+
+
+def write_channels(obj: bpy.types.Object, frames: Sequence[float], channels: Iterable[Channel],
+                   interpolation: str = "LINEAR",
+                   span: tuple[float, float] | None = None) -> int:
+    """Key ``channels`` at ``frames`` into ``obj``'s action; return the number of keys written.
+
+    Existing keys of those channels inside ``span`` (default ``[min(frames), max(frames)]``)
+    are replaced, and the modifiers an earlier cycle bake added are removed; keys outside that
+    range, and every other channel, are left as they were.
+    """
+    frames = _check_frames(frames)
+    start, end = span if span is not None else (float(frames[0]), float(frames[-1]))
     interp = _enum_value("interpolation", interpolation)
     bag = ensure_channelbag(obj)
     written = 0
     for channel in channels:
+        own = frames if channel.frames is None else _check_frames(channel.frames)
         values = np.asarray(channel.values, dtype=float)
-        if values.shape != frames.shape:
+        if values.shape != own.shape:
             raise ValueError(f"{channel.data_path}[{channel.index}]: {values.shape[0]} values "
-                             f"for {len(frames)} frames")
+                             f"for {len(own)} frames")
         fcurve = _ensure_fcurve(bag, channel.data_path, channel.index, channel.group)
-        new = _new_key_table(frames, values, interp)
+        for modifier in own_modifiers(fcurve):
+            fcurve.modifiers.remove(modifier)
+        new = _new_key_table(own, values, interp)
         if len(fcurve.keyframe_points):
             new = _merge(read_keys(fcurve), new, start, end)
         write_keys(fcurve, new)
-        written += len(frames)
+        if channel.warmup is not None:
+            _add_cycle(fcurve, channel.warmup)
+        written += len(own)
     return written
 
 
@@ -229,7 +307,7 @@ def continuous_quaternions(quats: np.ndarray, previous: np.ndarray | None = None
     return q * np.cumprod(sign, axis=0)[..., None]
 
 
-def _value_before(bag, data_path: str, width: int, frame: float) -> np.ndarray | None:
+def value_before(bag, data_path: str, width: int, frame: float) -> np.ndarray | None:
     """The keyed value of a vector property at its last key before ``frame``, if any."""
     if bag is None:
         return None
@@ -272,7 +350,7 @@ def write_pose_keys(obj: bpy.types.Object, frames: Sequence[float],
             path = bone_data_path(bone, prop)
             if prop == "rotation_quaternion":
                 values = continuous_quaternions(
-                    values, _value_before(bag, path, width, float(frames[0])))
+                    values, value_before(bag, path, width, float(frames[0])))
             channels.extend(Channel(path, i, values[:, i], bone) for i in range(width))
     return write_channels(obj, frames, channels, interpolation)
 
@@ -281,12 +359,46 @@ def write_pose_keys(obj: bpy.types.Object, frames: Sequence[float],
 # Snapshot and restore
 
 
+_MODIFIER_SKIP = {"rna_type", "type", "active", "show_expanded", "is_valid"}
+
+
+def _modifier_record(modifier) -> dict:
+    """Every writable setting of an F-curve modifier (and an envelope's points)."""
+    values = {p.identifier: getattr(modifier, p.identifier)
+              for p in modifier.bl_rna.properties
+              if p.identifier not in _MODIFIER_SKIP and not p.is_readonly
+              and p.type in {"BOOLEAN", "INT", "FLOAT", "ENUM", "STRING"}}
+    values = {k: tuple(v) if hasattr(v, "__len__") and not isinstance(v, str | set) else v
+              for k, v in values.items()}
+    points = ([(p.frame, p.min, p.max) for p in modifier.control_points]
+              if modifier.type == "ENVELOPE" else [])
+    return {"type": modifier.type, "values": values, "points": points}
+
+
+def _restore_modifiers(fcurve, records: list[dict]) -> None:
+    for modifier in list(fcurve.modifiers):
+        fcurve.modifiers.remove(modifier)
+    for record in records:
+        modifier = fcurve.modifiers.new(record["type"])
+        for key, value in record["values"].items():
+            with contextlib.suppress(AttributeError, TypeError, ValueError):
+                setattr(modifier, key, value)
+        if record["points"]:
+            frames, low, high = (np.array(c, dtype=np.float32) for c in zip(*record["points"],
+                                                                            strict=True))
+            for frame in frames:
+                modifier.control_points.add(float(frame))
+            modifier.control_points.foreach_set("min", low)
+            modifier.control_points.foreach_set("max", high)
+
+
 @dataclass
 class _CurveRecord:
     data_path: str
     index: int
     group: str | None
     keys: dict[str, np.ndarray]
+    modifiers: list[dict] = field(default_factory=list)
 
 
 @dataclass
@@ -318,8 +430,9 @@ class KeySnapshot:
             snap.groups = [g.name for g in bag.groups]
             for fcurve in bag.fcurves:
                 group = fcurve.group.name if fcurve.group is not None else None
-                snap.curves.append(_CurveRecord(fcurve.data_path, fcurve.array_index, group,
-                                                read_keys(fcurve)))
+                snap.curves.append(_CurveRecord(
+                    fcurve.data_path, fcurve.array_index, group, read_keys(fcurve),
+                    [_modifier_record(m) for m in fcurve.modifiers]))
         return snap
 
     def restore(self) -> None:
@@ -354,7 +467,62 @@ class KeySnapshot:
         for record in self.curves:
             fcurve = _ensure_fcurve(bag, record.data_path, record.index, record.group)
             write_keys(fcurve, record.keys)
+            if record.modifiers or len(fcurve.modifiers):
+                _restore_modifiers(fcurve, record.modifiers)
         used = {fcurve.group.name for fcurve in bag.fcurves if fcurve.group is not None}
         for group in list(bag.groups):
             if group.name not in self.groups and group.name not in used:
                 bag.groups.remove(group)
+
+
+# ---------------------------------------------------------------------------------------------
+# Baking into a new action
+
+
+def bake_action_name(obj: bpy.types.Object, label: str) -> str:
+    """The name of the action a bake into a new action writes: the original's (or the
+    object's) and ``label``."""
+    ad = obj.animation_data
+    base = ad.action.name if ad is not None and ad.action is not None else obj.name
+    return f"{base} {label}"
+
+
+def assign_copy(obj: bpy.types.Object, name: str) -> bpy.types.Action:
+    """Assign to ``obj`` a copy of its action (or a new action) named ``name``, on the slot of
+    the same identifier; the original is left as it is (with a fake user, so it is saved and
+    can be assigned again)."""
+    ad = obj.animation_data or obj.animation_data_create()
+    original, slot = ad.action, ad.action_slot
+    if original is None:
+        new = bpy.data.actions.new(name)
+        ad.action = new
+        ensure_channelbag(obj)
+        return new
+    identifier = slot.identifier if slot is not None else None
+    new = original.copy()
+    new.name = name
+    new.use_fake_user = False
+    if not original.use_fake_user:
+        original.use_fake_user = True
+    ad.action = new
+    match = next((s for s in new.slots if s.identifier == identifier), None)
+    if match is not None and ad.action_slot_handle != match.handle:
+        ad.action_slot = match
+    return new
+
+
+def assign_back(obj: bpy.types.Object, original: str | None, slot_handle: int | None,
+                fake_user: bool) -> None:
+    """Undo :func:`assign_copy`: the original action (by name) and slot back, the copy
+    removed."""
+    ad = obj.animation_data
+    made = ad.action if ad is not None else None
+    if ad is not None:
+        ad.action = bpy.data.actions.get(original) if original is not None else None
+        if slot_handle is not None and ad.action is not None \
+                and ad.action_slot_handle != slot_handle:
+            ad.action_slot_handle = slot_handle
+    if original is not None and original in bpy.data.actions:
+        bpy.data.actions[original].use_fake_user = fake_user
+    if made is not None and made.name != original and made.users == 0:
+        bpy.data.actions.remove(made)

@@ -48,8 +48,10 @@ from .common import (
     PROG,
     CliError,
     Parser,
+    add_key_options,
     bake_command,
     blender_output_to_stderr,
+    check_key_options,
     find_armatures,
     open_blend,
     save_blend_atomic,
@@ -85,6 +87,7 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
                    help="copy cycles once settled within this many radians of their "
                    f"periodic orbit (default {TOLERANCE:g}; 0: solve every frame)")
+    add_key_options(b)
     b.add_argument("--report", metavar="PATH",
                    help="also write the bake's report (errors, drift, iterations, keys) as JSON "
                    "to PATH (one file; with several files a folder, one FILE.json each)")
@@ -145,6 +148,7 @@ def check_bake_args(args, files: list[str | None]) -> None:
     if not (math.isfinite(args.cycle_tolerance) and args.cycle_tolerance >= 0):
         raise CliError(f"bad cycle tolerance {args.cycle_tolerance!r}: it must be 0 (solve "
                        "every frame) or a positive number of radians", EXIT_USAGE)
+    check_key_options(args)
     if args.output and args.output_dir:
         raise CliError("give --output or --output-dir, not both", EXIT_USAGE)
     if args.output and len(files) > 1:
@@ -225,10 +229,13 @@ def _bake_one(path: str | None, args) -> int:
     try:
         report = bake.bake(scene, armatures, start, end, period=args.period or None,
                            from_rest=not args.from_current, cycle_tolerance=args.cycle_tolerance,
+                           frame_step=args.frame_step, every_frame=args.every_frame,
+                           clean_angle=math.radians(args.clean), new_action=args.new_action,
                            progress=_Progress(label, args.quiet))
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
     save_blend_atomic(target)
+    report.file_size = Path(target).stat().st_size
     if args.report:
         write_report(args.report, {"file": source, "output": str(Path(target).resolve()),
                                    **report.as_dict()})

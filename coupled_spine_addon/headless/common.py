@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import math
 import os
 import shutil
 import sys
@@ -170,6 +171,31 @@ def find_armatures(scene, names: list[str] | None, what: str) -> list:
     return out
 
 
+def add_key_options(parser) -> None:
+    """The options of how a bake keys (shared with ``farm bake``)."""
+    parser.add_argument("--every-frame", action="store_true",
+                        help="key every frame, also once a cycle has settled (by default one "
+                        "cycle is keyed and Blender repeats it)")
+    parser.add_argument("--clean", type=float, default=0.0, metavar="DEG",
+                        help="drop keys while every baked bone stays within DEG degrees of "
+                        "the solved pose (default 0: keep every key)")
+    parser.add_argument("--frame-step", type=int, default=1, metavar="N",
+                        help="solve and key every Nth frame, interpolated between (default 1)")
+    parser.add_argument("--new-action", action="store_true",
+                        help="bake into a new action named after the current one and the "
+                        "bake, the original kept as it was (default: into the current one)")
+
+
+def check_key_options(args) -> None:
+    """Raise :class:`CliError` for a bad ``--clean`` or ``--frame-step``."""
+    if not (math.isfinite(args.clean) and args.clean >= 0):
+        raise CliError(f"bad --clean {args.clean!r}: give 0 (keep every key) or a positive "
+                       "number of degrees", EXIT_USAGE)
+    if args.frame_step < 1:
+        raise CliError(f"bad --frame-step {args.frame_step}: key every 1st, 2nd, ... frame",
+                       EXIT_USAGE)
+
+
 def bake_command(path: str, args, launcher: str, target: str | None) -> list[str]:
     """The command line baking ``path`` alone with the bake options of ``args`` (into ``target``
     if given), for a child process or a farm task."""
@@ -183,6 +209,13 @@ def bake_command(path: str, args, launcher: str, target: str | None) -> list[str
         common += ["--armature", name]
     if args.from_current:
         common.append("--from-current")
+    if getattr(args, "frame_step", 1) != 1:
+        common += ["--frame-step", str(args.frame_step)]
+    if getattr(args, "clean", 0.0):
+        common += ["--clean", str(args.clean)]
+    for flag in ("every_frame", "new_action"):
+        if getattr(args, flag, False):
+            common.append("--" + flag.replace("_", "-"))
     if target is not None:
         common += ["--output", target]
     if args.report:

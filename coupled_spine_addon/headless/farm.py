@@ -37,7 +37,9 @@ from .common import (
     PROG,
     CliError,
     Parser,
+    add_key_options,
     bake_command,
+    check_key_options,
     find_armatures,
     open_blend,
     save_blend_atomic,
@@ -87,6 +89,7 @@ def add_parser(sub) -> None:
                    help="start from the pose at the first frame instead of the rest pose")
     b.add_argument("--cycle-tolerance", type=float, default=None, metavar="RAD",
                    help="as for bake (0: solve every frame)")
+    add_key_options(b)
 
     m = kinds.add_parser("merge-bake", help="the bake job's last step: parts to final files")
     m.add_argument("manifest", help="the job's manifest (embedded in the template)")
@@ -146,6 +149,7 @@ def _armature_names(path: Path, wanted: list[str] | None) -> list[str]:
 
 
 def _check_bake_options(args) -> None:
+    check_key_options(args)
     if args.start is not None and args.end is not None and args.end < args.start:
         raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the "
                            "start", EXIT_USAGE)
@@ -272,7 +276,9 @@ def _bake_options(args):
     tolerance = TOLERANCE if args.cycle_tolerance is None else args.cycle_tolerance
     return Namespace(start=args.start, end=args.end, period=args.period,
                      cycle_tolerance=tolerance, armature=args.armature,
-                     from_current=args.from_current, report=None)
+                     from_current=args.from_current, report=None,
+                     frame_step=args.frame_step, clean=args.clean,
+                     every_frame=args.every_frame, new_action=args.new_action)
 
 
 def write_bundle(output_dir: Path, template: dict, inputs: list[Path]) -> Path:

@@ -10,6 +10,15 @@ range: the bake reads those bones' animation on every frame (they move the goals
 task whose goal was deleted is skipped and named in the report.  A cancelled or failed bake
 restores the keys, the pose and the frame as they were before.
 
+What is keyed (:mod:`.bake_keys`): once a periodic bake has settled (every later frame copies
+the frame a period before), the warm-up and **one cycle**, which Blender repeats to the end
+(``every_frame`` keys every frame instead); **Clean** (``clean_angle``) drops the keys linear
+interpolation does not need for each bone to stay within that angle; a **frame step** solves
+and keys every Nth frame, Blender interpolating between.  The bake writes into the current
+action, or into a new one named after it (``new_action``), the original left as it was.  The
+keys written are evaluated back (``frame_set`` at every solved frame) and the largest angle to
+the solved pose is reported.
+
 With periodic goals, the bake also measures **drift** per cycle (:mod:`.bake_report`).  The
 last bake's figures are stored on the armature (``obj.coupled_spine_bake``) and drawn in the
 panel.
@@ -31,7 +40,7 @@ import numpy as np
 from ..bridge import keyframes, pose
 from ..bridge.goals import goal_problem
 from ..solver.skeleton import JointType, SkeletonError
-from . import armature, periodic, settling
+from . import armature, bake_keys, periodic, settling
 from .bake_report import ArmatureReport, BakeReport, cycle_change, cycle_drift, store_report
 
 #: How often the first frame is re-solved (each warm-started from the last) to settle.
@@ -139,6 +148,7 @@ class _Track:
         self.write_each_frame = len(quaternions) + len(self.locations) < len(self.props)
         self.q = np.empty((n_frames, len(sk.dof_names)))
         self.converged = np.zeros(n_frames, dtype=bool)
+        self.copied = np.zeros(n_frames, dtype=bool)  # frame k copies frame k - period
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
         self.settling = (  # watching for a settled cycle to repeat
             settling.Settling(period, cycle_tolerance, self.rotational)
@@ -147,6 +157,11 @@ class _Track:
         self.report = ArmatureReport(obj.name, skipped=list(skipped),
                                      bones=len({b for b, _p, _w in self.props}))
         self.snapshot = keyframes.KeySnapshot.capture(obj)
+        ad = obj.animation_data
+        self.action_before = ad.action.name if ad is not None and ad.action else None
+        self.slot_before = ad.action_slot_handle if self.action_before else None
+        self.fake_user_before = bool(ad.action.use_fake_user) if self.action_before else False
+        self.new_action: str | None = None  # the action this bake created, if it made one
         self.pose_before = _pose_values(obj)
         self.live_before = bool(obj.coupled_spine.enabled)
 
@@ -200,6 +215,7 @@ class _Track:
         j = k - self.settling.period
         self.q[k] = self.q[j]
         self.converged[k] = self.converged[j]
+        self.copied[k] = True
         for values in self.values:
             values[k] = values[j]
         report = self.report
@@ -219,6 +235,10 @@ class Baker:
     settled onto its periodic orbit within ``cycle_tolerance`` radians (see
     :mod:`.settling`), each later frame whose goals are those one period before copies that
     frame's solution instead of solving it; ``cycle_tolerance=0`` solves every frame.
+    ``frame_step``: solve and key every Nth frame from ``start``.  ``every_frame``: key every
+    solved frame even when a settled cycle could be keyed once.  ``clean_angle`` (radians, 0:
+    off): drop keys while each bone stays within it.  ``new_action``: bake into a copy of the
+    current action (see :func:`..bridge.keyframes.assign_copy`) instead of into it.
     Construction checks everything it can (range, armatures, tasks, goals) and raises
     :class:`BakeError`; then it turns live solving off for the bake.  Call :meth:`step` until
     it returns ``True``, then :meth:`finish` (keys, drift, report), or :meth:`cancel` at any
@@ -237,6 +257,10 @@ class Baker:
         keep_live: bool = False,
         from_rest: bool = True,
         cycle_tolerance: float = settling.TOLERANCE,
+        frame_step: int = 1,
+        every_frame: bool = False,
+        clean_angle: float = 0.0,
+        new_action: bool = False,
     ):
         if int(start) != start or int(end) != end:
             raise BakeError(f"bad frame range {start}..{end}: frames must be whole numbers")
@@ -245,8 +269,17 @@ class Baker:
             raise BakeError(f"bad frame range {start}..{end}: the end is before the start")
         if not armatures:
             raise BakeError("no armature to bake: add a Coupled Spine humanoid first")
+        if int(frame_step) != frame_step or frame_step < 1:
+            raise BakeError(f"bad frame step {frame_step!r}: key every 1st, 2nd, ... frame")
+        if not (math.isfinite(clean_angle) and clean_angle >= 0.0):
+            raise BakeError(f"bad clean angle {clean_angle!r}: 0 (keep every key) or a "
+                            "positive number of radians")
+        self.frame_step = int(frame_step)
+        self.every_frame = every_frame
+        self.clean_angle = float(clean_angle)
+        self.new_action = new_action
         self.scene_name = scene.name
-        self.frames = np.arange(start, end + 1)
+        self.frames = np.arange(start, end + 1, self.frame_step)
         self.start, self.end = start, end
         self.settle = settle
         self.from_rest = from_rest
@@ -265,8 +298,11 @@ class Baker:
         if not (math.isfinite(cycle_tolerance) and cycle_tolerance >= 0.0):
             raise BakeError(f"bad cycle tolerance {cycle_tolerance!r}: it must be 0 (solve "
                             "every frame) or a positive number of radians")
-        whole = period is not None and period >= 1 and abs(period - round(period)) < 1e-9
-        frames = round(period) if whole else None  # a cycle can repeat only in whole frames
+        # A cycle can repeat only in whole steps (frames, with a frame step of 1).
+        steps = period / self.frame_step if period is not None else None
+        whole = steps is not None and steps >= 1 and abs(steps - round(steps)) < 1e-9
+        frames = round(steps) if whole else None
+        self.period_steps = frames
         try:
             self.tracks = [_Track(obj, scene, len(self.frames), frames, cycle_tolerance,
                                   from_rest, skipped[obj.name]) for obj in armatures]
@@ -277,6 +313,11 @@ class Baker:
                 track.write_each_frame = True
         for obj in armatures:
             obj.coupled_spine.enabled = False  # the bake solves, not the frame handler
+        if new_action:
+            for track, obj in zip(self.tracks, armatures, strict=True):
+                made = keyframes.assign_copy(
+                    obj, keyframes.bake_action_name(obj, f"bake {start}-{end}"))
+                track.new_action = made.name
         self.k = 0
         self.seconds = 0.0
         self.done = False
@@ -383,23 +424,21 @@ class Baker:
         try:
             for track in self.tracks:
                 obj = bpy.data.objects[track.name]
-                poses: dict[str, dict[str, np.ndarray]] = {}
-                for values, (bone, prop, _w) in zip(track.values, track.props, strict=True):
-                    poses.setdefault(bone, {})[prop] = values
-                track.report.keys = keyframes.write_pose_keys(obj, self.frames, poses)
+                self._write_keys(obj, track)
                 if track.plan.edited(obj):
                     track.report.problems.insert(
                         0,
                         "the rig, its goals or its settings were edited during the bake: the "
                         "frames were solved with the ones it started with; bake again"
                     )
-                if self.period:
+                if self.period_steps:
                     track.report.drift, track.report.drift_max = cycle_drift(
-                        track.q, round(self.period), track.rotational
+                        track.q, self.period_steps, track.rotational
                     )
                     track.report.change = cycle_change(
-                        track.q, round(self.period), track.rotational
+                        track.q, self.period_steps, track.rotational
                     )
+            self._measure()
         except BaseException:
             self.cancel()
             raise
@@ -411,6 +450,7 @@ class Baker:
             self.seconds,
             self.period,
             [t.report for t in self.tracks],
+            frame_step=self.frame_step,
         )
         for track in self.tracks:
             obj = bpy.data.objects[track.name]
@@ -427,7 +467,12 @@ class Baker:
         # Keys first, then the frame (evaluating the restored keys), then the pose as it was,
         # and live solving last so that going back to the frame does not solve.
         for track in self.tracks:
-            if track.name in bpy.data.objects:
+            if track.name not in bpy.data.objects:
+                continue
+            if track.new_action is not None:  # the original was never written
+                keyframes.assign_back(bpy.data.objects[track.name], track.action_before,
+                                      track.slot_before, track.fake_user_before)
+            else:
                 track.snapshot.restore()
         self._restore_frame()
         for track in self.tracks:
@@ -437,9 +482,99 @@ class Baker:
                 obj.coupled_spine.enabled = track.live_before
         self.done = True
 
+    def _write_keys(self, obj, track: _Track) -> None:
+        """Key ``track``'s recorded frames into ``obj``'s action: per bone, one cycle when it
+        settled (and its curves allow), the keys Clean keeps, the report's counts."""
+        frames = self.frames
+        span = (float(self.start), float(self.end))
+        bag = keyframes.find_channelbag(obj)
+        cycle = None if self.every_frame else bake_keys.cycle_start(track.copied,
+                                                                     self.period_steps)
+        by_bone: dict[str, list[tuple[str, np.ndarray]]] = {}
+        for values, (bone, prop, _w) in zip(track.values, track.props, strict=True):
+            if prop == "rotation_quaternion":
+                path = keyframes.bone_data_path(bone, prop)
+                values = keyframes.continuous_quaternions(
+                    values, keyframes.value_before(bag, path, 4, float(frames[0])))
+            by_bone.setdefault(bone, []).append((prop, values))
+        report = track.report
+        channels: list[keyframes.Channel] = []
+        before = cycled = points = 0
+        for bone, tracks in by_bone.items():
+            paths = [(keyframes.bone_data_path(bone, prop), i, prop, values)
+                     for prop, values in tracks for i in range(values.shape[1])]
+            one = cycle is not None and all(keyframes.can_cycle(bag, path, i, *span)
+                                            for path, i, _p, _v in paths)
+            if one:
+                p = self.period_steps
+                keyed = np.arange(cycle, cycle + p + 1)
+                warm = np.arange(cycle)
+            else:
+                keyed, warm = np.arange(len(frames)), None
+            before += len(keyed) * len(paths)
+            if self.clean_angle > 0.0:
+                keyed = keyed[bake_keys.kept_keys([(k, v[keyed]) for k, v in tracks],
+                                                  self.clean_angle)]
+                if warm is not None and len(warm):
+                    warm = warm[bake_keys.kept_keys([(k, v[warm]) for k, v in tracks],
+                                                    self.clean_angle)]
+            for path, i, _prop, values in paths:
+                warmup = None if warm is None else (frames[warm], values[warm, i])
+                channels.append(keyframes.Channel(path, i, values[keyed, i], bone,
+                                                  frames=frames[keyed], warmup=warmup))
+            if one:
+                cycled += len(paths)
+                points += len(warm) * len(paths)
+        report.keys = keyframes.write_channels(obj, frames, channels, span=span)
+        report.keys_before_clean = before
+        report.curves, report.curves_cycled, report.warmup_points = (
+            len(channels), cycled, points)
+        if cycled:
+            report.cycle_frames = self.period_steps * self.frame_step
+            report.cycle_start = int(frames[cycle])
+            report.cycles_repeated = bake_keys.cycles_repeated(len(frames), cycle,
+                                                               self.period_steps)
+        ad = obj.animation_data
+        report.action = ad.action.name if ad is not None and ad.action else ""
+
+    def _measure(self) -> None:
+        """Evaluate the keys written at every solved frame (``frame_set``: Blender's own
+        evaluation, modifiers included) and record each armature's largest angle between a
+        keyed bone's rotation and the solved one."""
+        scene = self.scene
+        rotations = []
+        for track in self.tracks:
+            obj = bpy.data.objects[track.name]
+            keyed = [(obj.pose.bones[bone], values, prop)
+                     for values, (bone, prop, _w) in zip(track.values, track.props, strict=True)
+                     if prop.startswith("rotation")]
+            if not keyed:
+                continue
+            solved = np.stack([_as_quaternions(values, prop, pb.rotation_mode)
+                               for pb, values, prop in keyed], axis=1)
+            rotations.append((track, keyed, solved, np.empty_like(solved)))
+        for k, frame in enumerate(self.frames):
+            scene.frame_set(int(frame))
+            for _track, keyed, _solved, shown in rotations:
+                for b, (pb, _v, _p) in enumerate(keyed):
+                    shown[k, b] = pb.matrix_basis.to_quaternion()
+        for track, _keyed, solved, shown in rotations:
+            track.report.max_angle_error = float(bake_keys.angle_errors(solved, shown).max())
+
     def _restore_frame(self) -> None:
         frame, subframe = self.frame_before
         self.scene.frame_set(frame, subframe=subframe)
+
+
+def _as_quaternions(values: np.ndarray, prop: str, mode: str) -> np.ndarray:
+    """Recorded rotations (frames x components) of pose property ``prop`` as quaternions."""
+    if prop == "rotation_quaternion":
+        return np.asarray(values, dtype=float)
+    from mathutils import Euler, Quaternion
+
+    if prop == "rotation_axis_angle":
+        return np.array([Quaternion(v[1:], v[0]) for v in values])
+    return np.array([Euler(v, mode).to_quaternion() for v in values])
 
 
 def check_bakeable(obj, scene) -> list[str]:

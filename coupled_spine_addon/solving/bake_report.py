@@ -26,7 +26,16 @@ class ArmatureReport:
     problems: list[str] = field(default_factory=list)  # the last solved frame's, if any
     skipped: list[str] = field(default_factory=list)  # tasks left out of the whole bake, why
     bones: int = 0  # bones keyed
-    keys: int = 0
+    keys: int = 0  # keys written
+    keys_before_clean: int = 0  # the keys Clean started from (= keys without Clean)
+    curves: int = 0  # f-curves written
+    curves_cycled: int = 0  # of those, written as one cycle that Blender repeats
+    cycle_frames: int = 0  # the frames of that cycle (0: no cycle)
+    cycle_start: int | None = None  # its first frame
+    cycles_repeated: int = 0  # how often Blender plays it again to the bake's end
+    warmup_points: int = 0  # the warm-up's envelope points, on the cycled curves
+    max_angle_error: float = 0.0  # keys evaluated vs the solved rotations, worst (rad)
+    action: str = ""  # the action written into
     repeated: int = 0  # frames copied from a settled cycle, not solved
     repeat_start: int | None = None  # the first such frame
     settled_within: float | None = None  # the estimated distance to the orbit then (rad)
@@ -43,6 +52,8 @@ class BakeReport:
     period: float | None
     armatures: list[ArmatureReport]
     cancelled: bool = False
+    frame_step: int = 1
+    file_size: int | None = None  # bytes of the file saved, when the command line saves one
 
     @property
     def frames_per_second(self) -> float:
@@ -65,12 +76,21 @@ class BakeReport:
             if a.repeated:
                 text += (f"; {a.repeated} frames from {a.repeat_start} on repeat a settled cycle "
                          f"(within {a.settled_within:.1e} rad)")
+            text += f"; {a.keys} keys on {a.curves} curves"
+            if a.keys != a.keys_before_clean:
+                text += f" ({a.keys_before_clean} before Clean)"
+            if a.curves_cycled:
+                text += (f", one cycle of {a.cycle_frames} frames from {a.cycle_start} written "
+                         f"and repeated {a.cycles_repeated} times")
+            text += f", largest angle to the solved pose {math.degrees(a.max_angle_error):.3g} deg"
             for why in a.skipped:
                 text += f"; {why}"
             others = [p for p in a.problems if p not in a.skipped]
             if others:
                 text += f"; {len(others)} problem(s), first: {others[0]}"
             parts.append(text)
+        if self.file_size is not None:
+            parts.append(f"file {self.file_size / 1024:.0f} KB")
         return "; ".join(parts)
 
     def as_dict(self) -> dict:
@@ -82,6 +102,8 @@ class BakeReport:
             "frames_per_second": self.frames_per_second,
             "period": self.period,
             "cancelled": self.cancelled,
+            "frame_step": self.frame_step,
+            "file_size": self.file_size,
             "armatures": {
                 a.name: {
                     "final_errors": {str(p): e for p, e in a.errors.items()},
@@ -90,6 +112,16 @@ class BakeReport:
                     "change_per_cycle": a.change,
                     "unconverged_frames": a.unconverged,
                     "keys": a.keys,
+                    "keys_before_clean": a.keys_before_clean,
+                    "curves": a.curves,
+                    "curves_cycled": a.curves_cycled,
+                    "cycle_frames": a.cycle_frames,
+                    "cycle_start": a.cycle_start,
+                    "cycles_written": 1 if a.curves_cycled else 0,
+                    "cycles_repeated": a.cycles_repeated,
+                    "warmup_points": a.warmup_points,
+                    "max_angle_error": a.max_angle_error,
+                    "action": a.action,
                     "bones_keyed": a.bones,
                     "skipped": a.skipped,
                     "repeated_frames": a.repeated,
@@ -160,6 +192,11 @@ def store_report(obj, report: BakeReport, own: ArmatureReport) -> None:
     status.unconverged = own.unconverged
     status.repeated = own.repeated
     status.repeat_start = own.repeat_start or 0
+    status.keys, status.keys_before_clean, status.curves = (
+        own.keys, own.keys_before_clean, own.curves)
+    status.cycle_frames, status.cycles_repeated = own.cycle_frames, own.cycles_repeated
+    status.max_angle_error = own.max_angle_error
+    status.action = own.action
     status.drift.clear()
     for value, worst, change in zip(own.drift, own.drift_max, own.change, strict=True):
         item = status.drift.add()

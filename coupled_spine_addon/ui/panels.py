@@ -3,6 +3,8 @@ bone, the last bake) and the goal's periodic path in the object properties."""
 
 from __future__ import annotations
 
+import math
+
 import bpy
 
 from ..bridge import goals
@@ -175,6 +177,17 @@ class COUPLED_SPINE_PT_bake(bpy.types.Panel):  # noqa: N801
 
 def draw_bake_status(layout, obj) -> None:
     """The bake button and ``obj``'s last bake: frames, speed, final errors, drift per cycle."""
+    options = getattr(obj, "coupled_spine_bake_options", None)
+    if options is not None:
+        col = layout.column(align=True)
+        col.prop(options, "every_frame")
+        row = col.row(align=True)
+        row.prop(options, "clean")
+        sub = row.row(align=True)
+        sub.active = options.clean
+        sub.prop(options, "clean_angle", text="")
+        col.prop(options, "frame_step")
+        col.prop(options, "new_action")
     row = layout.row(align=True)
     row.operator("coupled_spine.bake", icon="REC")
     status = getattr(obj, "coupled_spine_bake", None)
@@ -193,6 +206,17 @@ def draw_bake_status(layout, obj) -> None:
     if status.repeated:
         col.label(text=f"{status.repeated} frames from {status.repeat_start} on repeat a "
                   "settled cycle")
+    keys = f"{status.keys} keys on {status.curves} curves"
+    if status.keys != status.keys_before_clean:
+        keys += f" ({status.keys_before_clean} before Clean)"
+    col.label(text=keys)
+    if status.cycle_frames:
+        col.label(text=f"One cycle of {status.cycle_frames} frames keyed, repeated "
+                  f"{status.cycles_repeated} times")
+    col.label(text=f"Largest angle to the solved pose {math.degrees(status.max_angle_error):.3g}"
+              "\u00b0")
+    if status.action:
+        col.label(text=f"Action: {status.action}", icon="ACTION")
     if status.drift:
         col.label(text=f"Per cycle of {status.period:g} frames (rad): drift, change")
         items = list(status.drift)

@@ -15,6 +15,8 @@ so a saved .blend carries the whole rig.
 
 from __future__ import annotations
 
+import math
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -310,7 +312,40 @@ class CoupledSpineBakeStatus(bpy.types.PropertyGroup):
     repeated: IntProperty(name="Frames Repeated",
                           description="Frames copied from a settled cycle instead of solved")
     repeat_start: IntProperty(name="First Repeated Frame")
+    keys: IntProperty(name="Keys", description="Keys written")
+    keys_before_clean: IntProperty(name="Keys Before Clean")
+    curves: IntProperty(name="Curves", description="F-curves written")
+    cycle_frames: IntProperty(name="Cycle Frames",
+                              description="Frames of the one cycle keyed (0: none)")
+    cycles_repeated: IntProperty(name="Cycles Repeated",
+                                 description="How often Blender plays the keyed cycle again")
+    max_angle_error: FloatProperty(
+        name="Largest Angle Error", subtype="ANGLE", precision=4,
+        description="Worst angle between a keyed bone's rotation and the solved one, measured "
+        "by evaluating the keys")
+    action: StringProperty(name="Action", description="The action the bake wrote into")
     drift: CollectionProperty(type=CoupledSpineDrift)
+
+
+class CoupledSpineBakeOptions(bpy.types.PropertyGroup):
+    """How the Bake button keys (the panel's settings; the operator takes them)."""
+
+    every_frame: BoolProperty(
+        name="Every Frame", default=False,
+        description="Key every frame, also once a cycle has settled (else one cycle is keyed "
+        "and Blender repeats it)")
+    clean: BoolProperty(name="Clean", default=False,
+                        description="Drop keys while every baked bone stays within Clean Angle")
+    clean_angle: FloatProperty(
+        name="Clean Angle", subtype="ANGLE", default=math.radians(0.1), min=0.0,
+        soft_max=math.radians(5.0), precision=3,
+        description="How far from the solved pose Clean lets each baked bone turn")
+    frame_step: IntProperty(name="Frame Step", default=1, min=1, soft_max=10,
+                            description="Solve and key every Nth frame, interpolated between")
+    new_action: BoolProperty(
+        name="New Action", default=False,
+        description="Bake into a new action named after the current one and the bake, the "
+        "original kept as it was (else into the current action)")
 
 
 # -- a goal's periodic path, on the goal object (``Object.coupled_spine_path``) ----------------
@@ -346,6 +381,7 @@ classes = (
     CoupledSpineSettings,
     CoupledSpineDrift,
     CoupledSpineBakeStatus,
+    CoupledSpineBakeOptions,
     PeriodicPathSettings,
 )
 
@@ -355,5 +391,6 @@ pointers = (
     (bpy.types.Armature, "coupled_spine", CoupledSpineRig),
     (bpy.types.Object, "coupled_spine", CoupledSpineSettings),
     (bpy.types.Object, "coupled_spine_bake", CoupledSpineBakeStatus),
+    (bpy.types.Object, "coupled_spine_bake_options", CoupledSpineBakeOptions),
     (bpy.types.Object, "coupled_spine_path", PeriodicPathSettings),
 )

@@ -1,8 +1,11 @@
 """The Bake operator: solve every frame of a range and key the solved bones, modally in the
-interface (progress bar, Esc cancels), at once in the background."""
+interface (progress bar, Esc cancels), at once in the background.  How it keys (every frame,
+Clean, frame step, new action) comes from the armature's bake options (the panel's), unless
+given to the operator."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import bpy
@@ -47,6 +50,25 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
         "instead of being solved again (0: solve every frame)",
     )
 
+    every_frame: BoolProperty(
+        name="Every Frame", default=False,
+        description="Key every frame, also once a cycle has settled (else one cycle is keyed "
+        "and Blender repeats it)")
+    clean: BoolProperty(name="Clean", default=False,
+                        description="Drop keys while every baked bone stays within Clean Angle")
+    clean_angle: FloatProperty(
+        name="Clean Angle", subtype="ANGLE", default=math.radians(0.1), min=0.0, precision=3,
+        description="How far from the solved pose Clean lets each baked bone turn")
+    frame_step: IntProperty(name="Frame Step", default=1, min=1,
+                            description="Solve and key every Nth frame, interpolated between")
+    new_action: BoolProperty(
+        name="New Action", default=False,
+        description="Bake into a new action named after the current one and the bake, the "
+        "original kept as it was (else into the current action)")
+
+    #: The options an armature's bake options give when the operator is not given them.
+    _FROM_ARMATURE = ("every_frame", "clean", "clean_angle", "frame_step", "new_action")
+
     _baker = None
     _timer = None
 
@@ -59,6 +81,11 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
 
     def _make(self, context) -> Baker:
         scene = context.scene
+        obj = goals.armature_of(context)
+        options = obj.coupled_spine_bake_options
+        for name in self._FROM_ARMATURE:
+            if not self.properties.is_property_set(name):
+                setattr(self, name, getattr(options, name))
         start, end = (
             (scene.frame_start, scene.frame_end)
             if self.use_scene_range
@@ -66,12 +93,16 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
         )
         return Baker(
             scene,
-            [goals.armature_of(context)],
+            [obj],
             start,
             end,
             period=self.period or None,
             keep_live=self.keep_live,
             cycle_tolerance=self.cycle_tolerance,
+            frame_step=self.frame_step,
+            every_frame=self.every_frame,
+            clean_angle=self.clean_angle if self.clean else 0.0,
+            new_action=self.new_action,
         )
 
     def _done(self, report: BakeReport) -> None:
