@@ -60,7 +60,7 @@ def _assert_same_keys(got: dict, want: dict) -> None:
             np.testing.assert_array_equal(got[key][0][attr], values, err_msg=f"{key} {attr}")
 
 
-def test_a_settled_cycle_is_keyed_once_and_blender_repeats_it(baking):
+def test_a_settled_cycle_is_keyed_once_and_blender_repeats_it():
     obj, _goal = make_chain(kind="SWING")
     scene = bpy.context.scene
     n = CYCLES * PERIOD
@@ -95,7 +95,7 @@ def test_a_settled_cycle_is_keyed_once_and_blender_repeats_it(baking):
     assert (as_dict["cycles_written"], as_dict["cycles_repeated"]) == (1, a.cycles_repeated)
 
 
-def test_every_frame_keys_every_frame_and_a_rebake_removes_the_cycle(baking):
+def test_every_frame_keys_every_frame_and_a_rebake_removes_the_cycle():
     obj, _goal = make_chain(kind="SWING")
     scene = bpy.context.scene
     n = CYCLES * PERIOD
@@ -107,7 +107,7 @@ def test_every_frame_keys_every_frame_and_a_rebake_removes_the_cycle(baking):
     assert all(len(fc.modifiers) == 0 and len(fc.keyframe_points) == n for fc in _curves(obj))
 
 
-def test_a_curve_with_keys_outside_the_range_is_keyed_every_frame(baking):
+def test_a_curve_with_keys_outside_the_range_is_keyed_every_frame():
     obj, _goal = make_chain(kind="SWING")
     pb = obj.pose.bones["b1"]
     pb.keyframe_insert("rotation_quaternion", frame=500)  # a key of the user's, after the bake
@@ -123,7 +123,7 @@ def test_a_curve_with_keys_outside_the_range_is_keyed_every_frame(baking):
         assert fc.keyframe_points[-1].co[0] == 500.0
 
 
-def test_clean_keeps_every_bone_within_the_angle(baking):
+def test_clean_keeps_every_bone_within_the_angle():
     obj, _goal = make_chain(period=4 * PERIOD)  # slower: a few frames a key
     scene = bpy.context.scene
     n = 4 * PERIOD
@@ -140,7 +140,7 @@ def test_clean_keeps_every_bone_within_the_angle(baking):
         bake.Baker(scene, [obj], 1, n, clean_angle=-1.0)
 
 
-def test_clean_on_a_repeated_cycle(baking):
+def test_clean_on_a_repeated_cycle():
     obj, _goal = make_chain(kind="SWING")
     angle = math.radians(0.5)
     baker = bake.Baker(bpy.context.scene, [obj], 1, CYCLES * PERIOD, clean_angle=angle)
@@ -165,7 +165,7 @@ def test_kept_keys_bounds_the_interpolation():
     assert bake_keys.cycle_start(np.array([False] * 30 + [True, False] * 10), 12) is None
 
 
-def test_frame_step_keys_every_nth_frame_interpolated_between(baking):
+def test_frame_step_keys_every_nth_frame_interpolated_between():
     obj, _goal = make_chain()
     scene = bpy.context.scene
     n = 3 * PERIOD
@@ -186,7 +186,7 @@ def test_frame_step_keys_every_nth_frame_interpolated_between(baking):
         bake.Baker(scene, [obj], 1, n, frame_step=0)
 
 
-def test_frame_step_with_a_settled_cycle(baking):
+def test_frame_step_with_a_settled_cycle():
     obj, _goal = make_chain(kind="SWING")
     baker = bake.Baker(bpy.context.scene, [obj], 1, 2 * CYCLES * PERIOD, frame_step=3)
     a = baker.run().armatures[0]
@@ -194,8 +194,8 @@ def test_frame_step_with_a_settled_cycle(baking):
     assert a.keys == a.curves * (PERIOD // 3 + 1)
 
 
-def test_a_new_action_leaves_the_original_as_it_was(baking):
-    obj, goal = make_chain(kind="SWING")
+def test_a_new_action_leaves_the_original_as_it_was():
+    obj, _goal = make_chain(kind="SWING")
     scene = bpy.context.scene
     # The user's keys: an object channel, and keys on a baked bone outside the range.
     obj.keyframe_insert("location", index=2, frame=1)
@@ -226,7 +226,7 @@ def test_a_new_action_leaves_the_original_as_it_was(baking):
         keyframes.bone_data_path("b0", "rotation_quaternion"), index=0) is None
 
 
-def test_a_cancelled_bake_into_a_new_action_removes_it(baking):
+def test_a_cancelled_bake_into_a_new_action_removes_it():
     obj, _goal = make_chain()
     obj.pose.bones["b0"].keyframe_insert("rotation_quaternion", frame=1)
     original = obj.animation_data.action
@@ -241,7 +241,7 @@ def test_a_cancelled_bake_into_a_new_action_removes_it(baking):
     _assert_same_keys(_all_keys(original), before)
 
 
-def test_a_cancelled_rebake_puts_the_cycle_modifiers_back(baking):
+def test_a_cancelled_rebake_puts_the_cycle_modifiers_back():
     obj, _goal = make_chain(kind="SWING")
     scene = bpy.context.scene
     bake.bake(scene, [obj], 1, CYCLES * PERIOD)
@@ -259,7 +259,7 @@ def test_a_cancelled_rebake_puts_the_cycle_modifiers_back(baking):
     assert all(fc.modifiers[0].mode_before == "NONE" for fc in _curves(obj))
 
 
-def test_the_operator_takes_the_armatures_bake_options(baking):
+def test_the_operator_takes_the_armatures_bake_options():
     obj, _goal = make_chain()
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 2 * PERIOD
