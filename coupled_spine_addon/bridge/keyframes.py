@@ -392,6 +392,11 @@ def _restore_modifiers(fcurve, records: list[dict]) -> None:
             modifier.control_points.foreach_set("max", high)
 
 
+def copy_modifiers(source, target) -> None:
+    """Give f-curve ``target`` the modifiers of ``source`` (its own removed)."""
+    _restore_modifiers(target, [_modifier_record(m) for m in source.modifiers])
+
+
 @dataclass
 class _CurveRecord:
     data_path: str
@@ -492,23 +497,30 @@ def assign_copy(obj: bpy.types.Object, name: str) -> bpy.types.Action:
     the same identifier; the original is left as it is (with a fake user, so it is saved and
     can be assigned again)."""
     ad = obj.animation_data or obj.animation_data_create()
-    original, slot = ad.action, ad.action_slot
-    if original is None:
+    if ad.action is None:
         new = bpy.data.actions.new(name)
         ad.action = new
         ensure_channelbag(obj)
         return new
-    identifier = slot.identifier if slot is not None else None
-    new = original.copy()
+    new = ad.action.copy()
     new.name = name
     new.use_fake_user = False
-    if not original.use_fake_user:
+    assign_keeping(obj, new)
+    return new
+
+
+def assign_keeping(obj: bpy.types.Object, action: bpy.types.Action) -> None:
+    """Assign ``action`` to ``obj`` on the slot of the same identifier as the current one, the
+    action it replaces kept (a fake user, so it is saved and can be assigned again)."""
+    ad = obj.animation_data or obj.animation_data_create()
+    original, slot = ad.action, ad.action_slot
+    identifier = slot.identifier if slot is not None else None
+    if original is not None and not original.use_fake_user:
         original.use_fake_user = True
-    ad.action = new
-    match = next((s for s in new.slots if s.identifier == identifier), None)
+    ad.action = action
+    match = next((s for s in action.slots if s.identifier == identifier), None)
     if match is not None and ad.action_slot_handle != match.handle:
         ad.action_slot = match
-    return new
 
 
 def assign_back(obj: bpy.types.Object, original: str | None, slot_handle: int | None,

@@ -257,7 +257,8 @@ def bake_job(files: list[Path], output_dir: Path, args,
         "Bake", "One task per " + ("armature of a file" if armatures is not None else "file")
         + ": `bake` into OutputDir/Part. " + _BAKE_HELP, ranges,
         "(" + ", ".join(ranges) + ")", command[1:])
-    manifest = {"kind": "bake", "created": time.time(), "files": entries}
+    manifest = {"kind": "bake", "created": time.time(), "files": entries,
+                "new_action": bool(getattr(args, "new_action", False))}
     merge_args = ["-m", ADDON, "farm", "merge-bake", "{{Task.File.Manifest}}",
                   "--output-dir", "{{Param.OutputDir}}", "--partial", "{{Param.Partial}}"]
     name = args.name or f"coupled-spine bake: {len(files)} file(s), {len(parts)} task(s)"
@@ -357,7 +358,8 @@ def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -
         if len(parts) == 1:
             _copy_atomic(parts[0], target)
         else:
-            _join_armature_parts(parts, [p["armature"] for p in entry["parts"]], target)
+            _join_armature_parts(parts, [p["armature"] for p in entry["parts"]], target,
+                                 bool(manifest.get("new_action")))
         print(f"{PROG} farm merge: {entry['source']} -> {target}", flush=True)
     summary = {"merged": [e["source"] for e in complete], "missing": missing}
     _write_json(output_dir / "farm-bake.json", summary)
@@ -388,22 +390,26 @@ def _copy_atomic(source: Path, target: Path) -> None:
             tmp.unlink()
 
 
-def _join_armature_parts(parts: list[Path], armatures: list[str], target: Path) -> None:
+def _join_armature_parts(parts: list[Path], armatures: list[str], target: Path,
+                         new_action: bool = False) -> None:
     """Open the first part (its armature baked) and take each other armature's keys, bake
     status and pose from its own part; save as ``target``."""
     open_blend(str(parts[0]))
     for part, name in zip(parts[1:], armatures[1:], strict=True):
-        _take_armature(part, name)
+        _take_armature(part, name, new_action)
     save_blend_atomic(str(target))
 
 
-def _take_armature(part: Path, name: str) -> None:
-    """Copy armature ``name``'s baked keys, status and pose from ``part`` into the open file."""
+def _take_armature(part: Path, name: str, new_action: bool = False) -> None:
+    """Copy armature ``name``'s baked keys, status and pose from ``part`` into the open file:
+    into its action, or (``new_action``) as the new action the part's bake made, the original
+    kept as it was."""
     target = bpy.data.objects.get(name)
     if target is None or target.type != "ARMATURE":
         raise CliError(f"{part.name}: no armature {name!r} in the merged file")
     had_action = target.animation_data is not None and target.animation_data.action is not None
-    keyframes.ensure_channelbag(target)  # before the load: the action's name a local bake gives
+    if not new_action:
+        keyframes.ensure_channelbag(target)  # before the load: the name a local bake gives
     before = set(bpy.data.user_map())
     with bpy.data.libraries.load(str(part), link=False) as (src, dst):
         if name not in src.objects:
@@ -415,10 +421,16 @@ def _take_armature(part: Path, name: str) -> None:
         if loaded is None or loaded == target:
             raise CliError(f"{part.name}: could not load armature {name!r}")
         bag = keyframes.find_channelbag(loaded)
-        into = keyframes.find_channelbag(target)
-        if bag is None and not had_action:
+        made = loaded.animation_data.action if loaded.animation_data is not None else None
+        if new_action:
+            if made is not None and made in appended:  # the part's new action, kept
+                keyframes.assign_keeping(target, made)
+                made.name = loaded.coupled_spine_bake.action or made.name
+                appended.remove(made)
+        elif bag is None and not had_action:
             appended.append(target.animation_data.action)  # nothing baked: no new action
         elif bag is not None:
+            into = keyframes.find_channelbag(target)
             for fc in bag.fcurves:
                 mine = into.fcurves.find(fc.data_path, index=fc.array_index)
                 if mine is None:
@@ -426,6 +438,7 @@ def _take_armature(part: Path, name: str) -> None:
                 if fc.group is not None and mine.group is None:
                     mine.group = into.groups.get(fc.group.name) or into.groups.new(fc.group.name)
                 keyframes.write_keys(mine, keyframes.read_keys(fc))
+                keyframes.copy_modifiers(fc, mine)
         _copy_group(loaded.coupled_spine_bake, target.coupled_spine_bake)
         target.coupled_spine.enabled = loaded.coupled_spine.enabled
         for pb in loaded.pose.bones:

@@ -276,3 +276,74 @@ def test_the_operator_takes_the_armatures_bake_options():
     assert bpy.ops.coupled_spine.bake(frame_step=1, clean=False, new_action=False) == {
         "FINISHED"}
     assert status.keys == status.keys_before_clean == 2 * PERIOD * N_BONES * 4
+
+
+def test_the_farms_per_armature_merge_keeps_each_original_action(tmp_path, capsys):
+    from test_farm import _save_scene
+
+    from coupled_spine_addon.headless import cli, farm
+
+    src = _save_scene(tmp_path / "c.blend", ("COUPLED8", "COUPLED8"))
+    bpy.ops.wm.open_mainfile(filepath=str(src))
+    names = ["Humanoid", "Humanoid.001"]
+    for name in names:  # an action of the user's on each armature
+        obj = bpy.data.objects[name]
+        obj.keyframe_insert("location", index=0, frame=1)
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    originals = {n: bpy.data.objects[n].animation_data.action.name for n in names}
+    before = {n: _all_keys(bpy.data.actions[a]) for n, a in originals.items()}
+    parts = []
+    for k, name in enumerate(names):
+        part = tmp_path / f"part{k}.blend"
+        assert cli.main(["bake", str(src), "--armature", name, "--output", str(part),
+                         "--new-action", "--quiet"]) == 0
+        parts.append(part)
+    local = tmp_path / "local.blend"
+    assert cli.main(["bake", str(src), "--output", str(local), "--new-action", "--quiet"]) == 0
+    capsys.readouterr()
+    bpy.ops.wm.open_mainfile(filepath=str(local))
+    want = {n: _all_keys(bpy.data.objects[n].animation_data.action) for n in names}
+    target = tmp_path / "merged.blend"
+    farm._join_armature_parts(parts, names, target, new_action=True)
+    bpy.ops.wm.open_mainfile(filepath=str(target))
+    for name in names:
+        action = bpy.data.objects[name].animation_data.action
+        assert action.name == f"{originals[name]} bake 1-12"
+        got = _all_keys(action)
+        assert {k[1:] for k in got} == {k[1:] for k in want[name]}
+        for key, (table, _mods) in want[name].items():
+            match = next(v for k, v in got.items() if k[1:] == key[1:])
+            np.testing.assert_array_equal(match[0]["co"], table["co"])
+        _assert_same_keys(_all_keys(bpy.data.actions[originals[name]]), before[name])
+    assert len(bpy.data.actions) == 4 and len(bpy.data.objects) == len(
+        [o for o in bpy.data.objects if not o.name.endswith(".002")])
+
+
+def test_the_command_line_takes_the_key_options_and_reports_them(tmp_path, capsys):
+    import json
+
+    from coupled_spine_addon.headless import cli
+    from coupled_spine_addon.headless.common import EXIT_USAGE
+
+    make_chain(period=4 * PERIOD)
+    src = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    out, report = tmp_path / "out.blend", tmp_path / "report.json"
+    assert cli.main(["bake", str(src), "--start", "1", "--end", str(4 * PERIOD), "--output",
+                     str(out), "--report", str(report), "--clean", "0.5", "--frame-step", "2",
+                     "--new-action", "--every-frame", "--quiet"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    data = json.loads(report.read_text())
+    chain = data["armatures"]["Chain"]
+    assert data["frame_step"] == 2 and data["frames"] == 2 * PERIOD
+    assert data["file_size"] == out.stat().st_size
+    assert 0 < chain["keys"] < chain["keys_before_clean"] == 2 * PERIOD * N_BONES * 4
+    assert chain["curves"] == N_BONES * 4 and chain["cycles_written"] == 0
+    assert 0 < chain["max_angle_error"] <= math.radians(0.5) + 1e-6
+    assert chain["action"] == f"Chain bake 1-{4 * PERIOD}"
+    assert f"{chain['keys']} keys on {chain['curves']} curves" in line
+    assert f"file {data['file_size'] / 1024:.0f} KB" in line
+    for bad, why in ((["--clean", "-1"], "bad --clean"), (["--frame-step", "0"],
+                                                          "bad --frame-step")):
+        assert cli.main(["bake", str(src), *bad]) == EXIT_USAGE
+        assert why in capsys.readouterr().err
