@@ -347,3 +347,23 @@ def test_the_command_line_takes_the_key_options_and_reports_them(tmp_path, capsy
                                                           "bad --frame-step")):
         assert cli.main(["bake", str(src), *bad]) == EXIT_USAGE
         assert why in capsys.readouterr().err
+
+
+def test_the_panel_draws_the_bake_options_and_the_last_bakes_keys():
+    from test_panel import Recorder
+
+    from coupled_spine_addon.ui import panels
+
+    obj, _goal = make_chain()
+    log = []
+    panels.draw_bake_status(Recorder(log), obj)
+    drawn = {name for what, name in log if what == "prop"}
+    assert {"every_frame", "clean", "clean_angle", "frame_step", "new_action"} <= drawn
+    bake.bake(bpy.context.scene, [obj], 1, PERIOD, clean_angle=math.radians(1.0))
+    log = []
+    panels.draw_bake_status(Recorder(log), obj)
+    texts = [text for what, text in log if what == "label"]
+    status = obj.coupled_spine_bake
+    assert f"{status.keys} keys on {status.curves} curves ({status.keys_before_clean} before " \
+        "Clean)" in texts
+    assert any(t.startswith("Largest angle to the solved pose") for t in texts)
