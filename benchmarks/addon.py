@@ -455,7 +455,8 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     if trace:
         tracemalloc.start()
     start, cpu = time.perf_counter(), time.process_time()
-    report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance)
+    # Every frame keyed: the memory measured is compared with the keys' growth.
+    report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance, every_frame=True)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
