@@ -60,6 +60,9 @@ _ADDS = 4  # the most violated rows that join the predictor's working set per it
 #: from there ended 1e-3 to 0.3 past a row.
 _ILL = 1e-6
 _DIVERGE = 10.0  # the predictor gives up once its largest violation is this many times its least
+#: The compiled kernel's :func:`exact_step` (same arguments and result), if installed by
+#: :func:`solver.kernel.attach_step`; ``None`` (the default): this module's numpy code.
+compiled_step: Callable[..., ExactStep] | None = None
 
 
 @dataclass(frozen=True)
@@ -679,6 +682,9 @@ def exact_step(
         The step, with each level's working set (the next iteration's seeds), the step once
         each level was solved (``partial``) and what the active sets did.
     """
+    if compiled_step is not None:
+        return compiled_step(levels, basis, dq0, damping, rows, joint_space, rank_tol, band,
+                             seeds, cap, predict)
     r = basis.shape[1]
     AB = rows.AB
     cap = 4 * r + 20 if cap is None else cap

@@ -5,8 +5,9 @@ Run with a Python that has the pinned ``ziglang`` (``.venv/build``, see ``tools/
     python tools/build_kernel.py build [--targets linux-x64 ...]
     python tools/build_kernel.py cross --zig-python .venv/build/bin/python
 
-``build`` compiles ``solver/kernel/kernel.c`` into ``solver/kernel/bin/<platform>/`` with zig cc
-(skipped where the library is newer than its sources).  ``cross`` (run with the solver's
+``build`` compiles ``solver/kernel/kernel.c`` and ``step.c`` into
+``solver/kernel/bin/<platform>/`` with zig cc (skipped where the library is newer than its
+sources).  ``cross`` (run with the solver's
 Python: it needs numpy) writes the parity cases of ``tests/solver/kernel_cases.py`` evaluated
 by the numpy path, builds the C parity driver ``tests/solver/kernel_driver.c`` with the kernel
 for linux-arm64 and windows-x64, runs it under ``qemu-aarch64`` and ``wine``, checks the
@@ -28,7 +29,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 KERNEL = REPO / "solver" / "kernel"
-SOURCES = (KERNEL / "kernel.c", KERNEL / "kernel.h")
+SOURCES = (KERNEL / "kernel.c", KERNEL / "step.c", KERNEL / "kernel.h")
+C_SOURCES = tuple(str(source) for source in SOURCES if source.suffix == ".c")
 DRIVER = REPO / "tests" / "solver" / "kernel_driver.c"
 BIN = KERNEL / "bin"
 LIBRARY_NAME = "coupled_spine_kernel"
@@ -44,7 +46,8 @@ TARGETS = {
 }
 #: The test drivers' targets: static, so that qemu-user and wine need nothing installed.
 DRIVER_TARGETS = {"linux-arm64": "aarch64-linux-musl", "windows-x64": "x86_64-windows-gnu"}
-EXPORTS = ("cs_abi_version", "cs_forward", "cs_point_jacobians", "cs_tasks", "cs_world_frames")
+EXPORTS = ("cs_abi_version", "cs_exact_step", "cs_forward", "cs_point_jacobians", "cs_tasks",
+           "cs_world_frames")
 #: Strict C11, warnings as errors, no contraction into fused multiply-adds (every platform
 #: rounds as numpy does), only the declared functions exported.
 FLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off",
@@ -79,7 +82,7 @@ def build(platform: str, python: str, force: bool = False) -> tuple[Path, bool]:
     with tempfile.TemporaryDirectory() as scratch:  # (Windows also writes .lib and .pdb)
         built = Path(scratch) / out.name
         pic = () if platform.startswith("windows") else ("-fPIC",)
-        zig(python, *FLAGS, *pic, "-shared", "-s", "-target", target, str(SOURCES[0]), "-o",
+        zig(python, *FLAGS, *pic, "-shared", "-s", "-target", target, *C_SOURCES, "-o",
             str(built), *(() if platform.startswith("windows") else ("-lm",)))
         shutil.move(built, out)
     return out, True
@@ -91,7 +94,7 @@ def build_driver(platform: str, python: str, directory: Path) -> Path:
     the platform's C library)."""
     windows = platform.startswith("windows")
     out = directory / ("kernel_driver" + (".exe" if windows else ""))
-    linked = ("-DCS_DRIVER_LOADS_LIBRARY",) if windows else (str(SOURCES[0]), "-lm")
+    linked = ("-DCS_DRIVER_LOADS_LIBRARY",) if windows else (*C_SOURCES, "-lm")
     zig(python, *FLAGS, "-I", str(KERNEL), "-target", DRIVER_TARGETS[platform], str(DRIVER),
         *linked, "-o", str(out))
     return out
@@ -259,7 +262,7 @@ def run_native(python: str, directory: Path, cases: Path) -> str:
     """This machine's own driver (linux-x64), the reference for the emulated runs."""
     driver = directory / "kernel_driver"
     zig(python, *FLAGS, "-I", str(KERNEL), "-target", "x86_64-linux-musl", str(DRIVER),
-        str(SOURCES[0]), "-o", str(driver), "-lm")
+        *C_SOURCES, "-o", str(driver), "-lm")
     done = subprocess.run([str(driver), str(cases)], capture_output=True, text=True)
     lines = done.stdout.strip().splitlines()
     summary = lines[-1] if lines else done.stderr.strip()

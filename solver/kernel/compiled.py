@@ -17,7 +17,7 @@ from ..skeleton import Kinematics, Skeleton
 from ..tasks import ComTask, OrientationTask, PositionTask, Task
 
 #: The kernel's return codes (``kernel.h``).
-OK, BAD_SIZE, NO_MASS = 0, -1, -2
+OK, BAD_SIZE, NO_MASS, NO_MEMORY = 0, -1, -2, -3
 POSITION, ORIENTATION, COM = 0, 1, 2
 TASK_INTS, TASK_DOUBLES = 6, 12
 
@@ -37,6 +37,11 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
     library.cs_point_jacobians.restype = _INT
     library.cs_tasks.argtypes = [_POINTER] * 3 + [_INT] + [_POINTER] * 2 + [_INT] + [_POINTER] * 2
     library.cs_tasks.restype = _INT
+    library.cs_exact_step.argtypes = (
+        [_INT, _POINTER, _INT, _INT, _INT, _INT] + [_POINTER] * 10
+        + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT]
+    )
+    library.cs_exact_step.restype = _INT
     return library
 
 

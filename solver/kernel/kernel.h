@@ -23,7 +23,8 @@
  *                    and the subtree's mass (1)
  *   com[4]           the world centre of mass (3) and the total mass (1)
  *
- * Return codes: CS_OK, CS_BAD_SIZE (a size or index out of range), CS_NO_MASS (a centre of
+ * Return codes: CS_OK, CS_BAD_SIZE (a size or index out of range), CS_NO_MEMORY (scratch
+ * memory of cs_exact_step refused), CS_NO_MASS (a centre of
  * mass asked of a massless skeleton).
  */
 #ifndef COUPLED_SPINE_KERNEL_H
@@ -36,11 +37,12 @@
 #endif
 
 /* Bumped whenever a signature, a packed layout or a meaning changes. */
-#define CS_ABI_VERSION 1
+#define CS_ABI_VERSION 2
 
 #define CS_OK 0
 #define CS_BAD_SIZE -1
 #define CS_NO_MASS -2
+#define CS_NO_MEMORY -3
 
 #define CS_KINEMATICS_SIZE(nj, nd) (16 * (nj) + 3 * (nd) + 4)
 
@@ -87,6 +89,32 @@ CS_EXPORT int cs_point_jacobians(const int *ints, const double *doubles, const d
 CS_EXPORT int cs_tasks(const int *ints, const double *doubles, const double *kin, int nt,
                        const int *spec_ints, const double *spec_doubles, int rows, double *err,
                        double *jac);
+
+/* One exact prioritized step (solver/active_set.py's exact_step, step.c), branch for branch.
+ *   nl levels of level_rows[nl] rows: their stacked weighted Jacobian jac[rows*n] and clamped
+ *   targets target[rows]; basis[n*r] (row-major) and dq0[n] of the equalities; damping[nl];
+ *   bands[nl] (NULL: none; NaN: none for that level); the hard rows A[m*n], AB[m*r], b[m],
+ *   the first `user` of them user rows; joint_space[n] or NULL; rank_tol; cap (< 0: 4 r + 20);
+ *   predict (0: the primal method alone); seeds: seed_counts[nl] (NULL: none) rows each,
+ *   concatenated in seeds.
+ * Out: dq[n], partial[nl*n] (dq once each level is solved), ranks[nl], each level's working
+ *   set (working_counts[nl], concatenated in working, capacity nl*m), stats[5] = changes,
+ *   capped, predictor iterations, recovered rows, active rows; recovered[m], active[m].
+ * work[work_size]: scratch memory the caller keeps between calls (NULL, or too small: the
+ *   rest is allocated per call); CS_STEP_WORK(n, r, m, rows) doubles always suffice. */
+#define CS_STEP_WORK(n, r, m, rows)                                                      \
+    (6 * (m) * (r) + 4 * (m) * (m) + 2 * (r) * (r) + 4 * (rows) * (r) + 100 * ((m) + (r) + (n)) + \
+     65536)
+
+CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, int user,
+                            const double *jac, const double *target, const double *basis,
+                            const double *dq0, const double *damping, const double *bands,
+                            const double *A, const double *AB, const double *b,
+                            const double *joint_space, double rank_tol, int cap, int predict,
+                            const int *seed_counts, const int *seeds, double *dq,
+                            double *partial, int *ranks, int *working_counts, int *working,
+                            int *stats, int *recovered, int *active, double *work,
+                            int work_size);
 
 #ifdef __cplusplus
 }

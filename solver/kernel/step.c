@@ -1,0 +1,1404 @@
+/* The exact prioritized step of solver/active_set.py in C (cs_exact_step, see kernel.h).
+ *
+ * The same algorithm, branch for branch: per level the damped model from a singular value
+ * decomposition (one-sided Jacobi here, LAPACK's divide and conquer there: the same values to
+ * round-off, so the same rank), the primal-dual predictor, the dual method of Goldfarb and
+ * Idnani, the primal active set, the cut back; then the level's task value pinned.  The pins
+ * are kept as orthonormal rows Q (P = I - Q^T Q, as numpy's P = I - sum V_r^T V_r), so a
+ * projection costs 2 r |Q| instead of r^2.  Thresholds are those of active_set.py. */
+#include <float.h>
+#include <math.h>
+#include <setjmp.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "kernel.h"
+
+#define FLOOR 1e-3
+#define RECOVER 1e-9
+#define BLOCK 1e-9
+#define DEPENDENT 1e-9
+#define SHORT 1e-9
+#define RELAX 1e-10
+#define PREDICT_CAP 12
+#define ROUND 1e-10
+#define CROSSED 1e-8
+#define ADDS 4
+#define ILL 1e-6
+#define DIVERGE 10.0
+
+/* ---- scratch memory: a stack of chunks, released to a mark ---- */
+
+typedef struct Chunk {
+    struct Chunk *prev;
+    size_t size, used;
+    int owned; /* malloc'ed here (else the caller's workspace) */
+    double *data;
+} Chunk;
+
+typedef struct {
+    Chunk *top;
+    jmp_buf fail;
+} Arena;
+
+typedef struct {
+    Chunk *top;
+    size_t used;
+} Mark;
+
+static double *take(Arena *a, size_t n) {
+    if (n == 0) n = 1;
+    if (!a->top || a->top->used + n > a->top->size) {
+        size_t size = n > ((size_t)1 << 16) ? n : ((size_t)1 << 16);
+        Chunk *c = malloc(sizeof(Chunk) + size * sizeof(double));
+        if (!c) longjmp(a->fail, 1);
+        c->data = (double *)(c + 1);
+        c->owned = 1;
+        c->prev = a->top;
+        c->size = size;
+        c->used = 0;
+        a->top = c;
+    }
+    double *p = a->top->data + a->top->used;
+    a->top->used += n;
+    return p;
+}
+
+static int *take_ints(Arena *a, size_t n) { return (int *)take(a, (n + 1) / 2); }
+
+static Mark mark(const Arena *a) {
+    Mark m = {a->top, a->top ? a->top->used : 0};
+    return m;
+}
+
+static void release(Arena *a, Mark m) {
+    while (a->top != m.top) {
+        Chunk *prev = a->top->prev;
+        if (a->top->owned) free(a->top);
+        a->top = prev;
+    }
+    if (a->top) a->top->used = m.used;
+}
+
+/* ---- small dense linear algebra ---- */
+
+/* (Four partial sums, as a vectorised BLAS sums: the latency of one chain of additions
+ * would bound every product.) */
+static double dot(const double *a, const double *b, int n) {
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        s0 += a[i] * b[i];
+        s1 += a[i + 1] * b[i + 1];
+        s2 += a[i + 2] * b[i + 2];
+        s3 += a[i + 3] * b[i + 3];
+    }
+    for (; i < n; ++i) s0 += a[i] * b[i];
+    return (s0 + s2) + (s1 + s3);
+}
+
+/* y += t x */
+static void axpy(double t, const double *x, double *y, int n) {
+    for (int i = 0; i < n; ++i) y[i] += t * x[i];
+}
+
+/* A row-major matrix by its nonzero entries (the hard rows in reduced coordinates and the
+ * equalities' basis are mostly zeros: a box row is one dof's row of the basis). */
+typedef struct {
+    int rows, cols;
+    int *start, *col; /* start[rows + 1] */
+    double *val;
+} Sparse;
+
+static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s) {
+    size_t nnz = 0;
+    for (size_t i = 0; i < (size_t)rows * cols; ++i) nnz += M[i] != 0.0;
+    s->rows = rows;
+    s->cols = cols;
+    s->start = take_ints(ar, rows + 1);
+    s->col = take_ints(ar, nnz);
+    s->val = take(ar, nnz);
+    int k = 0;
+    for (int i = 0; i < rows; ++i) {
+        s->start[i] = k;
+        for (int j = 0; j < cols; ++j) {
+            double v = M[(size_t)i * cols + j];
+            if (v != 0.0) {
+                s->col[k] = j;
+                s->val[k++] = v;
+            }
+        }
+    }
+    s->start[rows] = k;
+}
+
+/* out[rows] = M x */
+static void sparse_times(const Sparse *s, const double *x, double *out) {
+    for (int i = 0; i < s->rows; ++i) {
+        double t = 0.0;
+        for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * x[s->col[p]];
+        out[i] = t;
+    }
+}
+
+/* y[cols] += t * row i of M */
+static void sparse_row_axpy(const Sparse *s, int i, double t, double *y) {
+    for (int p = s->start[i]; p < s->start[i + 1]; ++p) y[s->col[p]] += t * s->val[p];
+}
+
+/* The thin singular value decomposition M = U diag(s) Vt of a row-major k x r matrix by
+ * one-sided Jacobi rotations of its rows; U is k x k (row-major), Vt k x r (rows of unit
+ * norm where s > 0), s sorted descending. */
+static void svd(Arena *ar, const double *M, int k, int r, double *U, double *s, double *Vt) {
+    Mark mk = mark(ar);
+    double *G = take(ar, (size_t)k * r), *Uc = take(ar, (size_t)k * k);
+    memcpy(G, M, sizeof(double) * k * r);
+    for (int i = 0; i < k * k; ++i) Uc[i] = 0.0;
+    for (int i = 0; i < k; ++i) Uc[i * k + i] = 1.0; /* Uc: row i is U's column i */
+    for (int sweep = 0; sweep < 80; ++sweep) {
+        int rotated = 0;
+        for (int p = 0; p < k; ++p)
+            for (int q = p + 1; q < k; ++q) {
+                double *gp = G + (size_t)p * r, *gq = G + (size_t)q * r;
+                double alpha = dot(gp, gp, r), beta = dot(gq, gq, r), gamma = dot(gp, gq, r);
+                if (gamma == 0.0 || fabs(gamma) <= DBL_EPSILON * sqrt(alpha * beta)) continue;
+                rotated = 1;
+                double zeta = (beta - alpha) / (2.0 * gamma);
+                double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                double c = 1.0 / sqrt(1.0 + t * t), sn = c * t;
+                for (int i = 0; i < r; ++i) {
+                    double a = gp[i], b = gq[i];
+                    gp[i] = c * a - sn * b;
+                    gq[i] = sn * a + c * b;
+                }
+                double *up = Uc + (size_t)p * k, *uq = Uc + (size_t)q * k;
+                for (int i = 0; i < k; ++i) {
+                    double a = up[i], b = uq[i];
+                    up[i] = c * a - sn * b;
+                    uq[i] = sn * a + c * b;
+                }
+            }
+        if (!rotated) break;
+    }
+    int *order = take_ints(ar, k);
+    double *norms = take(ar, k);
+    for (int i = 0; i < k; ++i) {
+        norms[i] = sqrt(dot(G + (size_t)i * r, G + (size_t)i * r, r));
+        order[i] = i;
+    }
+    for (int i = 1; i < k; ++i) { /* insertion sort, descending (stable) */
+        int o = order[i], j = i;
+        while (j > 0 && norms[order[j - 1]] < norms[o]) {
+            order[j] = order[j - 1];
+            --j;
+        }
+        order[j] = o;
+    }
+    for (int i = 0; i < k; ++i) {
+        int o = order[i];
+        s[i] = norms[o];
+        for (int j = 0; j < r; ++j) Vt[(size_t)i * r + j] = s[i] > 0.0 ? G[(size_t)o * r + j] / s[i] : 0.0;
+        for (int j = 0; j < k; ++j) U[(size_t)j * k + i] = Uc[(size_t)o * k + j];
+    }
+    release(ar, mk);
+}
+
+/* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
+ * more than DEPENDENT of its diagonal (numpy reads the lower triangle). */
+static int cholesky_ok(Arena *ar, const double *S, int k, int ld) {
+    if (k == 0) return 1;
+    Mark mk = mark(ar);
+    double *L = take(ar, (size_t)k * k);
+    int ok = 1;
+    for (int j = 0; j < k && ok; ++j) {
+        double d = S[(size_t)j * ld + j];
+        for (int q = 0; q < j; ++q) d -= L[(size_t)j * k + q] * L[(size_t)j * k + q];
+        if (!(d > 0.0)) {
+            ok = 0;
+            break;
+        }
+        double root = sqrt(d);
+        L[(size_t)j * k + j] = root;
+        if (!(root * root > DEPENDENT * S[(size_t)j * ld + j])) ok = 0;
+        for (int i = j + 1; i < k; ++i) {
+            double v = S[(size_t)i * ld + j];
+            for (int q = 0; q < j; ++q) v -= L[(size_t)i * k + q] * L[(size_t)j * k + q];
+            L[(size_t)i * k + j] = v / root;
+        }
+    }
+    release(ar, mk);
+    return ok;
+}
+
+/* Which rows of a Gram matrix to keep so the kept ones are independent (active_set's
+ * _independent_rows: Schur complements, pivot > DEPENDENT * diagonal). */
+static void independent_rows(Arena *ar, const double *S, int k, int ld, unsigned char *keep) {
+    Mark mk = mark(ar);
+    double *C = take(ar, (size_t)k * k), *col = take(ar, k), *row = take(ar, k);
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < k; ++j) C[(size_t)i * k + j] = S[(size_t)i * ld + j];
+    for (int q = 0; q < k; ++q) {
+        double pivot = C[(size_t)q * k + q], diag = S[(size_t)q * ld + q];
+        keep[q] = 0;
+        if (diag > 0.0 && pivot > DEPENDENT * diag) {
+            keep[q] = 1;
+            for (int i = 0; i < k; ++i) {
+                col[i] = C[(size_t)i * k + q];
+                row[i] = C[(size_t)q * k + i] / pivot;
+            }
+            for (int i = 0; i < k; ++i)
+                for (int j = 0; j < k; ++j) C[(size_t)i * k + j] -= col[i] * row[j];
+        }
+    }
+    release(ar, mk);
+}
+
+/* x = S^-1 v for a k x k matrix (leading dimension ld): LU with partial pivoting, or the
+ * minimum-norm least-squares solution (singular values below eps k s_max left out) when a
+ * pivot is exactly zero, as numpy.linalg.solve and its lstsq fallback. */
+static void solve(Arena *ar, const double *S, int k, int ld, const double *v, double *x) {
+    if (k == 0) return;
+    Mark mk = mark(ar);
+    double *A = take(ar, (size_t)k * k), *b = take(ar, k);
+    for (int i = 0; i < k; ++i) {
+        for (int j = 0; j < k; ++j) A[(size_t)i * k + j] = S[(size_t)i * ld + j];
+        b[i] = v[i];
+    }
+    int singular = 0;
+    for (int c = 0; c < k; ++c) {
+        int p = c;
+        for (int i = c + 1; i < k; ++i)
+            if (fabs(A[(size_t)i * k + c]) > fabs(A[(size_t)p * k + c])) p = i;
+        if (A[(size_t)p * k + c] == 0.0) {
+            singular = 1;
+            break;
+        }
+        if (p != c) {
+            for (int j = 0; j < k; ++j) {
+                double t = A[(size_t)c * k + j];
+                A[(size_t)c * k + j] = A[(size_t)p * k + j];
+                A[(size_t)p * k + j] = t;
+            }
+            double t = b[c];
+            b[c] = b[p];
+            b[p] = t;
+        }
+        for (int i = c + 1; i < k; ++i) {
+            double f = A[(size_t)i * k + c] / A[(size_t)c * k + c];
+            if (f == 0.0) continue;
+            for (int j = c + 1; j < k; ++j) A[(size_t)i * k + j] -= f * A[(size_t)c * k + j];
+            b[i] -= f * b[c];
+        }
+    }
+    if (!singular) {
+        for (int i = k - 1; i >= 0; --i) {
+            double t = b[i];
+            for (int j = i + 1; j < k; ++j) t -= A[(size_t)i * k + j] * x[j];
+            x[i] = t / A[(size_t)i * k + i];
+        }
+    } else {
+        double *B = take(ar, (size_t)k * k), *U = take(ar, (size_t)k * k), *s = take(ar, k);
+        double *Vt = take(ar, (size_t)k * k);
+        for (int i = 0; i < k; ++i)
+            for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = S[(size_t)i * ld + j];
+        svd(ar, B, k, k, U, s, Vt);
+        double cut = DBL_EPSILON * k * s[0];
+        for (int j = 0; j < k; ++j) x[j] = 0.0;
+        for (int i = 0; i < k; ++i) {
+            if (!(s[i] > cut)) continue;
+            double t = 0.0;
+            for (int j = 0; j < k; ++j) t += U[(size_t)j * k + i] * v[j];
+            axpy(t / s[i], Vt + (size_t)i * k, x, k);
+        }
+    }
+    release(ar, mk);
+}
+
+/* ---- one level's QP (active_set._LevelQP) ---- */
+
+typedef struct {
+    Arena *ar;
+    int r, m;
+    const double *AB;   /* m x r */
+    const Sparse *ABs;  /* AB by its nonzeros, for AB y */
+    const double *Q;    /* nq x r: the pins (P = I - Q^T Q); nq == 0: P is None */
+    int nq;
+    const double *zu;   /* r */
+    int identity;       /* H^-1 = I (the joint-space level) */
+    int rank;
+    const double *Vr, *c;
+    double null_;
+    double *AP, *HA;    /* m x r: rows within P and their H^-1 images, once known */
+    unsigned char *known, *shrt;
+    double *tq;         /* scratch, r */
+    int *slot, *order;  /* each known row's place in G, and the rows by place */
+    double *G;          /* m x m: G[slot i][slot j] = AP_i . HA_j among the known rows */
+    int nc;
+} QP;
+
+static void project(const QP *qp, double *x) {
+    int r = qp->r;
+    for (int k = 0; k < qp->nq; ++k) qp->tq[k] = dot(qp->Q + (size_t)k * r, x, r);
+    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, x, r);
+}
+
+static void qp_row(const QP *qp, int i, double *out) {
+    memcpy(out, qp->AB + (size_t)i * qp->r, sizeof(double) * qp->r);
+    project(qp, out);
+}
+
+static void qp_hinv(const QP *qp, const double *a, double *out) {
+    int r = qp->r;
+    if (qp->identity) {
+        memcpy(out, a, sizeof(double) * r);
+        return;
+    }
+    for (int k = 0; k < qp->rank; ++k) qp->tq[k] = qp->c[k] * dot(qp->Vr + (size_t)k * r, a, r);
+    for (int i = 0; i < r; ++i) out[i] = a[i] / qp->null_;
+    for (int k = 0; k < qp->rank; ++k) axpy(-qp->tq[k], qp->Vr + (size_t)k * r, out, r);
+}
+
+/* Rows W within P and their H^-1 images, computed once per level; whether a new one is
+ * (nearly) outside this level's freedom. */
+static int qp_cache(QP *qp, const int *W, int n) {
+    int r = qp->r, any = 0;
+    for (int q = 0; q < n; ++q) {
+        int i = W[q];
+        if (qp->known[i]) continue;
+        double *a = qp->AP + (size_t)i * r;
+        qp_row(qp, i, a);
+        qp_hinv(qp, a, qp->HA + (size_t)i * r);
+        qp->known[i] = 1;
+        qp->shrt[i] = dot(a, a, r) < SHORT * SHORT;
+        any |= qp->shrt[i];
+        int k = qp->nc++, m = qp->m;
+        qp->slot[i] = k;
+        qp->order[k] = i;
+        for (int s = 0; s <= k; ++s) {
+            int j = qp->order[s];
+            qp->G[(size_t)k * m + s] = dot(a, qp->HA + (size_t)j * r, r);
+            qp->G[(size_t)s * m + k] = dot(qp->AP + (size_t)j * r, qp->HA + (size_t)i * r, r);
+        }
+    }
+    return any;
+}
+
+/* AP_i . HA_j of two known rows. */
+static double cached(const QP *qp, int i, int j) {
+    return qp->G[(size_t)qp->slot[i] * qp->m + qp->slot[j]];
+}
+
+/* out[m] = AB y */
+static void ab_times(const QP *qp, const double *y, double *out) { sparse_times(qp->ABs, y, out); }
+
+/* Order-keeping de-duplication of n rows into out; returns the count. */
+static int unique(const int *W, int n, int *out) {
+    int k = 0;
+    for (int q = 0; q < n; ++q) {
+        int dup = 0;
+        for (int j = 0; j < k && !dup; ++j) dup = out[j] == W[q];
+        if (!dup) out[k++] = W[q];
+    }
+    return k;
+}
+
+/* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j. */
+static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
+    for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j) S[(size_t)i * ld + j] = cached(qp, W[i], W[j]);
+}
+
+static void compress_square(double *S, int n, int ld, const unsigned char *keep) {
+    int a = 0;
+    for (int i = 0; i < n; ++i) {
+        if (!keep[i]) continue;
+        int b = 0;
+        for (int j = 0; j < n; ++j)
+            if (keep[j]) S[(size_t)a * ld + b++] = S[(size_t)i * ld + j];
+        ++a;
+    }
+}
+
+static int compress_ints(int *W, int n, const unsigned char *keep) {
+    int a = 0;
+    for (int i = 0; i < n; ++i)
+        if (keep[i]) W[a++] = W[i];
+    return a;
+}
+
+static int compress_doubles(double *v, int n, const unsigned char *keep) {
+    int a = 0;
+    for (int i = 0; i < n; ++i)
+        if (keep[i]) v[a++] = v[i];
+    return a;
+}
+
+static double tolerance(double slack) { return ROUND * (1.0 + fabs(slack)); }
+
+/* y = zu - sum mu_j HA[W_j] */
+static void from_multipliers(const QP *qp, const int *W, int n, const double *mu, double *y) {
+    memcpy(y, qp->zu, sizeof(double) * qp->r);
+    for (int j = 0; j < n; ++j) axpy(-mu[j], qp->HA + (size_t)W[j] * qp->r, y, qp->r);
+}
+
+static int same_set(const int *a, int na, const int *b, int nb) {
+    if (na != nb) return 0;
+    for (int i = 0; i < na; ++i) {
+        int found = 0;
+        for (int j = 0; j < nb && !found; ++j) found = a[i] == b[j];
+        if (!found) return 0;
+    }
+    return 1;
+}
+
+typedef struct {
+    int found, iterations;
+    int nW, nbest, ndual;
+    int *W, *best, *dual; /* capacity m each */
+    double *y, *left;     /* when found */
+} Prediction;
+
+/* The primal-dual predictor (_LevelQP._predict). */
+static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, int adds,
+                    Prediction *out) {
+    Arena *ar = qp->ar;
+    int m = qp->m, r = qp->r;
+    Mark mk = mark(ar);
+    int *W = take_ints(ar, m), *next = take_ints(ar, m), *violated = take_ints(ar, m);
+    int *seen = take_ints(ar, (size_t)m * (PREDICT_CAP + 1)), seen_n[PREDICT_CAP + 1];
+    int nseen = 0;
+    double *S = take(ar, (size_t)m * m), *rhs = take(ar, m), *mu = take(ar, m);
+    double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m);
+    unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    int nW = unique(seeds, nseeds, W);
+    double least = INFINITY, growth = INFINITY;
+    out->found = 0;
+    out->nbest = unique(seeds, nseeds, out->best);
+    out->ndual = 0;
+    int it = 0;
+    while (it < PREDICT_CAP) {
+        ++it;
+        memcpy(seen + (size_t)nseen * m, W, sizeof(int) * nW);
+        seen_n[nseen++] = nW;
+        if (qp_cache(qp, W, nW)) {
+            for (int q = 0; q < nW; ++q) keep[q] = !qp->shrt[W[q]];
+            nW = compress_ints(W, nW, keep);
+        }
+        if (nW) {
+            gram(qp, W, nW, S, m);
+            if (!cholesky_ok(ar, S, nW, m)) {
+                independent_rows(ar, S, nW, m, keep);
+                compress_square(S, nW, m, keep);
+                nW = compress_ints(W, nW, keep);
+            }
+            for (int q = 0; q < nW; ++q)
+                rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+            solve(ar, S, nW, m, rhs, mu);
+            from_multipliers(qp, W, nW, mu, y);
+        } else {
+            memcpy(y, qp->zu, sizeof(double) * r);
+        }
+        ab_times(qp, y, moved);
+        for (int i = 0; i < m; ++i) over[i] = qp->shrt[i] ? -INFINITY : moved[i] - slack[i];
+        for (int q = 0; q < nW; ++q) over[W[q]] = -INFINITY;
+        int nv = 0;
+        for (int i = 0; i < m; ++i)
+            if (over[i] > tolerance(slack[i])) violated[nv++] = i;
+        int all_positive = 1, all_nonnegative = 1;
+        for (int q = 0; q < nW; ++q) {
+            all_positive &= mu[q] > 0.0;
+            all_nonnegative &= mu[q] >= 0.0;
+        }
+        if (all_positive) {
+            if (!nv) {
+                out->found = 1;
+                out->nW = out->nbest = out->ndual = nW;
+                memcpy(out->W, W, sizeof(int) * nW);
+                memcpy(out->best, W, sizeof(int) * nW);
+                memcpy(out->dual, W, sizeof(int) * nW);
+                memcpy(out->y, y, sizeof(double) * r);
+                for (int i = 0; i < m; ++i) out->left[i] = slack[i] - moved[i];
+                out->iterations = it;
+                release(ar, mk);
+                return;
+            }
+            out->ndual = nW;
+            memcpy(out->dual, W, sizeof(int) * nW);
+        } else if (all_nonnegative) {
+            out->ndual = nW;
+            memcpy(out->dual, W, sizeof(int) * nW);
+        }
+        int nkept = 0;
+        for (int q = 0; q < nW; ++q)
+            if (mu[q] > 0.0) next[nkept++] = W[q];
+        double worst = 0.0;
+        for (int q = 0; q < nv; ++q)
+            if (q == 0 || over[violated[q]] > worst) worst = over[violated[q]];
+        if (worst > DIVERGE * growth) break;
+        if (worst <= least) {
+            least = worst;
+            out->nbest = nkept;
+            memcpy(out->best, next, sizeof(int) * nkept);
+        }
+        if (worst > 0.0 && worst < growth) growth = worst;
+        /* the `adds` most violated join, most violated first (ties: lower row first) */
+        for (int q = 1; q < nv; ++q) {
+            int v = violated[q], j = q;
+            while (j > 0 && over[violated[j - 1]] < over[v]) {
+                violated[j] = violated[j - 1];
+                --j;
+            }
+            violated[j] = v;
+        }
+        int n = nkept;
+        for (int q = 0; q < nv && q < adds; ++q) next[n++] = violated[q];
+        memcpy(W, next, sizeof(int) * n);
+        nW = n;
+        int cycle = 0;
+        for (int s = 0; s < nseen && !cycle; ++s)
+            cycle = same_set(W, nW, seen + (size_t)s * m, seen_n[s]);
+        if (cycle) break;
+    }
+    out->iterations = it;
+    release(ar, mk);
+}
+
+/* The dual multipliers' start (_LevelQP._dual_start): W filtered in place; returns its size,
+ * mu and S (ld m) filled. */
+static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, double *mu,
+                      double *S) {
+    Arena *ar = qp->ar;
+    int m = qp->m, r = qp->r;
+    if (!nW) return 0;
+    Mark mk = mark(ar);
+    unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    double *rhs = take(ar, m);
+    gram(qp, W, nW, S, m);
+    if (!cholesky_ok(ar, S, nW, m)) {
+        independent_rows(ar, S, nW, m, keep);
+        compress_square(S, nW, m, keep);
+        nW = compress_ints(W, nW, keep);
+    }
+    for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+    if (fresh) {
+        solve(ar, S, nW, m, rhs, mu);
+        release(ar, mk);
+        return nW;
+    }
+    for (int round = 0; round < 2; ++round) {
+        solve(ar, S, nW, m, rhs, mu);
+        int ok = 1;
+        for (int q = 0; q < nW; ++q) {
+            keep[q] = mu[q] >= 0.0;
+            ok &= keep[q];
+        }
+        if (ok) {
+            release(ar, mk);
+            return nW;
+        }
+        compress_square(S, nW, m, keep);
+        compress_doubles(rhs, nW, keep);
+        nW = compress_ints(W, nW, keep);
+    }
+    release(ar, mk);
+    return 0;
+}
+
+/* The dual active set of Goldfarb and Idnani (_LevelQP._dual); W (capacity m) in: the
+ * start, out: the working set; returns whether it ended at the KKT point. */
+static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double *y,
+                int *changes_out) {
+    Arena *ar = qp->ar;
+    int m = qp->m, r = qp->r;
+    Mark mk = mark(ar);
+    double *S = take(ar, (size_t)m * m), *mu = take(ar, m + 1), *over = take(ar, m);
+    double *v = take(ar, m), *rr = take(ar, m), *z = take(ar, r), *abz = take(ar, m);
+    double *left = take(ar, m);
+    unsigned char *inW = (unsigned char *)take_ints(ar, m);
+    unsigned char *implied = (unsigned char *)take_ints(ar, m);
+    unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    int *tmp = take_ints(ar, m);
+    int nW = unique(W, *nW_io, tmp);
+    memcpy(W, tmp, sizeof(int) * nW);
+    qp_cache(qp, W, nW);
+    for (int q = 0; q < nW; ++q) keep[q] = !qp->shrt[W[q]];
+    nW = compress_ints(W, nW, keep);
+    int changes = 0, done = 0;
+    for (int round = 0; round < 3; ++round) {
+        nW = dual_start(qp, W, nW, slack, 0, mu, S);
+        if (nW)
+            from_multipliers(qp, W, nW, mu, y);
+        else
+            memcpy(y, qp->zu, sizeof(double) * r);
+        ab_times(qp, y, over);
+        for (int i = 0; i < m; ++i) {
+            over[i] -= slack[i];
+            inW[i] = 0;
+            implied[i] = 0;
+        }
+        for (int q = 0; q < nW; ++q) {
+            over[W[q]] = 0.0;
+            inW[W[q]] = 1;
+        }
+        int count = 0;
+        for (int i = 0; i < m; ++i) count += over[i] > tolerance(slack[i]) && !inW[i] && !qp->shrt[i];
+        if (count > cap - changes) goto stop;
+        for (;;) {
+            int p = -1;
+            double best = -INFINITY;
+            for (int i = 0; i < m; ++i) {
+                double cand = inW[i] || qp->shrt[i] || implied[i] ? -INFINITY
+                                                                   : over[i] - tolerance(slack[i]);
+                if (p < 0 || cand > best) {
+                    best = cand;
+                    p = i;
+                }
+            }
+            if (!(best > 0.0)) break;
+            if (changes >= cap) goto stop;
+            qp_cache(qp, &p, 1);
+            if (qp->shrt[p]) goto stop;
+            const double *a = qp->AP + (size_t)p * r, *ha = qp->HA + (size_t)p * r;
+            double whole = dot(a, ha, r), mu_p = 0.0;
+            for (;;) {
+                memcpy(z, ha, sizeof(double) * r);
+                if (nW) {
+                    for (int q = 0; q < nW; ++q) v[q] = dot(qp->HA + (size_t)W[q] * r, a, r);
+                    solve(ar, S, nW, m, v, rr);
+                    for (int q = 0; q < nW; ++q) axpy(-rr[q], qp->HA + (size_t)W[q] * r, z, r);
+                }
+                double curv = dot(a, z, r);
+                double full = curv > DEPENDENT * whole ? over[p] / curv : INFINITY;
+                double big = 0.0;
+                for (int q = 0; q < nW; ++q)
+                    if (fabs(rr[q]) > big) big = fabs(rr[q]);
+                double part = INFINITY;
+                int j = -1;
+                for (int q = 0; q < nW; ++q) {
+                    if (!(rr[q] > 1e-14 * (1.0 + big))) continue;
+                    double ratio = mu[q] / rr[q];
+                    if (j < 0 || ratio < part) {
+                        part = ratio;
+                        j = q;
+                    }
+                }
+                if (j >= 0 && part < 0.0) part = 0.0;
+                double t = full < part ? full : part;
+                if (!isfinite(t)) {
+                    if (over[p] > ILL) goto stop;
+                    implied[p] = 1;
+                    break;
+                }
+                if (isfinite(full) && t > 0.0) {
+                    axpy(-t, z, y, r);
+                    ab_times(qp, z, abz);
+                    axpy(-t, abz, over, m);
+                }
+                for (int q = 0; q < nW; ++q) mu[q] -= t * rr[q];
+                mu_p += t;
+                ++changes;
+                if (t == full) { /* p reaches its bound: it joins (S bordered) */
+                    for (int q = 0; q < nW; ++q) {
+                        S[(size_t)q * m + nW] = S[(size_t)nW * m + q] = v[q];
+                        if (mu[q] < 0.0) mu[q] = 0.0;
+                    }
+                    S[(size_t)nW * m + nW] = whole;
+                    W[nW] = p;
+                    mu[nW] = mu_p;
+                    ++nW;
+                    inW[p] = 1;
+                    over[p] = 0.0;
+                    break;
+                }
+                for (int q = 0; q < nW; ++q) keep[q] = q != j;
+                compress_square(S, nW, m, keep);
+                inW[W[j]] = 0;
+                compress_doubles(mu, nW, keep);
+                nW = compress_ints(W, nW, keep);
+                for (int q = 0; q < nW; ++q)
+                    if (mu[q] < 0.0) mu[q] = 0.0;
+                if (changes >= cap) goto stop;
+            }
+        }
+        /* the answer afresh from its working set: accepted if it is the KKT point */
+        nW = dual_start(qp, W, nW, slack, 1, mu, S);
+        if (nW)
+            from_multipliers(qp, W, nW, mu, y);
+        else
+            memcpy(y, qp->zu, sizeof(double) * r);
+        ab_times(qp, y, left);
+        for (int i = 0; i < m; ++i) left[i] = slack[i] - left[i];
+        double big = 0.0;
+        for (int q = 0; q < nW; ++q) {
+            if (left[W[q]] < 0.0) left[W[q]] = 0.0;
+            if (fabs(mu[q]) > big) big = fabs(mu[q]);
+        }
+        double least = -1e-12 * (big > 1.0 ? big : 1.0);
+        int ok = 1;
+        for (int i = 0; i < m && ok; ++i) ok = left[i] >= -(implied[i] ? ILL : tolerance(slack[i]));
+        for (int q = 0; q < nW && ok; ++q) ok = mu[q] >= least;
+        if (ok) {
+            done = 1;
+            goto stop;
+        }
+    }
+stop:
+    *nW_io = nW;
+    *changes_out = changes;
+    release(ar, mk);
+    return done;
+}
+
+/* A working set with its rows within P, their H^-1 images and Gram matrix (_Working). */
+typedef struct {
+    int n;
+    int *W;
+    double *AW, *X, *S; /* m x r, m x r, m x m (ld m) */
+} Working;
+
+static void ws_init(QP *qp, Working *ws, const int *W, int n) {
+    int r = qp->r, m = qp->m;
+    Arena *ar = qp->ar;
+    ws->W = take_ints(ar, m);
+    ws->AW = take(ar, (size_t)m * r);
+    ws->X = take(ar, (size_t)m * r);
+    ws->S = take(ar, (size_t)m * m);
+    ws->n = n;
+    memcpy(ws->W, W, sizeof(int) * n);
+    qp_cache(qp, W, n);
+    for (int q = 0; q < n; ++q) {
+        memcpy(ws->AW + (size_t)q * r, qp->AP + (size_t)W[q] * r, sizeof(double) * r);
+        memcpy(ws->X + (size_t)q * r, qp->HA + (size_t)W[q] * r, sizeof(double) * r);
+    }
+    gram(qp, W, n, ws->S, m);
+}
+
+static void ws_grow(const QP *qp, Working *ws, int i, const double *a, const double *ha,
+                    const double *v, double whole) {
+    int r = qp->r, m = qp->m, n = ws->n;
+    ws->W[n] = i;
+    memcpy(ws->AW + (size_t)n * r, a, sizeof(double) * r);
+    memcpy(ws->X + (size_t)n * r, ha, sizeof(double) * r);
+    for (int q = 0; q < n; ++q) ws->S[(size_t)q * m + n] = ws->S[(size_t)n * m + q] = v[q];
+    ws->S[(size_t)n * m + n] = whole;
+    ws->n = n + 1;
+}
+
+static void ws_keep(const QP *qp, Working *ws, const unsigned char *keep) {
+    int r = qp->r, a = 0;
+    for (int q = 0; q < ws->n; ++q) {
+        if (!keep[q]) continue;
+        if (a != q) {
+            memmove(ws->AW + (size_t)a * r, ws->AW + (size_t)q * r, sizeof(double) * r);
+            memmove(ws->X + (size_t)a * r, ws->X + (size_t)q * r, sizeof(double) * r);
+        }
+        ++a;
+    }
+    compress_square(ws->S, ws->n, qp->m, keep);
+    ws->n = compress_ints(ws->W, ws->n, keep);
+}
+
+
+static int all_reached(const Working *ws, const double *cur, unsigned char *reached) {
+    int all = 1;
+    for (int q = 0; q < ws->n; ++q) {
+        reached[q] = cur[ws->W[q]] <= 1e-12;
+        all &= reached[q];
+    }
+    return all;
+}
+
+/* The part of a new to the working set (H^-1 metric): whole - v S^-1 v. */
+static double new_part(QP *qp, const Working *ws, const double *v, double whole) {
+    if (!ws->n) return whole;
+    Mark mk = mark(qp->ar);
+    double *x = take(qp->ar, ws->n);
+    solve(qp->ar, ws->S, ws->n, qp->m, v, x);
+    double out = whole - dot(v, x, ws->n);
+    release(qp->ar, mk);
+    return out;
+}
+
+/* The blocking row i added to ws unless it depends on it (_LevelQP._add). */
+static int ws_add(QP *qp, Working *ws, int i, const double *cur) {
+    Arena *ar = qp->ar;
+    int r = qp->r, m = qp->m, added = 0;
+    Mark mk = mark(ar);
+    double *v = take(ar, m);
+    unsigned char *reached = (unsigned char *)take_ints(ar, m);
+    qp_cache(qp, &i, 1);
+    const double *a = qp->AP + (size_t)i * r, *ha = qp->HA + (size_t)i * r;
+    if (dot(a, a, r) >= SHORT * SHORT) {
+        double whole = cached(qp, i, i);
+        for (int q = 0; q < ws->n; ++q) v[q] = cached(qp, i, ws->W[q]);
+        double fresh = new_part(qp, ws, v, whole);
+        if (whole > 0.0 && fresh > DEPENDENT * whole) {
+            ws_grow(qp, ws, i, a, ha, v, whole);
+            added = 1;
+        } else if (!all_reached(ws, cur, reached)) {
+            compress_doubles(v, ws->n, reached);
+            ws_keep(qp, ws, reached);
+            fresh = new_part(qp, ws, v, whole);
+            if (whole > 0.0 && fresh > DEPENDENT * whole) {
+                ws_grow(qp, ws, i, a, ha, v, whole);
+                added = 1;
+            }
+        }
+    } else {
+        all_reached(ws, cur, reached);
+        ws_keep(qp, ws, reached);
+    }
+    release(ar, mk);
+    return added;
+}
+
+/* Row i's squared length in the H^-1 metric and the part of it new to rows W (_schur). */
+static void schur(QP *qp, const int *W, int n, int i, double *whole, double *fresh) {
+    Arena *ar = qp->ar;
+    int r = qp->r;
+    Mark mk = mark(ar);
+    qp_cache(qp, &i, 1);
+    const double *a = qp->AP + (size_t)i * r;
+    *whole = *fresh = 0.0;
+    if (dot(a, a, r) >= SHORT * SHORT) {
+        *whole = *fresh = cached(qp, i, i);
+        if (n) {
+            double *S = take(ar, (size_t)n * n), *v = take(ar, n), *x = take(ar, n);
+            qp_cache(qp, W, n);
+            for (int q = 0; q < n; ++q) v[q] = cached(qp, W[q], i);
+            gram(qp, W, n, S, n);
+            solve(ar, S, n, n, v, x);
+            *fresh = *whole - dot(v, x, n);
+        }
+    }
+    release(ar, mk);
+}
+
+/* The working set of the seeds independent of the ones before them (_independent). */
+static void ws_independent(QP *qp, Working *ws, const int *seeds, int n) {
+    Arena *ar = qp->ar;
+    int r = qp->r, m = qp->m;
+    ws_init(qp, ws, seeds, n);
+    if (!n) return;
+    Mark mk = mark(ar);
+    unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    int all = 1;
+    for (int q = 0; q < ws->n; ++q) {
+        keep[q] = dot(ws->AW + (size_t)q * r, ws->AW + (size_t)q * r, r) >= SHORT * SHORT;
+        all &= keep[q];
+    }
+    if (!all) ws_keep(qp, ws, keep);
+    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m)) {
+        int *out = take_ints(ar, m), nout = 0;
+        for (int q = 0; q < ws->n; ++q) {
+            double whole, fresh;
+            schur(qp, out, nout, ws->W[q], &whole, &fresh);
+            if (whole > 0.0 && fresh > DEPENDENT * whole) out[nout++] = ws->W[q];
+        }
+        for (int q = 0; q < ws->n; ++q) {
+            keep[q] = 0;
+            for (int j = 0; j < nout && !keep[q]; ++j) keep[q] = out[j] == ws->W[q];
+        }
+        ws_keep(qp, ws, keep);
+    }
+    release(ar, mk);
+}
+
+/* The primal active set from y = 0 (_LevelQP._primal); returns whether it hit its cap. */
+static int primal(QP *qp, const double *slack, const int *seeds, int nseeds, int cap, double *y,
+                  double *cur, int *W_out, int *nW_out, int *changes_out) {
+    Arena *ar = qp->ar;
+    int r = qp->r, m = qp->m;
+    Mark mk = mark(ar);
+    double *s0 = take(ar, m), *loose = take(ar, m), *rhs = take(ar, m), *mu = take(ar, m);
+    double *res = take(ar, m), *target = take(ar, r), *p = take(ar, r), *Ap = take(ar, m);
+    double *shifted = take(ar, m);
+    int *added = take_ints(ar, m), *start = take_ints(ar, m);
+    unsigned char *inW = (unsigned char *)take_ints(ar, m);
+    unsigned char *ignored = (unsigned char *)take_ints(ar, m);
+    unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    memcpy(s0, slack, sizeof(double) * m);
+    memcpy(cur, slack, sizeof(double) * m);
+    for (int i = 0; i < r; ++i) y[i] = 0.0;
+    Working ws;
+    ws_independent(qp, &ws, start, unique(seeds, nseeds, start));
+    for (int i = 0; i < m; ++i) {
+        inW[i] = ignored[i] = 0;
+        added[i] = 0;
+        loose[i] = 0.0;
+    }
+    for (int q = 0; q < ws.n; ++q) inW[ws.W[q]] = 1;
+    int changes = 0, hit = 1;
+    for (int it = 0; it < cap; ++it) {
+        int nW = ws.n;
+        if (nW) {
+            double big = 0.0, worst = 0.0;
+            for (int q = 0; q < nW; ++q) {
+                rhs[q] = dot(ws.AW + (size_t)q * r, qp->zu, r) - s0[ws.W[q]];
+                if (fabs(s0[ws.W[q]]) > big) big = fabs(s0[ws.W[q]]);
+            }
+            solve(ar, ws.S, nW, m, rhs, mu);
+            for (int q = 0; q < nW; ++q) {
+                res[q] = dot(ws.S + (size_t)q * m, mu, nW) - rhs[q];
+                if (fabs(res[q]) > worst) worst = fabs(res[q]);
+            }
+            if (worst > 1e-9 * (1.0 + big)) { /* round-off made the set dependent */
+                int last = ws.W[nW - 1];
+                ignored[last] = 1;
+                inW[last] = 0;
+                for (int q = 0; q < nW; ++q) keep[q] = q < nW - 1;
+                ws_keep(qp, &ws, keep);
+                ++changes;
+                continue;
+            }
+            memcpy(target, qp->zu, sizeof(double) * r);
+            for (int q = 0; q < nW; ++q) axpy(-mu[q], ws.X + (size_t)q * r, target, r);
+        } else {
+            memcpy(target, qp->zu, sizeof(double) * r);
+        }
+        for (int i = 0; i < r; ++i) p[i] = target[i] - y[i];
+        double pn = sqrt(dot(p, p, r));
+        if (pn > 0.0) {
+            ab_times(qp, p, Ap);
+            double tau = 1.0, best = INFINITY;
+            int block = -1, j = -1;
+            for (int i = 0; i < m; ++i) {
+                if (!(Ap[i] > BLOCK * pn) || inW[i] || ignored[i]) continue;
+                double ratio = (cur[i] > 0.0 ? cur[i] : 0.0) / Ap[i];
+                if (j < 0 || ratio < best) {
+                    best = ratio;
+                    j = i;
+                }
+            }
+            if (j >= 0 && best < 1.0) {
+                tau = best;
+                block = j;
+            }
+            axpy(tau, p, y, r);
+            axpy(-tau, Ap, cur, m);
+            if (block >= 0) {
+                for (int i = 0; i < m; ++i) shifted[i] = cur[i] - loose[i];
+                int ok = ws_add(qp, &ws, block, shifted);
+                for (int i = 0; i < m; ++i) inW[i] = 0;
+                for (int q = 0; q < ws.n; ++q) inW[ws.W[q]] = 1;
+                if (ok) {
+                    added[block] += 1;
+                    if (added[block] > 1) { /* anti-cycling: a row added again is relaxed */
+                        s0[block] += RELAX * added[block];
+                        cur[block] += RELAX * added[block];
+                        loose[block] += RELAX * added[block];
+                    }
+                    ++changes;
+                } else {
+                    ignored[block] = 1;
+                }
+                continue;
+            }
+        }
+        int least = 0;
+        double big = 0.0;
+        for (int q = 0; q < nW; ++q) {
+            if (mu[q] < mu[least]) least = q;
+            if (fabs(mu[q]) > big) big = fabs(mu[q]);
+        }
+        if (!nW || mu[least] >= -1e-12 * (big > 1.0 ? big : 1.0)) {
+            hit = 0;
+            break;
+        }
+        for (int q = 0; q < nW; ++q) keep[q] = q != least;
+        ws_keep(qp, &ws, keep);
+        for (int i = 0; i < m; ++i) {
+            inW[i] = 0;
+            ignored[i] = 0;
+        }
+        for (int q = 0; q < ws.n; ++q) inW[ws.W[q]] = 1;
+        ++changes;
+    }
+    memcpy(W_out, ws.W, sizeof(int) * ws.n);
+    *nW_out = ws.n;
+    *changes_out = changes;
+    release(ar, mk);
+    return hit;
+}
+
+/* The largest violation max(AB y - slack, 0). */
+static double excess(const QP *qp, const double *y, const double *slack, double *moved) {
+    ab_times(qp, y, moved);
+    double worst = 0.0;
+    for (int i = 0; i < qp->m; ++i)
+        if (moved[i] - slack[i] > worst) worst = moved[i] - slack[i];
+    return worst;
+}
+
+typedef struct {
+    int nW, changes, hit, tried;
+    int *W;      /* capacity m */
+    double *y;   /* r */
+    double *left; /* m: the slack at y */
+} Answer;
+
+/* From y = 0 to the level's KKT point (_LevelQP.solve). */
+static void qp_solve(QP *qp, const double *slack, const int *seeds, int nseeds, int cap,
+                     int use_predictor, Answer *out) {
+    Arena *ar = qp->ar;
+    int r = qp->r, m = qp->m;
+    Mark mk = mark(ar);
+    out->tried = 0;
+    if (!use_predictor) {
+        out->hit = primal(qp, slack, seeds, nseeds, cap, out->y, out->left, out->W, &out->nW,
+                          &out->changes);
+        release(ar, mk);
+        return;
+    }
+    Prediction first, again;
+    Prediction *runs[2] = {&first, &again};
+    for (int k = 0; k < 2; ++k) {
+        runs[k]->W = take_ints(ar, m);
+        runs[k]->best = take_ints(ar, m);
+        runs[k]->dual = take_ints(ar, m);
+        runs[k]->y = out->y;
+        runs[k]->left = out->left;
+    }
+    predict(qp, slack, seeds, nseeds, ADDS, &first);
+    Prediction *last = &first;
+    int tried = first.iterations;
+    int *dual_W = first.dual, ndual = first.ndual, *best = first.best, nbest = first.nbest;
+    if (!first.found) { /* once more from its best set, one row joining at a time */
+        predict(qp, slack, first.best, first.nbest, 1, &again);
+        tried += again.iterations;
+        if (again.ndual) {
+            dual_W = again.dual;
+            ndual = again.ndual;
+        }
+        best = again.best;
+        nbest = again.nbest;
+        last = &again;
+    }
+    out->tried = tried;
+    if (last->found) {
+        memcpy(out->W, last->W, sizeof(int) * last->nW);
+        out->nW = last->nW;
+        out->changes = 0;
+        out->hit = 0;
+        release(ar, mk);
+        return;
+    }
+    int *Wd = take_ints(ar, m), nd = ndual, count = 0;
+    double *yd = take(ar, r), *moved = take(ar, m), *leftd = take(ar, m);
+    memcpy(Wd, dual_W, sizeof(int) * ndual);
+    int done = dual(qp, slack, Wd, &nd, cap, yd, &count);
+    ab_times(qp, yd, moved);
+    double past = 0.0;
+    for (int i = 0; i < m; ++i) {
+        leftd[i] = slack[i] - moved[i];
+        if (-leftd[i] > past) past = -leftd[i];
+        if (leftd[i] < 0.0) leftd[i] = 0.0;
+    }
+    if (done && past <= ILL) {
+        memcpy(out->y, yd, sizeof(double) * r);
+        memcpy(out->left, leftd, sizeof(double) * m);
+        memcpy(out->W, Wd, sizeof(int) * nd);
+        out->nW = nd;
+        out->changes = count;
+        out->hit = 0;
+        release(ar, mk);
+        return;
+    }
+    /* the primal method from its best set, the seeds, none; the least violating kept */
+    const int *starts[3] = {best, seeds, NULL};
+    int nstarts[3] = {nbest, nseeds, 0};
+    double overs[4];
+    double *ys[4], *lefts[4];
+    int *Ws[4], nWs[4], changes[4], hits[4];
+    for (int k = 0; k < 3; ++k) {
+        ys[k] = take(ar, r);
+        lefts[k] = take(ar, m);
+        Ws[k] = take_ints(ar, m);
+        hits[k] = primal(qp, slack, starts[k], nstarts[k], cap, ys[k], lefts[k], Ws[k], &nWs[k],
+                         &changes[k]);
+        overs[k] = excess(qp, ys[k], slack, moved);
+        if (!hits[k] && overs[k] <= CROSSED) {
+            memcpy(out->y, ys[k], sizeof(double) * r);
+            memcpy(out->left, lefts[k], sizeof(double) * m);
+            memcpy(out->W, Ws[k], sizeof(int) * nWs[k]);
+            out->nW = nWs[k];
+            out->changes = changes[k];
+            out->hit = hits[k];
+            release(ar, mk);
+            return;
+        }
+    }
+    overs[3] = past;
+    ys[3] = yd;
+    lefts[3] = leftd;
+    Ws[3] = Wd;
+    nWs[3] = nd;
+    changes[3] = count;
+    hits[3] = 0;
+    int k = 0;
+    for (int j = 1; j < 4; ++j)
+        if (overs[j] < overs[k]) k = j;
+    memcpy(out->y, ys[k], sizeof(double) * r);
+    memcpy(out->left, lefts[k], sizeof(double) * m);
+    memcpy(out->W, Ws[k], sizeof(int) * nWs[k]);
+    out->nW = nWs[k];
+    out->changes = changes[k];
+    out->hit = hits[k];
+    if (overs[k] > CROSSED) { /* still past a row: cut back to it (from y = 0, feasible) */
+        ab_times(qp, out->y, moved);
+        double t = 1.0;
+        for (int i = 0; i < m; ++i)
+            if (moved[i] > slack[i]) {
+                double ratio = (slack[i] > 0.0 ? slack[i] : 0.0) / moved[i];
+                if (ratio < t) t = ratio;
+            }
+        for (int i = 0; i < r; ++i) out->y[i] *= t;
+        ab_times(qp, out->y, moved);
+        for (int i = 0; i < m; ++i) {
+            double left = slack[i] - moved[i];
+            out->left[i] = left > 0.0 ? left : 0.0;
+        }
+        out->hit = 1;
+    }
+    release(ar, mk);
+}
+
+/* The damped model of min |M y - residual|^2 + lam^2 |y|^2 (_damped_model, damped_qp): zu,
+ * the rank, V_r (rank x r) and c.  band: NaN for none. */
+static int damped_model(Arena *ar, const double *M, int k, int r, const double *residual,
+                        double lam, double floor_, double rank_tol, double band, double *zu,
+                        double *Vr, double *c, double *null_out) {
+    Mark mk = mark(ar);
+    double *U = take(ar, (size_t)k * k), *s = take(ar, k), *Vt = take(ar, (size_t)k * r);
+    if (k) svd(ar, M, k, r, U, s, Vt);
+    int top = k < r ? k : r, rank = 0;
+    while (rank < top && s[rank] > rank_tol) ++rank;
+    double null_ = (lam > floor_ ? lam : floor_);
+    null_ *= null_;
+    for (int i = 0; i < r; ++i) zu[i] = 0.0;
+    for (int q = 0; q < rank; ++q) {
+        double sr = s[q], mu = lam * lam;
+        if (!isnan(band)) {
+            double f = 1.0 - (sr / band) * (sr / band);
+            mu = lam * lam * (f > 0.0 ? f : 0.0);
+        }
+        double sq = sr * sr + mu;
+        c[q] = 1.0 / null_ - 1.0 / sq;
+        double proj = 0.0;
+        for (int i = 0; i < k; ++i) proj += U[(size_t)i * k + q] * residual[i];
+        memcpy(Vr + (size_t)q * r, Vt + (size_t)q * r, sizeof(double) * r);
+        axpy(sr / sq * proj, Vr + (size_t)q * r, zu, r);
+    }
+    *null_out = null_;
+    release(ar, mk);
+    return rank;
+}
+
+static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sparse *ABs,
+                     const double *Q, int nq,
+                     double *AP, double *HA, unsigned char *known, unsigned char *shrt,
+                     double *tq, int *slot, int *order, double *G) {
+    memset(qp, 0, sizeof(*qp));
+    qp->ar = ar;
+    qp->r = r;
+    qp->m = m;
+    qp->AB = AB;
+    qp->ABs = ABs;
+    qp->Q = Q;
+    qp->nq = nq;
+    qp->AP = AP;
+    qp->HA = HA;
+    qp->known = known;
+    qp->shrt = shrt;
+    qp->tq = tq;
+    qp->slot = slot;
+    qp->order = order;
+    qp->G = G;
+    qp->nc = 0;
+    memset(known, 0, m);
+    memset(shrt, 0, m);
+}
+
+static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, int m, int user,
+                      const double *jac, const double *target, const double *basis,
+                      const double *dq0, const double *damping, const double *bands,
+                      const double *A, const double *AB, const double *b,
+                      const double *joint_space, double rank_tol, int cap, int use_predictor,
+                      const int *seed_counts, const int *seeds, double *dq, double *partial,
+                      int *ranks, int *working_counts, int *working, int *stats,
+                      int *recovered, int *active) {
+    if (nl < 0 || n < 0 || r < 0 || m < 0 || user < 0 || user > m) return CS_BAD_SIZE;
+    if (cap < 0) cap = 4 * r + 20;
+    int rows_max = 0;
+    for (int k = 0; k < nl; ++k) {
+        if (level_rows[k] < 0) return CS_BAD_SIZE;
+        if (level_rows[k] > rows_max) rows_max = level_rows[k];
+    }
+    double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
+    double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
+    unsigned char *known = (unsigned char *)take_ints(ar, m);
+    unsigned char *shrt = (unsigned char *)take_ints(ar, m);
+    int *slot = take_ints(ar, m), *order = take_ints(ar, m);
+    double *G = take(ar, (size_t)m * m);
+    double *Jz = take(ar, (size_t)rows_max * r), *M = take(ar, (size_t)rows_max * r);
+    double *res = take(ar, rows_max + 1), *zu = take(ar, r), *Vr = take(ar, (size_t)rows_max * r);
+    double *c = take(ar, rows_max + 1), *moved = take(ar, m), *JQ = take(ar, (size_t)rows_max * r);
+    int *carry = take_ints(ar, m), ncarry = 0, nq = 0, nrec = 0;
+    int changes = 0, capped = 0, predicted = 0;
+    Answer ans;
+    ans.W = take_ints(ar, m);
+    ans.y = take(ar, r);
+    ans.left = take(ar, m);
+    Sparse ABs, Bs;
+    sparse_of(ar, AB, m, r, &ABs);
+    sparse_of(ar, basis, n, r, &Bs);
+    for (int i = 0; i < m; ++i) truth[i] = b[i] - dot(A + (size_t)i * n, dq0, n);
+    for (int i = 0; i < r; ++i) z[i] = 0.0;
+    int past = 0;
+    for (int i = 0; i < m; ++i) past |= truth[i] < -RECOVER;
+    QP qp;
+    if (past) {
+        int *bad = take_ints(ar, m);
+        double *Mb = take(ar, (size_t)m * r), *rb = take(ar, m), *Vb = take(ar, (size_t)m * r);
+        double *cb = take(ar, m);
+        for (int g = 0; g < 2; ++g) {
+            int lo = g ? user : 0, hi = g ? m : user, nbad = 0;
+            for (int i = lo; i < hi; ++i)
+                if (truth[i] < -RECOVER) bad[nbad++] = i;
+            if (!nbad) continue;
+            for (int q = 0; q < nbad; ++q) {
+                recovered[nrec++] = bad[q];
+                memcpy(Mb + (size_t)q * r, AB + (size_t)bad[q] * r, sizeof(double) * r);
+                rb[q] = truth[bad[q]];
+            }
+            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, known, shrt, tq, slot, order, G);
+            qp.rank = damped_model(ar, Mb, nbad, r, rb, 0.0, FLOOR, rank_tol, NAN, zu, Vb, cb,
+                                   &qp.null_);
+            qp.zu = zu;
+            qp.Vr = Vb;
+            qp.c = cb;
+            for (int i = 0; i < m; ++i) slack[i] = truth[i] > 0.0 ? truth[i] : 0.0;
+            qp_solve(&qp, slack, carry, ncarry, cap, use_predictor, &ans);
+            axpy(1.0, ans.y, z, r);
+            ab_times(&qp, ans.y, moved);
+            for (int i = 0; i < m; ++i) truth[i] -= moved[i];
+            for (int q = 0; q < nbad; ++q)
+                if (truth[bad[q]] < 0.0) truth[bad[q]] = 0.0;
+            changes += ans.changes;
+            capped |= ans.hit;
+            predicted += ans.tried;
+            memcpy(carry, ans.W, sizeof(int) * ans.nW);
+            ncarry = ans.nW;
+        }
+    }
+    for (int i = 0; i < m; ++i) slack[i] = truth[i] > 0.0 ? truth[i] : 0.0;
+    int offset = 0, seed_offset = 0, wout = 0;
+    for (int k = 0; k < nl; ++k) {
+        int mk_rows = level_rows[k];
+        const double *J = jac + (size_t)offset * n;
+        double scale = 0.0;
+        for (int i = 0; i < mk_rows; ++i) {
+            const double *row = J + (size_t)i * n;
+            double *jz = Jz + (size_t)i * r;
+            scale += dot(row, row, n);
+            for (int j = 0; j < r; ++j) jz[j] = 0.0;
+            for (int d = 0; d < n; ++d)
+                if (row[d] != 0.0) sparse_row_axpy(&Bs, d, row[d], jz);
+            res[i] = target[offset + i] - dot(row, dq0, n) - dot(jz, z, r);
+        }
+        scale = mk_rows ? sqrt(scale / mk_rows) : 0.0;
+        memcpy(M, Jz, sizeof(double) * mk_rows * r);
+        if (nq) { /* M = Jz P = Jz - (Jz Q^T) Q */
+            for (int i = 0; i < mk_rows; ++i)
+                for (int q = 0; q < nq; ++q)
+                    JQ[(size_t)i * nq + q] = dot(Jz + (size_t)i * r, Q + (size_t)q * r, r);
+            for (int i = 0; i < mk_rows; ++i)
+                for (int q = 0; q < nq; ++q)
+                    axpy(-JQ[(size_t)i * nq + q], Q + (size_t)q * r, M + (size_t)i * r, r);
+        }
+        double floor_ = FLOOR * scale > 1e-9 ? FLOOR * scale : 1e-9;
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        int rank = damped_model(ar, M, mk_rows, r, res, damping[k], floor_, rank_tol,
+                                bands ? bands[k] : NAN, zu, Vr, c, &qp.null_);
+        qp.rank = rank;
+        qp.zu = zu;
+        qp.Vr = Vr;
+        qp.c = c;
+        const int *seed = seeds + seed_offset;
+        int nseed = seed_counts ? seed_counts[k] : 0;
+        seed_offset += nseed;
+        if (nseed)
+            qp_solve(&qp, slack, seed, nseed, cap, use_predictor, &ans);
+        else
+            qp_solve(&qp, slack, carry, ncarry, cap, use_predictor, &ans);
+        axpy(1.0, ans.y, z, r);
+        memcpy(slack, ans.left, sizeof(double) * m);
+        changes += ans.changes;
+        capped |= ans.hit;
+        predicted += ans.tried;
+        memcpy(carry, ans.W, sizeof(int) * ans.nW);
+        ncarry = ans.nW;
+        working_counts[k] = ans.nW;
+        memcpy(working + wout, ans.W, sizeof(int) * ans.nW);
+        wout += ans.nW;
+        ranks[k] = rank;
+        double *part = partial + (size_t)k * n;
+        sparse_times(&Bs, z, part);
+        for (int d = 0; d < n; ++d) part[d] += dq0[d];
+        if (rank && (k + 1 < nl || joint_space)) {
+            if (nq + rank > r) rank = r - nq; /* (round-off only: the pins span at most r) */
+            memcpy(Q + (size_t)nq * r, Vr, sizeof(double) * rank * r);
+            nq += rank;
+        }
+        offset += mk_rows;
+    }
+    if (joint_space) {
+        double *g = take(ar, r);
+        for (int j = 0; j < r; ++j) g[j] = 0.0;
+        for (int d = 0; d < n; ++d)
+            if (joint_space[d] != 0.0) sparse_row_axpy(&Bs, d, joint_space[d], g);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        project(&qp, g);
+        qp.zu = g;
+        qp.identity = 1;
+        qp_solve(&qp, slack, carry, ncarry, cap, use_predictor, &ans);
+        axpy(1.0, ans.y, z, r);
+        memcpy(slack, ans.left, sizeof(double) * m);
+        changes += ans.changes;
+        capped |= ans.hit;
+        predicted += ans.tried;
+    }
+    int nactive = 0;
+    for (int i = 0; i < m; ++i)
+        if (slack[i] <= 1e-10) active[nactive++] = i;
+    sparse_times(&Bs, z, dq);
+    for (int d = 0; d < n; ++d) dq[d] += dq0[d];
+    stats[0] = changes;
+    stats[1] = capped;
+    stats[2] = predicted;
+    stats[3] = nrec;
+    stats[4] = nactive;
+    return CS_OK;
+}
+
+CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, int user,
+                            const double *jac, const double *target, const double *basis,
+                            const double *dq0, const double *damping, const double *bands,
+                            const double *A, const double *AB, const double *b,
+                            const double *joint_space, double rank_tol, int cap, int predict,
+                            const int *seed_counts, const int *seeds, double *dq,
+                            double *partial, int *ranks, int *working_counts, int *working,
+                            int *stats, int *recovered, int *active, double *work,
+                            int work_size) {
+    Arena ar;
+    Chunk given = {NULL, work_size > 0 ? (size_t)work_size : 0, 0, 0, work};
+    ar.top = work && work_size > 0 ? &given : NULL;
+    volatile int code = CS_NO_MEMORY;
+    if (!setjmp(ar.fail))
+        code = exact_step(&ar, nl, level_rows, n, r, m, user, jac, target, basis, dq0, damping,
+                          bands, A, AB, b, joint_space, rank_tol, cap, predict, seed_counts,
+                          seeds, dq, partial, ranks, working_counts, working, stats, recovered,
+                          active);
+    release(&ar, (Mark){work && work_size > 0 ? &given : NULL, 0});
+    return code;
+}
