@@ -1,4 +1,5 @@
-"""The solver's optional compiled kernel: forward kinematics, task errors and Jacobians in C.
+"""The solver's optional compiled kernel: forward kinematics, task errors and Jacobians, and the
+exact prioritized step, in C.
 
 numpy stays the solver's only required dependency: wherever no kernel loads (no binary for
 this platform, a failed load, a wrong ABI version, a failed self-check, or
@@ -19,6 +20,8 @@ Usage::
     kernel.attach(skeleton)               # Skeleton.forward, world_frames and the point
                                           # Jacobians compiled (off by default: the numpy
                                           # path's numbers)
+    kernel.attach_step()                  # every exact_step compiled (process-wide, off by
+                                          # default); kernel.attach(skeleton, step=True): both
 """
 
 from __future__ import annotations
@@ -36,8 +39,10 @@ __all__ = [
     "KernelError",
     "Loaded",
     "attach",
+    "attach_step",
     "available",
     "detach",
+    "detach_step",
     "load",
     "platform_tag",
     "prepare",
@@ -76,15 +81,41 @@ def prepare(skeleton: Skeleton) -> CompiledSkeleton | None:
     return CompiledSkeleton(skeleton, state.library) if state.compiled else None
 
 
-def attach(skeleton: Skeleton) -> bool:
+def attach(skeleton: Skeleton, step: bool = False) -> bool:
     """Make ``skeleton``'s forward kinematics, world frames and point Jacobians (and so every
     solver that uses it) go through the kernel; on the numpy path nothing changes.
+
+    Args:
+        step: also :func:`attach_step` (every exact step in this process compiled).
 
     Returns:
         Whether the kernel is attached.
     """
     skeleton._compiled = prepare(skeleton)
+    if step and skeleton._compiled is not None:
+        attach_step()
     return skeleton._compiled is not None
+
+
+def attach_step() -> bool:
+    """Make :func:`solver.active_set.exact_step` (every solver's step and second-order
+    correction in this process) one call into the kernel; on the numpy path nothing changes.
+
+    Returns:
+        Whether the compiled step is installed.
+    """
+    from .step import install
+
+    state = _state()
+    install(state.library if state.compiled else None)
+    return state.compiled
+
+
+def detach_step() -> None:
+    """Back to the numpy exact step."""
+    from .step import install
+
+    install(None)
 
 
 def detach(skeleton: Skeleton) -> None:

@@ -1,0 +1,221 @@
+"""The compiled exact step (``cs_exact_step``) against its oracle, the numpy
+:func:`solver.active_set.exact_step`, and whole solves routed through the kernel.
+
+Single steps: recorded from real solves (the balance scenario on the four humanoids, warm-
+started periodic frames, the isolated spine), random problems with hard rows (hypothesis) and
+degenerate ones (their tolerances said where they are set).  A recorded step that ends below
+every level's iteration cap is the same step: dq and each level's partial step to 1e-10, the
+same working sets (their rows; the order in which rows that tie to round-off joined may
+differ, e.g. a body's mirrored rows), active and recovered rows, ranks, active-set changes
+and predictor iterations.  A capped step (a second-order correction's budget spent) is
+feasible but not optimal, and which of its capped answers is kept is decided by violations
+at round-off (1e-18 against 1e-20): there the kernel's answer is only checked feasible.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from conftest import seeds
+from hypothesis import given, settings
+from step_cases import degenerate_cases, random_case, recorded_cases
+
+from solver import active_set, kernel
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import balance, isolated, periodic
+from solver.kernel import loader
+from solver.kernel.step import compiled_exact_step
+
+TOLERANCE = 1e-10
+
+
+@pytest.fixture(scope="module")
+def library():
+    loaded = loader.load(environ={})
+    if not loaded.compiled:
+        if os.environ.get("COUPLED_SPINE_REQUIRE_KERNEL") == "1":
+            pytest.fail(f"the compiled kernel is required: {loaded.description}")
+        pytest.skip(loaded.description)
+    return loaded.library
+
+
+def assert_same_step(library, case) -> bool:
+    """The kernel's step is numpy's (uncapped), or feasible (capped); returns whether it was
+    capped."""
+    ref = case.numpy()
+    got = compiled_exact_step(library, *case.args)
+    rows = case.args[4]
+    assert got.ranks == ref.ranks, case.name
+    assert got.capped == ref.capped, case.name
+    if ref.capped:
+        assert np.max(rows.A @ got.dq - rows.b, initial=0.0) <= 1e-8, case.name
+        return True
+    assert np.max(np.abs(got.dq - ref.dq), initial=0.0) <= TOLERANCE, case.name
+    for a, b in zip(got.partial, ref.partial, strict=True):
+        assert np.max(np.abs(a - b), initial=0.0) <= TOLERANCE, case.name
+    # (The same rows; their order may differ where mirrored rows tie to round-off.)
+    assert [sorted(w) for w in got.working] == [sorted(w) for w in ref.working], case.name
+    assert got.active == ref.active, case.name
+    assert got.recovered == ref.recovered, case.name
+    assert got.changes == ref.changes, case.name
+    assert got.predictor_iterations == ref.predictor_iterations, case.name
+    return False
+
+
+# -- single steps ----------------------------------------------------------------------------
+
+
+def test_recorded_steps_of_real_solves_match_numpy(library):
+    cases = recorded_cases()
+    capped = [assert_same_step(library, case) for case in cases]
+    assert len(cases) > 200
+    assert sum(capped) < len(cases) / 4  # (most are the same step, checked in full)
+    names = " ".join(case.name for case in cases)
+    for label in ("balance", "periodic phase", "isolated spine"):
+        assert label in names
+
+
+def _feasible(case, step) -> bool:
+    rows = case.args[4]
+    over = rows.A @ step.dq - rows.b
+    over[list(step.recovered)] = 0.0  # (a row past its bound at the start may stay past it)
+    return bool(np.max(over, initial=0.0) <= 1e-8)
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=seeds)
+def test_random_steps_with_hard_rows_agree_with_numpy(library, seed):
+    """Random problems are often ill-conditioned (undamped levels regularised only by the
+    floor, rows nearly dependent, multipliers zero to round-off): the same ranks, the
+    kernel's step feasible, and, where numpy's is feasible and neither is capped, the step
+    to 1e-7 (see the next test for how often to 1e-10).  (numpy's own step can end past a
+    row: from seeds of three rows in two dimensions, round-off let its Cholesky test take
+    the third for independent.)"""
+    case = random_case(seed)
+    ref = case.numpy()
+    got = compiled_exact_step(library, *case.args)
+    assert got.ranks == ref.ranks
+    assert _feasible(case, got)
+    if _feasible(case, ref) and not (ref.capped or got.capped):
+        assert np.max(np.abs(got.dq - ref.dq), initial=0.0) <= 1e-7
+
+
+def test_most_random_steps_are_the_same_step(library):
+    """Of 600 random problems, the uncapped steps with every level damped are numpy's step
+    (1e-10, the same working sets, changes and predictor iterations) in at least 95 %."""
+    same = total = 0
+    for seed in range(600):
+        case = random_case(seed)
+        if min(case.args[3], default=1.0) == 0.0 or case.numpy().capped:
+            continue
+        total += 1
+        try:
+            assert_same_step(library, case)
+            same += 1
+        except AssertionError:
+            pass
+    assert total > 200
+    assert same >= 0.95 * total, f"{same} of {total}"
+
+
+def _canonical(case, working) -> list[set[int]]:
+    """Each working set's rows, a duplicated row named by its first copy."""
+    A = case.args[4].A
+    first = [int(np.flatnonzero(np.all(A[i] == A, axis=1))[0]) for i in range(len(A))]
+    return [{first[i] for i in w} for w in working]
+
+
+@pytest.mark.parametrize("case", list(degenerate_cases()), ids=lambda case: case.name)
+def test_degenerate_steps_match_numpy(library, case):
+    """To 1e-9 (every row active in an undamped level: a Gram matrix conditioned about
+    1e12, numpy's own answer is zero only to about 1e-10), the same working sets up to which
+    copy of a duplicated row joined."""
+    ref = case.numpy()
+    got = compiled_exact_step(library, *case.args)
+    assert got.ranks == ref.ranks
+    assert got.capped == ref.capped
+    assert np.max(np.abs(got.dq - ref.dq), initial=0.0) <= 1e-9
+    assert _canonical(case, got.working) == _canonical(case, ref.working)
+    assert got.recovered == ref.recovered
+
+
+def test_the_hook_routes_exact_step_and_is_off_by_default(library):
+    assert active_set.compiled_step is None
+    case = next(iter(degenerate_cases()))
+    assert kernel.attach_step()
+    try:
+        assert active_set.compiled_step is not None
+        routed = active_set.exact_step(*case.args)
+    finally:
+        kernel.detach_step()
+    assert active_set.compiled_step is None
+    assert np.max(np.abs(routed.dq - case.numpy().dq)) <= TOLERANCE
+
+
+def test_an_old_binary_is_refused_by_its_version(library, tmp_path):
+    loaded = loader.load(abi=1, environ={})
+    assert not loaded.compiled
+    assert f"ABI version is {loader.ABI_VERSION}, this solver needs 1" in loaded.description
+
+
+# -- whole solves ----------------------------------------------------------------------------
+
+
+def _solve_both(make, q0=None, iterations=40, phases=(None,)):
+    """The same solve on the numpy path and with the kernel attached (forward, task rows and
+    the step); the results of each frame."""
+    out = []
+    for compiled in (False, True):
+        scenario = make()
+        if compiled:
+            assert kernel.attach(scenario.solver.skeleton, step=True)
+        try:
+            q = scenario.q0 if q0 is None else q0
+            results = []
+            for phase in phases:
+                if phase is not None:
+                    scenario.set_phase(phase)
+                result = scenario.solver.solve(q, max_iterations=iterations)
+                results.append(result)
+                q = result.q
+        finally:
+            kernel.detach(scenario.solver.skeleton)
+            kernel.detach_step()
+        out.append(results)
+    return out
+
+
+def assert_same_solve(a, b) -> None:
+    """The same iterations and outcome, every level's error within ten times the solver's
+    tolerance (1e-6), the configuration within 1e-3: the balance and periodic goals of the
+    lower levels are out of reach, and their iterates slide along a valley where the capped
+    second-order corrections' round-off choices (see the module docstring) move them apart
+    by 1e-6 to 4e-4 over 40 iterations; the levels met agree to 1e-10."""
+    assert len(a.iterations) == len(b.iterations)
+    assert (a.converged, a.settled) == (b.converged, b.settled)
+    np.testing.assert_allclose(b.q, a.q, atol=1e-3)
+    for p in a.errors:
+        assert abs(a.errors[p] - b.errors[p]) <= 1e-5, p
+
+
+@pytest.mark.parametrize("spine", SPINES)
+def test_balance_solves_on_the_kernel_end_where_numpy_does(library, spine):
+    numpy_results, kernel_results = _solve_both(lambda: balance(build_model(spine)))
+    for a, b in zip(numpy_results, kernel_results, strict=True):
+        assert_same_solve(a, b)
+
+
+def test_periodic_frames_on_the_kernel_follow_numpy(library):
+    numpy_results, kernel_results = _solve_both(lambda: periodic(build_model("coupled24")),
+                                                phases=(0.0, 0.05, 0.1))
+    for a, b in zip(numpy_results, kernel_results, strict=True):
+        assert_same_solve(a, b)
+
+
+def test_the_isolated_spine_on_the_kernel_follows_numpy(library):
+    numpy_results, kernel_results = _solve_both(
+        lambda: isolated(build_model("coupled24", "spine")))
+    for a, b in zip(numpy_results, kernel_results, strict=True):
+        assert_same_solve(a, b)
