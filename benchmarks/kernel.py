@@ -8,8 +8,12 @@ numpy side as the solver evaluates them: the position tasks' Jacobians in one ba
 the others one task at a time; the kernel's side in two calls).  Median microseconds per
 evaluation over ``--repeats`` batches of ``--calls`` (numpy's and the kernel's batches
 alternating), and numpy's time over the kernel's.
-Then one whole solver iteration (``Solver.step``, the exact prioritized step still in numpy)
-at the same pose, with the kernel attached to its skeleton and without.
+Then the exact prioritized step alone (the first step's levels and rows at that pose:
+``active_set.exact_step`` against ``cs_exact_step``), one whole solver iteration
+(``Solver.step``: forward kinematics, task rows and the step; the kernel's side with
+``kernel.attach(skeleton, step=True)``) and one iteration of a whole solve (``Solver.solve``
+from the scenario's start, ``--iterations`` iterations, with its line search and second-order
+corrections, per iteration).  The same for the isolated coupled24 spine (``--isolated``).
 """
 
 from __future__ import annotations
@@ -21,9 +25,10 @@ import platform
 import numpy as np
 
 from benchmarks.measure import median_seconds, paired_median_seconds, table
-from solver import PositionTask, kernel
+from solver import PositionTask, active_set, kernel
 from solver.body.models import SPINES, build_model
-from solver.body.scenarios import balance
+from solver.body.scenarios import balance, isolated
+from solver.kernel.step import compiled_exact_step
 
 
 def numpy_evaluation(skeleton, tasks):
@@ -44,7 +49,80 @@ def numpy_evaluation(skeleton, tasks):
     return evaluate
 
 
-def measure(spine: str, repeats: int, calls: int) -> dict:
+def first_step_arguments(solver, q) -> tuple:
+    """The arguments of the exact step ``solver.step(q)`` makes (recorded through the hook
+    the compiled step uses)."""
+    recorded: list[tuple] = []
+
+    def record(*args):
+        recorded.append(args)
+        active_set.compiled_step = None
+        try:
+            return active_set.exact_step(*args)
+        finally:
+            active_set.compiled_step = record
+
+    active_set.compiled_step = record
+    try:
+        solver.step(q)
+    finally:
+        active_set.compiled_step = None
+    return recorded[0]
+
+
+def on_kernel(library, work):
+    """``work`` with every exact step compiled (the hook set for its call only)."""
+    def compiled(*args):
+        return compiled_exact_step(library, *args)
+
+    def run():
+        active_set.compiled_step = compiled
+        try:
+            return work()
+        finally:
+            active_set.compiled_step = None
+
+    return run
+
+
+def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -> dict:
+    """The exact step alone, a Solver.step and a Solver.solve iteration: numpy / kernel."""
+    plain, attached = make(), make()
+    kernel.attach(attached.solver.skeleton)
+    args = first_step_arguments(plain.solver, q)
+    reference = active_set.exact_step(*args)
+    compiled = compiled_exact_step(library, *args)
+    row = {"step_difference": float(np.max(np.abs(reference.dq - compiled.dq))),
+           "step_changes": reference.changes, "step_predictor": reference.predictor_iterations}
+    few = max(1, calls // 20)
+    timed = {
+        "exact_step": paired_median_seconds(lambda: active_set.exact_step(*args),
+                                            lambda: compiled_exact_step(library, *args),
+                                            repeats, few),
+        "iteration": paired_median_seconds(lambda: plain.solver.step(q),
+                                           on_kernel(library, lambda: attached.solver.step(q)),
+                                           repeats, few),
+    }
+    counts = {}
+
+    def solve(scenario):
+        def run():
+            result = scenario.solver.solve(scenario.q0, max_iterations=iterations)
+            counts[scenario is attached] = len(result.iterations)
+        return run
+
+    numpy_solve, kernel_solve = paired_median_seconds(
+        solve(plain), on_kernel(library, solve(attached)), max(3, repeats // 3), 1)
+    timed["solve_iteration"] = (numpy_solve / counts[False], kernel_solve / counts[True])
+    row["solve_iterations"] = counts[False]
+    for name, (numpy_seconds, kernel_seconds) in timed.items():
+        row[f"numpy_{name}_us"] = numpy_seconds * 1e6
+        row[f"kernel_{name}_us"] = kernel_seconds * 1e6
+        row[f"{name}_ratio"] = kernel_seconds / numpy_seconds
+    return row
+
+
+def measure(spine: str, repeats: int, calls: int, iterations: int = 10) -> dict:
     scenario = balance(build_model(spine))
     sk, tasks = scenario.solver.skeleton, list(scenario.solver.tasks)
     q = scenario.q0 + np.random.default_rng(0).normal(scale=0.05, size=sk.n_dofs)
@@ -62,15 +140,12 @@ def measure(spine: str, repeats: int, calls: int) -> dict:
             lambda: evaluate(q), lambda: compiled.tasks(compiled.forward(q), tasks), repeats,
             calls),
     }
-    attached = balance(build_model(spine))
-    kernel.attach(attached.solver.skeleton)
-    timed["step"] = paired_median_seconds(lambda: scenario.solver.step(q),
-                                          lambda: attached.solver.step(q), repeats,
-                                          max(1, calls // 20))
     for name, (numpy_seconds, kernel_seconds) in timed.items():
         row[f"numpy_{name}_us"] = numpy_seconds * 1e6
         row[f"kernel_{name}_us"] = kernel_seconds * 1e6
         row[f"{name}_ratio"] = numpy_seconds / kernel_seconds
+    row.update(measure_steps(lambda: balance(build_model(spine)), q, repeats, calls, iterations,
+                             compiled.library))
     errors, jacobian = compiled.tasks(compiled.forward(q), tasks)
     reference = [t.evaluate(sk.forward(q)) for t in tasks]
     row["worst_difference"] = float(max(
@@ -80,8 +155,25 @@ def measure(spine: str, repeats: int, calls: int) -> dict:
 
 
 COLUMNS = ("spine", "dofs", "tasks", "numpy_forward_us", "kernel_forward_us", "forward_ratio",
-           "numpy_jacobians_us", "kernel_jacobians_us", "jacobians_ratio", "numpy_step_us",
-           "kernel_step_us", "step_ratio", "worst_difference")
+           "numpy_jacobians_us", "kernel_jacobians_us", "jacobians_ratio", "worst_difference")
+#: The steps' table: kernel / numpy as ratios (the issue's target: an iteration at most 0.1).
+STEP_COLUMNS = ("spine", "numpy_exact_step_us", "kernel_exact_step_us", "exact_step_ratio",
+                "numpy_iteration_us", "kernel_iteration_us", "iteration_ratio",
+                "numpy_solve_iteration_us", "kernel_solve_iteration_us", "solve_iteration_ratio",
+                "solve_iterations", "step_difference")
+
+
+def measure_isolated(repeats: int, calls: int, iterations: int) -> dict:
+    """The isolated coupled24 spine's steps (its start nudged, as the humanoids')."""
+    scenario = isolated(build_model("coupled24", "spine"))
+    sk = scenario.solver.skeleton
+    q = scenario.q0 + np.random.default_rng(0).normal(scale=0.05, size=sk.n_dofs)
+    row = {"spine": "coupled24 isolated spine", "dofs": sk.n_dofs,
+           "tasks": len(scenario.solver.tasks)}
+    library = kernel.prepare(sk).library
+    row.update(measure_steps(lambda: isolated(build_model("coupled24", "spine")), q, repeats,
+                             calls, iterations, library))
+    return row
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,17 +182,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--calls", type=int, default=200)
     parser.add_argument("--spines", nargs="+", choices=SPINES, default=["coupled24"])
+    parser.add_argument("--iterations", type=int, default=10,
+                        help="iterations of the timed whole solves")
+    parser.add_argument("--isolated", action="store_true",
+                        help="also the isolated coupled24 spine")
     args = parser.parse_args(argv)
-    rows = [measure(spine, args.repeats, args.calls) for spine in args.spines]
+    rows = [measure(spine, args.repeats, args.calls, args.iterations) for spine in args.spines]
+    if args.isolated and kernel.available():
+        rows.append(measure_isolated(args.repeats, args.calls, args.iterations))
     report = {"kernel": kernel.status(), "python": platform.python_version(), "rows": rows}
     if args.json:
         print(json.dumps(report, indent=1))
     else:
         print(f"{report['kernel']}, Python {report['python']}; median microseconds per "
               f"evaluation, numpy / kernel as ratios")
-        shown = [{**row, "worst_difference": f"{row['worst_difference']:.1e}"}
-                 if "worst_difference" in row else row for row in rows]
-        print(table(shown, COLUMNS))
+        shown = [{**row, **{key: f"{row[key]:.1e}" for key in ("worst_difference",
+                                                                   "step_difference")
+                            if key in row}} for row in rows]
+        print(table([row for row in shown if "numpy_forward_us" in row], COLUMNS))
+        if any("numpy_exact_step_us" in row for row in rows):
+            print("\nthe exact step, a Solver.step and a Solver.solve iteration: "
+                  "median microseconds, kernel / numpy as ratios")
+            print(table([row for row in shown if "numpy_exact_step_us" in row], STEP_COLUMNS))
     return 0
 
 

@@ -7,11 +7,11 @@ Run with a Python that has the pinned ``ziglang`` (``.venv/build``, see ``tools/
 
 ``build`` compiles ``solver/kernel/kernel.c`` and ``step.c`` into
 ``solver/kernel/bin/<platform>/`` with zig cc (skipped where the library is newer than its
-sources).  ``cross`` (run with the solver's
-Python: it needs numpy) writes the parity cases of ``tests/solver/kernel_cases.py`` evaluated
-by the numpy path, builds the C parity driver ``tests/solver/kernel_driver.c`` with the kernel
-for linux-arm64 and windows-x64, runs it under ``qemu-aarch64`` and ``wine``, checks the
-macOS libraries' exported symbols, and prints one line per platform.  The exit code is
+sources).  ``cross`` (run with the solver's Python: it needs numpy) writes the parity cases
+of ``tests/solver/kernel_cases.py`` and ``step_cases.py`` evaluated by the numpy path, builds
+the C parity driver ``tests/solver/kernel_driver.c`` with the kernel for linux-arm64 and
+windows-x64, runs it under ``qemu-aarch64`` and ``wine``, checks the macOS libraries'
+exported symbols, and prints one line per platform.  The exit code is
 non-zero on any failure.
 """
 
@@ -187,10 +187,11 @@ def check_macos(platform: str) -> str:
 def write_cases(path: Path) -> int:
     sys.path[:0] = [str(REPO), str(REPO / "tests" / "solver")]
     from kernel_cases import all_cases, write_case_file
+    from step_cases import append_step_cases, cross_cases
 
     cases = list(all_cases())
     write_case_file(path, cases)
-    return len(cases)
+    return len(cases) + append_step_cases(path, cross_cases())
 
 
 def run_driver(platform: str, driver: Path, cases: Path) -> str:

@@ -6,6 +6,10 @@
  *     kernel_driver CASES LIBRARY    (compiled with -DCS_DRIVER_LOADS_LIBRARY, Windows: the
  *                                     shipped DLL itself, loaded as the Python binding does)
  *
+ * The file holds kinematics cases, then exact-step cases (step_cases.py): a step matches if
+ * its dq and partial steps are within TOLERANCE, with the same ranks, working sets (as sets)
+ * and counts of changes, predictor iterations, recovered and active rows.
+ *
  * Prints the worst differences and exits 0 if every case is within TOLERANCE, 1 if not, 2 on a
  * malformed file. */
 #include <math.h>
@@ -22,6 +26,11 @@ typedef int (*WorldFrames)(const int *, const double *, int, const double *, dou
                            double *);
 typedef int (*Tasks)(const int *, const double *, const double *, int, const int *,
                      const double *, int, double *, double *);
+typedef int (*ExactStep)(int, const int *, int, int, int, int, const double *, const double *,
+                         const double *, const double *, const double *, const double *,
+                         const double *, const double *, const double *, const double *, double,
+                         int, int, const int *, const int *, double *, double *, int *, int *,
+                         int *, int *, int *, int *, double *, int);
 
 #ifdef CS_DRIVER_LOADS_LIBRARY
 #define WIN32_LEAN_AND_MEAN
@@ -31,6 +40,7 @@ static AbiVersion abi_version;
 static Forward forward;
 static Tasks tasks;
 static WorldFrames world_frames;
+static ExactStep exact_step;
 
 static int bind_kernel(const char *path) {
     HMODULE library = LoadLibraryA(path);
@@ -42,7 +52,8 @@ static int bind_kernel(const char *path) {
     forward = (Forward)(void (*)(void))GetProcAddress(library, "cs_forward");
     tasks = (Tasks)(void (*)(void))GetProcAddress(library, "cs_tasks");
     world_frames = (WorldFrames)(void (*)(void))GetProcAddress(library, "cs_world_frames");
-    if (!abi_version || !forward || !tasks || !world_frames ||
+    exact_step = (ExactStep)(void (*)(void))GetProcAddress(library, "cs_exact_step");
+    if (!abi_version || !forward || !tasks || !world_frames || !exact_step ||
         !GetProcAddress(library, "cs_point_jacobians")) {
         printf("%s does not export every cs_ function\n", path);
         return 0;
@@ -55,6 +66,7 @@ static const AbiVersion abi_version = cs_abi_version;
 static const Forward forward = cs_forward;
 static const Tasks tasks = cs_tasks;
 static const WorldFrames world_frames = cs_world_frames;
+static const ExactStep exact_step = cs_exact_step;
 
 static int bind_kernel(const char *unused) {
     (void)unused;
@@ -95,6 +107,65 @@ static double worst_difference(const double *a, const double *b, int n) {
         double d = fabs(a[i] - b[i]);
         if (!(d <= worst)) worst = d; /* (a NaN is the worst) */
     }
+    return worst;
+}
+
+static int same_sets(const int *a, const int *b, int n) {
+    for (int i = 0; i < n; ++i) {
+        int found = 0;
+        for (int j = 0; j < n && !found; ++j) found = a[i] == b[j];
+        if (!found) return 0;
+    }
+    return 1;
+}
+
+/* One exact-step case: its worst difference (INFINITY if anything but the numbers differs). */
+static double step_case(void) {
+    int nl, n, r, m, user, cap, predict, has_bands, has_joint, has_seeds, k;
+    double rank_tol;
+    if (fscanf(input, "%d %d %d %d %d %d %d %d %d %d %lf", &nl, &n, &r, &m, &user, &cap,
+               &predict, &has_bands, &has_joint, &has_seeds, &rank_tol) != 11)
+        malformed("a step's sizes");
+    int *level_rows = read_ints(&k);
+    double *jac = read_doubles(&k), *target = read_doubles(&k), *basis = read_doubles(&k);
+    double *dq0 = read_doubles(&k), *damping = read_doubles(&k), *bands = read_doubles(&k);
+    double *A = read_doubles(&k), *AB = read_doubles(&k), *b = read_doubles(&k);
+    double *joint = read_doubles(&k);
+    int *seed_counts = read_ints(&k), *seeds = read_ints(&k);
+    double *dq_ref = read_doubles(&k), *partial_ref = read_doubles(&k);
+    int *ranks_ref = read_ints(&k), *counts_ref = read_ints(&k), *working_ref = read_ints(&k);
+    int *stats_ref = read_ints(&k);
+    size_t cells = (size_t)(nl + 1) * (size_t)(m + 1);
+    double *dq = malloc(sizeof(double) * (size_t)(n + 1));
+    double *partial = malloc(sizeof(double) * (size_t)(nl + 1) * (size_t)(n + 1));
+    int *ranks = malloc(sizeof(int) * (size_t)(nl + 1)), *counts = malloc(sizeof(int) * (size_t)(nl + 1));
+    int *working = malloc(sizeof(int) * cells), *stats = malloc(sizeof(int) * 5);
+    int *recovered = malloc(sizeof(int) * (size_t)(m + 1)), *active = malloc(sizeof(int) * (size_t)(m + 1));
+    if (!dq || !partial || !ranks || !counts || !working || !stats || !recovered || !active)
+        malformed("out of memory");
+    double worst = INFINITY;
+    if (exact_step(nl, level_rows, n, r, m, user, jac, target, basis, dq0, damping,
+                   has_bands ? bands : NULL, A, AB, b, has_joint ? joint : NULL, rank_tol, cap,
+                   predict, has_seeds ? seed_counts : NULL, seeds, dq, partial, ranks, counts,
+                   working, stats, recovered, active, NULL, 0) == CS_OK) {
+        int same = 1, offset = 0;
+        for (int i = 0; i < nl && same; ++i) {
+            same = ranks[i] == ranks_ref[i] && counts[i] == counts_ref[i] &&
+                   same_sets(working + offset, working_ref + offset, counts[i]);
+            offset += counts[i];
+        }
+        for (int i = 0; i < 5 && same; ++i) same = stats[i] == stats_ref[i];
+        if (same) {
+            worst = worst_difference(dq, dq_ref, n);
+            double parts = worst_difference(partial, partial_ref, nl * n);
+            if (!(parts <= worst)) worst = parts;
+        }
+    }
+    free(level_rows), free(jac), free(target), free(basis), free(dq0), free(damping);
+    free(bands), free(A), free(AB), free(b), free(joint), free(seed_counts), free(seeds);
+    free(dq_ref), free(partial_ref), free(ranks_ref), free(counts_ref), free(working_ref);
+    free(stats_ref), free(dq), free(partial), free(ranks), free(counts), free(working);
+    free(stats), free(recovered), free(active);
     return worst;
 }
 
@@ -154,8 +225,22 @@ int main(int argc, char **argv) {
         free(ints), free(doubles), free(q), free(spec_ints), free(spec_doubles), free(frames);
         free(errors), free(jacobian), free(kin), free(err), free(jac), free(batch_frames);
     }
+    int steps, failed_steps = 0;
+    double worst_steps = 0.0;
+    if (fscanf(input, "%d", &steps) != 1) malformed("the step count");
+    for (int c = 0; c < steps; ++c) {
+        char name[256];
+        if (fscanf(input, " %255[^\n]", name) != 1) malformed("a step's name");
+        double worst = step_case();
+        if (!(worst <= TOLERANCE)) {
+            ++failed_steps;
+            printf("%s: the exact step differs by %.3g\n", name, worst);
+        }
+        if (!(worst <= worst_steps)) worst_steps = worst;
+    }
     fclose(input);
-    printf("%d/%d cases match numpy (worst difference: kinematics %.2g, tasks %.2g)\n",
-           cases - failed, cases, worst_frames, worst_tasks);
-    return failed ? 1 : 0;
+    printf("%d/%d cases and %d/%d exact steps match numpy (worst difference: kinematics %.2g, "
+           "tasks %.2g, steps %.2g)\n", cases - failed, cases, steps - failed_steps, steps,
+           worst_frames, worst_tasks, worst_steps);
+    return failed || failed_steps ? 1 : 0;
 }

@@ -5,7 +5,7 @@ Recorded from real solves (the balance scenario on the four humanoids, warm-star
 the periodic scenario, the isolated spine: every step and second-order correction they make),
 random problems with hard rows, and degenerate ones (rank-deficient and empty levels, every
 row active, rows past their bound at the start).  Used by ``test_kernel_step.py`` and written
-for the cross driver (``kernel_driver.c``) by :func:`write_step_file`.
+for the cross driver (``kernel_driver.c``) by :func:`append_step_cases`.
 """
 
 from __future__ import annotations
@@ -186,15 +186,25 @@ def _line(values, integer: bool = False) -> str:
     return f"{len(values)} {text}\n"
 
 
-def write_step_file(path: Path, cases: list[StepCase]) -> None:
-    """The uncapped cases in ``kernel_driver.c``'s step format: the count, then per case its
+def cross_cases(every: int = 5) -> list[StepCase]:
+    """The cases the cross driver checks (a file of about ten megabytes): every ``every``-th
+    recorded step and the damped degenerate ones but the duplicated rows (which copy joins
+    is a tie)."""
+    degenerate = [case for case in degenerate_cases()
+                  if min(case.args[3], default=1.0) > 0.0 and "duplicate" not in case.name]
+    return [*recorded_cases()[::every], *degenerate]
+
+
+def append_step_cases(path: Path, cases: list[StepCase]) -> int:
+    """The uncapped cases appended in ``kernel_driver.c``'s step format (returns how many):
+    the count, then per case its
     name's line, the sizes ``nl n r m user cap predict has_bands has_joint has_seeds``, the
     rank tolerance, then arrays (count, values): level rows, the stacked Jacobian, targets,
     basis, dq0, damping, bands, A, AB, b, joint space, seed counts, seeds, and the expected
     dq, partial steps, ranks, working-set counts and rows, and stats."""
     chosen = [(case, case.numpy()) for case in cases]
     chosen = [(case, step) for case, step in chosen if not step.capped]
-    with open(path, "w", encoding="ascii") as out:
+    with open(path, "a", encoding="ascii") as out:
         out.write(f"{len(chosen)}\n")
         for case, step in chosen:
             (levels, basis, dq0, damping, rows, joint, rank_tol, band, seeds, cap,
@@ -228,3 +238,4 @@ def write_step_file(path: Path, cases: list[StepCase]) -> None:
             out.write(_line([i for w in step.working for i in w], integer=True))
             out.write(_line([step.changes, int(step.capped), step.predictor_iterations,
                              len(step.recovered), len(step.active)], integer=True))
+    return len(chosen)
