@@ -203,6 +203,61 @@ static void svd(Arena *ar, const double *M, int k, int r, double *U, double *s, 
     release(ar, mk);
 }
 
+/* svd() of a wide k x r matrix (k <= r) by way of the Householder QR of its transpose,
+ * M^T = H R: the Jacobi rotations then work on the k x k R^T = U S W^T, and V = H W (the
+ * same decomposition, in k^2 r operations instead of a sweep's k^2 r each). */
+static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double *s, double *Vt) {
+    if (k > r || k < 2) {
+        svd(ar, M, k, r, U, s, Vt);
+        return;
+    }
+    Mark mk = mark(ar);
+    double *T = take(ar, (size_t)r * k), *V = take(ar, (size_t)k * r), *B = take(ar, (size_t)k * k);
+    double *W = take(ar, (size_t)k * k), *beta = take(ar, k), *y = take(ar, r);
+    for (int i = 0; i < k; ++i) /* T = M^T, row-major r x k */
+        for (int j = 0; j < r; ++j) T[(size_t)j * k + i] = M[(size_t)i * r + j];
+    for (int j = 0; j < k; ++j) { /* reflector j: v = T[j:, j] (v_j = 1 scaled), beta */
+        double norm = 0.0;
+        for (int i = j; i < r; ++i) norm += T[(size_t)i * k + j] * T[(size_t)i * k + j];
+        norm = sqrt(norm);
+        double x0 = T[(size_t)j * k + j];
+        if (norm == 0.0) {
+            beta[j] = 0.0;
+            V[(size_t)j * r + j] = 1.0;
+            for (int i = j + 1; i < r; ++i) V[(size_t)j * r + i] = 0.0;
+            continue;
+        }
+        double alpha = x0 >= 0.0 ? -norm : norm, v0 = x0 - alpha;
+        double *v = V + (size_t)j * r;
+        v[j] = 1.0;
+        for (int i = j + 1; i < r; ++i) v[i] = T[(size_t)i * k + j] / v0;
+        beta[j] = -v0 / alpha; /* H = I - beta v v^T */
+        T[(size_t)j * k + j] = alpha;
+        for (int i = j + 1; i < r; ++i) T[(size_t)i * k + j] = 0.0;
+        for (int c = j + 1; c < k; ++c) {
+            double t = 0.0;
+            for (int i = j; i < r; ++i) t += v[i] * T[(size_t)i * k + c];
+            t *= beta[j];
+            for (int i = j; i < r; ++i) T[(size_t)i * k + c] -= t * v[i];
+        }
+    }
+    for (int i = 0; i < k; ++i) /* B = R^T (k x k, lower triangular) */
+        for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = j <= i ? T[(size_t)j * k + i] : 0.0;
+    svd(ar, B, k, k, U, s, W);
+    for (int q = 0; q < k; ++q) { /* V row q = H_0 ... H_{k-1} [w_q; 0] */
+        for (int i = 0; i < r; ++i) y[i] = i < k ? W[(size_t)q * k + i] : 0.0;
+        for (int j = k - 1; j >= 0; --j) {
+            const double *v = V + (size_t)j * r;
+            double t = 0.0;
+            for (int i = j; i < r; ++i) t += v[i] * y[i];
+            t *= beta[j];
+            for (int i = j; i < r; ++i) y[i] -= t * v[i];
+        }
+        memcpy(Vt + (size_t)q * r, y, sizeof(double) * r);
+    }
+    release(ar, mk);
+}
+
 /* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
  * more than DEPENDENT of its diagonal (numpy reads the lower triangle). */
 static int cholesky_ok(Arena *ar, const double *S, int k, int ld) {
@@ -1170,7 +1225,7 @@ static int damped_model(Arena *ar, const double *M, int k, int r, const double *
                         double *Vr, double *c, double *null_out) {
     Mark mk = mark(ar);
     double *U = take(ar, (size_t)k * k), *s = take(ar, k), *Vt = take(ar, (size_t)k * r);
-    if (k) svd(ar, M, k, r, U, s, Vt);
+    if (k) svd_wide(ar, M, k, r, U, s, Vt);
     int top = k < r ? k : r, rank = 0;
     while (rank < top && s[rank] > rank_tol) ++rank;
     double null_ = (lam > floor_ ? lam : floor_);

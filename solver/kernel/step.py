@@ -22,24 +22,65 @@ class StepError(RuntimeError):
     """The kernel refused a step (sizes out of range, or no scratch memory)."""
 
 
-_WORK: dict[int, np.ndarray] = {}  # scratch memory kept for the kernel, by size
-
-
 def step_work(n: int, r: int, m: int, rows: int) -> int:
     """Doubles of scratch memory that always suffice (``CS_STEP_WORK`` in ``kernel.h``)."""
     return 6 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + 100 * (m + r + n) + 65536
 
 
-def _workspace(size: int) -> np.ndarray:
-    work = _WORK.get(size)
-    if work is None:
-        _WORK.clear()
-        work = _WORK[size] = np.empty(size)
-    return work
+def _address(array: np.ndarray) -> int:
+    return array.__array_interface__["data"][0]
 
 
-def _address(array: np.ndarray | None) -> int | None:
-    return None if array is None else array.ctypes.data
+class _Buffers:
+    """The arrays of one problem size, made once with their addresses (an array's address
+    costs microseconds to ask for; copying a few hundred numbers into it costs less)."""
+
+    def __init__(self, nl: int, n: int, r: int, m: int, rows: int):
+        self.key = (nl, n, r, m, rows)
+        self.counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.jac = np.empty((max(rows, 1), n))
+        self.target = np.empty(max(rows, 1))
+        self.dq0 = np.empty(n)
+        self.damping = np.empty(max(nl, 1))
+        self.bands = np.empty(max(nl, 1))
+        self.b = np.empty(max(m, 1))
+        self.joint = np.empty(n)
+        self.seed_counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.seeds = np.empty(max(nl * m, 1), dtype=np.int32)
+        self.dq = np.empty(n)
+        self.partial = np.empty((max(nl, 1), n))
+        self.ranks = np.empty(max(nl, 1), dtype=np.int32)
+        self.working_counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.working = np.empty(max(nl * m, 1), dtype=np.int32)
+        self.stats = np.empty(5, dtype=np.int32)
+        self.recovered = np.empty(max(m, 1), dtype=np.int32)
+        self.active = np.empty(max(m, 1), dtype=np.int32)
+        self.work = np.empty(step_work(n, r, m, rows))
+        self.at = {name: _address(value) for name, value in vars(self).items()
+                   if isinstance(value, np.ndarray)}
+        self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+
+    def constant(self, name: str, array: np.ndarray) -> int:
+        """The address of ``array`` (basis, A, AB: fixed per solver set-up), made contiguous
+        once per array object."""
+        kept = self.fixed.get(name)
+        if kept is None or kept[0] is not array:
+            contiguous = np.ascontiguousarray(array, dtype=float)
+            kept = self.fixed[name] = (array, contiguous, _address(contiguous))
+        return kept[2]
+
+
+_BUFFERS: dict[tuple, _Buffers] = {}
+
+
+def _buffers(nl: int, n: int, r: int, m: int, rows: int) -> _Buffers:
+    key = (nl, n, r, m, rows)
+    buffers = _BUFFERS.get(key)
+    if buffers is None:
+        if len(_BUFFERS) >= 8:
+            del _BUFFERS[next(iter(_BUFFERS))]  # the oldest
+        buffers = _BUFFERS[key] = _Buffers(nl, n, r, m, rows)
+    return buffers
 
 
 def compiled_exact_step(
@@ -61,68 +102,64 @@ def compiled_exact_step(
     nl = len(levels)
     n, r = basis.shape
     m = len(rows.b)
-    counts = np.array([len(level.target) for level in levels], dtype=np.int32)
-    if nl:
-        jac = np.ascontiguousarray(np.concatenate([level.jacobian for level in levels]),
-                                   dtype=float)
-        target = np.ascontiguousarray(np.concatenate([level.target for level in levels]),
-                                      dtype=float)
-    else:
-        jac, target = np.zeros((0, n)), np.zeros(0)
     if len(damping) != nl:
         raise ValueError(f"damping has {len(damping)} values for {nl} levels")
-    if band is None:
-        bands = None
-    else:
+    sizes = [len(level.target) for level in levels]
+    total = sum(sizes)
+    buf = _buffers(nl, n, r, m, total)
+    at = buf.at
+    stop = 0
+    for k, level in enumerate(levels):
+        start, stop = stop, stop + sizes[k]
+        buf.jac[start:stop] = level.jacobian
+        buf.target[start:stop] = level.target
+    buf.counts[:nl] = sizes
+    buf.dq0[:] = dq0
+    buf.damping[:nl] = damping
+    buf.b[:m] = rows.b
+    bands = None
+    if band is not None:
         values = band if isinstance(band, (list, tuple)) else [band] * nl
-        bands = np.array([np.nan if b is None else b for b in values], dtype=float)
-    seed_counts = seed_rows = None
+        buf.bands[:nl] = [np.nan if v is None else v for v in values]
+        bands = at["bands"]
+    seed_counts = None
     if seeds is not None:
         chosen = [tuple(seeds[k]) if k < len(seeds) and seeds[k] else () for k in range(nl)]
-        seed_counts = np.array([len(s) for s in chosen], dtype=np.int32)
-        seed_rows = np.array([i for s in chosen for i in s] or [0], dtype=np.int32)
-    joint = None if joint_space is None else np.ascontiguousarray(joint_space, dtype=float)
-    basis = np.ascontiguousarray(basis, dtype=float)
-    dq0 = np.ascontiguousarray(dq0, dtype=float)
-    A = np.ascontiguousarray(rows.A, dtype=float)
-    AB = np.ascontiguousarray(rows.AB, dtype=float)
-    b = np.ascontiguousarray(rows.b, dtype=float)
-    lam = np.ascontiguousarray(damping, dtype=float)
-    dq = np.empty(n)
-    partial = np.empty((nl, n))
-    ranks = np.empty(nl, dtype=np.int32)
-    working_counts = np.empty(nl, dtype=np.int32)
-    working = np.empty(max(nl * m, 1), dtype=np.int32)
-    stats = np.empty(5, dtype=np.int32)
-    recovered = np.empty(max(m, 1), dtype=np.int32)
-    active = np.empty(max(m, 1), dtype=np.int32)
-    work = _workspace(step_work(n, r, m, int(counts.max(initial=0))))
+        buf.seed_counts[:nl] = [len(c) for c in chosen]
+        flat = [i for c in chosen for i in c]
+        buf.seeds[:len(flat)] = flat
+        seed_counts = at["seed_counts"]
+    joint = None
+    if joint_space is not None:
+        buf.joint[:] = joint_space
+        joint = at["joint"]
     code = library.cs_exact_step(
-        nl, counts.ctypes.data, n, r, m, rows.user, jac.ctypes.data, target.ctypes.data,
-        basis.ctypes.data, dq0.ctypes.data, lam.ctypes.data, _address(bands), A.ctypes.data,
-        AB.ctypes.data, b.ctypes.data, _address(joint), float(rank_tol),
-        -1 if cap is None else int(cap), int(bool(predict)), _address(seed_counts),
-        _address(seed_rows), dq.ctypes.data, partial.ctypes.data, ranks.ctypes.data,
-        working_counts.ctypes.data, working.ctypes.data, stats.ctypes.data,
-        recovered.ctypes.data, active.ctypes.data, work.ctypes.data, len(work),
+        nl, at["counts"], n, r, m, rows.user, at["jac"], at["target"],
+        buf.constant("basis", basis), at["dq0"], at["damping"], bands,
+        buf.constant("A", rows.A), buf.constant("AB", rows.AB), at["b"], joint,
+        float(rank_tol), -1 if cap is None else int(cap), int(bool(predict)), seed_counts,
+        at["seeds"], at["dq"], at["partial"], at["ranks"], at["working_counts"], at["working"],
+        at["stats"], at["recovered"], at["active"], at["work"], len(buf.work),
     )
     if code:
         raise StepError(f"exact step: the compiled kernel returned {code}")
-    ends = np.cumsum(working_counts)
-    sets = tuple(
-        tuple(working[end - count:end].tolist())
-        for count, end in zip(working_counts.tolist(), ends.tolist(), strict=True)
-    )
-    changes, capped, predicted, n_recovered, n_active = stats.tolist()
+    counts = buf.working_counts[:nl].tolist()
+    flat = buf.working[:sum(counts)].tolist()
+    sets, stop = [], 0
+    for count in counts:
+        sets.append(tuple(flat[stop:stop + count]))
+        stop += count
+    changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()
+    partial = buf.partial[:nl].copy()
     return ExactStep(
-        dq,
+        buf.dq.copy(),
         (),
-        tuple(ranks.tolist()),
-        tuple(active[:n_active].tolist()),
-        sets,
+        tuple(buf.ranks[:nl].tolist()),
+        tuple(buf.active[:n_active].tolist()),
+        tuple(sets),
         changes,
         bool(capped),
-        tuple(recovered[:n_recovered].tolist()),
+        tuple(buf.recovered[:n_recovered].tolist()),
         tuple(partial),
         predicted,
     )

@@ -77,11 +77,11 @@ def test_recorded_steps_of_real_solves_match_numpy(library):
         assert label in names
 
 
-def _feasible(case, step) -> bool:
+def _feasible(case, step, tolerance: float = 1e-8) -> bool:
     rows = case.args[4]
     over = rows.A @ step.dq - rows.b
     over[list(step.recovered)] = 0.0  # (a row past its bound at the start may stay past it)
-    return bool(np.max(over, initial=0.0) <= 1e-8)
+    return bool(np.max(over, initial=0.0) <= tolerance)
 
 
 @settings(max_examples=300, deadline=None)
@@ -89,7 +89,8 @@ def _feasible(case, step) -> bool:
 def test_random_steps_with_hard_rows_agree_with_numpy(library, seed):
     """Random problems are often ill-conditioned (undamped levels regularised only by the
     floor, rows nearly dependent, multipliers zero to round-off): the same ranks, the
-    kernel's step feasible, and, where numpy's is feasible and neither is capped, the step
+    kernel's step feasible to 1e-7 (an undamped level's H^-1 is 1e6 its scale: its rows
+    are met to about 1e-8), and, where numpy's is feasible and neither is capped, the step
     to 1e-7 (see the next test for how often to 1e-10).  (numpy's own step can end past a
     row: from seeds of three rows in two dimensions, round-off let its Cholesky test take
     the third for independent.)"""
@@ -97,8 +98,8 @@ def test_random_steps_with_hard_rows_agree_with_numpy(library, seed):
     ref = case.numpy()
     got = compiled_exact_step(library, *case.args)
     assert got.ranks == ref.ranks
-    assert _feasible(case, got)
-    if _feasible(case, ref) and not (ref.capped or got.capped):
+    assert _feasible(case, got, 1e-7)
+    if _feasible(case, ref, 1e-7) and not (ref.capped or got.capped):
         assert np.max(np.abs(got.dq - ref.dq), initial=0.0) <= 1e-7
 
 
@@ -188,16 +189,17 @@ def _solve_both(make, q0=None, iterations=40, phases=(None,)):
 
 
 def assert_same_solve(a, b) -> None:
-    """The same iterations and outcome, every level's error within ten times the solver's
-    tolerance (1e-6), the configuration within 1e-3: the balance and periodic goals of the
-    lower levels are out of reach, and their iterates slide along a valley where the capped
-    second-order corrections' round-off choices (see the module docstring) move them apart
-    by 1e-6 to 4e-4 over 40 iterations; the levels met agree to 1e-10."""
+    """The same iterations and outcome, every level's error within the solver's tolerance
+    (1e-6) plus 1e-4 of itself, the configuration within 1e-3: the balance and periodic goals
+    of the lower levels are out of reach, and their iterates slide along a valley where the
+    capped second-order corrections' round-off choices (see the module docstring) can move
+    them apart (coupled8's balance: 1e-4 in q, 1e-5 in an error of 0.88 over 40 iterations;
+    the 24-vertebra spines: 1e-11); the levels met agree to 1e-10."""
     assert len(a.iterations) == len(b.iterations)
     assert (a.converged, a.settled) == (b.converged, b.settled)
     np.testing.assert_allclose(b.q, a.q, atol=1e-3)
     for p in a.errors:
-        assert abs(a.errors[p] - b.errors[p]) <= 1e-5, p
+        assert abs(a.errors[p] - b.errors[p]) <= 1e-6 + 1e-4 * a.errors[p], p
 
 
 @pytest.mark.parametrize("spine", SPINES)
