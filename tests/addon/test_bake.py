@@ -7,8 +7,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from coupled_spine_addon import bake, keyframes, settling, solving  # noqa: E402
-from coupled_spine_addon import scene as crossing  # noqa: E402
+from coupled_spine_addon.bridge import keyframes, pose  # noqa: E402
+from coupled_spine_addon.solving import armature, bake, bake_report, settling  # noqa: E402
 
 N_BONES = 4
 PERIOD = 12
@@ -16,13 +16,8 @@ PERIOD = 12
 
 @pytest.fixture
 def baking(addon):
-    """The add-on with the bake module registered (whether or not ``__init__`` does it)."""
-    owned = not bake.COUPLED_SPINE_OT_bake.is_registered
-    if owned:
-        bake.register()
-    yield addon
-    if owned:
-        bake.unregister()
+    """The add-on registered (its registry registers the bake operator)."""
+    return addon
 
 
 def make_chain(name="Chain", kind="BALL", location=(0.0, 0.0, 0.0), period=PERIOD):
@@ -110,16 +105,15 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     expected = []
     for frame in range(1, 11):
         scene.frame_set(frame)
-        outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                         force=True, report=False)
+        outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene, report=False)
         if frame == 1:
             for _ in range(bake.SETTLE_SOLVES):
                 if outcome.result.converged:
                     break
-                outcome = solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(),
-                                                 scene, force=True, report=False)
+                outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(),
+                                                 scene, report=False)
         expected.append(outcome.result.q)
-    crossing.rest_pose(obj)
+    pose.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
     baker.run()
     np.testing.assert_allclose(baker.tracks[0].q, np.array(expected), atol=1e-9)
@@ -127,9 +121,9 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     cold = []
     for frame in (5, 9):
         scene.frame_set(frame)
-        crossing.rest_pose(obj)
-        cold.append(solving.solve_armature(obj, bpy.context.evaluated_depsgraph_get(), scene,
-                                           force=True, report=False).result.q)
+        pose.rest_pose(obj)
+        cold.append(armature.solve(obj, bpy.context.evaluated_depsgraph_get(), scene,
+                                   report=False).result.q)
     assert np.abs(np.array(cold) - np.array(expected)[[4, 8]]).max() > 1e-3
 
 
@@ -139,7 +133,7 @@ def test_the_rig_is_read_once_and_edits_during_a_bake_are_reported(baking):
     reference = bake.Baker(scene, [obj], 1, 10)
     reference.run()
     obj.animation_data_clear()  # its keys would be the next bake's posture reference
-    crossing.rest_pose(obj)
+    pose.rest_pose(obj)
     baker = bake.Baker(scene, [obj], 1, 10)
     for _ in range(5):
         baker.step()
@@ -226,7 +220,7 @@ def test_drift_per_cycle_is_reported_and_stored(baking):
     drift = report.armatures[0].drift
     assert len(drift) == 4 and drift[0] == 0.0
     assert all(np.isfinite(drift))
-    assert bake.drift_values(obj) == pytest.approx(drift)
+    assert bake_report.drift_values(obj) == pytest.approx(drift)
     change = report.armatures[0].change
     assert len(change) == 4 and change[0] == 0.0
     assert [d.change for d in obj.coupled_spine_bake.drift] == pytest.approx(change)
@@ -240,14 +234,14 @@ def test_cycle_drift_measures_distance_at_same_phase():
     period = 5
     base = np.random.default_rng(0).normal(size=(period, 3))
     q = np.concatenate([base, base + np.array([0.1, 0.0, 0.0]), base + np.array([0.0, 0.3, 0.4])])
-    rms, worst = bake.cycle_drift(q[: 3 * period + 2], period)  # a partial cycle is ignored
+    rms, worst = bake_report.cycle_drift(q[: 3 * period + 2], period)  # a partial cycle is ignored
     np.testing.assert_allclose(rms, [0.0, 0.1, 0.5])
     np.testing.assert_allclose(worst, [0.0, 0.1, 0.5])
-    rms, _ = bake.cycle_drift(q, period, mask=np.array([True, False, False]))
+    rms, _ = bake_report.cycle_drift(q, period, mask=np.array([True, False, False]))
     np.testing.assert_allclose(rms, [0.0, 0.1, 0.0])
-    assert bake.cycle_drift(q[:3], period) == ([], [])
-    np.testing.assert_allclose(bake.cycle_change(q, period), [0.0, 0.1, np.sqrt(0.26)])
-    assert bake.cycle_change(q[:3], period) == []
+    assert bake_report.cycle_drift(q[:3], period) == ([], [])
+    np.testing.assert_allclose(bake_report.cycle_change(q, period), [0.0, 0.1, np.sqrt(0.26)])
+    assert bake_report.cycle_change(q[:3], period) == []
 
 
 def test_operator_bakes_and_reports_errors(baking):
