@@ -8,7 +8,7 @@ numpy side as the solver evaluates them: the position tasks' Jacobians in one ba
 the others one task at a time; the kernel's side in two calls).  Median microseconds per
 evaluation over ``--repeats`` batches of ``--calls`` (numpy's and the kernel's batches
 alternating), and numpy's time over the kernel's.
-Then the exact prioritized step alone (the first step's levels and rows at that pose:
+Then the exact prioritized step alone (the levels, rows and warm seeds of a step at that pose:
 ``active_set.exact_step`` against ``cs_exact_step``), one whole solver iteration
 (``Solver.step``: forward kinematics, task rows and the step; the kernel's side with
 ``kernel.attach(skeleton, step=True)``) and one iteration of a whole solve (``Solver.solve``
@@ -49,9 +49,11 @@ def numpy_evaluation(skeleton, tasks):
     return evaluate
 
 
-def first_step_arguments(solver, q) -> tuple:
-    """The arguments of the exact step ``solver.step(q)`` makes (recorded through the hook
-    the compiled step uses)."""
+def step_arguments(solver, q) -> tuple:
+    """The arguments of the exact step ``solver.step(q)`` makes once it has stepped from
+    ``q`` before (warm-started, as every timed ``Solver.step``; recorded through the hook the
+    compiled step uses)."""
+    solver.step(q)
     recorded: list[tuple] = []
 
     def record(*args):
@@ -89,7 +91,7 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
     """The exact step alone, a Solver.step and a Solver.solve iteration: numpy / kernel."""
     plain, attached = make(), make()
     kernel.attach(attached.solver.skeleton)
-    args = first_step_arguments(plain.solver, q)
+    args = step_arguments(plain.solver, q)
     reference = active_set.exact_step(*args)
     compiled = compiled_exact_step(library, *args)
     row = {"step_difference": float(np.max(np.abs(reference.dq - compiled.dq))),
