@@ -10,7 +10,10 @@ forward kinematics, and the textbook prioritized recursion with ``np.linalg.pinv
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
@@ -36,6 +39,27 @@ settings.register_profile(
 settings.load_profile("solver")
 
 NEAR_PI = np.pi - 1e-3
+
+#: ``COUPLED_SPINE_KERNEL_STEP=1`` runs every solver test with the compiled exact step
+#: (:func:`solver.kernel.attach_step`; failing if the kernel does not load).
+KERNEL_STEP = "COUPLED_SPINE_KERNEL_STEP"
+
+
+@pytest.fixture(autouse=True)
+def _compiled_step_when_asked(request):
+    """Every exact step of the test through the compiled kernel if :data:`KERNEL_STEP` asks
+    for it (not in ``test_kernel_step.py``, which runs both paths itself)."""
+    if os.environ.get(KERNEL_STEP) != "1" or request.module.__name__ == "test_kernel_step":
+        yield
+        return
+    from solver import kernel
+
+    if not kernel.attach_step():
+        pytest.fail(f"{KERNEL_STEP}=1 but {kernel.status()}")
+    try:
+        yield
+    finally:
+        kernel.detach_step()
 
 # -- rotations and vectors -------------------------------------------------------------------
 
