@@ -62,7 +62,9 @@ def task_rows(
     position_joints: np.ndarray,
     position_jacobians: Callable[[Kinematics, np.ndarray, np.ndarray], tuple],
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Every task's ``(error, jacobian)`` at ``kin``; the plain position tasks in one pass.
+    """Every task's ``(error, jacobian)`` at ``kin``; the plain position tasks in one pass (all
+    of them in one call if the compiled kernel is attached to the skeleton,
+    :func:`solver.kernel.attach`).
 
     Args:
         position_tasks: indices of the plain position tasks in ``tasks``.
@@ -71,6 +73,11 @@ def task_rows(
             :meth:`solver.skeleton.Kinematics.position_jacobians` (the solver's reuses its
             last answer).
     """
+    compiled = kin.skeleton._compiled  # the compiled kernel, if attached: every row at once
+    if compiled is not None:
+        rows = compiled.task_rows(kin, tasks)
+        if rows is not None:
+            return rows
     out: list = [None] * len(tasks)
     if position_tasks:
         chosen = [tasks[i] for i in position_tasks]

@@ -165,13 +165,31 @@ class CompiledSkeleton:
                 raise TypeError(f"task {task.name!r}: the kernel has no {type(task).__name__}")
         return ints, doubles, int(ints[:, 2].sum())
 
+    def task_rows(self, kin: Kinematics, tasks: Sequence[Task]
+                  ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """Every task's ``(error, jacobian)``, as :func:`solver.levels.task_rows` gives them,
+        from one kernel call; ``None`` if a task is of a kind the kernel does not know."""
+        try:
+            ints, doubles, rows = self.pack_tasks(tasks)
+        except TypeError:
+            return None
+        err, jac = self._evaluate(kin, ints, doubles, rows)
+        out, stop = [], 0
+        for count in ints[:, 2].tolist():
+            start, stop = stop, stop + count
+            out.append((err[start:stop], jac[start:stop]))
+        return out
+
     def tasks(self, kin: Kinematics, tasks: Sequence[Task]) -> tuple[np.ndarray, np.ndarray]:
         """The tasks' errors ``(rows,)`` and Jacobians ``(rows, dofs)``, stacked in order:
         what ``np.concatenate`` of their :meth:`~solver.tasks.Task.evaluate` gives."""
-        ints, doubles, rows = self.pack_tasks(tasks)
+        return self._evaluate(kin, *self.pack_tasks(tasks))
+
+    def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
         err = np.empty(rows)
         jac = np.empty((rows, self.skeleton.n_dofs))
         _checked(self.library.cs_tasks(
-            *self._model, self._buffer(kin).ctypes.data, len(tasks), ints.ctypes.data,
+            *self._model, self._buffer(kin).ctypes.data, len(ints), ints.ctypes.data,
             doubles.ctypes.data, rows, err.ctypes.data, jac.ctypes.data), "task Jacobians")
         return err, jac
