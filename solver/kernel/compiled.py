@@ -39,7 +39,7 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
     library.cs_tasks.restype = _INT
     library.cs_exact_step.argtypes = (
         [_INT, _POINTER, _INT, _INT, _INT, _INT] + [_POINTER] * 10
-        + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT]
+        + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT, _INT]
     )
     library.cs_exact_step.restype = _INT
     return library

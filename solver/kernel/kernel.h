@@ -101,9 +101,12 @@ CS_EXPORT int cs_tasks(const int *ints, const double *doubles, const double *kin
  *   set (working_counts[nl], concatenated in working, capacity nl*m), stats[5] = changes,
  *   capped, predictor iterations, recovered rows, active rows; recovered[m], active[m].
  * work[work_size]: scratch memory the caller keeps between calls (NULL, or too small: the
- *   rest is allocated per call); CS_STEP_WORK(n, r, m, rows) doubles always suffice. */
+ *   rest is allocated per call); CS_STEP_WORK(n, r, m, rows) doubles always suffice.
+ *   reuse: basis, A and AB are those of the last call with this workspace (their nonzeros,
+ *   kept at its head, are not scanned again). */
 #define CS_STEP_WORK(n, r, m, rows)                                                      \
-    (6 * (m) * (r) + 4 * (m) * (m) + 2 * (r) * (r) + 4 * (rows) * (r) + 100 * ((m) + (r) + (n)) + \
+    (7 * (m) * (r) + 4 * (m) * (m) + 2 * (r) * (r) + 4 * (rows) * (r) + (m) * (n) + \
+     100 * ((m) + (r) + (n)) + \
      65536)
 
 CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, int user,
@@ -114,7 +117,7 @@ CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, 
                             const int *seed_counts, const int *seeds, double *dq,
                             double *partial, int *ranks, int *working_counts, int *working,
                             int *stats, int *recovered, int *active, double *work,
-                            int work_size);
+                            int work_size, int reuse);
 
 #ifdef __cplusplus
 }

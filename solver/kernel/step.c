@@ -110,14 +110,20 @@ typedef struct {
     double *val;
 } Sparse;
 
-static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s) {
+/* known >= 0: the same matrix as the last call's, its `known` nonzeros already in place (the
+ * arena hands out the same memory of the caller's workspace in the same order). */
+static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s, long known) {
     size_t nnz = 0;
-    for (size_t i = 0; i < (size_t)rows * cols; ++i) nnz += M[i] != 0.0;
+    if (known >= 0)
+        nnz = (size_t)known;
+    else
+        for (size_t i = 0; i < (size_t)rows * cols; ++i) nnz += M[i] != 0.0;
     s->rows = rows;
     s->cols = cols;
     s->start = take_ints(ar, rows + 1);
     s->col = take_ints(ar, nnz);
     s->val = take(ar, nnz);
+    if (known >= 0) return;
     int k = 0;
     for (int i = 0; i < rows; ++i) {
         s->start[i] = k;
@@ -1281,13 +1287,33 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                       const double *joint_space, double rank_tol, int cap, int use_predictor,
                       const int *seed_counts, const int *seeds, double *dq, double *partial,
                       int *ranks, int *working_counts, int *working, int *stats,
-                      int *recovered, int *active) {
+                      int *recovered, int *active, const double *work_start, int reuse) {
     if (nl < 0 || n < 0 || r < 0 || m < 0 || user < 0 || user > m) return CS_BAD_SIZE;
     if (cap < 0) cap = 4 * r + 20;
     int rows_max = 0;
     for (int k = 0; k < nl; ++k) {
         if (level_rows[k] < 0) return CS_BAD_SIZE;
         if (level_rows[k] > rows_max) rows_max = level_rows[k];
+    }
+    /* The constants' nonzeros first, at the head of the caller's workspace: kept there from
+     * one call to the next while the caller says they are the same (header: a mark, the
+     * sizes, the nonzero counts). */
+    double *header = take(ar, 8);
+    int kept = reuse && header[0] == 20261224.0 && header[1] == n && header[2] == r &&
+               header[3] == m;
+    Sparse ABs, Bs, As;
+    sparse_of(ar, AB, m, r, &ABs, kept ? (long)header[4] : -1);
+    sparse_of(ar, basis, n, r, &Bs, kept ? (long)header[5] : -1);
+    sparse_of(ar, A, m, n, &As, kept ? (long)header[6] : -1);
+    header[0] = 0.0;
+    if (work_start && ar->top && ar->top->data == work_start) { /* all in the workspace */
+        header[0] = 20261224.0;
+        header[1] = n;
+        header[2] = r;
+        header[3] = m;
+        header[4] = ABs.start[m];
+        header[5] = Bs.start[n];
+        header[6] = As.start[m];
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
@@ -1304,10 +1330,8 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     ans.W = take_ints(ar, m);
     ans.y = take(ar, r);
     ans.left = take(ar, m);
-    Sparse ABs, Bs;
-    sparse_of(ar, AB, m, r, &ABs);
-    sparse_of(ar, basis, n, r, &Bs);
-    for (int i = 0; i < m; ++i) truth[i] = b[i] - dot(A + (size_t)i * n, dq0, n);
+    sparse_times(&As, dq0, truth);
+    for (int i = 0; i < m; ++i) truth[i] = b[i] - truth[i];
     for (int i = 0; i < r; ++i) z[i] = 0.0;
     int past = 0;
     for (int i = 0; i < m; ++i) past |= truth[i] < -RECOVER;
@@ -1436,6 +1460,26 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     return CS_OK;
 }
 
+/* cs_exact_step's arguments, so that only a pointer lives across setjmp. */
+typedef struct {
+    int nl, n, r, m, user, cap, predict, reuse;
+    const int *level_rows, *seed_counts, *seeds;
+    const double *jac, *target, *basis, *dq0, *damping, *bands, *A, *AB, *b, *joint_space;
+    const double *work;
+    double rank_tol;
+    double *dq, *partial;
+    int *ranks, *working_counts, *working, *stats, *recovered, *active;
+} StepCall;
+
+static int guarded(Arena *ar, const StepCall *c) {
+    if (setjmp(ar->fail)) return CS_NO_MEMORY; /* scratch memory refused */
+    return exact_step(ar, c->nl, c->level_rows, c->n, c->r, c->m, c->user, c->jac, c->target,
+                      c->basis, c->dq0, c->damping, c->bands, c->A, c->AB, c->b, c->joint_space,
+                      c->rank_tol, c->cap, c->predict, c->seed_counts, c->seeds, c->dq,
+                      c->partial, c->ranks, c->working_counts, c->working, c->stats,
+                      c->recovered, c->active, c->work, c->reuse);
+}
+
 CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, int user,
                             const double *jac, const double *target, const double *basis,
                             const double *dq0, const double *damping, const double *bands,
@@ -1444,16 +1488,16 @@ CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, 
                             const int *seed_counts, const int *seeds, double *dq,
                             double *partial, int *ranks, int *working_counts, int *working,
                             int *stats, int *recovered, int *active, double *work,
-                            int work_size) {
+                            int work_size, int reuse) {
+    int given_work = work && work_size > 0;
+    StepCall call = {nl, n, r, m, user, cap, predict, reuse, level_rows, seed_counts, seeds,
+                     jac, target, basis, dq0, damping, bands, A, AB, b, joint_space,
+                     given_work ? work : NULL, rank_tol, dq, partial, ranks, working_counts,
+                     working, stats, recovered, active};
     Arena ar;
-    Chunk given = {NULL, work_size > 0 ? (size_t)work_size : 0, 0, 0, work};
-    ar.top = work && work_size > 0 ? &given : NULL;
-    volatile int code = CS_NO_MEMORY;
-    if (!setjmp(ar.fail))
-        code = exact_step(&ar, nl, level_rows, n, r, m, user, jac, target, basis, dq0, damping,
-                          bands, A, AB, b, joint_space, rank_tol, cap, predict, seed_counts,
-                          seeds, dq, partial, ranks, working_counts, working, stats, recovered,
-                          active);
-    release(&ar, (Mark){work && work_size > 0 ? &given : NULL, 0});
+    Chunk given = {NULL, given_work ? (size_t)work_size : 0, 0, 0, work};
+    ar.top = given_work ? &given : NULL;
+    int code = guarded(&ar, &call);
+    release(&ar, (Mark){given_work ? &given : NULL, 0});
     return code;
 }

@@ -24,7 +24,8 @@ class StepError(RuntimeError):
 
 def step_work(n: int, r: int, m: int, rows: int) -> int:
     """Doubles of scratch memory that always suffice (``CS_STEP_WORK`` in ``kernel.h``)."""
-    return 6 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + 100 * (m + r + n) + 65536
+    return (7 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + m * n + 100 * (m + r + n)
+            + 65536)
 
 
 def _address(array: np.ndarray) -> int:
@@ -60,14 +61,21 @@ class _Buffers:
                    if isinstance(value, np.ndarray)}
         self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
 
-    def constant(self, name: str, array: np.ndarray) -> int:
-        """The address of ``array`` (basis, A, AB: fixed per solver set-up), made contiguous
-        once per array object."""
-        kept = self.fixed.get(name)
-        if kept is None or kept[0] is not array:
-            contiguous = np.ascontiguousarray(array, dtype=float)
-            kept = self.fixed[name] = (array, contiguous, _address(contiguous))
-        return kept[2]
+    def constants(self, basis: np.ndarray, A: np.ndarray, AB: np.ndarray
+                  ) -> tuple[int, int, int, int]:
+        """The addresses of the basis, A and AB (fixed per solver set-up, never written
+        into), each made contiguous once per array object, and whether all three are the
+        last call's (the kernel then reuses their nonzeros kept in the workspace)."""
+        same = 1
+        addresses = []
+        for name, array in (("basis", basis), ("A", A), ("AB", AB)):
+            kept = self.fixed.get(name)
+            if kept is None or kept[0] is not array:
+                contiguous = np.ascontiguousarray(array, dtype=float)
+                kept = self.fixed[name] = (array, contiguous, _address(contiguous))
+                same = 0
+            addresses.append(kept[2])
+        return addresses[0], addresses[1], addresses[2], same
 
 
 _BUFFERS: dict[tuple, _Buffers] = {}
@@ -133,13 +141,13 @@ def compiled_exact_step(
     if joint_space is not None:
         buf.joint[:] = joint_space
         joint = at["joint"]
+    basis_at, A_at, AB_at, same = buf.constants(basis, rows.A, rows.AB)
     code = library.cs_exact_step(
-        nl, at["counts"], n, r, m, rows.user, at["jac"], at["target"],
-        buf.constant("basis", basis), at["dq0"], at["damping"], bands,
-        buf.constant("A", rows.A), buf.constant("AB", rows.AB), at["b"], joint,
+        nl, at["counts"], n, r, m, rows.user, at["jac"], at["target"], basis_at, at["dq0"],
+        at["damping"], bands, A_at, AB_at, at["b"], joint,
         float(rank_tol), -1 if cap is None else int(cap), int(bool(predict)), seed_counts,
         at["seeds"], at["dq"], at["partial"], at["ranks"], at["working_counts"], at["working"],
-        at["stats"], at["recovered"], at["active"], at["work"], len(buf.work),
+        at["stats"], at["recovered"], at["active"], at["work"], len(buf.work), same,
     )
     if code:
         raise StepError(f"exact step: the compiled kernel returned {code}")

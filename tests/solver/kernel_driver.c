@@ -30,7 +30,7 @@ typedef int (*ExactStep)(int, const int *, int, int, int, int, const double *, c
                          const double *, const double *, const double *, const double *,
                          const double *, const double *, const double *, const double *, double,
                          int, int, const int *, const int *, double *, double *, int *, int *,
-                         int *, int *, int *, int *, double *, int);
+                         int *, int *, int *, int *, double *, int, int);
 
 #ifdef CS_DRIVER_LOADS_LIBRARY
 #define WIN32_LEAN_AND_MEAN
@@ -147,7 +147,7 @@ static double step_case(void) {
     if (exact_step(nl, level_rows, n, r, m, user, jac, target, basis, dq0, damping,
                    has_bands ? bands : NULL, A, AB, b, has_joint ? joint : NULL, rank_tol, cap,
                    predict, has_seeds ? seed_counts : NULL, seeds, dq, partial, ranks, counts,
-                   working, stats, recovered, active, NULL, 0) == CS_OK) {
+                   working, stats, recovered, active, NULL, 0, 0) == CS_OK) {
         int same = 1, offset = 0;
         for (int i = 0; i < nl && same; ++i) {
             same = ranks[i] == ranks_ref[i] && counts[i] == counts_ref[i] &&
