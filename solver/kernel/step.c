@@ -1290,6 +1290,15 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                       int *recovered, int *active, const double *work_start, int reuse) {
     if (nl < 0 || n < 0 || r < 0 || m < 0 || user < 0 || user > m) return CS_BAD_SIZE;
     if (cap < 0) cap = 4 * r + 20;
+    if (seed_counts) {
+        int total = 0;
+        for (int k = 0; k < nl; ++k) {
+            if (seed_counts[k] < 0) return CS_BAD_SIZE;
+            total += seed_counts[k];
+        }
+        for (int q = 0; q < total; ++q)
+            if (seeds[q] < 0 || seeds[q] >= m) return CS_BAD_SIZE;
+    }
     int rows_max = 0;
     for (int k = 0; k < nl; ++k) {
         if (level_rows[k] < 0) return CS_BAD_SIZE;

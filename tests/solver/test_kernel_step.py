@@ -155,6 +155,16 @@ def test_the_hook_routes_exact_step_and_is_off_by_default(library):
     assert np.max(np.abs(routed.dq - case.numpy().dq)) <= TOLERANCE
 
 
+def test_a_seed_outside_the_rows_is_refused(library):
+    from solver.kernel.step import StepError
+
+    case = next(iter(degenerate_cases()))
+    args = list(case.args)
+    args[8] = [(len(args[4].b),)]  # one past the last row
+    with pytest.raises(StepError, match="returned -1"):
+        compiled_exact_step(library, *args)
+
+
 def test_an_old_binary_is_refused_by_its_version(library, tmp_path):
     loaded = loader.load(abi=1, environ={})
     assert not loaded.compiled
