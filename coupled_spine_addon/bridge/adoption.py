@@ -10,7 +10,9 @@ recruit (their IK limits and locks read as they are), except mechanism bones (``
 below the head; the rest stay fixed.
 
 Everything adopting changes is recorded first (``Object["coupled_spine_adoption"]``, JSON) and
-:func:`clear` puts it back.  Rest pose, roll, constraints, drivers and keys are never touched.
+:func:`clear` puts it back, on each bone however it was renamed since (the record keeps each
+bone's parent and rest geometry to find it again).  Rest pose, roll, constraints, drivers and
+keys are never touched.
 On the rig Rigify generates, the torso's ``neck_follow`` and ``head_follow`` switches are set
 to 1 (recorded too): the FK chain is then the plain parent chain the solver models.
 """
@@ -209,6 +211,7 @@ def _record(obj, chain: Chain, touched: list[str]) -> dict:
         "known_bones": arm.coupled_spine.known_bones,
         "model": arm.coupled_spine.model,
         "follow": {},
+        "shape": renames.bone_shape(arm),  # to find each bone again after renames
     }
     if chain.preset == "RIGIFY":
         torso = obj.pose.bones[chain.root]
@@ -305,17 +308,18 @@ def clear(obj) -> None:
         raise AdoptionError(f"{obj.name!r} was not adopted: nothing to clear")
     record = json.loads(obj[RECORD])
     arm = obj.data
+    now = renames.names_now(arm, record.get("shape", []))  # recorded name -> the bone's today
     arm.coupled_spine.constraints.clear()
     arm.coupled_spine.active_constraint = 0
     for name, values in record["ik"].items():
-        pb = obj.pose.bones.get(name)
+        pb = obj.pose.bones.get(now.get(name, name))
         if pb is None:
             continue
         for attr, value in zip(_IK_ATTRS, values, strict=True):
             setattr(pb, attr, value)
         for attr, value in zip(_BONE_PROPS, record["bones"][name], strict=True):
-            setattr(arm.bones[name].coupled_spine, attr, value)
-    torso = obj.pose.bones.get(record["chain"][0])
+            setattr(pb.bone.coupled_spine, attr, value)
+    torso = obj.pose.bones.get(now.get(record["chain"][0], record["chain"][0]))
     for k, value in record["follow"].items():
         if torso is not None:
             torso[k] = value

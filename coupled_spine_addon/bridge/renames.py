@@ -80,6 +80,34 @@ def follow(obj: bpy.types.Object) -> dict[str, str]:
     return renames
 
 
+def bone_shape(data: bpy.types.Armature) -> list[list[str]]:
+    """The bones as :func:`names_now` finds them again: ``[name, parent position, geometry
+    digest]`` per bone, in ``bones`` order."""
+    return [list(b) for b in _bones_now(data)]
+
+
+def names_now(data: bpy.types.Armature, shape: list) -> dict[str, str]:
+    """Each bone name of ``shape`` (from :func:`bone_shape`) -> that bone's name now, for the
+    bones renamed since: the bone at the same position with the same parent and geometry, else
+    the one bone with that geometry (bones added or removed meanwhile)."""
+    now = _bones_now(data)
+    names = {b[0] for b in now}
+    by_digest: dict[str, list[str]] = {}
+    for name, _parent, digest in now:
+        by_digest.setdefault(digest, []).append(name)
+    out: dict[str, str] = {}
+    same_shape = len(shape) == len(now) and all(
+        len(b) == 3 and tuple(b[1:]) == c[1:] for b, c in zip(shape, now, strict=True))
+    for i, bone in enumerate(shape):
+        if len(bone) != 3 or bone[0] in names:
+            continue
+        if same_shape:
+            out[bone[0]] = now[i][0]
+        elif len(by_digest.get(bone[2], ())) == 1:
+            out[bone[0]] = by_digest[bone[2]][0]
+    return out
+
+
 def _rename_references(data: bpy.types.Armature, renames: dict[str, str]) -> None:
     for con in data.coupled_spine.constraints:
         for term in con.coefficients:

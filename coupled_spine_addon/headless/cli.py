@@ -48,9 +48,15 @@ from .common import (
     PROG,
     CliError,
     Parser,
+    StagedFiles,
     bake_command,
     blender_output_to_stderr,
+    check_blend_file,
+    check_frame,
+    check_frame_range,
+    check_writable_folder,
     find_armatures,
+    make_folder,
     open_blend,
     save_blend_atomic,
 )
@@ -92,7 +98,8 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
     s = sub.add_parser("solve", help="solve one frame and print the errors")
-    s.add_argument("files", nargs="*", metavar="FILE", help=files_help)
+    s.add_argument("files", nargs="?", metavar="FILE",
+                   help=files_help.replace("file(s)", "file"))
     s.add_argument("--frame", type=int, help="frame to solve (default: the current one)")
     s.add_argument("--armature", action="append", default=None, metavar="NAME")
     s.add_argument("--output", "-o", help="save the solved pose to this .blend")
@@ -136,9 +143,7 @@ def check_bake_args(args, files: list[str | None]) -> None:
     """Raise :class:`CliError` for any bad argument, before any file is opened or baked."""
     if args.jobs < 1:
         raise CliError("--jobs must be at least 1", EXIT_USAGE)
-    if args.start is not None and args.end is not None and args.end < args.start:
-        raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the start",
-                       EXIT_USAGE)
+    check_frame_range(args.start, args.end)
     if not math.isfinite(args.period) or (args.period != 0 and args.period < 1):
         raise CliError(f"bad --period {args.period:g}: give at least 1 frame per cycle (or 0: "
                        "from the periodic goals)", EXIT_USAGE)
@@ -151,9 +156,8 @@ def check_bake_args(args, files: list[str | None]) -> None:
         raise CliError("--output takes one input file; use --output-dir for several",
                        EXIT_USAGE)
     for path in files:
-        if path is not None and not Path(path).is_file():
-            raise CliError(f"no such file: {path}" if not Path(path).exists()
-                           else f"not a file: {path}")
+        if path is not None:
+            check_blend_file(path)
     if args.report:
         report = Path(args.report)
         if len(files) > 1 and not report.is_dir():
@@ -166,17 +170,23 @@ def check_bake_args(args, files: list[str | None]) -> None:
         if len(files) == 1 and report.is_dir():
             raise CliError(f"--report {args.report} is a folder: give a .json file name",
                            EXIT_USAGE)
-        if not report.resolve().parent.is_dir():
-            raise CliError(f"no such folder for the report: {report.resolve().parent}",
-                           EXIT_USAGE)
+        folder = report if len(files) > 1 else report.resolve().parent
+        if not folder.is_dir():
+            raise CliError(f"no such folder for the report: {folder}", EXIT_USAGE)
+        check_writable_folder(folder, "the report")
     if args.output:
         out = Path(args.output)
         if out.is_dir():
             raise CliError(f"--output {args.output} is a folder: give a .blend file name")
-        if not out.resolve().parent.is_dir():
-            raise CliError(f"no such folder for the output: {out.resolve().parent}")
-    if args.output_dir and not Path(args.output_dir).is_dir():
-        raise CliError(f"no such folder: {args.output_dir}")
+        check_writable_folder(out.resolve().parent, "the output")
+    if args.output_dir:
+        if Path(args.output_dir).exists() and not Path(args.output_dir).is_dir():
+            raise CliError(f"--output-dir {args.output_dir} is a file, not a folder")
+        check_writable_folder(args.output_dir, "the baked files", create=True)
+    elif not args.output:  # baked in place: the temporary file and FILE.blend1 beside it
+        for path in files:
+            check_writable_folder(Path(path or bpy.data.filepath or ".").resolve().parent,
+                                  "the baked file")
     targets: dict[Path, str] = {}
     for path in files:
         if path is None:
@@ -198,6 +208,8 @@ def check_bake_args(args, files: list[str | None]) -> None:
 def cmd_bake(args, launcher: str) -> int:
     files = _files(args, launcher)
     check_bake_args(args, files)
+    if args.output_dir:
+        make_folder(args.output_dir, "the baked files")
     if len(files) > 1:
         return _bake_in_processes(files, args, launcher)
     return _bake_one(files[0], args)
@@ -213,8 +225,7 @@ def _bake_one(path: str | None, args) -> int:
     scene = bpy.context.scene
     start = scene.frame_start if args.start is None else args.start
     end = scene.frame_end if args.end is None else args.end
-    if end < start:
-        raise CliError(f"bad frame range {start}..{end}: the end is before the start")
+    check_frame_range(start, end)
     armatures = find_armatures(scene, args.armature, label)
     if args.output:
         target = args.output
@@ -228,10 +239,13 @@ def _bake_one(path: str | None, args) -> int:
                            progress=_Progress(label, args.quiet))
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
-    save_blend_atomic(target)
-    if args.report:
-        write_report(args.report, {"file": source, "output": str(Path(target).resolve()),
-                                   **report.as_dict()})
+    with StagedFiles() as staged:  # the report first: a bad report replaces no .blend
+        if args.report:
+            staged.text(args.report, report_text({"file": source,
+                                                  "output": str(Path(target).resolve()),
+                                                  **report.as_dict()}), "the report")
+        staged.blend(target)
+        staged.commit()
     print(f"{PROG} bake: {label}: {report.summary()} -> {target}", flush=True)
     return EXIT_OK
 
@@ -247,16 +261,9 @@ def _plain(value):
     return value
 
 
-def write_report(path: str, report: dict) -> None:
-    """Write ``report`` as JSON to ``path`` through a temporary file and a rename."""
-    target = Path(path).resolve()
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps(_plain(report), indent=1) + "\n")
-        os.replace(tmp, target)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise CliError(f"cannot write the report {path}: {_one_line(exc)}") from None
+def report_text(report: dict) -> str:
+    """``report`` as JSON text (every value checked: JSON has no NaN)."""
+    return json.dumps(_plain(report), indent=1, allow_nan=False) + "\n"
 
 
 def _child_env() -> dict[str, str]:
@@ -304,11 +311,16 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
 
 
 def cmd_solve(args, launcher: str) -> int:
+    if isinstance(args.files, str):
+        args.files = [args.files]
     files = _files(args, launcher)
-    if len(files) > 1:
-        raise CliError("solve takes one .blend file", EXIT_USAGE)
-    if args.output and not Path(args.output).resolve().parent.is_dir():
-        raise CliError(f"no such folder for the output: {Path(args.output).resolve().parent}")
+    check_frame("--frame", args.frame)
+    if files[0] is not None:
+        check_blend_file(files[0])
+    if args.output:
+        if Path(args.output).is_dir():
+            raise CliError(f"--output {args.output} is a folder: give a .blend file name")
+        check_writable_folder(Path(args.output).resolve().parent, "the output")
     if files[0] is not None:
         open_blend(files[0])
     elif not bpy.data.filepath:
@@ -352,6 +364,10 @@ def cmd_demo(args, launcher: str) -> int:
         raise CliError("--period must be at least 4 frames", EXIT_USAGE)
     if args.iterations < 1:
         raise CliError("--iterations must be at least 1", EXIT_USAGE)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise CliError(f"--out {args.out} is a file, not a folder", EXIT_USAGE)
+    check_writable_folder(args.out, "the demo", create=True)
+    make_folder(args.out, "the demo")
     summary = demo.run(args.out, cycles=args.cycles, period=args.period, spine=args.spine,
                        iterations=args.iterations, resolution=tuple(args.resolution),
                        quiet=args.quiet)

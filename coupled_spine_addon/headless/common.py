@@ -12,6 +12,7 @@ import ctypes
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +28,11 @@ MODULE = "module"  #: launched as ``python -m``: files are opened by the command
 BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
 
 
+MAX_FRAME = 1048574  #: Blender's last frame (and minus it, its first)
+#: How a .blend file starts: plain, gzip- or zstd-compressed.
+BLEND_MAGIC = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
+
+
 class CliError(Exception):
     """A failure to report as one line; ``code`` is the exit status."""
 
@@ -40,37 +46,156 @@ def one_line(exc: BaseException) -> str:
     return text.removeprefix("Error: ") or type(exc).__name__
 
 
+def check_frame(flag: str, frame: int | None) -> None:
+    """Raise :class:`CliError` unless ``frame`` (None: the scene's) is a frame Blender has."""
+    if frame is not None and not -MAX_FRAME <= frame <= MAX_FRAME:
+        raise CliError(f"bad {flag} {frame}: Blender's frames run from {-MAX_FRAME} to "
+                       f"{MAX_FRAME}", EXIT_USAGE)
+
+
+def check_frame_range(start: int | None, end: int | None) -> None:
+    """Raise :class:`CliError` unless ``start`` and ``end`` (None: the scene's) are frames
+    Blender has, the end not before the start."""
+    check_frame("--start", start)
+    check_frame("--end", end)
+    if start is not None and end is not None and end < start:
+        raise CliError(f"bad frame range {start}..{end}: the end is before the start",
+                       EXIT_USAGE)
+
+
+def check_blend_file(path: str | Path) -> None:
+    """Raise :class:`CliError` unless ``path`` is a readable .blend file (by its first bytes)."""
+    p = Path(path)
+    if not p.exists():
+        raise CliError(f"no such file: {path}")
+    if not p.is_file():
+        raise CliError(f"not a file: {path}")
+    try:
+        with p.open("rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {os_reason(exc)}") from None
+    if not head.startswith(BLEND_MAGIC):
+        raise CliError(f"not a .blend file: {path}")
+
+
+def os_reason(exc: OSError) -> str:
+    """An OS error's reason in a few words ("permission denied"), without Python's wrapping."""
+    return (exc.strerror or one_line(exc)).lower()
+
+
+def check_writable_folder(folder: str | Path, what: str, create: bool = False) -> Path:
+    """Raise :class:`CliError` unless files can be created in ``folder`` (tried with a
+    temporary file, removed at once); ``what`` names what would be written there.  ``create``:
+    a missing folder is fine if its nearest existing parent is writable (it is not created
+    here).  Returns the folder, resolved."""
+    path = Path(folder).resolve()
+    probe = path
+    while create and not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise CliError(f"cannot write {what} in {folder}: {probe} is a file, not a folder")
+    if not probe.is_dir():
+        raise CliError(f"no such folder for {what}: {path}")
+    try:
+        fd, name = tempfile.mkstemp(prefix=".coupled_spine.", suffix=".probe", dir=probe)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise CliError(f"cannot write {what} in {probe}: {os_reason(exc)}") from None
+    return path
+
+
+def make_folder(folder: str | Path, what: str) -> Path:
+    """Create ``folder`` (and its parents) if missing; a one-line :class:`CliError` if not."""
+    path = Path(folder)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"cannot create the folder for {what} {folder}: {os_reason(exc)}") \
+            from None
+    return path
+
+
 def backup_path(target: str | Path) -> Path:
     """Where a file written over keeps its previous version: ``FILE.blend1``, as Blender."""
     path = Path(target)
     return path.with_name(path.name + "1")
 
 
+class StagedFiles:
+    """Files written under temporary names next to their targets and renamed over them all at
+    :meth:`commit`; if anything fails first (in the ``with`` block), every temporary file is
+    removed and no target is touched.  A .blend written over is kept as ``FILE.blend1`` first,
+    as Blender's save does."""
+
+    def __init__(self) -> None:
+        self.staged: list[tuple[Path, Path, bool]] = []  # (temporary, target, keep a backup)
+
+    def __enter__(self) -> StagedFiles:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.discard()
+
+    def _temporary(self, target: str | Path, suffix: str) -> tuple[Path, Path]:
+        path = Path(target).resolve()
+        if not path.parent.is_dir():
+            raise CliError(f"no such folder for the output: {path.parent}")
+        return path, path.with_name(f".{path.stem}.{os.getpid()}.tmp{suffix}")
+
+    def blend(self, target: str | Path) -> None:
+        """Save the open file, to be renamed to ``target`` at :meth:`commit`."""
+        path, tmp = self._temporary(target, ".blend")
+        self.staged.append((tmp, path, True))
+        try:
+            with blender_output_to_stderr(python=True):
+                bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
+        except RuntimeError as exc:
+            raise CliError(f"cannot save {target}: {one_line(exc)}") from None
+        if not tmp.is_file():
+            raise CliError(f"Blender did not write {target}")
+
+    def text(self, target: str | Path, text: str, what: str = "") -> None:
+        """Write ``text``, to be renamed to ``target`` at :meth:`commit`."""
+        path, tmp = self._temporary(target, Path(target).suffix)
+        self.staged.append((tmp, path, False))
+        try:
+            tmp.write_text(text)
+        except OSError as exc:
+            raise CliError(f"cannot write {what or 'the file'} {target}: {os_reason(exc)}") \
+                from None
+
+    def commit(self) -> None:
+        """Keep the backups, then rename every temporary file over its target."""
+        try:
+            for _tmp, path, keep in self.staged:
+                if keep and path.is_file():
+                    shutil.copy2(path, backup_path(path))
+        except OSError as exc:
+            raise CliError(f"cannot keep {path} as {backup_path(path).name} (nothing "
+                           f"written): {os_reason(exc)}") from None
+        try:
+            for tmp, path, _keep in self.staged:
+                os.replace(tmp, path)
+        except OSError as exc:
+            raise CliError(f"cannot write {path}: {os_reason(exc)}") from None
+        self.staged = []
+
+    def discard(self) -> None:
+        for tmp, _path, _keep in self.staged:
+            for leftover in (tmp, tmp.with_name(tmp.name + "1")):
+                with contextlib.suppress(OSError):
+                    leftover.unlink(missing_ok=True)
+        self.staged = []
+
+
 def save_blend_atomic(target: str) -> None:
     """Save the open file to ``target`` through a temporary file and a rename; a file already
     there is kept as ``target`` + ``1`` first (``scene.blend1``), as Blender's save does."""
-    target_path = Path(target).resolve()
-    if not target_path.parent.is_dir():
-        raise CliError(f"no such folder for the output: {target_path.parent}")
-    tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
-    try:
-        with blender_output_to_stderr(python=True):
-            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
-        if not tmp.is_file():
-            raise CliError(f"Blender did not write {target}")
-        if target_path.is_file():
-            try:
-                shutil.copy2(target_path, backup_path(target_path))
-            except OSError as exc:
-                raise CliError(f"cannot keep {target} as {backup_path(target).name} (nothing "
-                               f"written): {one_line(exc)}") from None
-        os.replace(tmp, target_path)
-    except RuntimeError as exc:
-        raise CliError(f"cannot save {target}: {one_line(exc)}") from None
-    finally:
-        for leftover in (tmp, tmp.with_name(tmp.name + "1")):
-            if leftover.exists():
-                leftover.unlink()
+    with StagedFiles() as staged:
+        staged.blend(target)
+        staged.commit()
 
 
 def _flush_c_stdout() -> None:

@@ -38,7 +38,11 @@ from .common import (
     CliError,
     Parser,
     bake_command,
+    check_blend_file,
+    check_frame_range,
+    check_writable_folder,
     find_armatures,
+    make_folder,
     open_blend,
     save_blend_atomic,
 )
@@ -115,9 +119,7 @@ def _output_dir(text: str) -> Path:
     path = Path(text).resolve()
     if path.exists() and not path.is_dir():
         raise CliError(f"--output-dir {text} is a file, not a folder", EXIT_USAGE)
-    if not path.parent.is_dir():
-        raise CliError(f"--output-dir {text}: no such folder {path.parent}", EXIT_USAGE)
-    return path
+    return check_writable_folder(path, "the job", create=True)  # created if missing
 
 
 def _input_files(files: list[str]) -> list[Path]:
@@ -125,10 +127,7 @@ def _input_files(files: list[str]) -> list[Path]:
     names: dict[str, str] = {}
     for text in files:
         path = Path(text)
-        if not path.exists():
-            raise CliError(f"no such file: {text}")
-        if not path.is_file():
-            raise CliError(f"not a file: {text}")
+        check_blend_file(path)
         real = path.resolve()
         if real in seen:
             raise CliError(f"the same file twice: {seen[real]} and {text}", EXIT_USAGE)
@@ -146,9 +145,7 @@ def _armature_names(path: Path, wanted: list[str] | None) -> list[str]:
 
 
 def _check_bake_options(args) -> None:
-    if args.start is not None and args.end is not None and args.end < args.start:
-        raise CliError(f"bad frame range {args.start}..{args.end}: the end is before the "
-                           "start", EXIT_USAGE)
+    check_frame_range(args.start, args.end)
     if args.cycle_tolerance is not None and not args.cycle_tolerance >= 0.0:
         raise CliError(f"bad cycle tolerance {args.cycle_tolerance}: it must be 0 or a "
                            "positive number of radians", EXIT_USAGE)
@@ -308,7 +305,7 @@ def _write_bake_job(args) -> int:
         for path in files:
             _armature_names(path, args.armature)
     template, manifest = bake_job(files, output_dir, args, armatures)
-    output_dir.mkdir(exist_ok=True)
+    make_folder(output_dir, "the job")
     path = write_bundle(output_dir, template, files)
     tasks = sum(len(e["parts"]) for e in manifest["files"])
     print(f"{PROG} farm: {path}: {tasks} bake task(s) for {len(files)} file(s), then "

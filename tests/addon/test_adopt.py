@@ -411,3 +411,30 @@ def test_an_adopted_rig_is_saved_baked_headless_and_cleared_after_reloading(addo
     assert not adoption.is_adopted(obj) and len(obj.data.coupled_spine.constraints) == 0
     assert obj.data.bones["mixamorig:Spine1"].coupled_spine.kind == "FIXED"
     assert not obj.pose.bones["mixamorig:Spine1"].use_ik_limit_x
+
+
+@pytest.mark.parametrize("followed", [False, True], ids=["renamed", "renamed-and-followed"])
+def test_clear_restores_every_bone_renamed_since_adopting(addon, followed):
+    """Rename spine, head and pelvis bones after adopting (and let the live solver follow the
+    renames, or not): Clear still puts every bone back as it was."""
+    from coupled_spine_addon.bridge import renames
+
+    obj = _mixamo()
+    bpy.context.view_layer.objects.active = obj
+    before = _snapshot(obj)
+    assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
+    new_names = {"mixamorig:Spine1": "chest_renamed", "mixamorig:Head": "head_renamed",
+                 "mixamorig:Hips": "hips_renamed", "mixamorig:LeftArm": "arm_renamed"}
+    assert obj.data.bones["mixamorig:Spine1"].coupled_spine.kind == "SWING_TWIST"
+    for old, new in new_names.items():
+        obj.data.bones[old].name = new
+    if followed:
+        assert renames.follow(obj) == new_names
+    assert bpy.ops.coupled_spine.clear_armature() == {"FINISHED"}
+    chest = obj.data.bones["chest_renamed"]
+    assert chest.coupled_spine.kind != "SWING_TWIST" and chest.coupled_spine.mass == 0.0
+    for old, new in new_names.items():
+        obj.data.bones[new].name = old
+    after = _snapshot(obj)
+    changed = [k for k in before if before[k] != after.get(k)]
+    assert changed == [] and after.keys() == before.keys(), changed[:5]
