@@ -15,6 +15,11 @@ bone's parent and rest geometry to find it again).  Rest pose, roll, constraints
 keys are never touched.
 On the rig Rigify generates, the torso's ``neck_follow`` and ``head_follow`` switches are set
 to 1 (recorded too): the FK chain is then the plain parent chain the solver models.
+
+Adopting alone changes nothing visible: the evaluated pose is compared before and after, and if
+any bone moved (the user's own IK constraints now read the adopted IK locks and limits, or
+Rigify's follow switches turn the neck and head of a posed rig), adopting is undone and
+:class:`VisibleChangeError` says what moved and why, unless ``allow_visible_changes``.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import json
 import re
 from dataclasses import dataclass
 
+import bpy
 import numpy as np
 
 from ..solver.body.adoption import AdoptionError, ChainBone, adopt_spine, limb_mass, limb_segment
@@ -36,6 +42,15 @@ _IK_ATTRS = tuple(
 _BONE_PROPS = ("kind", "axis", "mass", "com")
 MECHANISM = re.compile(r"^(MCH|ORG|DEF|VIS|WGT|CTRL_?MCH)[-_.]")
 RIGIFY_FOLLOW = ("neck_follow", "head_follow")
+
+
+#: How far a bone's head or tail may move (relative to the rig's size, at least this many world
+#: units) before adopting counts as a visible change: float32 evaluation noise only.
+VISIBLE = 1e-6
+
+
+class VisibleChangeError(AdoptionError):
+    """Adopting would change how the rig looks before any goal exists (and was undone)."""
 
 
 @dataclass(frozen=True)
@@ -219,9 +234,62 @@ def _record(obj, chain: Chain, touched: list[str]) -> dict:
     return record
 
 
-def adopt(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0) -> list[str]:
+def _evaluated_pose(obj) -> np.ndarray:
+    """Every pose bone's evaluated head and tail, world space, (n, 2, 3): what a skin follows."""
+    bpy.context.view_layer.update()
+    world = np.array(obj.matrix_world, dtype=float)
+    points = np.array([(tuple(pb.head), tuple(pb.tail)) for pb in obj.pose.bones], dtype=float)
+    return points @ world[:3, :3].T + world[:3, 3]
+
+
+def _ik_users(obj, touched: set[str]) -> list[str]:
+    """The user's IK constraints whose chains hold bones adopting sets IK locks and limits on."""
+    out = []
+    for pb in obj.pose.bones:
+        for con in pb.constraints:
+            if con.type != "IK" or con.mute or con.influence == 0.0:
+                continue
+            chain = [pb, *pb.parent_recursive]
+            if not con.use_tail:
+                chain = chain[1:]
+            if con.chain_count:
+                chain = chain[:con.chain_count]
+            n = sum(b.name in touched for b in chain)
+            if n:
+                out.append(f"the IK constraint {con.name!r} on {pb.name!r} would use the "
+                           f"adopted IK locks and limits of {n} bone(s)")
+    return out
+
+
+def _visible_changes(obj, chain: Chain, touched: set[str], before: np.ndarray) -> str:
+    """What adopting visibly changed (empty: nothing), said for the user."""
+    after = _evaluated_pose(obj)
+    if after.shape != before.shape:
+        return ""
+    if not len(before):
+        return ""
+    size = max(1.0, float(np.ptp(before.reshape(-1, 3), axis=0).max()))
+    shift = np.linalg.norm(after - before, axis=2).max(axis=1)
+    moved = shift > VISIBLE * size
+    if not moved.any():
+        return ""
+    names = list(obj.pose.bones.keys())
+    worst = int(np.argmax(shift))
+    causes = _ik_users(obj, touched)
+    record = json.loads(obj[RECORD])
+    causes += [f"{chain.root}'s {k} would be set from {v:g} to 1"
+               for k, v in record["follow"].items() if v != 1.0]
+    return (f"adopting would move {int(moved.sum())} bone(s) before any goal "
+            f"exists (up to {shift[worst]:.3g} m, {names[worst]!r}): "
+            + ("; ".join(causes) or "the adopted IK settings change the evaluated pose"))
+
+
+def adopt(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0,
+          allow_visible_changes: bool = False) -> list[str]:
     """Write the coupled spine of ``chain`` onto ``obj``; notes for the user.  Raises
-    ``AdoptionError`` (and changes nothing) if it cannot."""
+    ``AdoptionError`` (and changes nothing) if it cannot, :class:`VisibleChangeError` (and changes
+    nothing) if adopting would move any bone of the evaluated pose, unless
+    ``allow_visible_changes`` (then the notes say what moved)."""
     arm = obj.data
     if RECORD in obj:
         raise AdoptionError(f"{obj.name!r} is already adopted: clear it first")
@@ -236,14 +304,22 @@ def adopt(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0) -> l
     touched = [b.name for b in adopted.bones] + others + [chain.root]
     touched = list(dict.fromkeys(touched))
     record = _record(obj, chain, touched)
+    before = _evaluated_pose(obj)
     obj[RECORD] = json.dumps(record)
     try:
         _write(obj, chain, adopted, others)
+        visible = _visible_changes(obj, chain, set(touched), before)
+        if visible and not allow_visible_changes:
+            raise VisibleChangeError(f"{visible}. Nothing was changed; adopt with Allow "
+                                     "Visible Changes to accept")
     except BaseException:
         clear(obj)
+        bpy.context.view_layer.update()
         raise
     notes = [f"facing {note}", f"masses estimated (de Leva) for a stature of "
              f"{adopted.stature:.3g} (armature units) and {adopted.body_mass:g} kg"]
+    if visible:
+        notes.append(visible.replace("adopting would move", "adopting moved"))
     for b in adopted.bones[:-1]:
         notes.append(f"{b.name}: {b.levels[0]}..{b.levels[-1]}" if b.levels else
                      f"{b.name}: no level (locked)")

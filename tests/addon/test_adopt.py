@@ -290,7 +290,8 @@ def test_adopt_then_clear_leaves_the_armature_as_it_was(addon, preset):
     bone.ik_min_x, bone.use_ik_limit_x, bone.lock_ik_z = -0.3, True, True  # the user's settings
     before = _snapshot(obj)
     assert len(before["keys"]) == 4
-    assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
+    # The posed neck turns with Rigify's follow switches: accepted, to be undone by Clear.
+    assert bpy.ops.coupled_spine.adopt_armature(allow_visible_changes=True) == {"FINISHED"}
     during = _snapshot(obj)
     assert during != before and during["constraints"] > 0
     assert bpy.ops.coupled_spine.clear_armature() == {"FINISHED"}
@@ -438,3 +439,94 @@ def test_clear_restores_every_bone_renamed_since_adopting(addon, followed):
     after = _snapshot(obj)
     changed = [k for k in before if before[k] != after.get(k)]
     assert changed == [] and after.keys() == before.keys(), changed[:5]
+
+
+def _skin(obj):
+    """A mesh skinned to every bone of ``obj``: one vertex at each bone's head and tail."""
+    verts, groups = [], []
+    for bone in obj.data.bones:
+        for point in (bone.head_local, bone.tail_local):
+            verts.append(tuple(point))
+            groups.append(bone.name)
+    mesh = bpy.data.meshes.new(f"{obj.name}_skin")
+    mesh.from_pydata(verts, [], [])
+    skin = bpy.data.objects.new(mesh.name, mesh)
+    bpy.context.scene.collection.objects.link(skin)
+    skin.parent = obj
+    skin.modifiers.new("Armature", "ARMATURE").object = obj
+    for i, name in enumerate(groups):
+        group = skin.vertex_groups.get(name) or skin.vertex_groups.new(name=name)
+        group.add([i], 1.0, "REPLACE")
+    return skin
+
+
+def _looks(obj, skin):
+    """The evaluated world heads and tails of every bone, and world positions of the skin's
+    vertices.  (Not the bones' full matrices: on Rigify's face, bones of a centimetre turn by
+    2e-5 of float32 noise when the follow switches change, moving their tails 5e-7 m.)"""
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = skin.evaluated_get(depsgraph)
+    world = np.array(evaluated.matrix_world)
+    co = np.array([tuple(v.co) for v in evaluated.data.vertices])
+    verts = co @ world[:3, :3].T + world[:3, 3]
+    arm = np.array(obj.matrix_world)
+    ends = np.array([(tuple(pb.head), tuple(pb.tail)) for pb in obj.pose.bones]).reshape(-1, 3)
+    return ends @ arm[:3, :3].T + arm[:3, 3], verts
+
+
+def _mixamo_with_head_ik():
+    obj = _mixamo()
+    target = bpy.data.objects.new("HeadTarget", None)
+    bpy.context.scene.collection.objects.link(target)
+    target.location = (0.25, -0.3, 1.65)  # the head pulled forward and sideways
+    con = obj.pose.bones["mixamorig:Head"].constraints.new("IK")
+    con.target, con.chain_count = target, 5
+    return obj
+
+
+def _posed_rigify():
+    obj = _generated()
+    torso = obj.pose.bones["torso"]
+    torso.rotation_mode = "XYZ"
+    torso.rotation_euler = (0.2, 0.0, 0.6)
+    chest = obj.pose.bones["chest"]
+    chest.rotation_mode = "XYZ"
+    chest.rotation_euler = (0.3, 0.0, 0.3)
+    assert torso["head_follow"] != 1.0 or torso["neck_follow"] != 1.0
+    return obj
+
+
+@pytest.mark.parametrize("make", [_mixamo_with_head_ik, _posed_rigify],
+                         ids=["mixamo-with-head-ik", "posed-rigify"])
+def test_adopting_changes_nothing_visible_or_says_what_and_lets_the_user_decline(addon, make):
+    obj = make()
+    skin = _skin(obj)
+    bpy.context.view_layer.objects.active = obj
+    bones, verts = _looks(obj, skin)
+    with pytest.raises(RuntimeError, match=r"adopting would move \d+ bone\(s\).*Allow Visible"):
+        bpy.ops.coupled_spine.adopt_armature()  # declined: the default
+    assert not adoption.is_adopted(obj)
+    bones_after, verts_after = _looks(obj, skin)
+    assert np.abs(bones_after - bones).max() < 1e-6
+    assert np.abs(verts_after - verts).max() < 1e-6
+    bpy.context.scene.frame_set(2)
+    assert np.abs(_looks(obj, skin)[1] - verts).max() < 1e-6
+    # Accepted: the changes it named happen.
+    assert bpy.ops.coupled_spine.adopt_armature(allow_visible_changes=True) == {"FINISHED"}
+    assert adoption.is_adopted(obj)
+    assert np.abs(_looks(obj, skin)[1] - verts).max() > 1e-3
+
+
+@pytest.mark.parametrize("preset", list(RIGS))
+def test_adopting_alone_moves_no_bone_and_no_vertex(addon, preset):
+    obj = RIGS[preset][0]()
+    skin = _skin(obj)
+    bpy.context.view_layer.objects.active = obj
+    bones, verts = _looks(obj, skin)
+    assert bpy.ops.coupled_spine.adopt_armature() == {"FINISHED"}
+    obj.coupled_spine.enabled = True
+    bpy.context.scene.frame_set(2)
+    bones_after, verts_after = _looks(obj, skin)
+    assert np.abs(bones_after - bones).max() < 1e-6
+    assert np.abs(verts_after - verts).max() < 1e-6

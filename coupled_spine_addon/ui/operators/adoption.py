@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
 from ...bridge import adoption, description
 from ...solver.body.adoption import AdoptionError
@@ -27,6 +27,12 @@ class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
     facing: EnumProperty(name="Facing", items=adoption.FACING_ITEMS, default="AUTO")
     body_mass: FloatProperty(name="Body Mass", default=75.0, min=1.0, soft_max=200.0,
                              unit="MASS", description="For the estimated segment masses")
+    allow_visible_changes: BoolProperty(
+        name="Allow Visible Changes", default=False, options={"SKIP_SAVE"},
+        description="Adopt even if that alone moves bones (the rig's own IK constraints then "
+        "read the adopted IK limits; Rigify's neck and head follow switches are set to 1). "
+        "Off: such an adoption is refused and nothing changes")
+    visible_changes: StringProperty(options={"HIDDEN", "SKIP_SAVE"})  #: what the dialog shows
 
     @classmethod
     def poll(cls, context):
@@ -44,6 +50,29 @@ class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
             layout.prop_search(self, "tip_bone", obj.data, "bones")
         layout.prop(self, "facing")
         layout.prop(self, "body_mass")
+        if self.visible_changes:
+            box = layout.box()
+            for part in self.visible_changes.replace(": ", ":; ").split("; "):
+                box.label(text=part)
+            box.prop(self, "allow_visible_changes")
+
+    def invoke(self, context, event):
+        """Adopt at once if that changes nothing visible; else show what it would change, to
+        accept (Allow Visible Changes, then OK) or decline (Cancel)."""
+        obj = _active_armature(context)
+        if obj.mode != "EDIT" and not adoption.is_adopted(obj):
+            try:
+                chain = adoption.find_chain(obj.data, self.preset, self.root_bone,
+                                            self.tip_bone)
+                adoption.adopt(obj, chain, self.facing, self.body_mass)
+            except adoption.VisibleChangeError as exc:
+                self.visible_changes = str(exc).split(". Nothing was changed")[0]
+                return context.window_manager.invoke_props_dialog(self, width=560)
+            except AdoptionError:
+                pass  # execute reports it
+            else:
+                adoption.clear(obj)
+        return self.execute(context)
 
     def execute(self, context):
         obj = _active_armature(context)
@@ -52,7 +81,8 @@ class COUPLED_SPINE_OT_adopt_armature(bpy.types.Operator):  # noqa: N801
             return {"CANCELLED"}
         try:
             chain = adoption.find_chain(obj.data, self.preset, self.root_bone, self.tip_bone)
-            notes = adoption.adopt(obj, chain, self.facing, self.body_mass)
+            notes = adoption.adopt(obj, chain, self.facing, self.body_mass,
+                                   self.allow_visible_changes)
         except AdoptionError as exc:
             self.report({"ERROR"}, f"Could not adopt {obj.name!r}: {exc}")
             return {"CANCELLED"}
