@@ -1,5 +1,5 @@
 """The goals: each task's goal object read for the current frame in the rig's space, and why a
-goal cannot be used (deleted, in another scene, parented to a bone the goals move, a degenerate
+goal cannot be used (unlinked or deleted, in another scene, parented to a bone the goals move, a degenerate
 transform).  Also which armature the interface works on (:func:`armature_of`).
 
 Nothing here keeps a Python reference to Blender data: every function takes the object again.
@@ -23,8 +23,9 @@ def goal_problem(settings, index: int, scene) -> str | None:
     if scene is not None and scene.objects.get(target.name) == target:
         return None  # the usual case, without users_scene (which searches every scene)
     if not target.users_scene:
-        return (f"its goal {target.name!r} was deleted: pick another goal object, or remove "
-                "the task")
+        return (f"its goal {target.name!r} is unlinked from every collection (or was "
+                "deleted): link it to a collection of this scene, pick another goal object, "
+                "or remove the task")
     if scene is not None and target.name not in scene.objects:
         return f"its goal {target.name!r} is not in scene {scene.name!r}"
     return None

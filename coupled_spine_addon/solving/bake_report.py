@@ -15,6 +15,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def drift_text(drift: list[float], shown: int = 3) -> str:
+    """Each cycle's drift; past ``2 * shown + 2`` cycles the first and last ``shown`` only, with
+    how many and the largest (so a 100-cycle bake's summary stays readable)."""
+    if len(drift) <= 2 * shown + 2:
+        return " ".join(f"{d:.4f}" for d in drift)
+    worst = max(range(len(drift)), key=lambda k: drift[k])
+    return (" ".join(f"{d:.4f}" for d in drift[:shown]) + " ... "
+            + " ".join(f"{d:.4f}" for d in drift[-shown:])
+            + f" ({len(drift)} cycles, largest {drift[worst]:.4f} in cycle {worst + 1})")
+
+
 @dataclass
 class ArmatureReport:
     name: str
@@ -58,7 +69,7 @@ class BakeReport:
             errs = " ".join(f"P{p}={e:.2e}" for p, e in sorted(a.errors.items(), reverse=True))
             text = f"{a.name}: final error {errs or '-'}"
             if a.drift:
-                text += f"; drift/cycle [rad] {' '.join(f'{d:.4f}' for d in a.drift)}"
+                text += f"; drift/cycle [rad] {drift_text(a.drift)}"
                 text += f" (last cycle's change {a.change[-1]:.4f})"
             if a.unconverged:
                 text += f"; {a.unconverged} frames not converged"

@@ -31,7 +31,7 @@ LIST_MOVE = "coupled_spine.list_move"
 class COUPLED_SPINE_UL_tasks(bpy.types.UIList):  # noqa: N801
     def draw_item(self, context, layout, data, item, icon, active_data, active_prop, index=0):
         row = layout.row(align=True)
-        lost = item.target is None or not item.target.users_scene  # its goal was deleted
+        lost = item.target is None or not item.target.users_scene  # its goal is unlinked or deleted
         row.active = item.enabled and not lost
         row.prop(item, "enabled", text="")
         icon = "ERROR" if lost else TASK_ICONS.get(item.kind, "DOT")

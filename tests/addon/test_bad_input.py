@@ -71,7 +71,9 @@ def test_a_goal_unlinked_from_every_collection_keeps_its_task(rig):
     for collection in list(head.users_collection):
         collection.objects.unlink(head)
     outcome = _solve(rig)
-    _one(outcome.problems, "Goal.skullbase.pos", "skipped", "was deleted")
+    problem = _one(outcome.problems, "Goal.skullbase.pos", "skipped",
+                   "is unlinked from every collection")
+    assert "link it to a collection of this scene" in problem
     assert len(rig.coupled_spine.tasks) == 2
     bpy.context.scene.collection.objects.link(head)  # linked back: the goal works again
     outcome = _solve(rig)
@@ -299,7 +301,7 @@ def test_a_bake_skips_a_task_whose_goal_was_deleted_and_says_so(rig):
     report = bake.bake(bpy.context.scene, [rig], 1, 3)
     own = report.armatures[0]
     assert own.skipped == [_one(own.skipped, "'Goal.skullbase.pos' skipped", "was deleted")]
-    assert "'Goal.skullbase.pos' skipped: its goal 'Goal.skullbase.pos' was deleted" in (
+    assert "'Goal.skullbase.pos' skipped: its goal 'Goal.skullbase.pos' is unlinked" in (
         report.summary())
     assert list(own.errors) == [2] and len(rig.coupled_spine.tasks) == 2
     rig.coupled_spine.tasks[0].target = None  # no goal left at all: the bake refuses

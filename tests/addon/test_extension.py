@@ -152,3 +152,31 @@ def test_install_use_and_remove_in_a_throwaway_user_folder(extension_zip, tmp_pa
     assert out["after_disable"] == out["before"], out["after_disable"]
     assert out["after_uninstall"] == out["before"]
     assert not out["still_enabled"] and not out["folder_left"]
+
+
+EXIT_SCRIPT = r'''
+import os
+import bpy
+
+assert bpy.ops.extensions.package_install_files(
+    filepath=os.environ["CS_ZIP"], repo="user_default", enable_on_install=True) == {"FINISHED"}
+bpy.ops.coupled_spine.add_humanoid(spine="COUPLED8", body="SPINE", live=True)
+print("installed and used")
+'''
+
+
+def test_installing_and_exiting_prints_no_exception(extension_zip, tmp_path):
+    """Exiting with the installed add-on still enabled unregisters it once, quietly (Blender's
+    own disable at exit and the add-on's exit hook both call unregister)."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = dict(os.environ)
+    env.update(HOME=str(home), BLENDER_USER_RESOURCES=str(home / "blender"),
+               CS_ZIP=str(extension_zip))
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.run([sys.executable, "-c", EXIT_SCRIPT], capture_output=True, text=True,
+                          timeout=300, env=env, cwd=tmp_path, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "installed and used" in proc.stdout
+    for words in ("Exception in module unregister", "Traceback", "bl_rna"):
+        assert words not in proc.stderr + proc.stdout, proc.stderr[-3000:]

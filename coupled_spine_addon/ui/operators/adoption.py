@@ -112,7 +112,11 @@ class COUPLED_SPINE_OT_clear_armature(bpy.types.Operator):  # noqa: N801
         obj = _active_armature(context)
         obj.coupled_spine.enabled = False
         adoption.clear(obj)
-        self.report({"INFO"}, f"Cleared the coupled spine of {obj.name!r}")
+        n = len(obj.coupled_spine.tasks)
+        goals = (f"; its {n} goal(s) stay in place (remove them in the Goals list)" if n
+                 else "")
+        self.report({"INFO"}, f"Cleared the coupled spine of {obj.name!r}; Live Solve is off"
+                              f"{goals}")
         return {"FINISHED"}
 
 

@@ -75,7 +75,10 @@ class COUPLED_SPINE_OT_bake(bpy.types.Operator):  # noqa: N801
         )
 
     def _done(self, report: BakeReport) -> None:
-        self.report({"INFO"}, f"Baked {report.summary()}")
+        live = "" if self.keep_live else (
+            "; Live Solve is off now, so the keys play back (turn it on to pose with the goals "
+            "again)")
+        self.report({"INFO"}, f"Baked {report.summary()}{live}")
 
     def execute(self, context):
         try:
