@@ -1,6 +1,6 @@
 """The goals: each task's goal object read for the current frame in the rig's space, and why a
-goal cannot be used (unlinked or deleted, in another scene, parented to a bone the goals move, a degenerate
-transform).  Also which armature the interface works on (:func:`armature_of`).
+goal cannot be used (unlinked or deleted, in another scene, parented to a bone the goals move,
+a degenerate transform).  Also which armature the interface works on (:func:`armature_of`).
 
 Nothing here keeps a Python reference to Blender data: every function takes the object again.
 """
