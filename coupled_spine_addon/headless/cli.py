@@ -14,9 +14,10 @@ With the ``bpy`` module (``python -m coupled_spine_addon``)::
 
 Progress, and Blender's own messages (``Read blend:``, ``Info: Saved copy as``), go to
 stderr; stdout carries only the summary line (one per file).  Any error exits non-zero with one
-line ``coupled_spine: error: <reason>``; the arguments are checked before any file is opened.
-The .blend is written to a temporary file next to the target and renamed over it, so a failed
-run leaves the input intact; a file written over (the input, by default) is kept first as
+line ``coupled_spine: error: <reason>``; every argument (files, frames, the folders written
+into) is checked before any file is opened.  The report and the .blend are written to temporary
+files next to their targets and renamed over them once both are written, so a failed run
+leaves every input byte-identical; a file written over (the input, by default) is kept first as
 ``FILE.blend1``, as Blender's own save does.  ``--jobs N`` bakes several files at once, one
 process per file (the same command, per file).
 """
