@@ -50,11 +50,13 @@ from .common import (
     CliError,
     Parser,
     StagedFiles,
+    add_key_options,
     bake_command,
     blender_output_to_stderr,
     check_blend_file,
     check_frame,
     check_frame_range,
+    check_key_options,
     check_writable_folder,
     find_armatures,
     make_folder,
@@ -92,6 +94,7 @@ def _parser(launcher: str) -> argparse.ArgumentParser:
     b.add_argument("--cycle-tolerance", type=float, default=TOLERANCE, metavar="RAD",
                    help="copy cycles once settled within this many radians of their "
                    f"periodic orbit (default {TOLERANCE:g}; 0: solve every frame)")
+    add_key_options(b)
     b.add_argument("--report", metavar="PATH",
                    help="also write the bake's report (errors, drift, iterations, keys) as JSON "
                    "to PATH (one file; with several files a folder, one FILE.json each)")
@@ -151,6 +154,7 @@ def check_bake_args(args, files: list[str | None]) -> None:
     if not (math.isfinite(args.cycle_tolerance) and args.cycle_tolerance >= 0):
         raise CliError(f"bad cycle tolerance {args.cycle_tolerance!r}: it must be 0 (solve "
                        "every frame) or a positive number of radians", EXIT_USAGE)
+    check_key_options(args)
     if args.output and args.output_dir:
         raise CliError("give --output or --output-dir, not both", EXIT_USAGE)
     if args.output and len(files) > 1:
@@ -237,15 +241,17 @@ def _bake_one(path: str | None, args) -> int:
     try:
         report = bake.bake(scene, armatures, start, end, period=args.period or None,
                            from_rest=not args.from_current, cycle_tolerance=args.cycle_tolerance,
+                           frame_step=args.frame_step, every_frame=args.every_frame,
+                           clean_angle=math.radians(args.clean), new_action=args.new_action,
                            progress=_Progress(label, args.quiet))
     except bake.BakeError as exc:
         raise CliError(f"{label}: {exc}") from None
-    with StagedFiles() as staged:  # the report first: a bad report replaces no .blend
+    with StagedFiles() as staged:  # both written before either replaces anything
+        report.file_size = staged.blend(target).stat().st_size
         if args.report:
             staged.text(args.report, report_text({"file": source,
                                                   "output": str(Path(target).resolve()),
                                                   **report.as_dict()}), "the report")
-        staged.blend(target)
         staged.commit()
     print(f"{PROG} bake: {label}: {report.summary()} -> {target}", flush=True)
     return EXIT_OK
