@@ -9,6 +9,7 @@ it (process-wide; off by default).
 from __future__ import annotations
 
 import ctypes
+import logging
 from collections.abc import Sequence
 
 import numpy as np
@@ -16,6 +17,8 @@ import numpy as np
 from .. import active_set
 from ..active_set import ExactStep, HardRows
 from ..levels import Level
+
+_log = logging.getLogger(__name__)
 
 
 class StepError(RuntimeError):
@@ -174,12 +177,25 @@ def compiled_exact_step(
 
 
 def install(library: ctypes.CDLL | None) -> None:
-    """Route :func:`solver.active_set.exact_step` through ``library`` (``None``: numpy)."""
+    """Route :func:`solver.active_set.exact_step` through ``library`` (``None``: numpy).  A
+    step the kernel refuses is the numpy path's, the reason logged once (never an
+    exception)."""
     if library is None:
         active_set.compiled_step = None
         return
+    refused: list[str] = []
 
     def step(*args, **kwargs) -> ExactStep:
-        return compiled_exact_step(library, *args, **kwargs)
+        try:
+            return compiled_exact_step(library, *args, **kwargs)
+        except StepError as exc:
+            if not refused:
+                refused.append(str(exc))
+                _log.warning("solver: %s; this step on the numpy path", exc)
+            active_set.compiled_step = None
+            try:
+                return active_set.exact_step(*args, **kwargs)
+            finally:
+                active_set.compiled_step = step
 
     active_set.compiled_step = step

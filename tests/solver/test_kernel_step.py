@@ -165,6 +165,37 @@ def test_a_seed_outside_the_rows_is_refused(library):
         compiled_exact_step(library, *args)
 
 
+def test_a_step_the_kernel_refuses_is_the_numpy_step(library, caplog):
+    """Should the kernel refuse a step (no scratch memory, say), the hook answers with the
+    numpy step and says so once: never an exception."""
+    from solver.kernel import step as binding
+
+    case = next(iter(degenerate_cases()))
+    kernel.attach_step()
+    try:
+        with caplog.at_level("WARNING"):
+            routed = active_set.exact_step(*case.args)
+            assert not caplog.records  # (a step the kernel made: nothing said)
+            step = active_set.compiled_step
+
+            def refusing(*_args, **_kwargs):
+                raise binding.StepError("exact step: the compiled kernel returned -3")
+
+            original, binding.compiled_exact_step = binding.compiled_exact_step, refusing
+            try:
+                fallen = step(*case.args)
+                again = step(*case.args)
+            finally:
+                binding.compiled_exact_step = original
+    finally:
+        kernel.detach_step()
+    reference = case.numpy()
+    assert np.max(np.abs(fallen.dq - reference.dq)) == 0.0
+    assert np.max(np.abs(again.dq - reference.dq)) == 0.0
+    assert np.max(np.abs(routed.dq - reference.dq)) <= TOLERANCE
+    assert len([r for r in caplog.records if "numpy path" in r.getMessage()]) == 1
+
+
 def test_an_old_binary_is_refused_by_its_version(library, tmp_path):
     loaded = loader.load(abi=1, environ={})
     assert not loaded.compiled
