@@ -38,7 +38,11 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
     )
     priority: IntProperty(name="Priority", default=1, description="Higher is more important")
     weight: FloatProperty(name="Weight", default=1.0, min=1e-4, soft_max=10.0)
-    recruit_root: StringProperty(name="Recruit From", description="Empty: the armature root")
+    recruit_root: StringProperty(
+        name="Recruit From",
+        description="Empty: the armature root, the feet kept where they are unless Whole Body "
+        "Follows is on",
+    )
 
     poll = classmethod(armature_poll)
 
@@ -101,7 +105,8 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
                 raise ValueError("The bones have no mass: a centre-of-mass goal needs masses")
             q = pose.read_pose(obj, model)
             com = model.skeleton.forward(q).com()
-            return _unscaled(obj.matrix_world @ Matrix.Translation((com / model.unit).tolist()))
+            at = Matrix.Translation((com / model.to_solver).tolist())
+            return _unscaled(obj.matrix_world @ at)
         pb = obj.pose.bones[self.bone]
         local = pb.matrix.copy()
         if self.kind == "POSITION" and self.point == "TAIL":
@@ -116,9 +121,15 @@ class COUPLED_SPINE_OT_add_goal(bpy.types.Operator):  # noqa: N801
 
 def _unscaled(matrix: Matrix) -> Matrix:
     """``matrix`` without its scale: a goal on a scaled armature (a centimetre rig at 0.01)
-    is drawn at its usual size, not the armature's."""
-    location, rotation, _scale = matrix.decompose()
-    return Matrix.LocRotScale(location, rotation, None)
+    is drawn at its usual size, not the armature's; on a mirrored or non-uniformly scaled one
+    its axes are those the orientation goal reads back (:func:`..bridge.goals.axes_rotation`:
+    the bone's Y and Z axes), so the goal asks for the pose it was added at."""
+    m3 = np.array(matrix.to_3x3(), dtype=float)
+    rotation = None if goals.frame_kind(m3) == "plain" else goals.axes_rotation(m3)
+    if rotation is None:
+        location, turn, _scale = matrix.decompose()
+        return Matrix.LocRotScale(location, turn, None)
+    return Matrix.LocRotScale(matrix.translation, Matrix(rotation.tolist()), None)
 
 
 def _unique_name(settings, name: str) -> str:
