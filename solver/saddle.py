@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -37,7 +38,7 @@ from .levels import Evaluated, Level, level_scale
 from .recruiting import ancestor_joints
 from .results import IterationRecord
 from .skeleton import Kinematics, Skeleton
-from .tasks import Task
+from .tasks import ComTask, Task
 
 #: Finite-difference step of the gradient (radians, or metres along a translation).
 FD_STEP = 1e-5
@@ -57,6 +58,16 @@ _TIE = 1e-9  # a slope this small (relatively) gives no side: the fixed sign doe
 _SADDLE = 1e-3
 _TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held by the escape
 _ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it is
+#: A saddle point also curves down faster than this times the level's scale times its error
+#: norm: the residual part of the Hessian (``r . d^2 e``) is of order ``|r|`` times the
+#: scale, and at a saddle of a symmetric pose it is a sizeable part of that (5-80 % at the
+#: saddles of the head and chain cases); a far goal pulls along nearly flat directions (the
+#: clavicles' twist of both arms pulled out of reach) that curve down by 0.02-0.8 % of it,
+#: where a step gains next to nothing and no later frame jumps.
+_SADDLE_OF_ERROR = 0.02
+#: A check that found no saddle holds while the pose moved no more than this on any dof
+#: (radians, or metres) and the level's weighted error by no more than this fraction of it.
+_SAME_POSE, _SAME_ERROR = 0.05, 0.05
 #: The saddle check's batch (:func:`level_curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
 #: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
 #: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
@@ -79,6 +90,35 @@ class Problem(Protocol):
     user_norms: np.ndarray
     G: np.ndarray
     h: np.ndarray
+
+
+class CheckMemory:
+    """The last saddle check that found no saddle: the level, the pose and the level's
+    weighted error there.  Out of reach every solve settles, and would check again at nearly
+    the same pose and goals (its Hessian costs many forward kinematics), where the curvature
+    changes little."""
+
+    def __init__(self) -> None:
+        self._last: tuple[object, tuple[int, int], np.ndarray, np.ndarray] | None = None
+
+    def holds(self, problem: object, key: tuple[int, int], q: np.ndarray, r: np.ndarray
+              ) -> bool:
+        """Whether the last check answers for ``problem`` (the solver's set-up) and ``key``
+        (priority, rows) at ``q`` with the weighted error ``r`` (whatever dofs reached or left
+        their limits since: out of reach they come and go every frame)."""
+        if self._last is None or self._last[0] is not problem or self._last[1] != key:
+            return False
+        _, _, q_last, r_last = self._last
+        return (float(np.max(np.abs(q - q_last), initial=0.0)) <= _SAME_POSE
+                and float(np.linalg.norm(r - r_last)) <= _SAME_ERROR * float(
+                    np.linalg.norm(r_last)))
+
+    def remember(self, problem: object, key: tuple[int, int], q: np.ndarray,
+                 r: np.ndarray) -> None:
+        self._last = (problem, key, q.copy(), r.copy())
+
+    def forget(self) -> None:
+        self._last = None
 
 
 @dataclass(frozen=True)
@@ -215,12 +255,15 @@ def escape(
     limits: bool,
     step_box: float,
     moves: Moves,
+    memory: CheckMemory | None = None,
 ) -> tuple[np.ndarray, IterationRecord] | None:
     """A step out of a saddle point of the most important level not met.
 
     The curvature of its error is measured within the dofs that move it, keeping the levels
-    above, the equalities and the rows at their bounds unchanged to first order; if it curves
-    down (below ``-_SADDLE`` times the level's scale squared), the step goes along that
+    above, the equalities and the rows at their bounds unchanged to first order (the curvature
+    of the levels above, weighted by their multipliers, taken off: along their goals'
+    manifold); if it curves down (below ``-_SADDLE`` times the level's scale squared and
+    ``-_SADDLE_OF_ERROR`` times its scale and error norm), the step goes along that
     direction, downhill or else to a fixed side, as far as ``step_box`` and the inequalities
     allow, halved until the error falls by a quarter of what the quadratic model predicts
     with the levels above no worse (once put back on their goals by a second-order
@@ -234,6 +277,7 @@ def escape(
         step_box: the longest step on any dof (radians, metres for translations).
         moves: the solver's own forward kinematics, wrap, feasibility test, evaluation and
             second-order correction.
+        memory: the last check that found no saddle (skipped while it holds), if kept.
 
     Returns:
         ``(q_new, record)`` (the record's ``escape`` set), or ``None`` if ``q`` is no saddle
@@ -265,17 +309,27 @@ def escape(
     r = residuals[k]
     g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
     m, per_joint = free.shape[1], POSES_PER_EVALUATION
+    key = (levels[k].priority, len(r))
+    if memory is not None and memory.holds(problem, key, q, r):
+        return None
+    above = multipliers(levels, k, g, s.tasks)
     if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
         curvature, direction = lowest_curvature(
-            level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward), free
+            level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward,
+                            above), free
         )
     else:  # so many directions that their gradients' differences cost less
-        gradient = level_gradient(sk, s.tasks, s.dof_masks, levels[k].priority)
-        curvature, direction = most_negative_curvature(gradient, q, g, free)
+        gradient = level_gradient(sk, s.tasks, s.dof_masks, levels[k].priority, above)
+        curvature, direction = most_negative_curvature(gradient, q, gradient(q), free)
     rot = ~sk.dof_is_linear
     scale = level_scale(levels[k].jacobian[:, rot])
-    if not curvature < -_SADDLE * scale * scale:
+    threshold = max(_SADDLE * scale * scale, _SADDLE_OF_ERROR * scale * float(np.linalg.norm(r)))
+    if not curvature < -threshold:
+        if memory is not None:
+            memory.remember(problem, key, q, r)
         return None
+    if memory is not None:
+        memory.forget()
     direction = orient(direction, g, scale * float(np.linalg.norm(r)))
     slope = float(g @ direction)
     length = step_box / float(np.max(np.abs(direction)))
@@ -322,31 +376,40 @@ def level_gradient(
     tasks: Sequence[Task],
     dof_masks: Sequence[np.ndarray | None],
     priority: int,
+    above: dict[int, np.ndarray] | None = None,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The gradient of level ``priority``'s ``1/2 |weighted error|^2`` at a configuration,
     ``-sum_i w_i (J_i P_i)^T e_i`` (``P_i``: the dofs task ``i`` recruits), from one
-    forward kinematics and every task's evaluation.
+    forward kinematics and every task's evaluation; with ``above``, the gradient of its
+    Lagrangian, ``+ sum_t sqrt(w_t) (J_t P_t)^T mu_t`` over the tasks above.
 
     Args:
         tasks, dof_masks: the solver's tasks and, per task, the dofs it may move (``None``:
             all it can).
+        above: the multipliers ``mu_t`` of the tasks above, by index in ``tasks``
+            (:func:`multipliers`).
 
     Returns:
         The gradient as a function of the configuration.
     """
     sk = skeleton
+    above = above or {}
     members = [
-        (task, mask)
-        for task, mask in zip(tasks, dof_masks, strict=True)
-        if task.priority == priority
+        (task, mask, above.get(i))
+        for i, (task, mask) in enumerate(zip(tasks, dof_masks, strict=True))
+        if task.priority == priority or i in above
     ]
 
     def gradient(x: np.ndarray) -> np.ndarray:
         kin = sk.forward(x)
         g = np.zeros(sk.n_dofs)
-        for task, mask in members:
+        for task, mask, mu in members:
             error, J = task.evaluate(kin)
-            g -= task.weight * ((J if mask is None else J * mask).T @ error)
+            J = J if mask is None else J * mask
+            if mu is None:
+                g -= task.weight * (J.T @ error)
+            else:
+                g += math.sqrt(task.weight) * (J.T @ mu)
         return g
 
     return gradient
@@ -361,6 +424,7 @@ def level_curvature(
     r: np.ndarray,
     free: np.ndarray,
     forward: Callable[[np.ndarray], Kinematics],
+    above: dict[int, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The Hessian within ``free`` (columns ``d_a``) of ``level``'s ``1/2 |weighted
     error|^2`` at ``q`` (``r``: its weighted error there), as the derivative of its
@@ -373,11 +437,14 @@ def level_curvature(
     direction where it moves the task (one of several tasks of a level) differentiates its
     cut gradient along the whole direction: ``(J P D)^T W (J D)`` and ``d^2`` between
     ``P d_a`` and ``d_b``, from points of its own (``P``: its dof mask).  Symmetrize.
+    With ``above``, the Hessian of its Lagrangian: less ``mu_t . d^2 r_t`` of each task above
+    (``r_t``: its weighted error), from second differences at the same points.
 
     Args:
         tasks, dof_masks: as in :func:`level_gradient`.
         free: the directions (orthonormal columns, joint space).
         forward: forward kinematics (the solver's reuses its last answer).
+        above: as in :func:`level_gradient`.
 
     Returns:
         The ``(m, m)`` Hessian for ``m`` free directions, not yet symmetrized.
@@ -409,14 +476,17 @@ def level_curvature(
     points += [difference_points(q, free, first=cut) for cut in cuts.values()]
     groups = [None, *cuts]
     ends = np.cumsum([0] + [len(p) for p in points])
-    rotations, positions = sk.world_frames(np.concatenate(points))
+    chain, dofs = _chain(sk, [task for task, _, _ in members]
+                         + [tasks[i] for i in (above or {})])
+    qs = np.concatenate(points)
+    rotations, positions = chain.world_frames(qs if dofs is None else qs[:, dofs])
     # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
     values = np.zeros(ends[-1])
     plain = np.zeros(len(r), dtype=bool)
     for task, rows, key in members:
         g = groups.index(key)
         at = slice(ends[g], ends[g + 1])
-        errors = task.errors(sk, rotations[at], positions[at])
+        errors = task.errors(chain, rotations[at], positions[at])
         if task.exact_jacobian:
             values[at] += errors @ (math.sqrt(task.weight) * r[rows])
         else:
@@ -424,11 +494,68 @@ def level_curvature(
         plain[rows] = key is None
     m = free.shape[1]
     slopes = -(JD[plain].T @ r[plain])  # the plain tasks' part of the gradient, along free
+    plain_points = slice(0, ends[1])
+    for i, mu in (above or {}).items():  # the Lagrangian's part: - mu . r_t(x)
+        task = tasks[i]
+        errors = task.errors(chain, rotations[plain_points], positions[plain_points])
+        values[plain_points] -= errors @ (math.sqrt(task.weight) * mu)
+        J = task.evaluate(forward(q))[1]
+        mask = dof_masks[i]
+        slopes += math.sqrt(task.weight) * ((J if mask is None else J * mask) @ free).T @ mu
     hessian = second_derivatives(values[: ends[1]], m, slopes)
     hessian += JD[exact].T @ whole[exact]
     for g in range(1, len(points)):
         hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
     return hessian
+
+
+_chains: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _chain(skeleton: Skeleton, tasks: Sequence[Task]) -> tuple[Skeleton, np.ndarray | None]:
+    """The skeleton of the joints that move ``tasks``' effectors (every ancestor, in order)
+    and its dofs' indices in ``skeleton``'s: the world frames the tasks' errors need, at the
+    cost of those joints alone (``skeleton`` itself, ``None``, for a centre of mass or where
+    every joint moves them).  Kept per skeleton."""
+    sk = skeleton
+    if sk._compiled is not None or any(isinstance(task, ComTask) for task in tasks):
+        return sk, None
+    joints = np.zeros(len(sk.joints), dtype=bool)
+    for task in tasks:
+        j = sk.index[task.effector]
+        while j >= 0 and not joints[j]:
+            joints[j] = True
+            j = sk.parents[j]
+    if joints.all():
+        return sk, None
+    kept = _chains.setdefault(sk, {})
+    key = joints.tobytes()
+    if key not in kept:
+        sub = Skeleton([joint for joint, used in zip(sk.joints, joints, strict=True) if used])
+        position = {name: i for i, name in enumerate(sk.dof_names)}
+        kept[key] = (sub, np.array([position[name] for name in sub.dof_names], dtype=int))
+    return kept[key]
+
+
+def multipliers(
+    levels: list[Level], k: int, gradient: np.ndarray, tasks: Sequence[Task],
+) -> dict[int, np.ndarray]:
+    """The multipliers ``mu`` of the levels above level ``k`` (their weighted rows), by
+    task: the least-squares ``J_above^T mu = -gradient`` of level ``k``'s error (what holds
+    its gradient), for the tasks whose Jacobian is their error's derivative (``{}`` at the
+    first level)."""
+    if not k:
+        return {}
+    jacobian = np.vstack([level.jacobian for level in levels[:k]])
+    mu = np.linalg.lstsq(jacobian.T, -gradient, rcond=None)[0]
+    out, start = {}, 0
+    for level in levels[:k]:  # each level's rows: its tasks', in order
+        for i, task in enumerate(tasks):
+            if task.priority == level.priority:
+                if task.exact_jacobian:
+                    out[i] = mu[start : start + task.rows]
+                start += task.rows
+    return out
 
 
 def reach(

@@ -46,7 +46,7 @@ from .line_search import Corrections, TrustRegion, correct, judging_levels, sear
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
-from .saddle import Moves, escape
+from .saddle import CheckMemory, Moves, escape
 from .settle import at_optimum, no_progress
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
@@ -151,6 +151,7 @@ class Solver:
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
+        self._saddles = CheckMemory()  # the last saddle check that found none
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
@@ -580,7 +581,7 @@ class Solver:
             done = converged or stalled or settled or len(records) >= max_iterations
             escaped = (
                 escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
-                       self._limits, self.step_box or STEP_BOX, self._moves())
+                       self._limits, self.step_box or STEP_BOX, self._moves(), self._saddles)
                 if self.escape_saddles
                 and done
                 and not converged
