@@ -61,13 +61,14 @@ _ESCAPE_TRIES = 8  # halvings of an escape step before the saddle is left as it 
 #: A saddle point also curves down faster than this times the level's scale times its error
 #: norm: the residual part of the Hessian (``r . d^2 e``) is of order ``|r|`` times the
 #: scale, and at a saddle of a symmetric pose it is a sizeable part of that (5-80 % at the
-#: saddles of the head and chain cases); a far goal pulls along nearly flat directions (the
-#: clavicles' twist of both arms pulled out of reach) that curve down by 0.02-0.8 % of it,
-#: where a step gains next to nothing and no later frame jumps.
-_SADDLE_OF_ERROR = 0.02
+#: saddles of the head and chain cases; 1.3-2.7 % where a spine stops short of a goal far in
+#: front); both arms pulled out of reach leave nearly flat directions (the clavicles'
+#: twist) that curve down by 0.02-0.8 % of it, where a step gains next to nothing.
+_SADDLE_OF_ERROR = 0.01
 #: A check that found no saddle holds while the pose moved no more than this on any dof
-#: (radians, or metres) and the level's weighted error by no more than this fraction of it.
-_SAME_POSE, _SAME_ERROR = 0.05, 0.05
+#: (radians, or metres) and the level's weighted error by no more than this fraction of it
+#: (goals out of reach moving 2-4 % of their error a frame: one check in four to ten frames).
+_SAME_POSE, _SAME_ERROR = 0.1, 0.1
 #: The saddle check's batch (:func:`level_curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
 #: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
 #: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
