@@ -297,3 +297,64 @@ def test_a_head_goal_below_the_head_on_an_eight_is_followed_smoothly(spine, forw
         q = result.q
     assert np.degrees(worst_turn) <= 5.0
     assert worst_error <= first.errors[0] + 0.02
+
+
+def _two_goals_on_one_tip(**options) -> Solver:
+    """Three links along +X; the tip's goal (high priority) within reach and a second goal on
+    the tip (low priority) 0.3 nearer the root: along the first goal's manifold (the tip kept
+    there) the second level's error does not change at all, though its own curvature there
+    is negative."""
+    high = PositionTask(name="high", effector="tip", goal=np.array([2.0, 1.0, 0.0]), priority=1)
+    low = PositionTask(name="low", effector="tip", goal=np.array([1.7, 1.0, 0.0]), priority=0)
+    return Solver(planar(3), [high, low], damping=0.05, **options)
+
+
+def test_two_goals_on_one_tip_settle_without_an_escape():
+    """The curvature the check measures is the Lagrangian's, along the levels above: the low
+    goal's error curves down across the high goal's manifold only as much as the high goal's
+    own error does (weighted by its multipliers), so there is no saddle to step out of."""
+    result = _two_goals_on_one_tip().solve(
+        np.array([0.3, -0.2, 0.1]), max_iterations=20, tolerance=1e-6, min_progress=0.01)
+    assert result.settled and len(result.iterations) < 20
+    assert not any(r.escape for r in result.iterations)
+    assert result.errors[1] <= 1e-6 and result.errors[0] == pytest.approx(0.3, abs=1e-5)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_lagrangians_hessian_is_the_derivative_of_its_gradient(seed):
+    """Within the directions that keep the high goal unchanged to first order, the Hessian of
+    the low level's Lagrangian from second differences against central differences of its
+    gradient (the analytic Jacobians'), and the same from the gradients' differences."""
+    rng = np.random.default_rng(seed)
+    solver = _two_goals_on_one_tip()
+    sk, s = solver.skeleton, solver._setup
+    q = rng.normal(scale=0.5, size=3)
+    levels, _, residuals = solver._levels(sk.forward(q))
+    g = -(levels[1].jacobian.T @ residuals[1])
+    above = saddle.multipliers(levels, 1, g, s.tasks)
+    free = free_directions(s.basis, levels[0].jacobian)
+    assert free.shape[1] == 1 and above
+    hessian = level_curvature(sk, s.tasks, s.dof_masks, q, levels[1], residuals[1], free,
+                              sk.forward, above)
+    gradient = level_gradient(sk, s.tasks, s.dof_masks, levels[1].priority, above)
+    truth = _differentiated(gradient, q, free, 1e-4, central=True)
+    assert np.abs(hessian - truth).max() <= 1e-4 * max(1.0, np.abs(truth).max())
+    # Along the high goal's manifold the low goal's error is constant: no curvature left
+    # beyond the Gauss-Newton part (zero here: the low goal's Jacobian is the high one's).
+    assert np.abs(truth).max() <= 1e-3
+
+
+def test_a_check_that_found_no_saddle_holds_nearby():
+    """Within a tenth of a radian and a tenth of the error of the last check that found no
+    saddle, at the same set-up and level, no new check; beyond, or elsewhere, one."""
+    memory = saddle.CheckMemory()
+    setup, q, r = object(), np.zeros(4), np.array([1.0, 0.0])
+    assert not memory.holds(setup, (0, 2), q, r)
+    memory.remember(setup, (0, 2), q, r)
+    assert memory.holds(setup, (0, 2), q + 0.09, r + np.array([0.0, 0.09]))
+    assert not memory.holds(setup, (0, 2), q + 0.11, r)
+    assert not memory.holds(setup, (0, 2), q, r + np.array([0.0, 0.11]))
+    assert not memory.holds(object(), (0, 2), q, r)
+    assert not memory.holds(setup, (1, 2), q, r)
+    memory.forget()
+    assert not memory.holds(setup, (0, 2), q, r)
