@@ -175,3 +175,43 @@ def level_bands(
     if band is None or not relative:
         return band
     return [band * level_scale(level.jacobian[:, rotational]) for level in levels]
+
+
+class AdaptiveDamping:
+    """A factor on each level's damping that adapts within one solve, as in
+    Levenberg-Marquardt: shrunk while a level's own step is kept whole (its linear model
+    holds, so the damping only slows the crawl along its small singular values, where it
+    gains ``s^2 / (s^2 + lambda^2)`` an iteration), grown back towards 1 for every level
+    where the line search had to shorten the whole step.  The trust region still bounds
+    every step."""
+
+    SHRINK = 0.5
+    GROW = 4.0
+    FLOOR = 1e-3
+
+    def __init__(self, adaptive: bool = True) -> None:
+        self.adaptive = adaptive
+        self.factors: list[float] = []
+
+    def reset(self) -> None:
+        """Back to the damping as set (a solve's adaptation is its own)."""
+        self.factors = []
+
+    def adapt(self, kept: int, failed: bool) -> None:
+        """After an iteration: the first ``kept`` levels' own steps were kept whole;
+        ``failed``: the line search had to shorten the whole step."""
+        if not self.adaptive:
+            return
+        if failed:
+            self.factors = [min(f * self.GROW, 1.0) for f in self.factors]
+            return
+        grown = len(self.factors)
+        if kept > grown:
+            self.factors.extend([1.0] * (kept - grown))
+        for k in range(kept):
+            self.factors[k] = max(self.factors[k] * self.SHRINK, self.FLOOR)
+
+    def apply(self, values: list[float]) -> list[float]:
+        """The damping of each level (most important first), its factor applied."""
+        return [v * (self.factors[k] if k < len(self.factors) else 1.0)
+                for k, v in enumerate(values)]

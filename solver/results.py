@@ -31,6 +31,9 @@ class IterationRecord:
     #: A step out of a saddle point along negative curvature (:func:`solver.saddle.escape`),
     #: not a prioritized step (no clamping pass, no active set).
     escape: bool = False
+    #: Straight hinges bent off their limits before the first step (:func:`solver.limbs.release`):
+    #: not a prioritized step either.
+    released: tuple[str, ...] = ()
 
 
 @dataclass

@@ -35,6 +35,7 @@ from .constraints import (
     compile_rows,
 )
 from .levels import (
+    AdaptiveDamping,
     Evaluated,
     Level,
     level_bands,
@@ -42,6 +43,7 @@ from .levels import (
     stack_levels,
     task_rows,
 )
+from .limbs import release, straight_hinges
 from .line_search import Corrections, TrustRegion, correct, judging_levels, search
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
@@ -112,6 +114,9 @@ class Solver:
     level's error (a symmetric pose, see :mod:`solver.saddle`), step out of it along the
     direction of most negative curvature, to a side that does not depend on round-off, and
     go on (``False``: stop there, as a Gauss-Newton solver does).
+    ``adaptive_damping``: within a solve, shrink a level's damping while its own steps are
+    kept whole and restore it where a step had to be shortened
+    (:class:`solver.levels.AdaptiveDamping`; ``False``: the damping as set, every iteration).
     """
 
     def __init__(
@@ -134,6 +139,7 @@ class Solver:
         step_box: float | None = STEP_BOX,
         relative_damping: bool = True,
         escape_saddles: bool = True,
+        adaptive_damping: bool = True,
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -149,6 +155,7 @@ class Solver:
         self.inequality_method = inequality_method
         self.step_box = step_box
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
+        self._adaptive = AdaptiveDamping(adaptive_damping)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
@@ -180,6 +187,7 @@ class Solver:
         self._setup = self._configure(tuple(tasks), tuple(equalities), tuple(inequalities))
         # Joints whose rotation vector may be reparametrized: no constraint touches them.
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     # -- configuration ---------------------------------------------------------------------
 
@@ -230,10 +238,12 @@ class Solver:
     def add_equality(self, constraint: LinearEquality) -> None:
         self._setup = self._configure(self.tasks, (*self.equalities, constraint), self.inequalities)
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     def add_inequality(self, constraint: LinearInequality) -> None:
         self._setup = self._configure(self.tasks, self.equalities, (*self.inequalities, constraint))
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     def _check_posture(self, posture: PostureTask | None) -> PostureTask | None:
         if posture is None:
@@ -328,11 +338,17 @@ class Solver:
             u_names=tuple(u_names),
         )
 
-    def _unconstrained_rotations(self) -> list[slice]:
-        sk, s = self.skeleton, self._setup
-        touched = np.zeros(sk.n_dofs, dtype=bool)
+    def _constrained_dofs(self) -> np.ndarray:
+        """Per dof, whether an equality or a user inequality touches it."""
+        s = self._setup
+        touched = np.zeros(self.skeleton.n_dofs, dtype=bool)
         for rows in (s.E, s.U):
             touched |= np.any(rows != 0, axis=0) if len(rows) else False
+        return touched
+
+    def _unconstrained_rotations(self) -> list[slice]:
+        sk = self.skeleton
+        touched = self._constrained_dofs()
         limited = np.isfinite(sk.lower) | np.isfinite(sk.upper)
         out = []
         for j, joint in enumerate(sk.joints):
@@ -395,6 +411,7 @@ class Solver:
         """One iteration from ``q``: the new configuration and its record."""
         q = self._check_q(q)
         self._trust.reset(self.step_box)  # the trust region a solve shrank is its own
+        self._adaptive.reset()
         start = time.perf_counter()
         kin = self.skeleton.forward(q)
         levels, errors, _ = self._levels(kin)
@@ -476,7 +493,7 @@ class Solver:
                 levels,
                 s.basis,
                 dq0,
-                damping,
+                self._adaptive.apply(damping),
                 HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
                 posture,
                 self.rank_tol,
@@ -558,6 +575,7 @@ class Solver:
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
+        self._adaptive.reset()
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
@@ -597,6 +615,21 @@ class Solver:
                 continue
             if done:
                 return SolveResult(q, errors, converged, records, settled)
+            bent = (
+                release(q, self._hinges, self.skeleton, levels, errors, tolerance)
+                if exact and feasible and not records and self._hinges.size
+                else None
+            )
+            if bent is not None:  # straight limbs on their limits: bend them first
+                q, names = bent
+                records.append(IterationRecord(
+                    errors=errors, step_norm=float(np.linalg.norm(q - q0)), clamping_passes=0,
+                    active=(), conflicting=(), seconds=time.perf_counter() - start,
+                    released=names,
+                ))
+                levels, errors, residuals = self._levels(self._forward(q))
+                start = time.perf_counter()
+                continue
             previous = errors
             dq, record, partial = self._prioritized(q, levels, errors, start)
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
@@ -614,6 +647,10 @@ class Solver:
                                          self._trial, second_order)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
+                own = len(levels) if taken is dq else (
+                    judge[0][0] + 1 if judge and partial is not None
+                    and taken is partial[judge[0][0]] else 0)
+                self._adaptive.adapt(own, whole)
             q_tried, evaluated = trial
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated

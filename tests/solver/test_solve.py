@@ -391,8 +391,9 @@ def test_damping_band_converges_in_fewer_iterations_to_the_same_pose():
     sk = planar(3)
     task = PositionTask(name="p", effector="tip", goal=polar(2.2, 0.7))
     q0 = np.array([0.3, 0.5, 0.4])
-    # In absolute units: relative damping fades near the goal by itself.
-    kw = dict(damping=0.1, relative_damping=False)
+    # In absolute units: relative damping fades near the goal by itself; and fixed (the
+    # adaptive damping fades it too).
+    kw = dict(damping=0.1, relative_damping=False, adaptive_damping=False)
     classic = Solver(sk, [task], **kw).solve(q0, max_iterations=100, tolerance=1e-8)
     banded = Solver(sk, [task], damping_band=0.2, **kw).solve(
         q0, max_iterations=100, tolerance=1e-8
