@@ -25,7 +25,13 @@ Per spine model, in one run:
    :data:`MIN_STEP` (at most ``--steps``), and each task's error at the end, measured by our
    tasks on the final configuration: what the weights cost the high-priority goals (CoM,
    feet) where the lower ones (hands, right foot, head) cannot all be met (reach 2; at the
-   paper's reach 1 mink meets them all).
+   paper's reach 1 mink meets them all);
+4. time to solution (:func:`bench_solutions`): ours and mink (:data:`SOLUTION_WEIGHTING`) from
+   rest on the paper's goals and on the goal sets reachable by construction
+   (:mod:`benchmarks.reachable`), each met when every level is within
+   :data:`benchmarks.reachable.TOLERANCE` by our tasks: the share met within
+   :data:`SOLUTION_STEPS`, the median iterations (ours) or steps (mink) and CPU seconds to
+   get there, and the largest limit or coupling violation of the poses met.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ import mink
 import mujoco
 import numpy as np
 
+from benchmarks import reachable
 from benchmarks.measure import table
 from benchmarks.mjcf import MjcfModel, export
 from solver import ComTask, OrientationTask, PositionTask, Solver
@@ -75,6 +82,9 @@ MINK_DAMPING = 1e-3
 #: squared error): 0 is mink's default, 1 what its docs suggest for out-of-reach targets.
 LM_DAMPINGS = (0.0, 1.0)
 LIMIT_GAIN = 0.95  # as mink's ConfigurationLimit
+#: mink's weighting in the time to solution: the one that meets the most reachable goals.
+SOLUTION_WEIGHTING = "1e2/1e1/1/1e-1"
+SOLUTION_STEPS = 100  # most iterations (ours) or steps (mink) to a solution
 
 
 class Coordinates:
@@ -407,7 +417,76 @@ def bench_scenario(
     return rows
 
 
-def bench_model(spine: str, steps: int, repeats: int, reaches: tuple[float, ...]) -> dict:
+def _levels_met(solver: Solver, q: np.ndarray) -> bool:
+    """Every level within :data:`benchmarks.reachable.TOLERANCE` at ``q`` (our tasks)."""
+    return all(e <= reachable.TOLERANCE for e in solver.evaluate(q).values())
+
+
+def mink_to_solution(peer: Peer, solver: Solver, q0: np.ndarray, steps: int) -> dict:
+    """mink's steps from ``q0`` until every level is met (or ``steps``): met, the steps, the
+    CPU seconds of the steps (the check between them not counted) and the end pose."""
+    peer.reset(q0)
+    seconds, taken = 0.0, 0
+    met = _levels_met(solver, peer.q())
+    while not met and taken < steps:
+        start = time.process_time()
+        peer.step()
+        seconds += time.process_time() - start
+        taken += 1
+        met = _levels_met(solver, peer.q())
+    return {"met": met, "steps": taken, "cpu_s": seconds, "q": peer.q()}
+
+
+def ours_to_solution(solver: Solver, q0: np.ndarray, steps: int) -> dict:
+    """Our solve from ``q0`` to :data:`benchmarks.reachable.TOLERANCE` (at most ``steps``
+    iterations): met, the iterations, the CPU seconds and the end pose."""
+    start = time.process_time()
+    result = solver.solve(q0, max_iterations=steps, tolerance=reachable.TOLERANCE)
+    seconds = time.process_time() - start
+    return {"met": bool(result.converged), "steps": len(result.iterations), "cpu_s": seconds,
+            "q": result.q}
+
+
+def _solution_row(name: str, solver_name: str, model: Model, runs: list[dict]) -> dict:
+    met = [r for r in runs if r["met"]]
+    worst = max((reachable.held(model, r["q"])["violation"] for r in met), default=0.0)
+    return {
+        "goals": name,
+        "solver": solver_name,
+        "sets": len(runs),
+        "met": len(met),
+        "share_met": len(met) / len(runs),
+        "median_steps": float(statistics.median(r["steps"] for r in met)) if met else None,
+        "median_cpu_ms": statistics.median(r["cpu_s"] for r in met) * 1e3 if met else None,
+        "violation": worst,
+    }
+
+
+def bench_solutions(model: Model, sets: int, steps: int = SOLUTION_STEPS) -> list[dict]:
+    """Ours and mink from rest to every level met: the paper's goals and ``sets`` goal sets
+    reachable by construction (:func:`benchmarks.reachable.goal_configurations`)."""
+    costs = WEIGHTINGS[SOLUTION_WEIGHTING]
+    ours, theirs = "ours (strict levels)", f"mink {SOLUTION_WEIGHTING} lm=0"
+    rows = []
+    problems = [("paper", [None])]
+    if sets:
+        targets = reachable.goal_configurations(model, sets, reachable.SEEDS[model.spine])
+        problems.append(("reachable", targets))
+    for name, targets in problems:
+        runs: dict[str, list[dict]] = {ours: [], theirs: []}
+        for target in targets:
+            solver, q0 = balance_problem(model)
+            if target is not None:
+                reachable.balance_goals(model, solver, target)
+            runs[ours].append(ours_to_solution(solver, q0, steps))
+            peer = build_peer(model, solver, q0, costs)
+            runs[theirs].append(mink_to_solution(peer, solver, q0, steps))
+        rows += [_solution_row(name, who, model, r) for who, r in runs.items()]
+    return rows
+
+
+def bench_model(spine: str, steps: int, repeats: int, reaches: tuple[float, ...],
+                sets: int = reachable.SETS) -> dict:
     """Agreement, then ours and mink on ``spine``'s full humanoid, per reach."""
     model = build_model(spine, "full")
     configurations = random_configurations(model, 20)
@@ -426,6 +505,7 @@ def bench_model(spine: str, steps: int, repeats: int, reaches: tuple[float, ...]
             {"reach": reach, "rows": bench_scenario(model, reach, steps, repeats)}
             for reach in reaches
         ],
+        "solutions": bench_solutions(model, sets),
     }
 
 
@@ -449,6 +529,8 @@ def main(argv: list[str] | None = None) -> int:
         default=list(REACHES),
         help="middle goals' distance from start, times the paper's",
     )
+    parser.add_argument("--sets", type=int, default=reachable.SETS,
+                        help="reachable goal sets per body in the time to solution")
     args = parser.parse_args(argv)
     report = {
         "machine": {
@@ -465,7 +547,8 @@ def main(argv: list[str] | None = None) -> int:
         "min_step": MIN_STEP,
         "mink_damping": MINK_DAMPING,
         "models": [
-            bench_model(m, args.steps, args.repeats, tuple(args.reaches)) for m in args.models
+            bench_model(m, args.steps, args.repeats, tuple(args.reaches), args.sets)
+            for m in args.models
         ],
     }
     if args.json:
@@ -504,6 +587,11 @@ def main(argv: list[str] | None = None) -> int:
                     ],
                 )
             )
+        print(f"time to solution from rest (every level within {reachable.TOLERANCE:g}, at most "
+              f"{SOLUTION_STEPS} steps; CPU time):")
+        print(table(_display(entry["solutions"]), ["goals", "solver", "sets", "met", "share_met",
+                                                   "median_steps", "median_cpu_ms",
+                                                   "violation"]))
     return 0
 
 

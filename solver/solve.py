@@ -160,6 +160,7 @@ class Solver:
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
+        self._last_end: bytes | None = None  # where the last solve ended (q's bytes)
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -572,6 +573,11 @@ class Solver:
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
+        if q.tobytes() != self._last_end:
+            # Not where the last solve ended: its working sets would seed this one's path
+            # (the same start must give the same answer); a solve from there (live solving,
+            # a bake's next frame) starts from them.
+            self._warm, self._corrections = None, Corrections()
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -614,6 +620,7 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
+                self._last_end = q.tobytes()
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
                 release(q, self._hinges, self.skeleton, levels, errors, tolerance)

@@ -140,7 +140,7 @@ def test_reach_scales_the_middle_goals_only():
 def test_report_has_every_figure():
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        args = ["--json", "--models", "coupled8", "--steps", "3", "--repeats", "1"]
+        args = ["--json", "--models", "coupled8", "--steps", "3", "--repeats", "1", "--sets", "1"]
         assert peer_bench.main([*args, "--reaches", "2"]) == 0
     report = json.loads(out.getvalue())
     assert report["machine"]["mink"] and report["machine"]["mujoco"]
@@ -161,3 +161,11 @@ def test_report_has_every_figure():
         assert set(r["task_errors"]) == {
             t.name for t in peer_bench.balance_problem(build_model("coupled8", "full"))[0].tasks
         }
+    solutions = {(r["goals"], r["solver"][:4]): r for r in entry["solutions"]}
+    assert set(solutions) == {(g, s) for g in ("paper", "reachable") for s in ("ours", "mink")}
+    for r in solutions.values():
+        assert r["sets"] == 1 and 0.0 <= r["share_met"] <= 1.0
+        if r["met"]:
+            assert 0 < r["median_steps"] <= peer_bench.SOLUTION_STEPS and r["median_cpu_ms"] > 0
+    # Ours holds every limit and coupling exactly where it meets the goals.
+    assert solutions[("paper", "ours")]["violation"] <= 1e-9
