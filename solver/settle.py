@@ -1,7 +1,8 @@
 """When a solve that has not met its goals stops: it has settled, out of reach.
 
 Two rules, both for ``min_progress > 0``: :func:`no_progress` between two iterations (no level
-improved by more than that fraction of its error), and :func:`at_optimum` after a whole exact
+improved by more than that fraction of its error, none pushed off its goal: :func:`pushed_off`),
+and :func:`at_optimum` after a whole exact
 step (the next iteration, predicted from the new point by the most important level's damped
 model, would gain no more).  They are the loop's stopping criteria, apart from the loop
 (:meth:`solver.solve.Solver.solve`) and from the step and line search whose results they read.
@@ -26,6 +27,12 @@ def no_progress(
         e <= tolerance or previous[p] - e <= min_progress * previous[p]
         for p, e in errors.items()
     )
+
+
+def pushed_off(errors: dict[int, float], previous: dict[int, float], tolerance: float) -> bool:
+    """Whether a level within ``tolerance`` an iteration before (``previous``) is not now:
+    the lower levels' motion pushed it off, and the next iteration puts it back first."""
+    return any(previous[p] <= tolerance < e for p, e in errors.items())
 
 
 def at_optimum(

@@ -49,7 +49,7 @@ from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
 from .saddle import Moves, escape
-from .settle import at_optimum, no_progress
+from .settle import at_optimum, no_progress, pushed_off
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -598,6 +598,7 @@ class Solver:
                     min_progress > 0.0
                     and previous is not None
                     and not growing
+                    and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
