@@ -6,9 +6,10 @@ prioritized step asks the hinge to go past its limit (the limb swings as a whole
 holds it there, and the solve then bends the whole body about its root instead of the
 limb; only from a limb already bent does the step shorten it.  The limit tells which side
 is free, and that is how the limb bends (a knee forward, an elbow back): where a solve
-starts with such a hinge on its limit while a level it moves is not met, the hinge is put
-:data:`BEND` into its range first (:func:`release`), and the solve straightens it again
-where its goals want it straight.
+starts with such a hinge on its limit while the goal of an effector it moves (a foot, a
+hand; not the centre of mass, which every joint moves) is not met, the hinge is put
+:data:`BEND` into its range first (:func:`release`), and the solve straightens it again where
+its goals want it straight.
 """
 
 from __future__ import annotations
@@ -17,10 +18,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .levels import Level
+from .recruiting import ancestor_joints
 from .skeleton import JointType, Skeleton
+from .tasks import Task
 
-#: How far a straight hinge is bent off its limit (radians; at most half its range).
+#: How far a straight hinge is bent off its limit (radians; at most half its range).  Less
+#: does not leave the basin the straight start leads to: on the balance set-up's reachable
+#: goal sets (benchmarks/reachable.py) 0.1 rad met 73 of 80, 0.25 rad 77, 0.5 rad all 80.
 BEND = 0.5
 _AT = 1e-12  # a hinge this close to its limit (radians) rests on it
 
@@ -36,36 +40,42 @@ def straight_hinges(skeleton: Skeleton, coupled: np.ndarray) -> np.ndarray:
     return np.flatnonzero(revolute & one_side & ~coupled)
 
 
-def release(
-    q: np.ndarray,
-    hinges: np.ndarray,
+def pulled_dofs(
     skeleton: Skeleton,
-    levels: Sequence[Level],
+    tasks: Sequence[Task],
+    dof_masks: Sequence[np.ndarray | None],
     errors: dict[int, float],
     tolerance: float,
+) -> np.ndarray:
+    """Per dof, whether it moves the effector of a task whose level is not met (and the
+    task recruits it); a task without an effector (the centre of mass) pulls none."""
+    out = np.zeros(skeleton.n_dofs, dtype=bool)
+    for task, mask in zip(tasks, dof_masks, strict=True):
+        if task.effector is None or errors[task.priority] <= tolerance:
+            continue
+        moves = ancestor_joints(skeleton, task)[skeleton.dof_joint]
+        out |= moves if mask is None else moves & mask
+    return out
+
+
+def release(
+    q: np.ndarray, hinges: np.ndarray, skeleton: Skeleton, pulled: np.ndarray
 ) -> tuple[np.ndarray, tuple[str, ...]] | None:
-    """``q`` with each straight hinge on its limit bent :data:`BEND` into its range, if a
-    level not met moves it; ``None`` if there is none.
+    """``q`` with each straight hinge on its limit that a goal not met pulls
+    (:func:`pulled_dofs`) bent :data:`BEND` into its range; ``None`` if there is none.
 
     Args:
         hinges: :func:`straight_hinges`.
-        levels, errors: the levels at ``q`` and their error norms by priority.
 
     Returns:
         The bent configuration and the names of the dofs bent.
     """
-    unmet = [lv for lv in levels if errors[lv.priority] > tolerance]
     out, bent = q.copy(), []
     for k in hinges:
-        name = skeleton.dof_names[k]
+        if not pulled[k] or abs(q[k]) > _AT:
+            continue
         lower, upper = skeleton.lower[k], skeleton.upper[k]
-        on_lower = lower == 0.0 and abs(q[k]) <= _AT
-        on_upper = upper == 0.0 and abs(q[k]) <= _AT
-        if not (on_lower or on_upper):
-            continue
-        if not any(np.any(lv.jacobian[:, k] != 0.0) for lv in unmet):
-            continue
         span = upper - lower if np.isfinite(upper - lower) else 2.0 * BEND
-        out[k] = (1.0 if on_lower else -1.0) * min(BEND, 0.5 * span)
-        bent.append(name)
+        out[k] = (1.0 if lower == 0.0 else -1.0) * min(BEND, 0.5 * span)
+        bent.append(skeleton.dof_names[k])
     return (out, tuple(bent)) if bent else None

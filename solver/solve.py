@@ -43,7 +43,7 @@ from .levels import (
     stack_levels,
     task_rows,
 )
-from .limbs import release, straight_hinges
+from .limbs import pulled_dofs, release, straight_hinges
 from .line_search import Corrections, TrustRegion, correct, judging_levels, search
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
@@ -624,11 +624,13 @@ class Solver:
                 self._last_end = q.tobytes()
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
-                release(q, self._hinges, self.skeleton, levels, errors, tolerance)
+                release(q, self._hinges, self.skeleton,
+                        pulled_dofs(self.skeleton, self._setup.tasks, self._setup.dof_masks,
+                                    errors, tolerance))
                 if exact and feasible and not records and self._hinges.size
                 else None
             )
-            if bent is not None:  # straight limbs on their limits: bend them first
+            if bent is not None:  # straight limbs on their limits, pulled: bend them first
                 q, names = bent
                 records.append(IterationRecord(
                     errors=errors, step_norm=float(np.linalg.norm(q - q0)), clamping_passes=0,

@@ -235,12 +235,14 @@ def test_warm_start_from_the_last_solve_gives_the_cold_step():
     from solver.body.models import build_model
     from solver.body.scenarios import balance
 
-    scenario = balance(build_model("coupled8", "full"))
+    # The damping as set in every iteration: the seeds then come from the same problems
+    # (an adapted damping is a solve's own; a single step takes the damping as set).
+    scenario = balance(build_model("coupled8", "full"), adaptive_damping=False)
     warm = scenario.solver
     q = warm.solve(scenario.q0, max_iterations=8, tolerance=0.0).q
     assert warm._warm is not None and any(warm._warm[1])  # seeds carried over
     q1, record = warm.step(q)
-    cold = balance(build_model("coupled8", "full")).solver
+    cold = balance(build_model("coupled8", "full"), adaptive_damping=False).solver
     q2, cold_record = cold.step(q)
     np.testing.assert_allclose(q1, q2, atol=1e-9)
     assert record.active_set_changes <= cold_record.active_set_changes
