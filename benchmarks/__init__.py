@@ -1,6 +1,7 @@
 """Benchmarks of the solver and the add-on, never shipped with the extension.
 
     python -m benchmarks.solver   the solver's time per iteration (numpy only)
+    python -m benchmarks.reachable  how often a solve from rest meets goals a pose reaches
     python -m benchmarks.addon    live frames, Blender's IK constraint and bakes (needs bpy)
     python -m benchmarks.peer     our solver against mink on the same humanoid (.venv-peer)
 

@@ -2,6 +2,8 @@
 
     python -m benchmarks.reachable [--json] [--sets 20] [--iterations 100] [--models ...]
 
+First the paper's balance goals themselves (reachable: a pose meets them all), from rest.
+
 Each goal set is the balance set-up's goals (:func:`solver.body.scenarios.balance`: the centre
 of mass over the ground, the left foot's toe and heel, both hands and the right toe, the
 head's orientation) read off a random configuration inside every limit and coupling
@@ -133,6 +135,17 @@ def solve_sets(spine: str, count: int = SETS, iterations: int = ITERATIONS,
     return out
 
 
+def paper_goals(spine: str, iterations: int = ITERATIONS, **options) -> dict:
+    """The paper's balance goals solved from rest: met, iterations, CPU ms, errors."""
+    solver, q0 = balance_solver(build_model(spine, "full"), **options)
+    start = time.process_time()
+    result = solver.solve(q0, max_iterations=iterations, tolerance=TOLERANCE)
+    seconds = time.process_time() - start
+    return {"model": spine, "met": bool(result.converged), "iterations": len(result.iterations),
+            "cpu_ms": seconds * 1e3,
+            **{f"level_{p}": e for p, e in result.errors.items()}}
+
+
 def summary(spine: str, runs: list[dict]) -> dict:
     """The share met, the median iterations when met, the worst violation and residual."""
     met = [r for r in runs if r["met"]]
@@ -159,11 +172,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=ITERATIONS, help="most iterations")
     parser.add_argument("--models", nargs="+", default=list(SPINES), choices=SPINES)
     args = parser.parse_args(argv)
+    paper = [paper_goals(m, args.iterations) for m in args.models]
     runs = {m: solve_sets(m, args.sets, args.iterations) for m in args.models}
     rows = [summary(m, r) for m, r in runs.items()]
     if args.json:
-        print(json.dumps({"summary": rows, "runs": runs}, indent=2))
+        print(json.dumps({"paper": paper, "summary": rows, "runs": runs}, indent=2))
         return 0
+    print(f"the paper's balance goals from rest, to {TOLERANCE:g} within {args.iterations} "
+          "iterations (errors per level, most important first)")
+    levels = [k for k in paper[0] if k.startswith("level_")]
+    print(table([{k: f"{v:.2g}" if k.startswith("level_") else v for k, v in r.items()}
+                 for r in paper], ["model", "met", "iterations", "cpu_ms", *levels]))
+    print()
     print(f"goal sets reachable by construction, solved from rest to {TOLERANCE:g} "
           f"within {args.iterations} iterations")
     print(table(rows, ["model", "sets", "met", "share_met", "median_iterations",

@@ -81,7 +81,8 @@ TOLERANCE = 1e-6
 
 def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats: int):
     """Median seconds per iteration over ``repeats`` solves of at most ``iterations`` steps,
-    the mean clamping passes, active-set changes and predictor iterations per iteration."""
+    the mean clamping passes, active-set changes and predictor iterations per prioritized
+    step."""
     times, passes, changes, predicted = [], [], [], []
     solver.solve(q0, max_iterations=2, tolerance=TOLERANCE)  # warm caches
     for _ in range(repeats):
@@ -90,9 +91,11 @@ def time_per_iteration(solver: Solver, q0: np.ndarray, iterations: int, repeats:
         elapsed = time.perf_counter() - start
         count = max(len(result.iterations), 1)
         times.append(elapsed / count)
-        passes.extend(r.clamping_passes for r in result.iterations)
-        changes.extend(r.active_set_changes for r in result.iterations)
-        predicted.extend(r.predictor_iterations for r in result.iterations)
+        # Prioritized steps only (not a saddle's escape, not straight limbs bent at the start).
+        steps = [r for r in result.iterations if not (r.escape or r.released)]
+        passes.extend(r.clamping_passes for r in steps)
+        changes.extend(r.active_set_changes for r in steps)
+        predicted.extend(r.predictor_iterations for r in steps)
 
     def mean(v):
         return float(np.mean(v)) if v else 0.0

@@ -50,6 +50,8 @@ def test_report_has_every_figure():
         assert reachable.main(["--json", "--sets", "2", "--iterations", "5",
                                "--models", "coupled8"]) == 0
     report = json.loads(out.getvalue())
+    (paper,) = report["paper"]
+    assert paper["model"] == "coupled8" and 1 <= paper["iterations"] <= 5
     (row,) = report["summary"]
     assert row["model"] == "coupled8" and row["sets"] == 2
     assert 0.0 <= row["share_met"] <= 1.0
