@@ -1,4 +1,4 @@
-"""The user's animation and set-up are never lost (issue 13): a bake keys only the bones its
+"""The user's animation and set-up are never lost: a bake keys only the bones its
 goals recruit, live solving leaves every other bone as the animation (or the hand) poses it,
 and the posture pull inside the chains draws towards the animation unless asked for rest."""
 
@@ -13,7 +13,8 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Quaternion, Vector  # noqa: E402
 
-from coupled_spine_addon import bake, keyframes, solving  # noqa: E402
+from coupled_spine_addon.bridge import keyframes  # noqa: E402
+from coupled_spine_addon.solving import armature, bake  # noqa: E402
 
 KNEE = math.radians(45.8)
 
@@ -91,7 +92,7 @@ def _coupled(obj, bones: set[str]) -> set[str]:
 
 @pytest.fixture
 def keyed_humanoid(humanoid, goal):
-    """The issue's set-up: a COUPLED24 humanoid whose right knee is keyed (45.8 degrees at
+    """A keyed knee: a COUPLED24 humanoid whose right knee is keyed (45.8 degrees at
     frame 1, 20 at frame 30) and whose right shoulder has a key outside the baked range; a
     right-hand goal recruiting from the right shoulder, moving over frames 1..5."""
     obj = humanoid("COUPLED24", "FULL")
@@ -213,7 +214,7 @@ def test_the_posture_pull_draws_towards_the_keys_unless_asked_for_rest(humanoid,
         assert np.abs(_chain_angles(obj, arm) - keyed).max() < 1e-6
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for _ in range(20):
-            outcome = solving.solve_armature(obj, depsgraph, scene, force=True)
+            outcome = armature.solve(obj, depsgraph, scene)
         assert outcome.result.errors[1] < 1e-3, target  # the goal is met either way ...
         away[target] = float(np.abs(_chain_angles(obj, arm) - keyed).max())
     # ... but the arm stays nearer its keys when drawn towards them than towards rest.

@@ -1,0 +1,193 @@
+"""What the headless commands (:mod:`.cli`), the farm jobs (:mod:`.farm`) and the demo
+(:mod:`.demo`) share: one-line errors and exit codes, the argument parser, opening a .blend and
+finding its armatures, the command baking one file, progress lines on stderr, saving a .blend
+atomically (keeping the file it replaces as ``.blend1``) and Blender's own output sent to
+stderr."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import bpy
+
+from ..solving import bake
+
+PROG = "coupled_spine"
+ADDON = __package__.rpartition(".")[0]  #: the add-on's package (``python -m`` runs it)
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+COMMAND_ID = "coupled_spine"  #: ``blender --command coupled_spine ...``
+MODULE = "module"  #: launched as ``python -m``: files are opened by the command
+BLENDER = "blender"  #: launched by ``blender -b FILE --command``: FILE is already open
+
+
+class CliError(Exception):
+    """A failure to report as one line; ``code`` is the exit status."""
+
+    def __init__(self, message: str, code: int = EXIT_FAILED):
+        super().__init__(message)
+        self.code = code
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text.removeprefix("Error: ") or type(exc).__name__
+
+
+def backup_path(target: str | Path) -> Path:
+    """Where a file written over keeps its previous version: ``FILE.blend1``, as Blender."""
+    path = Path(target)
+    return path.with_name(path.name + "1")
+
+
+def save_blend_atomic(target: str) -> None:
+    """Save the open file to ``target`` through a temporary file and a rename; a file already
+    there is kept as ``target`` + ``1`` first (``scene.blend1``), as Blender's save does."""
+    target_path = Path(target).resolve()
+    if not target_path.parent.is_dir():
+        raise CliError(f"no such folder for the output: {target_path.parent}")
+    tmp = target_path.with_name(f".{target_path.stem}.{os.getpid()}.tmp.blend")
+    try:
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
+        if not tmp.is_file():
+            raise CliError(f"Blender did not write {target}")
+        if target_path.is_file():
+            try:
+                shutil.copy2(target_path, backup_path(target_path))
+            except OSError as exc:
+                raise CliError(f"cannot keep {target} as {backup_path(target).name} (nothing "
+                               f"written): {one_line(exc)}") from None
+        os.replace(tmp, target_path)
+    except RuntimeError as exc:
+        raise CliError(f"cannot save {target}: {one_line(exc)}") from None
+    finally:
+        for leftover in (tmp, tmp.with_name(tmp.name + "1")):
+            if leftover.exists():
+                leftover.unlink()
+
+
+def _flush_c_stdout() -> None:
+    with contextlib.suppress(OSError, AttributeError, TypeError):  # no C library to reach
+        ctypes.CDLL(None).fflush(None)
+
+
+@contextlib.contextmanager
+def blender_output_to_stderr(python: bool = False):
+    """Send what Blender itself prints to the process's stdout meanwhile (``Read blend:``:
+    C-level writes to file descriptor 1) to stderr.  ``python``: Python's ``sys.stdout`` too
+    (around an operator, whose reports, ``Info: Saved copy as``, are printed there); else
+    ``sys.stdout`` (the summary lines) still goes to the real stdout."""
+    try:
+        sys.stdout.flush()
+        own = sys.stdout.fileno() == 1  # not, e.g., a test's captured stream
+    except (OSError, ValueError, AttributeError):
+        own = False
+    try:
+        saved = os.dup(1)
+    except OSError:
+        yield
+        return
+    _flush_c_stdout()
+    os.dup2(2, 1)
+    python_stdout = sys.stdout
+    own = own and not python
+    if python:
+        sys.stdout = sys.stderr
+    elif own:
+        sys.stdout = open(saved, "w", buffering=1, closefd=False)  # noqa: SIM115
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        if own:
+            sys.stdout.close()
+        sys.stdout = python_stdout
+        _flush_c_stdout()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class Progress:
+    """Progress lines on stderr, at most one per second (and the last)."""
+
+    def __init__(self, label: str, quiet: bool):
+        self.label, self.quiet = label, quiet
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if self.quiet or (done < total and now - self.last < 1.0):
+            return
+        self.last = now
+        rate = done / (now - self.t0) if now > self.t0 else 0.0
+        print(f"{PROG}: {self.label}: frame {done}/{total} ({100 * done // total}%), "
+              f"{rate:.1f} frames/s", file=sys.stderr, flush=True)
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one-line :class:`CliError` s (exit status 2)."""
+
+    def error(self, message):  # one line, not usage + message
+        raise CliError(f"{message} (see --help)", EXIT_USAGE)
+
+
+def open_blend(path: str) -> None:
+    """Open ``path`` or raise a one-line :class:`CliError`."""
+    p = Path(path)
+    if not p.exists():
+        raise CliError(f"no such file: {path}")
+    if not p.is_file():
+        raise CliError(f"not a file: {path}")
+    try:
+        with blender_output_to_stderr(python=True):
+            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+    except RuntimeError as exc:
+        raise CliError(f"cannot open {path}: {one_line(exc)}") from None
+
+
+def find_armatures(scene, names: list[str] | None, what: str) -> list:
+    """The armatures ``names`` of ``scene`` (default: every one with goals); ``what`` names the
+    file in the error."""
+    if names:
+        out = []
+        for name in names:
+            obj = scene.objects.get(name)
+            if obj is None or obj.type != "ARMATURE":
+                raise CliError(f"no armature {name!r} in {what}")
+            out.append(obj)
+        return out
+    out = bake.bakeable_armatures(scene)
+    if not out:
+        raise CliError(f"no armature with Coupled Spine goals in {what}")
+    return out
+
+
+def bake_command(path: str, args, launcher: str, target: str | None) -> list[str]:
+    """The command line baking ``path`` alone with the bake options of ``args`` (into ``target``
+    if given), for a child process or a farm task."""
+    common = []
+    for flag, value in (("--start", args.start), ("--end", args.end),
+                        ("--period", args.period or None),
+                        ("--cycle-tolerance", args.cycle_tolerance)):
+        if value is not None:
+            common += [flag, str(value)]
+    for name in args.armature or ():
+        common += ["--armature", name]
+    if args.from_current:
+        common.append("--from-current")
+    if target is not None:
+        common += ["--output", target]
+    if args.report:
+        common += ["--report", str(Path(args.report) / f"{Path(path).stem}.json")]
+    common.append("--quiet")
+    if launcher == BLENDER:
+        return [bpy.app.binary_path, "-b", path, "--command", COMMAND_ID, "bake", *common]
+    return [sys.executable, "-m", ADDON, "bake", path, *common]
