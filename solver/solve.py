@@ -8,13 +8,17 @@ Each iteration: forward kinematics, every task's error and Jacobian stacked by p
 is exact (:func:`solver.active_set.exact_step`): the user inequalities, the joint limits and a
 per-dof trust region are hard rows, and each priority level is a damped least-squares QP in
 what the levels above leave free, solved by a primal active set (add the first blocking row,
-release by the multiplier's sign), warm-started from the last iteration and the last solve.
-``inequality_method="clamping"`` gives the paper's clamping loop of its Fig. 2 instead
+release by the multiplier's sign), warm-started from the last iteration and from the last
+solve when this one starts where it ended; each level's damping adapts within the solve
+(:class:`solver.levels.AdaptiveDamping`).  ``inequality_method="clamping"`` gives the
+paper's clamping loop of its Fig. 2 instead
 (:func:`solver.clamping.cascaded_step`: violated inequalities are clamped at their bound,
 user-defined first, and the stage solved again, never released).  Then a lexicographic line
-search (:mod:`solver.line_search`): the most important level not yet met decides.  Where a
-solve would stop short of its goals at a saddle point it steps out of it (:mod:`solver.saddle`);
-where they are out of reach it settles (:mod:`solver.settle`).
+search (:mod:`solver.line_search`): the most important level not yet met decides.  A solve
+that starts with straight limbs on their limits bends them first where a goal pulls them
+(:mod:`solver.limbs`).  Where a solve would stop short of its goals at a saddle point it
+steps out of it (:mod:`solver.saddle`); where they are out of reach it settles
+(:mod:`solver.settle`).
 """
 
 from __future__ import annotations
@@ -117,6 +121,10 @@ class Solver:
     ``adaptive_damping``: within a solve, shrink a level's damping while its own steps are
     kept whole and restore it where a step had to be shortened
     (:class:`solver.levels.AdaptiveDamping`; ``False``: the damping as set, every iteration).
+    ``bend_straight_limbs``: where a solve starts with a one-axis hinge straight on its limit
+    (a knee, an elbow at rest) while the goal of an effector it moves is not met, bend it to
+    its free side first (:mod:`solver.limbs`; a record with ``released`` set): a straight
+    limb is singular, and the steps from it bend the body about its root instead.
     """
 
     def __init__(
@@ -140,6 +148,7 @@ class Solver:
         relative_damping: bool = True,
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
+        bend_straight_limbs: bool = True,
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -156,6 +165,7 @@ class Solver:
         self.step_box = step_box
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self._adaptive = AdaptiveDamping(adaptive_damping)
+        self.bend_straight_limbs = bool(bend_straight_limbs)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
@@ -627,7 +637,8 @@ class Solver:
                 release(q, self._hinges, self.skeleton,
                         pulled_dofs(self.skeleton, self._setup.tasks, self._setup.dof_masks,
                                     errors, tolerance))
-                if exact and feasible and not records and self._hinges.size
+                if exact and feasible and not records and self.bend_straight_limbs
+                and self._hinges.size
                 else None
             )
             if bent is not None:  # straight limbs on their limits, pulled: bend them first
