@@ -124,7 +124,9 @@ class Solver:
     ``bend_straight_limbs``: where a solve starts with a one-axis hinge straight on its limit
     (a knee, an elbow at rest) while the goal of an effector it moves is not met, bend it to
     its free side first (:mod:`solver.limbs`; a record with ``released`` set): a straight
-    limb is singular, and the steps from it bend the body about its root instead.
+    limb is singular, and the steps from it bend the body about its root instead.  Not in a
+    solve that goes on from where the last one iterated to (the next frame of live solving
+    or of a bake), where the bend would jump between frames.
     """
 
     def __init__(
@@ -171,6 +173,7 @@ class Solver:
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
         self._last_end: bytes | None = None  # where the last solve ended (q's bytes)
+        self._last_moved = False  # whether it iterated to get there
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -583,11 +586,15 @@ class Solver:
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
-        if q.tobytes() != self._last_end:
+        continued = q.tobytes() == self._last_end
+        if not continued:
             # Not where the last solve ended: its working sets would seed this one's path
             # (the same start must give the same answer); a solve from there (live solving,
             # a bake's next frame) starts from them.
             self._warm, self._corrections = None, Corrections()
+        # A solve that goes on from where the last one iterated to (the next live or baked
+        # frame) bends no straight limb: that would jump between frames.
+        bend = self.bend_straight_limbs and not (continued and self._last_moved)
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -631,14 +638,13 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
-                self._last_end = q.tobytes()
+                self._last_end, self._last_moved = q.tobytes(), bool(records)
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
                 release(q, self._hinges, self.skeleton,
                         pulled_dofs(self.skeleton, self._setup.tasks, self._setup.dof_masks,
                                     errors, tolerance))
-                if exact and feasible and not records and self.bend_straight_limbs
-                and self._hinges.size
+                if exact and feasible and not records and bend and self._hinges.size
                 else None
             )
             if bent is not None:  # straight limbs on their limits, pulled: bend them first

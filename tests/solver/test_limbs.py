@@ -63,3 +63,38 @@ def test_the_damping_shrinks_while_steps_are_kept_and_grows_back_where_they_fail
     fixed = AdaptiveDamping(adaptive=False)
     fixed.adapt(3, False)
     assert fixed.apply(values) == values
+
+
+def test_a_solve_that_goes_on_from_the_last_one_bends_no_limb():
+    """The next frame of live solving starts where the last solve iterated to: a straight
+    hinge there is not bent (that would jump between frames); a solve that goes on from one
+    that did not move (its goals were met) may bend it."""
+    model = build_model("coupled8", "full")
+    sk = model.skeleton
+    kin = sk.forward(sk.zero())
+
+    def site(name):
+        joint, point = model.sites[name]
+        return joint, point, kin.point(sk.index[joint], np.asarray(point, float))
+
+    r_joint, r_point, r_hand = site("r_hand")
+    l_joint, l_point, l_hand = site("l_hand")
+    right = PositionTask(name="right", effector=r_joint, point=r_point, goal=r_hand,
+                         priority=1)
+    left = PositionTask(name="left", effector=l_joint, point=l_point, goal=l_hand,
+                        recruited=["l_shoulder", "l_sternoclavicular", "l_radiocarpal"])
+    solver = Solver(sk, [right, left], check_rules=False)
+    met = solver.solve(sk.zero())  # met at rest: no iteration
+    assert met.converged and not met.iterations
+    right.set_goal(r_hand + [0.0, -0.1, 0.1])
+    first = Solver(sk, [right, left], check_rules=False)
+    assert first.solve(sk.zero(), max_iterations=2).iterations[0].released == ("r_elbow",)
+    assert solver.solve(met.q, max_iterations=2).iterations[0].released == ("r_elbow",)
+    # A solve that moves the left arm only, then the right goal moves: it goes on from there.
+    right.set_goal(r_hand)
+    left.set_goal(l_hand + [0.0, -0.1, 0.05])
+    moved = solver.solve(sk.zero(), max_iterations=5)
+    assert moved.iterations and moved.q[sk.dof_names.index("r_elbow")] == 0.0
+    right.set_goal(r_hand + [0.0, -0.1, 0.1])
+    after = solver.solve(moved.q, max_iterations=3)
+    assert not any(r.released for r in after.iterations)
