@@ -179,11 +179,11 @@ def level_bands(
 
 class AdaptiveDamping:
     """A factor on each level's damping that adapts within one solve, as in
-    Levenberg-Marquardt: shrunk while a level's own step is kept whole (its linear model
-    holds, so the damping only slows the crawl along its small singular values, where it
-    gains ``s^2 / (s^2 + lambda^2)`` an iteration), grown back towards 1 for every level
-    where the line search had to shorten the whole step.  The trust region still bounds
-    every step."""
+    Levenberg-Marquardt: shrunk while a level's own step is kept whole and its linear model
+    holds (:func:`model_held`: the damping then only slows the crawl along its small
+    singular values, where it gains ``s^2 / (s^2 + lambda^2)`` an iteration), grown back
+    towards 1 where its model failed, and for every level where the line search had to
+    shorten the whole step.  The trust region still bounds every step."""
 
     SHRINK = 0.5
     GROW = 4.0
@@ -197,9 +197,13 @@ class AdaptiveDamping:
         """Back to the damping as set (a solve's adaptation is its own)."""
         self.factors = []
 
-    def adapt(self, kept: int, failed: bool) -> None:
+    def adapt(self, kept: int, failed: bool,
+              held: Sequence[bool | None] | None = None) -> None:
         """After an iteration: the first ``kept`` levels' own steps were kept whole;
-        ``failed``: the line search had to shorten the whole step."""
+        ``failed``: the line search had to shorten the whole step; ``held``: per level,
+        whether its linear model held (:func:`model_held`; ``None`` for a level met;
+        ``held=None``: all held).  A level shrinks its damping where both hold, grows it
+        back where its model did not, and keeps it while met."""
         if not self.adaptive:
             return
         if failed:
@@ -208,10 +212,47 @@ class AdaptiveDamping:
         grown = len(self.factors)
         if kept > grown:
             self.factors.extend([1.0] * (kept - grown))
-        for k in range(kept):
-            self.factors[k] = max(self.factors[k] * self.SHRINK, self.FLOOR)
+        for k in range(len(self.factors)):
+            if k < kept and (held is None or held[k]):
+                self.factors[k] = max(self.factors[k] * self.SHRINK, self.FLOOR)
+            elif held is not None and k < len(held) and held[k] is False:
+                # Not met, its model failed (out of reach, or the step crossed a bend).
+                self.factors[k] = min(self.factors[k] * self.GROW, 1.0)
 
     def apply(self, values: list[float]) -> list[float]:
         """The damping of each level (most important first), its factor applied."""
         return [v * (self.factors[k] if k < len(self.factors) else 1.0)
                 for k, v in enumerate(values)]
+
+
+#: A level's linear model holds where it gains at least this part of what the model predicts.
+MODEL_HELD = 0.25
+
+
+def model_held(
+    levels: Sequence[Level],
+    residuals: Sequence[np.ndarray],
+    errors: dict[int, float],
+    new_residuals: Sequence[np.ndarray],
+    step: np.ndarray,
+    tolerance: float,
+) -> list[bool | None]:
+    """Per level, whether the step's gain in its ``|weighted error|^2`` was at least
+    :data:`MODEL_HELD` of what its linear model predicts, with a gain predicted at all (a
+    level at its optimum out of reach gains nothing a smaller damping would speed up: only
+    its round-off grows); ``None`` for a level met where the step began.
+
+    Args:
+        levels, residuals, errors: where the step began (weighted errors, norms by priority).
+        new_residuals: each level's weighted error where it ended.
+    """
+    out = []
+    for level, r, r_new in zip(levels, residuals, new_residuals, strict=True):
+        if errors[level.priority] <= tolerance:
+            out.append(None)
+            continue
+        predicted = r - level.jacobian @ step
+        gain = float(r @ r) - float(predicted @ predicted)
+        actual = float(r @ r) - float(r_new @ r_new)
+        out.append(gain > 1e-12 * float(r @ r) and actual >= MODEL_HELD * gain)
+    return out

@@ -44,6 +44,7 @@ from .levels import (
     Level,
     level_bands,
     level_damping,
+    model_held,
     stack_levels,
     task_rows,
 )
@@ -674,11 +675,13 @@ class Solver:
                                          self._trial, second_order)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
+            q_tried, evaluated = trial
+            if exact:
                 own = len(levels) if taken is dq else (
                     judge[0][0] + 1 if judge and partial is not None
                     and taken is partial[judge[0][0]] else 0)
-                self._adaptive.adapt(own, whole)
-            q_tried, evaluated = trial
+                self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
+                                                            evaluated[2], taken, tolerance))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here

@@ -6,7 +6,7 @@ import numpy as np
 
 from solver import PositionTask, Solver
 from solver.body.models import build_model
-from solver.levels import AdaptiveDamping
+from solver.levels import AdaptiveDamping, Level, model_held
 from solver.limbs import BEND, pulled_dofs, release, straight_hinges
 
 
@@ -98,3 +98,20 @@ def test_a_solve_that_goes_on_from_the_last_one_bends_no_limb():
     right.set_goal(r_hand + [0.0, -0.1, 0.1])
     after = solver.solve(moved.q, max_iterations=3)
     assert not any(r.released for r in after.iterations)
+
+
+def test_a_level_shrinks_its_damping_only_where_its_linear_model_held():
+    damping = AdaptiveDamping()
+    damping.adapt(3, False, [True, None, False])
+    assert damping.factors == [0.5, 1.0, 1.0]
+    damping.adapt(3, False, [True, True, True])
+    damping.adapt(3, False, [False, None, True])  # failed: back up; met: kept
+    assert damping.factors == [1.0, 0.5, 0.25]
+    J = np.eye(2)
+    levels = [Level(1, J, np.ones(2)), Level(0, J, np.ones(2))]
+    step = np.array([0.5, 0.5])  # predicts the error halved
+    held = model_held(levels, [np.ones(2), np.ones(2)], {1: 1.0, 0: 1.0},
+                      [np.full(2, 0.5), np.full(2, 0.99)], step, 1e-6)
+    assert held == [True, False]  # the second gained 3 % of what its model promised
+    assert model_held(levels, [np.ones(2), np.ones(2)], {1: 0.0, 0: 1.0},
+                      [np.full(2, 0.5), np.full(2, 0.5)], step, 1e-6)[0] is None
