@@ -164,9 +164,9 @@ def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine
 
 @pytest.mark.xfail(strict=True, reason="Gauss-Newton steps crawl along the flat valley of a "
                    "level out of reach: SLSQP from where the solve settles lowers the middle "
-                   "level by 0.5-1.5 % on the four bodies; Newton steps with the level's own "
-                   "Hessian (as solver.saddle measures it) came within 0.05-0.5 % of it, in "
-                   "80-300 iterations")
+                   "level by 0.7-4.7 % on the four bodies (5-12 % before); Newton steps with "
+                   "the level's own Hessian (as solver.saddle measures it) came within "
+                   "0.05-0.5 % of it, in 80-300 iterations")
 def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(models):
     model = models["coupled8"]
     solver, q0 = _out_of_reach(model)
