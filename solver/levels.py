@@ -191,11 +191,14 @@ class AdaptiveDamping:
 
     def __init__(self, adaptive: bool = True) -> None:
         self.adaptive = adaptive
+        self.enabled = adaptive
         self.factors: list[float] = []
 
-    def reset(self) -> None:
-        """Back to the damping as set (a solve's adaptation is its own)."""
+    def reset(self, enabled: bool = True) -> None:
+        """Back to the damping as set (a solve's adaptation is its own); ``enabled``: adapt
+        in this solve (if adaptive at all)."""
         self.factors = []
+        self.enabled = self.adaptive and enabled
 
     def adapt(self, kept: int, failed: bool,
               held: Sequence[bool | None] | None = None) -> None:
@@ -204,7 +207,7 @@ class AdaptiveDamping:
         whether its linear model held (:func:`model_held`; ``None`` for a level met;
         ``held=None``: all held).  A level shrinks its damping where both hold, grows it
         back where its model did not, and keeps it while met."""
-        if not self.adaptive:
+        if not self.enabled:
             return
         if failed:
             self.factors = [min(f * self.GROW, 1.0) for f in self.factors]

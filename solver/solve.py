@@ -63,6 +63,9 @@ _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active se
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
+#: A solve starting this close to where the last one ended (on every dof: radians or metres)
+#: goes on from it: the pose written to Blender's bones and read back differs by round-off.
+CONTINUED = 1e-6
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,7 @@ class Solver:
         self.escape_saddles = bool(escape_saddles)
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
-        self._last_end: bytes | None = None  # where the last solve ended (q's bytes)
+        self._last_end: np.ndarray | None = None  # where the last solve ended
         self._last_moved = False  # whether it iterated to get there
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
@@ -587,19 +590,23 @@ class Solver:
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
-        continued = q.tobytes() == self._last_end
+        continued = self._last_end is not None and bool(
+            np.max(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
         if not continued:
             # Not where the last solve ended: its working sets would seed this one's path
             # (the same start must give the same answer); a solve from there (live solving,
-            # a bake's next frame) starts from them.
+            # a bake's next frame, the pose read back from Blender's bones) starts from them.
             self._warm, self._corrections = None, Corrections()
         # A solve that goes on from where the last one iterated to (the next live or baked
-        # frame) bends no straight limb: that would jump between frames.
+        # frame) bends no straight limb: that would jump between frames.  One that goes on
+        # from where the last one ended keeps the damping as set: an adapted one lets a goal
+        # out of reach wander along what the levels above leave free, frame after frame (a
+        # figure-eight would not repeat).
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
+        self._adaptive.reset(enabled=not continued)
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
-        self._adaptive.reset()
         start = time.perf_counter()
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
@@ -639,7 +646,7 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
-                self._last_end, self._last_moved = q.tobytes(), bool(records)
+                self._last_end, self._last_moved = q.copy(), bool(records)
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
                 release(q, self._hinges, self.skeleton,
