@@ -191,14 +191,11 @@ class AdaptiveDamping:
 
     def __init__(self, adaptive: bool = True) -> None:
         self.adaptive = adaptive
-        self.enabled = adaptive
         self.factors: list[float] = []
 
-    def reset(self, enabled: bool = True) -> None:
-        """Back to the damping as set (a solve's adaptation is its own); ``enabled``: adapt
-        in this solve (if adaptive at all)."""
+    def reset(self) -> None:
+        """Back to the damping as set (a solve's adaptation is its own)."""
         self.factors = []
-        self.enabled = self.adaptive and enabled
 
     def adapt(self, kept: int, failed: bool,
               held: Sequence[bool | None] | None = None) -> None:
@@ -207,7 +204,7 @@ class AdaptiveDamping:
         whether its linear model held (:func:`model_held`; ``None`` for a level met;
         ``held=None``: all held).  A level shrinks its damping where both hold, grows it
         back where its model did not, and keeps it while met."""
-        if not self.enabled:
+        if not self.adaptive:
             return
         if failed:
             self.factors = [min(f * self.GROW, 1.0) for f in self.factors]

@@ -8,8 +8,8 @@ limb; only from a limb already bent does the step shorten it.  The limit tells w
 is free, and that is how the limb bends (a knee forward, an elbow back): where a solve
 starts with such a hinge on its limit while the goal of an effector it moves (a foot, a
 hand; not the centre of mass, which every joint moves) is not met, the hinge is put
-:data:`BEND` into its range first (:func:`release`), and the solve straightens it again where
-its goals want it straight.
+:data:`BEND` into its range first (as far as the goal pulls it: :func:`release`), and the
+solve straightens it again where its goals want it straight.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .recruiting import ancestor_joints
-from .skeleton import JointType, Skeleton
+from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import Task
 
 #: How far a straight hinge is bent off its limit (radians; at most half its range).  Less
@@ -41,20 +41,32 @@ def straight_hinges(skeleton: Skeleton, coupled: np.ndarray) -> np.ndarray:
 
 
 def pulled_dofs(
-    skeleton: Skeleton,
+    kin: Kinematics,
     tasks: Sequence[Task],
     dof_masks: Sequence[np.ndarray | None],
     errors: dict[int, float],
     tolerance: float,
 ) -> np.ndarray:
-    """Per dof, whether it moves the effector of a task whose level is not met (and the
-    task recruits it); a task without an effector (the centre of mass) pulls none."""
-    out = np.zeros(skeleton.n_dofs, dtype=bool)
+    """Per dof, how hard a goal not met pulls it: the largest error of a task whose level is
+    not met and whose effector the dof moves (and the task recruits it), over the distance
+    from the dof's joint to the task's point for a position (radians: how far the limb must
+    turn, roughly); 0 where none pulls.  A task without an effector (the centre of mass)
+    pulls none."""
+    sk = kin.skeleton
+    out = np.zeros(sk.n_dofs)
     for task, mask in zip(tasks, dof_masks, strict=True):
         if task.effector is None or errors[task.priority] <= tolerance:
             continue
-        moves = ancestor_joints(skeleton, task)[skeleton.dof_joint]
-        out |= moves if mask is None else moves & mask
+        moves = ancestor_joints(sk, task)[sk.dof_joint]
+        moves = moves if mask is None else moves & mask
+        error = float(np.linalg.norm(task.evaluate(kin)[0]))
+        if hasattr(task, "point"):  # a position: its error over the lever arm
+            point = kin.point(sk.index[task.effector], np.asarray(task.point, dtype=float))
+            reach = np.linalg.norm(point - kin.positions[sk.dof_joint], axis=1)
+            pull = np.where(reach > 0.0, error / np.maximum(reach, 1e-12), 0.0)
+        else:  # an orientation: its error is an angle
+            pull = np.full(sk.n_dofs, error)
+        out = np.maximum(out, np.where(moves, pull, 0.0))
     return out
 
 
@@ -62,7 +74,9 @@ def release(
     q: np.ndarray, hinges: np.ndarray, skeleton: Skeleton, pulled: np.ndarray
 ) -> tuple[np.ndarray, tuple[str, ...]] | None:
     """``q`` with each straight hinge on its limit that a goal not met pulls
-    (:func:`pulled_dofs`) bent :data:`BEND` into its range; ``None`` if there is none.
+    (:func:`pulled_dofs`) bent into its range, as far as it is pulled, at most :data:`BEND`
+    (and half its range): a small first move of a goal bends a limb a little; ``None`` if
+    there is none.
 
     Args:
         hinges: :func:`straight_hinges`.
@@ -72,10 +86,10 @@ def release(
     """
     out, bent = q.copy(), []
     for k in hinges:
-        if not pulled[k] or abs(q[k]) > _AT:
+        if not pulled[k] > 0.0 or abs(q[k]) > _AT:
             continue
         lower, upper = skeleton.lower[k], skeleton.upper[k]
         span = upper - lower if np.isfinite(upper - lower) else 2.0 * BEND
-        out[k] = (1.0 if lower == 0.0 else -1.0) * min(BEND, 0.5 * span)
+        out[k] = (1.0 if lower == 0.0 else -1.0) * min(BEND, 0.5 * span, float(pulled[k]))
         bent.append(skeleton.dof_names[k])
     return (out, tuple(bent)) if bent else None

@@ -123,8 +123,11 @@ class Solver:
     direction of most negative curvature, to a side that does not depend on round-off, and
     go on (``False``: stop there, as a Gauss-Newton solver does).
     ``adaptive_damping``: within a solve, shrink a level's damping while its own steps are
-    kept whole and restore it where a step had to be shortened
-    (:class:`solver.levels.AdaptiveDamping`; ``False``: the damping as set, every iteration).
+    kept whole and its linear model holds, restore it where they fail
+    (:class:`solver.levels.AdaptiveDamping`; ``False``: the damping as set, every iteration:
+    frame after frame on a goal out of reach, as live solving does, an adapted damping lets
+    the pose wander along what the levels above leave free, and a periodic path's poses do
+    not repeat).
     ``bend_straight_limbs``: where a solve starts with a one-axis hinge straight on its limit
     (a knee, an elbow at rest) while the goal of an effector it moves is not met, bend it to
     its free side first (:mod:`solver.limbs`; a record with ``released`` set): a straight
@@ -598,12 +601,9 @@ class Solver:
             # a bake's next frame, the pose read back from Blender's bones) starts from them.
             self._warm, self._corrections = None, Corrections()
         # A solve that goes on from where the last one iterated to (the next live or baked
-        # frame) bends no straight limb: that would jump between frames.  One that goes on
-        # from where the last one ended keeps the damping as set: an adapted one lets a goal
-        # out of reach wander along what the levels above leave free, frame after frame (a
-        # figure-eight would not repeat).
+        # frame) bends no straight limb: that would jump between frames.
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
-        self._adaptive.reset(enabled=not continued)
+        self._adaptive.reset()
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -650,8 +650,8 @@ class Solver:
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
                 release(q, self._hinges, self.skeleton,
-                        pulled_dofs(self.skeleton, self._setup.tasks, self._setup.dof_masks,
-                                    errors, tolerance))
+                        pulled_dofs(self._forward(q), self._setup.tasks,
+                                    self._setup.dof_masks, errors, tolerance))
                 if exact and feasible and not records and bend and self._hinges.size
                 else None
             )

@@ -80,8 +80,10 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     if s.use_posture and s.posture_gain > 0:
         posture = PostureTask(reference=rig.skeleton.zero(), gain=s.posture_gain)
     band = s.damping_band if s.damping_band > 0 else None
+    # The damping as set in every iteration: live frames and bakes go on from pose to pose,
+    # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower())
+                   inequality_method=s.inequality_method.lower(), adaptive_damping=False)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from solver import PositionTask, Solver
 from solver.body.models import build_model
@@ -26,11 +27,19 @@ def test_only_a_hinge_an_unmet_effector_goal_pulls_is_bent():
     hand = PositionTask(name="hand", effector=joint, point=point, goal=np.zeros(3))
     q = sk.zero()
     hinges = straight_hinges(sk, np.zeros(sk.n_dofs, dtype=bool))
-    pulled = pulled_dofs(sk, [hand], [None], {0: 1.0}, 1e-6)
+    kin = sk.forward(q)
+    pulled = pulled_dofs(kin, [hand], [None], {0: 1.0}, 1e-6)
     bent, names = release(q, hinges, sk, pulled)
     assert names == ("r_elbow",)
     assert bent[sk.dof_names.index("r_elbow")] == BEND and np.count_nonzero(bent - q) == 1
-    assert release(q, hinges, sk, pulled_dofs(sk, [hand], [None], {0: 0.0}, 1e-6)) is None
+    assert release(q, hinges, sk, pulled_dofs(kin, [hand], [None], {0: 0.0}, 1e-6)) is None
+    # A goal a little away bends the limb a little: its error over the lever arm.
+    elbow = sk.dof_names.index("r_elbow")
+    near = kin.point(sk.index[joint], np.asarray(point, float)) + [0.0, 0.0, 0.02]
+    hand.set_goal(near)
+    pulled = pulled_dofs(kin, [hand], [None], {0: 0.02}, 1e-6)
+    arm = np.linalg.norm(near - [0.0, 0.0, 0.02] - kin.positions[sk.dof_joint[elbow]])
+    assert release(q, hinges, sk, pulled)[0][elbow] == pytest.approx(0.02 / arm)
 
 
 def test_bending_straight_limbs_can_be_turned_off():
