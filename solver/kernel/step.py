@@ -1,0 +1,201 @@
+"""The exact prioritized step computed by the kernel (``cs_exact_step``, ``step.c``).
+
+:func:`compiled_exact_step` takes what :func:`solver.active_set.exact_step` takes and returns
+the same :class:`~solver.active_set.ExactStep`: the same algorithm branch for branch, so the
+same working sets and the step to round-off.  :func:`install` makes ``exact_step`` itself use
+it (process-wide; off by default).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+
+from .. import active_set
+from ..active_set import ExactStep, HardRows
+from ..levels import Level
+
+_log = logging.getLogger(__name__)
+
+
+class StepError(RuntimeError):
+    """The kernel refused a step (sizes out of range, or no scratch memory)."""
+
+
+def step_work(n: int, r: int, m: int, rows: int) -> int:
+    """Doubles of scratch memory that always suffice (``CS_STEP_WORK`` in ``kernel.h``)."""
+    return (7 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + m * n + 100 * (m + r + n)
+            + 65536)
+
+
+def _address(array: np.ndarray) -> int:
+    return array.__array_interface__["data"][0]
+
+
+class _Buffers:
+    """The arrays of one problem size, made once with their addresses (an array's address
+    costs microseconds to ask for; copying a few hundred numbers into it costs less)."""
+
+    def __init__(self, nl: int, n: int, r: int, m: int, rows: int):
+        self.key = (nl, n, r, m, rows)
+        self.counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.jac = np.empty((max(rows, 1), n))
+        self.target = np.empty(max(rows, 1))
+        self.dq0 = np.empty(n)
+        self.damping = np.empty(max(nl, 1))
+        self.bands = np.empty(max(nl, 1))
+        self.b = np.empty(max(m, 1))
+        self.joint = np.empty(n)
+        self.seed_counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.seeds = np.empty(max(nl * m, 1), dtype=np.int32)
+        self.dq = np.empty(n)
+        self.partial = np.empty((max(nl, 1), n))
+        self.ranks = np.empty(max(nl, 1), dtype=np.int32)
+        self.working_counts = np.empty(max(nl, 1), dtype=np.int32)
+        self.working = np.empty(max(nl * m, 1), dtype=np.int32)
+        self.stats = np.empty(5, dtype=np.int32)
+        self.recovered = np.empty(max(m, 1), dtype=np.int32)
+        self.active = np.empty(max(m, 1), dtype=np.int32)
+        self.work = np.empty(step_work(n, r, m, rows))
+        self.at = {name: _address(value) for name, value in vars(self).items()
+                   if isinstance(value, np.ndarray)}
+        self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+
+    def constants(self, basis: np.ndarray, A: np.ndarray, AB: np.ndarray
+                  ) -> tuple[int, int, int, int]:
+        """The addresses of the basis, A and AB (fixed per solver set-up, never written
+        into), each made contiguous once per array object, and whether all three are the
+        last call's (the kernel then reuses their nonzeros kept in the workspace)."""
+        same = 1
+        addresses = []
+        for name, array in (("basis", basis), ("A", A), ("AB", AB)):
+            kept = self.fixed.get(name)
+            if kept is None or kept[0] is not array:
+                contiguous = np.ascontiguousarray(array, dtype=float)
+                kept = self.fixed[name] = (array, contiguous, _address(contiguous))
+                same = 0
+            addresses.append(kept[2])
+        return addresses[0], addresses[1], addresses[2], same
+
+
+_BUFFERS: dict[tuple, _Buffers] = {}
+
+
+def _buffers(nl: int, n: int, r: int, m: int, rows: int) -> _Buffers:
+    key = (nl, n, r, m, rows)
+    buffers = _BUFFERS.get(key)
+    if buffers is None:
+        if len(_BUFFERS) >= 8:
+            del _BUFFERS[next(iter(_BUFFERS))]  # the oldest
+        buffers = _BUFFERS[key] = _Buffers(nl, n, r, m, rows)
+    return buffers
+
+
+def compiled_exact_step(
+    library: ctypes.CDLL,
+    levels: list[Level],
+    basis: np.ndarray,
+    dq0: np.ndarray,
+    damping: Sequence[float],
+    rows: HardRows,
+    joint_space: np.ndarray | None = None,
+    rank_tol: float = 1e-6,
+    band: float | Sequence[float] | None = None,
+    seeds: Sequence[Sequence[int]] | None = None,
+    cap: int | None = None,
+    predict: bool = True,
+) -> ExactStep:
+    """:func:`solver.active_set.exact_step` in one call into the kernel (same arguments, the
+    library first; same result)."""
+    nl = len(levels)
+    n, r = basis.shape
+    m = len(rows.b)
+    if len(damping) != nl:
+        raise ValueError(f"damping has {len(damping)} values for {nl} levels")
+    sizes = [len(level.target) for level in levels]
+    total = sum(sizes)
+    buf = _buffers(nl, n, r, m, total)
+    at = buf.at
+    stop = 0
+    for k, level in enumerate(levels):
+        start, stop = stop, stop + sizes[k]
+        buf.jac[start:stop] = level.jacobian
+        buf.target[start:stop] = level.target
+    buf.counts[:nl] = sizes
+    buf.dq0[:] = dq0
+    buf.damping[:nl] = damping
+    buf.b[:m] = rows.b
+    bands = None
+    if band is not None:
+        values = band if isinstance(band, (list, tuple)) else [band] * nl
+        buf.bands[:nl] = [np.nan if v is None else v for v in values]
+        bands = at["bands"]
+    seed_counts = None
+    if seeds is not None:
+        chosen = [tuple(seeds[k]) if k < len(seeds) and seeds[k] else () for k in range(nl)]
+        buf.seed_counts[:nl] = [len(c) for c in chosen]
+        flat = [i for c in chosen for i in c]
+        buf.seeds[:len(flat)] = flat
+        seed_counts = at["seed_counts"]
+    joint = None
+    if joint_space is not None:
+        buf.joint[:] = joint_space
+        joint = at["joint"]
+    basis_at, A_at, AB_at, same = buf.constants(basis, rows.A, rows.AB)
+    code = library.cs_exact_step(
+        nl, at["counts"], n, r, m, rows.user, at["jac"], at["target"], basis_at, at["dq0"],
+        at["damping"], bands, A_at, AB_at, at["b"], joint,
+        float(rank_tol), -1 if cap is None else int(cap), int(bool(predict)), seed_counts,
+        at["seeds"], at["dq"], at["partial"], at["ranks"], at["working_counts"], at["working"],
+        at["stats"], at["recovered"], at["active"], at["work"], len(buf.work), same,
+    )
+    if code:
+        raise StepError(f"exact step: the compiled kernel returned {code}")
+    counts = buf.working_counts[:nl].tolist()
+    flat = buf.working[:sum(counts)].tolist()
+    sets, stop = [], 0
+    for count in counts:
+        sets.append(tuple(flat[stop:stop + count]))
+        stop += count
+    changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()
+    partial = buf.partial[:nl].copy()
+    return ExactStep(
+        buf.dq.copy(),
+        (),
+        tuple(buf.ranks[:nl].tolist()),
+        tuple(buf.active[:n_active].tolist()),
+        tuple(sets),
+        changes,
+        bool(capped),
+        tuple(buf.recovered[:n_recovered].tolist()),
+        tuple(partial),
+        predicted,
+    )
+
+
+def install(library: ctypes.CDLL | None) -> None:
+    """Route :func:`solver.active_set.exact_step` through ``library`` (``None``: numpy).  A
+    step the kernel refuses is the numpy path's, the reason logged once (never an
+    exception)."""
+    if library is None:
+        active_set.compiled_step = None
+        return
+    refused: list[str] = []
+
+    def step(*args, **kwargs) -> ExactStep:
+        try:
+            return compiled_exact_step(library, *args, **kwargs)
+        except StepError as exc:
+            if not refused:
+                refused.append(str(exc))
+                _log.warning("solver: %s; this step on the numpy path", exc)
+            active_set.compiled_step = None
+            try:
+                return active_set.exact_step(*args, **kwargs)
+            finally:
+                active_set.compiled_step = step
+
+    active_set.compiled_step = step
