@@ -22,10 +22,12 @@ from .recruiting import ancestor_joints
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import Task
 
-#: How far a straight hinge is bent off its limit (radians; at most half its range).  Less
+#: The most a straight hinge is bent off its limit (radians; at most half its range).  Less
 #: does not leave the basin the straight start leads to: on the balance set-up's reachable
-#: goal sets (benchmarks/reachable.py) 0.1 rad met 73 of 80, 0.25 rad 77, 0.5 rad all 80.
-BEND = 0.5
+#: goal sets (benchmarks/reachable.py) 0.1 rad met 73 of 80, 0.25 rad 77, 0.4 rad 79 (0.5 rad
+#: all 80, but a hand's first goal on the add-on's humanoid then took more iterations with
+#: the damping band than without).
+BEND = 0.4
 _AT = 1e-12  # a hinge this close to its limit (radians) rests on it
 
 

@@ -49,10 +49,15 @@ def test_the_built_humanoids_straight_knee_bends_forward(humanoid, goal):
 
 
 def test_an_adopted_rigify_rigs_leg_bends_forward(addon, goal):
-    bpy.context.preferences.addons.new().module = "rigify"
-    import rigify
+    import importlib.util
+    import sys
 
-    rigify.register()
+    if "rigify" not in sys.modules:  # once a session (the adoption tests may have)
+        assert importlib.util.find_spec("rigify") is not None
+        bpy.context.preferences.addons.new().module = "rigify"
+        import rigify
+
+        rigify.register()
     bpy.ops.object.armature_human_metarig_add()
     bpy.ops.pose.rigify_generate()
     obj = bpy.context.active_object
