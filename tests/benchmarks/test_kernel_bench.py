@@ -20,7 +20,9 @@ def test_the_report_has_every_figure():
     keys = ["numpy_forward_us", "numpy_jacobians_us"]
     if report["kernel"].startswith("compiled kernel"):
         keys += ["kernel_forward_us", "kernel_jacobians_us", "forward_ratio", "jacobians_ratio",
-                 "numpy_step_us", "kernel_step_us", "step_ratio"]
+                 *(f"{side}_{part}_us" for side in ("numpy", "kernel")
+                   for part in ("exact_step", "iteration", "solve_iteration")),
+                 "exact_step_ratio", "iteration_ratio", "solve_iteration_ratio"]
         assert row["worst_difference"] <= 1e-10
     for key in keys:
         assert isinstance(row[key], float) and math.isfinite(row[key]) and row[key] > 0, key
