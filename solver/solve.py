@@ -8,13 +8,17 @@ Each iteration: forward kinematics, every task's error and Jacobian stacked by p
 is exact (:func:`solver.active_set.exact_step`): the user inequalities, the joint limits and a
 per-dof trust region are hard rows, and each priority level is a damped least-squares QP in
 what the levels above leave free, solved by a primal active set (add the first blocking row,
-release by the multiplier's sign), warm-started from the last iteration and the last solve.
-``inequality_method="clamping"`` gives the paper's clamping loop of its Fig. 2 instead
+release by the multiplier's sign), warm-started from the last iteration and from the last
+solve when this one starts where it ended; each level's damping adapts within the solve
+(:class:`solver.levels.AdaptiveDamping`).  ``inequality_method="clamping"`` gives the
+paper's clamping loop of its Fig. 2 instead
 (:func:`solver.clamping.cascaded_step`: violated inequalities are clamped at their bound,
 user-defined first, and the stage solved again, never released).  Then a lexicographic line
-search (:mod:`solver.line_search`): the most important level not yet met decides.  Where a
-solve would stop short of its goals at a saddle point it steps out of it (:mod:`solver.saddle`);
-where they are out of reach it settles (:mod:`solver.settle`).
+search (:mod:`solver.line_search`): the most important level not yet met decides.  A solve
+that starts with straight limbs on their limits bends them first where a goal pulls them
+(:mod:`solver.limbs`).  Where a solve would stop short of its goals at a saddle point it
+steps out of it (:mod:`solver.saddle`); where they are out of reach it settles
+(:mod:`solver.settle`).
 """
 
 from __future__ import annotations
@@ -35,19 +39,22 @@ from .constraints import (
     compile_rows,
 )
 from .levels import (
+    AdaptiveDamping,
     Evaluated,
     Level,
     level_bands,
     level_damping,
+    model_held,
     stack_levels,
     task_rows,
 )
+from .limbs import pulled_dofs, release, straight_hinges
 from .line_search import Corrections, TrustRegion, correct, judging_levels, search
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
 from .saddle import CheckMemory, Moves, escape
-from .settle import at_optimum, no_progress
+from .settle import at_optimum, no_progress, pushed_off
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 
@@ -56,6 +63,9 @@ _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active se
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
+#: A solve starting this close to where the last one ended (on every dof: radians or metres)
+#: goes on from it: the pose written to Blender's bones and read back differs by round-off.
+CONTINUED = 1e-6
 
 
 @dataclass(frozen=True)
@@ -112,6 +122,18 @@ class Solver:
     level's error (a symmetric pose, see :mod:`solver.saddle`), step out of it along the
     direction of most negative curvature, to a side that does not depend on round-off, and
     go on (``False``: stop there, as a Gauss-Newton solver does).
+    ``adaptive_damping``: within a solve, shrink a level's damping while its own steps are
+    kept whole and its linear model holds, restore it where they fail
+    (:class:`solver.levels.AdaptiveDamping`; ``False``: the damping as set, every iteration:
+    frame after frame on a goal out of reach, as live solving does, an adapted damping lets
+    the pose wander along what the levels above leave free, and a periodic path's poses do
+    not repeat).
+    ``bend_straight_limbs``: where a solve starts with a one-axis hinge straight on its limit
+    (a knee, an elbow at rest) while the goal of an effector it moves is not met, bend it to
+    its free side first (:mod:`solver.limbs`; a record with ``released`` set): a straight
+    limb is singular, and the steps from it bend the body about its root instead.  Not in a
+    solve that goes on from where the last one iterated to (the next frame of live solving
+    or of a bake), where the bend would jump between frames.
     """
 
     def __init__(
@@ -134,6 +156,8 @@ class Solver:
         step_box: float | None = STEP_BOX,
         relative_damping: bool = True,
         escape_saddles: bool = True,
+        adaptive_damping: bool = True,
+        bend_straight_limbs: bool = True,
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -149,11 +173,15 @@ class Solver:
         self.inequality_method = inequality_method
         self.step_box = step_box
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
+        self._adaptive = AdaptiveDamping(adaptive_damping)
+        self.bend_straight_limbs = bool(bend_straight_limbs)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._saddles = CheckMemory()  # the last saddle check that found none
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
+        self._last_end: np.ndarray | None = None  # where the last solve ended
+        self._last_moved = False  # whether it iterated to get there
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
         self.damping_band = damping_band
@@ -181,6 +209,7 @@ class Solver:
         self._setup = self._configure(tuple(tasks), tuple(equalities), tuple(inequalities))
         # Joints whose rotation vector may be reparametrized: no constraint touches them.
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     # -- configuration ---------------------------------------------------------------------
 
@@ -231,10 +260,12 @@ class Solver:
     def add_equality(self, constraint: LinearEquality) -> None:
         self._setup = self._configure(self.tasks, (*self.equalities, constraint), self.inequalities)
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     def add_inequality(self, constraint: LinearInequality) -> None:
         self._setup = self._configure(self.tasks, self.equalities, (*self.inequalities, constraint))
         self._free_rotations = self._unconstrained_rotations()
+        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     def _check_posture(self, posture: PostureTask | None) -> PostureTask | None:
         if posture is None:
@@ -329,11 +360,17 @@ class Solver:
             u_names=tuple(u_names),
         )
 
-    def _unconstrained_rotations(self) -> list[slice]:
-        sk, s = self.skeleton, self._setup
-        touched = np.zeros(sk.n_dofs, dtype=bool)
+    def _constrained_dofs(self) -> np.ndarray:
+        """Per dof, whether an equality or a user inequality touches it."""
+        s = self._setup
+        touched = np.zeros(self.skeleton.n_dofs, dtype=bool)
         for rows in (s.E, s.U):
             touched |= np.any(rows != 0, axis=0) if len(rows) else False
+        return touched
+
+    def _unconstrained_rotations(self) -> list[slice]:
+        sk = self.skeleton
+        touched = self._constrained_dofs()
         limited = np.isfinite(sk.lower) | np.isfinite(sk.upper)
         out = []
         for j, joint in enumerate(sk.joints):
@@ -396,6 +433,7 @@ class Solver:
         """One iteration from ``q``: the new configuration and its record."""
         q = self._check_q(q)
         self._trust.reset(self.step_box)  # the trust region a solve shrank is its own
+        self._adaptive.reset()
         start = time.perf_counter()
         kin = self.skeleton.forward(q)
         levels, errors, _ = self._levels(kin)
@@ -477,7 +515,7 @@ class Solver:
                 levels,
                 s.basis,
                 dq0,
-                damping,
+                self._adaptive.apply(damping),
                 HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q), len(s.U)),
                 posture,
                 self.rank_tol,
@@ -556,6 +594,17 @@ class Solver:
         if not (np.isfinite(min_progress) and 0.0 <= min_progress < 1.0):
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
+        continued = self._last_end is not None and bool(
+            np.max(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
+        if not continued:
+            # Not where the last solve ended: its working sets would seed this one's path
+            # (the same start must give the same answer); a solve from there (live solving,
+            # a bake's next frame, the pose read back from Blender's bones) starts from them.
+            self._warm, self._corrections = None, Corrections()
+        # A solve that goes on from where the last one iterated to (the next live or baked
+        # frame) bends no straight limb: that would jump between frames.
+        bend = self.bend_straight_limbs and not (continued and self._last_moved)
+        self._adaptive.reset()
         exact = self.inequality_method == "exact"
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -575,6 +624,7 @@ class Solver:
                     min_progress > 0.0
                     and previous is not None
                     and not growing
+                    and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
@@ -597,7 +647,25 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
+                self._last_end, self._last_moved = q.copy(), bool(records)
                 return SolveResult(q, errors, converged, records, settled)
+            bent = (
+                release(q, self._hinges, self.skeleton,
+                        pulled_dofs(self._forward(q), self._setup.tasks,
+                                    self._setup.dof_masks, errors, tolerance))
+                if exact and feasible and not records and bend and self._hinges.size
+                else None
+            )
+            if bent is not None:  # straight limbs on their limits, pulled: bend them first
+                q, names = bent
+                records.append(IterationRecord(
+                    errors=errors, step_norm=float(np.linalg.norm(q - q0)), clamping_passes=0,
+                    active=(), conflicting=(), seconds=time.perf_counter() - start,
+                    released=names,
+                ))
+                levels, errors, residuals = self._levels(self._forward(q))
+                start = time.perf_counter()
+                continue
             previous = errors
             dq, record, partial = self._prioritized(q, levels, errors, start)
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
@@ -616,6 +684,12 @@ class Solver:
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
+            if exact:
+                own = len(levels) if taken is dq else (
+                    judge[0][0] + 1 if judge and partial is not None
+                    and taken is partial[judge[0][0]] else 0)
+                self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
+                                                            evaluated[2], taken, tolerance))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here

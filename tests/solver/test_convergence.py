@@ -1,0 +1,176 @@
+"""Convergence from the poses users start from: the rest pose's straight limbs, goals
+reachable by construction, the paper's balance goals, and the same answer from the same
+start on one solver."""
+
+from __future__ import annotations
+
+import statistics
+
+import numpy as np
+import pytest
+
+from benchmarks import reachable
+from solver import PositionTask, Solver
+from solver.body.models import SPINES, build_model
+from solver.body.scenarios import HIGH, HIGHEST, MIDDLE, balance_solver
+from solver.constraints import compile_rows
+
+#: The tests' own goal sets (the benchmark's seeds are reachable.SEEDS).
+SEEDS = {spine: 9100 + k for k, spine in enumerate(SPINES)}
+SETS = 6
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {spine: build_model(spine, "full") for spine in SPINES}
+
+
+def test_reachable_goal_sets_are_met_from_rest_within_every_limit_and_coupling(models):
+    """Goals read off a random pose inside every limit and coupling, solved from rest with
+    the defaults: at least 95 % of the sets met to 1e-6 within 100 iterations, median at
+    most 30, and every end pose inside every limit and coupling (exactly: to 1e-10)."""
+    met, iterations = 0, []
+    total = 0
+    for spine, model in models.items():
+        assert SEEDS[spine] not in reachable.SEEDS.values()
+        for target in reachable.goal_configurations(model, SETS, SEEDS[spine]):
+            solver, q0 = balance_solver(model)
+            reachable.balance_goals(model, solver, target)
+            result = solver.solve(q0, max_iterations=100, tolerance=1e-6)
+            held = reachable.held(model, result.q)
+            assert held["violation"] <= 1e-10 and held["equality_residual"] <= 1e-10
+            total += 1
+            if result.converged:
+                met += 1
+                iterations.append(len(result.iterations))
+    assert met >= 0.95 * total
+    assert statistics.median(iterations) <= 30
+
+
+@pytest.mark.parametrize("spine", SPINES)
+def test_the_papers_balance_goals_are_met_from_rest(models, spine):
+    solver, q0 = balance_solver(models[spine])
+    result = solver.solve(q0, max_iterations=100, tolerance=1e-6)
+    assert result.converged, result.errors
+    assert len(result.iterations) <= 30
+
+
+def test_a_foot_goal_lifting_a_straight_leg_bends_the_knee_forward(models):
+    """From the rest pose (knees straight, on their lower limit) a goal that lifts the foot
+    towards the hip bends the knee to its free side, and is met."""
+    model = models["coupled8"]
+    sk = model.skeleton
+    kin = sk.forward(sk.zero())
+    joint, point = model.sites["r_heel"]
+    heel = kin.point(sk.index[joint], np.asarray(point, dtype=float))
+    lift = np.array([0.0, 0.0, 0.25]) * model.height / 1.75
+    task = PositionTask(name="r_heel", effector=joint, point=point, goal=heel + lift)
+    keep = [PositionTask(name=s, effector=model.sites[s][0], point=model.sites[s][1],
+                         goal=kin.point(sk.index[model.sites[s][0]],
+                                        np.asarray(model.sites[s][1], dtype=float)),
+                         priority=1)
+            for s in ("l_heel", "l_toe")]
+    solver = Solver(sk, [task, *keep], model.equalities, model.inequalities)
+    result = solver.solve(sk.zero(), max_iterations=100, tolerance=1e-6)
+    assert result.converged, result.errors
+    knee = result.q[sk.dof_names.index("r_knee")]
+    assert knee > 0.3  # bent, the natural way (the limit is straight, 0)
+    assert result.iterations[0].released == ("r_knee",)
+
+
+def test_a_straight_limb_whose_goals_are_met_is_left_straight(models):
+    """Nothing to reach: the rest pose is the answer, no hinge is bent."""
+    model = models["coupled8"]
+    solver, q0 = balance_solver(model)
+    reachable.balance_goals(model, solver, q0)
+    result = solver.solve(q0, max_iterations=100, tolerance=1e-6)
+    assert result.converged and not result.iterations
+    assert np.array_equal(result.q, q0)
+
+
+@pytest.mark.parametrize("spine", ["coupled8", "uncoupled8"])
+def test_the_same_start_gives_the_same_answer_on_one_solver(models, spine):
+    """Three solves in a row from the same start on one solver end where a fresh solver
+    does, bit for bit: what is kept between solves (the working sets) seeds only a solve that
+    starts where the last one ended (live solving, a bake's next frame)."""
+    model = models[spine]
+    fresh, q0 = balance_solver(model)
+    expected = fresh.solve(q0, max_iterations=60, tolerance=1e-6)
+    solver, _ = balance_solver(model)
+    for _ in range(3):
+        result = solver.solve(q0, max_iterations=60, tolerance=1e-6)
+        assert np.array_equal(result.q, expected.q)
+        assert len(result.iterations) == len(expected.iterations)
+
+
+def _out_of_reach(model):
+    """The balance set-up with the middle goals (hands, right toe) twice as far from where
+    they start as the paper's: out of reach against the centre of mass and the feet."""
+    solver, q0 = balance_solver(model)
+    kin = model.skeleton.forward(q0)
+    for task in solver.tasks:
+        if task.priority == MIDDLE:
+            start = kin.point(model.skeleton.index[task.effector], task.point)
+            solver.set_goal(task.name, start + 2.0 * (task.goal - start))
+    return solver, q0
+
+
+def _lowered_by_slsqp(solver, model, q, priority) -> tuple[float, float]:
+    """Level ``priority``'s error at ``q``, and after SLSQP from ``q`` with every level above
+    held where it is (as equalities), the couplings and the limits as constraints."""
+    from scipy.optimize import minimize
+
+    sk = model.skeleton
+    above = [t for t in solver.tasks if t.priority > priority]
+    level = [t for t in solver.tasks if t.priority == priority]
+
+    def rows(tasks, x):
+        kin = sk.forward(x)
+        out = [t.evaluate(kin) for t in tasks]
+        return np.concatenate([e for e, _ in out]), np.vstack([J for _, J in out])
+
+    held = rows(above, q)[0]
+
+    def cost(x):
+        r, J = rows(level, x)
+        return 0.5 * float(r @ r), -(J.T @ r)
+
+    E, e, _ = compile_rows(sk, model.equalities)
+    G, h, _ = compile_rows(sk, model.inequalities)
+    constraints = [
+        {"type": "eq", "fun": lambda x: rows(above, x)[0] - held,
+         "jac": lambda x: -rows(above, x)[1]},
+        {"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E},
+        {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
+    ]
+    bounds = [(lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+              for lo, hi in zip(sk.lower, sk.upper, strict=True)]
+    best = minimize(cost, q, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
+                    options={"maxiter": 100, "ftol": 1e-14})
+    return float(np.sqrt(2.0 * cost(q)[0])), float(np.sqrt(2.0 * cost(best.x)[0]))
+
+
+@pytest.mark.parametrize("spine", ["coupled8", "coupled24"])
+def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine):
+    """Goals out of reach: the solve stops by its own rule (settled) and the levels above the
+    first one out of reach end met."""
+    solver, q0 = _out_of_reach(models[spine])
+    result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
+    assert result.settled and not result.converged
+    assert len(result.iterations) < 100
+    assert result.errors[HIGHEST] <= 1e-6 and result.errors[HIGH] <= 1e-6
+    assert result.errors[MIDDLE] > 0.3  # out of reach indeed
+
+
+@pytest.mark.xfail(strict=True, reason="Gauss-Newton steps crawl along the flat valley of a "
+                   "level out of reach: SLSQP from where the solve settles lowers the middle "
+                   "level by 0.7-4.7 % on the four bodies (5-12 % before); Newton steps with "
+                   "the level's own Hessian (as solver.saddle measures it) came within "
+                   "0.05-0.5 % of it, in 80-300 iterations")
+def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(models):
+    model = models["coupled8"]
+    solver, q0 = _out_of_reach(model)
+    result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
+    assert result.settled and len(result.iterations) <= 50
+    here, best = _lowered_by_slsqp(solver, model, result.q, MIDDLE)
+    assert here <= best * (1.0 + 1e-4)
