@@ -601,6 +601,7 @@ class Solver:
             # (the same start must give the same answer); a solve from there (live solving,
             # a bake's next frame, the pose read back from Blender's bones) starts from them.
             self._warm, self._corrections = None, Corrections()
+            self._saddles.forget()  # (likewise the last saddle check's answer)
         # A solve that goes on from where the last one iterated to (the next live or baked
         # frame) bends no straight limb: that would jump between frames.
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
