@@ -19,7 +19,10 @@ eigenpair.  :func:`orient` gives the step along it a sign that does not depend o
 :func:`escape` takes that step where a solve would stop short of its goals: it measures the
 Hessian of the most important level not met (:func:`level_curvature`, or the differences of
 :func:`level_gradient` where many directions are free) within the dofs that move it
-(:func:`reach`).
+(:func:`reach`), along the manifold of the levels above (the Hessian of its Lagrangian,
+:func:`multipliers`), from the world frames of the joints that move its tasks alone
+(:func:`_chain`); a check that found no saddle answers for the next ones nearby
+(:class:`CheckMemory`: out of reach, every frame settles at nearly the same pose).
 """
 
 from __future__ import annotations
