@@ -53,7 +53,7 @@ from .line_search import Corrections, TrustRegion, correct, judging_levels, sear
 from .recruiting import check_recruiting, recruited_joints
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
-from .saddle import Moves, escape
+from .saddle import CheckMemory, Moves, escape
 from .settle import at_optimum, no_progress, pushed_off
 from .skeleton import JointType, Kinematics, Skeleton
 from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
@@ -177,6 +177,7 @@ class Solver:
         self.bend_straight_limbs = bool(bend_straight_limbs)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
+        self._saddles = CheckMemory()  # the last saddle check that found none
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
         self._last_end: np.ndarray | None = None  # where the last solve ended
@@ -600,6 +601,7 @@ class Solver:
             # (the same start must give the same answer); a solve from there (live solving,
             # a bake's next frame, the pose read back from Blender's bones) starts from them.
             self._warm, self._corrections = None, Corrections()
+            self._saddles.forget()  # (likewise the last saddle check's answer)
         # A solve that goes on from where the last one iterated to (the next live or baked
         # frame) bends no straight limb: that would jump between frames.
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
@@ -630,7 +632,7 @@ class Solver:
             done = converged or stalled or settled or len(records) >= max_iterations
             escaped = (
                 escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
-                       self._limits, self.step_box or STEP_BOX, self._moves())
+                       self._limits, self.step_box or STEP_BOX, self._moves(), self._saddles)
                 if self.escape_saddles
                 and done
                 and not converged
