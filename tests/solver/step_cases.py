@@ -67,6 +67,9 @@ def recording():
         active_set.compiled_step = previous
 
 
+AS_SET = {"adaptive_damping": False}  #: the damping as set, as the add-on solves
+
+
 @cache
 def _model(spine: str, body: str = "full"):
     return build_model(spine, body)
@@ -75,7 +78,9 @@ def _model(spine: str, body: str = "full"):
 @cache
 def recorded_cases(iterations: int = 12, frames: int = 3) -> tuple[StepCase, ...]:
     """Every step of short solves: balance on each humanoid, periodic frames warm-started
-    from the last (coupled24, coupled8), the isolated coupled24 spine."""
+    from the last (coupled24, coupled8), the isolated coupled24 spine; with the damping as set,
+    as the add-on solves (an adapted damping shrinks towards undamped, ill-conditioned levels,
+    where the two paths agree only to their conditioning: the random cases cover those)."""
     cases: list[StepCase] = []
 
     def solve(label: str, scenario, q, phases=(None,)):
@@ -89,12 +94,12 @@ def recorded_cases(iterations: int = 12, frames: int = 3) -> tuple[StepCase, ...
         return q
 
     for spine in SPINES:
-        solve(f"{spine} balance", balance(_model(spine)), _model(spine).skeleton.zero())
+        solve(f"{spine} balance", balance(_model(spine), **AS_SET), _model(spine).skeleton.zero())
     for spine in ("coupled24", "coupled8"):
-        scenario = periodic(_model(spine))
+        scenario = periodic(_model(spine), **AS_SET)
         solve(f"{spine} periodic", scenario, scenario.q0,
               phases=tuple(np.linspace(0.0, 0.2, frames)))
-    spine = isolated(_model("coupled24", "spine"))
+    spine = isolated(_model("coupled24", "spine"), **AS_SET)
     solve("coupled24 isolated spine", spine, spine.q0)
     return tuple(cases)
 
