@@ -642,7 +642,22 @@ def damped_qp(
     :func:`solver.clamping.prioritized_step`), its null space regularised by ``floor``.  Returns
     the QP, the level's range rows ``V_r`` (to pin) and its rank.  The model of a level not
     projected (``P`` None: the most important, the one the settle test predicts) is kept by
-    its matrix; a projected level's is built afresh (it never repeats: its ``P`` moves)."""
+    its matrix; a projected level's is built afresh (it never repeats: its ``P`` moves).
+
+    Args:
+        M: The level's Jacobian in the reduced coordinates ``(rows, n_free)``.
+        residual: The level's target ``(rows,)`` (metres or radians per row).
+        lam: The damping, in the level's own units.
+        floor: Regularisation of the level's null space (so ``H`` is invertible).
+        rank_tol: Singular values below it (relative) count as zero.
+        band: Damp only singular values below it; None damps them all.
+        AB: The hard rows in the reduced coordinates ``(k, n_free)``.
+        P: Projection ``(n_free, n_free)`` onto the null space of the levels before; None
+            for the first level.
+
+    Returns:
+        ``(qp, Vr, rank)``: the level's QP, its range rows ``(rank, n_free)`` and its rank.
+    """
     build = _kept_model if P is None else _damped_model
     Ut, gain, Vr, rank, hinv = build(M, lam, floor, rank_tol, band)
     zu = Vr.T @ (gain * (Ut @ residual))

@@ -42,7 +42,17 @@ class LinearInequality:
 
 
 def coefficient_vector(skeleton: Skeleton, name: str, coeffs: Coefficients) -> np.ndarray:
-    """The dense coefficient vector of one constraint, validated."""
+    """The dense coefficient vector of one constraint, validated.
+
+    Args:
+        skeleton: The skeleton whose dofs the coefficients refer to.
+        name: The constraint's name (for the error messages).
+        coeffs: Dof name to coefficient, or a dense ``(n_dofs,)`` vector.
+
+    Returns:
+        ``(n_dofs,)``; raises :class:`ConstraintError` on an unknown dof, a wrong shape,
+        non-finite or all-zero coefficients.
+    """
     n = skeleton.n_dofs
     if isinstance(coeffs, Mapping):
         c = np.zeros(n)
@@ -66,7 +76,15 @@ def coefficient_vector(skeleton: Skeleton, name: str, coeffs: Coefficients) -> n
 def compile_rows(
     skeleton: Skeleton, constraints: Sequence[LinearEquality | LinearInequality]
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Stack constraints as ``(C, b, names)``; raises :class:`ConstraintError` on bad input."""
+    """Stack constraints as ``(C, b, names)``; raises :class:`ConstraintError` on bad input.
+
+    Args:
+        skeleton: The skeleton whose dofs the constraints refer to.
+        constraints: Equalities (right-hand side ``value``) or inequalities (``bound``).
+
+    Returns:
+        ``C`` ``(k, n_dofs)``, ``b`` ``(k,)`` and the ``k`` constraint names, in order.
+    """
     n = skeleton.n_dofs
     rows, values, names = [], [], []
     for con in constraints:
@@ -95,7 +113,17 @@ class RowBasis:
 
 
 def accept_rows(A: np.ndarray, r: np.ndarray, tol: float = 1e-9) -> RowBasis:
-    """Gram-Schmidt over the rows of ``A`` in order: the first row of a conflict wins."""
+    """Gram-Schmidt over the rows of ``A`` in order: the first row of a conflict wins.
+
+    Args:
+        A: The rows ``(k, n)``.
+        r: Their right-hand sides ``(k,)``.
+        tol: Norm below which a row (or what is new in it) counts as zero.
+
+    Returns:
+        The :class:`RowBasis`: ``Q`` ``(accepted, n)`` and the indices accepted, conflicting
+        and redundant.
+    """
     n = A.shape[1]
     norms = np.linalg.norm(A, axis=1)
     if 0 < len(A) <= n and np.all(norms >= tol):

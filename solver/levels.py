@@ -29,7 +29,15 @@ class Level:
     def reduced(self, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
         (the pull back onto the equalities moves the tasks too: each level must make up for
-        it)."""
+        it).
+
+        Args:
+            basis: Null-space basis of the equalities ``(n_dofs, n_free)``.
+            dq0: The step ``(n_dofs,)`` back onto the equalities.
+
+        Returns:
+            ``(J B, target - J dq0)``: ``(m, n_free)`` and ``(m,)``.
+        """
         return self.jacobian @ basis, self.target - self.jacobian @ dq0
 
 
@@ -50,7 +58,14 @@ class Step:
 def level_scale(jacobian: np.ndarray) -> float:
     """A level's own scale: the root mean square norm of its rows (metres per radian for
     positions, about 1 for orientations), so damping relative to it means the same on a
-    0.3 m and a 2.5 m character."""
+    0.3 m and a 2.5 m character.
+
+    Args:
+        jacobian: The level's rows ``(m, n)``.
+
+    Returns:
+        The scale, 0 for a level without rows.
+    """
     m = jacobian.shape[0]
     return float(np.sqrt(np.einsum("ij,ij->", jacobian, jacobian) / m)) if m else 0.0
 
@@ -178,7 +193,17 @@ def level_bands(
     levels: Sequence[Level], band: float | None, relative: bool, rotational: np.ndarray
 ) -> list[float] | float | None:
     """The exact step's damping band per level: like :func:`level_damping`, relative to each
-    level's scale when ``relative`` (else ``band`` itself; ``None``: no band)."""
+    level's scale when ``relative`` (else ``band`` itself; ``None``: no band).
+
+    Args:
+        levels: The levels, most important first.
+        band: The band as set (relative to each level's scale when ``relative``), or None.
+        relative: Whether ``band`` is relative to each level's scale.
+        rotational: ``(n_dofs,)`` booleans: the dofs whose columns measure the scale.
+
+    Returns:
+        One band per level, ``band`` itself, or None.
+    """
     if band is None or not relative:
         return band
     return [band * level_scale(level.jacobian[:, rotational]) for level in levels]
@@ -227,7 +252,14 @@ class AdaptiveDamping:
                 self.factors[k] = min(self.factors[k] * self.GROW, 1.0)
 
     def apply(self, values: list[float]) -> list[float]:
-        """The damping of each level (most important first), its factor applied."""
+        """The damping of each level (most important first), its factor applied.
+
+        Args:
+            values: The damping of each level as set.
+
+        Returns:
+            The damping of each level, a level without a factor yet at its value as set.
+        """
         return [v * (self.factors[k] if k < len(self.factors) else 1.0)
                 for k, v in enumerate(values)]
 

@@ -29,7 +29,16 @@ class RecruitingError(ValueError):
 
 
 def recruited_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
-    """Boolean joint mask of ``Rec(task)``; raises ``RecruitingError`` on unknown joints."""
+    """Boolean joint mask of ``Rec(task)``; raises ``RecruitingError`` on unknown joints.
+
+    Args:
+        skeleton: The skeleton.
+        task: The task; its ``recruited`` names, or None for its ancestors
+            (:func:`ancestor_joints`).
+
+    Returns:
+        ``(joints,)`` booleans.
+    """
     if task.recruited is None:
         return ancestor_joints(skeleton, task)
     mask = np.zeros(len(skeleton), dtype=bool)
@@ -41,7 +50,16 @@ def recruited_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
 
 
 def ancestor_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
-    """Boolean joint mask of ``Anc(task)``: the joints that move its effector."""
+    """Boolean joint mask of ``Anc(task)``: the joints that move its effector.
+
+    Args:
+        skeleton: The skeleton.
+        task: The task; a centre-of-mass task (or one without effector) is moved by every
+            joint.
+
+    Returns:
+        ``(joints,)`` booleans; raises :class:`RecruitingError` on an unknown effector.
+    """
     if isinstance(task, ComTask) or task.effector is None:
         return np.ones(len(skeleton), dtype=bool)
     if task.effector not in skeleton.index:
@@ -50,7 +68,15 @@ def ancestor_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
 
 
 def coupling_groups(skeleton: Skeleton, rows: np.ndarray) -> np.ndarray:
-    """A group label per joint: joints tied by one equality row share a label."""
+    """A group label per joint: joints tied by one equality row share a label.
+
+    Args:
+        skeleton: The skeleton.
+        rows: Equality coefficient rows ``(k, n_dofs)``.
+
+    Returns:
+        ``(joints,)`` integer labels, equal for joints in one coupled group.
+    """
     labels = np.arange(len(skeleton))
 
     def find(i: int) -> int:
@@ -83,7 +109,15 @@ def check_recruiting(
     equality_rows: np.ndarray,
     posture: bool = False,
 ) -> None:
-    """Raise :class:`RecruitingError` if the tasks break rule (3), (4) or (5)."""
+    """Raise :class:`RecruitingError` if the tasks break rule (3), (4) or (5).
+
+    Args:
+        skeleton: The skeleton.
+        tasks: The tasks, any priority order.
+        equality_rows: The accepted equality rows ``(k, n_dofs)`` that couple joints.
+        posture: Whether a posture task drives the joints no task recruits (rule (5) then
+            does not apply).
+    """
     groups = coupling_groups(skeleton, equality_rows)
     rec = [recruited_joints(skeleton, t) for t in tasks]
     anc = [ancestor_joints(skeleton, t) for t in tasks]

@@ -81,6 +81,12 @@ def swing_basis(axis: np.ndarray) -> np.ndarray:
     """Two unit vectors (as columns) orthogonal to the twist ``axis``, right-handed with it.
 
     For the bone axis ``Y`` this is ``(X, Z)``: flexion-extension and lateral bending.
+
+    Args:
+        axis: The twist axis ``(3,)``, any non-zero length (normalised here).
+
+    Returns:
+        ``(3, 2)``: the two swing axes as columns.
     """
     axis = _unit(axis, "twist axis")
     helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
@@ -136,18 +142,42 @@ class Kinematics:
     _cache: dict = field(default_factory=dict, repr=False)
 
     def point(self, joint: int, local: np.ndarray) -> np.ndarray:
-        """World position of a point given in the joint's frame."""
+        """World position of a point given in the joint's frame.
+
+        Args:
+            joint: Index of the joint in :attr:`Skeleton.joints`.
+            local: The point ``(3,)`` in the joint's frame, metres.
+
+        Returns:
+            The world point ``(3,)``, metres.
+        """
         return self.positions[joint] + self.rotations[joint] @ local
 
     def position_jacobian(self, joint: int, local: np.ndarray) -> np.ndarray:
-        """``d point / dq`` (3 x dofs) for a point fixed in the joint's frame."""
+        """``d point / dq`` (3 x dofs) for a point fixed in the joint's frame.
+
+        Args:
+            joint: Index of the joint.
+            local: The point ``(3,)`` in the joint's frame, metres.
+
+        Returns:
+            ``(3, n_dofs)``: metres per radian (rotational dofs) or per metre (linear dofs).
+        """
         return self.position_jacobians(np.array([joint]), np.asarray(local)[None])[1][0]
 
     def position_jacobians(
         self, joints: np.ndarray, locals_: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """World points ``(k, 3)`` and their Jacobians ``(k, 3, dofs)`` for ``k`` points, each
-        fixed in the frame of its joint, in one batched pass."""
+        fixed in the frame of its joint, in one batched pass.
+
+        Args:
+            joints: Joint index of each point ``(k,)``.
+            locals_: The points ``(k, 3)`` in their joints' frames, metres.
+
+        Returns:
+            ``(points, jacobians)``: ``(k, 3)`` world points and ``(k, 3, n_dofs)`` Jacobians.
+        """
         compiled = self.skeleton._compiled
         if compiled is not None and "kernel" in self._cache:  # frames of the compiled kernel
             return compiled.point_jacobians(self, joints, locals_)
@@ -174,7 +204,14 @@ class Kinematics:
         return terms
 
     def orientation_jacobian(self, joint: int) -> np.ndarray:
-        """World angular velocity of the joint's frame per dof (3 x dofs)."""
+        """World angular velocity of the joint's frame per dof (3 x dofs).
+
+        Args:
+            joint: Index of the joint.
+
+        Returns:
+            ``(3, n_dofs)``: zero for dofs that do not turn the joint.
+        """
         return (self.axes * self.skeleton._turns_joint[joint][:, None]).T
 
     def _com_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -186,11 +223,19 @@ class Kinematics:
         return self._cache["v"]
 
     def com(self) -> np.ndarray:
-        """World centre of mass of the whole tree."""
+        """World centre of mass of the whole tree.
+
+        Returns:
+            The centre of mass ``(3,)``, metres; raises ``ValueError`` on a massless skeleton.
+        """
         return self.skeleton.centre_of_mass(self._com_terms()[0])
 
     def com_jacobian(self) -> np.ndarray:
-        """``d com / dq`` (3 x dofs), mass-weighted over every segment."""
+        """``d com / dq`` (3 x dofs), mass-weighted over every segment.
+
+        Returns:
+            ``(3, n_dofs)``; raises ``ValueError`` on a massless skeleton.
+        """
         sk = self.skeleton
         _, weighted, total = self._com_terms()
         if total <= 0.0:
@@ -401,23 +446,41 @@ class Skeleton:
         return f"Skeleton({len(self.joints)} joints, {self.n_dofs} dofs)"
 
     def joint(self, name: str) -> Joint:
+        """The joint called ``name`` (``KeyError`` if unknown)."""
         return self.joints[self.joint_index(name)]
 
     def joint_index(self, name: str) -> int:
+        """Index of the joint called ``name`` in :attr:`joints` (``KeyError`` if unknown)."""
         try:
             return self.index[name]
         except KeyError:
             raise KeyError(f"unknown joint {name!r}") from None
 
     def dofs_of(self, names: Iterable[str]) -> np.ndarray:
-        """Boolean dof mask of the named joints."""
+        """Boolean dof mask of the named joints.
+
+        Args:
+            names: Joint names (``KeyError`` on an unknown one).
+
+        Returns:
+            ``(n_dofs,)`` booleans, True at the dofs of those joints.
+        """
         mask = np.zeros(self.n_dofs, dtype=bool)
         for name in names:
             mask[self.joint_dofs[self.joint_index(name)]] = True
         return mask
 
     def chain(self, effector: str, up_to: str | None = None) -> list[str]:
-        """Joint names from ``effector`` up to and including ``up_to`` (default: the root)."""
+        """Joint names from ``effector`` up to and including ``up_to`` (default: the root).
+
+        Args:
+            effector: Name of the joint the chain starts from.
+            up_to: Name of an ancestor to stop at (``KeyError`` if it is not one); None walks
+                to the root.
+
+        Returns:
+            The joint names, effector first.
+        """
         j = self.joint_index(effector)
         stop = None if up_to is None else self.joint_index(up_to)
         if stop is not None and not self.ancestor[j, stop]:
@@ -431,14 +494,27 @@ class Skeleton:
         return names
 
     def zero(self) -> np.ndarray:
-        """The rest configuration."""
+        """The rest configuration.
+
+        Returns:
+            Zeros ``(n_dofs,)``.
+        """
         return np.zeros(self.n_dofs)
 
     # -- kinematics ------------------------------------------------------------------------
 
     def local_transforms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-joint motions, their exp-map derivatives (the left Jacobians), and local 4x4
-        transforms."""
+        transforms.
+
+        Args:
+            q: Configuration ``(n_dofs,)``.
+
+        Returns:
+            ``(motion, left, local)``: per joint its motion rotation ``(joints, 3, 3)``, the
+            exp map's left Jacobian ``(joints, 3, 3)`` and its local transform ``(joints, 4, 4)``
+            (a reused buffer: copy it to keep it).
+        """
         motion, right, local = self._local_transforms(np.asarray(q, dtype=float))
         return motion, np.swapaxes(right, 1, 2), local
 
@@ -458,7 +534,14 @@ class Skeleton:
         return motion, right, local
 
     def forward(self, q: np.ndarray) -> Kinematics:
-        """World frames of every joint and world axes of every dof, in one pass."""
+        """World frames of every joint and world axes of every dof, in one pass.
+
+        Args:
+            q: Configuration ``(n_dofs,)``: radians and metres.
+
+        Returns:
+            The :class:`Kinematics` at ``q`` (from the compiled kernel if one is attached).
+        """
         if self._compiled is not None:  # the compiled kernel, if attached
             return self._compiled.forward(q)
         q = np.asarray(q, dtype=float)
@@ -491,7 +574,14 @@ class Skeleton:
     def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World rotations ``(b, joints, 3, 3)`` and positions ``(b, joints, 3)`` of every
         joint at each of ``b`` configurations (the rows of ``qs``), in one pass: the frames
-        of :meth:`forward`, without its dof axes, at the cost of a few of its passes."""
+        of :meth:`forward`, without its dof axes, at the cost of a few of its passes.
+
+        Args:
+            qs: Configurations ``(b, n_dofs)``.
+
+        Returns:
+            ``(rotations, positions)``: ``(b, joints, 3, 3)`` and ``(b, joints, 3)`` (metres).
+        """
         if self._compiled is not None:  # the compiled kernel, if attached
             return self._compiled.world_frames(qs)
         qs = np.asarray(qs, dtype=float)
@@ -528,13 +618,27 @@ class Skeleton:
 
     def centre_of_mass(self, centres: np.ndarray) -> np.ndarray:
         """World centre of mass of the whole tree ``(..., 3)`` from its segments' centres
-        (:meth:`segment_centres`)."""
+        (:meth:`segment_centres`).
+
+        Args:
+            centres: Segment centres ``(..., joints, 3)`` from :meth:`segment_centres`.
+
+        Returns:
+            ``(..., 3)``, metres; raises ``ValueError`` on a massless skeleton.
+        """
         if self.total_mass <= 0.0:
             raise ValueError("the skeleton has no mass: give joints a mass for a COM task")
         return self.masses @ centres / self.total_mass
 
     def bone_rotations(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """Each bone's local rotation (product of its joints' motions), relative to its rest."""
+        """Each bone's local rotation (product of its joints' motions), relative to its rest.
+
+        Args:
+            q: Configuration ``(n_dofs,)``.
+
+        Returns:
+            Bone name to its ``(3, 3)`` rotation; bones of fixed joints only are left out.
+        """
         motion, _, _ = self.local_transforms(np.asarray(q, dtype=float))
         out: dict[str, np.ndarray] = {}
         for j, joint in enumerate(self.joints):
@@ -550,7 +654,14 @@ class Skeleton:
 
     def bone_quaternions(self, q: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
         """:meth:`bone_rotations` as unit quaternions ``(w, x, y, z)``, one row per bone (in
-        the order of the names returned), straight from the rotation vectors."""
+        the order of the names returned), straight from the rotation vectors.
+
+        Args:
+            q: Configuration ``(n_dofs,)``.
+
+        Returns:
+            ``(names, quaternions)``: the bone names and ``(bones, 4)`` unit quaternions.
+        """
         names, slots = self._bone_slots()
         rotvecs = (self._to_rotvec @ np.asarray(q, dtype=float)).reshape(len(self.joints), 3)
         joints = rotvec_to_quaternion(rotvecs)
@@ -590,6 +701,15 @@ class Skeleton:
         swing then a twist is split by :func:`~solver.rotations.swing_twist`; a swing-only
         bone drops any twist; a revolute bone keeps the angle about its axis.  Bones not
         given stay at rest.
+
+        Args:
+            rotations: Bone name to its local rotation ``(3, 3)`` relative to its rest.
+            translations: Bone name to its local translation ``(3,)`` in metres (free joints
+                only); None moves no root.
+
+        Returns:
+            The configuration ``(n_dofs,)``; raises :class:`SkeletonError` on a bone whose
+            joints cannot be split.
         """
         q = np.zeros(self.n_dofs)
         translations = translations or {}
@@ -631,6 +751,13 @@ class Skeleton:
         return q
 
     def bone_translations(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """Local translation of every bone that has translational dofs (floating roots)."""
+        """Local translation of every bone that has translational dofs (floating roots).
+
+        Args:
+            q: Configuration ``(n_dofs,)``.
+
+        Returns:
+            Bone name to its local translation ``(3,)`` in metres.
+        """
         q = np.asarray(q, dtype=float)
         return {bone: q[dofs][:3].copy() for bone, dofs in self._free_bones}

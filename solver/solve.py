@@ -241,28 +241,47 @@ class Solver:
         return self.skeleton.n_dofs - len(self._setup.E)
 
     def task(self, name: str) -> Task:
+        """The task called ``name``.
+
+        Args:
+            name: The task's name.
+
+        Returns:
+            The task; raises ``KeyError`` if no task has that name.
+        """
         for t in self._setup.tasks:
             if t.name == name:
                 return t
         raise KeyError(f"no task named {name!r}")
 
     def set_goal(self, name: str, goal) -> None:
+        """Replace the goal of the task called ``name``.
+
+        Args:
+            name: The task's name (``KeyError`` if unknown).
+            goal: The new goal, in the task's own form (see :meth:`Task.set_goal`).
+        """
         self.task(name).set_goal(goal)
 
     def add_task(self, task: Task) -> None:
+        """Append ``task`` to the tasks and check the set-up again (recruiting rules)."""
         self._setup = self._configure((*self.tasks, task), self.equalities, self.inequalities)
 
     def remove_task(self, name: str) -> None:
+        """Drop the task called ``name`` (``KeyError`` if unknown) and rebuild the set-up."""
         self.task(name)
         rest = tuple(t for t in self.tasks if t.name != name)
         self._setup = self._configure(rest, self.equalities, self.inequalities)
 
     def add_equality(self, constraint: LinearEquality) -> None:
+        """Append an equality constraint; one contradicting earlier ones lands in
+        :attr:`conflicts`."""
         self._setup = self._configure(self.tasks, (*self.equalities, constraint), self.inequalities)
         self._free_rotations = self._unconstrained_rotations()
         self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
     def add_inequality(self, constraint: LinearInequality) -> None:
+        """Append an inequality constraint to the hard rows every step keeps."""
         self._setup = self._configure(self.tasks, self.equalities, (*self.inequalities, constraint))
         self._free_rotations = self._unconstrained_rotations()
         self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
@@ -430,7 +449,16 @@ class Solver:
         return q
 
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
-        """One iteration from ``q``: the new configuration and its record."""
+        """One iteration from ``q``: the new configuration and its record.
+
+        Args:
+            q: Configuration ``(n_dofs,)``: radians for rotational dofs, metres for linear
+                ones; must be finite.
+
+        Returns:
+            ``(q_new, record)``: the configuration after one prioritized step ``(n_dofs,)``
+            (rotation vectors reparametrized) and the iteration's record.
+        """
         q = self._check_q(q)
         self._trust.reset(self.step_box)  # the trust region a solve shrank is its own
         self._adaptive.reset()
@@ -759,5 +787,13 @@ class Solver:
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
 
     def evaluate(self, q: np.ndarray) -> dict[int, float]:
-        """Task error norm per priority level at ``q``."""
+        """Task error norm per priority level at ``q``.
+
+        Args:
+            q: Configuration ``(n_dofs,)``, finite.
+
+        Returns:
+            Priority level to the norm of its stacked task error (metres for position
+            rows, radians for orientation rows).
+        """
         return self._levels(self.skeleton.forward(self._check_q(q)))[1]

@@ -67,7 +67,12 @@ class Task:
         self.goal = _finite(self.name, "goal", self.goal, self.goal_shape)
 
     def set_goal(self, goal) -> None:
-        """Replace the goal; a non-finite or misshapen goal raises and changes nothing."""
+        """Replace the goal; a non-finite or misshapen goal raises and changes nothing.
+
+        Args:
+            goal: The new goal, of shape :attr:`goal_shape` (a point ``(3,)`` in metres, a
+                rotation ``(3, 3)``); raises :class:`TaskError` if not finite or misshapen.
+        """
         self.goal = _finite(self.name, "goal", goal, self.goal_shape)
 
     @property
@@ -76,13 +81,30 @@ class Task:
         return 3
 
     def evaluate(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """``(error, jacobian)``: goal minus current value, and its derivative in q."""
+        """``(error, jacobian)``: goal minus current value, and its derivative in q.
+
+        Args:
+            kin: Forward kinematics at the current configuration.
+
+        Returns:
+            ``(error, jacobian)``: ``(rows,)`` (metres for positions, radians for orientations)
+            and ``(rows, n_dofs)``.
+        """
         raise NotImplementedError
 
     def errors(self, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray
                ) -> np.ndarray:
         """The error of :meth:`evaluate` ``(b, rows)`` at each of a batch of poses, from their
-        world frames (:meth:`~solver.skeleton.Skeleton.world_frames`), without Jacobians."""
+        world frames (:meth:`~solver.skeleton.Skeleton.world_frames`), without Jacobians.
+
+        Args:
+            skeleton: The skeleton the frames belong to.
+            rotations: World rotations ``(b, joints, 3, 3)``.
+            positions: World positions ``(b, joints, 3)``, metres.
+
+        Returns:
+            The errors ``(b, rows)``.
+        """
         raise NotImplementedError
 
 
@@ -133,6 +155,8 @@ class OrientationTask(Task):
             raise TaskError(f"task {self.name!r}: goal is not a rotation matrix")
 
     def set_goal(self, goal) -> None:
+        """Replace the goal by the world rotation ``goal`` (3x3); raises :class:`TaskError`
+        if it is not one."""
         R = _finite(self.name, "goal", goal, (3, 3))
         self._check_rotation(R)
         self.goal = R
@@ -201,6 +225,15 @@ class PostureTask:
     max_step: float = 0.05
 
     def step(self, q: np.ndarray) -> np.ndarray:
+        """
+
+        Args:
+            q: The current configuration ``(n_dofs,)``.
+
+        Returns:
+            The requested change ``(n_dofs,)``: ``gain * (reference - q)``, scaled down to norm
+            ``max_step`` if longer.
+        """
         dq = self.gain * (self.reference - q)
         norm = np.linalg.norm(dq)
         return dq if norm <= self.max_step else dq * (self.max_step / norm)
