@@ -34,7 +34,15 @@ _AT = 1e-12  # a hinge this close to its limit (radians) rests on it
 def straight_hinges(skeleton: Skeleton, coupled: np.ndarray) -> np.ndarray:
     """The dofs that can be straight limbs: one-axis hinges with a limit at their rest
     angle (0) and the other side open, in no coupling row (``coupled``: per dof, whether a
-    coupling row touches it)."""
+    coupling row touches it).
+
+    Args:
+        skeleton: The skeleton.
+        coupled: ``(n_dofs,)`` booleans.
+
+    Returns:
+        The indices of those dofs.
+    """
     revolute = np.array([skeleton.joints[j].type is JointType.REVOLUTE
                          for j in skeleton.dof_joint], dtype=bool)
     lower, upper = skeleton.lower, skeleton.upper
@@ -53,7 +61,18 @@ def pulled_dofs(
     not met and whose effector the dof moves (and the task recruits it), over the distance
     from the dof's joint to the task's point for a position (radians: how far the limb must
     turn, roughly); 0 where none pulls.  A task without an effector (the centre of mass)
-    pulls none."""
+    pulls none.
+
+    Args:
+        kin: Forward kinematics at the configuration.
+        tasks: The tasks.
+        dof_masks: Per task, the ``(n_dofs,)`` booleans it recruits, or None for every dof.
+        errors: Error norm per priority.
+        tolerance: Norm within which a level is met.
+
+    Returns:
+        ``(n_dofs,)``, radians (roughly), 0 where no goal pulls.
+    """
     sk = kin.skeleton
     out = np.zeros(sk.n_dofs)
     for task, mask in zip(tasks, dof_masks, strict=True):

@@ -48,7 +48,13 @@ class TrustRegion:
         """The trust region of the next iteration: shrunk (at most by half) to the largest
         dof change the line search kept (``taken``) when it had to shorten the whole step
         (``whole``: the deciding level's own linearisation failed), grown back (up to
-        ``step_box``) when a full step filled it.  ``rotational``: the dofs it bounds."""
+        ``step_box``) when a full step filled it.  ``rotational``: the dofs it bounds.
+
+        Args:
+            taken: The dof change the line search kept ``(n_dofs,)``, radians on rotational dofs.
+            whole: Whether it had to shorten the whole step.
+            rotational: ``(n_dofs,)`` booleans: the dofs the bound applies to.
+        """
         if self.box is None:
             return
         kept = float(np.max(np.abs(taken[rotational]), initial=0.0))

@@ -109,7 +109,17 @@ class CheckMemory:
               ) -> bool:
         """Whether the last check answers for ``problem`` (the solver's set-up) and ``key``
         (priority, rows) at ``q`` with the weighted error ``r`` (whatever dofs reached or left
-        their limits since: out of reach they come and go every frame)."""
+        their limits since: out of reach they come and go every frame).
+
+        Args:
+            problem: The solver's set-up (compared by identity).
+            key: ``(priority, rows)`` of the level checked.
+            q: The configuration ``(n_dofs,)``.
+            r: The level's weighted error ``(rows,)``.
+
+        Returns:
+            True if the last check found no saddle at nearly this pose and error.
+        """
         if self._last is None or self._last[0] is not problem or self._last[1] != key:
             return False
         _, _, q_last, r_last = self._last
@@ -119,9 +129,11 @@ class CheckMemory:
 
     def remember(self, problem: object, key: tuple[int, int], q: np.ndarray,
                  r: np.ndarray) -> None:
+        """Record a check that found no saddle (arguments as in :meth:`holds`)."""
         self._last = (problem, key, q.copy(), r.copy())
 
     def forget(self) -> None:
+        """Drop the recorded check."""
         self._last = None
 
 
@@ -139,7 +151,14 @@ class Moves:
 
 def null_space(rows: np.ndarray) -> np.ndarray:
     """An orthonormal basis (columns) of the vectors that every one of ``rows`` (k x p)
-    maps to zero."""
+    maps to zero.
+
+    Args:
+        rows: The rows ``(k, p)``; none (or ``p == 0``) gives the identity.
+
+    Returns:
+        ``(p, p - rank)``: orthonormal columns.
+    """
     width = rows.shape[1]
     if not len(rows) or not width:
         return np.eye(width)
@@ -150,7 +169,15 @@ def null_space(rows: np.ndarray) -> np.ndarray:
 
 def free_directions(basis: np.ndarray, pinned: np.ndarray) -> np.ndarray:
     """An orthonormal basis (columns, joint space) of the directions in ``basis``'s span
-    (orthonormal columns) that every row of ``pinned`` leaves unchanged."""
+    (orthonormal columns) that every row of ``pinned`` leaves unchanged.
+
+    Args:
+        basis: Orthonormal columns ``(n_dofs, m)``.
+        pinned: Rows ``(k, n_dofs)`` whose values must not change.
+
+    Returns:
+        Orthonormal columns ``(n_dofs, m')``, ``m' <= m``.
+    """
     if not len(pinned) or not basis.shape[1]:
         return basis
     return basis @ null_space(pinned @ basis)
@@ -165,7 +192,17 @@ def difference_points(
     ``q``, ``q + h v_b``, then (if ``first`` is given) ``q + h u_a`` and ``q + h (u_a + v_b)``
     for every pair: ``1 + 2 m + m^2`` points; without ``first``, ``q + h (v_a + v_b)`` for
     ``a < b`` (the derivatives are symmetric, and the slopes at ``q`` give the diagonal):
-    ``1 + m (m + 1) / 2`` points."""
+    ``1 + m (m + 1) / 2`` points.
+
+    Args:
+        q: The configuration ``(n,)``.
+        directions: Orthonormal columns ``(n, m)``: the ``v_b``.
+        step: The difference step ``h`` (radians).
+        first: Columns ``(n, m)``: the ``u_a``; None for the symmetric scheme.
+
+    Returns:
+        The points as rows ``(points, n)``.
+    """
     v = step * directions.T  # (m, n)
     if first is None:
         a, b = _pairs(len(v))
@@ -182,7 +219,17 @@ def second_derivatives(
     """The ``(m, m)`` second derivatives ``d^2 f / du_a dv_b`` at ``q`` from ``f``'s
     ``values`` at :func:`difference_points`: given ``first`` there (``slopes`` None), or
     symmetric, where ``slopes`` (``v_b . grad f(q)``, exact) give the diagonal.  An error of
-    order ``step`` times the third derivatives, and of the values' round-off over ``step^2``."""
+    order ``step`` times the third derivatives, and of the values' round-off over ``step^2``.
+
+    Args:
+        values: ``f`` at each of :func:`difference_points`' points ``(points,)``.
+        m: The number of directions.
+        slopes: ``(m,)`` exact slopes along the directions, or None (points with ``first``).
+        step: The step ``h`` the points were made with.
+
+    Returns:
+        ``(m, m)``.
+    """
     base, along = values[0], values[1 : m + 1] - values[0]
     scale = 1.0 / (step * step)
     if slopes is None:
@@ -210,7 +257,15 @@ def _diagonal(m: int) -> tuple[np.ndarray, np.ndarray]:
 
 def lowest_curvature(hessian: np.ndarray, directions: np.ndarray) -> tuple[float, np.ndarray]:
     """The smallest eigenvalue of ``hessian`` (within ``directions``, orthonormal columns;
-    symmetrized) and its unit eigenvector in joint space."""
+    symmetrized) and its unit eigenvector in joint space.
+
+    Args:
+        hessian: ``(m, m)`` in the coordinates of ``directions``.
+        directions: Orthonormal columns ``(n_dofs, m)``.
+
+    Returns:
+        ``(eigenvalue, eigenvector)``: a float and ``(n_dofs,)``.
+    """
     values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
     return float(values[0]), directions @ vectors[:, 0]
 
@@ -225,7 +280,18 @@ def most_negative_curvature(
     """The smallest eigenvalue of the Hessian of the function whose ``gradient`` is given
     (``at_q``: its value at ``q``), at ``q`` and within ``directions`` (orthonormal columns),
     and its unit eigenvector in joint space: ``m`` gradient evaluations for ``m`` directions
-    (forward differences, symmetrized: an error of order ``step`` in the curvature)."""
+    (forward differences, symmetrized: an error of order ``step`` in the curvature).
+
+    Args:
+        gradient: Joint-space gradient ``(n_dofs,) -> (n_dofs,)``.
+        q: The configuration ``(n_dofs,)``.
+        at_q: ``gradient(q)`` ``(n_dofs,)``.
+        directions: Orthonormal columns ``(n_dofs, m)``.
+        step: Finite-difference step (radians).
+
+    Returns:
+        ``(eigenvalue, eigenvector)``: a float and ``(n_dofs,)``.
+    """
     m = directions.shape[1]
     hessian = np.empty((m, m))
     for j in range(m):
@@ -239,7 +305,16 @@ def orient(direction: np.ndarray, gradient: np.ndarray, size: float) -> np.ndarr
     slope is zero to round-off against ``size`` (what a gradient of this function measures:
     a level's scale times its error), at an exact saddle of a symmetric pose, the one whose
     largest component (the first of those within 1e-6 of the largest) is positive, so that
-    round-off does not choose the side."""
+    round-off does not choose the side.
+
+    Args:
+        direction: Unit vector ``(n_dofs,)``.
+        gradient: The function's gradient ``(n_dofs,)``.
+        size: The scale a slope is compared with.
+
+    Returns:
+        ``direction`` or ``-direction``.
+    """
     slope = float(gradient @ direction)
     if abs(slope) > _TIE * size:
         return -direction if slope > 0.0 else direction
@@ -547,7 +622,17 @@ def multipliers(
     """The multipliers ``mu`` of the levels above level ``k`` (their weighted rows), by
     task: the least-squares ``J_above^T mu = -gradient`` of level ``k``'s error (what holds
     its gradient), for the tasks whose Jacobian is their error's derivative (``{}`` at the
-    first level)."""
+    first level).
+
+    Args:
+        levels: The levels, most important first.
+        k: Index of the level whose gradient is held.
+        gradient: Joint-space gradient of level ``k``'s error ``(n_dofs,)``.
+        tasks: The tasks the levels stack (in their order within each level).
+
+    Returns:
+        Task index to its multipliers ``(task.rows,)``.
+    """
     if not k:
         return {}
     jacobian = np.vstack([level.jacobian for level in levels[:k]])
@@ -570,7 +655,11 @@ def reach(
 ) -> np.ndarray:
     """Per dof (a boolean mask): may it move a task of level ``priority`` (it moves the
     task's effector, and the task recruits it)?  ``tasks``, ``dof_masks``: as in
-    :func:`level_gradient`."""
+    :func:`level_gradient`.
+
+    Returns:
+        ``(n_dofs,)`` booleans.
+    """
     sk = skeleton
     out = np.zeros(sk.n_dofs, dtype=bool)
     for task, mask in zip(tasks, dof_masks, strict=True):

@@ -22,7 +22,14 @@ def no_progress(
     errors: dict[int, float], previous: dict[int, float], tolerance: float, min_progress: float
 ) -> bool:
     """Whether every level not within ``tolerance`` improved its error norm by no more than
-    ``min_progress`` times what it was an iteration before (``previous``, by priority)."""
+    ``min_progress`` times what it was an iteration before (``previous``, by priority).
+
+    Args:
+        errors: Error norm per priority now.
+        previous: Error norm per priority an iteration before.
+        tolerance: Norm within which a level is met.
+        min_progress: Relative improvement an iteration must beat.
+    """
     return all(
         e <= tolerance or previous[p] - e <= min_progress * previous[p]
         for p, e in errors.items()
@@ -31,7 +38,13 @@ def no_progress(
 
 def pushed_off(errors: dict[int, float], previous: dict[int, float], tolerance: float) -> bool:
     """Whether a level within ``tolerance`` an iteration before (``previous``) is not now:
-    the lower levels' motion pushed it off, and the next iteration puts it back first."""
+    the lower levels' motion pushed it off, and the next iteration puts it back first.
+
+    Args:
+        errors: Error norm per priority now.
+        previous: Error norm per priority an iteration before.
+        tolerance: Norm within which a level is met.
+    """
     return any(previous[p] <= tolerance < e for p, e in errors.items())
 
 
