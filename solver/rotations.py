@@ -85,12 +85,25 @@ def left_jacobian(v: np.ndarray) -> np.ndarray:
 
     For ``R(t) = exp([v(t)]x)`` the angular velocity expressed in the frame ``R`` is applied
     in is ``omega = left_jacobian(v) @ dv/dt``.
+
+    Args:
+        v: Rotation vectors ``(..., 3)``, radians.
+
+    Returns:
+        ``(..., 3, 3)``.
     """
     return exp_map_and_jacobian(v)[1]
 
 
 def exp_map_and_jacobian(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`exp_map` and :func:`left_jacobian` together, sharing their work."""
+    """:func:`exp_map` and :func:`left_jacobian` together, sharing their work.
+
+    Args:
+        v: Rotation vectors ``(..., 3)``, radians.
+
+    Returns:
+        ``(rotations, left_jacobians)``, both ``(..., 3, 3)``.
+    """
     v = np.asarray(v, dtype=float)
     K, K2, theta = _hat_and_square(v)
     a, b, c = _coefficients(theta)
@@ -191,7 +204,14 @@ def log_maps(R: np.ndarray) -> np.ndarray:
 
 
 def reparametrize(v: np.ndarray) -> np.ndarray:
-    """The equivalent rotation vector of angle at most ``pi`` (Grassia's fix near 2 pi)."""
+    """The equivalent rotation vector of angle at most ``pi`` (Grassia's fix near 2 pi).
+
+    Args:
+        v: One rotation vector ``(3,)``, radians.
+
+    Returns:
+        ``v`` itself if its angle is at most ``pi``, else the same rotation, shorter ``(3,)``.
+    """
     v = np.asarray(v, dtype=float)
     theta = np.linalg.norm(v)
     if theta <= np.pi:
@@ -315,6 +335,14 @@ def swing_twist(R: np.ndarray, axis: np.ndarray = (0.0, 1.0, 0.0)) -> tuple[np.n
 
     Returns the swing rotation vector and the twist angle.  The split is unique except when
     the swing is a half turn.
+
+    Args:
+        R: The rotation ``(3, 3)``.
+        axis: The twist axis ``(3,)``, any non-zero length.
+
+    Returns:
+        ``(swing, twist)``: the swing rotation vector ``(3,)`` and the twist in ``[-pi, pi)``
+        radians.
     """
     axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     q = matrix_to_quaternion(R)

@@ -112,6 +112,7 @@ class AdoptedSpine:
     warnings: tuple[str, ...] = field(default=())
 
     def bone(self, name: str) -> AdoptedBone:
+        """The adopted bone called ``name`` (``StopIteration`` if none)."""
         return next(b for b in self.bones if b.name == name)
 
 
@@ -154,7 +155,15 @@ def _column(data: Mapping[str, Any]) -> tuple[float, float]:
 
 def assign_levels(joints: Sequence[float], level_heights: Mapping[str, float]) -> list[list[str]]:
     """The levels each joint (heights, increasing) stands for: each level to the nearest joint,
-    ties to the lower one."""
+    ties to the lower one.
+
+    Args:
+        joints: Joint heights, increasing (any unit shared with ``level_heights``).
+        level_heights: Level name to its height.
+
+    Returns:
+        Per joint, the names of the levels it stands for.
+    """
     out: list[list[str]] = [[] for _ in joints]
     for level in VERTEBRAE:
         h = level_heights[level]
@@ -166,7 +175,15 @@ def assign_levels(joints: Sequence[float], level_heights: Mapping[str, float]) -
 def left_null_rows(W: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, list[int]]:
     """A sparse basis (rows, unit norm) of ``{c : c @ W = 0}`` from the reduced row echelon
     form of ``W.T``: one row per non-pivot bone (returned too) and the pivot bones it depends
-    on."""
+    on.
+
+    Args:
+        W: ``(bones, regions)``.
+        tol: Pivot magnitude below which a column counts as dependent.
+
+    Returns:
+        ``(rows, free)``: ``(len(free), bones)`` unit rows and the non-pivot bone indices.
+    """
     A = np.array(W, dtype=float).T.copy()  # (regions, bones)
     m, n = A.shape
     pivots: list[int] = []
@@ -516,7 +533,18 @@ def limb_segment(name: str) -> str | None:
 def limb_mass(segment: str, head: Sequence[float], tail: Sequence[float], body_mass: float,
               data: Mapping[str, Any] | None = None) -> tuple[float, np.ndarray]:
     """A limb segment's estimated mass (de Leva fraction of ``body_mass``) and centre of mass
-    (armature space, along the bone from its head)."""
+    (armature space, along the bone from its head).
+
+    Args:
+        segment: A de Leva segment name (:func:`limb_segment`).
+        head: The bone's head ``(3,)``, armature space (metres).
+        tail: The bone's tail ``(3,)``, armature space (metres).
+        body_mass: Total body mass (kg).
+        data: The spine ranges data; None loads ``data/spine_ranges.toml``.
+
+    Returns:
+        ``(mass, com)``: kg and the centre of mass ``(3,)``.
+    """
     data = load_spine_ranges() if data is None else data
     seg = data["mass"]["segments"][segment]
     h, t = np.asarray(head, float), np.asarray(tail, float)

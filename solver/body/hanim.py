@@ -138,7 +138,14 @@ _MIRROR = np.diag([-1.0, 1.0, 1.0])  # world reflection x -> -x, and its local c
 
 def roll0_frame(direction: Sequence[float]) -> np.ndarray:
     """The rest frame of a Blender bone of roll 0 along ``direction``: the smallest rotation
-    taking +Y onto it (columns: local X, Y, Z in world)."""
+    taking +Y onto it (columns: local X, Y, Z in world).
+
+    Args:
+        direction: The bone's direction ``(3,)``, any non-zero length.
+
+    Returns:
+        The rotation ``(3, 3)``.
+    """
     n = np.asarray(direction, dtype=float)
     n = n / np.linalg.norm(n)
     c = n[1]
@@ -150,7 +157,14 @@ def roll0_frame(direction: Sequence[float]) -> np.ndarray:
 
 
 def mirror_frame(R: np.ndarray) -> np.ndarray:
-    """The right-side frame mirroring a left-side one (a rotation again, not a reflection)."""
+    """The right-side frame mirroring a left-side one (a rotation again, not a reflection).
+
+    Args:
+        R: The left-side frame ``(3, 3)``.
+
+    Returns:
+        The right-side frame ``(3, 3)``.
+    """
     return _MIRROR @ R @ _MIRROR
 
 
@@ -158,7 +172,16 @@ def mirror_limits(
     kind: JointType, lower: tuple[float, ...], upper: tuple[float, ...]
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Limits of the mirror joint: a ball's ry and rz change sign, a revolute keeps its own
-    (its axis is mirrored instead, see :func:`mirror_axis`)."""
+    (its axis is mirrored instead, see :func:`mirror_axis`).
+
+    Args:
+        kind: The joint type.
+        lower: The left joint's lower limits per dof (radians).
+        upper: The left joint's upper limits per dof (radians).
+
+    Returns:
+        ``(lower, upper)`` of the mirror joint.
+    """
     if kind is not JointType.BALL:
         return lower, upper
     lo = (lower[0], -upper[1], -upper[2])
@@ -222,12 +245,21 @@ class MassBand:
         self.pieces: list[tuple[float, float, float]] = []  # (z0, z1, mass)
 
     def add(self, z0: float, z1: float, mass: float) -> None:
+        """Spread ``mass`` (kg) evenly over heights ``z0`` to ``z1`` (ignored if empty)."""
         if z1 > z0 and mass > 0:
             self.pieces.append((z0, z1, mass))
 
     def share(self, a: float, b: float) -> tuple[float, float]:
         """Mass and centroid height of the part between heights ``a`` and ``b`` (the middle of
-        the interval where it holds no mass)."""
+        the interval where it holds no mass).
+
+        Args:
+            a: Lower height (metres).
+            b: Upper height (metres).
+
+        Returns:
+            ``(mass, height)``: kg and metres.
+        """
         total, moment = 0.0, 0.0
         for z0, z1, m in self.pieces:
             lo, hi = max(a, z0), min(b, z1)
@@ -253,6 +285,9 @@ def build_humanoid(
     standing height (m), ``mass`` the total body mass (kg): the isolated spine keeps the masses
     its segments have in the full body.  ``data`` defaults to ``data/spine_ranges.toml``,
     ``limits`` to ``data/body_limits.toml``.
+
+    Returns:
+        The :class:`Humanoid`: skeleton, regions, bone lengths, sites and height.
     """
     if body not in ("full", "spine"):
         raise ValueError(f"body must be one of 'full', 'spine'; got {body!r}")

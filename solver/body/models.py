@@ -74,6 +74,9 @@ def build_model(
     ``cross_coupling`` adds the cervical torsion / lateral bending coupling (coupled spines).
     ``data`` replaces ``data/spine_ranges.toml`` (e.g. a loaded copy with a changed range),
     ``limits`` replaces ``data/body_limits.toml`` (the limb limits).
+
+    Returns:
+        The :class:`Model`: the skeleton with its coupling constraints, regions and sites.
     """
     if spine not in SPINES:
         raise ValueError(f"spine must be one of {', '.join(SPINES)}; got {spine!r}")

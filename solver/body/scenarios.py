@@ -71,7 +71,15 @@ PERIODIC_DAMPING = 0.1
 
 def isolated(model: Model, **options) -> Scenario:
     """Fig. 4-6: the spine alone; the head's orientation (high priority) against a
-    conflicting position of the head (low priority)."""
+    conflicting position of the head (low priority).
+
+    Args:
+        model: The model (the scenario asks for the head site and ``skullbase``).
+        **options: Passed to the :class:`Solver`.
+
+    Returns:
+        The :class:`Scenario` (no moving goals).
+    """
     options.setdefault("damping", ISOLATED_DAMPING)
     sk = model.skeleton
     q0 = sk.zero()
@@ -106,7 +114,15 @@ def balance(model: Model, **options) -> Scenario:
     The reaches are a little beyond what the body can do (as the paper's, whose coupled spine
     does not meet every goal): with goals that every spine meets exactly, the uncoupled
     spine's minimum-norm solution twists all its vertebrae the same way and the experiment
-    would show nothing (docs/experiments.md)."""
+    would show nothing (docs/experiments.md).
+
+    Args:
+        model: A full-body model.
+        **options: Passed to the :class:`Solver`.
+
+    Returns:
+        The :class:`Scenario` (no moving goals).
+    """
     options.setdefault("damping", BALANCE_DAMPING)
     sk = model.skeleton
     q0 = sk.zero()
@@ -132,7 +148,17 @@ def balance(model: Model, **options) -> Scenario:
 
 
 def figure_eight(phase: float, centre: np.ndarray, size: float, plane=(0, 2)) -> np.ndarray:
-    """A point on a figure-eight (a Gerono lemniscate) of width ``size`` in a world plane."""
+    """A point on a figure-eight (a Gerono lemniscate) of width ``size`` in a world plane.
+
+    Args:
+        phase: Place along the eight, 1 a whole turn.
+        centre: The eight's centre ``(3,)``, metres.
+        size: Its width, metres (its height is half that).
+        plane: The two world axes of its plane (width first).
+
+    Returns:
+        The point ``(3,)``, metres.
+    """
     t = 2.0 * np.pi * phase
     out = np.array(centre, dtype=float)
     out[plane[0]] += 0.5 * size * np.sin(t)
@@ -158,7 +184,11 @@ def periodic(model: Model, *, size: float = EIGHT_SIZE, **options) -> Scenario:
     ``size``: the eight's width, metres for a 1.75 m body (its height is half that).  The
     bar translates without turning: both hands follow the same eight, a bar's length apart.
     ``options`` go to the :class:`Solver` (``damping``, ``posture``, ...); no posture task
-    unless given (the paper's set-up has none)."""
+    unless given (the paper's set-up has none).
+
+    Returns:
+        The :class:`Scenario`; its ``set_phase`` moves the bar's goals to a phase (1 a turn).
+    """
     if not (np.isfinite(size) and size > 0):
         raise ValueError(f"size must be a finite width > 0 (m at 1.75 m), got {size!r}")
     options.setdefault("damping", PERIODIC_DAMPING)
@@ -194,6 +224,14 @@ def _position(model: Model, site: str, goal: np.ndarray, priority: int) -> Posit
 
 
 def balance_solver(model: Model, **options) -> tuple[Solver, np.ndarray]:
-    """The balance scenario's solver and start (the benchmark's workload)."""
+    """The balance scenario's solver and start (the benchmark's workload).
+
+    Args:
+        model: A full-body model.
+        **options: Passed to the :class:`Solver`.
+
+    Returns:
+        ``(solver, q0)``: the solver and the start ``(n_dofs,)``.
+    """
     scenario = balance(model, **options)
     return scenario.solver, scenario.q0

@@ -64,7 +64,14 @@ BOUNDARIES = (("lumbar", "thoracic"), ("thoracic", "cervical"))
 
 
 def level_groups(vertebrae: Sequence[str]) -> dict[str, tuple[str, ...]]:
-    """The levels each present vertebra stands for (all 24 levels are given out)."""
+    """The levels each present vertebra stands for (all 24 levels are given out).
+
+    Args:
+        vertebrae: The present vertebrae's names.
+
+    Returns:
+        Vertebra name to the level names it stands for.
+    """
     chain = spine_chain(vertebrae)
     groups: dict[str, tuple[str, ...]] = {}
     start = 0
@@ -81,7 +88,15 @@ def twist_groups(
     groups: Mapping[str, tuple[str, ...]], twists: Mapping[str, Sequence[str]]
 ) -> dict[str, tuple[str, ...]]:
     """The levels whose torsion each twist stands for: each present vertebra's levels go to the
-    nearest twist of its region (ties to the lower one)."""
+    nearest twist of its region (ties to the lower one).
+
+    Args:
+        groups: Vertebra name to its levels (:func:`level_groups`).
+        twists: Region name to the names of the vertebrae that carry a twist there.
+
+    Returns:
+        Twist vertebra name to the levels whose torsion it stands for.
+    """
     out: dict[str, tuple[str, ...]] = {}
     for region in SPINE_REGIONS:
         chosen = list(twists.get(region, ()))
@@ -146,7 +161,17 @@ def coupling_counts(
     inequalities: Sequence[LinearInequality],
     n_vertebrae: int,
 ) -> dict[str, int]:
-    """``free`` is the spine dofs minus the rank of the equalities."""
+    """``free`` is the spine dofs minus the rank of the equalities.
+
+    Args:
+        dof_names: The spine's dof names.
+        equalities: The coupling equalities (coefficients by dof name).
+        inequalities: The coupling inequalities.
+        n_vertebrae: The number of vertebrae (3 uncoupled dofs each).
+
+    Returns:
+        ``dofs``, ``equalities``, ``inequalities``, ``free`` and ``uncoupled`` counts.
+    """
     index = {d: k for k, d in enumerate(dof_names)}
     C = np.zeros((len(equalities), len(dof_names)))
     for i, eq in enumerate(equalities):
@@ -215,6 +240,9 @@ def build_spine(
     C2-C3 and below to the lateral bending of those levels (same side, paper 4.2); the twist
     standing for C1-C2 stays free.  These equalities replace the cervical twist-twist ones, so
     the counts do not change.
+
+    Returns:
+        The :class:`SpineModel`; an unknown ``name`` raises ``ValueError``.
     """
     if name not in SPINES:
         raise ValueError(f"spine must be one of {', '.join(SPINES)}; got {name!r}")
