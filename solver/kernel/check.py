@@ -33,6 +33,8 @@ def sample_skeleton() -> Skeleton:
 
 
 def sample_tasks(skeleton: Skeleton, q: np.ndarray) -> list:
+    """A position, an orientation and a centre-of-mass task on :func:`sample_skeleton`, their
+    goals off the pose ``q`` ``(n_dofs,)``: every task kind the kernel evaluates."""
     kin = skeleton.forward(q)
     tip = skeleton.index["tip"]
     return [

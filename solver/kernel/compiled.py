@@ -145,7 +145,16 @@ class CompiledSkeleton:
         return x, jac
 
     def pack_tasks(self, tasks: Sequence[Task]) -> tuple[np.ndarray, np.ndarray, int]:
-        """The tasks' spec arrays for ``cs_tasks`` and their total rows."""
+        """The tasks' spec arrays for ``cs_tasks`` and their total rows.
+
+        Args:
+            tasks: Position, orientation and centre-of-mass tasks (another kind raises
+                ``TypeError``).
+
+        Returns:
+            ``(ints, doubles, rows)``: ``(tasks, TASK_INTS)`` int32 and ``(tasks, TASK_DOUBLES)``
+            specs, and the rows of the stacked error.
+        """
         ints = np.zeros((len(tasks), TASK_INTS), dtype=np.int32)
         doubles = np.zeros((len(tasks), TASK_DOUBLES))
         index = self.skeleton.index

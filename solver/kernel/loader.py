@@ -32,7 +32,12 @@ SUFFIXES = {
 
 
 def platform_tag(system: str | None = None, machine: str | None = None) -> str | None:
-    """Blender's name of this platform (``linux-x64``, ``macos-arm64``, ...), or ``None``."""
+    """Blender's name of this platform (``linux-x64``, ``macos-arm64``, ...), or ``None``.
+
+    Args:
+        system: A ``sys.platform`` value; None: this machine's.
+        machine: A ``platform.machine()`` value; None: this machine's.
+    """
     system = sys.platform if system is None else system
     machine = (platform.machine() if machine is None else machine).lower()
     os_name = {"linux": "linux", "win32": "windows", "darwin": "macos"}.get(system)

@@ -26,7 +26,14 @@ class StepError(RuntimeError):
 
 
 def step_work(n: int, r: int, m: int, rows: int) -> int:
-    """Doubles of scratch memory that always suffice (``CS_STEP_WORK`` in ``kernel.h``)."""
+    """Doubles of scratch memory that always suffice (``CS_STEP_WORK`` in ``kernel.h``).
+
+    Args:
+        n: Dofs (rows of the equalities' null-space basis).
+        r: Reduced coordinates (its columns).
+        m: Hard inequality rows.
+        rows: Task rows over every level.
+    """
     return (7 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + m * n + 100 * (m + r + n)
             + 65536)
 
