@@ -77,7 +77,11 @@ class RigInputs:
 
 
 def foreach_array(collection, attr: str, n: int, width: int, dtype=np.float32) -> np.ndarray:
-    """``collection``'s ``attr`` of its ``n`` items (``width`` values each) in one flat array."""
+    """``collection``'s ``attr`` of its ``n`` items (``width`` values each) in one flat array.
+
+    Returns:
+        ``(n * width,)`` of ``dtype``.
+    """
     buf = np.empty(n * width, dtype=dtype)
     collection.foreach_get(attr, buf)
     return buf
@@ -180,7 +184,15 @@ def world_up(obj) -> tuple[float, float, float]:
 def planted_bones(inputs: RigInputs, up=(0.0, 0.0, 1.0)) -> tuple[str, ...]:
     """The rig's feet: the bones without children whose rest head or tail lies on the ground
     (within :data:`GROUND` of its height of the lowest point along ``up``, armature space),
-    if its rest pose stands (:data:`STANDING`); none otherwise."""
+    if its rest pose stands (:data:`STANDING`); none otherwise.
+
+    Args:
+        inputs: The rig's bones.
+        up: The world's up in armature space (:func:`world_up`).
+
+    Returns:
+        The feet's bone names; empty if the rest pose does not stand.
+    """
     n = len(inputs.names)
     if not n:
         return ()
@@ -232,7 +244,14 @@ class RigModel:
 
 
 def nearest_rotations(matrices: np.ndarray) -> np.ndarray:
-    """The nearest rotations to (float32-rounded) bone rest matrices."""
+    """The nearest rotations to (float32-rounded) bone rest matrices.
+
+    Args:
+        matrices: ``(..., 3, 3)``.
+
+    Returns:
+        Rotations ``(..., 3, 3)``.
+    """
     U, _, Vt = np.linalg.svd(matrices)
     return U @ Vt
 
@@ -332,7 +351,11 @@ def _constraints(skeleton, chans, inputs: tuple[Coupling, ...], problems: list[s
 def rig_model(inputs: RigInputs, unit: float = 1.0, up=(0.0, 0.0, 1.0)) -> RigModel:
     """The solver's view of an armature, its lengths times :func:`solver_unit` (``unit``: the
     world length of one armature unit, :func:`armature_unit`; ``up``: :func:`world_up`);
-    ``SkeletonError`` (naming the bone) if its bones cannot form a skeleton at all."""
+    ``SkeletonError`` (naming the bone) if its bones cannot form a skeleton at all.
+
+    Returns:
+        The :class:`RigModel`.
+    """
     if not (math.isfinite(unit) and unit > 0.0):
         raise ValueError(f"unit must be a positive number, got {unit!r}")
     to_solver = solver_unit(inputs)
@@ -384,7 +407,14 @@ class TaskInput:
 
 
 def task_inputs(settings) -> tuple[tuple[TaskInput, ...], list[str]]:
-    """The enabled tasks with a goal, each under a unique name; problems for the others."""
+    """The enabled tasks with a goal, each under a unique name; problems for the others.
+
+    Args:
+        settings: The armature's add-on settings (its task list).
+
+    Returns:
+        ``(tasks, problems)``: the task inputs and a message per task left out.
+    """
     out, problems, seen = [], [], set()
     for i, t in enumerate(settings.tasks):
         name = t.name or f"task {i + 1}"
@@ -460,7 +490,12 @@ def _recruited(rig: RigModel, t: TaskInput, with_coupling: bool,
 def planted_goal_bones(tasks, whole_body: bool) -> set[str] | None:
     """:func:`build_task`'s ``planted`` for these task inputs: None (the whole body follows)
     with Whole Body Follows on or with a centre-of-mass goal recruiting from the root (it
-    moves the root: its feet follow unless goals hold them), else every goal's bone."""
+    moves the root: its feet follow unless goals hold them), else every goal's bone.
+
+    Args:
+        tasks: The task inputs (:func:`task_inputs`).
+        whole_body: Whether Whole Body Follows is on.
+    """
     if whole_body or any(t.kind == "COM" and not t.recruit_root for t in tasks):
         return None
     return {t.bone for t in tasks if t.kind != "COM"}

@@ -208,7 +208,15 @@ def own_modifiers(fcurve) -> list:
 def can_cycle(bag, data_path: str, index: int, start: float, end: float) -> bool:
     """Whether a channel can be written as a repeated cycle over ``start..end``: it has no key
     outside that range and no modifier of the user's (a Cycles modifier repeats every key of
-    its curve and must come first)."""
+    its curve and must come first).
+
+    Args:
+        bag: The channelbag, or None (no channels: any can cycle).
+        data_path: The f-curve data path.
+        index: The array index of the channel.
+        start: First frame of the cycle.
+        end: Last frame of the cycle.
+    """
     fcurve = bag.fcurves.find(data_path, index=index) if bag is not None else None
     if fcurve is None:
         return True
@@ -265,6 +273,13 @@ def write_channels(obj: bpy.types.Object, frames: Sequence[float], channels: Ite
     Existing keys of those channels inside ``span`` (default ``[min(frames), max(frames)]``)
     are replaced, and the modifiers an earlier cycle bake added are removed; keys outside that
     range, and every other channel, are left as they were.
+
+    Args:
+        obj: The object whose action is written (created if missing).
+        frames: The frames keyed, one per value of each channel.
+        channels: The channels to key.
+        interpolation: Blender's keyframe interpolation for the new keys.
+        span: The frame range whose keys are replaced; None: that of ``frames``.
     """
     frames = _check_frames(frames)
     start, end = span if span is not None else (float(frames[0]), float(frames[-1]))
@@ -295,6 +310,13 @@ def continuous_quaternions(quats: np.ndarray, previous: np.ndarray | None = None
 
     Each quaternion is negated when its dot product with the (already fixed) previous one is
     negative; ``previous`` is the quaternion before the first one, if any.
+
+    Args:
+        quats: ``(frames, 4)``.
+        previous: ``(4,)``, or None.
+
+    Returns:
+        A copy ``(frames, 4)``.
     """
     q = np.array(quats, dtype=float)
     if len(q) == 0:
@@ -308,7 +330,17 @@ def continuous_quaternions(quats: np.ndarray, previous: np.ndarray | None = None
 
 
 def value_before(bag, data_path: str, width: int, frame: float) -> np.ndarray | None:
-    """The keyed value of a vector property at its last key before ``frame``, if any."""
+    """The keyed value of a vector property at its last key before ``frame``, if any.
+
+    Args:
+        bag: The channelbag, or None.
+        data_path: The property's data path.
+        width: Its number of components.
+        frame: The frame the key must lie before.
+
+    Returns:
+        ``(width,)``, or None if some component has no key before ``frame``.
+    """
     if bag is None:
         return None
     out = np.empty(width)
@@ -422,6 +454,7 @@ class KeySnapshot:
 
     @classmethod
     def capture(cls, obj: bpy.types.Object) -> KeySnapshot:
+        """Record ``obj``'s action, slot and channels (keys, modifiers) for :meth:`restore`."""
         ad = obj.animation_data
         action = ad.action if ad is not None else None
         snap = cls(
@@ -526,7 +559,14 @@ def assign_keeping(obj: bpy.types.Object, action: bpy.types.Action) -> None:
 def assign_back(obj: bpy.types.Object, original: str | None, slot_handle: int | None,
                 fake_user: bool) -> None:
     """Undo :func:`assign_copy`: the original action (by name) and slot back, the copy
-    removed."""
+    removed.
+
+    Args:
+        obj: The object.
+        original: Name of the action it had, or None for none.
+        slot_handle: Handle of the slot it had, or None.
+        fake_user: Whether the original had a fake user before (restored as it was).
+    """
     ad = obj.animation_data
     made = ad.action if ad is not None else None
     if ad is not None:
