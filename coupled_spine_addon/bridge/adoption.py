@@ -163,7 +163,16 @@ def _rest(bone) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def detect_facing(arm, up: np.ndarray) -> tuple[np.ndarray, str]:
-    """The character's facing in armature space, from its foot bones (deforming ones first)."""
+    """The character's facing in armature space, from its foot bones (deforming ones first).
+
+    Args:
+        arm: The armature data.
+        up: The world's up in armature space ``(3,)``.
+
+    Returns:
+        ``(facing, note)``: a unit vector ``(3,)`` (``-Y`` without foot bones) and how it was
+        found.
+    """
     feet = [b for b in arm.bones if re.search(r"(?i)foot|toe", b.name)]
     for group in ([b for b in feet if b.use_deform], feet):
         if not group:
@@ -176,7 +185,14 @@ def detect_facing(arm, up: np.ndarray) -> tuple[np.ndarray, str]:
 
 
 def describe(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0):
-    """What adopting ``chain`` writes: ``(adopted spine, facing vector, facing note)``."""
+    """What adopting ``chain`` writes: ``(adopted spine, facing vector, facing note)``.
+
+    Args:
+        obj: The armature object.
+        chain: The spine chain (:func:`find_chain`).
+        facing: ``"AUTO"`` (from the feet), ``"NEG_Y"``, ``"POS_Y"``, ``"NEG_X"`` or ``"POS_X"``.
+        body_mass: The character's mass (kg), shared out over the segments.
+    """
     bones = obj.data.bones
     pelvis, _, _ = _rest(bones[chain.root])
     head_pos, head_R, head_tail = _rest(bones[chain.head])
@@ -289,7 +305,18 @@ def adopt(obj, chain: Chain, facing: str = "AUTO", body_mass: float = 75.0,
     """Write the coupled spine of ``chain`` onto ``obj``; notes for the user.  Raises
     ``AdoptionError`` (and changes nothing) if it cannot, :class:`VisibleChangeError` (and changes
     nothing) if adopting would move any bone of the evaluated pose, unless
-    ``allow_visible_changes`` (then the notes say what moved)."""
+    ``allow_visible_changes`` (then the notes say what moved).
+
+    Args:
+        obj: The armature object.
+        chain: The spine chain (:func:`find_chain`).
+        facing: ``"AUTO"`` (from the feet), ``"NEG_Y"``, ``"POS_Y"``, ``"NEG_X"`` or ``"POS_X"``.
+        body_mass: The character's mass (kg).
+        allow_visible_changes: Adopt even if the evaluated pose would move.
+
+    Returns:
+        Notes for the user.
+    """
     arm = obj.data
     if RECORD in obj:
         raise AdoptionError(f"{obj.name!r} is already adopted: clear it first")
@@ -375,6 +402,7 @@ def _write(obj, chain: Chain, adopted, others: list[str]) -> None:
 
 
 def is_adopted(obj) -> bool:
+    """Whether ``obj`` is an armature a coupled spine was adopted onto."""
     return obj is not None and obj.type == "ARMATURE" and RECORD in obj
 
 

@@ -87,7 +87,14 @@ def joint_layout(bone: str, kind: BoneKind) -> list[tuple[str, JointType]]:
 
 
 def principal_axis(direction: np.ndarray) -> tuple[int, float]:
-    """The local axis a dof direction is closest to, and the sign along it."""
+    """The local axis a dof direction is closest to, and the sign along it.
+
+    Args:
+        direction: The dof's direction ``(3,)`` in the bone's frame.
+
+    Returns:
+        ``(axis, sign)``: 0, 1 or 2 for X, Y, Z, and 1.0 or -1.0.
+    """
     k = int(np.argmax(np.abs(direction)))
     return k, (1.0 if direction[k] >= 0 else -1.0)
 
@@ -110,7 +117,16 @@ def channel_map(skeleton: Skeleton) -> dict[tuple[str, int], Channel]:
 
 
 def to_blender_limits(lower: float, upper: float, sign: float) -> tuple[float, float]:
-    """Dof bounds as bounds on the rotation about the axis (``sign`` flips and swaps them)."""
+    """Dof bounds as bounds on the rotation about the axis (``sign`` flips and swaps them).
+
+    Args:
+        lower: The dof's lower bound (radians).
+        upper: The dof's upper bound (radians).
+        sign: The channel's sign (:class:`Channel`).
+
+    Returns:
+        ``(min, max)`` of the rotation about the axis, radians.
+    """
     return (lower, upper) if sign > 0 else (-upper, -lower)
 
 

@@ -15,7 +15,13 @@ HUGE = 1e9  #: beyond this (armature units) a goal coordinate is taken as bad in
 
 
 def goal_problem(settings, index: int, scene) -> str | None:
-    """Why task ``index``'s goal object cannot be read (None: it can)."""
+    """Why task ``index``'s goal object cannot be read (None: it can).
+
+    Args:
+        settings: The armature's add-on settings.
+        index: Index of the task in the settings' task list.
+        scene: The scene the goal object must be in; None checks only that it is linked.
+    """
     t = settings.tasks[index]
     target = t.target
     if target is None:
@@ -166,6 +172,16 @@ def read_goals(obj, depsgraph, names: dict[str, int],
     ``names`` maps task names to their index in the settings' task list; ``unit``: the rig's
     :attr:`~.description.RigModel.to_solver`, which positions in armature units are
     multiplied by.
+
+    Args:
+        obj: The armature object.
+        depsgraph: The evaluated depsgraph the goal objects are read from.
+        names: Task name to its index in the task list.
+        unit: Solver lengths per armature unit.
+
+    Returns:
+        ``(goals, problems)``: positions ``(3,)`` in solver lengths and rotations ``(3, 3)``,
+        and a message per goal left out.
     """
     arm_world = obj.evaluated_get(depsgraph).matrix_world
     goals, problems = {}, []

@@ -33,7 +33,17 @@ def pose_fingerprint(obj) -> bytes:
 
 def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     """The configuration of the current pose (bones of another kind are read as they can);
-    ``bones``: read only these, the others' dofs are zero."""
+    ``bones``: read only these, the others' dofs are zero.
+
+    Args:
+        obj: The armature object.
+        rig: Its solver model (:func:`~.description.read_rig`).
+        bones: Names of the bones to read, or None for every one.
+
+    Returns:
+        ``q`` ``(n_dofs,)``: radians, translations in solver lengths; non-finite values read
+        as zero.
+    """
     pose = obj.pose.bones
     moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
     basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
