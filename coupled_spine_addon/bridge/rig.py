@@ -243,6 +243,16 @@ def build(context, spec: RigSpec, name: str = "Humanoid", location=(0.0, 0.0, 0.
     """Create the armature object of ``spec`` in the active collection and make it active.
 
     On any error, whatever was created is removed again and the error is raised.
+
+    Args:
+        context: Blender's context (its collection receives the object).
+        spec: What the armature holds (:func:`describe`).
+        name: The object's name.
+        location: Its world location ``(3,)``, metres.
+        label: The model name stored in the armature's Coupled Spine settings.
+
+    Returns:
+        The armature object.
     """
     if context.view_layer.objects.active is not None and context.mode != "OBJECT":
         bpy.ops.object.mode_set(mode="OBJECT")
@@ -273,6 +283,14 @@ def build(context, spec: RigSpec, name: str = "Humanoid", location=(0.0, 0.0, 0.
 
 
 def build_rig(context, model, name: str = "Humanoid", location=(0.0, 0.0, 0.0), label=""):
-    """``describe`` then ``build``: returns ``(object, warnings)``."""
+    """``describe`` then ``build``: returns ``(object, warnings)``.
+
+    Args:
+        context: Blender's context.
+        model: A ``solver.body.models.Model``.
+        name: The object's name.
+        location: Its world location ``(3,)``, metres.
+        label: As in :func:`build`.
+    """
     spec = describe(model)
     return build(context, spec, name, location, label), spec.warnings

@@ -404,7 +404,14 @@ class Baker:
             track.show(obj, self.k - 1)
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> BakeReport:
-        """Step to the end then :meth:`finish`; :meth:`cancel` on any error."""
+        """Step to the end then :meth:`finish`; :meth:`cancel` on any error.
+
+        Args:
+            progress: Called with ``(frames solved, frames)`` as the bake goes; None: silent.
+
+        Returns:
+            The bake's report.
+        """
         try:
             while not self.step():
                 if progress is not None:
@@ -579,7 +586,15 @@ def _as_quaternions(values: np.ndarray, prop: str, mode: str) -> np.ndarray:
 
 def check_bakeable(obj, scene) -> list[str]:
     """Raise :class:`BakeError` (one line) if ``obj`` cannot be baked in ``scene``; else the
-    tasks a bake skips (a deleted or missing goal), one line each."""
+    tasks a bake skips (a deleted or missing goal), one line each.
+
+    Args:
+        obj: The armature object.
+        scene: The scene the bake runs in.
+
+    Returns:
+        One line per task a bake skips (empty if none).
+    """
     if obj is None or obj.type != "ARMATURE":
         raise BakeError(f"{getattr(obj, 'name', obj)!r} is not an armature")
     if obj.name not in scene.objects:
@@ -614,5 +629,18 @@ def bake(
     progress: Callable[[int, int], None] | None = None,
     **options,
 ) -> BakeReport:
-    """Bake ``armatures`` over ``start..end`` to the end; see :class:`Baker`."""
+    """Bake ``armatures`` over ``start..end`` to the end; see :class:`Baker`.
+
+    Args:
+        scene: The scene whose frames are baked.
+        armatures: The armature objects.
+        start: First frame.
+        end: Last frame (inclusive).
+        period: Frames per cycle of the goals; None: that of the periodic goals, if any.
+        progress: Called with ``(frames solved, frames)``; None: silent.
+        **options: The other arguments of :class:`Baker`.
+
+    Returns:
+        The bake's report.
+    """
     return Baker(scene, armatures, start, end, period=period, **options).run(progress)
