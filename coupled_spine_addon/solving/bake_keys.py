@@ -44,7 +44,15 @@ def _normalized(q: np.ndarray) -> np.ndarray:
 
 def angle_errors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The rotation angle (radians) between quaternions ``a`` and ``b`` (``w x y z`` last, any
-    length: they are normalized)."""
+    length: they are normalized).
+
+    Args:
+        a: Quaternions ``(..., 4)``.
+        b: Quaternions ``(..., 4)``, broadcastable with ``a``.
+
+    Returns:
+        ``(...)`` angles in ``[0, pi]``.
+    """
     dot = np.abs(np.einsum("...i,...i->...", _normalized(a), _normalized(b)))
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
@@ -71,6 +79,9 @@ def kept_keys(tracks: list[tuple[str, np.ndarray]], angle: float) -> np.ndarray:
     within ``angle`` radians, locations within :data:`LOCATION_TOLERANCE`; axis-angle
     rotations keep every frame.  Greedy: from each kept frame, the farthest next one that keeps
     every frame in between within the bounds.
+
+    Returns:
+        The kept frame indices, increasing (the first and last always).
     """
     n = len(tracks[0][1]) if tracks else 0
     if n <= 2:

@@ -167,6 +167,15 @@ def cycle_drift(
 
     Cycle ``c``'s drift is the RMS over its frames of ``|q[c*period + i] - q[i]|`` (only the
     dofs in ``mask``); also returns the largest such distance per cycle.
+
+    Args:
+        q: ``(frames, n_dofs)``, radians.
+        period: Frames per cycle.
+        mask: ``(n_dofs,)`` booleans: the dofs measured; None: all.
+
+    Returns:
+        ``(drift, largest)``: one value per whole cycle each (the first cycle's 0); empty
+        without a whole cycle.
     """
     per = _whole_cycles(q, period, mask)
     if per is None:
@@ -180,6 +189,14 @@ def cycle_change(q: np.ndarray, period: int, mask: np.ndarray | None = None) -> 
 
     Near zero once the motion repeats itself (a periodic orbit); stays positive while the
     posture keeps wandering.
+
+    Args:
+        q: ``(frames, n_dofs)``, radians.
+        period: Frames per cycle.
+        mask: ``(n_dofs,)`` booleans: the dofs measured; None: all.
+
+    Returns:
+        One value per whole cycle; empty without one.
     """
     per = _whole_cycles(q, period, mask)
     if per is None:

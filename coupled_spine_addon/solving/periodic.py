@@ -43,6 +43,14 @@ def path_offsets(shape: str, plane: str, size: float, period: float, phase: floa
 
     ``size`` is the path's width along the plane's first axis; ``phase`` is the frame at which
     the path starts (the crossing point of a figure-eight, the first-axis extreme of a circle).
+
+    Args:
+        shape: ``"FIGURE_EIGHT"`` or ``"CIRCLE"`` (:data:`SHAPES`).
+        plane: ``"XZ"``, ``"YZ"`` or ``"XY"`` (:data:`PLANES`).
+        size: Width (Blender units).
+        period: Frames per turn.
+        phase: The start frame.
+        frames: The frames ``(k,)``.
     """
     t = 2.0 * math.pi * (np.asarray(frames, dtype=float) - phase) / period
     half = 0.5 * size
@@ -60,7 +68,15 @@ def path_offsets(shape: str, plane: str, size: float, period: float, phase: floa
 
 def path_expressions(shape: str, plane: str, size: float, period: float,
                      phase: float) -> list[str | None]:
-    """The driver expression of each ``delta_location`` axis (``None``: the axis stays still)."""
+    """The driver expression of each ``delta_location`` axis (``None``: the axis stays still).
+
+    Args:
+        shape: As in :func:`path_offsets`.
+        plane: As in :func:`path_offsets`.
+        size: As in :func:`path_offsets`.
+        period: As in :func:`path_offsets`.
+        phase: As in :func:`path_offsets`.
+    """
     if period <= 0:
         raise ValueError("period must be positive")
     t = f"2*pi*(frame-{_num(phase)})/{_num(period)}"
