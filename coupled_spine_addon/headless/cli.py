@@ -211,6 +211,7 @@ def check_bake_args(args, files: list[str | None]) -> None:
 
 
 def cmd_bake(args, launcher: str) -> int:
+    """The ``bake`` command: bake the files of ``args``; returns the exit status."""
     files = _files(args, launcher)
     check_bake_args(args, files)
     if args.output_dir:
@@ -318,6 +319,7 @@ def _bake_in_processes(files: list[str], args, launcher: str) -> int:
 
 
 def cmd_solve(args, launcher: str) -> int:
+    """The ``solve`` command: solve the files of ``args``; returns the exit status."""
     if isinstance(args.files, str):
         args.files = [args.files]
     files = _files(args, launcher)
@@ -365,6 +367,7 @@ def cmd_solve(args, launcher: str) -> int:
 
 
 def cmd_demo(args, launcher: str) -> int:
+    """The ``demo`` command (:func:`.demo.run`); returns the exit status."""
     if args.cycles < 1:
         raise CliError("--cycles must be at least 1", EXIT_USAGE)
     if args.period < 4:
@@ -383,6 +386,7 @@ def cmd_demo(args, launcher: str) -> int:
 
 
 def cmd_farm(args, launcher: str) -> int:
+    """The ``farm`` command (:func:`.farm.run`); returns the exit status."""
     return farm.run(args, launcher)
 
 

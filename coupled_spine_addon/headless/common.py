@@ -43,6 +43,7 @@ class CliError(Exception):
 
 
 def one_line(exc: BaseException) -> str:
+    """``exc``'s message on one line (``Error:`` dropped; its type's name if empty)."""
     text = " ".join(str(exc).split())
     return text.removeprefix("Error: ") or type(exc).__name__
 
@@ -283,7 +284,16 @@ def open_blend(path: str) -> None:
 
 def find_armatures(scene, names: list[str] | None, what: str) -> list:
     """The armatures ``names`` of ``scene`` (default: every one with goals); ``what`` names the
-    file in the error."""
+    file in the error.
+
+    Args:
+        scene: The scene searched.
+        names: Armature object names, or None for every armature with Coupled Spine goals.
+        what: The file, as the error message names it.
+
+    Returns:
+        The armature objects; :class:`CliError` if a name is not one, or none has goals.
+    """
     if names:
         out = []
         for name in names:
@@ -325,7 +335,17 @@ def check_key_options(args) -> None:
 
 def bake_command(path: str, args, launcher: str, target: str | None) -> list[str]:
     """The command line baking ``path`` alone with the bake options of ``args`` (into ``target``
-    if given), for a child process or a farm task."""
+    if given), for a child process or a farm task.
+
+    Args:
+        path: The .blend file baked.
+        args: The parsed bake options.
+        launcher: :data:`MODULE` (``python -m``) or :data:`BLENDER` (``blender -b``).
+        target: Where the baked file is written (``--output``); None: no ``--output``.
+
+    Returns:
+        The command line, one argument per item.
+    """
     common = []
     for flag, value in (("--start", args.start), ("--end", args.end),
                         ("--period", args.period or None),

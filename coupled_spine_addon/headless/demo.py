@@ -73,7 +73,19 @@ def spine_bones(obj) -> set[str]:
 def build_humanoid(label: str, spine: str, x: float, *, size: float, period: int,
                    iterations: int = ITERATIONS):
     """One humanoid with its goals (feet, centre of mass, hands on a figure-eight) and the
-    grid's solver settings (``iterations`` a frame)."""
+    grid's solver settings (``iterations`` a frame).
+
+    Args:
+        label: The armature object's name.
+        spine: The Add Humanoid operator's ``spine`` value.
+        x: Its place along the world X axis, metres.
+        size: The figure-eight's width, metres.
+        period: Frames per cycle of the figure-eight.
+        iterations: Solver iterations per frame.
+
+    Returns:
+        The armature object.
+    """
     scene = bpy.context.scene
     scene.cursor.location = (x, 0.0, 0.0)
     _run(bpy.ops.coupled_spine.add_humanoid, spine=spine, body="FULL", live=False)
