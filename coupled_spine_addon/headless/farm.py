@@ -231,6 +231,16 @@ def bake_job(files: list[Path], output_dir: Path, args,
 
     ``armatures`` (file -> armature names) makes one task per armature; without it, one task
     per file.  ``args`` holds the bake options (as :func:`.common.bake_command` reads them).
+
+    Args:
+        files: The .blend files baked.
+        output_dir: The folder the parts and final files are written to.
+        args: The parsed bake options.
+        armatures: File to the names of its armatures, or None for one task per file.
+
+    Returns:
+        ``(template, manifest)``: the OpenJD job template and the manifest
+        :func:`merge_bake` reads.
     """
     sources, parts, names, entries = [], [], [], []
     for path in files:
@@ -326,7 +336,17 @@ def _write_bake_job(args) -> int:
 
 
 def merge_bake(manifest_path: Path, output_dir: Path, partial: str = "refuse") -> int:
-    """Build each final file from its parts; refuse if one is missing unless ``partial``."""
+    """Build each final file from its parts; refuse if one is missing unless ``partial``.
+
+    Args:
+        manifest_path: The manifest :func:`bake_job` wrote.
+        output_dir: The folder holding the parts (and receiving the files).
+        partial: ``"refuse"`` (a missing part raises :class:`CliError`, nothing merged) or
+            ``"allow"`` (the complete files merged, the others reported).
+
+    Returns:
+        The exit status.
+    """
     try:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, json.JSONDecodeError) as exc:

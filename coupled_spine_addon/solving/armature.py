@@ -163,7 +163,17 @@ class ArmatureSolving:
                         (names, found), targets)
 
     def bake_goals(self, obj, depsgraph, scene, plan: BakePlan) -> dict:
-        """The goals (in the rig's space) a bake frame would solve for now, by task name."""
+        """The goals (in the rig's space) a bake frame would solve for now, by task name.
+
+        Args:
+            obj: The armature object.
+            depsgraph: The evaluated depsgraph the goal objects are read from.
+            scene: The scene baked.
+            plan: The bake's plan (:meth:`bake_plan`).
+
+        Returns:
+            Task name to its goal: a position ``(3,)`` in solver lengths or a rotation ``(3, 3)``.
+        """
         plan = self._refreshed(obj, scene, plan)
         return self._inputs(obj, depsgraph, scene, _Request(plan=plan), [])[1]
 

@@ -47,7 +47,15 @@ class Build:
 
 def moved_dofs(skeleton, tasks) -> np.ndarray:
     """Per dof: is it recruited by one of ``tasks`` (their coupled joints included, as the
-    tasks are built with them)?  Every other dof is left as the pose has it."""
+    tasks are built with them)?  Every other dof is left as the pose has it.
+
+    Args:
+        skeleton: The rig's skeleton.
+        tasks: The solver's tasks.
+
+    Returns:
+        ``(n_dofs,)`` booleans.
+    """
     joints = np.zeros(len(skeleton), dtype=bool)
     for t in tasks:
         joints |= recruited_joints(skeleton, t)
@@ -55,7 +63,12 @@ def moved_dofs(skeleton, tasks) -> np.ndarray:
 
 
 def moved_bones(rig: description.RigModel, moved: np.ndarray) -> frozenset[str]:
-    """The bones owning a dof of ``moved``."""
+    """The bones owning a dof of ``moved``.
+
+    Args:
+        rig: The rig's solver model.
+        moved: ``(n_dofs,)`` booleans (:func:`moved_dofs`).
+    """
     sk = rig.skeleton
     return frozenset(sk.joints[j].bone_name for j in np.unique(sk.dof_joint[moved]))
 
@@ -91,7 +104,16 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
 
 
 def solver_for(build: Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:
-    """A solver over the named tasks; whatever it refuses is left out and reported."""
+    """A solver over the named tasks; whatever it refuses is left out and reported.
+
+    Args:
+        build: What the armature's inputs build (:func:`make_build`).
+        names: The names of the tasks to solve.
+
+    Returns:
+        ``(solver, problems)``: the solver (None if it cannot be built) and a message per task
+        or constraint left out.
+    """
     if names in build.solvers:
         return build.solvers[names]
     sk = build.rig.skeleton
@@ -140,7 +162,13 @@ def solver_for(build: Build, names: frozenset[str]) -> tuple[Solver | None, list
 
 def usable_tasks(obj, scene, build: Build) -> tuple[dict[str, int], list[str]]:
     """Usable task names -> index in the settings, and problems.  A task whose goal was
-    deleted (or is parented to a bone the goals move) is kept, reported and skipped."""
+    deleted (or is parented to a bone the goals move) is kept, reported and skipped.
+
+    Args:
+        obj: The armature object.
+        scene: The scene the goals must be in.
+        build: What its inputs build (:func:`make_build`).
+    """
     s = obj.coupled_spine
     names, problems = {}, []
     for i, t in enumerate(s.tasks):
