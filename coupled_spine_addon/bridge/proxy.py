@@ -57,6 +57,14 @@ def build_proxy(armature: bpy.types.Object, *, sides: int = 8,
     ``radius(bone) -> (head, tail)`` sizes each prism, ``color(bone) -> RGBA`` gives each bone
     a material colour (bones of the same colour share a material).  The body is linked into
     the armature's collections.
+
+    Args:
+        armature: The armature object (``TypeError`` if not one; ``ValueError`` without
+            deforming bones).
+        sides: Sides of each bone's prism, at least 3.
+        radius: ``bone -> (head, tail)`` radii, armature units.
+        color: ``bone -> RGBA``, or None for no materials.
+        name: The mesh's name; None: ``"<armature>.proxy"``.
     """
     if armature.type != "ARMATURE":
         raise TypeError(f"{armature.name} is not an armature")
