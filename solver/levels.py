@@ -191,9 +191,9 @@ def level_damping(
 
 def level_bands(
     levels: Sequence[Level], band: float | None, relative: bool, rotational: np.ndarray
-) -> list[float] | float | None:
+) -> list[float] | None:
     """The exact step's damping band per level: like :func:`level_damping`, relative to each
-    level's scale when ``relative`` (else ``band`` itself; ``None``: no band).
+    level's scale when ``relative`` (else ``band`` for every level; ``None``: no band).
 
     Args:
         levels: The levels, most important first.
@@ -202,10 +202,12 @@ def level_bands(
         rotational: ``(n_dofs,)`` booleans: the dofs whose columns measure the scale.
 
     Returns:
-        One band per level, ``band`` itself, or None.
+        One band per level, or None.
     """
-    if band is None or not relative:
-        return band
+    if band is None:
+        return None
+    if not relative:
+        return [band] * len(levels)
     return [band * level_scale(level.jacobian[:, rotational]) for level in levels]
 
 

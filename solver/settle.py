@@ -113,9 +113,9 @@ def at_optimum(
     lam = level_damping(new_levels[:1] if np.isscalar(damping) else new_levels, damping,
                         relative, rotational)[0]
     floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
-    bands = level_bands(new_levels, band, relative, rotational)
-    bands = bands[0] if isinstance(bands, list) else bands
-    model, _, _ = damped_qp(Jz, r_new, lam, floor, rank_tol, bands, hard_ab, None)
+    bands = level_bands(new_levels[:1], band, relative, rotational)
+    model, _, _ = damped_qp(Jz, r_new, lam, floor, rank_tol, None if bands is None else bands[0],
+                            hard_ab, None)
     k_inv = model.hinv  # (M^T M + D)^-1, the level's QP as the step builds it
 
     g = Jz.T @ r_new  # the level's descent direction there

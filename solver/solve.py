@@ -763,7 +763,7 @@ class Solver:
             self._pull_back(q_new),
             HardRows(s.hard_a, s.hard_ab, self._hard_bounds(q_new, origin), len(s.U)),
             self.rank_tol,
-            bands[:m] if isinstance(bands, list) else bands,  # per level, or one for all
+            None if bands is None else bands[:m],
             s,
             main,
             origin is None,
