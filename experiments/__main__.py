@@ -10,6 +10,7 @@ DIR [grid options]`` writes that farm's OpenJD job (:mod:`experiments.job`).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +35,8 @@ def _grid(args) -> int:
         )
         starts = [args.start] if args.start is not None else list(range(args.starts))
         written = grid.run(
-            args.out, chosen, starts, args.cycles, args.jobs, method=args.inequality_method
+            args.out, chosen, starts, args.cycles, args.jobs, method=args.inequality_method,
+            path=args.kernel_path, restart=args.restart,
         )
         print(f"wrote {len(written)} task file(s) under {args.out / grid.TASKS_DIR}")
         if args.condition is not None and args.start is not None:
@@ -43,10 +45,29 @@ def _grid(args) -> int:
     merged = grid.merge(files)
     write_metrics(args.out, {"periodic_grid": merged})
     print("\n".join(grid.summary(merged)))
+    print()
+    print("\n".join(grid.group_summary(merged)))
     if args.figures:
         grid.figures(args.out, files)
     print(f"merged {len(files)} task file(s) into {args.out / 'metrics.json'} (periodic_grid)")
+    if args.merge:
+        cover = grid.coverage(files, grid_conditions(args), range(args.starts), args.cycles)
+        write_json(args.out / "grid_coverage.json", cover)
+        print(f"of the {cover['expected']} tasks of these grid options at {args.cycles} cycles: "
+              f"{len(cover['complete'])} complete, {len(cover['incomplete'])} short "
+              f"({', '.join(f'{t} at {n}' for t, n in cover['incomplete'].items()) or 'none'}), "
+              f"{len(cover['missing'])} missing"
+              + (f" ({', '.join(cover['missing'])})" if cover["missing"] else "")
+              + f"; listed in {args.out / 'grid_coverage.json'}")
     return 0
+
+
+def write_json(path: Path, data: dict) -> None:
+    """``data`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,8 +35,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
-import zlib
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -46,31 +44,38 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import metrics as mt
 from experiments import plausibility as pl
-from experiments.periodic import MEASURES, drift_row
+from experiments.grid_task import (
+    CHECKPOINTS,
+    CONVERGED,
+    CONVERGED_MAX,
+    CONVERGED_TOLERANCE,
+    MIN_PROGRESS,
+    PATHS,
+    PERTURBATION,
+    REST_GAIN,
+    REST_STEP,
+    TOLERANCE,
+    WARMUP,
+    Simulation,
+    StateError,
+    load_state,
+    perturbed_start,
+    save_state,
+    solver_digest,
+    source_commit,
+)
+from experiments.metrics import JOINT_GROUPS
+from experiments.periodic import MEASURES
+from solver import kernel
 from solver.body.models import build_model
-from solver.body.scenarios import HIGH
 from solver.body.scenarios import periodic as periodic_scenario
-from solver.tasks import PostureTask
+
+__all__ = ["CHECKPOINTS", "CONVERGED", "PATHS", "Condition", "StateError", "conditions",
+           "merge", "perturbed_start", "run", "run_task", "summary"]
 
 SPINES = {8: ("coupled8", "uncoupled8"), 24: ("coupled24", "uncoupled24")}
-CONVERGED = "converged"
-CONVERGED_MAX = 50
-#: Tolerance of the fixed-count frames and of the warm-up (as :mod:`.periodic`).
-TOLERANCE = 1e-6
-#: Tolerance of a converged frame (m, rad): 0.1 mm, 1/17 500 of the height, far below what a
-#: posture shows.  At 1e-6 the damped step (damping 0.2) converges linearly and a frame takes
-#: more than 50 iterations (measured: 49.3 a frame on average with a cap of 50, coupled8); at
-#: 1e-4 every frame converges in 6-10 (measured over 60 frames: coupled8 9.7, uncoupled8 6.5).
-CONVERGED_TOLERANCE = 1e-4
-MIN_PROGRESS = 1e-3
-WARMUP = 300
-PERTURBATION = 0.05
-CHECKPOINTS = (10, 100, 1000, 2000)
 DRIFT_MEASURES = MEASURES
-#: Posture task of the ``rest`` remedy: gain and largest step per iteration (rad).
-REST_GAIN, REST_STEP = 0.1, 0.05
 #: The grid of the issue (every axis), which the command line can size down.
 DEFAULT_GRID = {
     "spine": (8, 24),
@@ -80,6 +85,8 @@ DEFAULT_GRID = {
     "posture": ("none",),
 }
 TASKS_DIR = "grid_tasks"
+#: Where each task's resumable state goes (beside ``grid_tasks``).
+STATE_DIR = "grid_state"
 POSTURES = ("none", "rest", "cyclic")
 
 
@@ -151,164 +158,70 @@ def checkpoints(cycles: int) -> list[int]:
     return out if cycles in out else [*out, cycles]
 
 
-def _sampled_cycles(cycles: int, marks: Iterable[int]) -> list[int]:
-    """About 40 log-spaced cycles (2 .. cycles) and the checkpoints: where drift is kept."""
-    log = np.unique(np.round(np.geomspace(2, max(cycles, 2), 40)).astype(int))
-    return sorted({int(c) for c in log if c <= cycles} | set(marks))
+def state_path(out: Path, condition: Condition, start: int) -> Path:
+    """Where a task's resumable state goes: ``out/grid_state/<condition>__start<k>.pkl.gz``."""
+    return Path(out) / STATE_DIR / f"{condition.name}__start{start}.pkl.gz"
 
 
-def perturbed_start(model, start: int) -> np.ndarray:
-    """The rest pose (start 0), or it plus a seeded normal perturbation of every rotational
-    dof (``PERTURBATION`` rad; seeded by start and dof name), clipped to the limits."""
-    sk = model.skeleton
-    q = sk.zero()
-    if start == 0:
-        return q
-    for k, name in enumerate(sk.dof_names):
-        if sk.dof_is_linear[k]:
-            continue
-        rng = np.random.default_rng([start, zlib.crc32(name.encode())])
-        q[k] += PERTURBATION * rng.standard_normal()
-    return np.clip(q, sk.lower, sk.upper)
+def _header(condition: Condition, start: int, method: str | None, path: str) -> dict:
+    return {"condition": condition.name, "start": start, "inequality_method": method,
+            "kernel_path": path, "solver_digest": solver_digest()}
 
 
-def simulate(
-    model_name: str, condition: Condition, start: int, cycles: int, method: str | None = None
-) -> dict:
-    """One spine model through one condition from one start: drift, plausibility and the
-    solver's health (JSON-ready).  ``method``: the solver's ``inequality_method`` (None: its
-    default)."""
-    began = time.perf_counter()
-    model = build_model(model_name, body="full")
-    sk = model.skeleton
-    options: dict = {} if method is None else {"inequality_method": method}
-    if condition.posture != "none":  # cyclic: no pull until cycle 1 has been recorded
-        gain = REST_GAIN if condition.posture == "rest" else 0.0
-        options["posture"] = PostureTask(sk.zero(), gain=gain, max_step=REST_STEP)
-    scenario = periodic_scenario(model, size=condition.size, **options)
-    solver = scenario.solver
-    scenario.set_phase(0.0)
-    warm = solver.solve(perturbed_start(model, start), max_iterations=WARMUP, tolerance=TOLERANCE)
-    q = warm.q
-    if condition.iterations == CONVERGED:
-        solve_options = {
-            "max_iterations": CONVERGED_MAX,
-            "min_progress": MIN_PROGRESS,
-            "tolerance": CONVERGED_TOLERANCE,
-        }
-    else:
-        solve_options = {"max_iterations": condition.iterations, "tolerance": TOLERANCE}
-    frames = condition.frames
-    marks = checkpoints(cycles)
-    sampled = set(_sampled_cycles(cycles, marks))
-    spine_mask = mt.spine_dofs(model)
-    bones = mt.rotating_bones(sk)
-    spine_index = [bones.index(b) for b in mt.spine_bones(model)]
-    levels = mt.level_names(sorted(warm.errors, reverse=True))
-    ref_q = np.empty((frames, sk.n_dofs))
-    ref_R = np.empty((frames, len(bones), 3, 3))
-    drift: dict[str, dict[str, float]] = {}
-    drift_max: dict[str, dict[str, float]] = {}
-    plaus: dict[str, dict[str, float]] = {}
-    postures: dict[str, list[float]] = {}
-    worst = dict.fromkeys(levels.values(), 0.0)
-    error_sum = dict.fromkeys(levels.values(), 0.0)
-    iterations = lost = 0
-    largest_step = largest_frame_step = 0.0
-    for c in range(1, cycles + 1):
-        measure = c == 1 or c in sampled
-        per_frame = np.zeros((len(DRIFT_MEASURES), frames))
-        at_mark = [] if c in marks else None
-        for f in range(frames):
-            scenario.set_phase(((f + 1) / frames) % 1.0)
-            if condition.posture == "cyclic" and c > 1:
-                solver.posture.reference, solver.posture.gain = ref_q[f], REST_GAIN
-            previous = q
-            result = solver.solve(q, **solve_options)
-            q = result.q
-            iterations += len(result.iterations)
-            largest_step = max([largest_step, *(r.step_norm for r in result.iterations)])
-            largest_frame_step = max(largest_frame_step, float(np.linalg.norm(q - previous)))
-            lost += any(e > 1e-2 for p, e in result.errors.items() if p >= HIGH)
-            for p, e in result.errors.items():
-                worst[levels[p]] = max(worst[levels[p]], float(e))
-                error_sum[levels[p]] += float(e)
-            if not measure:
-                continue
-            rotations = sk.bone_rotations(q)
-            R = np.array([rotations[b] for b in bones])
-            if c == 1:
-                ref_q[f], ref_R[f] = q, R
-                continue
-            per_frame[:, f] = drift_row(q - ref_q[f], mt.rotation_angles(R, ref_R[f]),
-                                        spine_mask, spine_index)
-            if at_mark is not None:
-                at_mark.append(pl.posture(model, q))
-        if c > 1 and measure:
-            drift[str(c)] = {m: float(per_frame[k].mean()) for k, m in enumerate(DRIFT_MEASURES)}
-            drift_max[str(c)] = {m: float(per_frame[k].max()) for k, m in enumerate(DRIFT_MEASURES)}
-        if c in marks:
-            if at_mark:
-                plaus[str(c)] = {m: float(np.mean([p[m] for p in at_mark])) for m in pl.MEASURES}
-            else:  # cycle 1 is the reference: its postures still say how plausible it is
-                plaus[str(c)] = _cycle_plausibility(model, ref_q)
-            postures[str(c)] = q.tolist()
-    n_frames = cycles * frames
-    return {
-        "model": model_name,
-        "inequality_method": _method(solver),
-        "seconds": time.perf_counter() - began,
-        "warmup": {
-            "iterations": len(warm.iterations),
-            "errors": {levels[p]: float(e) for p, e in warm.errors.items()},
-        },
-        "start_plausibility": pl.posture(model, warm.q),
-        "iterations": iterations,
-        "iterations_per_frame": iterations / n_frames,
-        "worst_errors": worst,
-        "mean_errors": {k: v / n_frames for k, v in error_sum.items()},
-        "frames_with_high_levels_lost": lost,
-        "largest_step_norm": largest_step,
-        "largest_frame_step": largest_frame_step,
-        "drift": drift,
-        "drift_max": drift_max,
-        "plausibility": plaus,
-        "postures": postures,
-        "goals_at_phase_0": [solver.task(h).goal.tolist() for h in ("l_hand", "r_hand")],
-    }
-
-
-def _cycle_plausibility(model, qs: np.ndarray) -> dict[str, float]:
-    values = [pl.posture(model, q) for q in qs]
-    return {m: float(np.mean([v[m] for v in values])) for m in pl.MEASURES}
-
-
-def _method(solver) -> str:
-    """The solver's inequality method ("clamping" for a solver older than the choice)."""
-    return str(getattr(solver, "inequality_method", "clamping"))
+def _task_result(condition: Condition, start: int, target: int,
+                 sims: dict[str, Simulation]) -> dict:
+    out = {"condition": condition.name, "start": start,
+           "cycles": min(s.done for s in sims.values()), "target_cycles": target}
+    for role, sim in sims.items():
+        out[role] = sim.result()
+    out["inequality_method"] = out["coupled"]["inequality_method"]
+    out["kernel_path"] = out["coupled"]["kernel_path"]
+    out["solver_digest"], out["solver_commit"] = solver_digest(), source_commit()
+    return out
 
 
 def run_task(
+    out: Path,
     condition: Condition,
     start: int,
     cycles: int,
     progress: bool = False,
     method: str | None = None,
-) -> dict:
-    """Both spine models of ``condition`` from ``start``: a task's result (JSON-ready)."""
-    out = {"condition": condition.name, "start": start, "cycles": cycles}
-    for role, name in zip(("coupled", "uncoupled"), condition.models, strict=True):
-        out[role] = simulate(name, condition, start, cycles, method)
+    path: str = "compiled",
+    restart: bool = False,
+) -> Path:
+    """Both spine models of ``condition`` from ``start`` to ``cycles``, written as they go.
+
+    At every checkpoint (:data:`CHECKPOINTS`) and at ``cycles`` the task's result
+    (:func:`task_path`) and its state (:func:`state_path`) are written; a task whose state
+    exists goes on from it (unless ``restart``), so a stopped run loses only the cycles since
+    its last checkpoint.  Returns the result's path."""
+    state = state_path(out, condition, start)
+    sims: dict[str, Simulation] | None = None
+    if state.exists() and not restart:
+        taken = "compiled" if path == "compiled" and kernel.available() else "numpy"
+        sims = load_state(state, _header(condition, start, method, taken))
+    if sims is None:
+        sims = {role: Simulation(name, condition, start, method, path)
+                for role, name in zip(("coupled", "uncoupled"), condition.models, strict=True)}
+    header = _header(condition, start, method, sims["coupled"].path)
+    done = min(s.done for s in sims.values())
+    if done >= cycles:
         if progress:
-            d = out[role]["drift"].get(str(cycles), {})
-            print(
-                f"[grid] {condition.name} start {start} {name}: {out[role]['seconds']:.0f} s, "
-                f"{out[role]['iterations_per_frame']:.2f} iterations a frame, drift at {cycles}: "
-                + ", ".join(f"{m} {v:.3f}" for m, v in d.items()),
-                flush=True,
-            )
-    out["inequality_method"] = out["coupled"]["inequality_method"]
-    return out
+            print(f"[grid] {condition.name} start {start}: already at {done} cycles", flush=True)
+        return task_path(out, condition, start)
+    stops = [c for c in CHECKPOINTS if done < c < cycles] + [cycles]
+    for stop in stops:
+        for sim in sims.values():
+            sim.advance(stop, marks=(cycles,))
+        save_state(state, {**header, "cycles": stop}, sims)
+        written = write_task(out, _task_result(condition, start, cycles, sims))
+        if progress:
+            print(f"[grid] {condition.name} start {start}: cycle {stop}/{cycles}, "
+                  + ", ".join(f"{s.model_name} {s.cpu_seconds:.0f} s cpu, drift "
+                              f"{s.drift.get(str(stop), {}).get('all_bones', float('nan')):.3f}"
+                              for s in sims.values()), flush=True)
+    return written
 
 
 def task_path(out: Path, condition: Condition, start: int) -> Path:
@@ -326,8 +239,9 @@ def write_task(out: Path, result: dict) -> Path:
 
 
 def _run_and_write(args: tuple) -> str:
-    out, name, start, cycles, progress, method = args
-    return str(write_task(out, run_task(Condition.parse(name), start, cycles, progress, method)))
+    out, name, start, cycles, progress, method, path, restart = args
+    return str(run_task(out, Condition.parse(name), start, cycles, progress, method, path,
+                        restart))
 
 
 def run(
@@ -338,10 +252,14 @@ def run(
     jobs: int = 1,
     progress: bool = True,
     method: str | None = None,
+    path: str = "compiled",
+    restart: bool = False,
 ) -> list[Path]:
     """Run every (condition, start) task into ``out/grid_tasks`` (``jobs`` processes) with
-    the solver's ``inequality_method`` ``method`` (None: its default)."""
-    args = [(Path(out), c.name, s, cycles, progress, method) for c in grid for s in starts]
+    the solver's ``inequality_method`` ``method`` (None: its default) on kernel ``path``,
+    each going on from its saved state unless ``restart``."""
+    args = [(Path(out), c.name, s, cycles, progress, method, path, restart)
+            for c in grid for s in starts]
     if jobs > 1 and len(args) > 1:
         with ProcessPoolExecutor(min(jobs, len(args)), mp_context=get_context("spawn")) as ex:
             return [Path(p) for p in ex.map(_run_and_write, args)]
@@ -354,6 +272,11 @@ def run(
 def _spread(values: Sequence[float]) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
     return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+
+
+#: The posture measures whose distribution over the starts the merge gives.
+SPREAD_MEASURES = ("trunk_inclination_deg", "head_height", "gaze_pitch_deg", "limit_nearness",
+                   "dofs_at_limits")
 
 
 def _role_summary(runs: list[dict], marks: list[int]) -> dict:
@@ -372,8 +295,10 @@ def _role_summary(runs: list[dict], marks: list[int]) -> dict:
         plausibility[str(c)]["plausible_starts"] = sum(
             pl.is_plausible(r["plausibility"][str(c)]) for r in runs
         )
-    series = sorted({int(c) for r in runs for c in r["drift"]})
-    return {
+    spread = {str(c): {m: _spread([r["plausibility"][str(c)][m] for r in runs])
+                       for m in SPREAD_MEASURES} for c in marks}
+    series = sorted(set.intersection(*({int(c) for c in r["drift"]} for r in runs)))
+    out = {
         "model": runs[0]["model"],
         "starts": len(runs),
         "drift": drift,
@@ -385,6 +310,7 @@ def _role_summary(runs: list[dict], marks: list[int]) -> dict:
             },
         },
         "plausibility": plausibility,
+        "plausibility_spread": spread,
         "start_plausibility": {
             m: float(np.median([r["start_plausibility"][m] for r in runs])) for m in pl.MEASURES
         },
@@ -400,6 +326,14 @@ def _role_summary(runs: list[dict], marks: list[int]) -> dict:
         "largest_step_norm": float(max(r["largest_step_norm"] for r in runs)),
         "largest_frame_step": float(max(r["largest_frame_step"] for r in runs)),
     }
+    if all("drift_groups" in r for r in runs):  # results written before the breakdown lack it
+        out["drift_groups"] = {
+            g: {str(c): _spread([r["drift_groups"][str(c)][g] for r in runs])
+                for c in marks if c > 1}
+            for g in JOINT_GROUPS
+        }
+        out["worst_limit_excess"] = float(max(r["worst_limit_excess"] for r in runs))
+    return out
 
 
 def verdict(coupled: dict, uncoupled: dict, cycle: int) -> dict:
@@ -423,6 +357,8 @@ def verdict(coupled: dict, uncoupled: dict, cycle: int) -> dict:
     return {
         "cycle": cycle,
         "coupled_drifts_less": drifts_less,
+        "coupled_spine_drifts_less": less["spine_bones"],
+        "coupled_body_drifts_less": less["all_bones"],
         "coupled_drifts_less_every_start": all(every.values()),
         "coupled_plausible": c_ok,
         "uncoupled_plausible": u_ok,
@@ -441,28 +377,51 @@ def task_files(out: Path) -> list[Path]:
     return sorted((Path(out) / TASKS_DIR).glob("*__start*.json"))
 
 
+def _marks(tasks: list[dict]) -> list[int]:
+    """The checkpoints every task of a condition reached (both models)."""
+    sets = [{int(c) for c in t[role]["plausibility"]} for t in tasks
+            for role in ("coupled", "uncoupled")]
+    return sorted(set.intersection(*sets))
+
+
 def merge(paths: Iterable[Path]) -> dict:
     """Aggregate task files into the ``periodic_grid`` entry: per condition ``coupled`` and
-    ``uncoupled`` (drift distributions, plausibility medians), ``verdict``, ``starts``."""
+    ``uncoupled`` (drift distributions, plausibility medians and spreads, the drift by joint
+    group), ``verdicts`` at every checkpoint its starts all reached and ``verdict`` at the
+    last, ``starts``.  Tasks may have run to different cycles (a grid run in pieces): each
+    condition goes as far as all its starts."""
     by_condition: dict[str, list[dict]] = {}
     for path in paths:
         task = json.loads(Path(path).read_text())
         by_condition.setdefault(task["condition"], []).append(task)
     if not by_condition:
         raise ValueError("no grid task results to merge")
-    cycles_seen = {t["cycles"] for tasks in by_condition.values() for t in tasks}
-    if len(cycles_seen) != 1:
-        raise ValueError(f"task results of different lengths ({sorted(cycles_seen)} cycles)")
-    cycles = cycles_seen.pop()
     methods = {t.get("inequality_method", "clamping") for ts in by_condition.values() for t in ts}
     if len(methods) != 1:
         raise ValueError(f"task results of different solver methods ({sorted(methods)})")
-    marks = checkpoints(cycles)
-    out: dict = {
+    conditions_out: dict = {}
+    for name in sorted(by_condition):
+        tasks = sorted(by_condition[name], key=lambda t: t["start"])
+        marks = _marks(tasks)
+        if not marks:
+            raise ValueError(f"{name}: its starts share no checkpoint")
+        entry = {"condition": asdict(Condition.parse(name)), "starts": [t["start"] for t in tasks],
+                 "cycles": marks[-1], "checkpoints": marks,
+                 "solver": sorted({f"{t.get('solver_commit')} ({t.get('kernel_path', 'numpy')})"
+                                   for t in tasks})}
+        for role in ("coupled", "uncoupled"):
+            entry[role] = _role_summary([t[role] for t in tasks], marks)
+        entry["verdicts"] = {str(c): verdict(entry["coupled"], entry["uncoupled"], c)
+                             for c in marks if c > 1}
+        entry["verdict"] = entry["verdicts"].get(str(marks[-1])) or verdict(
+            entry["coupled"], entry["uncoupled"], marks[-1])
+        conditions_out[name] = entry
+    every_mark = sorted({c for e in conditions_out.values() for c in e["checkpoints"]})
+    return {
         "settings": {
-            "cycles": cycles,
+            "cycles": max(e["cycles"] for e in conditions_out.values()),
             "inequality_method": methods.pop(),
-            "checkpoints": marks,
+            "checkpoints": every_mark,
             "warmup_iterations": WARMUP,
             "tolerance": TOLERANCE,
             "converged": {
@@ -474,18 +433,31 @@ def merge(paths: Iterable[Path]) -> dict:
             "rest_posture": {"gain": REST_GAIN, "max_step": REST_STEP},
             "plausible": pl.PLAUSIBLE,
             "at_limit_fraction": pl.AT_LIMIT,
+            "joint_groups": {g: list(r) for g, r in JOINT_GROUPS.items()},
             "damping": periodic_scenario(build_model("coupled8")).solver.damping,
         },
-        "conditions": {},
+        "conditions": conditions_out,
     }
-    for name in sorted(by_condition):
-        tasks = sorted(by_condition[name], key=lambda t: t["start"])
-        entry = {"condition": asdict(Condition.parse(name)), "starts": [t["start"] for t in tasks]}
-        for role in ("coupled", "uncoupled"):
-            entry[role] = _role_summary([t[role] for t in tasks], marks)
-        entry["verdict"] = verdict(entry["coupled"], entry["uncoupled"], marks[-1])
-        out["conditions"][name] = entry
-    return out
+
+
+def coverage(paths: Iterable[Path], expected: Sequence[Condition], starts: Sequence[int],
+             cycles: int) -> dict:
+    """Which tasks of ``expected`` x ``starts`` have a result at ``cycles``: ``complete``,
+    ``incomplete`` (task name: cycles reached), ``missing``, and ``other`` (results of no
+    expected task, merged all the same)."""
+    found = {}
+    for path in paths:
+        task = json.loads(Path(path).read_text())
+        found[f"{task['condition']}__start{task['start']}"] = int(task["cycles"])
+    want = [f"{c.name}__start{k}" for c in expected for k in starts]
+    return {
+        "cycles": cycles,
+        "expected": len(want),
+        "complete": [t for t in want if found.get(t, -1) >= cycles],
+        "incomplete": {t: found[t] for t in want if t in found and found[t] < cycles},
+        "missing": [t for t in want if t not in found],
+        "other": sorted(set(found) - set(want)),
+    }
 
 
 def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
@@ -520,36 +492,74 @@ def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
     return written
 
 
+def _range(d: dict, digits: int = 2) -> str:
+    return f"{d['median']:.{digits}f} ({d['min']:.{digits}f}-{d['max']:.{digits}f})"
+
+
+def _claim(v: dict) -> str:
+    if v["claim_holds"]:
+        return "**holds**" + ("" if v["coupled_drifts_less_every_start"] else " (not every start)")
+    why = []
+    if not v["coupled_spine_drifts_less"]:
+        why.append("spine drift not lower")
+    if not v["coupled_body_drifts_less"]:
+        why.append("body drift not lower")
+    if not v["coupled_plausible"]:
+        why.append("coupled implausible")
+    if v["uncoupled_plausible"]:
+        why.append("uncoupled plausible")
+    return "no: " + ", ".join(why)
+
+
 def summary(grid_entry: dict) -> list[str]:
-    """A Markdown table of a merged ``periodic_grid``: per condition at its last checkpoint,
-    the whole-body and spine bone drift (median [min, max] over the starts), trunk, head and
-    gaze (medians), the hand error, and the verdict."""
-
-    def spread(d: dict) -> str:
-        return f"{d['median']:.2f} [{d['min']:.2f}, {d['max']:.2f}]"
-
+    """A Markdown table of a merged ``periodic_grid``, one row per condition at the last
+    checkpoint all its starts reached: the spine and whole-body bone drift (rad; median and
+    range over the starts), trunk inclination and head height (medians), the plausible starts,
+    whether every joint stayed within its limits in every frame, and the verdict; coupled
+    first, uncoupled second in each cell."""
     lines = [
-        "| condition | model | all bones | spine bones | trunk deg | head | gaze deg "
-        "| hand error mm | verdict |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| condition | cycle | starts | spine drift, coupled / uncoupled | whole-body drift "
+        "| trunk deg | head height | plausible starts | within limits | claim |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, entry in grid_entry["conditions"].items():
         v = entry["verdict"]
         key = str(v["cycle"])
+        c, u = entry["coupled"], entry["uncoupled"]
+        if key == "1":  # nothing to compare yet
+            continue
+
+        def both(f, c=c, u=u, key=key) -> str:
+            return f"{f(c, key)} / {f(u, key)}"
+
+        excess = [r.get("worst_limit_excess") for r in (c, u)]
+        limits = ("n/a" if None in excess else "yes" if max(excess) <= 1e-8
+                  else f"no ({max(excess):.1e})")
+        lines.append(
+            f"| {name} | {key} | {len(entry['starts'])} "
+            f"| {both(lambda r, k: _range(r['drift']['spine_bones'][k]))} "
+            f"| {both(lambda r, k: _range(r['drift']['all_bones'][k]))} "
+            f"| {both(lambda r, k: format(r['plausibility'][k]['trunk_inclination_deg'], '.0f'))} "
+            f"| {both(lambda r, k: format(r['plausibility'][k]['head_height'], '.2f'))} "
+            f"| {both(lambda r, k: r['plausibility'][k]['plausible_starts'])} "
+            f"| {limits} | {_claim(v)} |"
+        )
+    return lines
+
+
+def group_summary(grid_entry: dict) -> list[str]:
+    """A Markdown table of the whole-body drift by joint group (rad, medians over the starts)
+    at each condition's last checkpoint, per model: which joints carry it."""
+    groups = list(JOINT_GROUPS)
+    lines = ["| condition | cycle | model | " + " | ".join(groups) + " | whole body |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in groups) + " | --- |"]
+    for name, entry in grid_entry["conditions"].items():
+        key = str(entry["verdict"]["cycle"])
         for role in ("coupled", "uncoupled"):
             r = entry[role]
-            p = r["plausibility"][key]
-            if role == "coupled":
-                flags = ("lower drift" if v["coupled_drifts_less"] else "drift not lower") + (
-                    ", claim holds" if v["claim_holds"] else ""
-                )
-            else:
-                flags = ""
-            lines.append(
-                f"| {name} (cycle {key}, {len(entry['starts'])} starts) | {r['model']} "
-                f"| {spread(r['drift']['all_bones'][key])} "
-                f"| {spread(r['drift']['spine_bones'][key])} "
-                f"| {p['trunk_inclination_deg']:.0f} | {p['head_height']:.2f} "
-                f"| {p['gaze_pitch_deg']:.0f} | {1e3 * r['mean_errors']['low']:.1f} | {flags} |"
-            )
+            if "drift_groups" not in r or key == "1":
+                continue
+            cells = " | ".join(f"{r['drift_groups'][g][key]['median']:.2f}" for g in groups)
+            lines.append(f"| {name} | {key} | {r['model']} | {cells} "
+                         f"| {r['drift']['all_bones'][key]['median']:.2f} |")
     return lines

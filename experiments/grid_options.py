@@ -47,10 +47,26 @@ def add_grid_options(parser: argparse.ArgumentParser) -> None:
         "--inequality-method",
         help="the solver's inequality method (exact, clamping; default: the solver's own)",
     )
+    g.add_argument(
+        "--kernel-path",
+        choices=grid.PATHS,
+        default="compiled",
+        help="compiled (default: the compiled kernel where it loads, else numpy) or numpy",
+    )
+    g.add_argument(
+        "--restart",
+        action="store_true",
+        help="start every task afresh instead of going on from its saved state "
+        "(DIR/grid_state)",
+    )
     g.add_argument("--condition", help="run only this condition (a name from --list-conditions)")
     g.add_argument("--start", type=int, help="with --condition: run only this start")
     g.add_argument(
-        "--merge", action="store_true", help="only merge DIR/grid_tasks/*.json into metrics.json"
+        "--merge",
+        action="store_true",
+        help="only merge DIR/grid_tasks/*.json into metrics.json (each condition as far as all "
+        "its starts went) and list the tasks of the grid options that are missing or short "
+        "of --cycles (DIR/grid_coverage.json)"
     )
     g.add_argument("--list-conditions", action="store_true", help="print the condition names")
 

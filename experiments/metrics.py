@@ -160,6 +160,29 @@ def rotating_bones(skeleton: Skeleton) -> list[str]:
     return list(skeleton.bone_rotations(skeleton.zero()))
 
 
+#: The joint groups the whole-body drift is broken down into, and the model regions of each.
+JOINT_GROUPS = {
+    "arms": ("arms",),
+    "legs": ("legs",),
+    "pelvis_root": ("root",),
+    "spine": ("lumbar", "thoracic"),
+    "neck_head": ("cervical", "head"),
+}
+
+
+def bone_groups(model: Model) -> dict[str, list[str]]:
+    """The rotating bones of ``model`` by :data:`JOINT_GROUPS` (each bone in exactly one, so
+    a breakdown of ``all_bones`` sums to it); ValueError names a bone of no group."""
+    rotating = rotating_bones(model.skeleton)
+    out = {g: [b for r in regions for b in model.regions.get(r, ()) if b in rotating]
+           for g, regions in JOINT_GROUPS.items()}
+    placed = [b for bones in out.values() for b in bones]
+    left = [b for b in rotating if b not in placed]
+    if left or len(placed) != len(set(placed)):
+        raise ValueError(f"bones of no joint group (or of two): {left or placed}")
+    return out
+
+
 def level_names(priorities: Sequence[int]) -> dict[int, str]:
     """Names of the scenarios' priorities (:mod:`solver.body.scenarios`)."""
     from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
