@@ -59,6 +59,7 @@ from experiments.grid_task import (
     WARMUP,
     Simulation,
     StateError,
+    kept_step,
     load_state,
     perturbed_start,
     save_state,
@@ -87,6 +88,8 @@ DEFAULT_GRID = {
 TASKS_DIR = "grid_tasks"
 #: Where each task's resumable state goes (beside ``grid_tasks``).
 STATE_DIR = "grid_state"
+#: Between checkpoints a task's state is also saved every this many cycles (not its result).
+SAVE_EVERY = 100
 POSTURES = ("none", "rest", "cyclic")
 
 
@@ -194,8 +197,15 @@ def run_task(
 
     At every checkpoint (:data:`CHECKPOINTS`) and at ``cycles`` the task's result
     (:func:`task_path`) and its state (:func:`state_path`) are written; a task whose state
-    exists goes on from it (unless ``restart``), so a stopped run loses only the cycles since
-    its last checkpoint.  Returns the result's path."""
+    exists goes on from it (unless ``restart``); the state is also saved every
+    :data:`SAVE_EVERY` cycles, so a stopped run loses at most that many.  Returns the
+    result's path."""
+    with kept_step():
+        return _run_task(out, condition, start, cycles, progress, method, path, restart)
+
+
+def _run_task(out: Path, condition: Condition, start: int, cycles: int, progress: bool,
+              method: str | None, path: str, restart: bool) -> Path:
     state = state_path(out, condition, start)
     sims: dict[str, Simulation] | None = None
     if state.exists() and not restart:
@@ -206,15 +216,19 @@ def run_task(
                 for role, name in zip(("coupled", "uncoupled"), condition.models, strict=True)}
     header = _header(condition, start, method, sims["coupled"].path)
     done = min(s.done for s in sims.values())
-    if done >= cycles:
+    if done >= cycles:  # its result written again (a retried farm task: the same numbers)
         if progress:
             print(f"[grid] {condition.name} start {start}: already at {done} cycles", flush=True)
-        return task_path(out, condition, start)
-    stops = [c for c in CHECKPOINTS if done < c < cycles] + [cycles]
+        return write_task(out, _task_result(condition, start, cycles, sims))
+    stops = sorted({c for c in (*CHECKPOINTS, *range(SAVE_EVERY, cycles, SAVE_EVERY))
+                    if done < c < cycles} | {cycles})
+    written = task_path(out, condition, start)
     for stop in stops:
         for sim in sims.values():
             sim.advance(stop, marks=(cycles,))
         save_state(state, {**header, "cycles": stop}, sims)
+        if stop not in CHECKPOINTS and stop != cycles:
+            continue  # a save point only: the result is written at the checkpoints
         written = write_task(out, _task_result(condition, start, cycles, sims))
         if progress:
             print(f"[grid] {condition.name} start {start}: cycle {stop}/{cycles}, "

@@ -24,11 +24,16 @@ import time
 from benchmarks.measure import table
 from experiments import grid
 from experiments.grid_options import add_grid_options, grid_conditions
-from experiments.grid_task import Simulation
+from experiments.grid_task import Simulation, kept_step
 
 
 def measure(condition: grid.Condition, model: str, path: str, cycles: int) -> dict:
     """One model of ``condition`` on kernel ``path``: warm-up and per-cycle CPU seconds."""
+    with kept_step():
+        return _measure(condition, model, path, cycles)
+
+
+def _measure(condition: grid.Condition, model: str, path: str, cycles: int) -> dict:
     cpu = time.process_time()
     sim = Simulation(model, condition, 0, path=path)
     warm = time.process_time() - cpu

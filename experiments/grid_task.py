@@ -20,6 +20,8 @@ import pickle
 import subprocess
 import time
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,7 @@ import numpy as np
 from experiments import metrics as mt
 from experiments import plausibility as pl
 from experiments.periodic import MEASURES, drift_row
-from solver import kernel
+from solver import active_set, kernel
 from solver.body.models import build_model
 from solver.body.scenarios import HIGH
 from solver.body.scenarios import periodic as periodic_scenario
@@ -111,6 +113,17 @@ def use_path(skeleton, path: str) -> str:
     return "numpy"
 
 
+@contextmanager
+def kept_step() -> Iterator[None]:
+    """Leave the process's exact step (compiled or numpy) as it was on entry: :func:`use_path`
+    sets it for every solver of the process."""
+    kept = active_set.compiled_step
+    try:
+        yield
+    finally:
+        active_set.compiled_step = kept
+
+
 def perturbed_start(model, start: int) -> np.ndarray:
     """The rest pose (start 0), or it plus a seeded normal perturbation of every rotational
     dof (``PERTURBATION`` rad; seeded by start and dof name), clipped to the limits."""
@@ -129,6 +142,33 @@ def perturbed_start(model, start: int) -> np.ndarray:
 def limit_excess(skeleton, q: np.ndarray) -> float:
     """How far ``q`` is outside the joint limits at most (0 inside), radians or metres."""
     return float(max(0.0, np.max(q - skeleton.upper), np.max(skeleton.lower - q)))
+
+
+class DriftMeter:
+    """A frame's drift from the same phase of the reference cycle: the :data:`MEASURES` of
+    :mod:`.periodic` and the ``all_bones`` drift split by joint group
+    (:func:`experiments.metrics.bone_groups`, summing to it)."""
+
+    def __init__(self, model):
+        self.skeleton = model.skeleton
+        self.bones = mt.rotating_bones(self.skeleton)
+        self.spine_mask = mt.spine_dofs(model)
+        self.spine_index = [self.bones.index(b) for b in mt.spine_bones(model)]
+        self.group_index = {g: [self.bones.index(b) for b in bones]
+                            for g, bones in mt.bone_groups(model).items()}
+
+    def rotations(self, q: np.ndarray) -> np.ndarray:
+        """Every rotating bone's local rotation at ``q``, ``(bones, 3, 3)``."""
+        rotations = self.skeleton.bone_rotations(q)
+        return np.array([rotations[b] for b in self.bones])
+
+    def measure(self, q: np.ndarray, R: np.ndarray, ref_q: np.ndarray, ref_R: np.ndarray
+                ) -> tuple[tuple[float, ...], dict[str, float]]:
+        """The drift measures and the drift by joint group of ``q`` (bone rotations ``R``)
+        from ``ref_q`` (``ref_R``)."""
+        angles = mt.rotation_angles(R, ref_R)
+        row = drift_row(q - ref_q, angles, self.spine_mask, self.spine_index)
+        return row, {g: float(angles[i].sum()) for g, i in self.group_index.items()}
 
 
 class Simulation:
@@ -156,12 +196,11 @@ class Simulation:
         self.warmup = {"iterations": len(warm.iterations),
                        "errors": {self.levels[p]: float(e) for p, e in warm.errors.items()}}
         self.start_plausibility = pl.posture(self.model, warm.q)
-        self.bones = mt.rotating_bones(sk)
-        self.groups = mt.bone_groups(self.model)
+        self.meter = DriftMeter(self.model)
         self.done = 0  # cycles run
         frames = condition.frames
         self.ref_q = np.empty((frames, sk.n_dofs))
-        self.ref_R = np.empty((frames, len(self.bones), 3, 3))
+        self.ref_R = np.empty((frames, len(self.meter.bones), 3, 3))
         self.drift: dict[str, dict[str, float]] = {}
         self.drift_max: dict[str, dict[str, float]] = {}
         self.drift_groups: dict[str, dict[str, float]] = {}
@@ -205,11 +244,9 @@ class Simulation:
         frames, posture = self.condition.frames, self.condition.posture
         options = self._solve_options()
         measure = c == 1 or c in SAMPLED or mark
-        spine_mask = mt.spine_dofs(model)
-        spine_index = [self.bones.index(b) for b in mt.spine_bones(model)]
-        group_index = {g: [self.bones.index(b) for b in bones] for g, bones in self.groups.items()}
+        meter = self.meter
         per_frame = np.zeros((len(MEASURES), frames))
-        per_group = np.zeros((len(group_index), frames))
+        per_group = np.zeros((len(meter.group_index), frames))
         at_mark = []
         q = self.q
         for f in range(frames):
@@ -232,14 +269,13 @@ class Simulation:
                 self.error_sum[name] += float(e)
             if not measure:
                 continue
-            rotations = sk.bone_rotations(q)
-            R = np.array([rotations[b] for b in self.bones])
+            R = meter.rotations(q)
             if c == 1:
                 self.ref_q[f], self.ref_R[f] = q, R
                 continue
-            angles = mt.rotation_angles(R, self.ref_R[f])
-            per_frame[:, f] = drift_row(q - self.ref_q[f], angles, spine_mask, spine_index)
-            per_group[:, f] = [angles[i].sum() for i in group_index.values()]
+            row, groups = meter.measure(q, R, self.ref_q[f], self.ref_R[f])
+            per_frame[:, f] = row
+            per_group[:, f] = list(groups.values())
             if mark:
                 at_mark.append(pl.posture(model, q))
         self.q = q
@@ -248,7 +284,7 @@ class Simulation:
             self.drift[key] = {m: float(per_frame[k].mean()) for k, m in enumerate(MEASURES)}
             self.drift_max[key] = {m: float(per_frame[k].max()) for k, m in enumerate(MEASURES)}
             self.drift_groups[key] = {g: float(per_group[k].mean())
-                                      for k, g in enumerate(group_index)}
+                                      for k, g in enumerate(meter.group_index)}
         if mark:
             if not at_mark:  # cycle 1 is the reference: its postures say how plausible it is
                 at_mark = [pl.posture(model, x) for x in self.ref_q]
