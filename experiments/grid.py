@@ -347,6 +347,10 @@ def _role_summary(runs: list[dict], marks: list[int]) -> dict:
             for g in JOINT_GROUPS
         }
         out["worst_limit_excess"] = float(max(r["worst_limit_excess"] for r in runs))
+    if all("settled_cycle" in r for r in runs):
+        out["settled_cycles"] = [r["settled_cycle"] for r in runs]  # None: not settled
+        out["cycle_change"] = {str(c): _spread([r["cycle_change"][str(c)] for r in runs])
+                               for c in marks if c > 1}
     return out
 
 

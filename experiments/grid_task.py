@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import math
 import os
 import pickle
 import subprocess
@@ -56,6 +57,9 @@ REST_GAIN, REST_STEP = 0.1, 0.05
 #: exact step), or numpy.  Their trajectories agree to round-off, which a long periodic run
 #: amplifies: a task's starts and its resumed parts run on one path.
 PATHS = ("compiled", "numpy")
+#: The bake's default cycle tolerance (rad): a bake repeats a cycle once the estimated distance
+#: of its poses to the periodic orbit is below it (``coupled_spine_addon/solving/settling.py``).
+CYCLE_TOLERANCE = 1e-6
 STATE_FORMAT = 1
 _SOURCES = Path(__file__).resolve().parents[1] / "solver"
 
@@ -208,6 +212,10 @@ class Simulation:
         self.postures: dict[str, list[float]] = {}
         self.worst = dict.fromkeys(self.levels.values(), 0.0)
         self.error_sum = dict.fromkeys(self.levels.values(), 0.0)
+        self.previous_cycle = np.empty((frames, sk.n_dofs))  # the last cycle's poses
+        self.cycle_change: dict[str, float] = {}
+        self._last_change: float | None = None
+        self.settled_cycle: int | None = None  # the first cycle a bake would repeat
         self.iterations = self.lost = 0
         self.largest_step = self.largest_frame_step = self.worst_limit_excess = 0.0
         self.seconds = time.perf_counter() - began_wall
@@ -249,6 +257,8 @@ class Simulation:
         per_group = np.zeros((len(meter.group_index), frames))
         at_mark = []
         q = self.q
+        rot = ~sk.dof_is_linear
+        change = 0.0
         for f in range(frames):
             self.scenario.set_phase(((f + 1) / frames) % 1.0)
             if posture == "cyclic" and c > 1:
@@ -256,6 +266,9 @@ class Simulation:
             previous = q
             result = solver.solve(q, **options)
             q = result.q
+            if c > 1:
+                change = max(change, float(np.linalg.norm((q - self.previous_cycle[f])[rot])))
+            self.previous_cycle[f] = q
             self.iterations += len(result.iterations)
             self.largest_step = max([self.largest_step,
                                      *(r.step_norm for r in result.iterations)])
@@ -279,6 +292,8 @@ class Simulation:
             if mark:
                 at_mark.append(pl.posture(model, q))
         self.q = q
+        if c > 1:
+            self._settle(c, change, measure)
         if c > 1 and measure:
             key = str(c)
             self.drift[key] = {m: float(per_frame[k].mean()) for k, m in enumerate(MEASURES)}
@@ -291,6 +306,25 @@ class Simulation:
             self.plausibility[str(c)] = {m: float(np.mean([p[m] for p in at_mark]))
                                          for m in pl.MEASURES}
             self.postures[str(c)] = q.tolist()
+
+    def _settle(self, c: int, change: float, measure: bool) -> None:
+        """The bake's test of a settled cycle (its ``Settling``): the worst frame's change from
+        the cycle before (rotational dofs), ``d``, and the distance still to go estimated as
+        ``d / (1 - d / d_before)``; the first cycle where that is within
+        :data:`CYCLE_TOLERANCE` is the one a bake would repeat from."""
+        before, self._last_change = self._last_change, change
+        if measure:
+            self.cycle_change[str(c)] = change
+        if self.settled_cycle is not None:
+            return
+        if change == 0.0:
+            remaining = 0.0
+        elif before is None or change >= before:
+            remaining = math.inf
+        else:
+            remaining = change / (1.0 - change / before)
+        if remaining <= CYCLE_TOLERANCE:
+            self.settled_cycle = c
 
     def result(self) -> dict:
         """The run so far (JSON-ready)."""
@@ -315,6 +349,8 @@ class Simulation:
             "drift": self.drift,
             "drift_max": self.drift_max,
             "drift_groups": self.drift_groups,
+            "cycle_change": self.cycle_change,
+            "settled_cycle": self.settled_cycle,
             "plausibility": self.plausibility,
             "postures": self.postures,
             "goals_at_phase_0": [self.solver.task(h).goal.tolist() for h in ("l_hand", "r_hand")],

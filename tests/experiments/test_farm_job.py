@@ -162,6 +162,8 @@ def _assert_close(got, want, where: str) -> None:
         assert isinstance(got, dict) and got.keys() == {str(k) for k in want}, where
         for k, v in want.items():
             _assert_close(got[str(k)], v, f"{where}.{k}")
+    elif isinstance(want, list | tuple) and any(isinstance(v, str) for v in want):
+        assert list(got) == list(want), where  # names (joint groups, solver commits)
     elif isinstance(want, list | tuple | np.ndarray):
         np.testing.assert_allclose(np.asarray(got, float), np.asarray(want, float), rtol=0,
                                    atol=1e-9, err_msg=where)

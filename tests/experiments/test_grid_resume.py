@@ -20,7 +20,7 @@ import pytest
 from experiments import grid
 from experiments import metrics as mt
 from experiments.__main__ import main
-from experiments.grid_task import DriftMeter, StateError, limit_excess
+from experiments.grid_task import DriftMeter, Simulation, StateError, limit_excess
 from solver import kernel
 from solver.body.models import build_model
 
@@ -206,3 +206,20 @@ def test_a_run_splits_its_whole_body_drift_into_the_groups(tmp_path):
             assert sum(groups.values()) == pytest.approx(r["drift"][c]["all_bones"], rel=1e-12)
         assert r["worst_limit_excess"] <= 1e-8  # hard rows: every frame within the limits
         assert "10" in r["plausibility"] and r["plausibility"]["10"]["dofs_at_limits"] >= 0
+        assert set(r["cycle_change"]) == set(r["drift"]) and r["cycle_change"]["10"] > 0
+
+
+def test_the_settled_cycle_is_where_a_geometric_approach_is_within_the_bake_tolerance():
+    """Cycle changes ``d_c = 1e-3 * 0.5**c``: the distance still to go is ``d_c / (1 - 0.5)``,
+    within 1e-6 from the first ``c`` with ``2e-3 * 0.5**c <= 1e-6``, ``c = ceil(log2 2000)``."""
+    sim = Simulation.__new__(Simulation)  # only the settling bookkeeping
+    sim._last_change, sim.cycle_change, sim.settled_cycle = None, {}, None
+    for c in range(2, 40):
+        sim._settle(c, 1e-3 * 0.5**c, measure=c == 5)
+    assert sim.settled_cycle == math.ceil(math.log2(2000))
+    assert sim.cycle_change == {"5": 1e-3 * 0.5**5}
+    growing = Simulation.__new__(Simulation)
+    growing._last_change, growing.cycle_change, growing.settled_cycle = None, {}, None
+    for c in range(2, 40):  # a change that does not shrink never settles
+        growing._settle(c, 1e-9 * c, measure=False)
+    assert growing.settled_cycle is None
