@@ -24,10 +24,15 @@ Start 0 is the rest pose; start ``k > 0`` adds to every rotational dof a normal 
 same limb and root perturbation), clipped to the limits.  Each start converges at phase 0
 (:data:`WARMUP` iterations), then runs the cycles warm-started frame to frame, never reset.
 
-A **task** is one condition and one start, both spine models: :func:`run_task` returns a
-JSON-ready dict that :func:`merge` aggregates (median, min, max over the starts) into the
-``periodic_grid`` entry of ``metrics.json``.  Tasks are independent: a farm runs one per
-process (``--condition NAME --start K``) and merges the files afterwards (``--merge``).
+A **task** is one condition and one start, both spine models (:mod:`.grid_task`):
+:func:`run_task` writes its result to ``grid_tasks/<condition>__start<k>.json`` at every
+checkpoint (10, 100, 300, 1000, 2000 cycles) and saves its state to ``grid_state/`` there and
+every :data:`SAVE_EVERY` cycles; run again, it goes on from that state, to the same numbers as
+an uninterrupted run.  :func:`merge` aggregates whatever task files exist (median, min, max
+over the starts; each condition as far as all its starts went) into the ``periodic_grid``
+entry of ``metrics.json``, and :func:`coverage` names the tasks missing or short.  Tasks are
+independent: a farm runs one per process (``--condition NAME --start K``), in as many pieces
+as it likes, and merges the files afterwards (``--merge``).
 """
 
 from __future__ import annotations

@@ -7,8 +7,10 @@ template; ``parameter_values.json`` for ``deadline bundle submit``; ``parameters
 ``openjd run -p file://...``; ``asset_references.json``) and runs nothing itself.  The job has
 two steps: one task per condition and start of the grid (its own ``--list-conditions`` with the
 same axes), each running ``python -m experiments periodic --grid --condition C --start K``;
-a task runs its cycles in order (every frame warm-starts from the last), so the grid splits by
-condition and start, never by cycles.  Then one ``Merge`` task (:mod:`experiments.farm`)
+a task runs its cycles in order (every frame warm-starts from the last) and goes on from the
+state it saved under ``DIR/grid_state`` (at every checkpoint and every 100 cycles), so a job of
+fewer ``--cycles`` can be followed by one of more, and a retried task loses only the cycles
+since its last save.  Then one ``Merge`` task (:mod:`experiments.farm`)
 checks the tasks' files and runs the grid's own ``--merge`` into ``DIR/metrics.json`` (key
 ``periodic_grid``).  Numpy only, no Blender: JSON is valid YAML; OpenJD reads both.
 """
@@ -41,6 +43,7 @@ GRID_OPTIONS = {
     "--grid-frames": "comma list of frames per cycle",
     "--grid-postures": "comma list of none, rest, cyclic",
     "--inequality-method": "the solver's inequality method (exact, clamping)",
+    "--kernel-path": "compiled (default: the kernel where it loads) or numpy",
 }
 
 
