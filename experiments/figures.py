@@ -276,6 +276,29 @@ def drift(path: Path, series: Mapping[str, Mapping[str, Sequence[float]]], title
     _save(fig, path)
 
 
+def group_drift(path: Path, series: Mapping[str, Mapping[str, Sequence[float]]],
+                title: str) -> None:
+    """The whole-body drift split by joint group, stacked, per cycle (log x); one panel per
+    model.  ``series``: model name to ``{"cycles": [...], group: [...], ...}``."""
+    names = list(series)
+    fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 3.8), squeeze=False,
+                             sharey=True)
+    for ax, name in zip(axes[0], names, strict=True):
+        data = dict(series[name])
+        cycles = np.asarray(data.pop("cycles"))
+        ax.stackplot(cycles, *[np.asarray(v) for v in data.values()],
+                     labels=[g.replace("_", " / ") for g in data], alpha=0.85)
+        ax.set_xscale("log")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("cycle")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="upper left")
+    axes[0][0].set_ylabel("sum of bone rotation angles to cycle 1 (rad)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def _save(fig, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

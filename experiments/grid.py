@@ -485,7 +485,8 @@ def coverage(paths: Iterable[Path], expected: Sequence[Condition], starts: Seque
 
 def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
     """One posture grid per condition (start 0 if present, else the first): uncoupled above,
-    coupled below, front and side views at every checkpoint."""
+    coupled below, front and side views at every checkpoint; and its whole-body drift by
+    joint group per cycle (``periodic_grid_<condition>_groups.png``)."""
     from experiments import figures as plots
 
     first: dict[str, dict] = {}
@@ -512,6 +513,17 @@ def figures(out: Path, paths: Iterable[Path]) -> list[Path]:
         title = f"{name}, start {task['start']}:\nend of each checkpoint cycle (stars: hands)"
         plots.posture_grid(path, rows, title)
         written.append(path)
+        if all("drift_groups" in task[r] for r in ("coupled", "uncoupled")):
+            series = {}
+            for role in ("coupled", "uncoupled"):
+                groups = task[role]["drift_groups"]
+                cycles = sorted(groups, key=int)
+                series[task[role]["model"]] = {"cycles": [int(c) for c in cycles], **{
+                    g: [groups[c][g] for c in cycles] for g in JOINT_GROUPS}}
+            path = Path(out) / f"periodic_grid_{name}_groups.png"
+            plots.group_drift(path, series, f"{name}, start {task['start']}: whole-body drift "
+                              "by joint group")
+            written.append(path)
     return written
 
 
