@@ -112,7 +112,8 @@ def test_experiment_grid_runs_under_openjd_like_the_local_grid(tmp_path, capsys)
     capsys.readouterr()
     assert sorted(farmed["conditions"]) == listed
     _assert_close(_without_timings(farmed), _without_timings(_grid_entry(local)), "grid")
-    assert sorted(p.name for p in out.glob("*.png")) == [f"periodic_grid_{c}.png" for c in listed]
+    assert sorted(p.name for p in out.glob("*.png")) == sorted(
+        f"periodic_grid_{c}{kind}.png" for c in listed for kind in ("", "_groups"))
     assert not list(out.glob(".farm-merge*")) and not list(out.glob(".*tmp*"))
     assert json.loads((out / gate.SUMMARY).read_text())["missing"] == []
 
