@@ -53,13 +53,20 @@ def _grid(args) -> int:
     if args.merge:
         cover = grid.coverage(files, grid_conditions(args), range(args.starts), args.cycles)
         write_json(args.out / "grid_coverage.json", cover)
+        short = [f"{t} at {n}" for t, n in cover["incomplete"].items()]
         print(f"of the {cover['expected']} tasks of these grid options at {args.cycles} cycles: "
-              f"{len(cover['complete'])} complete, {len(cover['incomplete'])} short "
-              f"({', '.join(f'{t} at {n}' for t, n in cover['incomplete'].items()) or 'none'}), "
-              f"{len(cover['missing'])} missing"
-              + (f" ({', '.join(cover['missing'])})" if cover["missing"] else "")
-              + f"; listed in {args.out / 'grid_coverage.json'}")
+              f"{len(cover['complete'])} complete, {len(short)} short{_some(short)}, "
+              f"{len(cover['missing'])} missing{_some(cover['missing'])}; all listed in "
+              f"{args.out / 'grid_coverage.json'}")
     return 0
+
+
+def _some(names: list[str], most: int = 6) -> str:
+    """`` (a, b, ...)``: the first ``most`` names and how many more ('' for none)."""
+    if not names:
+        return ""
+    more = f", and {len(names) - most} more" if len(names) > most else ""
+    return f" ({', '.join(names[:most])}{more})"
 
 
 def write_json(path: Path, data: dict) -> None:
