@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from benchmarks import reachable
+from benchmarks.out_of_reach import FEASIBLE, lowered_by_slsqp, out_of_reach
 from solver import PositionTask, Solver
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import HIGH, HIGHEST, MIDDLE, balance_solver
-from solver.constraints import compile_rows
 
 #: The tests' own goal sets (the benchmark's seeds are reachable.SEEDS).
 SEEDS = {spine: 9100 + k for k, spine in enumerate(SPINES)}
@@ -103,58 +103,11 @@ def test_the_same_start_gives_the_same_answer_on_one_solver(models, spine):
         assert len(result.iterations) == len(expected.iterations)
 
 
-def _out_of_reach(model):
-    """The balance set-up with the middle goals (hands, right toe) twice as far from where
-    they start as the paper's: out of reach against the centre of mass and the feet."""
-    solver, q0 = balance_solver(model)
-    kin = model.skeleton.forward(q0)
-    for task in solver.tasks:
-        if task.priority == MIDDLE:
-            start = kin.point(model.skeleton.index[task.effector], task.point)
-            solver.set_goal(task.name, start + 2.0 * (task.goal - start))
-    return solver, q0
-
-
-def _lowered_by_slsqp(solver, model, q, priority) -> tuple[float, float]:
-    """Level ``priority``'s error at ``q``, and after SLSQP from ``q`` with every level above
-    held where it is (as equalities), the couplings and the limits as constraints."""
-    from scipy.optimize import minimize
-
-    sk = model.skeleton
-    above = [t for t in solver.tasks if t.priority > priority]
-    level = [t for t in solver.tasks if t.priority == priority]
-
-    def rows(tasks, x):
-        kin = sk.forward(x)
-        out = [t.evaluate(kin) for t in tasks]
-        return np.concatenate([e for e, _ in out]), np.vstack([J for _, J in out])
-
-    held = rows(above, q)[0]
-
-    def cost(x):
-        r, J = rows(level, x)
-        return 0.5 * float(r @ r), -(J.T @ r)
-
-    E, e, _ = compile_rows(sk, model.equalities)
-    G, h, _ = compile_rows(sk, model.inequalities)
-    constraints = [
-        {"type": "eq", "fun": lambda x: rows(above, x)[0] - held,
-         "jac": lambda x: -rows(above, x)[1]},
-        {"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E},
-        {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
-    ]
-    bounds = [(lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
-              for lo, hi in zip(sk.lower, sk.upper, strict=True)]
-    best = minimize(cost, q, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
-                    options={"maxiter": 100, "ftol": 1e-14})
-    return float(np.sqrt(2.0 * cost(q)[0])), float(np.sqrt(2.0 * cost(best.x)[0]))
-
-
 @pytest.mark.parametrize("spine", ["coupled8", "coupled24"])
 def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine):
     """Goals out of reach: the solve stops by its own rule (settled) and the levels above the
     first one out of reach end met."""
-    solver, q0 = _out_of_reach(models[spine])
+    solver, q0 = out_of_reach(models[spine])
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
     assert result.settled and not result.converged
     assert len(result.iterations) < 100
@@ -162,15 +115,16 @@ def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine
     assert result.errors[MIDDLE] > 0.3  # out of reach indeed
 
 
-@pytest.mark.xfail(strict=True, reason="Gauss-Newton steps crawl along the flat valley of a "
-                   "level out of reach: SLSQP from where the solve settles lowers the middle "
-                   "level by 0.7-4.7 % on the four bodies (5-12 % before); Newton steps with "
-                   "the level's own Hessian (as solver.saddle measures it) came within "
-                   "0.05-0.5 % of it, in 80-300 iterations")
+@pytest.mark.xfail(strict=True, reason="damped Gauss-Newton steps crawl along the flat valley "
+                   "of a level out of reach: SLSQP from where the solve settles (29-51 "
+                   "iterations) lowers the middle level by 1.5-5.5 % (coupled8: 3.3 %); 300 "
+                   "iterations without the settle rule get within 0.015-0.22 % of it "
+                   "(benchmarks.out_of_reach)")
 def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(models):
     model = models["coupled8"]
-    solver, q0 = _out_of_reach(model)
+    solver, q0 = out_of_reach(model)
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
     assert result.settled and len(result.iterations) <= 50
-    here, best = _lowered_by_slsqp(solver, model, result.q, MIDDLE)
+    here, best, violation = lowered_by_slsqp(solver, model, result.q, MIDDLE)
+    assert violation <= FEASIBLE  # (an infeasible answer is no reference)
     assert here <= best * (1.0 + 1e-4)
