@@ -211,6 +211,7 @@ def run_task(
 
 def _run_task(out: Path, condition: Condition, start: int, cycles: int, progress: bool,
               method: str | None, path: str, restart: bool) -> Path:
+    solver_digest(), source_commit()  # of the code as this task starts
     state = state_path(out, condition, start)
     sims: dict[str, Simulation] | None = None
     if state.exists() and not restart:

@@ -13,6 +13,7 @@ kernel path that wrote it: another solver makes another trajectory.
 
 from __future__ import annotations
 
+import functools
 import gzip
 import hashlib
 import math
@@ -74,9 +75,11 @@ def sampled_cycles(upto: int = 100_000) -> list[int]:
 SAMPLED = frozenset(sampled_cycles())
 
 
+@functools.cache
 def solver_digest() -> str:
     """A digest of the solver's sources (Python, C) and of the kernel binary this process
-    loads: two runs with one digest make the same trajectory."""
+    loads, as they are at its first call (so a checkout changed under a running process does
+    not change it): two runs with one digest make the same trajectory."""
     h = hashlib.sha256()
     for path in sorted(_SOURCES.rglob("*")):
         if path.suffix in (".py", ".c", ".h", ".toml", ".json") and "__pycache__" not in path.parts:
@@ -90,6 +93,7 @@ def solver_digest() -> str:
     return h.hexdigest()[:16]
 
 
+@functools.cache
 def source_commit() -> str | None:
     """The last git commit that changed the solver (``+dirty`` with uncommitted changes to
     it), or None outside a git checkout."""
