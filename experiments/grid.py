@@ -37,6 +37,7 @@ as it likes, and merges the files afterwards (``--merge``).
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
@@ -76,6 +77,7 @@ from experiments.periodic import MEASURES
 from solver import kernel
 from solver.body.models import build_model
 from solver.body.scenarios import periodic as periodic_scenario
+from solver.solve import Solver
 
 __all__ = ["CHECKPOINTS", "CONVERGED", "PATHS", "Condition", "StateError", "conditions",
            "merge", "perturbed_start", "run", "run_task", "summary"]
@@ -213,9 +215,15 @@ def _run_task(out: Path, condition: Condition, start: int, cycles: int, progress
               method: str | None, path: str, restart: bool) -> Path:
     solver_digest(), source_commit()  # of the code as this task starts
     state = state_path(out, condition, start)
+    taken = "compiled" if path == "compiled" and kernel.available() else "numpy"
+    finished = None if restart else _finished(out, condition, start, cycles, method, taken)
+    if finished is not None:  # written again as it is (a retried farm task: the same file)
+        if progress:
+            print(f"[grid] {condition.name} start {start}: its result is at {cycles} cycles or "
+                  "more", flush=True)
+        return write_task(out, finished)
     sims: dict[str, Simulation] | None = None
     if state.exists() and not restart:
-        taken = "compiled" if path == "compiled" and kernel.available() else "numpy"
         sims = load_state(state, _header(condition, start, method, taken))
     if sims is None:
         sims = {role: Simulation(name, condition, start, method, path)
@@ -242,6 +250,22 @@ def _run_task(out: Path, condition: Condition, start: int, cycles: int, progress
                               f"{s.drift.get(str(stop), {}).get('all_bones', float('nan')):.3f}"
                               for s in sims.values()), flush=True)
     return written
+
+
+def _finished(out: Path, condition: Condition, start: int, cycles: int, method: str | None,
+              path: str) -> dict | None:
+    """The task's result if it exists at ``cycles`` or more, written by this solver on
+    ``path`` with ``method`` (then the task is done, state or not), else None."""
+    try:
+        done = json.loads(task_path(out, condition, start).read_text())
+    except (OSError, ValueError):
+        return None
+    if method is None:
+        method = inspect.signature(Solver).parameters["inequality_method"].default
+    same = (isinstance(done, dict) and done.get("cycles", 0) >= cycles
+            and done.get("solver_digest") == solver_digest()
+            and done.get("kernel_path") == path and done.get("inequality_method") == method)
+    return done if same else None
 
 
 def task_path(out: Path, condition: Condition, start: int) -> Path:

@@ -92,6 +92,11 @@ def test_a_state_of_another_solver_is_refused_and_restart_starts_afresh(tmp_path
         main(_one(tmp_path, 12, "numpy"))
     assert main(_one(tmp_path, 11, "numpy", 1, "--restart")) == 0
     assert _task(tmp_path)["cycles"] == 11
+    # a task whose result is complete needs no state: run again, it is left as it is
+    state.unlink()
+    done = _task(tmp_path)
+    assert main(_one(tmp_path, 11, "numpy")) == 0
+    assert _task(tmp_path) == done and not state.exists()
 
 
 def test_merge_goes_as_far_as_every_start_and_names_the_missing_tasks(tmp_path, capsys):
