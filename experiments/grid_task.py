@@ -109,14 +109,21 @@ def source_commit() -> str | None:
     return head.strip() + ("+dirty" if dirty.strip() else "")
 
 
-def use_path(skeleton, path: str) -> str:
-    """Run ``skeleton`` (and every exact step of this process) on kernel ``path``; return the
-    path actually taken (``numpy`` where no kernel loads)."""
+def use_path(solver, path: str) -> str:
+    """Run ``solver`` on kernel ``path``; return the path actually taken (``numpy`` where no
+    kernel loads).  A solver with a ``kernel`` setting is given it (``"auto"`` for
+    ``compiled``); an older one gets the kernel attached to its skeleton and to every exact
+    step of the process."""
     if path not in PATHS:
         raise ValueError(f"kernel path must be one of {', '.join(PATHS)}, got {path!r}")
-    if path == "compiled" and kernel.attach(skeleton, step=True):
+    if hasattr(type(solver), "kernel_status"):  # Solver(kernel=...)
+        wanted = "auto" if path == "compiled" else "numpy"
+        if solver.kernel != wanted:  # (setting it anew drops the kinematics it reuses)
+            solver.kernel = wanted
+        return "compiled" if solver.kernel_status.startswith("compiled") else "numpy"
+    if path == "compiled" and kernel.attach(solver.skeleton, step=True):
         return "compiled"
-    kernel.detach(skeleton)
+    kernel.detach(solver.skeleton)
     kernel.detach_step()
     return "numpy"
 
@@ -194,7 +201,7 @@ class Simulation:
             model_name, condition, start, method)
         self.model = build_model(model_name, body="full")
         self._build()
-        self.path = use_path(self.solver.skeleton, path)
+        self.path = use_path(self.solver, path)
         sk = self.model.skeleton
         self.scenario.set_phase(0.0)
         warm = self.solver.solve(perturbed_start(self.model, start), max_iterations=WARMUP,
@@ -373,7 +380,7 @@ class Simulation:
         self._build()  # a fresh scenario (deterministic) ...
         self.scenario.solver.__dict__.update(solver.__dict__)  # ... driving the saved solver
         self.solver = self.scenario.solver
-        taken = use_path(self.solver.skeleton, self.path)
+        taken = use_path(self.solver, self.path)
         if taken != self.path:
             raise StateError(f"this state ran on the {self.path} path, which does not load here")
 
