@@ -23,12 +23,14 @@ steps out of it (:mod:`solver.saddle`); where they are out of reach it settles
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import kernel as _kernel
 from .active_set import HardRows, exact_step
 from .clamping import cascaded_step
 from .constraints import (
@@ -66,6 +68,17 @@ STEP_BOX = 0.1
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
+
+
+def _routed(method: Callable) -> Callable:
+    """``method`` run on the solver's path (:attr:`Solver.kernel`)."""
+
+    @functools.wraps(method)
+    def routed(self, *args, **kwargs):
+        with self._route:
+            return method(self, *args, **kwargs)
+
+    return routed
 
 
 @dataclass(frozen=True)
@@ -134,6 +147,11 @@ class Solver:
     limb is singular, and the steps from it bend the body about its root instead.  Not in a
     solve that goes on from where the last one iterated to (the next frame of live solving
     or of a bake), where the bend would jump between frames.
+    ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
+    step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
+    loads and passes its self-check, else on numpy (the reason logged once, never an
+    exception); ``"numpy"``: on numpy always (as does ``COUPLED_SPINE_KERNEL=numpy`` for every
+    solver).  Both give the same steps to round-off; :attr:`kernel_status` says which runs.
     """
 
     def __init__(
@@ -158,6 +176,7 @@ class Solver:
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
+        kernel: str = "auto",
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -189,6 +208,7 @@ class Solver:
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
         self.skeleton = skeleton
+        self._route = _kernel.route(skeleton, kernel)
         self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
         self._limits = bool(limits)
         self.reduced = reduced
@@ -217,6 +237,21 @@ class Solver:
     def limits(self) -> bool:
         """Whether the skeleton's joint limits are enforced (fixed at construction)."""
         return self._limits
+
+    @property
+    def kernel(self) -> str:
+        """The path setting, ``"auto"`` or ``"numpy"`` (see the class docstring); settable."""
+        return self._route.setting
+
+    @kernel.setter
+    def kernel(self, setting: str) -> None:
+        self._route = _kernel.route(self.skeleton, setting)
+        self._last_kinematics = self._last_points = None  # (evaluated on the other path)
+
+    @property
+    def kernel_status(self) -> str:
+        """What the solver runs on: ``"compiled kernel (<platform>)"`` or ``"numpy: <why>"``."""
+        return self._route.status
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -448,6 +483,7 @@ class Solver:
             raise ValueError(f"q is not finite at dofs {bad}")
         return q
 
+    @_routed
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
         """One iteration from ``q``: the new configuration and its record.
 
@@ -587,6 +623,7 @@ class Solver:
         return self._reused("_last_violated", self._setup, q.tobytes(),
                             lambda: self._violations(q, set()))
 
+    @_routed
     def solve(
         self,
         q0: np.ndarray,
@@ -786,6 +823,7 @@ class Solver:
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
 
+    @_routed
     def evaluate(self, q: np.ndarray) -> dict[int, float]:
         """Task error norm per priority level at ``q``.
 

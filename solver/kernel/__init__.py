@@ -1,11 +1,12 @@
 """The solver's optional compiled kernel: forward kinematics, task errors and Jacobians, and the
 exact prioritized step, in C.
 
-numpy stays the solver's only required dependency: wherever no kernel loads (no binary for
-this platform, a failed load, a wrong ABI version, a failed self-check, or
+Every :class:`~solver.solve.Solver` runs on it by default (``kernel="auto"``; see
+:mod:`.route`).  numpy stays the solver's only required dependency: wherever no kernel loads
+(no binary for this platform, a failed load, a wrong ABI version, a failed self-check, or
 ``COUPLED_SPINE_KERNEL=numpy``) the numpy path is used, the reason is logged once and
-:func:`status` states it; nothing raises.  The numpy path is also the oracle the kernel is
-tested against.
+:func:`status` states it; nothing raises.  ``Solver(kernel="numpy")`` forces numpy for one
+solver.  The numpy path is also the oracle the kernel is tested against.
 
 The C source (``kernel.c``, ``kernel.h``) lives beside this package; ``tools/dev.sh kernel``
 builds one shared library per Blender platform into ``bin/<platform>/``.
@@ -18,10 +19,9 @@ Usage::
         kin = compiled.forward(q)         # a Kinematics, as Skeleton.forward returns
         errors, jacobian = compiled.tasks(kin, tasks)
     kernel.attach(skeleton)               # Skeleton.forward, world_frames and the point
-                                          # Jacobians compiled (off by default: the numpy
-                                          # path's numbers)
-    kernel.attach_step()                  # every exact_step compiled (process-wide, off by
-                                          # default); kernel.attach(skeleton, step=True): both
+                                          # Jacobians compiled outside any solver's calls too
+    kernel.attach_step()                  # every exact_step compiled (process-wide);
+                                          # kernel.attach(skeleton, step=True): both
 """
 
 from __future__ import annotations
@@ -31,22 +31,30 @@ import logging
 from ..skeleton import Skeleton
 from .compiled import CompiledSkeleton, KernelError
 from .loader import ABI_VERSION, ENVIRONMENT, Loaded, load, platform_tag
+from .route import FORCED, SETTINGS, Route, check_setting
 
 __all__ = [
     "ABI_VERSION",
     "ENVIRONMENT",
+    "FORCED",
+    "SETTINGS",
     "CompiledSkeleton",
     "KernelError",
     "Loaded",
+    "Route",
     "attach",
     "attach_step",
     "available",
+    "check_setting",
     "detach",
     "detach_step",
     "load",
+    "loaded",
+    "path",
     "platform_tag",
     "prepare",
     "reset",
+    "route",
     "status",
 ]
 
@@ -54,7 +62,8 @@ _log = logging.getLogger(__name__)
 _loaded: Loaded | None = None
 
 
-def _state() -> Loaded:
+def loaded() -> Loaded:
+    """The process's kernel (loaded and vetted at the first call), or why numpy."""
     global _loaded
     if _loaded is None:
         _loaded = load()
@@ -67,17 +76,28 @@ def _state() -> Loaded:
 
 def status() -> str:
     """``"compiled kernel (<platform>)"`` or ``"numpy: <why>"``."""
-    return _state().description
+    return loaded().description
+
+
+def path(setting: str = "auto") -> str:
+    """What a solver with ``kernel=setting`` runs on: ``"compiled kernel (<platform>)"`` or
+    ``"numpy: <why>"`` (``ValueError`` for a setting not in :data:`SETTINGS`)."""
+    return FORCED if check_setting(setting) == "numpy" else status()
+
+
+def route(skeleton: Skeleton, setting: str = "auto") -> Route:
+    """The path of a solver of ``skeleton`` with ``kernel=setting`` (see :class:`Route`)."""
+    return Route(skeleton, setting, loaded)
 
 
 def available() -> bool:
     """Did the compiled kernel load and pass its self-check?"""
-    return _state().compiled
+    return loaded().compiled
 
 
 def prepare(skeleton: Skeleton) -> CompiledSkeleton | None:
     """``skeleton`` packed for the kernel, or ``None`` on the numpy path."""
-    state = _state()
+    state = loaded()
     return CompiledSkeleton(skeleton, state.library) if state.compiled else None
 
 
@@ -106,7 +126,7 @@ def attach_step() -> bool:
     """
     from .step import install
 
-    state = _state()
+    state = loaded()
     install(state.library if state.compiled else None)
     return state.compiled
 
@@ -123,7 +143,13 @@ def detach(skeleton: Skeleton) -> None:
     skeleton._compiled = None
 
 
-def reset(loaded: Loaded | None = None) -> None:
-    """Forget the loaded kernel (the next use loads again), or install ``loaded``."""
+def reset(loaded: Loaded | None = None) -> Loaded | None:
+    """Forget the loaded kernel (the next use loads again), or install ``loaded``: every
+    ``kernel="auto"`` solver follows it from its next call.
+
+    Returns:
+        What was installed before (``None``: nothing loaded yet).
+    """
     global _loaded
-    _loaded = loaded
+    previous, _loaded = _loaded, loaded
+    return previous

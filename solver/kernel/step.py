@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -183,13 +183,13 @@ def compiled_exact_step(
     )
 
 
-def install(library: ctypes.CDLL | None) -> None:
-    """Route :func:`solver.active_set.exact_step` through ``library`` (``None``: numpy).  A
-    step the kernel refuses is the numpy path's, the reason logged once (never an
+def hook(library: ctypes.CDLL) -> Callable[..., ExactStep]:
+    """:func:`solver.active_set.exact_step` through ``library``, one function per library (a
+    step the kernel refuses is the numpy path's, the reason logged once: never an
     exception)."""
-    if library is None:
-        active_set.compiled_step = None
-        return
+    made = _HOOKS.get(id(library))
+    if made is not None and made[0] is library:
+        return made[1]
     refused: list[str] = []
 
     def step(*args, **kwargs) -> ExactStep:
@@ -199,10 +199,20 @@ def install(library: ctypes.CDLL | None) -> None:
             if not refused:
                 refused.append(str(exc))
                 _log.warning("solver: %s; this step on the numpy path", exc)
-            active_set.compiled_step = None
+            routed, active_set.compiled_step = active_set.compiled_step, None
             try:
                 return active_set.exact_step(*args, **kwargs)
             finally:
-                active_set.compiled_step = step
+                active_set.compiled_step = routed
 
-    active_set.compiled_step = step
+    _HOOKS[id(library)] = (library, step)
+    return step
+
+
+_HOOKS: dict[int, tuple[ctypes.CDLL, Callable[..., ExactStep]]] = {}
+
+
+def install(library: ctypes.CDLL | None) -> None:
+    """Route :func:`solver.active_set.exact_step` through ``library`` (``None``: numpy),
+    process-wide (see :func:`hook`)."""
+    active_set.compiled_step = None if library is None else hook(library)

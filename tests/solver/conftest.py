@@ -33,33 +33,74 @@ settings.register_profile(
     "solver",
     max_examples=60,
     deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+                           HealthCheck.function_scoped_fixture],  # (solver_path: per test)
     derandomize=True,
 )
 settings.load_profile("solver")
 
 NEAR_PI = np.pi - 1e-3
 
-#: ``COUPLED_SPINE_KERNEL_STEP=1`` runs every solver test with the compiled exact step
-#: (:func:`solver.kernel.attach_step`; failing if the kernel does not load).
-KERNEL_STEP = "COUPLED_SPINE_KERNEL_STEP"
+#: The paths every solver test runs on (``Solver(kernel="auto")``, the default, follows the
+#: process's kernel: :func:`solver.kernel.reset` puts it on one path or the other).
+PATHS = ("numpy", "kernel")
+#: Test modules that compare the two paths themselves: each of their tests runs once.
+BOTH_PATHS_INSIDE = ("test_kernel", "test_kernel_step")
+#: ``COUPLED_SPINE_REQUIRE_KERNEL=1``: the kernel's tests fail, not skip, without a kernel.
+REQUIRE_KERNEL = "COUPLED_SPINE_REQUIRE_KERNEL"
+
+
+def pytest_generate_tests(metafunc):
+    """Every solver test on both :data:`PATHS` (ids ``[numpy]`` and ``[kernel]``)."""
+    if metafunc.module.__name__ not in BOTH_PATHS_INSIDE:
+        metafunc.parametrize("solver_path", PATHS, indirect=True)
+
+
+@pytest.fixture(scope="session")
+def compiled_kernel():
+    """The kernel built for this platform, loaded and self-checked whatever the environment
+    forces; the test skips with the reason where it cannot load (fails under
+    :data:`REQUIRE_KERNEL`)."""
+    from solver.kernel import loader
+
+    loaded = loader.load(environ={})
+    if not loaded.compiled:
+        if os.environ.get(REQUIRE_KERNEL) == "1":
+            pytest.fail(f"the compiled kernel is required: {loaded.description}")
+        pytest.skip(loaded.description)
+    return loaded
 
 
 @pytest.fixture(autouse=True)
-def _compiled_step_when_asked(request):
-    """Every exact step of the test through the compiled kernel if :data:`KERNEL_STEP` asks
-    for it (not in ``test_kernel_step.py``, which runs both paths itself)."""
-    if os.environ.get(KERNEL_STEP) != "1" or request.module.__name__ == "test_kernel_step":
-        yield
+def solver_path(request, monkeypatch):
+    """The test on the path of its parameter (none: the process's own).  ``"kernel"``: every
+    ``kernel="auto"`` solver on the kernel, and beyond the solvers every skeleton made in the
+    test attached to it (:func:`solver.kernel.attach`: its kinematics and Jacobians) and every
+    exact step through it (:func:`solver.kernel.attach_step`); ``"numpy"``: all on numpy."""
+    path = getattr(request, "param", None)
+    if path is None:
+        yield None
         return
-    from solver import kernel
+    from solver import Skeleton, kernel
+    from solver.kernel import Loaded
 
-    if not kernel.attach_step():
-        pytest.fail(f"{KERNEL_STEP}=1 but {kernel.status()}")
+    if path == "numpy":
+        previous = kernel.reset(Loaded(None, "numpy: the numpy run of the solver tests"))
+    else:
+        previous = kernel.reset(request.getfixturevalue("compiled_kernel"))
+        made = Skeleton.__init__
+
+        def attached(self, *args, **kwargs):
+            made(self, *args, **kwargs)
+            kernel.attach(self)
+
+        monkeypatch.setattr(Skeleton, "__init__", attached)
+        kernel.attach_step()
     try:
-        yield
+        yield path
     finally:
         kernel.detach_step()
+        kernel.reset(previous)
 
 # -- rotations and vectors -------------------------------------------------------------------
 

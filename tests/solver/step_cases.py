@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from solver import active_set
+from solver import line_search
+from solver import solve as solve_module
 from solver.active_set import ExactStep, HardRows, exact_step
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated, periodic
@@ -46,28 +47,32 @@ def _complete(args: tuple, kwargs: dict) -> tuple:
     return tuple(named.get(name, defaults.get(name)) for name in ARGUMENTS)
 
 
+#: The modules that call :func:`exact_step` (each imported it by name).
+CALLERS = (solve_module, line_search)
+
+
 @contextmanager
 def recording():
     """Every exact step made inside the block, its arguments appended to the list yielded
-    (through the hook the compiled step uses; the numpy path answers)."""
+    (where the solver and its line search call it; the step itself answers, on the solver's
+    path)."""
     calls: list[tuple] = []
 
     def record(*args, **kwargs):
         calls.append(_complete(args, kwargs))
-        active_set.compiled_step = None
-        try:
-            return exact_step(*args, **kwargs)
-        finally:
-            active_set.compiled_step = record
+        return exact_step(*args, **kwargs)
 
-    previous, active_set.compiled_step = active_set.compiled_step, record
+    for module in CALLERS:
+        module.exact_step = record
     try:
         yield calls
     finally:
-        active_set.compiled_step = previous
+        for module in CALLERS:
+            module.exact_step = exact_step
 
 
-AS_SET = {"adaptive_damping": False}  #: the damping as set, as the add-on solves
+#: The damping as set, as the add-on solves; the numpy path answers.
+AS_SET = {"adaptive_damping": False, "kernel": "numpy"}
 
 
 @cache

@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import step_cases
 from conftest import random_q, random_skeleton, random_tasks, seeds
 from hypothesis import given
 from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
 
-from solver import kernel
+from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
@@ -226,22 +227,97 @@ def test_platform_tags(system, machine, tag):
     assert loader.platform_tag(system, machine) == tag
 
 
-# -- the kernel attached to a solver's skeleton ----------------------------------------------
+# -- the solver's setting and the kernel attached to a skeleton ------------------------------
+
+
+def _balance_solver(**options):
+    from solver.body.scenarios import balance
+
+    scenario = balance(build_model("coupled8"), **options)
+    return scenario.solver, scenario.q0
+
+
+def test_a_solver_runs_on_the_kernel_by_default_and_numpy_when_forced(library):
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        auto, q0 = _balance_solver()
+        forced, _ = _balance_solver(kernel="numpy")
+        assert auto.kernel == "auto" and forced.kernel == "numpy"
+        assert auto.kernel_status == f"compiled kernel ({loader.platform_tag()})"
+        assert forced.kernel_status == "numpy: forced by the solver's setting kernel='numpy'"
+        assert kernel.path("numpy") == forced.kernel_status
+        assert kernel.path() == auto.kernel_status
+        sk = auto.skeleton
+        paths = []
+
+        def watched(*args, **kwargs):  # which path each step of a solve takes
+            paths.append((active_set.compiled_step is not None, sk._compiled is not None))
+            return active_set.exact_step(*args, **kwargs)
+
+        for module in step_cases.CALLERS:
+            module.exact_step = watched
+        try:
+            auto.solve(q0, max_iterations=3)
+            on_kernel, paths[:] = list(paths), []
+            forced.solve(q0, max_iterations=3)
+        finally:
+            for module in step_cases.CALLERS:
+                module.exact_step = active_set.exact_step
+        assert on_kernel and all(step and kin for step, kin in on_kernel)
+        assert paths and not any(step or kin for step, kin in paths)
+        assert active_set.compiled_step is None and sk._compiled is None  # (restored after)
+        auto.kernel = "numpy"
+        assert auto.kernel_status == forced.kernel_status
+    finally:
+        kernel.reset(previous)
+
+
+def test_an_unknown_kernel_setting_is_refused():
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        _balance_solver(kernel="fast")
+    solver, _ = _balance_solver()
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        solver.kernel = "compiled"
+    assert solver.kernel == "auto"
+
+
+def test_without_a_kernel_auto_is_numpy_with_the_reason(tmp_path, caplog):
+    missing = loader.load(tmp_path / "nothing.so", environ={})
+    previous = kernel.reset(missing)
+    try:
+        solver, q0 = _balance_solver()
+        assert solver.kernel_status == missing.description
+        assert solver.kernel_status.startswith("numpy: no compiled kernel")
+        reference, _ = _balance_solver(kernel="numpy")
+        assert np.array_equal(solver.solve(q0, max_iterations=5).q,
+                              reference.solve(q0, max_iterations=5).q)
+    finally:
+        kernel.reset(previous)
+
+
+def test_the_environment_forces_every_auto_solver_onto_numpy(monkeypatch):
+    monkeypatch.setenv(loader.ENVIRONMENT, "numpy")
+    previous = kernel.reset()
+    try:
+        solver, _ = _balance_solver()
+        assert solver.kernel_status == f"numpy: forced by {loader.ENVIRONMENT}=numpy"
+    finally:
+        kernel.reset(previous)
 
 
 @pytest.mark.parametrize("scenario", ["isolated", "periodic"])
 @pytest.mark.parametrize("spine", SPINES)
-def test_an_attached_kernel_solves_as_numpy_does(library, spine, scenario):
+def test_a_solver_on_the_kernel_solves_as_numpy_does(library, spine, scenario):
     make, body = {"isolated": (isolated, "spine"), "periodic": (periodic, "full")}[scenario]
-    reference = make(build_model(spine, body))
+    reference = make(build_model(spine, body), kernel="numpy")
     expected_result = reference.solver.solve(reference.q0, max_iterations=20)
     compiled = make(build_model(spine, body))
-    kernel.reset(loader.load(environ={}))
+    previous = kernel.reset(loader.load(environ={}))
     try:
-        assert kernel.attach(compiled.solver.skeleton)
+        assert compiled.solver.kernel_status == f"compiled kernel ({loader.platform_tag()})"
         result = compiled.solver.solve(compiled.q0, max_iterations=20)
     finally:
-        kernel.reset()
+        kernel.reset(previous)
     assert len(result.iterations) == len(expected_result.iterations)
     assert worst(result.q, expected_result.q) <= 1e-9
 

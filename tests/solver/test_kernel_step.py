@@ -205,15 +205,16 @@ def test_an_old_binary_is_refused_by_its_version(library, tmp_path):
 # -- whole solves ----------------------------------------------------------------------------
 
 
-def _solve_both(make, q0=None, iterations=40, phases=(None,)):
-    """The same solve on the numpy path and with the kernel attached (forward, task rows and
-    the step); the results of each frame."""
+def _solve_both(library, make, q0=None, iterations=40, phases=(None,)):
+    """The same solve with ``kernel="numpy"`` and on the kernel (``kernel="auto"``, the
+    default: forward, task rows and the step); the results of each frame."""
     out = []
-    for compiled in (False, True):
-        scenario = make()
-        if compiled:
-            assert kernel.attach(scenario.solver.skeleton, step=True)
-        try:
+    previous = kernel.reset(loader.Loaded(library, "compiled kernel (the test's)"))
+    try:
+        for setting in ("numpy", "auto"):
+            scenario = make(kernel=setting)
+            assert scenario.solver.kernel_status.startswith(
+                "compiled" if setting == "auto" else "numpy")
             q = scenario.q0 if q0 is None else q0
             results = []
             for phase in phases:
@@ -222,10 +223,9 @@ def _solve_both(make, q0=None, iterations=40, phases=(None,)):
                 result = scenario.solver.solve(q, max_iterations=iterations)
                 results.append(result)
                 q = result.q
-        finally:
-            kernel.detach(scenario.solver.skeleton)
-            kernel.detach_step()
-        out.append(results)
+            out.append(results)
+    finally:
+        kernel.reset(previous)
     return out
 
 
@@ -245,20 +245,22 @@ def assert_same_solve(a, b) -> None:
 
 @pytest.mark.parametrize("spine", SPINES)
 def test_balance_solves_on_the_kernel_end_where_numpy_does(library, spine):
-    numpy_results, kernel_results = _solve_both(lambda: balance(build_model(spine)))
+    numpy_results, kernel_results = _solve_both(
+        library, lambda **options: balance(build_model(spine), **options))
     for a, b in zip(numpy_results, kernel_results, strict=True):
         assert_same_solve(a, b)
 
 
 def test_periodic_frames_on_the_kernel_follow_numpy(library):
-    numpy_results, kernel_results = _solve_both(lambda: periodic(build_model("coupled24")),
-                                                phases=(0.0, 0.05, 0.1))
+    numpy_results, kernel_results = _solve_both(
+        library, lambda **options: periodic(build_model("coupled24"), **options),
+        phases=(0.0, 0.05, 0.1))
     for a, b in zip(numpy_results, kernel_results, strict=True):
         assert_same_solve(a, b)
 
 
 def test_the_isolated_spine_on_the_kernel_follows_numpy(library):
     numpy_results, kernel_results = _solve_both(
-        lambda: isolated(build_model("coupled24", "spine")))
+        library, lambda **options: isolated(build_model("coupled24", "spine"), **options))
     for a, b in zip(numpy_results, kernel_results, strict=True):
         assert_same_solve(a, b)

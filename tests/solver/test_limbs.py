@@ -103,7 +103,10 @@ def test_a_solve_that_goes_on_from_the_last_one_bends_no_limb():
     right.set_goal(r_hand)
     left.set_goal(l_hand + [0.0, -0.1, 0.05])
     moved = solver.solve(sk.zero(), max_iterations=5)
-    assert moved.iterations and moved.q[sk.dof_names.index("r_elbow")] == 0.0
+    # (Straight: on its limit within 1e-12, as solver.limbs counts a hinge resting on it; its
+    # limit row holds it at 0 on numpy, at 1e-18 on the kernel, whose sums run in another
+    # order; a bend would be 0.4 rad.)
+    assert moved.iterations and abs(moved.q[sk.dof_names.index("r_elbow")]) <= 1e-12
     right.set_goal(r_hand + [0.0, -0.1, 0.1])
     after = solver.solve(moved.q, max_iterations=3)
     assert not any(r.released for r in after.iterations)

@@ -217,7 +217,27 @@ def test_an_undamped_level_against_a_tight_box(seed):
     np.testing.assert_allclose(step.dq, free.dq, atol=PRIMAL)
     dual = qp._dual(b.copy(), (), 1000)  # from nothing, without the predictor's help
     assert dual[3] and dual[2] >= 10
-    np.testing.assert_allclose(dual[0], step.dq, atol=1e-10)
+    # Both are the KKT point of their working set, to what the problem's conditioning allows:
+    # each of the active sets' factorization updates (the dual method's changes, the
+    # predictor's iterations) solves with the level's H, whose condition the floor sets
+    # (about 2e6 here), so each costs up to cond(H) eps |dq| (4e-11 here); measured against
+    # this point in 50-digit arithmetic, numpy's step is 0.9-6e-10 off it and the kernel's
+    # (the same algorithm, its sums in another order) 1.3-6.5e-10.  The point itself is well
+    # conditioned: the null-space solve of what the working set leaves free (a reduced
+    # Hessian of condition 1-2, rows of condition 5-20).
+    working = sorted(set(step.working[0]))
+    assert sorted(set(dual[1])) == working
+    H = J.T @ J + floor**2 * (np.eye(n) - np.linalg.pinv(J) @ J)
+    on_rows = np.linalg.lstsq(A[working], b[working], rcond=None)[0]
+    free_space = np.linalg.svd(A[working])[2][np.linalg.matrix_rank(A[working]):].T
+    reduced = free_space.T @ H @ free_space
+    kkt = on_rows + free_space @ np.linalg.solve(
+        reduced, free_space.T @ (J.T @ level.target - H @ on_rows))
+    updates = 1 + step.changes + step.predictor_iterations
+    tolerance = updates * np.linalg.cond(H) * np.finfo(float).eps * np.linalg.norm(kkt)
+    assert tolerance <= 3e-9  # (a few 1e-9: a wrong step is off by far more)
+    np.testing.assert_allclose(step.dq, kkt, atol=tolerance, rtol=0)
+    np.testing.assert_allclose(dual[0], kkt, atol=tolerance, rtol=0)
     # The objective at damping 0: ||J dq - e||^2 plus the floor on what J cannot move; minus
     # its gradient a non-negative combination of the active rows.
     null = np.eye(n) - np.linalg.pinv(J) @ J
