@@ -10,8 +10,8 @@ evaluation over ``--repeats`` batches of ``--calls`` (numpy's and the kernel's b
 alternating), and numpy's time over the kernel's.
 Then the exact prioritized step alone (the levels, rows and warm seeds of a step at that pose:
 ``active_set.exact_step`` against ``cs_exact_step``), one whole solver iteration
-(``Solver.step``: forward kinematics, task rows and the step; the kernel's side with
-``kernel.attach(skeleton, step=True)``) and one iteration of a whole solve (``Solver.solve``
+(``Solver.step``: forward kinematics, task rows and the step; ``Solver(kernel="numpy")``
+against the default, ``kernel="auto"``) and one iteration of a whole solve (``Solver.solve``
 from the scenario's start, ``--iterations`` iterations, with its line search and second-order
 corrections, per iteration).  The same for the isolated coupled24 spine (``--isolated``).
 """
@@ -26,6 +26,7 @@ import numpy as np
 
 from benchmarks.measure import median_seconds, paired_median_seconds, table
 from solver import PositionTask, active_set, kernel
+from solver import solve as solve_module
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated
 from solver.kernel.step import compiled_exact_step
@@ -51,46 +52,26 @@ def numpy_evaluation(skeleton, tasks):
 
 def step_arguments(solver, q) -> tuple:
     """The arguments of the exact step ``solver.step(q)`` makes once it has stepped from
-    ``q`` before (warm-started, as every timed ``Solver.step``; recorded through the hook the
-    compiled step uses)."""
+    ``q`` before (warm-started, as every timed ``Solver.step``; recorded where the solver
+    calls it)."""
     solver.step(q)
     recorded: list[tuple] = []
 
     def record(*args):
         recorded.append(args)
-        active_set.compiled_step = None
-        try:
-            return active_set.exact_step(*args)
-        finally:
-            active_set.compiled_step = record
+        return active_set.exact_step(*args)
 
-    active_set.compiled_step = record
+    solve_module.exact_step = record
     try:
         solver.step(q)
     finally:
-        active_set.compiled_step = None
+        solve_module.exact_step = active_set.exact_step
     return recorded[0]
-
-
-def on_kernel(library, work):
-    """``work`` with every exact step compiled (the hook set for its call only)."""
-    def compiled(*args):
-        return compiled_exact_step(library, *args)
-
-    def run():
-        active_set.compiled_step = compiled
-        try:
-            return work()
-        finally:
-            active_set.compiled_step = None
-
-    return run
 
 
 def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -> dict:
     """The exact step alone, a Solver.step and a Solver.solve iteration: numpy / kernel."""
-    plain, attached = make(), make()
-    kernel.attach(attached.solver.skeleton)
+    plain, attached = make(kernel="numpy"), make()  # (attached: kernel="auto", the default)
     args = step_arguments(plain.solver, q)
     reference = active_set.exact_step(*args)
     compiled = compiled_exact_step(library, *args)
@@ -102,7 +83,7 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
                                             lambda: compiled_exact_step(library, *args),
                                             repeats, few),
         "iteration": paired_median_seconds(lambda: plain.solver.step(q),
-                                           on_kernel(library, lambda: attached.solver.step(q)),
+                                           lambda: attached.solver.step(q),
                                            repeats, few),
     }
     counts = {}
@@ -114,7 +95,7 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
         return run
 
     numpy_solve, kernel_solve = paired_median_seconds(
-        solve(plain), on_kernel(library, solve(attached)), max(3, repeats // 3), 1)
+        solve(plain), solve(attached), max(3, repeats // 3), 1)
     timed["solve_iteration"] = (numpy_solve / counts[False], kernel_solve / counts[True])
     row["solve_iterations"] = counts[False]
     for name, (numpy_seconds, kernel_seconds) in timed.items():
@@ -146,8 +127,8 @@ def measure(spine: str, repeats: int, calls: int, iterations: int = 10) -> dict:
         row[f"numpy_{name}_us"] = numpy_seconds * 1e6
         row[f"kernel_{name}_us"] = kernel_seconds * 1e6
         row[f"{name}_ratio"] = numpy_seconds / kernel_seconds
-    row.update(measure_steps(lambda: balance(build_model(spine)), q, repeats, calls, iterations,
-                             compiled.library))
+    row.update(measure_steps(lambda **options: balance(build_model(spine), **options), q,
+                             repeats, calls, iterations, compiled.library))
     errors, jacobian = compiled.tasks(compiled.forward(q), tasks)
     reference = [t.evaluate(sk.forward(q)) for t in tasks]
     row["worst_difference"] = float(max(
@@ -173,8 +154,9 @@ def measure_isolated(repeats: int, calls: int, iterations: int) -> dict:
     row = {"spine": "coupled24 isolated spine", "dofs": sk.n_dofs,
            "tasks": len(scenario.solver.tasks)}
     library = kernel.prepare(sk).library
-    row.update(measure_steps(lambda: isolated(build_model("coupled24", "spine")), q, repeats,
-                             calls, iterations, library))
+    row.update(measure_steps(
+        lambda **options: isolated(build_model("coupled24", "spine"), **options), q, repeats,
+        calls, iterations, library))
     return row
 
 
