@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # The project's commands.  Each sets up what it needs first (idempotent):
 #   tools/dev.sh demo [DIR]   headless demo bake with real Blender (bpy 5.3); writes DIR (out/demo)
-#   tools/dev.sh test         ruff, the linux-x64 kernel, the peer benchmark's test (in
-#                             .venv-peer/), then the whole test suite on Blender 5.3 and on
-#                             Blender 4.5 LTS (the kernel's parity tests required)
+#   tools/dev.sh test         ruff, the kernel for every platform, the peer benchmark's test
+#                             (in .venv-peer/), then the whole test suite on Blender 5.3 and on
+#                             Blender 4.5 LTS (the solver's tests on numpy and on the kernel,
+#                             the kernel required)
 #   tools/dev.sh bench        the solver and in-Blender benchmarks (python -m benchmarks.solver,
 #                             python -m benchmarks.addon)
-#   tools/dev.sh build        the installable extension zip in dist/ (with the kernel's source
-#                             and its library for each platform)
+#   tools/dev.sh build        one installable extension zip per platform in dist/ (Blender's
+#                             builder, --split-platforms: each with the kernel's source and
+#                             that platform's library alone)
 #   tools/dev.sh setup        only create the environments in .venv/
 #   tools/dev.sh kernel       the solver's compiled kernel for every platform
 #                             (solver/kernel/bin/, with the pinned zig cc of .venv/build/)
@@ -82,7 +84,7 @@ case "${1:-}" in
   test)
     py_current="$(current)"; py_lts="$(lts)"; py_peer="$(ensure_peer_venv)"
     "$(dirname "$py_current")/ruff" check solver coupled_spine_addon benchmarks experiments tests tools
-    build_kernel linux-x64
+    build_kernel  # (every platform: the extension test checks each platform's zip)
     status=0
     echo "== the peer benchmark's test (mink, MuJoCo) ==" >&2
     COUPLED_SPINE_REQUIRE_PEER=1 "$py_peer" -m pytest -q -p no:cacheprovider \
@@ -101,5 +103,5 @@ case "${1:-}" in
     cross_tools
     "$(current)" tools/build_kernel.py cross --zig-python "$(build_env)" ;;
   peer) "$(ensure_peer_venv)" -m benchmarks.peer "${@:2}" ;;
-  *) sed -n '2,17p' "$0" >&2; exit 2 ;;
+  *) sed -n '2,19p' "$0" >&2; exit 2 ;;
 esac

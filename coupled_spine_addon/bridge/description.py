@@ -559,6 +559,6 @@ def solver_inputs(obj, rig: RigInputs | None = None) -> tuple:
     tasks, task_problems = task_inputs(s)
     settings = (s.use_coupling, s.use_limits, round(s.damping, 9), round(s.damping_band, 9),
                 s.use_posture, round(s.posture_gain, 9), s.posture_target, s.inequality_method,
-                s.whole_body)
+                s.whole_body, s.kernel)
     rig = rig_inputs(obj) if rig is None else rig
     return (rig, tasks, settings, armature_unit(obj), world_up(obj)), tasks, task_problems

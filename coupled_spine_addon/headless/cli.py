@@ -12,8 +12,10 @@ With the ``bpy`` module (``python -m coupled_spine_addon``)::
     python -m coupled_spine_addon solve scene.blend --frame 12
     python -m coupled_spine_addon demo --out DIR [--cycles N]   (default 100 cycles, about a minute)
 
-Progress, and Blender's own messages (``Read blend:``, ``Info: Saved copy as``), go to
-stderr; stdout carries only the summary line (one per file).  Any error exits non-zero with one
+Progress, the path each armature's solver runs on (``coupled_spine: Chain: solver on compiled
+kernel (linux-x64)``, or ``numpy: <why>``; ``COUPLED_SPINE_KERNEL=numpy`` forces numpy), and
+Blender's own messages (``Read blend:``, ``Info: Saved copy as``), go to stderr; stdout carries
+only the summary line (one per file).  Any error exits non-zero with one
 line ``coupled_spine: error: <reason>``; every argument (files, frames, the folders written
 into) is checked before any file is opened.  The report and the .blend are written to temporary
 files next to their targets and renamed over them once both are written, so a failed run
@@ -36,6 +38,7 @@ from pathlib import Path
 import bpy
 
 from ..solving import armature, bake
+from ..solving.build import solver_path
 from ..solving.settling import TOLERANCE
 from . import demo, farm
 from .common import (
@@ -62,6 +65,7 @@ from .common import (
     make_folder,
     open_blend,
     save_blend_atomic,
+    say_solver_paths,
 )
 from .common import Progress as _Progress
 from .common import one_line as _one_line
@@ -233,6 +237,8 @@ def _bake_one(path: str | None, args) -> int:
     end = scene.frame_end if args.end is None else args.end
     check_frame_range(start, end)
     armatures = find_armatures(scene, args.armature, label)
+    if not args.quiet:
+        say_solver_paths(armatures)
     if args.output:
         target = args.output
     elif args.output_dir:
@@ -358,7 +364,8 @@ def cmd_solve(args, launcher: str) -> int:
         errs = " ".join(f"P{p}={e:.2e}" for p, e in sorted(result.errors.items(), reverse=True))
         state = armature.result_state(result)
         lines.append(f"{obj.name}: {state} after {len(result.iterations)} iterations "
-                     f"({outcome.milliseconds:.1f} ms), error {errs}")
+                     f"({outcome.milliseconds:.1f} ms, {solver_path(obj.coupled_spine)}), "
+                     f"error {errs}")
     if args.output:
         save_blend_atomic(args.output)
     print(f"{PROG} solve: {label}: frame {frame}: {'; '.join(lines)}"

@@ -20,6 +20,7 @@ from pathlib import Path
 import bpy
 
 from ..solving import bake
+from ..solving.build import solver_path
 
 PROG = "coupled_spine"
 ADDON = __package__.rpartition(".")[0]  #: the add-on's package (``python -m`` runs it)
@@ -306,6 +307,14 @@ def find_armatures(scene, names: list[str] | None, what: str) -> list:
     if not out:
         raise CliError(f"no armature with Coupled Spine goals in {what}")
     return out
+
+
+def say_solver_paths(armatures) -> None:
+    """One line on stderr per armature: what its solver runs on (the compiled kernel, or
+    numpy and why)."""
+    for obj in armatures:
+        print(f"{PROG}: {obj.name}: solver on {solver_path(obj.coupled_spine)}",
+              file=sys.stderr, flush=True)
 
 
 def add_key_options(parser) -> None:

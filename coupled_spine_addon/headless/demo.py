@@ -31,7 +31,8 @@ from mathutils import Vector
 from ..bridge import proxy
 from ..solver.body.scenarios import BAR_INSET, EIGHT_CENTRE, EIGHT_SIZE, PERIODIC_DAMPING
 from ..solving import armature, bake, bake_report, periodic
-from .common import Progress, save_blend_atomic
+from ..solving.build import solver_path
+from .common import Progress, save_blend_atomic, say_solver_paths
 
 SPINE_REGIONS = ("lumbar", "thoracic", "cervical")
 FEET = (("l_talocrural", "HEAD"), ("l_metatarsophalangeal_2", "TAIL"),
@@ -288,6 +289,8 @@ def run(out: str, *, cycles: int = 100, period: int = PERIOD, spine: str = "8",
     built = build_scene(cycles=cycles, period=period, spine=spine, iterations=iterations)
     scene, armatures = built["scene"], built["armatures"]
     progress = Progress("demo", quiet)  # the same progress lines as the bake command
+    if not quiet:
+        say_solver_paths(armatures)
     warm_up(scene, armatures)
     # Every frame solved (no settled cycle repeated): the demo measures the solver's drift;
     # from the converged first frame (not the rest pose), as the grid's cycle 1.
@@ -313,6 +316,7 @@ def run(out: str, *, cycles: int = 100, period: int = PERIOD, spine: str = "8",
         spine_rms, spine_max = bake_report.cycle_drift(track.q, period, mask)
         drift["models"][obj.name.lower()] = {
             "armature": obj.name, "spine": obj.data.coupled_spine.model,
+            "solver": solver_path(obj.coupled_spine),
             "drift_per_cycle": own.drift, "drift_max_per_cycle": own.drift_max,
             "change_per_cycle": bake_report.cycle_change(track.q, period, track.rotational),
             "spine_drift_per_cycle": spine_rms, "spine_drift_max_per_cycle": spine_max,

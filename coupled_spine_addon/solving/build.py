@@ -15,6 +15,7 @@ import numpy as np
 
 from ..bridge import description
 from ..bridge.goals import goal_loop, goal_problem
+from ..solver import kernel
 from ..solver.constraints import ConstraintError
 from ..solver.recruiting import RecruitingError, recruited_joints
 from ..solver.skeleton import SkeletonError
@@ -97,10 +98,21 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     # The damping as set in every iteration: live frames and bakes go on from pose to pose,
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower(), adaptive_damping=False)
+                   inequality_method=s.inequality_method.lower(), adaptive_damping=False,
+                   kernel=s.kernel.lower())
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)
+
+
+#: The path of an armature whose Solver Path setting is NumPy.
+FORCED = "numpy: forced by the armature's Solver Path setting"
+
+
+def solver_path(settings) -> str:
+    """What the solvers of an armature with these settings (``obj.coupled_spine``) run on:
+    ``"compiled kernel (<platform>)"`` or ``"numpy: <why>"``."""
+    return FORCED if settings.kernel == "NUMPY" else kernel.path("auto")
 
 
 def solver_for(build: Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:

@@ -8,6 +8,7 @@ import math
 import bpy
 
 from ..bridge import goals
+from ..solving import build
 from .lists import draw_list
 
 
@@ -48,6 +49,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         layout.label(text=obj.name, icon="ARMATURE_DATA")
         box = layout.box()
         box.label(text=s.status or "not solved yet", icon="ERROR" if s.problems else "INFO")
+        box.label(text=build.solver_path(s), icon="SETTINGS")
         for line in s.problems.splitlines()[:6]:
             box.label(text=line)
         if s.errors:
@@ -61,6 +63,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         col.prop(s, "whole_body")
         col.prop(s, "iterations")
         col.prop(s, "inequality_method")
+        col.prop(s, "kernel")
         col.prop(s, "damping")
         col.prop(s, "damping_band")
         col.prop(s, "tolerance")

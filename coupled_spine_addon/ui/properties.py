@@ -235,6 +235,18 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         description="How joint limits and the coupling inequalities are enforced",
         update=rigwatch.settings_changed,
     )
+    kernel: EnumProperty(
+        name="Solver Path",
+        items=[
+            ("AUTO", "Compiled Kernel", "The solver's compiled kernel where it loads and passes "
+             "its self-check (the default), NumPy where it does not (the sidebar says why)"),
+            ("NUMPY", "NumPy", "NumPy always: the same solves to round-off, slower (as the "
+             "environment variable COUPLED_SPINE_KERNEL=numpy does for every armature)"),
+        ],
+        default="AUTO",
+        description="Where the solver's kinematics, Jacobians and steps run",
+        update=rigwatch.settings_changed,
+    )
     damping: FloatProperty(
         name="Damping", default=0.1, min=0.0, soft_max=1.0, precision=3,
         description="Damped least-squares factor, relative to each priority level's own scale "

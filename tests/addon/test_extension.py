@@ -1,4 +1,7 @@
-"""The extension zip: build it, install it into a throwaway Blender user folder, use it, remove it.
+"""The extension zips, one per platform: build them, check each holds its own platform's
+kernel (by the library's own header: ELF, PE or Mach-O, and its machine) with the kernel's
+source, install this platform's into a throwaway Blender user folder, use it (on the compiled
+kernel), remove it.
 
 Blender reads its user folders when ``bpy`` is first imported, so the install runs in a fresh
 process of the same Python with ``HOME`` and ``BLENDER_USER_RESOURCES`` pointing at a temporary
@@ -9,8 +12,10 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import subprocess
 import sys
+import tomllib
 import zipfile
 from pathlib import Path
 
@@ -20,6 +25,9 @@ pytest.importorskip("bpy")
 
 ROOT = Path(__file__).resolve().parents[2]
 PKG = "bl_ext.user_default.coupled_spine"
+PLATFORMS = ("linux-x64", "linux-arm64", "windows-x64", "macos-arm64", "macos-x64")
+BIN = ROOT / "solver" / "kernel" / "bin"
+SUFFIXES = {"linux": ".so", "windows": ".dll", "macos": ".dylib"}
 
 INSTALL_SCRIPT = r'''
 import importlib, json, os, sys
@@ -56,6 +64,7 @@ out["installed_files"] = sorted(os.listdir(os.path.join(repo_dir, "coupled_spine
 out["while_enabled"] = leftovers()
 ext = sys.modules[PKG]
 out["module_file"] = ext.__file__
+out["kernel"] = ext.solver.kernel.status()
 for name in ("ui.operators.bake", "headless.demo", "bridge.keyframes"):
     importlib.import_module(f"{PKG}.{name}")
 
@@ -92,17 +101,85 @@ print("RESULT " + json.dumps(out))
 '''
 
 
+def _library(platform: str) -> str:
+    return f"solver/kernel/bin/{platform}/coupled_spine_kernel{SUFFIXES[platform.split('-')[0]]}"
+
+
+def _native() -> str:
+    import platform
+
+    cpu = {"x86_64": "x64", "amd64": "x64", "aarch64": "arm64", "arm64": "arm64"}
+    system = {"linux": "linux", "win32": "windows", "darwin": "macos"}[sys.platform]
+    return f"{system}-{cpu[platform.machine().lower()]}"
+
+
 @pytest.fixture(scope="module")
-def extension_zip(tmp_path_factory):
+def extension_zips(tmp_path_factory) -> dict[str, Path]:
+    """Every platform's zip whose kernel is built (``tools/dev.sh kernel``; this platform's
+    always: ``tools/dev.sh test`` builds them all)."""
+    built = [p for p in PLATFORMS if (ROOT / "coupled_spine_addon" / _library(p)).is_file()]
+    assert _native() in built, f"no kernel built for {_native()}: run tools/dev.sh kernel"
     out = tmp_path_factory.mktemp("dist")
     build = tmp_path_factory.mktemp("build")
     proc = subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"),
-                           "--output-dir", str(out), "--build-dir", str(build)],
-                          capture_output=True, text=True, timeout=300, check=False)
+                           "--output-dir", str(out), "--build-dir", str(build),
+                           "--platforms", *built],
+                          capture_output=True, text=True, timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr
-    path = Path(proc.stdout.strip().splitlines()[-1])
-    assert path == out / "coupled_spine-0.1.0.zip" and path.is_file()
-    return path
+    paths = [Path(line) for line in proc.stdout.strip().splitlines()]
+    names = [f"coupled_spine-0.1.0-{p.replace('-', '_')}.zip" for p in built]
+    assert paths == [out / name for name in names] and all(p.is_file() for p in paths)
+    assert sorted(os.listdir(out)) == sorted(names)  # (no zip of another platform left)
+    return dict(zip(built, paths, strict=True))
+
+
+@pytest.fixture(scope="module")
+def extension_zip(extension_zips) -> Path:
+    """This platform's zip."""
+    return extension_zips[_native()]
+
+
+def _machine(binary: bytes) -> str:
+    """The platform a shared library is for, read from its own header."""
+    if binary[:4] == b"\x7fELF":
+        machine = struct.unpack_from("<H", binary, 18)[0]
+        return {0x3E: "linux-x64", 0xB7: "linux-arm64"}.get(machine, f"ELF {machine:#x}")
+    if binary[:2] == b"MZ":
+        pe = struct.unpack_from("<I", binary, 0x3C)[0]
+        assert binary[pe:pe + 4] == b"PE\0\0"
+        machine = struct.unpack_from("<H", binary, pe + 4)[0]
+        return {0x8664: "windows-x64"}.get(machine, f"PE {machine:#x}")
+    magic, cpu = struct.unpack_from("<II", binary, 0)
+    assert magic == 0xFEEDFACF, f"not a 64-bit Mach-O library: {magic:#x}"
+    return {0x01000007: "macos-x64", 0x0100000C: "macos-arm64"}.get(cpu, f"Mach-O {cpu:#x}")
+
+
+@pytest.mark.parametrize("platform", PLATFORMS)
+def test_each_platforms_zip_holds_its_own_kernel_and_its_source(extension_zips, platform):
+    if platform not in extension_zips:
+        if os.environ.get("COUPLED_SPINE_REQUIRE_KERNEL") == "1":
+            pytest.fail(f"{platform}: no kernel built (tools/dev.sh kernel)")
+        pytest.skip(f"{platform}: no kernel built (tools/dev.sh kernel)")
+    with zipfile.ZipFile(extension_zips[platform]) as zf:
+        names = zf.namelist()
+        manifest = tomllib.loads(zf.read("blender_manifest.toml").decode())
+        libraries = [n for n in names if n.startswith("solver/kernel/bin/")
+                     and not n.endswith("/")]
+        binary = zf.read(libraries[0]) if libraries else b""
+        sources = {name: zf.read(f"solver/kernel/{name}") for name in
+                   ("kernel.c", "kernel.h", "step.c") if f"solver/kernel/{name}" in names}
+    assert manifest["platforms"] == list(PLATFORMS)  # the source manifest's, as written
+    assert manifest["build"]["generated"]["platforms"] == [platform]  # Blender's split
+    assert libraries == [_library(platform)]  # its own library, no other platform's
+    assert _machine(binary) == platform
+    assert binary == (ROOT / "coupled_spine_addon" / _library(platform)).read_bytes()
+    assert sources.keys() == {"kernel.c", "kernel.h", "step.c"}  # the kernel's source
+    for name, text in sources.items():
+        assert text == (ROOT / "solver" / "kernel" / name).read_bytes(), name
+    assert "cs_exact_step" in sources["kernel.h"].decode()
+    assert not [n for n in names if n.split("/")[0] in ("benchmarks", "experiments", "tests",
+                                                        "tools")
+                or "/experiments/" in n or "/benchmarks/" in n or "/tests/" in n]
 
 
 def test_zip_holds_a_clean_package(extension_zip):
@@ -130,6 +207,7 @@ def test_install_use_and_remove_in_a_throwaway_user_folder(extension_zip, tmp_pa
     env.update(HOME=str(home), BLENDER_USER_RESOURCES=str(home / "blender"),
                CS_ZIP=str(extension_zip))
     env.pop("PYTHONPATH", None)  # the installed copy only, not the repository's
+    env.pop("COUPLED_SPINE_KERNEL", None)  # (the default path: the compiled kernel)
     proc = subprocess.run([sys.executable, "-c", INSTALL_SCRIPT], capture_output=True,
                           text=True, timeout=600, env=env, cwd=tmp_path, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -138,6 +216,7 @@ def test_install_use_and_remove_in_a_throwaway_user_folder(extension_zip, tmp_pa
 
     assert Path(out["repo_dir"]).is_relative_to(home)  # nothing outside the throwaway folder
     assert out["enabled"] and Path(out["module_file"]).is_relative_to(home)
+    assert out["kernel"] == f"compiled kernel ({_native()})"  # the zip's own library loads
     assert "blender_manifest.toml" in out["installed_files"]
     assert out["before"] == {"handlers": [], "types": [], "props": []}
     enabled = out["while_enabled"]
