@@ -50,6 +50,11 @@ class Route:
         self._step: Callable | None = None
         self._saved: list[tuple] = []
 
+    def __getstate__(self) -> dict:
+        """A copy (``copy.deepcopy`` of a solver, pickling) resolves its path again."""
+        return {**self.__dict__, "_library": None, "_compiled": None, "_step": None,
+                "_saved": []}
+
     def loaded(self) -> Loaded:
         """The library this route uses now, or why numpy."""
         if self.setting == "numpy":

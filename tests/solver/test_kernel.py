@@ -371,3 +371,18 @@ def test_each_built_library_exports_the_kernel(platform):
         assert tool.check_macos(platform).startswith(f"{platform}: exports cs_abi_version")
     else:
         assert path.read_bytes()[:2] == b"MZ"
+
+
+def test_a_solver_on_the_kernel_copies_and_pickles(library):
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        solver, q0 = _balance_solver()
+        expected = solver.solve(q0, max_iterations=5).q
+        for other in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
+            assert other.kernel_status == solver.kernel_status
+            assert np.array_equal(other.solve(q0, max_iterations=5).q, expected)
+    finally:
+        kernel.reset(previous)
