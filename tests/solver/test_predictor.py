@@ -7,6 +7,8 @@ box (the second-order correction's case)."""
 
 from __future__ import annotations
 
+from decimal import Decimal, localcontext
+
 import numpy as np
 import pytest
 from scipy.optimize import nnls
@@ -190,6 +192,61 @@ def test_where_the_predictor_gives_up_the_dual_method_answers_exactly():
     assert gave_up >= len(SEEDS) // 4
 
 
+def _solve_decimal(M: list[list[Decimal]], v: list[Decimal]) -> list[Decimal]:
+    """``M x = v`` by Gaussian elimination with partial pivoting, in Decimal."""
+    n = len(M)
+    rows = [row[:] + [v[i]] for i, row in enumerate(M)]
+    for c in range(n):
+        pivot = max(range(c, n), key=lambda r: abs(rows[r][c]))
+        rows[c], rows[pivot] = rows[pivot], rows[c]
+        for r in range(c + 1, n):
+            f = rows[r][c] / rows[c][c]
+            if f:
+                rows[r] = [a - f * b for a, b in zip(rows[r], rows[c], strict=True)]
+    x = [Decimal(0)] * n
+    for r in range(n - 1, -1, -1):
+        x[r] = (rows[r][n] - sum(rows[r][j] * x[j] for j in range(r + 1, n))) / rows[r][r]
+    return x
+
+
+def kkt_point(J, e, floor, A, b) -> np.ndarray:
+    """The minimiser of ``|J dq - e|^2 + floor^2 dq' (I - J^+ J) dq`` with the rows ``A dq =
+    b`` (independent) held, from its KKT system solved in 50-digit arithmetic: the floats
+    given are exact there, so the answer is the exact point to 1e-16."""
+    with localcontext() as context:
+        context.prec = 50
+
+        def dec(a):
+            return [[Decimal(float(x)) for x in row] for row in np.atleast_2d(a)]
+
+        def mul(X, Y):
+            return [[sum(X[i][k] * Y[k][j] for k in range(len(Y))) for j in range(len(Y[0]))]
+                    for i in range(len(X))]
+
+        m, n = J.shape
+        Jd = dec(J)
+        Jt = [list(col) for col in zip(*Jd, strict=True)]
+        gram = mul(Jd, Jt)
+        inverse = [list(col) for col in zip(*(
+            _solve_decimal(gram, [Decimal(int(i == j)) for i in range(m)]) for j in range(m)),
+            strict=True)]
+        range_projector = mul(mul(Jt, inverse), Jd)
+        f2 = Decimal(float(floor)) ** 2
+        JtJ = mul(Jt, Jd)
+        Ad = dec(A)
+        k = len(Ad)
+        K = [[Decimal(0)] * (n + k) for _ in range(n + k)]
+        for i in range(n):
+            for j in range(n):
+                K[i][j] = JtJ[i][j] + f2 * (int(i == j) - range_projector[i][j])
+        for i in range(k):
+            for j in range(n):
+                K[n + i][j] = K[j][n + i] = Ad[i][j]
+        rhs = [sum(Jt[i][r] * Decimal(float(e[r])) for r in range(m)) for i in range(n)]
+        x = _solve_decimal(K, rhs + [Decimal(float(v)) for v in b])
+        return np.array([float(v) for v in x[:n]])
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_an_undamped_level_against_a_tight_box(seed):
     """Damping 0 (the second-order correction's): the level's null space costs only the
@@ -220,19 +277,13 @@ def test_an_undamped_level_against_a_tight_box(seed):
     # Both are the KKT point of their working set, to what the problem's conditioning allows:
     # each of the active sets' factorization updates (the dual method's changes, the
     # predictor's iterations) solves with the level's H, whose condition the floor sets
-    # (about 2e6 here), so each costs up to cond(H) eps |dq| (4e-11 here); measured against
-    # this point in 50-digit arithmetic, numpy's step is 0.9-6e-10 off it and the kernel's
-    # (the same algorithm, its sums in another order) 1.3-6.5e-10.  The point itself is well
-    # conditioned: the null-space solve of what the working set leaves free (a reduced
-    # Hessian of condition 1-2, rows of condition 5-20).
+    # (about 2e6 here), so each costs up to cond(H) eps |dq| (4e-11 here).  Against that point
+    # in 50-digit arithmetic numpy's step ends 0.9-6e-10 off it, its dual method from nothing
+    # up to 7e-10, the kernel's (the same algorithm, its sums in another order) 1.3-6.5e-10.
     working = sorted(set(step.working[0]))
     assert sorted(set(dual[1])) == working
+    kkt = kkt_point(J, level.target, floor, A[working], b[working])
     H = J.T @ J + floor**2 * (np.eye(n) - np.linalg.pinv(J) @ J)
-    on_rows = np.linalg.lstsq(A[working], b[working], rcond=None)[0]
-    free_space = np.linalg.svd(A[working])[2][np.linalg.matrix_rank(A[working]):].T
-    reduced = free_space.T @ H @ free_space
-    kkt = on_rows + free_space @ np.linalg.solve(
-        reduced, free_space.T @ (J.T @ level.target - H @ on_rows))
     updates = 1 + step.changes + step.predictor_iterations
     tolerance = updates * np.linalg.cond(H) * np.finfo(float).eps * np.linalg.norm(kkt)
     assert tolerance <= 3e-9  # (a few 1e-9: a wrong step is off by far more)
