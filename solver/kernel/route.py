@@ -5,6 +5,8 @@ A :class:`Route` holds a solver's setting and, for the duration of each of the s
 exact step at the kernel, or at numpy; afterwards what was there before is back (another
 solver of the same skeleton may run on the other path).  The setting is resolved at every
 call, so a kernel loaded or forced away later (:func:`solver.kernel.reset`) is followed.
+(What it points is process-wide: solvers of one skeleton are not meant to run in two threads
+at once, as a solver's own caches are not.)
 """
 
 from __future__ import annotations
