@@ -186,6 +186,118 @@ def build_full(spine: str, live: bool = True):
     return obj
 
 
+def _chain_to(obj, bone: str, last) -> int:
+    """The ``chain_count`` of an IK constraint on ``bone`` whose chain ends at the first
+    ancestor (``bone`` included) for which ``last(name)`` holds."""
+    count, b = 1, obj.data.bones[bone]
+    while not last(b.name):
+        b = b.parent
+        if b is None:
+            raise ValueError(f"no chain end above {bone!r}")
+        count += 1
+    return count
+
+
+def ik_constraints(obj) -> list:
+    """Blender's IK constraints on the full humanoid ``obj`` (built by :func:`build_full`),
+    one per goal they can follow, targeting that goal's empty:
+
+    - each hand (``*_radiocarpal`` tail): its chain up to the clavicle (``*_sternoclavicular``);
+    - each ankle (``*_talocrural`` head, the tail of ``*_knee``) and toe
+      (``*_metatarsophalangeal_2`` tail): their chains up to the hip; one leg's two chains
+      share its hip and knee, which Blender's IK solves as one tree;
+    - the head (``skullbase``'s orientation only): its chain through every vertebra down to the
+      pelvis (``sacroiliac``, not included).
+
+    What Blender's IK does not do, and ours does: no priorities (every chain is pulled at once,
+    weighted alike), no coupling (each vertebra turns freely, no ratios between neighbours, no
+    limits), no centre of mass (that goal has no constraint; the root stays put). Its solver
+    and settings are Blender's defaults (the armature's IK Solver: Standard, 500 iterations).
+    """
+    made = []
+    for task in obj.coupled_spine.tasks:
+        bone = task.bone
+        if task.kind == "COM":
+            continue
+        if task.kind == "POSITION" and task.point == "HEAD":
+            b = obj.data.bones[bone]
+            if b.parent is None or (b.parent.tail_local - b.head_local).length > 1e-6:
+                raise ValueError(f"{bone!r}'s head is not its parent's tail")
+            bone = b.parent.name
+        if bone.endswith("_radiocarpal"):
+            chain = _chain_to(obj, bone, lambda n: n.endswith("_sternoclavicular"))
+        elif bone.endswith(("_knee", "_metatarsophalangeal_2")):
+            chain = _chain_to(obj, bone, lambda n: n.endswith("_hip"))
+        elif bone == "skullbase":
+            spine = obj.data.bones["sacroiliac"]
+            chain = _chain_to(obj, bone, lambda n, s=spine: obj.data.bones[n].parent == s)
+        else:
+            raise ValueError(f"no IK chain for a goal on {bone!r}")
+        ik = obj.pose.bones[bone].constraints.new("IK")
+        ik.name = f"IK {task.name}"
+        ik.target = task.target
+        ik.chain_count = chain
+        if task.kind == "ORIENTATION":
+            ik.use_location, ik.use_rotation = False, True
+        made.append(ik)
+    return made
+
+
+def build_full_ik(spine: str):
+    """The full humanoid of :func:`build_full`, the same goals on the same paths, live solving
+    off, and Blender's IK constraints following them instead (:func:`ik_constraints`)."""
+    obj = build_full(spine, live=False)
+    ik_constraints(obj)
+    return obj
+
+
+# ---------------------------------------------------------------------------------------------
+# The solver's path: numpy or the compiled kernel
+
+#: ``--path`` choices: the add-on's own choice, or one path forced for every solver built.
+PATHS = ("default", "numpy", "kernel")
+
+
+@contextlib.contextmanager
+def solver_path(path: str):
+    """Solvers built meanwhile run on ``path``: ``numpy``, ``kernel`` (the compiled kernel:
+    its kinematics, Jacobians and exact step; an error if it does not load here) or
+    ``default`` (as the add-on builds them)."""
+    import inspect
+
+    from coupled_spine_addon.solver import kernel
+    from coupled_spine_addon.solver.solve import Solver
+    from coupled_spine_addon.solving import build
+
+    if path == "default":
+        yield
+        return
+    if path == "kernel" and not kernel.available():
+        raise RuntimeError(f"no compiled kernel here ({kernel.status()})")
+    compiled = path == "kernel"
+    solver = build.Solver
+    takes_kernel = "kernel" in inspect.signature(Solver).parameters
+
+    def on_path(skeleton, *args, **kwargs):
+        if takes_kernel:
+            return solver(skeleton, *args, kernel=compiled, **kwargs)
+        if compiled:  # attached to the skeleton (its kinematics) and process-wide (the step)
+            kernel.attach(skeleton, step=True)
+        else:
+            skeleton._compiled = None
+        return solver(skeleton, *args, **kwargs)
+
+    build.Solver = on_path
+    if not (takes_kernel or compiled):
+        kernel.detach_step()
+    try:
+        yield
+    finally:
+        build.Solver = solver
+        if not takes_kernel:
+            kernel.detach_step()
+
+
 # ---------------------------------------------------------------------------------------------
 # Live solving
 
@@ -346,30 +458,42 @@ def _floor_row(obj, model: str, repeats: int, frames: int, empty: dict, measure,
     return row
 
 
+def spine_distance(obj):
+    """``measure()`` for :func:`time_frames`: millimetres from skullbase's tail to its goal,
+    as Blender evaluated them."""
+    goal = obj.coupled_spine.tasks[0].target
+
+    def distance() -> float:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        arm = obj.evaluated_get(depsgraph)
+        tail = arm.matrix_world @ arm.pose.bones["skullbase"].tail
+        return 1e3 * (tail - goal.evaluated_get(depsgraph).matrix_world.translation).length
+
+    return distance
+
+
+def _spine_row(label: str, live: bool, repeats: int, frames: int, empty: dict):
+    """One row of the isolated spine (ours live, or Blender's IK), and its armature."""
+    obj = build_spine(live)
+    row = {"case": label, "model": "coupled24/spine", "bones": len(obj.data.bones)}
+    row.update(time_frames(obj, repeats, frames, spine_distance(obj)))
+    row["goal_distance_mm"] = row.pop("measured_median")
+    row["goal_distance_max_mm"] = row.pop("measured_max")
+    _net(row, empty)
+    return row, obj
+
+
 def bench_spine(repeats: int, frames: int, empty: dict,
                 floors: list | None = None) -> list[dict]:
     """Ours and Blender's IK on the isolated spine; with ``floors``, the floor handler on our
     rig appended to it."""
     rows = []
     for label, live in (("coupled spine (live)", True), ("Blender IK constraint", False)):
-        obj = build_spine(live)
-        row = {"case": label, "model": "coupled24/spine", "bones": len(obj.data.bones)}
-        goal = obj.coupled_spine.tasks[0].target
-
-        def distance(obj=obj, goal=goal) -> float:
-            """Millimetres from skullbase's tail to the goal, as Blender evaluated them."""
-            depsgraph = bpy.context.evaluated_depsgraph_get()
-            arm = obj.evaluated_get(depsgraph)
-            tail = arm.matrix_world @ arm.pose.bones["skullbase"].tail
-            return 1e3 * (tail - goal.evaluated_get(depsgraph).matrix_world.translation).length
-
-        row.update(time_frames(obj, repeats, frames, distance))
-        row["goal_distance_mm"] = row.pop("measured_median")
-        row["goal_distance_max_mm"] = row.pop("measured_max")
-        _net(row, empty)
+        row, obj = _spine_row(label, live, repeats, frames, empty)
         rows.append(row)
         if live and floors is not None:
-            floors.append(_floor_row(obj, row["model"], repeats, frames, empty, distance, row))
+            floors.append(_floor_row(obj, row["model"], repeats, frames, empty,
+                                     spine_distance(obj), row))
     ours, blender = rows
     ours["ratio_to_blender_ik"] = ours["net_ms_per_frame"] / blender["net_ms_per_frame"]
     ours["handler_ratio_to_blender_ik"] = ours["handler_ms"] / blender["net_ms_per_frame"]
@@ -544,10 +668,32 @@ def _reset_max_rss() -> bool:
     return True
 
 
-def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> dict:
+def blender_bake_once(cycles: int) -> dict:
+    """Blender's own Bake Action (``bpy.ops.nla.bake``, visual keying, every pose bone, its
+    default channels) of the Blender-IK humanoid (:func:`build_full_ik`) over the frames of
+    ``cycles`` figure-eight cycles: what Blender's IK constraints cost baked."""
+    from coupled_spine_addon.bridge import keyframes
+
+    obj = build_full_ik(BAKE_SPINE)
+    scene = bpy.context.scene
+    end = cycles * PERIOD
+    scene.frame_start, scene.frame_end = 1, end
+    _select_only(obj)
+    start, cpu = time.perf_counter(), time.process_time()
+    _run(bpy.ops.nla.bake, frame_start=1, frame_end=end, only_selected=False,
+         visual_keying=True, bake_types={"POSE"})
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    bag = keyframes.find_channelbag(obj)
+    keys = sum(len(fc.keyframe_points) for fc in bag.fcurves) if bag is not None else 0
+    return {"cycles": cycles, "frames": end, "seconds": wall, "frames_per_second": end / wall,
+            "cpu_seconds": cpu, "frames_per_cpu_second": end / cpu, "keys": keys}
+
+
+def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE,
+              path: str = "default") -> dict:
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
     process: call it in a fresh one for a meaningful resident-set growth), with the bake's
-    ``cycle_tolerance`` (0: every frame solved)."""
+    ``cycle_tolerance`` (0: every frame solved), its solvers on ``path``."""
     from coupled_spine_addon.solving import bake
 
     obj = build_full(BAKE_SPINE, live=False)
@@ -560,7 +706,9 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
         tracemalloc.start()
     start, cpu = time.perf_counter(), time.process_time()
     # Every frame keyed: the memory measured is compared with the keys' growth.
-    report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance, every_frame=True)
+    with solver_path(path):
+        report = bake.bake(scene, [obj], 1, end, cycle_tolerance=cycle_tolerance,
+                           every_frame=True)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     arm = report.armatures[0]
     out = {"cycles": cycles, "frames": report.frames, "seconds": wall,
@@ -577,13 +725,18 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE) -> d
     return out
 
 
-def _worker(cycles: int, trace: bool, cycle_tolerance: float) -> dict:
+def _worker(cycles: int, trace: bool, cycle_tolerance: float, path: str = "default",
+            blender: bool = False) -> dict:
+    """One bake in a fresh process: ours (:func:`bake_once`) or, with ``blender``, Blender's
+    Bake Action of the Blender-IK rig (:func:`blender_bake_once`)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     cmd = [sys.executable, "-m", "benchmarks.addon", "--bake-worker", str(cycles),
-           "--cycle-tolerance", repr(cycle_tolerance)]
+           "--cycle-tolerance", repr(cycle_tolerance), "--path", path]
     if trace:
         cmd.append("--trace")
+    if blender:
+        cmd.append("--blender-bake")
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"bake worker failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
@@ -594,16 +747,17 @@ def _worker(cycles: int, trace: bool, cycle_tolerance: float) -> dict:
 BAKE_MODES = (("every frame", 0.0), ("repeat settled", TOLERANCE))
 
 
-def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progress) -> list[dict]:
+def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progress,
+               path: str = "default") -> list[dict]:
     """Per bake length and mode: the median of ``repeats`` timed bakes (``long_repeats`` for
-    the last, longest one), plus one traced bake for the memory peak."""
+    the last, longest one), plus one traced bake for the memory peak; solvers on ``path``."""
     rows = []
     for mode, tolerance in BAKE_MODES:
         own = []
         for i, n in enumerate(cycles):
             last = i == len(cycles) - 1 and len(cycles) > 1
             own.append(_bench_bake_case(n, mode, tolerance, long_repeats if last else repeats,
-                                        progress))
+                                        progress, path))
         if len(own) > 1:
             short, long = own[0], own[-1]
             # A resident set growing by less than RSS_NOISE_MB is within what the allocator
@@ -617,12 +771,13 @@ def bench_bake(cycles: tuple[int, ...], repeats: int, long_repeats: int, progres
     return rows
 
 
-def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) -> dict:
+def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress,
+                     path: str) -> dict:
     runs = []
     for r in range(count):
-        runs.append(_worker(n, False, tolerance))
+        runs.append(_worker(n, False, tolerance, path))
         progress(f"bake {n} cycles ({mode}), run {r + 1}/{count}: {runs[-1]['seconds']:.1f} s")
-    traced = _worker(n, True, tolerance)
+    traced = _worker(n, True, tolerance, path)
     progress(f"bake {n} cycles ({mode}), traced run: {traced['seconds']:.1f} s")
     frames = runs[0]["frames"]
     row = {
@@ -653,6 +808,135 @@ def _bench_bake_case(n: int, mode: str, tolerance: float, count: int, progress) 
     row["peak_bytes_per_key"] = traced["tracemalloc_peak_bytes"] / max(row["keys"], 1)
     row["rss_growth_bytes_per_frame"] = row["rss_growth_mb"] * 2**20 / frames
     return row
+
+
+# ---------------------------------------------------------------------------------------------
+# Against Blender's IK and Bake Action, on both solver paths
+
+TARGET_SPINES = ("COUPLED8", "COUPLED24")  #: the full humanoids of part 5
+FULL_MS = 4.0  #: target: a live frame of the full humanoid at most this (ms)
+LIVE_RATIO = {"spine": 3.0, "full": 3.0}  #: targets: at most these times Blender's IK
+BAKE_FPS, BAKE_RATIO = 500.0, 2.0  #: targets: every frame baked, frames/s and against Blender
+
+
+def _split(row: dict) -> None:
+    """Where a live frame goes: Blender's frame change and evaluation (and the handler's own
+    few lines) beyond the empty scene's, the add-on's Python around the solver, the solver."""
+    row["blender_eval_ms"] = row["net_ms_per_frame"] - row["solve_ms"]
+
+
+def available_paths() -> tuple[str, ...]:
+    """``numpy``, and ``kernel`` where the compiled kernel loads."""
+    from coupled_spine_addon.solver import kernel
+
+    return ("numpy", "kernel") if kernel.available() else ("numpy",)
+
+
+def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repeats: int,
+                  spines=TARGET_SPINES, progress=None) -> dict:
+    """Part 5: ours on every available path against Blender's IK, live (the isolated spine,
+    the full humanoids at the defaults, each beside its Blender-IK twin: :func:`build_full_ik`)
+    and baked every frame (against Blender's Bake Action of the Blender-IK coupled8 humanoid
+    over the same frames), each in the same run."""
+    paths = available_paths()
+    live = []
+    blender, _ = _spine_row("Blender IK constraint", False, repeats, frames, empty)
+    live.append(blender)
+    for path in paths:
+        with solver_path(path):
+            row, _ = _spine_row("coupled spine (live)", True, repeats, frames, empty)
+        row["path"] = path
+        _split(row)
+        row["ratio_to_blender_ik"] = row["net_ms_per_frame"] / blender["net_ms_per_frame"]
+        live.append(row)
+    for spine in spines:
+        model = f"{spine.lower()}/full"
+        obj = build_full_ik(spine)
+        twin = {"case": "Blender IK constraints", "model": model, "bones": len(obj.data.bones),
+                "constraints": sum(len(pb.constraints) for pb in obj.pose.bones)}
+        twin.update(time_frames(obj, repeats, frames, hand_distance(obj)))
+        twin["hand_distance_mm"] = twin.pop("measured_median")
+        twin["hand_distance_max_mm"] = twin.pop("measured_max")
+        _net(twin, empty)
+        live.append(twin)
+        for path in paths:
+            with solver_path(path):
+                obj = build_full(spine)
+                row = {"case": "full humanoid (live)", "model": model, "path": path,
+                       "bones": len(obj.data.bones)}
+                row.update(time_frames(obj, repeats, frames, hand_distance(obj)))
+            row["hand_distance_mm"] = row.pop("measured_median")
+            row["hand_distance_max_mm"] = row.pop("measured_max")
+            _net(row, empty)
+            _split(row)
+            row["ratio_to_blender_ik"] = row["net_ms_per_frame"] / twin["net_ms_per_frame"]
+            live.append(row)
+        if progress is not None:
+            progress(f"targets: {model} done")
+    bakes = []
+    runs = [_worker(cycles, False, 0.0, blender=True) for _ in range(bake_repeats)]
+    theirs = {"case": "Blender Bake Action (visual keying)", "path": "-", "cycles": cycles,
+              "frames": runs[0]["frames"], "keys": runs[0]["keys"], "runs": len(runs),
+              "seconds": statistics.median(x["seconds"] for x in runs),
+              "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
+              "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"]
+                                                         for x in runs)}
+    bakes.append(theirs)
+    for path in paths:
+        runs = [_worker(cycles, False, 0.0, path) for _ in range(bake_repeats)]
+        frames_baked = runs[0]["frames"]
+        row = {"case": "bake, every frame solved", "path": path, "cycles": cycles,
+               "frames": frames_baked, "keys": runs[0]["keys"], "runs": len(runs),
+               "seconds": statistics.median(x["seconds"] for x in runs),
+               "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
+               "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"]
+                                                          for x in runs),
+               "solver_ms_per_frame": statistics.median(1e3 * x["solver_seconds"]
+                                                        / frames_baked for x in runs),
+               "other_ms_per_frame": statistics.median(
+                   1e3 * (x["seconds"] - x["solver_seconds"]) / frames_baked for x in runs),
+               "iterations_per_frame": runs[0]["iterations"] / frames_baked,
+               "unconverged_frames": runs[0]["unconverged_frames"]}
+        row["ratio_to_blender_bake"] = row["seconds"] / theirs["seconds"]
+        bakes.append(row)
+        if progress is not None:
+            progress(f"targets: bake on {path} done")
+    return {"paths": list(paths), "live": live, "bake": bakes}
+
+
+def _print_targets(targets: dict) -> None:
+    print("\n5. against Blender's IK (live) and Bake Action, on each solver path "
+          f"({', '.join(targets['paths'])}): median ms per frame")
+    print(table(targets["live"], ["case", "model", "path", "bones", "ms_per_frame",
+                                   "net_ms_per_frame", "blender_eval_ms", "around_solver_ms",
+                                   "solver_ms", "mean_iterations", "converged_fraction",
+                                   "settled_fraction", "goal_distance_mm",
+                                   "hand_distance_mm", "hand_distance_max_mm",
+                                   "ratio_to_blender_ik"]))
+    print(table(targets["bake"], ["case", "path", "cycles", "frames", "keys", "runs",
+                                   "seconds", "frames_per_second", "frames_per_cpu_second",
+                                   "solver_ms_per_frame", "other_ms_per_frame",
+                                   "iterations_per_frame", "unconverged_frames",
+                                   "ratio_to_blender_bake"]))
+    for r in targets["live"]:
+        if "path" not in r:
+            continue
+        kind = "spine" if r["model"].endswith("/spine") else "full"
+        met = [f"{r['ratio_to_blender_ik']:.2f}x Blender's IK "
+               f"({'met' if r['ratio_to_blender_ik'] <= LIVE_RATIO[kind] else 'missed'}, "
+               f"at most {LIVE_RATIO[kind]:g}x)"]
+        if kind == "full":
+            met.append(f"{r['net_ms_per_frame']:.2f} ms a frame "
+                       f"({'met' if r['net_ms_per_frame'] <= FULL_MS else 'missed'}, "
+                       f"at most {FULL_MS:g})")
+        print(f"  {r['model']} on {r['path']}: {'; '.join(met)}")
+    for r in targets["bake"]:
+        if "ratio_to_blender_bake" in r:
+            print(f"  bake on {r['path']}: {r['frames_per_second']:.0f} frames/s "
+                  f"({'met' if r['frames_per_second'] >= BAKE_FPS else 'missed'}, at least "
+                  f"{BAKE_FPS:g}), {r['ratio_to_blender_bake']:.2f}x Blender's Bake Action "
+                  f"({'met' if r['ratio_to_blender_bake'] <= BAKE_RATIO else 'missed'}, at "
+                  f"most {BAKE_RATIO:g}x)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -739,6 +1023,8 @@ def _print_report(report: dict) -> None:
             print(f"{long['mode']}: memory growth from the short to the long bake, relative "
                   f"to the keyframes' growth (1 = proportional): tracemalloc peak "
                   f"{long['peak_growth_vs_keys']:.3f}, max RSS {rss}")
+    if report.get("targets"):
+        _print_targets(report["targets"])
     if report.get("reach"):
         print("\n4. out of reach and conflicting goals, full humanoid "
               f"{REACH_SPINE.lower()}: median ms per frame, the solver's time by module")
@@ -769,14 +1055,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true",
                         help="2 repeats, coupled8 and uncoupled8 only, bakes of 2 and 20 cycles")
     parser.add_argument("--no-bake", action="store_true", help="live solving only")
-    parser.add_argument("--only", choices=("reach",), default=None,
-                        help="run one part alone: reach (part 4, out of reach)")
+    parser.add_argument("--only", choices=("reach", "targets"), default=None,
+                        help="run one part alone: reach (part 4, out of reach), targets "
+                             "(part 5, against Blender's IK and Bake Action on both paths)")
+    parser.add_argument("--path", choices=PATHS, default="default",
+                        help="the solver's path in parts 1-4 and their bakes: as the add-on "
+                             "chooses (default), numpy, or the compiled kernel")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON report to FILE")
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="time live frames by the wall clock (default) or by the process's "
                              "CPU time, all threads (steadier on a busy machine)")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--blender-bake", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--cycle-tolerance", type=float, default=TOLERANCE,
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -789,7 +1080,9 @@ def main(argv: list[str] | None = None) -> int:
     register()
     try:
         if args.bake_worker is not None:
-            print(json.dumps(bake_once(args.bake_worker, args.trace, args.cycle_tolerance)))
+            out = (blender_bake_once(args.bake_worker) if args.blender_bake
+                   else bake_once(args.bake_worker, args.trace, args.cycle_tolerance, args.path))
+            print(json.dumps(out))
             return 0
         repeats = args.repeats or (2 if args.quick else 5)
         frames = args.frames or (PERIOD if args.quick else 2 * PERIOD)
@@ -803,25 +1096,36 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         report: dict = {"machine": _machine(), "period_frames": PERIOD, "clock": args.clock}
         empty = bench_empty(repeats, frames)
-        if args.only == "reach":
+        report["path"] = args.path
+        target_spines = TARGET_SPINES[:1] if args.quick else TARGET_SPINES
+        if args.only is not None:
             report["empty"] = empty
-            report["reach"] = bench_reach(repeats, frames, empty)
+            if args.only == "reach":
+                with solver_path(args.path):
+                    report["reach"] = bench_reach(repeats, frames, empty)
+            else:
+                report["targets"] = bench_targets(repeats, frames, empty, short,
+                                                  min(repeats, 3), target_spines, progress)
             report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
             report["seconds"] = time.perf_counter() - t0
             _fresh_file()
             return _output(report, args)
         report["floor"] = []
-        report["spine"] = bench_spine(repeats, frames, empty, report["floor"])
-        progress("isolated spine done")
-        report["full"] = bench_full(repeats, frames, empty, spines, report["floor"])
-        progress("full humanoid done")
-        report["reach"] = bench_reach(repeats, frames, empty)
-        progress("out of reach done")
+        with solver_path(args.path):
+            report["spine"] = bench_spine(repeats, frames, empty, report["floor"])
+            progress("isolated spine done")
+            report["full"] = bench_full(repeats, frames, empty, spines, report["floor"])
+            progress("full humanoid done")
+            report["reach"] = bench_reach(repeats, frames, empty)
+            progress("out of reach done")
+        report["targets"] = bench_targets(repeats, frames, empty, short, min(repeats, 3),
+                                          target_spines, progress)
         empty_end = bench_empty(repeats, frames)  # again: the machine may have changed
         report["empty"] = {**empty, "ms_per_frame_at_end": empty_end["ms_per_frame"]}
         if not args.no_bake:
             report["bake"] = bench_bake(tuple(dict.fromkeys((short, long))), repeats,
-                                        args.long_repeats or min(repeats, 3), progress)
+                                        args.long_repeats or min(repeats, 3), progress,
+                                        args.path)
         report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
         report["seconds"] = time.perf_counter() - t0
         _fresh_file()
