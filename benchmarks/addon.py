@@ -825,6 +825,15 @@ def _split(row: dict) -> None:
     row["blender_eval_ms"] = row["net_ms_per_frame"] - row["solve_ms"]
 
 
+def _floor_against(floor: dict, blender: dict, rows: list) -> None:
+    """The floor handler's row (:func:`bench_floor`) among ``rows``, with its ratio to
+    Blender's IK on the same goals: the least any Python add-on writing this rig's pose each
+    frame can reach, whatever its solver costs."""
+    floor["path"] = "-"
+    floor["ratio_to_blender_ik"] = floor["net_ms_per_frame"] / blender["net_ms_per_frame"]
+    rows.append(floor)
+
+
 def available_paths() -> tuple[str, ...]:
     """``numpy``, and ``kernel`` where the compiled kernel loads."""
     from coupled_spine_addon.solver import kernel
@@ -844,11 +853,15 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
     live.append(blender)
     for path in paths:
         with solver_path(path):
-            row, _ = _spine_row("coupled spine (live)", True, repeats, frames, empty)
+            row, obj = _spine_row("coupled spine (live)", True, repeats, frames, empty)
+            floor = (_floor_row(obj, row["model"], repeats, frames, empty,
+                                spine_distance(obj), row) if path == paths[-1] else None)
         row["path"] = path
         _split(row)
         row["ratio_to_blender_ik"] = row["net_ms_per_frame"] / blender["net_ms_per_frame"]
         live.append(row)
+        if floor is not None:
+            _floor_against(floor, blender, live)
     for spine in spines:
         model = f"{spine.lower()}/full"
         obj = build_full_ik(spine)
@@ -859,18 +872,26 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
         twin["hand_distance_max_mm"] = twin.pop("measured_max")
         _net(twin, empty)
         live.append(twin)
-        for path in paths:
+        for path, tight in [(path, False) for path in paths] + [(p, True) for p in paths]:
             with solver_path(path):
                 obj = build_full(spine)
-                row = {"case": "full humanoid (live)", "model": model, "path": path,
-                       "bones": len(obj.data.bones)}
+                s = obj.coupled_spine
+                if tight:  # the bake's Tolerance live: what a tighter live default costs
+                    s.live_tolerance = s.tolerance
+                row = {"case": "full humanoid (live)" + (
+                           f", live tolerance {1e3 * s.tolerance:g} mm" if tight else ""),
+                       "model": model, "path": path, "bones": len(obj.data.bones)}
                 row.update(time_frames(obj, repeats, frames, hand_distance(obj)))
-            row["hand_distance_mm"] = row.pop("measured_median")
-            row["hand_distance_max_mm"] = row.pop("measured_max")
-            _net(row, empty)
+                row["hand_distance_mm"] = row.pop("measured_median")
+                row["hand_distance_max_mm"] = row.pop("measured_max")
+                _net(row, empty)
+                floor = (_floor_row(obj, model, repeats, frames, empty, hand_distance(obj), row)
+                         if path == paths[-1] and not tight else None)
             _split(row)
             row["ratio_to_blender_ik"] = row["net_ms_per_frame"] / twin["net_ms_per_frame"]
             live.append(row)
+            if floor is not None:
+                _floor_against(floor, twin, live)
         if progress is not None:
             progress(f"targets: {model} done")
     bakes = []
@@ -912,14 +933,14 @@ def _print_targets(targets: dict) -> None:
                                    "solver_ms", "mean_iterations", "converged_fraction",
                                    "settled_fraction", "goal_distance_mm",
                                    "hand_distance_mm", "hand_distance_max_mm",
-                                   "ratio_to_blender_ik"]))
+                                   "distance_mm", "ratio_to_blender_ik"]))
     print(table(targets["bake"], ["case", "path", "cycles", "frames", "keys", "runs",
                                    "seconds", "frames_per_second", "frames_per_cpu_second",
                                    "solver_ms_per_frame", "other_ms_per_frame",
                                    "iterations_per_frame", "unconverged_frames",
                                    "ratio_to_blender_bake"]))
     for r in targets["live"]:
-        if "path" not in r:
+        if r.get("path", "-") == "-" or "tolerance" in r["case"]:
             continue
         kind = "spine" if r["model"].endswith("/spine") else "full"
         met = [f"{r['ratio_to_blender_ik']:.2f}x Blender's IK "
