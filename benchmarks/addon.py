@@ -825,6 +825,52 @@ def _split(row: dict) -> None:
     row["blender_eval_ms"] = row["net_ms_per_frame"] - row["solve_ms"]
 
 
+#: The kernel's entry points (``solver/kernel/kernel.h``), timed by :func:`kernel_share`.
+KERNEL_CALLS = ("cs_forward", "cs_world_frames", "cs_point_jacobians", "cs_tasks",
+                "cs_exact_step")
+
+
+def kernel_share(obj, frames: int) -> float:
+    """Over ``frames`` more live frames of ``obj`` (on the compiled kernel): the share of the
+    solver's time spent inside the kernel's calls (the rest is the solver's Python around
+    them), each call timed by the live clock."""
+    from coupled_spine_addon.solver import kernel
+    from coupled_spine_addon.solving import handlers
+
+    library = kernel._state().library  # the loaded library the solvers call
+    originals = {name: getattr(library, name) for name in KERNEL_CALLS}
+    spent = [0.0]
+
+    def timed(call):
+        def run(*args):
+            start = _clock()
+            try:
+                return call(*args)
+            finally:
+                spent[0] += _clock() - start
+        return run
+
+    scene = bpy.context.scene
+    solver_seconds = 0.0
+    for name, call in originals.items():
+        setattr(library, name, timed(call))
+    try:
+        for _ in range(frames):
+            scene.frame_set(scene.frame_current + 1)
+            solver_seconds += 1e-3 * handlers.last_outcome(obj.name).solve_ms
+    finally:
+        for name, call in originals.items():
+            setattr(library, name, call)
+    return spent[0] / solver_seconds if solver_seconds > 0 else math.nan
+
+
+def _kernel_split(row: dict, obj) -> None:
+    """``row``'s solver time split into the kernel's calls and the solver's Python."""
+    share = kernel_share(obj, PERIOD)
+    row["kernel_ms"] = share * row["solver_ms"]
+    row["solver_python_ms"] = row["solver_ms"] - row["kernel_ms"]
+
+
 def _floor_against(floor: dict, blender: dict, rows: list) -> None:
     """The floor handler's row (:func:`bench_floor`) among ``rows``, with its ratio to
     Blender's IK on the same goals: the least any Python add-on writing this rig's pose each
@@ -842,11 +888,12 @@ def available_paths() -> tuple[str, ...]:
 
 
 def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repeats: int,
-                  spines=TARGET_SPINES, progress=None) -> dict:
+                  spines=TARGET_SPINES, progress=None, clock: str = "wall") -> dict:
     """Part 5: ours on every available path against Blender's IK, live (the isolated spine,
     the full humanoids at the defaults, each beside its Blender-IK twin: :func:`build_full_ik`)
     and baked every frame (against Blender's Bake Action of the Blender-IK coupled8 humanoid
-    over the same frames), each in the same run."""
+    over the same frames, compared by ``clock``: wall or the process's CPU time), each in the
+    same run."""
     paths = available_paths()
     live = []
     blender, _ = _spine_row("Blender IK constraint", False, repeats, frames, empty)
@@ -854,6 +901,8 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
     for path in paths:
         with solver_path(path):
             row, obj = _spine_row("coupled spine (live)", True, repeats, frames, empty)
+            if path == "kernel":
+                _kernel_split(row, obj)
             floor = (_floor_row(obj, row["model"], repeats, frames, empty,
                                 spine_distance(obj), row) if path == paths[-1] else None)
         row["path"] = path
@@ -885,6 +934,8 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
                 row["hand_distance_mm"] = row.pop("measured_median")
                 row["hand_distance_max_mm"] = row.pop("measured_max")
                 _net(row, empty)
+                if path == "kernel":
+                    _kernel_split(row, obj)
                 floor = (_floor_row(obj, model, repeats, frames, empty, hand_distance(obj), row)
                          if path == paths[-1] and not tight else None)
             _split(row)
@@ -895,7 +946,8 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
         if progress is not None:
             progress(f"targets: {model} done")
     bakes = []
-    runs = [_worker(cycles, False, 0.0, blender=True) for _ in range(bake_repeats)]
+    runs = theirs_runs = [_worker(cycles, False, 0.0, blender=True)
+                          for _ in range(bake_repeats)]
     theirs = {"case": "Blender Bake Action (visual keying)", "path": "-", "cycles": cycles,
               "frames": runs[0]["frames"], "keys": runs[0]["keys"], "runs": len(runs),
               "seconds": statistics.median(x["seconds"] for x in runs),
@@ -918,7 +970,9 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
                    1e3 * (x["seconds"] - x["solver_seconds"]) / frames_baked for x in runs),
                "iterations_per_frame": runs[0]["iterations"] / frames_baked,
                "unconverged_frames": runs[0]["unconverged_frames"]}
-        row["ratio_to_blender_bake"] = row["seconds"] / theirs["seconds"]
+        spent = "cpu_seconds" if clock == "cpu" else "seconds"
+        row["ratio_to_blender_bake"] = (statistics.median(x[spent] for x in runs)
+                                        / statistics.median(x[spent] for x in theirs_runs))
         bakes.append(row)
         if progress is not None:
             progress(f"targets: bake on {path} done")
@@ -930,7 +984,8 @@ def _print_targets(targets: dict) -> None:
           f"({', '.join(targets['paths'])}): median ms per frame")
     print(table(targets["live"], ["case", "model", "path", "bones", "ms_per_frame",
                                    "net_ms_per_frame", "blender_eval_ms", "around_solver_ms",
-                                   "solver_ms", "mean_iterations", "converged_fraction",
+                                   "solver_ms", "solver_python_ms", "kernel_ms",
+                                   "mean_iterations", "converged_fraction",
                                    "settled_fraction", "goal_distance_mm",
                                    "hand_distance_mm", "hand_distance_max_mm",
                                    "distance_mm", "ratio_to_blender_ik"]))
@@ -1126,7 +1181,8 @@ def main(argv: list[str] | None = None) -> int:
                     report["reach"] = bench_reach(repeats, frames, empty)
             else:
                 report["targets"] = bench_targets(repeats, frames, empty, short,
-                                                  min(repeats, 3), target_spines, progress)
+                                                  min(repeats, 3), target_spines, progress,
+                                                  args.clock)
             report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
             report["seconds"] = time.perf_counter() - t0
             _fresh_file()
@@ -1140,7 +1196,7 @@ def main(argv: list[str] | None = None) -> int:
             report["reach"] = bench_reach(repeats, frames, empty)
             progress("out of reach done")
         report["targets"] = bench_targets(repeats, frames, empty, short, min(repeats, 3),
-                                          target_spines, progress)
+                                          target_spines, progress, args.clock)
         empty_end = bench_empty(repeats, frames)  # again: the machine may have changed
         report["empty"] = {**empty, "ms_per_frame_at_end": empty_end["ms_per_frame"]}
         if not args.no_bake:

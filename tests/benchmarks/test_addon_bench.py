@@ -114,3 +114,38 @@ def test_out_of_reach_and_conflicting_goals(report):
     for row in rows:
         _positive(row, "ms_per_frame", "solve_ms", "solver_ms", "ratio_to_reachable")
         assert row["solver_shares"] and 0 < sum(row["solver_shares"].values()) <= 1.001
+
+
+def test_against_blender_ik_and_bake_action_on_each_path(report):
+    """Part 5: ours on every path that loads beside Blender's IK (live) and its Bake Action;
+    both paths solve the same frames the same way (same iterations, same distances)."""
+    targets = report["targets"]
+    paths = targets["paths"]
+    assert paths[0] == "numpy" and set(paths) <= {"numpy", "kernel"}
+    live = targets["live"]
+    by = {(r["case"], r["model"], r.get("path")): r for r in live}
+    for model, blender in (("coupled24/spine", "Blender IK constraint"),
+                           ("coupled8/full", "Blender IK constraints")):
+        _positive(by[(blender, model, None)], "ms_per_frame", "net_ms_per_frame")
+        floor = by[("floor handler", model, "-")]
+        _positive(floor, "net_ms_per_frame", "ratio_to_blender_ik")
+        case = "coupled spine (live)" if model.endswith("spine") else "full humanoid (live)"
+        rows = [by[(case, model, path)] for path in paths]
+        for row in rows:
+            _positive(row, "net_ms_per_frame", "solve_ms", "solver_ms", "around_solver_ms",
+                      "ratio_to_blender_ik")
+            assert row["blender_eval_ms"] == row["net_ms_per_frame"] - row["solve_ms"]
+            if row["path"] == "kernel":
+                _positive(row, "kernel_ms", "solver_python_ms")
+                assert row["kernel_ms"] < row["solver_ms"]
+        assert len({r["mean_iterations"] for r in rows}) == 1
+        distance = "goal_distance_mm" if model.endswith("spine") else "hand_distance_mm"
+        assert max(r[distance] for r in rows) - min(r[distance] for r in rows) < 1e-3
+    theirs, *ours = targets["bake"]
+    assert theirs["case"].startswith("Blender Bake Action")
+    _positive(theirs, "frames", "keys", "seconds", "frames_per_second")
+    assert [r["path"] for r in ours] == paths
+    for row in ours:
+        assert row["frames"] == theirs["frames"]
+        _positive(row, "keys", "seconds", "frames_per_second", "solver_ms_per_frame",
+                  "iterations_per_frame", "ratio_to_blender_bake")
