@@ -946,8 +946,14 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
         if progress is not None:
             progress(f"targets: {model} done")
     bakes = []
-    runs = theirs_runs = [_worker(cycles, False, 0.0, blender=True)
-                          for _ in range(bake_repeats)]
+    # Interleaved (Blender's, then ours on each path, and again): a change of the machine's
+    # load falls on every bake alike.
+    theirs_runs, by_path = [], {path: [] for path in paths}
+    for _ in range(bake_repeats):
+        theirs_runs.append(_worker(cycles, False, 0.0, blender=True))
+        for path in paths:
+            by_path[path].append(_worker(cycles, False, 0.0, path))
+    runs = theirs_runs
     theirs = {"case": "Blender Bake Action (visual keying)", "path": "-", "cycles": cycles,
               "frames": runs[0]["frames"], "keys": runs[0]["keys"], "runs": len(runs),
               "seconds": statistics.median(x["seconds"] for x in runs),
@@ -956,7 +962,7 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
                                                          for x in runs)}
     bakes.append(theirs)
     for path in paths:
-        runs = [_worker(cycles, False, 0.0, path) for _ in range(bake_repeats)]
+        runs = by_path[path]
         frames_baked = runs[0]["frames"]
         row = {"case": "bake, every frame solved", "path": path, "cycles": cycles,
                "frames": frames_baked, "keys": runs[0]["keys"], "runs": len(runs),
