@@ -279,8 +279,8 @@ def solver_path(path: str):
     takes_kernel = "kernel" in inspect.signature(Solver).parameters
 
     def on_path(skeleton, *args, **kwargs):
-        if takes_kernel:
-            return solver(skeleton, *args, kernel=compiled, **kwargs)
+        if takes_kernel:  # the solver's own setting
+            return solver(skeleton, *args, kernel="auto" if compiled else "numpy", **kwargs)
         if compiled:  # attached to the skeleton (its kinematics) and process-wide (the step)
             kernel.attach(skeleton, step=True)
         else:
@@ -837,7 +837,8 @@ def kernel_share(obj, frames: int) -> float:
     from coupled_spine_addon.solver import kernel
     from coupled_spine_addon.solving import handlers
 
-    library = kernel._state().library  # the loaded library the solvers call
+    # The loaded library the solvers call.
+    library = (kernel.loaded() if hasattr(kernel, "loaded") else kernel._state()).library
     originals = {name: getattr(library, name) for name in KERNEL_CALLS}
     spent = [0.0]
 
