@@ -1,6 +1,7 @@
 """Add-on benchmark: live solving per frame, against Blender's IK constraint, and baking.
 
     python -m benchmarks.addon [--json] [--repeats 5] [--quick] [--cycles 200]
+                               [--only reach|targets] [--path default|numpy|kernel]
 
 Everything is built with the add-on's own operators (``add_humanoid``, ``add_goal``,
 ``add_periodic_path``) and its defaults, as a user would, in fresh empty files.
@@ -53,6 +54,26 @@ add-on); per frame the same figures as above and the ratio to the reachable fram
 one more cycle under ``cProfile``, the share of the solver's time spent in each of its modules
 (``line_search``, ``saddle``, ``active_set``, ...): where an out-of-reach frame's time goes.
 ``--only reach`` runs this part alone.
+
+Part 5, the speed targets against Blender's own tools, on each solver path (numpy, and the
+compiled kernel where it loads; ``--only targets`` runs this part alone): the isolated spine
+beside Blender's IK constraint as in part 1; the full coupled8 and coupled24 humanoids at the
+defaults (and with Live Tolerance at Tolerance) beside a twin of the same humanoid whose live
+solving is off and whose goals (the same empties on the same paths) are followed by Blender's
+IK constraints (:func:`ik_constraints`: hands to the clavicles, ankles and toes to the hips,
+the head's orientation through the spine).  Blender's IK has no strict priorities (every chain
+is pulled at once), no coupling between vertebrae and no centre of mass (that goal has no
+constraint); it keeps the bones' IK locks and limits: it does less than ours, and is the speed
+a user compares with.  Per frame:
+Blender's evaluation beyond the empty scene's (``blender_eval_ms``, with the handler's own few
+lines), the add-on's Python around the solver, the solver, and on the kernel its Python and
+the kernel's calls (``kernel_ms``); the floor handler on each rig.  Then baking every frame:
+the full coupled8 humanoid (:func:`.bake.bake`, Cycle Tolerance 0) beside Blender's Bake
+Action (``bpy.ops.nla.bake``, visual keying, the same in Blender 4.5 and 5.x) of its Blender-IK
+twin over the same frames, interleaved, each in a fresh process; ratios by the live clock.
+
+``--path numpy|kernel`` runs parts 1-4 (and their bakes) on one path instead of the add-on's
+choice.
 
 Every figure is the median over ``--repeats`` runs; timings are wall clock on a possibly
 shared machine (the load average is printed with them); ``--clock cpu`` times the live frames
@@ -209,10 +230,12 @@ def ik_constraints(obj) -> list:
     - the head (``skullbase``'s orientation only): its chain through every vertebra down to the
       pelvis (``sacroiliac``, not included).
 
-    What Blender's IK does not do, and ours does: no priorities (every chain is pulled at once,
-    weighted alike), no coupling (each vertebra turns freely, no ratios between neighbours, no
-    limits), no centre of mass (that goal has no constraint; the root stays put). Its solver
-    and settings are Blender's defaults (the armature's IK Solver: Standard, 500 iterations).
+    What Blender's IK does not do, and ours does: no strict priorities (every chain is pulled
+    at once, weighted alike), no coupling (each vertebra turns on its own, no ratios or bounds
+    between neighbours), no centre of mass (that goal has no constraint; the root stays put).
+    It does keep each bone's IK locks and limits, where the add-on's humanoid stores its joint
+    limits (per axis, in Blender's own terms).  Its solver and settings are Blender's defaults
+    (the armature's IK Solver: Standard, 500 iterations a constraint, stretch off).
     """
     made = []
     for task in obj.coupled_spine.tasks:
