@@ -136,6 +136,22 @@ def orientation_goal(local: np.ndarray, goal_world: np.ndarray,
     return rotation, None
 
 
+_KINDS_KEPT = 16  #: armature frames remembered by :func:`armature_frame_kind`
+_frame_kinds: dict[bytes, str] = {}
+
+
+def armature_frame_kind(matrix: np.ndarray) -> str:
+    """:func:`frame_kind` of a 3x3 world matrix, remembered by its bytes: an armature that has
+    not moved since the last frame costs no SVD."""
+    key = matrix.tobytes()
+    kind = _frame_kinds.get(key)
+    if kind is None:
+        if len(_frame_kinds) >= _KINDS_KEPT:
+            _frame_kinds.clear()
+        kind = _frame_kinds[key] = frame_kind(matrix)
+    return kind
+
+
 _ROTATIONS_KEPT = 64  #: goal rotations remembered by :func:`_orientation_kept`
 _goal_rotations: dict[bytes, tuple[np.ndarray | None, str | None]] = {}
 
@@ -201,7 +217,7 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         warning = _scale_warning(obj, arm_world)
         if warning is not None:
             problems.append(warning)
-        armature = frame_kind(np.array(arm_world.to_3x3(), dtype=float))
+        armature = armature_frame_kind(np.array(arm_world.to_3x3(), dtype=float))
     if not picked:
         return goals, problems
     values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion

@@ -114,3 +114,29 @@ def test_a_mirrored_goal_on_an_unmirrored_armature_is_still_refused(humanoid, go
     outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene)
     assert not outcome.solved
     assert any("mirrored transform" in p for p in outcome.problems), outcome.problems
+
+
+def test_the_armatures_kind_follows_its_scale_from_frame_to_frame(humanoid, goal):
+    """One armature rescaled plain -> mirrored -> sheared -> plain between reads: each read's
+    orientation goal is the one computed afresh (:func:`goals.orientation_goal` with
+    :func:`goals.frame_kind` of the armature now), though the armature's kind is remembered."""
+    from coupled_spine_addon.bridge import goals
+
+    obj = humanoid("COUPLED8", "SPINE")
+    task = goal(obj, HEAD, kind="ORIENTATION")
+    task.target.rotation_euler.rotate(Euler((0.2, -0.1, 0.3)))
+    kinds = []
+    for scale in [(1.0, 1.0, 1.0), MIRRORED[0], SHEARED[0], (1.0, 1.0, 1.0), MIRRORED[0]]:
+        obj.scale = scale
+        bpy.context.view_layer.update()
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        read, _problems = goals.read_goals(obj, depsgraph, {task.name: 0})
+        arm = np.array(obj.matrix_world, dtype=float)
+        target = np.array(task.target.matrix_world, dtype=float)
+        kind = goals.frame_kind(arm[:3, :3])
+        kinds.append(kind)
+        local = (np.linalg.inv(arm) @ target)[:3, :3]
+        expected, why = goals.orientation_goal(local, target[:3, :3], kind)
+        assert why is None
+        assert np.max(np.abs(read[task.name] - expected)) < 1e-6, (scale, kind)
+    assert kinds == ["plain", "mirrored", "sheared", "plain", "mirrored"]
