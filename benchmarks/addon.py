@@ -848,21 +848,18 @@ def _split(row: dict) -> None:
     row["blender_eval_ms"] = row["net_ms_per_frame"] - row["solve_ms"]
 
 
-#: The kernel's entry points (``solver/kernel/kernel.h``), timed by :func:`kernel_share`.
-KERNEL_CALLS = ("cs_forward", "cs_world_frames", "cs_point_jacobians", "cs_tasks",
-                "cs_exact_step")
-
-
 def kernel_share(obj, frames: int) -> float:
     """Over ``frames`` more live frames of ``obj`` (on the compiled kernel): the share of the
     solver's time spent inside the kernel's calls (the rest is the solver's Python around
-    them), each call timed by the live clock."""
+    them), each call timed by the live clock: every entry point (``cs_*``, see
+    ``solver/kernel/kernel.h``) the solvers have called so far (ctypes keeps each on the
+    library once looked up)."""
     from coupled_spine_addon.solver import kernel
     from coupled_spine_addon.solving import handlers
 
     # The loaded library the solvers call.
     library = (kernel.loaded() if hasattr(kernel, "loaded") else kernel._state()).library
-    originals = {name: getattr(library, name) for name in KERNEL_CALLS}
+    originals = {name: call for name, call in vars(library).items() if name.startswith("cs_")}
     spent = [0.0]
 
     def timed(call):
