@@ -749,13 +749,14 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE,
 
 
 def _worker(cycles: int, trace: bool, cycle_tolerance: float, path: str = "default",
-            blender: bool = False) -> dict:
+            blender: bool = False, clock: str = "wall") -> dict:
     """One bake in a fresh process: ours (:func:`bake_once`) or, with ``blender``, Blender's
-    Bake Action of the Blender-IK rig (:func:`blender_bake_once`)."""
+    Bake Action of the Blender-IK rig (:func:`blender_bake_once`); the solver's time by
+    ``clock``."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     cmd = [sys.executable, "-m", "benchmarks.addon", "--bake-worker", str(cycles),
-           "--cycle-tolerance", repr(cycle_tolerance), "--path", path]
+           "--cycle-tolerance", repr(cycle_tolerance), "--path", path, "--clock", clock]
     if trace:
         cmd.append("--trace")
     if blender:
@@ -967,13 +968,14 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
         if progress is not None:
             progress(f"targets: {model} done")
     bakes = []
+    spent = "cpu_seconds" if clock == "cpu" else "seconds"  # the bakes compared by the live clock
     # Interleaved (Blender's, then ours on each path, and again): a change of the machine's
     # load falls on every bake alike.
     theirs_runs, by_path = [], {path: [] for path in paths}
     for _ in range(bake_repeats):
         theirs_runs.append(_worker(cycles, False, 0.0, blender=True))
         for path in paths:
-            by_path[path].append(_worker(cycles, False, 0.0, path))
+            by_path[path].append(_worker(cycles, False, 0.0, path, clock=clock))
     runs = theirs_runs
     theirs = {"case": "Blender Bake Action (visual keying)", "path": "-", "cycles": cycles,
               "frames": runs[0]["frames"], "keys": runs[0]["keys"], "runs": len(runs),
@@ -991,13 +993,13 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
                "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
                "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"]
                                                           for x in runs),
+               # By the live clock (the bake's solver time is timed by it).
                "solver_ms_per_frame": statistics.median(1e3 * x["solver_seconds"]
                                                         / frames_baked for x in runs),
                "other_ms_per_frame": statistics.median(
-                   1e3 * (x["seconds"] - x["solver_seconds"]) / frames_baked for x in runs),
+                   1e3 * (x[spent] - x["solver_seconds"]) / frames_baked for x in runs),
                "iterations_per_frame": runs[0]["iterations"] / frames_baked,
                "unconverged_frames": runs[0]["unconverged_frames"]}
-        spent = "cpu_seconds" if clock == "cpu" else "seconds"
         row["ratio_to_blender_bake"] = (statistics.median(x[spent] for x in runs)
                                         / statistics.median(x[spent] for x in theirs_runs))
         bakes.append(row)
