@@ -302,8 +302,9 @@ def solver_path(path: str):
     takes_kernel = "kernel" in inspect.signature(Solver).parameters
 
     def on_path(skeleton, *args, **kwargs):
-        if takes_kernel:  # the solver's own setting
-            return solver(skeleton, *args, kernel="auto" if compiled else "numpy", **kwargs)
+        if takes_kernel:  # the solver's own setting (the armature's Kernel setting replaced)
+            kwargs["kernel"] = "auto" if compiled else "numpy"
+            return solver(skeleton, *args, **kwargs)
         if compiled:  # attached to the skeleton (its kinematics) and process-wide (the step)
             kernel.attach(skeleton, step=True)
         else:
