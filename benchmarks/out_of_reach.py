@@ -56,7 +56,7 @@ def out_of_reach(model: Model, reach: float = REACH) -> tuple[Solver, np.ndarray
 
 
 def lowered_by_slsqp(
-    solver: Solver, model: Model, q: np.ndarray, priority: int, maxiter: int = 100
+    solver: Solver, model: Model, q: np.ndarray, priority: int, maxiter: int = 300
 ) -> tuple[float, float, float]:
     """Level ``priority``'s error at ``q``, and after SLSQP from ``q`` with every level
     above held where it is (its error vector, as equalities), the couplings and the limits

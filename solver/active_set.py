@@ -697,7 +697,7 @@ def exact_step(
         The step, with each level's working set (the next iteration's seeds), the step once
         each level was solved (``partial``) and what the active sets did.
     """
-    if compiled_step is not None:
+    if compiled_step is not None and all(level.curvature is None for level in levels):
         return compiled_step(levels, basis, dq0, damping, rows, joint_space, rank_tol, band,
                              seeds, cap, predict)
     r = basis.shape[1]
@@ -734,7 +734,19 @@ def exact_step(
         Jz, target = level.reduced(basis, dq0)
         M = Jz if P is None else Jz @ P
         floor = max(FLOOR * level_scale(level.jacobian), 1e-9)
-        qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
+        if level.curvature is None:
+            qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
+        else:
+            # The residual's curvature shapes the step (rows with target -C dq so far) but
+            # only the task rows are pinned.
+            Cz = level.curvature @ basis
+            Mc = Cz if P is None else Cz @ P
+            qp, _, _ = damped_qp(np.vstack([M, Mc]), np.concatenate([target - Jz @ z, -Cz @ z]),
+                                 lam, floor, rank_tol, bands[k], AB,
+                                 np.eye(r) if P is None else P)
+            _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+            rank = int(np.count_nonzero(sv > rank_tol))
+            Vr = Vt[:rank]
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y

@@ -169,7 +169,8 @@ def search(
     tolerance: float,
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, Evaluated]],
     second_order: SecondOrder | None,
-) -> tuple[np.ndarray, tuple[np.ndarray, Evaluated], bool]:
+    strict: bool = False,
+) -> tuple[np.ndarray, tuple[np.ndarray, Evaluated], bool, int]:
     """The part of the step ``dq`` from ``q`` that the line search keeps.
 
     A trial is kept if one of the judging levels (:func:`judging_levels`) decreases its
@@ -180,7 +181,10 @@ def search(
     a full step that pushed the levels above a judge off (the lower levels move in their
     tangent space, not on their manifold: the Maratos effect) is judged again once they are
     corrected (``second_order``); shortened steps are not corrected (each correction is a
-    step of its own).
+    step of its own).  ``strict`` (a level out of reach converging on its own optimum): a
+    level not met above the first judge may not end any worse, and the first judge's own
+    step is corrected like the whole step (else the levels above it, pushed off by its
+    motion, cut it down to what their second-order error allows).
 
     Args:
         judges: :func:`judging_levels` of ``dq`` (``None``: the whole step, unjudged).
@@ -193,16 +197,19 @@ def search(
             corrections, the clamping step).
 
     Returns:
-        The step kept, ``(q_new, its evaluation)``, and whether the whole step had to be
-        shortened (its linearisation failed).
+        The step kept, ``(q_new, its evaluation)``, whether the whole step had to be
+        shortened (its linearisation failed), and how many levels' own steps it holds whole
+        (all: the whole step, or with ``strict`` the whole step corrected; the first judge's
+        and those above: its own step; else 0).
     """
 
     def trial(step):
         return evaluate(q + step)
 
     first = trial(dq)
+    whole_step = len(residuals)
     if judges is None:
-        return dq, first, False
+        return dq, first, False, whole_step
 
     def norms(levels_residuals) -> list[float]:
         return [math.sqrt(float(r @ r)) for r in levels_residuals]
@@ -217,7 +224,11 @@ def search(
     k, slope = judges[0]
     phi0 = merit(start, k)
 
+    unmet = [j for j in range(k) if start[j] > tolerance] if strict else []
+
     def kept(errors: list[float], fraction: float) -> bool:
+        if any(errors[j] > start[j] for j in unmet):
+            return False
         if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
             return True
         # A lower judge decides only if no level above it ends any worse.
@@ -234,6 +245,7 @@ def search(
         return ((step, result) if kept(errors, fraction) else None), merit(errors, k)
 
     found, phi_t = attempt(dq, 1.0, first)
+    own = whole_step
     m = judges[-1][0]  # the levels above every judge
     if (
         found is None
@@ -242,15 +254,17 @@ def search(
     ):
         corrected = second_order(first[0], first[1][0], m, q)
         if kept(norms(corrected[1][2]), 1.0):
-            found = (corrected[0] - q, corrected)
+            found, own = (corrected[0] - q, corrected), whole_step if strict else 0
     if found is not None:
-        return (*found, False)
+        return (*found, False, own)
     along = dq
     base = partial[k] if partial is not None else None
     if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
         # Shorten the levels below k: base + t (dq - base); the first-order decrease of
         # level k is the same for every t (they are pinned not to change it).
         at_base, phi_b = attempt(base, 1.0)
+        if at_base is None and strict and second_order is not None:
+            at_base = _corrected(q, base, k, allowed, tolerance, trial, second_order, kept)
         if at_base is not None:
             goal, t = phi0 - 0.1 * slope, 1.0
             for _ in range(_BACKTRACKS):
@@ -260,8 +274,8 @@ def search(
                     break
                 found, phi_t = attempt(base + t * (dq - base), 1.0)
                 if found is not None:
-                    return (*found, False)
-            return (*at_base, False)
+                    return (*found, False, 0)
+            return (*at_base, False, k + 1)
         along, phi_t = base, phi_b  # the same first-order decrease as dq
     fraction = 1.0
     for _ in range(_BACKTRACKS):
@@ -272,9 +286,22 @@ def search(
         fraction = min(max(guess, 0.1 * fraction), 0.5 * fraction)
         found, phi_t = attempt(fraction * along, fraction)
         if found is not None:
-            return (*found, True)
+            return (*found, True, 0)
     step = fraction * along
-    return step, trial(step), True
+    return step, trial(step), True, 0
+
+
+def _corrected(q, base, k, allowed, tolerance, trial, second_order, kept):
+    """The first judge's own step ``base`` once the met levels above it that it pushed off
+    are put back (a second-order correction), as ``(step, result)`` if kept, else ``None``."""
+    result = trial(base)
+    errors = [math.sqrt(float(r @ r)) for r in result[1][2]]
+    if not any(e > a for e, a in zip(errors[:k], allowed, strict=False)):
+        return None  # (not pushed off: it failed on its own)
+    corrected = second_order(result[0], result[1][0], k, q)
+    if kept([math.sqrt(float(r @ r)) for r in corrected[1][2]], 1.0):
+        return corrected[0] - q, corrected
+    return None
 
 
 def correct(

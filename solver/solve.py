@@ -38,6 +38,7 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
+from .curvature import curvature_rows
 from .levels import (
     AdaptiveDamping,
     Evaluated,
@@ -63,6 +64,12 @@ _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active se
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
+#: A level out of reach enters its Newton phase once an iteration gains less than this part
+#: of its error (:meth:`Solver.solve`, ``lexicographic_newton``).
+CRAWLS = 0.02
+#: ... and is at its optimum once its Newton model predicts the next step to gain less than
+#: this part of its ``|weighted error|^2``.
+OPTIMAL = 1e-5
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
@@ -134,6 +141,15 @@ class Solver:
     limb is singular, and the steps from it bend the body about its root instead.  Not in a
     solve that goes on from where the last one iterated to (the next frame of live solving
     or of a bake), where the bend would jump between frames.
+    ``lexicographic_newton``: in a solve with ``min_progress`` (one that may settle out of
+    reach, exact step), a level not met that crawls (an iteration gains less than
+    :data:`CRAWLS` of its error, the levels above it met) takes Newton steps: its residual's
+    curvature measured each iteration (:func:`solver.curvature.curvature_rows`), its target
+    not clamped, the levels below it left out until it ends; the line search holds every
+    level not met above its judge (``strict``); and the solve settles where the level's
+    Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
+    iteration costs a batched second-difference Hessian (as the saddle check's).
     """
 
     def __init__(
@@ -158,6 +174,7 @@ class Solver:
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
+        lexicographic_newton: bool = True,
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -175,6 +192,7 @@ class Solver:
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self._adaptive = AdaptiveDamping(adaptive_damping)
         self.bend_straight_limbs = bool(bend_straight_limbs)
+        self.lexicographic_newton = bool(lexicographic_newton)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._saddles = CheckMemory()  # the last saddle check that found none
@@ -635,6 +653,9 @@ class Solver:
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
         self._adaptive.reset()
         exact = self.inequality_method == "exact"
+        newton = exact and min_progress > 0.0 and self.lexicographic_newton
+        crawling: set[int] = set()  # the levels in their Newton phase (by priority)
+        optimal = False  # the level in its Newton phase is at its optimum
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
         start = time.perf_counter()
@@ -647,16 +668,20 @@ class Solver:
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
+            phase = bool(crawling)
             settled = not converged and feasible and (
-                optimum
+                optimal
+                or (optimum and not phase)
                 or (
                     min_progress > 0.0
+                    and not phase
                     and previous is not None
                     and not growing
                     and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
+            optimal = False
             done = converged or stalled or settled or len(records) >= max_iterations
             escaped = (
                 escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
@@ -695,8 +720,24 @@ class Solver:
                 levels, errors, residuals = self._levels(self._forward(q))
                 start = time.perf_counter()
                 continue
+            stepped = levels
+            if newton and feasible:
+                stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
+                                              crawling)
             previous = errors
-            dq, record, partial = self._prioritized(q, levels, errors, start)
+            dq, record, partial = self._prioritized(q, stepped, errors, start)
+            if len(stepped) < len(levels):
+                # The levels below the one in its Newton phase took no step.
+                k = len(stepped) - 1
+                r_k = residuals[k]
+                moved = r_k - levels[k].jacobian @ dq
+                bent = stepped[k].curvature @ dq
+                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(bent @ bent))
+                if gain <= OPTIMAL * float(r_k @ r_k):
+                    optimal = True  # its Newton model sees nothing more to gain: settled
+                    continue
+                if partial is not None:
+                    partial = (*partial, *([dq] * (len(levels) - len(partial))))
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
             # level not yet met that the step is predicted to improve decides, so a lower
             # level's progress never buys a higher level's loss (that made limit cycles).
@@ -708,15 +749,12 @@ class Solver:
             judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
-            taken, trial, whole = search(q, dq, judge, residuals, partial, tolerance,
-                                         self._trial, second_order)
+            taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
+                                              self._trial, second_order, strict=newton)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                own = len(levels) if taken is dq else (
-                    judge[0][0] + 1 if judge and partial is not None
-                    and taken is partial[judge[0][0]] else 0)
                 self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
                                                             evaluated[2], taken, tolerance))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
@@ -747,6 +785,24 @@ class Solver:
                 )
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
+
+    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling):
+        """The levels the step takes: all of them, or (``lexicographic_newton``) down to
+        the first not met once it crawls (it joins ``crawling``), that one with its residual
+        curvature (:func:`solver.curvature.curvature_rows`) and its target not clamped."""
+        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+        if k is None:
+            return levels
+        p = levels[k].priority
+        if previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]:
+            crawling.add(p)
+        if p not in crawling:
+            return levels
+        rows = curvature_rows(q, levels, residuals, k, self.skeleton, self._setup,
+                              self._limits, self._forward)
+        if rows is None:
+            return levels
+        return [*levels[:k], replace(levels[k], curvature=rows, target=residuals[k])]
 
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact

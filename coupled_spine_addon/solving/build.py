@@ -96,8 +96,11 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     band = s.damping_band if s.damping_band > 0 else None
     # The damping as set in every iteration: live frames and bakes go on from pose to pose,
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
+    # No Newton phase out of reach: a frame goes on from the last one's pose, and a measured
+    # Hessian every iteration would cost a live frame several times its step.
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower(), adaptive_damping=False)
+                   inequality_method=s.inequality_method.lower(), adaptive_damping=False,
+                   lexicographic_newton=False)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)

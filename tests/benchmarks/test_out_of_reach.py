@@ -15,11 +15,12 @@ from solver.body.models import build_model
 from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE
 
 
-def test_slsqp_lowers_the_level_out_of_reach_where_the_solve_settles_holding_the_levels_above():
-    """Where the solve settles the middle level is not at its optimum (the expected failure
-    in tests/solver/test_convergence.py): the reference lowers it, its answer feasible."""
+def test_slsqp_lowers_the_level_out_of_reach_where_gauss_newton_settles():
+    """Where the Gauss-Newton steps settle (no Newton phase) the middle level is not at its
+    optimum: the reference lowers it, its answer feasible."""
     model = build_model("coupled8", "full")
     solver, q0 = out_of_reach.out_of_reach(model)
+    solver.lexicographic_newton = False
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
     here, lowered, violation = out_of_reach.lowered_by_slsqp(solver, model, result.q, MIDDLE)
     assert np.isclose(here, result.errors[MIDDLE], rtol=1e-12)

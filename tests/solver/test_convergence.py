@@ -115,16 +115,15 @@ def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine
     assert result.errors[MIDDLE] > 0.3  # out of reach indeed
 
 
-@pytest.mark.xfail(strict=True, reason="damped Gauss-Newton steps crawl along the flat valley "
-                   "of a level out of reach: SLSQP from where the solve settles (29-51 "
-                   "iterations) lowers the middle level by 1.5-5.5 % (coupled8: 3.3 %); 300 "
-                   "iterations without the settle rule get within 0.015-0.22 % of it "
-                   "(benchmarks.out_of_reach)")
 def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(models):
+    """Goals out of reach: the solve stops by its own rule within 50 iterations where the
+    first level out of reach is at a local optimum: scipy's SLSQP started there, every level
+    above held where it is, lowers it by less than 1e-4 of its error."""
     model = models["coupled8"]
     solver, q0 = out_of_reach(model)
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
     assert result.settled and len(result.iterations) <= 50
+    assert result.errors[HIGHEST] <= 1e-6 and result.errors[HIGH] <= 1e-6
     here, best, violation = lowered_by_slsqp(solver, model, result.q, MIDDLE)
     assert violation <= FEASIBLE  # (an infeasible answer is no reference)
     assert here <= best * (1.0 + 1e-4)

@@ -278,14 +278,16 @@ def test_a_head_goal_below_the_head_on_an_eight_is_followed_smoothly(spine, forw
     head goal 8 cm down (out of reach) and 3 cm forward or on the straight spine's singular
     line, then a 6 cm figure-eight over 48 frames, twice, each frame warm-started from the
     last.  Without the escape the solves stop on saddle points and leave them later in one
-    frame (5.0-5.7 degrees; 9.0-16.3 on the line)."""
+    frame (5.0-5.7 degrees; 9.0-16.3 on the line).  As the add-on solves: no Newton phase
+    out of reach (with it a frame on the line turns 7.7 degrees)."""
     model = build_model(spine, "spine")
     sk = model.skeleton
     joint, point = model.sites["head"]
     head = sk.forward(sk.zero()).point(sk.index[joint], np.array(point))
     centre = head + np.array([0.0, -forward, -0.08])
     task = PositionTask(name="head", effector=joint, point=np.array(point), goal=centre)
-    solver = Solver(sk, [task], model.equalities, model.inequalities, damping=0.1)
+    solver = Solver(sk, [task], model.equalities, model.inequalities, damping=0.1,
+                    lexicographic_newton=False)
     settings = dict(max_iterations=10, tolerance=1e-4, min_progress=0.01)
     first = solver.solve(sk.zero(), **settings)
     q, worst_turn, worst_error = first.q, 0.0, first.errors[0]
