@@ -108,6 +108,7 @@ typedef struct {
     int rows, cols;
     int *start, *col; /* start[rows + 1] */
     double *val;
+    int mirror; /* the last `mirror` rows are the negated `mirror` rows before them (0: none) */
 } Sparse;
 
 /* known >= 0: the same matrix as the last call's, its `known` nonzeros already in place (the
@@ -123,6 +124,7 @@ static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s,
     s->start = take_ints(ar, rows + 1);
     s->col = take_ints(ar, nnz);
     s->val = take(ar, nnz);
+    s->mirror = 0;
     if (known >= 0) return;
     int k = 0;
     for (int i = 0; i < rows; ++i) {
@@ -138,13 +140,30 @@ static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s,
     s->start[rows] = k;
 }
 
-/* out[rows] = M x */
+/* Whether the last h rows of s are the negated h rows before them (the hard rows' two sides
+ * of each dof's box, -dq <= -lower under dq <= upper): then s->mirror = h. */
+static void sparse_mirror(Sparse *s, int h) {
+    s->mirror = 0;
+    if (h <= 0 || 2 * h > s->rows) return;
+    int a = s->rows - 2 * h, b = s->rows - h;
+    if (s->start[b] - s->start[a] != s->start[s->rows] - s->start[b]) return;
+    for (int i = 0; i < h; ++i)
+        if (s->start[a + i + 1] - s->start[a + i] != s->start[b + i + 1] - s->start[b + i]) return;
+    int shift = s->start[b] - s->start[a];
+    for (int p = s->start[a]; p < s->start[b]; ++p)
+        if (s->col[p + shift] != s->col[p] || s->val[p + shift] != -s->val[p]) return;
+    s->mirror = h;
+}
+
+/* out[rows] = M x (a mirrored row: the negated product of its twin, the same number) */
 static void sparse_times(const Sparse *s, const double *x, double *out) {
-    for (int i = 0; i < s->rows; ++i) {
+    int stop = s->rows - s->mirror;
+    for (int i = 0; i < stop; ++i) {
         double t = 0.0;
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * x[s->col[p]];
         out[i] = t;
     }
+    for (int i = stop; i < s->rows; ++i) out[i] = -out[i - s->mirror];
 }
 
 /* y[cols] += t * row i of M */
@@ -264,29 +283,52 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
     release(ar, mk);
 }
 
+/* The Cholesky factor L (k x k, lower, leading dimension ld) of a k x k Gram matrix S
+ * (leading dimension ld; its lower triangle read, as numpy's), from row `from` on (the rows
+ * before it already in L).  Returns whether every pivot is positive and, with `strict`, more
+ * than DEPENDENT of its diagonal (_cholesky_ok). */
+static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
+    for (int j = from; j < k; ++j) {
+        const double *lj = L + (size_t)j * ld;
+        for (int q = 0; q < j; ++q) {
+            double v = S[(size_t)j * ld + q];
+            const double *lq = L + (size_t)q * ld;
+            for (int p = 0; p < q; ++p) v -= lj[p] * lq[p];
+            L[(size_t)j * ld + q] = v / lq[q];
+        }
+        double d = S[(size_t)j * ld + j];
+        for (int q = 0; q < j; ++q) d -= lj[q] * lj[q];
+        if (!(d > 0.0)) return 0;
+        double root = sqrt(d);
+        L[(size_t)j * ld + j] = root;
+        if (strict && !(root * root > DEPENDENT * S[(size_t)j * ld + j])) return 0;
+    }
+    return 1;
+}
+
+/* x = (L L^T)^-1 v for a Cholesky factor L (k x k, leading dimension ld). */
+static void cholesky_solve(const double *L, int k, int ld, const double *v, double *x) {
+    for (int i = 0; i < k; ++i) {
+        double t = v[i];
+        const double *li = L + (size_t)i * ld;
+        for (int j = 0; j < i; ++j) t -= li[j] * x[j];
+        x[i] = t / li[i];
+    }
+    for (int i = k - 1; i >= 0; --i) {
+        double t = x[i];
+        for (int j = i + 1; j < k; ++j) t -= L[(size_t)j * ld + i] * x[j];
+        x[i] = t / L[(size_t)i * ld + i];
+    }
+}
+
 /* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
- * more than DEPENDENT of its diagonal (numpy reads the lower triangle). */
-static int cholesky_ok(Arena *ar, const double *S, int k, int ld) {
+ * more than DEPENDENT of its diagonal (numpy reads the lower triangle); the factor in L
+ * (leading dimension ld; NULL: scratch). */
+static int cholesky_ok(Arena *ar, const double *S, int k, int ld, double *L) {
     if (k == 0) return 1;
     Mark mk = mark(ar);
-    double *L = take(ar, (size_t)k * k);
-    int ok = 1;
-    for (int j = 0; j < k && ok; ++j) {
-        double d = S[(size_t)j * ld + j];
-        for (int q = 0; q < j; ++q) d -= L[(size_t)j * k + q] * L[(size_t)j * k + q];
-        if (!(d > 0.0)) {
-            ok = 0;
-            break;
-        }
-        double root = sqrt(d);
-        L[(size_t)j * k + j] = root;
-        if (!(root * root > DEPENDENT * S[(size_t)j * ld + j])) ok = 0;
-        for (int i = j + 1; i < k; ++i) {
-            double v = S[(size_t)i * ld + j];
-            for (int q = 0; q < j; ++q) v -= L[(size_t)i * k + q] * L[(size_t)j * k + q];
-            L[(size_t)i * k + j] = v / root;
-        }
-    }
+    if (!L) L = take(ar, (size_t)k * ld);
+    int ok = cholesky_rows(S, k, ld, L, 0, 1);
     release(ar, mk);
     return ok;
 }
@@ -529,7 +571,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     int *seen = take_ints(ar, (size_t)m * (PREDICT_CAP + 1)), seen_n[PREDICT_CAP + 1];
     int nseen = 0;
     double *S = take(ar, (size_t)m * m), *rhs = take(ar, m), *mu = take(ar, m);
-    double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m);
+    double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m), *L = take(ar, (size_t)m * m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int nW = unique(seeds, nseeds, W);
     double least = INFINITY, growth = INFINITY;
@@ -547,14 +589,18 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
         }
         if (nW) {
             gram(qp, W, nW, S, m);
-            if (!cholesky_ok(ar, S, nW, m)) {
+            int factored = cholesky_ok(ar, S, nW, m, L);
+            if (!factored) {
                 independent_rows(ar, S, nW, m, keep);
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
             for (int q = 0; q < nW; ++q)
                 rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
-            solve(ar, S, nW, m, rhs, mu);
+            if (factored) /* (the factor the check made: S symmetric positive definite) */
+                cholesky_solve(L, nW, m, rhs, mu);
+            else
+                solve(ar, S, nW, m, rhs, mu);
             from_multipliers(qp, W, nW, mu, y);
         } else {
             memcpy(y, qp->zu, sizeof(double) * r);
@@ -633,21 +679,28 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
     if (!nW) return 0;
     Mark mk = mark(ar);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
-    double *rhs = take(ar, m);
+    double *rhs = take(ar, m), *L = take(ar, (size_t)m * m);
     gram(qp, W, nW, S, m);
-    if (!cholesky_ok(ar, S, nW, m)) {
+    int factored = cholesky_ok(ar, S, nW, m, L);
+    if (!factored) {
         independent_rows(ar, S, nW, m, keep);
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
     for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
     if (fresh) {
-        solve(ar, S, nW, m, rhs, mu);
+        if (factored)
+            cholesky_solve(L, nW, m, rhs, mu);
+        else
+            solve(ar, S, nW, m, rhs, mu);
         release(ar, mk);
         return nW;
     }
     for (int round = 0; round < 2; ++round) {
-        solve(ar, S, nW, m, rhs, mu);
+        if (factored && round == 0)
+            cholesky_solve(L, nW, m, rhs, mu);
+        else
+            solve(ar, S, nW, m, rhs, mu);
         int ok = 1;
         for (int q = 0; q < nW; ++q) {
             keep[q] = mu[q] >= 0.0;
@@ -679,6 +732,8 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     unsigned char *implied = (unsigned char *)take_ints(ar, m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *tmp = take_ints(ar, m);
+    double *L = take(ar, (size_t)m * m); /* S's Cholesky factor, its first nL rows */
+    int nL = 0;
     int nW = unique(W, *nW_io, tmp);
     memcpy(W, tmp, sizeof(int) * nW);
     qp_cache(qp, W, nW);
@@ -687,6 +742,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     int changes = 0, done = 0;
     for (int round = 0; round < 3; ++round) {
         nW = dual_start(qp, W, nW, slack, 0, mu, S);
+        nL = 0;
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -725,7 +781,15 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
                     for (int q = 0; q < nW; ++q) v[q] = dot(qp->HA + (size_t)W[q] * r, a, r);
-                    solve(ar, S, nW, m, v, rr);
+                    /* (S changes by a row joining or leaving: its factor is extended, or
+                     * made again from the first row that changed) */
+                    if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
+                    if (nL >= 0) {
+                        nL = nW;
+                        cholesky_solve(L, nW, m, v, rr);
+                    } else {
+                        solve(ar, S, nW, m, v, rr);
+                    }
                     for (int q = 0; q < nW; ++q) axpy(-rr[q], qp->HA + (size_t)W[q] * r, z, r);
                 }
                 double curv = dot(a, z, r);
@@ -772,6 +836,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     break;
                 }
                 for (int q = 0; q < nW; ++q) keep[q] = q != j;
+                if (nL > j) nL = j; /* the rows before j keep their factor */
                 compress_square(S, nW, m, keep);
                 inW[W[j]] = 0;
                 compress_doubles(mu, nW, keep);
@@ -949,7 +1014,7 @@ static void ws_independent(QP *qp, Working *ws, const int *seeds, int n) {
         all &= keep[q];
     }
     if (!all) ws_keep(qp, ws, keep);
-    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m)) {
+    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m, NULL)) {
         int *out = take_ints(ar, m), nout = 0;
         for (int q = 0; q < ws->n; ++q) {
             double whole, fresh;
@@ -1314,6 +1379,11 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     sparse_of(ar, AB, m, r, &ABs, kept ? (long)header[4] : -1);
     sparse_of(ar, basis, n, r, &Bs, kept ? (long)header[5] : -1);
     sparse_of(ar, A, m, n, &As, kept ? (long)header[6] : -1);
+    if (kept) {
+        ABs.mirror = (int)header[7];
+    } else {
+        sparse_mirror(&ABs, (m - user) / 2);
+    }
     header[0] = 0.0;
     if (work_start && ar->top && ar->top->data == work_start) { /* all in the workspace */
         header[0] = 20261224.0;
@@ -1323,6 +1393,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
         header[4] = ABs.start[m];
         header[5] = Bs.start[n];
         header[6] = As.start[m];
+        header[7] = ABs.mirror;
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
