@@ -25,6 +25,9 @@ class Level:
     priority: int
     jacobian: np.ndarray  # (m, n)
     target: np.ndarray  # (m,) desired task-space change this iteration
+    #: :func:`level_scale` of the jacobian over the rotational dofs, if already known (the
+    #: compiled kernel's levels carry it); ``None``: measured where needed.
+    scale: float | None = None
 
     def reduced(self, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
@@ -182,11 +185,17 @@ def level_damping(
     if len(values) != len(levels):
         raise ValueError(f"damping has {len(values)} values for {len(levels)} priority levels")
     if relative:
-        values = [
-            d * level_scale(level.jacobian[:, rotational])
-            for d, level in zip(values, levels, strict=True)
-        ]
+        values = [d * _rotational_scale(level, rotational)
+                  for d, level in zip(values, levels, strict=True)]
     return values
+
+
+def _rotational_scale(level: Level, rotational: np.ndarray) -> float:
+    """:func:`level_scale` of ``level``'s rows over the ``rotational`` dofs (the one it
+    carries, when it does: measured over the skeleton's rotational dofs)."""
+    if level.scale is not None:
+        return level.scale
+    return level_scale(level.jacobian[:, rotational])
 
 
 def level_bands(
@@ -208,7 +217,7 @@ def level_bands(
         return None
     if not relative:
         return [band] * len(levels)
-    return [band * level_scale(level.jacobian[:, rotational]) for level in levels]
+    return [band * _rotational_scale(level, rotational) for level in levels]
 
 
 class AdaptiveDamping:

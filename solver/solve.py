@@ -190,6 +190,9 @@ class Solver:
         self.step_limit = step_limit
         self.skeleton = skeleton
         self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
+        # Each dof's box row names: its upper limit's, its lower limit's, its step bound's.
+        self._box_names = tuple(tuple(f"{d} {side}" for d in skeleton.dof_names)
+                                for side in ("max", "min", "step"))
         self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
@@ -201,6 +204,7 @@ class Solver:
         self._last_points: tuple | None = None
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
+        self._packed_levels: tuple | None = None  # (set-up, kernel, its tasks packed)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -422,6 +426,14 @@ class Solver:
         """:func:`solver.levels.stack_levels` at ``kin``: the levels, the error norm per
         priority, each level's weighted unclamped error."""
         s = self._setup
+        compiled = self.skeleton._compiled  # the compiled kernel, if attached: one call
+        if compiled is not None:
+            packed = self._packed_levels
+            if packed is None or packed[0] is not s or packed[1] is not compiled:
+                packed = self._packed_levels = (
+                    s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
+            if packed[2] is not None:
+                return compiled.levels(kin, packed[2])
         rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
                          self._position_jacobians)
         return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
@@ -499,6 +511,24 @@ class Solver:
         user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
         return np.concatenate([user, upper, -lower])
 
+    def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
+        """:meth:`_hard_name` of each of ``rows``, in order (the box rows' sides at once)."""
+        s, sk = self._setup, self.skeleton
+        if not rows:
+            return ()
+        user, n = len(s.U), sk.n_dofs
+        index = np.asarray(rows) - user
+        boxed = index[index >= 0]
+        k, side = boxed % n, boxed // n
+        limit = np.where(side == 0, sk.upper[k] - q[k], q[k] - sk.lower[k])
+        box = (np.full(len(k), np.inf) if self._trust.box is None
+               else np.where(sk.dof_is_linear[k], np.inf, self._trust.box))
+        at_limit = (limit <= box) if self._limits else np.zeros(len(k), dtype=bool)
+        names = self._box_names
+        box_names = iter([names[2][d] if not hit else names[sd][d] for d, sd, hit in
+                          zip(k.tolist(), side.tolist(), at_limit.tolist(), strict=True)])
+        return tuple(s.u_names[i] if i < user else next(box_names) for i in rows)
+
     def _hard_name(self, i: int, q: np.ndarray) -> str:
         """The name of hard row ``i``: the user inequality, or the dof's limit (``max`` /
         ``min``) or step bound (``step``) that made that side of its box."""
@@ -553,7 +583,7 @@ class Solver:
             self._warm = (s, result.working)
             passes, changes, partial = 1, result.changes, result.partial
             predicted = result.predictor_iterations
-            active = tuple(self._hard_name(i, q) for i in result.active)
+            active = self._hard_names(result.active, q)
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq

@@ -7,6 +7,7 @@ import ctypes
 
 import numpy as np
 
+from ..levels import level_scale, stack_levels
 from ..rotations import exp_map
 from ..skeleton import Joint, JointType, Skeleton
 from ..tasks import ComTask, OrientationTask, PositionTask
@@ -39,7 +40,8 @@ def sample_tasks(skeleton: Skeleton, q: np.ndarray) -> list:
     tip = skeleton.index["tip"]
     return [
         PositionTask(name="reach", effector="tip", point=(0.0, 0.05, 0.0),
-                     goal=kin.point(tip, np.zeros(3)) + 0.1),
+                     goal=kin.point(tip, np.zeros(3)) + 0.1, priority=2, weight=2.0,
+                     max_step=0.05),
         OrientationTask(name="turn", effector="ball",
                         goal=exp_map(np.array([0.0, 0.4, 0.1])) @ kin.rotations[3]),
         ComTask(name="balance", goal=(0.1, 0.0, 0.0), axes=(1, 0)),
@@ -57,7 +59,17 @@ def worst_errors(compiled: CompiledSkeleton, q: np.ndarray, tasks: list) -> dict
     frames, frames_ref = compiled.world_frames(poses), sk.world_frames(poses)
     expected_err = np.concatenate([e for e, _ in evaluated])
     expected_jac = np.concatenate([J for _, J in evaluated])
+    masks = [None, np.arange(sk.n_dofs) % 2 == 0, None][:len(tasks)]
+    priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+    levels_ref, norms_ref, _ = stack_levels(tasks, masks, priorities, evaluated, sk.n_dofs)
+    levels, norms, _ = compiled.levels(kin, compiled.pack_levels(tasks, masks, priorities))
+    rotational = ~sk.dof_is_linear
     return {
+        "levels": float(max(
+            max(np.max(np.abs(a.jacobian - b.jacobian)), np.max(np.abs(a.target - b.target)),
+                abs(a.scale - level_scale(b.jacobian[:, rotational])),
+                abs(norms[a.priority] - norms_ref[b.priority]))
+            for a, b in zip(levels, levels_ref, strict=True))),
         "rotations": float(np.max(np.abs(kin.rotations - reference.rotations))),
         "positions": float(np.max(np.abs(kin.positions - reference.positions))),
         "axes": float(np.max(np.abs(kin.axes - reference.axes))),

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..levels import Evaluated, Level
 from ..skeleton import Kinematics, Skeleton
 from ..tasks import ComTask, OrientationTask, PositionTask, Task
 
@@ -20,6 +21,7 @@ from ..tasks import ComTask, OrientationTask, PositionTask, Task
 OK, BAD_SIZE, NO_MASS, NO_MEMORY = 0, -1, -2, -3
 POSITION, ORIENTATION, COM = 0, 1, 2
 TASK_INTS, TASK_DOUBLES = 6, 12
+STACKING = 3  # values per task in cs_levels' stacking array
 
 _POINTER = ctypes.c_void_p
 _INT = ctypes.c_int
@@ -37,6 +39,10 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
     library.cs_point_jacobians.restype = _INT
     library.cs_tasks.argtypes = [_POINTER] * 3 + [_INT] + [_POINTER] * 2 + [_INT] + [_POINTER] * 2
     library.cs_tasks.restype = _INT
+    library.cs_levels.argtypes = (
+        [_POINTER] * 3 + [_INT] + [_POINTER] * 4 + [_INT, _POINTER, _INT] + [_POINTER] * 5
+    )
+    library.cs_levels.restype = _INT
     library.cs_exact_step.argtypes = (
         [_INT, _POINTER, _INT, _INT, _INT, _INT] + [_POINTER] * 10
         + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT, _INT]
@@ -194,6 +200,25 @@ class CompiledSkeleton:
         what ``np.concatenate`` of their :meth:`~solver.tasks.Task.evaluate` gives."""
         return self._evaluate(kin, *self.pack_tasks(tasks))
 
+    def pack_levels(self, tasks: Sequence[Task], dof_masks: Sequence[np.ndarray | None],
+                    priorities: Sequence[int]) -> PackedLevels | None:
+        """``tasks`` packed for :meth:`levels` (once per set-up), or ``None`` if one is of a
+        kind the kernel does not know.
+
+        Args:
+            tasks, dof_masks, priorities: as :func:`solver.levels.stack_levels` takes them.
+        """
+        try:
+            return PackedLevels(self, tasks, dof_masks, priorities)
+        except TypeError:
+            return None
+
+    def levels(self, kin: Kinematics, packed: PackedLevels) -> Evaluated:
+        """:func:`solver.levels.stack_levels` of the tasks' rows at ``kin`` in one kernel
+        call: the levels (each with its scale over the rotational dofs), the error norm per
+        priority, each level's weighted unclamped error."""
+        return _levels_of(self, kin, packed)
+
     def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
                   ) -> tuple[np.ndarray, np.ndarray]:
         err = np.empty(rows)
@@ -202,3 +227,68 @@ class CompiledSkeleton:
             *self._model, self._buffer(kin).ctypes.data, len(ints), ints.ctypes.data,
             doubles.ctypes.data, rows, err.ctypes.data, jac.ctypes.data), "task Jacobians")
         return err, jac
+
+
+class PackedLevels:
+    """A set-up's tasks packed for ``cs_levels``, level by level (:meth:`CompiledSkeleton.
+    pack_levels`); the goals are read again at each evaluation (``set_goal`` between solves).
+    """
+
+    def __init__(self, compiled: CompiledSkeleton, tasks: Sequence[Task],
+                 dof_masks: Sequence[np.ndarray | None], priorities: Sequence[int]):
+        order = [i for p in priorities for i, t in enumerate(tasks) if t.priority == p]
+        self.tasks = tuple(tasks[i] for i in order)
+        self.priorities = tuple(priorities)
+        self.ints, self.doubles, self.rows = compiled.pack_tasks(self.tasks)
+        self.level_tasks = np.ascontiguousarray(
+            [sum(1 for t in tasks if t.priority == p) for p in priorities], dtype=np.int32)
+        nd = compiled.skeleton.n_dofs
+        self.stacking = np.zeros((len(order), STACKING))
+        self.masks = np.zeros((max(len(order), 1), nd))
+        for row, i in enumerate(order):
+            self.stacking[row, :2] = np.sqrt(tasks[i].weight), tasks[i].max_step
+            if dof_masks[i] is not None:
+                self.stacking[row, 2] = 1.0
+                self.masks[row] = dof_masks[i]
+        counts = self.ints[:, 2].tolist()
+        self.bounds = []  # each level's rows (start, stop)
+        stop, task = 0, 0
+        for count in self.level_tasks.tolist():
+            start = stop
+            stop += sum(counts[task:task + count])
+            task += count
+            self.bounds.append((start, stop))
+        self._goals = [(row, task) for row, task in enumerate(self.tasks)
+                       if not isinstance(task, OrientationTask)]
+        self._turns = [(row, task) for row, task in enumerate(self.tasks)
+                       if isinstance(task, OrientationTask)]
+        self.at = tuple(a.ctypes.data for a in (self.ints, self.doubles, self.stacking,
+                                                self.masks, self.level_tasks))
+
+    def refresh(self) -> None:
+        """The tasks' goals (and position tasks' points) written again."""
+        doubles = self.doubles
+        for row, task in self._goals:
+            doubles[row, :3] = task.goal
+            if type(task) is PositionTask:
+                doubles[row, 9:] = task.point
+        for row, task in self._turns:
+            doubles[row, :9] = task.goal.ravel()
+
+
+def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels) -> Evaluated:
+    packed.refresh()
+    rows, nd, nl = packed.rows, compiled.skeleton.n_dofs, len(packed.priorities)
+    jac, residual, target = np.empty((rows, nd)), np.empty(rows), np.empty(rows)
+    norms, scales = np.empty(max(nl, 1)), np.empty(max(nl, 1))
+    ints, doubles, stacking, masks, level_tasks = packed.at
+    _checked(compiled.library.cs_levels(
+        *compiled._model, compiled._buffer(kin).ctypes.data, len(packed.tasks), ints, doubles,
+        stacking, masks, nl, level_tasks, rows, jac.ctypes.data, residual.ctypes.data,
+        target.ctypes.data, norms.ctypes.data, scales.ctypes.data), "levels")
+    levels, residuals = [], []
+    for (start, stop), p, scale in zip(packed.bounds, packed.priorities, scales.tolist(),
+                                      strict=True):
+        levels.append(Level(p, jac[start:stop], target[start:stop], scale))
+        residuals.append(residual[start:stop])
+    return levels, dict(zip(packed.priorities, norms.tolist(), strict=False)), residuals

@@ -357,3 +357,53 @@ CS_EXPORT int cs_tasks(const int *ints, const double *doubles, const double *kin
     }
     return row == rows ? CS_OK : CS_BAD_SIZE;
 }
+
+CS_EXPORT int cs_levels(const int *ints, const double *doubles, const double *kin, int nt,
+                        const int *spec_ints, const double *spec_doubles,
+                        const double *stacking, const double *masks, int nl,
+                        const int *level_tasks, int rows, double *jac, double *residual,
+                        double *target, double *norms, double *scales) {
+    Model m;
+    int status = unpack(ints, doubles, &m);
+    if (status != CS_OK) return status;
+    if (nl < 0 || nt < 0) return CS_BAD_SIZE;
+    int counted = 0;
+    for (int k = 0; k < nl; ++k) {
+        if (level_tasks[k] < 0) return CS_BAD_SIZE;
+        counted += level_tasks[k];
+    }
+    if (counted != nt) return CS_BAD_SIZE;
+    status = cs_tasks(ints, doubles, kin, nt, spec_ints, spec_doubles, rows, residual, jac);
+    if (status != CS_OK) return status;
+    int nd = m.nd, task = 0, row = 0;
+    for (int k = 0; k < nl; ++k) {
+        int first_row = row;
+        double sq_level = 0.0, scale = 1.0, rotational = 0.0;
+        for (int t = 0; t < level_tasks[k]; ++t, ++task) {
+            int n = spec_ints[CS_TASK_INTS * task + 2];
+            const double *how = stacking + CS_STACKING * task;
+            double w = how[0], max_step = how[1];
+            double *e = residual + row, *J = jac + (size_t)row * nd;
+            double sq = 0.0;
+            for (int i = 0; i < n; ++i) sq += e[i] * e[i];
+            sq_level += sq;
+            double norm = sqrt(sq);
+            if (norm > max_step && max_step / norm < scale) scale = max_step / norm;
+            const double *mask = how[2] != 0.0 ? masks + (size_t)nd * task : NULL;
+            for (int i = 0; i < n; ++i) {
+                double *Ji = J + (size_t)i * nd;
+                for (int d = 0; d < nd; ++d) {
+                    double v = mask ? Ji[d] * mask[d] : Ji[d];
+                    Ji[d] = v * w;
+                    if (!m.dof_linear[d]) rotational += Ji[d] * Ji[d];
+                }
+                e[i] *= w;
+            }
+            row += n;
+        }
+        for (int i = first_row; i < row; ++i) target[i] = scale * residual[i];
+        norms[k] = sqrt(sq_level);
+        scales[k] = row > first_row ? sqrt(rotational / (row - first_row)) : 0.0;
+    }
+    return CS_OK;
+}

@@ -37,7 +37,7 @@
 #endif
 
 /* Bumped whenever a signature, a packed layout or a meaning changes. */
-#define CS_ABI_VERSION 2
+#define CS_ABI_VERSION 3
 
 #define CS_OK 0
 #define CS_BAD_SIZE -1
@@ -89,6 +89,27 @@ CS_EXPORT int cs_point_jacobians(const int *ints, const double *doubles, const d
 CS_EXPORT int cs_tasks(const int *ints, const double *doubles, const double *kin, int nt,
                        const int *spec_ints, const double *spec_doubles, int rows, double *err,
                        double *jac);
+
+/* Values per task in cs_levels' stacking array. */
+#define CS_STACKING 3
+
+/* The tasks' priority levels (solver/levels.py's stack_levels of their rows): the rows of cs_tasks
+ * (the same spec arrays), the tasks listed level by level, most important level first, the
+ * first level_tasks[0] tasks making the first of nl levels, and so on.
+ *   stacking[nt*CS_STACKING]: per task the square root of its weight, its max_step (the
+ *                             largest error norm its level's target takes whole: a level's
+ *                             targets are scaled by the smallest max_step / norm of its
+ *                             tasks, if below 1), and whether its dofs are masked (0/1)
+ *   masks[nt*nd]:             per masked task, its dofs' factors (1: free, 0: not recruited)
+ * Out: jac[rows*nd] the weighted (masked) rows, residual[rows] the weighted errors,
+ *   target[rows] each level's residual scaled, norms[nl] each level's (unweighted) error norm,
+ *   scales[nl] each level's scale (the root mean square norm of its rows over the rotational
+ *   dofs, 0 for a level without rows). */
+CS_EXPORT int cs_levels(const int *ints, const double *doubles, const double *kin, int nt,
+                        const int *spec_ints, const double *spec_doubles,
+                        const double *stacking, const double *masks, int nl,
+                        const int *level_tasks, int rows, double *jac, double *residual,
+                        double *target, double *norms, double *scales);
 
 /* One exact prioritized step (solver/active_set.py's exact_step, step.c), branch for branch.
  *   nl levels of level_rows[nl] rows: their stacked weighted Jacobian jac[rows*n] and clamped

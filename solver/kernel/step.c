@@ -237,15 +237,16 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
         return;
     }
     Mark mk = mark(ar);
-    double *T = take(ar, (size_t)r * k), *V = take(ar, (size_t)k * r), *B = take(ar, (size_t)k * k);
+    /* T = M^T, kept by its columns (T's column i is M's row i: every loop runs along memory) */
+    double *T = take(ar, (size_t)k * r), *V = take(ar, (size_t)k * r), *B = take(ar, (size_t)k * k);
     double *W = take(ar, (size_t)k * k), *beta = take(ar, k), *y = take(ar, r);
-    for (int i = 0; i < k; ++i) /* T = M^T, row-major r x k */
-        for (int j = 0; j < r; ++j) T[(size_t)j * k + i] = M[(size_t)i * r + j];
+    memcpy(T, M, sizeof(double) * k * r);
     for (int j = 0; j < k; ++j) { /* reflector j: v = T[j:, j] (v_j = 1 scaled), beta */
+        double *tj = T + (size_t)j * r;
         double norm = 0.0;
-        for (int i = j; i < r; ++i) norm += T[(size_t)i * k + j] * T[(size_t)i * k + j];
+        for (int i = j; i < r; ++i) norm += tj[i] * tj[i];
         norm = sqrt(norm);
-        double x0 = T[(size_t)j * k + j];
+        double x0 = tj[j];
         if (norm == 0.0) {
             beta[j] = 0.0;
             V[(size_t)j * r + j] = 1.0;
@@ -255,19 +256,20 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
         double alpha = x0 >= 0.0 ? -norm : norm, v0 = x0 - alpha;
         double *v = V + (size_t)j * r;
         v[j] = 1.0;
-        for (int i = j + 1; i < r; ++i) v[i] = T[(size_t)i * k + j] / v0;
+        for (int i = j + 1; i < r; ++i) v[i] = tj[i] / v0;
         beta[j] = -v0 / alpha; /* H = I - beta v v^T */
-        T[(size_t)j * k + j] = alpha;
-        for (int i = j + 1; i < r; ++i) T[(size_t)i * k + j] = 0.0;
+        tj[j] = alpha;
+        for (int i = j + 1; i < r; ++i) tj[i] = 0.0;
         for (int c = j + 1; c < k; ++c) {
+            double *tc = T + (size_t)c * r;
             double t = 0.0;
-            for (int i = j; i < r; ++i) t += v[i] * T[(size_t)i * k + c];
+            for (int i = j; i < r; ++i) t += v[i] * tc[i];
             t *= beta[j];
-            for (int i = j; i < r; ++i) T[(size_t)i * k + c] -= t * v[i];
+            for (int i = j; i < r; ++i) tc[i] -= t * v[i];
         }
     }
     for (int i = 0; i < k; ++i) /* B = R^T (k x k, lower triangular) */
-        for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = j <= i ? T[(size_t)j * k + i] : 0.0;
+        for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = j <= i ? T[(size_t)i * r + j] : 0.0;
     svd(ar, B, k, k, U, s, W);
     for (int q = 0; q < k; ++q) { /* V row q = H_0 ... H_{k-1} [w_q; 0] */
         for (int i = 0; i < r; ++i) y[i] = i < k ? W[(size_t)q * k + i] : 0.0;
@@ -445,9 +447,19 @@ static void project(const QP *qp, double *x) {
     for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, x, r);
 }
 
+/* Hard row i within P: its products with the pins by its nonzeros (a box row is one dof's
+ * row of the basis, mostly zeros). */
 static void qp_row(const QP *qp, int i, double *out) {
-    memcpy(out, qp->AB + (size_t)i * qp->r, sizeof(double) * qp->r);
-    project(qp, out);
+    int r = qp->r;
+    const Sparse *s = qp->ABs;
+    memcpy(out, qp->AB + (size_t)i * r, sizeof(double) * r);
+    for (int k = 0; k < qp->nq; ++k) {
+        const double *qk = qp->Q + (size_t)k * r;
+        double t = 0.0;
+        for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * qk[s->col[p]];
+        qp->tq[k] = t;
+    }
+    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, out, r);
 }
 
 static void qp_hinv(const QP *qp, const double *a, double *out) {

@@ -20,6 +20,7 @@ from solver import ComTask, OrientationTask, PositionTask, Skeleton, Task
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated, periodic
 from solver.kernel.compiled import CompiledSkeleton
+from solver.levels import level_scale, stack_levels
 from solver.rotations import exp_map
 
 
@@ -114,6 +115,30 @@ def expected(case: Case) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return frames, errors, jacobian
 
 
+def level_masks(case: Case) -> list[np.ndarray | None]:
+    """The dof masks the levels' cases give their tasks: every other task leaves out every
+    third dof (from a place of its own)."""
+    n = case.skeleton.n_dofs
+    return [(np.arange(n) + i) % 3 != 0 if i % 2 == 0 else None for i in range(len(case.tasks))]
+
+
+def expected_levels(case: Case) -> tuple[np.ndarray, ...]:
+    """The numpy path's levels of the case's tasks (:func:`solver.levels.stack_levels`, the
+    masks of :func:`level_masks`): the stacked weighted rows, residuals, targets, each
+    level's error norm and scale over the rotational dofs."""
+    sk, tasks = case.skeleton, list(case.tasks)
+    priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+    kin = sk.forward(case.q)
+    levels, norms, residuals = stack_levels(tasks, level_masks(case), priorities,
+                                            [t.evaluate(kin) for t in tasks], sk.n_dofs)
+    empty = np.zeros((0, sk.n_dofs))
+    return (np.concatenate([level.jacobian for level in levels]) if levels else empty,
+            np.concatenate(residuals) if levels else np.zeros(0),
+            np.concatenate([level.target for level in levels]) if levels else np.zeros(0),
+            np.array([norms[p] for p in priorities]),
+            np.array([level_scale(level.jacobian[:, ~sk.dof_is_linear]) for level in levels]))
+
+
 def _line(values: np.ndarray, integer: bool = False) -> str:
     values = np.asarray(values).ravel()
     text = " ".join(str(int(v)) for v in values) if integer else " ".join(
@@ -124,7 +149,11 @@ def _line(values: np.ndarray, integer: bool = False) -> str:
 def write_case_file(path: Path, cases: Sequence[Case]) -> None:
     """The cases in ``kernel_driver.c``'s format: the case count, then per case its name's
     line and seven arrays (count, then values): the packed skeleton's ints and doubles, q,
-    the task specs' ints and doubles, and the expected kinematics, errors and Jacobian."""
+    the task specs' ints and doubles, and the expected kinematics, errors and Jacobian; then
+    the levels' (:meth:`~solver.kernel.compiled.CompiledSkeleton.pack_levels`, the masks of
+    :func:`level_masks`): the task specs' ints and doubles level by level, the stacking, the
+    masks, the tasks per level, and the expected rows, residuals, targets, norms and
+    scales."""
     with open(path, "w", encoding="ascii") as out:
         out.write(f"{len(cases)}\n")
         for case in cases:
@@ -140,3 +169,12 @@ def write_case_file(path: Path, cases: Sequence[Case]) -> None:
             out.write(_line(frames))
             out.write(_line(errors))
             out.write(_line(jacobian))
+            priorities = tuple(sorted({t.priority for t in case.tasks}, reverse=True))
+            levels = packed.pack_levels(list(case.tasks), level_masks(case), priorities)
+            out.write(_line(levels.ints, integer=True))
+            out.write(_line(levels.doubles))
+            out.write(_line(levels.stacking))
+            out.write(_line(levels.masks))
+            out.write(_line(levels.level_tasks, integer=True))
+            for values in expected_levels(case):
+                out.write(_line(values))

@@ -6,9 +6,10 @@
  *     kernel_driver CASES LIBRARY    (compiled with -DCS_DRIVER_LOADS_LIBRARY, Windows: the
  *                                     shipped DLL itself, loaded as the Python binding does)
  *
- * The file holds kinematics cases, then exact-step cases (step_cases.py): a step matches if
- * its dq and partial steps are within TOLERANCE, with the same ranks, working sets (as sets)
- * and counts of changes, predictor iterations, recovered and active rows.
+ * The file holds kinematics cases (each with its tasks' levels, cs_levels), then exact-step
+ * cases (step_cases.py): a step matches if its dq and partial steps are within TOLERANCE,
+ * with the same ranks, working sets (as sets) and counts of changes, predictor iterations,
+ * recovered and active rows.
  *
  * Prints the worst differences and exits 0 if every case is within TOLERANCE, 1 if not, 2 on a
  * malformed file. */
@@ -26,6 +27,9 @@ typedef int (*WorldFrames)(const int *, const double *, int, const double *, dou
                            double *);
 typedef int (*Tasks)(const int *, const double *, const double *, int, const int *,
                      const double *, int, double *, double *);
+typedef int (*Levels)(const int *, const double *, const double *, int, const int *,
+                      const double *, const double *, const double *, int, const int *, int,
+                      double *, double *, double *, double *, double *);
 typedef int (*ExactStep)(int, const int *, int, int, int, int, const double *, const double *,
                          const double *, const double *, const double *, const double *,
                          const double *, const double *, const double *, const double *, double,
@@ -41,6 +45,7 @@ static Forward forward;
 static Tasks tasks;
 static WorldFrames world_frames;
 static ExactStep exact_step;
+static Levels levels;
 
 static int bind_kernel(const char *path) {
     HMODULE library = LoadLibraryA(path);
@@ -53,7 +58,8 @@ static int bind_kernel(const char *path) {
     tasks = (Tasks)(void (*)(void))GetProcAddress(library, "cs_tasks");
     world_frames = (WorldFrames)(void (*)(void))GetProcAddress(library, "cs_world_frames");
     exact_step = (ExactStep)(void (*)(void))GetProcAddress(library, "cs_exact_step");
-    if (!abi_version || !forward || !tasks || !world_frames || !exact_step ||
+    levels = (Levels)(void (*)(void))GetProcAddress(library, "cs_levels");
+    if (!abi_version || !forward || !tasks || !world_frames || !exact_step || !levels ||
         !GetProcAddress(library, "cs_point_jacobians")) {
         printf("%s does not export every cs_ function\n", path);
         return 0;
@@ -67,6 +73,7 @@ static const Forward forward = cs_forward;
 static const Tasks tasks = cs_tasks;
 static const WorldFrames world_frames = cs_world_frames;
 static const ExactStep exact_step = cs_exact_step;
+static const Levels levels = cs_levels;
 
 static int bind_kernel(const char *unused) {
     (void)unused;
@@ -117,6 +124,45 @@ static int same_sets(const int *a, const int *b, int n) {
         if (!found) return 0;
     }
     return 1;
+}
+
+/* The levels of one kinematics case at its kinematics kin: their worst difference. */
+static double levels_case(const int *ints, const double *doubles, const double *kin, int nd) {
+    int n_spec_ints, n_spec_doubles, n_stacking, n_masks, nl, rows, n_jac, n_res, n_target;
+    int n_norms, n_scales;
+    int *spec_ints = read_ints(&n_spec_ints);
+    double *spec_doubles = read_doubles(&n_spec_doubles), *stacking = read_doubles(&n_stacking);
+    double *masks = read_doubles(&n_masks);
+    int *level_tasks = read_ints(&nl);
+    double *jac_ref = read_doubles(&n_jac), *res_ref = read_doubles(&rows);
+    double *target_ref = read_doubles(&n_target), *norms_ref = read_doubles(&n_norms);
+    double *scales_ref = read_doubles(&n_scales);
+    n_res = rows;
+    if (n_jac != rows * nd || n_target != rows || n_norms != nl || n_scales != nl)
+        malformed("the levels' sizes");
+    double *jac = malloc(sizeof(double) * (size_t)(rows * nd + 1));
+    double *res = malloc(sizeof(double) * (size_t)(rows + 1));
+    double *target = malloc(sizeof(double) * (size_t)(rows + 1));
+    double *norms = malloc(sizeof(double) * (size_t)(nl + 1));
+    double *scales = malloc(sizeof(double) * (size_t)(nl + 1));
+    if (!jac || !res || !target || !norms || !scales) malformed("out of memory");
+    double worst = INFINITY;
+    if (levels(ints, doubles, kin, n_spec_ints / CS_TASK_INTS, spec_ints, spec_doubles,
+               stacking, masks, nl, level_tasks, rows, jac, res, target, norms,
+               scales) == CS_OK) {
+        double parts[5] = {worst_difference(jac, jac_ref, n_jac),
+                           worst_difference(res, res_ref, n_res),
+                           worst_difference(target, target_ref, rows),
+                           worst_difference(norms, norms_ref, nl),
+                           worst_difference(scales, scales_ref, nl)};
+        worst = 0.0;
+        for (int i = 0; i < 5; ++i)
+            if (!(parts[i] <= worst)) worst = parts[i];
+    }
+    free(spec_ints), free(spec_doubles), free(stacking), free(masks), free(level_tasks);
+    free(jac_ref), free(res_ref), free(target_ref), free(norms_ref), free(scales_ref);
+    free(jac), free(res), free(target), free(norms), free(scales);
+    return worst;
 }
 
 /* One exact-step case: its worst difference (INFINITY if anything but the numbers differs). */
@@ -183,7 +229,7 @@ int main(int argc, char **argv) {
     input = fopen(argv[1], "r");
     if (!input) malformed("cannot open it");
     int cases, failed = 0;
-    double worst_frames = 0.0, worst_tasks = 0.0;
+    double worst_frames = 0.0, worst_tasks = 0.0, worst_levels = 0.0;
     if (fscanf(input, "%d", &cases) != 1) malformed("the case count");
     for (int c = 0; c < cases; ++c) {
         char name[256];
@@ -215,13 +261,15 @@ int main(int argc, char **argv) {
                 task_error = e > j ? e : j;
             }
         }
-        if (!(frame_error <= TOLERANCE && task_error <= TOLERANCE)) {
+        double level_error = levels_case(ints, doubles, kin, nd);
+        if (!(frame_error <= TOLERANCE && task_error <= TOLERANCE && level_error <= TOLERANCE)) {
             ++failed;
-            printf("%s: kinematics differ by %.3g, tasks by %.3g\n", name, frame_error,
-                   task_error);
+            printf("%s: kinematics differ by %.3g, tasks by %.3g, levels by %.3g\n", name,
+                   frame_error, task_error, level_error);
         }
         if (!(frame_error <= worst_frames)) worst_frames = frame_error;
         if (!(task_error <= worst_tasks)) worst_tasks = task_error;
+        if (!(level_error <= worst_levels)) worst_levels = level_error;
         free(ints), free(doubles), free(q), free(spec_ints), free(spec_doubles), free(frames);
         free(errors), free(jacobian), free(kin), free(err), free(jac), free(batch_frames);
     }
@@ -240,7 +288,7 @@ int main(int argc, char **argv) {
     }
     fclose(input);
     printf("%d/%d cases and %d/%d exact steps match numpy (worst difference: kinematics %.2g, "
-           "tasks %.2g, steps %.2g)\n", cases - failed, cases, steps - failed_steps, steps,
-           worst_frames, worst_tasks, worst_steps);
+           "tasks %.2g, levels %.2g, steps %.2g)\n", cases - failed, cases,
+           steps - failed_steps, steps, worst_frames, worst_tasks, worst_levels, worst_steps);
     return failed || failed_steps ? 1 : 0;
 }

@@ -27,6 +27,7 @@ from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
+from solver.levels import level_scale, stack_levels
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
@@ -102,6 +103,48 @@ def test_humanoid_models_match_numpy(library, case):
 @pytest.mark.parametrize("case", list(scenario_cases()), ids=lambda case: case.name)
 def test_scenarios_match_numpy(library, case):
     assert_parity(library, case.skeleton, case.q, case.tasks)
+
+
+def assert_levels_parity(library, case: Case, rng: np.random.Generator) -> None:
+    """The kernel's levels (cs_levels) against stack_levels of the numpy rows: every task's
+    weight and every other task's dof mask random, each level's scale against level_scale."""
+    sk, tasks = case.skeleton, list(case.tasks)
+    for task in tasks:
+        task.weight = float(rng.uniform(0.2, 3.0))
+    masks = [rng.random(sk.n_dofs) < 0.6 if i % 2 == 0 else None for i in range(len(tasks))]
+    priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+    reference = sk.forward(case.q)
+    levels_ref, norms_ref, residuals_ref = stack_levels(
+        tasks, masks, priorities, [t.evaluate(reference) for t in tasks], sk.n_dofs)
+    compiled = CompiledSkeleton(sk, library)
+    packed = compiled.pack_levels(tasks, masks, priorities)
+    levels, norms, residuals = compiled.levels(compiled.forward(case.q), packed)
+    assert list(norms) == list(norms_ref)
+    for p in norms:
+        assert abs(norms[p] - norms_ref[p]) <= TOLERANCE
+    rotational = ~sk.dof_is_linear
+    for level, ref, residual, residual_ref in zip(levels, levels_ref, residuals,
+                                                  residuals_ref, strict=True):
+        assert level.priority == ref.priority
+        assert worst(level.jacobian, ref.jacobian) <= TOLERANCE
+        assert worst(level.target, ref.target) <= TOLERANCE
+        assert worst(residual, residual_ref) <= TOLERANCE
+        assert abs(level.scale - level_scale(ref.jacobian[:, rotational])) <= TOLERANCE
+    assert len(levels) == len(levels_ref)
+
+
+@given(seed=seeds)
+def test_random_trees_levels_match_numpy(library, seed):
+    rng = np.random.default_rng(seed)
+    sk = random_skeleton(rng, int(rng.integers(1, 12)), free_root=bool(seed % 2))
+    tasks = random_tasks(rng, sk, levels=int(rng.integers(1, 4)), per_level=(1, 3),
+                         max_step=float(rng.uniform(0.01, 0.5)))
+    assert_levels_parity(library, Case("random", sk, random_q(rng, sk), tasks), rng)
+
+
+@pytest.mark.parametrize("case", [*model_cases(), *scenario_cases()], ids=lambda case: case.name)
+def test_humanoid_and_scenario_levels_match_numpy(library, case):
+    assert_levels_parity(library, case, np.random.default_rng(3))
 
 
 def test_the_kinematics_are_the_numpy_type_and_feed_its_tasks(library):

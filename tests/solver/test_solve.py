@@ -297,6 +297,27 @@ def test_joint_pushed_against_its_limit_ends_at_it_and_leaves_it(side):
     assert all(r.active == () for r in result.iterations)
 
 
+def test_an_active_box_row_names_the_limit_or_the_step_bound_that_made_it():
+    """Three dofs pushed by a far goal: a dof whose limit is nearer than the step bound is
+    active at its limit (max, or min on its other side), the others at their step bound."""
+    sk = planar(3, lower=[-0.5, -0.03, -0.5], upper=[0.02, 0.5, 0.5])
+    solver = Solver(sk, [PositionTask(name="r", effector="tip", goal=polar(2.0, 2.0),
+                                      max_step=10.0)], damping=0.0, step_box=0.05)
+    q, record = solver.step(np.zeros(3))
+    np.testing.assert_allclose(q, [0.02, 0.05, 0.05], atol=1e-12)
+    assert record.active == ("j0 max", "j1 step", "j2 step")
+    solver.set_goal("r", polar(1.0, -2.0))  # the other way: j1's lower limit is the nearer
+    q, record = solver.step(np.zeros(3))
+    np.testing.assert_allclose(q, [-0.05, -0.03, -0.05], atol=1e-12)
+    assert record.active == ("j0 step", "j1 min", "j2 step")
+    # Whatever binds, each row's name is the one row by row.
+    rows = list(range(2 * sk.n_dofs))
+    for box in (None, 0.05, 1e-3):
+        solver._trust.box = box
+        for at in (np.zeros(3), np.array([0.019, -0.029, 0.3]), np.array([-0.4, 0.4, 0.499])):
+            assert solver._hard_names(rows, at) == tuple(solver._hard_name(i, at) for i in rows)
+
+
 def test_clamped_solution_is_the_constrained_optimum():
     """An elbow held at its limit: the shoulder does the best it can (brute force)."""
     sk = planar(2, lower=[None, -0.3], upper=[None, 0.3])
