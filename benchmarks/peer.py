@@ -20,8 +20,9 @@ Per spine model, in one run:
    through :meth:`benchmarks.mjcf.MjcfModel.tangent_map`; per-component limits of ball and swing
    joints and the coupling inequalities as a mink limit the same way, hinge ranges by mink's
    ``ConfigurationLimit``;
-3. the median time of one IK step (ours one iteration of ``Solver.solve``; mink's
-   ``solve_ik`` plus ``integrate_inplace``), steps until a step is shorter than
+3. the median time of one IK step (ours one iteration of ``Solver.solve``, on the numpy path
+   and, where it loads, on the compiled kernel; mink's ``solve_ik`` plus
+   ``integrate_inplace``), steps until a step is shorter than
    :data:`MIN_STEP` (at most ``--steps``), and each task's error at the end, measured by our
    tasks on the final configuration: what the weights cost the high-priority goals (CoM,
    feet) where the lower ones (hands, right foot, head) cannot all be met (reach 2; at the
@@ -57,7 +58,7 @@ import numpy as np
 from benchmarks import reachable
 from benchmarks.measure import table
 from benchmarks.mjcf import MjcfModel, export
-from solver import ComTask, OrientationTask, PositionTask, Solver
+from solver import ComTask, OrientationTask, PositionTask, Solver, kernel
 from solver.body.models import Model, build_model
 from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE, balance_solver
 from solver.constraints import compile_rows
@@ -339,6 +340,16 @@ def time_our_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
     return (time.perf_counter() - start) / max(len(result.iterations), 1)
 
 
+def time_kernel_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
+    """:func:`time_our_run` with every exact step compiled (the solver's skeleton attached to
+    the kernel, :func:`solver.kernel.attach`; the compiled step for this run only)."""
+    kernel.attach_step()
+    try:
+        return time_our_run(solver, q0, steps)
+    finally:
+        kernel.detach_step()
+
+
 def converge_mink(peer: Peer, q0: np.ndarray, max_steps: int) -> tuple[np.ndarray, int, float]:
     """Steps from ``q0`` until one is shorter than :data:`MIN_STEP` (or ``max_steps``): the
     configuration, the steps taken and the last step's length."""
@@ -386,12 +397,22 @@ def bench_scenario(
         for lm in LM_DAMPINGS
     }
     ours = "ours (strict levels)"
-    runs: dict[str, list[float]] = {ours: [], **{name: [] for name in peers}}
+    # Ours again on the compiled kernel, where it loads (the same solver, its own instance).
+    compiled = f"ours ({kernel.status()})" if kernel.available() else None
+    kernel_solver = balance_problem(model, reach)[0] if compiled else None
+    if kernel_solver is not None:
+        kernel.attach(kernel_solver.skeleton)
+    runs: dict[str, list[float]] = {ours: [], **({compiled: []} if compiled else {}),
+                                    **{name: [] for name in peers}}
     time_our_run(solver, q0, 2)  # warm caches
+    if kernel_solver is not None:
+        time_kernel_run(kernel_solver, q0, 2)
     for peer in peers.values():
         time_mink_run(peer, q0, 2)
     for _ in range(repeats):
         runs[ours].append(time_our_run(solver, q0, timed_steps))
+        if kernel_solver is not None:
+            runs[compiled].append(time_kernel_run(kernel_solver, q0, timed_steps))
         for name, peer in peers.items():
             runs[name].append(time_mink_run(peer, q0, timed_steps))
     ms = {name: statistics.median(times) * 1e3 for name, times in runs.items()}
@@ -399,6 +420,14 @@ def bench_scenario(
     # its line search can take one very short step and move on, which is not convergence.
     result = solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
     finals = {ours: (result.q, len(result.iterations), result.iterations[-1].step_norm)}
+    if kernel_solver is not None:
+        kernel.attach_step()
+        try:
+            on_kernel = kernel_solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
+        finally:
+            kernel.detach_step()
+        finals[compiled] = (on_kernel.q, len(on_kernel.iterations),
+                            on_kernel.iterations[-1].step_norm)
     finals.update({name: converge_mink(peer, q0, steps) for name, peer in peers.items()})
     rows = [
         _summary(

@@ -205,6 +205,7 @@ class Solver:
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
         self._packed_levels: tuple | None = None  # (set-up, kernel, its tasks packed)
+        self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -498,18 +499,35 @@ class Solver:
         rows, then each dof's box (its limits, if enforced, within the step bound; the step
         bound around ``origin`` if given, where the iteration began)."""
         s, sk = self._setup, self.skeleton
-        n = sk.n_dofs
-        box = np.full(n, np.inf)
-        if self._trust.box is not None:
-            box[~sk.dof_is_linear] = self._trust.box
-        moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
-        # (Never an empty box: a correction may always stay where it is.)
-        upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
+        n, u = sk.n_dofs, len(s.U)
+        box = self._box_vector()
+        out = np.empty(u + 2 * n)
+        upper, minus_lower = out[u:u + n], out[u + n:]
+        if origin is None:  # (box >= 0: its own upper side, and -box its lower)
+            upper[:] = box
+            minus_lower[:] = box
+        else:
+            moved = np.where(np.isfinite(box), q - origin, 0.0)
+            # (Never an empty box: a correction may always stay where it is.)
+            np.maximum(box - moved, 0.0, out=upper)
+            np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
         if self._limits:
-            upper = np.minimum(sk.upper - q, upper)
-            lower = np.maximum(sk.lower - q, lower)
-        user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
-        return np.concatenate([user, upper, -lower])
+            np.minimum(sk.upper - q, upper, out=upper)
+            np.minimum(q - sk.lower, minus_lower, out=minus_lower)
+        if u:
+            out[:u] = (s.u_rhs - s.U @ q) / s.user_norms
+        return out
+
+    def _box_vector(self) -> np.ndarray:
+        """Each dof's step bound now (the trust region's on the rotational dofs, else
+        unbounded), kept while the trust region keeps its size (read only)."""
+        kept = self._box_kept
+        if kept is None or kept[0] != self._trust.box:
+            box = np.full(self.skeleton.n_dofs, np.inf)
+            if self._trust.box is not None:
+                box[~self.skeleton.dof_is_linear] = self._trust.box
+            kept = self._box_kept = (self._trust.box, box)
+        return kept[1]
 
     def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
         """:meth:`_hard_name` of each of ``rows``, in order (the box rows' sides at once)."""

@@ -96,15 +96,23 @@ class CompiledSkeleton:
         q = np.ascontiguousarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
+        return self._forward_at(q)[0]
+
+    def _forward_at(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """The kinematics buffer at ``q`` (contiguous, of the right size) and its address."""
         buffer = np.empty(self._size)
-        _checked(self.library.cs_forward(*self._model, q.ctypes.data, buffer.ctypes.data),
+        at = buffer.ctypes.data
+        _checked(self.library.cs_forward(*self._model, q.ctypes.data, at),
                  "forward kinematics")
-        return buffer
+        return buffer, at
 
     def forward(self, q: np.ndarray) -> Kinematics:
         """:meth:`Skeleton.forward` computed by the kernel; the kernel's buffer is kept in the
         result's cache for :meth:`tasks`."""
-        buffer = self.forward_buffer(q)
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.shape != (self.skeleton.n_dofs,):
+            raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
+        buffer, at = self._forward_at(q)
         sk = self.skeleton
         nj, nd = len(sk.joints), sk.n_dofs
         s = self._slices
@@ -114,6 +122,7 @@ class CompiledSkeleton:
         kin = Kinematics(sk, np.array(q, dtype=float), rotations, positions, axes,
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
+        kin._cache["kernel at"] = at
         return kin
 
     def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,6 +140,14 @@ class CompiledSkeleton:
                  "world frames")
         return rotations, positions
 
+    def _buffer_at(self, kin: Kinematics) -> int:
+        """The address of :meth:`_buffer`'s answer (asking an array for it costs
+        microseconds: the kernel's own kinematics keep it)."""
+        at = kin._cache.get("kernel at")
+        if at is None:
+            at = kin._cache["kernel at"] = self._buffer(kin).ctypes.data
+        return at
+
     def _buffer(self, kin: Kinematics) -> np.ndarray:
         buffer = kin._cache.get("kernel")
         if buffer is None:  # kinematics of the numpy path: evaluated again by the kernel
@@ -146,7 +163,7 @@ class CompiledSkeleton:
         x = np.empty((len(joints), 3))
         jac = np.empty((len(joints), 3, self.skeleton.n_dofs))
         _checked(self.library.cs_point_jacobians(
-            *self._model, self._buffer(kin).ctypes.data, len(joints), joints.ctypes.data,
+            *self._model, self._buffer_at(kin), len(joints), joints.ctypes.data,
             locals_.ctypes.data, x.ctypes.data, jac.ctypes.data), "point Jacobians")
         return x, jac
 
@@ -224,7 +241,7 @@ class CompiledSkeleton:
         err = np.empty(rows)
         jac = np.empty((rows, self.skeleton.n_dofs))
         _checked(self.library.cs_tasks(
-            *self._model, self._buffer(kin).ctypes.data, len(ints), ints.ctypes.data,
+            *self._model, self._buffer_at(kin), len(ints), ints.ctypes.data,
             doubles.ctypes.data, rows, err.ctypes.data, jac.ctypes.data), "task Jacobians")
         return err, jac
 
@@ -262,6 +279,9 @@ class PackedLevels:
                        if not isinstance(task, OrientationTask)]
         self._turns = [(row, task) for row, task in enumerate(self.tasks)
                        if isinstance(task, OrientationTask)]
+        rows, nl = self.rows, len(self.priorities)
+        self.cut = [0, rows * nd, rows * (nd + 1), rows * (nd + 2), rows * (nd + 2) + nl,
+                    rows * (nd + 2) + 2 * nl]  # the outputs' places in one block
         self.at = tuple(a.ctypes.data for a in (self.ints, self.doubles, self.stacking,
                                                 self.masks, self.level_tasks))
 
@@ -279,13 +299,19 @@ class PackedLevels:
 def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels) -> Evaluated:
     packed.refresh()
     rows, nd, nl = packed.rows, compiled.skeleton.n_dofs, len(packed.priorities)
-    jac, residual, target = np.empty((rows, nd)), np.empty(rows), np.empty(rows)
-    norms, scales = np.empty(max(nl, 1)), np.empty(max(nl, 1))
+    # One block for every output (one address to ask for): rows, residuals, targets, norms,
+    # scales.
+    cut = packed.cut
+    block = np.empty(cut[-1] + 1)
+    at = block.ctypes.data
+    jac = block[:cut[1]].reshape(rows, nd)
+    residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
+    norms, scales = block[cut[3]:cut[4]], block[cut[4]:cut[5]]
     ints, doubles, stacking, masks, level_tasks = packed.at
     _checked(compiled.library.cs_levels(
-        *compiled._model, compiled._buffer(kin).ctypes.data, len(packed.tasks), ints, doubles,
-        stacking, masks, nl, level_tasks, rows, jac.ctypes.data, residual.ctypes.data,
-        target.ctypes.data, norms.ctypes.data, scales.ctypes.data), "levels")
+        *compiled._model, compiled._buffer_at(kin), len(packed.tasks), ints, doubles,
+        stacking, masks, nl, level_tasks, rows, at, at + 8 * cut[1], at + 8 * cut[2],
+        at + 8 * cut[3], at + 8 * cut[4]), "levels")
     levels, residuals = [], []
     for (start, stop), p, scale in zip(packed.bounds, packed.priorities, scales.tolist(),
                                       strict=True):

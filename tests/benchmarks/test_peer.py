@@ -32,6 +32,7 @@ mink = pytest.importorskip(
 
 from benchmarks import peer as peer_bench  # noqa: E402
 from benchmarks.mjcf import export  # noqa: E402
+from solver import kernel  # noqa: E402
 from solver.body.models import SPINES, build_model  # noqa: E402
 from solver.constraints import compile_rows  # noqa: E402
 
@@ -151,7 +152,10 @@ def test_report_has_every_figure():
     rows = scenario["rows"]
     names = [r["solver"] for r in rows]
     assert names[0].startswith("ours")
-    assert len(names) == 1 + len(peer_bench.WEIGHTINGS) * len(peer_bench.LM_DAMPINGS)
+    # Ours on the compiled kernel too, where it loads.
+    ours = 2 if kernel.available() else 1
+    assert names[1].startswith("ours (compiled kernel") == (ours == 2)
+    assert len(names) == ours + len(peer_bench.WEIGHTINGS) * len(peer_bench.LM_DAMPINGS)
     for r in rows:
         assert r["steps"] == 3
         for key in ("ms_per_step", "ratio_to_ours", "last_step"):
