@@ -126,7 +126,7 @@ CS_EXPORT int cs_levels(const int *ints, const double *doubles, const double *ki
  *   reuse: basis, A and AB are those of the last call with this workspace (their nonzeros,
  *   kept at its head, are not scanned again). */
 #define CS_STEP_WORK(n, r, m, rows)                                                      \
-    (7 * (m) * (r) + 4 * (m) * (m) + 2 * (r) * (r) + 4 * (rows) * (r) + (m) * (n) + \
+    (7 * (m) * (r) + 6 * (m) * (m) + 2 * (r) * (r) + 4 * (rows) * (r) + (m) * (n) + \
      100 * ((m) + (r) + (n)) + \
      65536)
 

@@ -34,7 +34,7 @@ def step_work(n: int, r: int, m: int, rows: int) -> int:
         m: Hard inequality rows.
         rows: Task rows over every level.
     """
-    return (7 * m * r + 4 * m * m + 2 * r * r + 4 * rows * r + m * n + 100 * (m + r + n)
+    return (7 * m * r + 6 * m * m + 2 * r * r + 4 * rows * r + m * n + 100 * (m + r + n)
             + 65536)
 
 
