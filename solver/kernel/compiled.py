@@ -89,22 +89,24 @@ class CompiledSkeleton:
         )), dtype=float)
         self._model = (self.ints.ctypes.data, self.doubles.ctypes.data)
         self._size = kinematics_size(nj, nd)
-        self._slices = np.cumsum([0, 9 * nj, 3 * nj, 3 * nd, 4 * nj, 4])
+        self._slices = np.cumsum([0, 9 * nj, 3 * nj, 3 * nd, 4 * nj, 4]).tolist()
 
     def forward_buffer(self, q: np.ndarray) -> np.ndarray:
         """The kernel's kinematics buffer at configuration ``q`` (layout in ``kernel.h``)."""
         q = np.ascontiguousarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
-        return self._forward_at(q)[0]
+        return self._forward_at(q)[0][:self._size]
 
     def _forward_at(self, q: np.ndarray) -> tuple[np.ndarray, int]:
-        """The kinematics buffer at ``q`` (contiguous, of the right size) and its address."""
-        buffer = np.empty(self._size)
-        at = buffer.ctypes.data
-        _checked(self.library.cs_forward(*self._model, q.ctypes.data, at),
-                 "forward kinematics")
-        return buffer, at
+        """The kinematics buffer at ``q`` (``q`` of the right shape) followed by a copy of
+        ``q`` (one array: one address to ask for), and its address."""
+        size = self._size
+        block = np.empty(size + self.skeleton.n_dofs)
+        at = block.ctypes.data
+        block[size:] = q
+        _checked(self.library.cs_forward(*self._model, at + 8 * size, at), "forward kinematics")
+        return block, at
 
     def forward(self, q: np.ndarray) -> Kinematics:
         """:meth:`Skeleton.forward` computed by the kernel; the kernel's buffer is kept in the
@@ -119,7 +121,7 @@ class CompiledSkeleton:
         rotations = buffer[s[0]:s[1]].reshape(nj, 3, 3)
         positions = buffer[s[1]:s[2]].reshape(nj, 3)
         axes = buffer[s[2]:s[3]].reshape(nd, 3)
-        kin = Kinematics(sk, np.array(q, dtype=float), rotations, positions, axes,
+        kin = Kinematics(sk, buffer[self._size:], rotations, positions, axes,
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
         kin._cache["kernel at"] = at
