@@ -585,6 +585,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     double *S = take(ar, (size_t)m * m), *rhs = take(ar, m), *mu = take(ar, m);
     double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m), *L = take(ar, (size_t)m * m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    int *factored_W = take_ints(ar, m), nL = 0; /* the rows whose factor L holds, in order */
     int nW = unique(seeds, nseeds, W);
     double least = INFINITY, growth = INFINITY;
     out->found = 0;
@@ -601,8 +602,15 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
         }
         if (nW) {
             gram(qp, W, nW, S, m);
-            int factored = cholesky_ok(ar, S, nW, m, L);
-            if (!factored) {
+            /* (the rows the last factor began with keep their factor: the same arithmetic) */
+            int same = 0;
+            while (same < nL && same < nW && factored_W[same] == W[same]) ++same;
+            int factored = cholesky_rows(S, nW, m, L, same, 1);
+            nL = 0;
+            if (factored) {
+                memcpy(factored_W, W, sizeof(int) * nW);
+                nL = nW;
+            } else {
                 independent_rows(ar, S, nW, m, keep);
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
