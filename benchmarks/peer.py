@@ -340,16 +340,6 @@ def time_our_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
     return (time.perf_counter() - start) / max(len(result.iterations), 1)
 
 
-def time_kernel_run(solver: Solver, q0: np.ndarray, steps: int) -> float:
-    """:func:`time_our_run` with every exact step compiled (the solver's skeleton attached to
-    the kernel, :func:`solver.kernel.attach`; the compiled step for this run only)."""
-    kernel.attach_step()
-    try:
-        return time_our_run(solver, q0, steps)
-    finally:
-        kernel.detach_step()
-
-
 def converge_mink(peer: Peer, q0: np.ndarray, max_steps: int) -> tuple[np.ndarray, int, float]:
     """Steps from ``q0`` until one is shorter than :data:`MIN_STEP` (or ``max_steps``): the
     configuration, the steps taken and the last step's length."""
@@ -391,6 +381,7 @@ def bench_scenario(
     The timed runs of all solvers alternate, so that a change in the machine's load falls on
     each of them alike; each figure is the median of ``repeats`` runs of ``timed_steps``."""
     solver, q0 = balance_problem(model, reach)
+    solver.kernel = "numpy"  # ours on numpy; on the compiled kernel below, where it loads
     peers = {
         f"mink {label} lm={lm:g}": build_peer(model, solver, q0, costs, lm)
         for label, costs in WEIGHTINGS.items()
@@ -400,19 +391,17 @@ def bench_scenario(
     # Ours again on the compiled kernel, where it loads (the same solver, its own instance).
     compiled = f"ours ({kernel.status()})" if kernel.available() else None
     kernel_solver = balance_problem(model, reach)[0] if compiled else None
-    if kernel_solver is not None:
-        kernel.attach(kernel_solver.skeleton)
     runs: dict[str, list[float]] = {ours: [], **({compiled: []} if compiled else {}),
                                     **{name: [] for name in peers}}
     time_our_run(solver, q0, 2)  # warm caches
     if kernel_solver is not None:
-        time_kernel_run(kernel_solver, q0, 2)
+        time_our_run(kernel_solver, q0, 2)
     for peer in peers.values():
         time_mink_run(peer, q0, 2)
     for _ in range(repeats):
         runs[ours].append(time_our_run(solver, q0, timed_steps))
         if kernel_solver is not None:
-            runs[compiled].append(time_kernel_run(kernel_solver, q0, timed_steps))
+            runs[compiled].append(time_our_run(kernel_solver, q0, timed_steps))
         for name, peer in peers.items():
             runs[name].append(time_mink_run(peer, q0, timed_steps))
     ms = {name: statistics.median(times) * 1e3 for name, times in runs.items()}
@@ -421,11 +410,7 @@ def bench_scenario(
     result = solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
     finals = {ours: (result.q, len(result.iterations), result.iterations[-1].step_norm)}
     if kernel_solver is not None:
-        kernel.attach_step()
-        try:
-            on_kernel = kernel_solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
-        finally:
-            kernel.detach_step()
+        on_kernel = kernel_solver.solve(q0, max_iterations=steps, tolerance=OUR_TOLERANCE)
         finals[compiled] = (on_kernel.q, len(on_kernel.iterations),
                             on_kernel.iterations[-1].step_norm)
     finals.update({name: converge_mink(peer, q0, steps) for name, peer in peers.items()})
