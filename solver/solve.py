@@ -81,6 +81,19 @@ def _routed(method: Callable) -> Callable:
     return routed
 
 
+class _Transient:
+    """A cache a copy or a pickle of the solver starts without (it holds the kernel's
+    handles, which neither copies)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value = None
+
+    def __reduce__(self):
+        return (_Transient, ())
+
+
 @dataclass(frozen=True)
 class _Setup:
     """Everything derived from tasks and constraints, rebuilt atomically on change."""
@@ -224,7 +237,7 @@ class Solver:
         self._last_points: tuple | None = None
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
-        self._packed_levels: tuple | None = None  # (set-up, kernel, its tasks packed)
+        self._packed_levels = _Transient()  # (set-up, kernel, its tasks packed)
         self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
@@ -464,9 +477,9 @@ class Solver:
         s = self._setup
         compiled = self.skeleton._compiled  # the compiled kernel, if attached: one call
         if compiled is not None:
-            packed = self._packed_levels
+            packed = self._packed_levels.value
             if packed is None or packed[0] is not s or packed[1] is not compiled:
-                packed = self._packed_levels = (
+                packed = self._packed_levels.value = (
                     s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
             if packed[2] is not None:
                 return compiled.levels(kin, packed[2])
