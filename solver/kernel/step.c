@@ -308,8 +308,14 @@ static int cholesky_rows(const double *S, int k, int ld, double *L, int from, in
     return 1;
 }
 
-/* x = (L L^T)^-1 v for a Cholesky factor L (k x k, leading dimension ld). */
-static void cholesky_solve(const double *L, int k, int ld, const double *v, double *x) {
+/* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
+ * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
+static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
+                           double *x) {
+    if (k == 1) {
+        x[0] = v[0] / S[0];
+        return;
+    }
     for (int i = 0; i < k; ++i) {
         double t = v[i];
         const double *li = L + (size_t)i * ld;
@@ -618,7 +624,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
             for (int q = 0; q < nW; ++q)
                 rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
             if (factored) /* (the factor the check made: S symmetric positive definite) */
-                cholesky_solve(L, nW, m, rhs, mu);
+                cholesky_solve(S, L, nW, m, rhs, mu);
             else
                 solve(ar, S, nW, m, rhs, mu);
             from_multipliers(qp, W, nW, mu, y);
@@ -710,7 +716,7 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
     for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
     if (fresh) {
         if (factored)
-            cholesky_solve(L, nW, m, rhs, mu);
+            cholesky_solve(S, L, nW, m, rhs, mu);
         else
             solve(ar, S, nW, m, rhs, mu);
         release(ar, mk);
@@ -718,7 +724,7 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
     }
     for (int round = 0; round < 2; ++round) {
         if (factored && round == 0)
-            cholesky_solve(L, nW, m, rhs, mu);
+            cholesky_solve(S, L, nW, m, rhs, mu);
         else
             solve(ar, S, nW, m, rhs, mu);
         int ok = 1;
@@ -806,7 +812,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
                     if (nL >= 0) {
                         nL = nW;
-                        cholesky_solve(L, nW, m, v, rr);
+                        cholesky_solve(S, L, nW, m, v, rr);
                     } else {
                         solve(ar, S, nW, m, v, rr);
                     }
