@@ -714,13 +714,17 @@ def blender_bake_once(cycles: int) -> dict:
 
 
 def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE,
-              path: str = "default") -> dict:
+              path: str = "default", tolerance: float | None = None) -> dict:
     """Build the full coupled8 humanoid and bake ``cycles`` figure-eight cycles (in this
     process: call it in a fresh one for a meaningful resident-set growth), with the bake's
-    ``cycle_tolerance`` (0: every frame solved), its solvers on ``path``."""
+    ``cycle_tolerance`` (0: every frame solved), its solvers on ``path``; with ``tolerance``,
+    the armature's Tolerance set to it (metres) and the farther hand's distance to its goal
+    over the last cycle, as the keys play back, measured after the bake."""
     from coupled_spine_addon.solving import bake
 
     obj = build_full(BAKE_SPINE, live=False)
+    if tolerance is not None:
+        obj.coupled_spine.tolerance = tolerance
     scene = bpy.context.scene
     end = cycles * PERIOD
     scene.frame_start, scene.frame_end = 1, end
@@ -746,14 +750,22 @@ def bake_once(cycles: int, trace: bool, cycle_tolerance: float = TOLERANCE,
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         out["tracemalloc_peak_bytes"] = peak
+    if tolerance is not None:
+        distance = hand_distance(obj)
+        values = []
+        for frame in range(end - PERIOD + 1, end + 1):
+            scene.frame_set(frame)
+            values.append(distance())
+        out["hand_distance_mm"] = statistics.median(values)
+        out["hand_distance_max_mm"] = max(values)
     return out
 
 
 def _worker(cycles: int, trace: bool, cycle_tolerance: float, path: str = "default",
-            blender: bool = False, clock: str = "wall") -> dict:
-    """One bake in a fresh process: ours (:func:`bake_once`) or, with ``blender``, Blender's
-    Bake Action of the Blender-IK rig (:func:`blender_bake_once`); the solver's time by
-    ``clock``."""
+            blender: bool = False, clock: str = "wall", tolerance: float | None = None) -> dict:
+    """One bake in a fresh process: ours (:func:`bake_once`, with the armature's Tolerance at
+    ``tolerance`` if given) or, with ``blender``, Blender's Bake Action of the Blender-IK rig
+    (:func:`blender_bake_once`); the solver's time by ``clock``."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     cmd = [sys.executable, "-m", "benchmarks.addon", "--bake-worker", str(cycles),
@@ -762,6 +774,8 @@ def _worker(cycles: int, trace: bool, cycle_tolerance: float, path: str = "defau
         cmd.append("--trace")
     if blender:
         cmd.append("--blender-bake")
+    if tolerance is not None:
+        cmd += ["--tolerance", repr(tolerance)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"bake worker failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
@@ -972,11 +986,19 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
     spent = "cpu_seconds" if clock == "cpu" else "seconds"  # the bakes compared by the live clock
     # Interleaved (Blender's, then ours on each path, and again): a change of the machine's
     # load falls on every bake alike.
-    theirs_runs, by_path = [], {path: [] for path in paths}
+    # Ours at the armature's default Tolerance (the bake's, 0.1 mm) and at its default Live
+    # Tolerance (1 mm).
+    from coupled_spine_addon.ui.properties import CoupledSpineSettings
+
+    defaults = CoupledSpineSettings.bl_rna.properties
+    tolerances = (defaults["tolerance"].default, defaults["live_tolerance"].default)
+    cases = [(path, tolerance) for tolerance in tolerances for path in paths]
+    theirs_runs, by_case = [], {case: [] for case in cases}
     for _ in range(bake_repeats):
         theirs_runs.append(_worker(cycles, False, 0.0, blender=True))
-        for path in paths:
-            by_path[path].append(_worker(cycles, False, 0.0, path, clock=clock))
+        for path, tolerance in cases:
+            by_case[path, tolerance].append(_worker(cycles, False, 0.0, path, clock=clock,
+                                                    tolerance=tolerance))
     runs = theirs_runs
     theirs = {"case": "Blender Bake Action (visual keying)", "path": "-", "cycles": cycles,
               "frames": runs[0]["frames"], "keys": runs[0]["keys"], "runs": len(runs),
@@ -985,10 +1007,11 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
               "frames_per_cpu_second": statistics.median(x["frames_per_cpu_second"]
                                                          for x in runs)}
     bakes.append(theirs)
-    for path in paths:
-        runs = by_path[path]
+    for path, tolerance in cases:
+        runs = by_case[path, tolerance]
         frames_baked = runs[0]["frames"]
-        row = {"case": "bake, every frame solved", "path": path, "cycles": cycles,
+        row = {"case": f"bake, every frame solved, tolerance {1e3 * tolerance:g} mm",
+               "path": path, "cycles": cycles,
                "frames": frames_baked, "keys": runs[0]["keys"], "runs": len(runs),
                "seconds": statistics.median(x["seconds"] for x in runs),
                "frames_per_second": statistics.median(x["frames_per_second"] for x in runs),
@@ -1000,13 +1023,15 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
                "other_ms_per_frame": statistics.median(
                    1e3 * (x[spent] - x["solver_seconds"]) / frames_baked for x in runs),
                "iterations_per_frame": runs[0]["iterations"] / frames_baked,
-               "unconverged_frames": runs[0]["unconverged_frames"]}
+               "unconverged_frames": runs[0]["unconverged_frames"],
+               "hand_distance_mm": runs[0]["hand_distance_mm"],
+               "hand_distance_max_mm": runs[0]["hand_distance_max_mm"]}
         row["ratio_to_blender_bake"] = (statistics.median(x[spent] for x in runs)
                                         / statistics.median(x[spent] for x in theirs_runs))
         bakes.append(row)
         if progress is not None:
-            progress(f"targets: bake on {path} done")
-    return {"paths": list(paths), "live": live, "bake": bakes}
+            progress(f"targets: bake on {path}, tolerance {1e3 * tolerance:g} mm done")
+    return {"paths": list(paths), "clock": clock, "live": live, "bake": bakes}
 
 
 def _print_targets(targets: dict) -> None:
@@ -1023,6 +1048,7 @@ def _print_targets(targets: dict) -> None:
                                    "seconds", "frames_per_second", "frames_per_cpu_second",
                                    "solver_ms_per_frame", "other_ms_per_frame",
                                    "iterations_per_frame", "unconverged_frames",
+                                   "hand_distance_mm", "hand_distance_max_mm",
                                    "ratio_to_blender_bake"]))
     for r in targets["live"]:
         if r.get("path", "-") == "-" or "tolerance" in r["case"]:
@@ -1036,10 +1062,12 @@ def _print_targets(targets: dict) -> None:
                        f"({'met' if r['net_ms_per_frame'] <= FULL_MS else 'missed'}, "
                        f"at most {FULL_MS:g})")
         print(f"  {r['model']} on {r['path']}: {'; '.join(met)}")
+    rate = "frames_per_cpu_second" if targets.get("clock") == "cpu" else "frames_per_second"
     for r in targets["bake"]:
         if "ratio_to_blender_bake" in r:
-            print(f"  bake on {r['path']}: {r['frames_per_second']:.0f} frames/s "
-                  f"({'met' if r['frames_per_second'] >= BAKE_FPS else 'missed'}, at least "
+            print(f"  {r['case']} on {r['path']}: {r[rate]:.0f} frames/s "
+                  f"{'(CPU) ' if rate != 'frames_per_second' else ''}"
+                  f"({'met' if r[rate] >= BAKE_FPS else 'missed'}, at least "
                   f"{BAKE_FPS:g}), {r['ratio_to_blender_bake']:.2f}x Blender's Bake Action "
                   f"({'met' if r['ratio_to_blender_bake'] <= BAKE_RATIO else 'missed'}, at "
                   f"most {BAKE_RATIO:g}x)")
@@ -1176,6 +1204,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--blender-bake", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--cycle-tolerance", type=float, default=TOLERANCE,
                         help=argparse.SUPPRESS)
+    parser.add_argument("--tolerance", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     from coupled_spine_addon import register, unregister
@@ -1187,7 +1216,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.bake_worker is not None:
             out = (blender_bake_once(args.bake_worker) if args.blender_bake
-                   else bake_once(args.bake_worker, args.trace, args.cycle_tolerance, args.path))
+                   else bake_once(args.bake_worker, args.trace, args.cycle_tolerance, args.path,
+                                  args.tolerance))
             print(json.dumps(out))
             return 0
         repeats = args.repeats or (2 if args.quick else 5)

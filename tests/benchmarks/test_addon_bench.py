@@ -144,8 +144,13 @@ def test_against_blender_ik_and_bake_action_on_each_path(report):
     theirs, *ours = targets["bake"]
     assert theirs["case"].startswith("Blender Bake Action")
     _positive(theirs, "frames", "keys", "seconds", "frames_per_second")
-    assert [r["path"] for r in ours] == paths
-    for row in ours:
+    assert [r["path"] for r in ours] == paths * 2  # at Tolerance (0.1 mm), at 1 mm
+    for row, tolerance_mm in zip(ours, [0.1] * len(paths) + [1.0] * len(paths), strict=True):
+        assert row["case"].endswith(f"tolerance {tolerance_mm:g} mm")
         assert row["frames"] == theirs["frames"]
         _positive(row, "keys", "seconds", "frames_per_second", "solver_ms_per_frame",
-                  "iterations_per_frame", "ratio_to_blender_bake")
+                  "iterations_per_frame", "ratio_to_blender_bake", "hand_distance_mm")
+        assert row["unconverged_frames"] == 0
+        assert row["hand_distance_max_mm"] <= tolerance_mm * 1.001  # the keys, played back
+    tight, loose = ours[0], ours[len(paths)]
+    assert loose["iterations_per_frame"] < tight["iterations_per_frame"]
