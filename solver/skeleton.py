@@ -280,6 +280,19 @@ class Skeleton:
         #: the numpy path.
         self._compiled = None
 
+    def __getstate__(self) -> dict:
+        """A copy (``copy.deepcopy``, pickling) keeps whether the kernel was attached, not the
+        attachment: the library is not copied."""
+        return {**self.__dict__, "_compiled": self._compiled is not None}
+
+    def __setstate__(self, state: dict) -> None:
+        attached = state.pop("_compiled")
+        self.__dict__.update(state, _compiled=None)
+        if attached:  # attached again, to this process's kernel (if it loads)
+            from .kernel import attach
+
+            attach(self)
+
     # -- construction ----------------------------------------------------------------------
 
     def _build_dofs(self) -> None:

@@ -85,6 +85,11 @@ class CompiledSkeleton:
         self._size = kinematics_size(nj, nd)
         self._slices = np.cumsum([0, 9 * nj, 3 * nj, 3 * nd, 4 * nj, 4])
 
+    def __reduce__(self):
+        """A copy (``copy.deepcopy``, pickling: of an attached skeleton, a solver's caches) is
+        packed again, for the kernel this process loads (the library is not copied)."""
+        return _packed_again, (self.skeleton,)
+
     def forward_buffer(self, q: np.ndarray) -> np.ndarray:
         """The kernel's kinematics buffer at configuration ``q`` (layout in ``kernel.h``)."""
         q = np.ascontiguousarray(q, dtype=float)
@@ -202,3 +207,11 @@ class CompiledSkeleton:
             *self._model, self._buffer(kin).ctypes.data, len(ints), ints.ctypes.data,
             doubles.ctypes.data, rows, err.ctypes.data, jac.ctypes.data), "task Jacobians")
         return err, jac
+
+
+def _packed_again(skeleton: Skeleton) -> CompiledSkeleton:
+    """``skeleton`` packed for this process's kernel (``None`` as the library where it has
+    none: then it only packs)."""
+    from . import loaded
+
+    return CompiledSkeleton(skeleton, loaded().library)

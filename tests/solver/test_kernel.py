@@ -386,3 +386,26 @@ def test_a_solver_on_the_kernel_copies_and_pickles(library):
             assert np.array_equal(other.solve(q0, max_iterations=5).q, expected)
     finally:
         kernel.reset(previous)
+
+
+def test_an_attached_skeleton_copies_and_pickles(library):
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    sk = random_skeleton(np.random.default_rng(5), 5)
+    try:
+        assert kernel.attach(sk)
+        q = random_q(np.random.default_rng(6), sk)
+        for other in (copy.deepcopy(sk), pickle.loads(pickle.dumps(sk))):
+            assert other._compiled is not None and other._compiled.skeleton is other
+            assert other._compiled.library is kernel.loaded().library  # (attached again)
+            assert "kernel" in other.forward(q)._cache  # (through the kernel)
+            assert worst(other.forward(q).positions, sk.forward(q).positions) == 0.0
+        kept = {"packed": kernel.prepare(sk), "skeleton": sk}  # (as a solver's caches hold it)
+        for other in (copy.deepcopy(kept), pickle.loads(pickle.dumps(kept))):
+            assert other["packed"].skeleton is other["skeleton"]
+            assert worst(other["packed"].forward(q).positions, sk.forward(q).positions) == 0.0
+    finally:
+        kernel.detach(sk)
+        kernel.reset(previous)
