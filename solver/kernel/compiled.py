@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..levels import Evaluated, Level
 from ..skeleton import Kinematics, Skeleton
 from ..tasks import ComTask, OrientationTask, PositionTask, Task
 
@@ -20,6 +21,7 @@ from ..tasks import ComTask, OrientationTask, PositionTask, Task
 OK, BAD_SIZE, NO_MASS, NO_MEMORY = 0, -1, -2, -3
 POSITION, ORIENTATION, COM = 0, 1, 2
 TASK_INTS, TASK_DOUBLES = 6, 12
+STACKING = 3  # values per task in cs_levels' stacking array
 
 _POINTER = ctypes.c_void_p
 _INT = ctypes.c_int
@@ -37,6 +39,10 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
     library.cs_point_jacobians.restype = _INT
     library.cs_tasks.argtypes = [_POINTER] * 3 + [_INT] + [_POINTER] * 2 + [_INT] + [_POINTER] * 2
     library.cs_tasks.restype = _INT
+    library.cs_levels.argtypes = (
+        [_POINTER] * 3 + [_INT] + [_POINTER] * 4 + [_INT, _POINTER, _INT] + [_POINTER] * 5
+    )
+    library.cs_levels.restype = _INT
     library.cs_exact_step.argtypes = (
         [_INT, _POINTER, _INT, _INT, _INT, _INT] + [_POINTER] * 10
         + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT, _INT]
@@ -83,7 +89,7 @@ class CompiledSkeleton:
         )), dtype=float)
         self._model = (self.ints.ctypes.data, self.doubles.ctypes.data)
         self._size = kinematics_size(nj, nd)
-        self._slices = np.cumsum([0, 9 * nj, 3 * nj, 3 * nd, 4 * nj, 4])
+        self._slices = np.cumsum([0, 9 * nj, 3 * nj, 3 * nd, 4 * nj, 4]).tolist()
 
     def __reduce__(self):
         """A copy (``copy.deepcopy``, pickling: of an attached skeleton, a solver's caches) is
@@ -95,24 +101,35 @@ class CompiledSkeleton:
         q = np.ascontiguousarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
-        buffer = np.empty(self._size)
-        _checked(self.library.cs_forward(*self._model, q.ctypes.data, buffer.ctypes.data),
-                 "forward kinematics")
-        return buffer
+        return self._forward_at(q)[0][:self._size]
+
+    def _forward_at(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """The kinematics buffer at ``q`` (``q`` of the right shape) followed by a copy of
+        ``q`` (one array: one address to ask for), and its address."""
+        size = self._size
+        block = np.empty(size + self.skeleton.n_dofs)
+        at = block.ctypes.data
+        block[size:] = q
+        _checked(self.library.cs_forward(*self._model, at + 8 * size, at), "forward kinematics")
+        return block, at
 
     def forward(self, q: np.ndarray) -> Kinematics:
         """:meth:`Skeleton.forward` computed by the kernel; the kernel's buffer is kept in the
         result's cache for :meth:`tasks`."""
-        buffer = self.forward_buffer(q)
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.shape != (self.skeleton.n_dofs,):
+            raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
+        buffer, at = self._forward_at(q)
         sk = self.skeleton
         nj, nd = len(sk.joints), sk.n_dofs
         s = self._slices
         rotations = buffer[s[0]:s[1]].reshape(nj, 3, 3)
         positions = buffer[s[1]:s[2]].reshape(nj, 3)
         axes = buffer[s[2]:s[3]].reshape(nd, 3)
-        kin = Kinematics(sk, np.array(q, dtype=float), rotations, positions, axes,
+        kin = Kinematics(sk, buffer[self._size:], rotations, positions, axes,
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
+        kin._cache["kernel at"] = at
         return kin
 
     def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -130,6 +147,14 @@ class CompiledSkeleton:
                  "world frames")
         return rotations, positions
 
+    def _buffer_at(self, kin: Kinematics) -> int:
+        """The address of :meth:`_buffer`'s answer (asking an array for it costs
+        microseconds: the kernel's own kinematics keep it)."""
+        at = kin._cache.get("kernel at")
+        if at is None:
+            at = kin._cache["kernel at"] = self._buffer(kin).ctypes.data
+        return at
+
     def _buffer(self, kin: Kinematics) -> np.ndarray:
         buffer = kin._cache.get("kernel")
         if buffer is None:  # kinematics of the numpy path: evaluated again by the kernel
@@ -145,7 +170,7 @@ class CompiledSkeleton:
         x = np.empty((len(joints), 3))
         jac = np.empty((len(joints), 3, self.skeleton.n_dofs))
         _checked(self.library.cs_point_jacobians(
-            *self._model, self._buffer(kin).ctypes.data, len(joints), joints.ctypes.data,
+            *self._model, self._buffer_at(kin), len(joints), joints.ctypes.data,
             locals_.ctypes.data, x.ctypes.data, jac.ctypes.data), "point Jacobians")
         return x, jac
 
@@ -199,14 +224,107 @@ class CompiledSkeleton:
         what ``np.concatenate`` of their :meth:`~solver.tasks.Task.evaluate` gives."""
         return self._evaluate(kin, *self.pack_tasks(tasks))
 
+    def pack_levels(self, tasks: Sequence[Task], dof_masks: Sequence[np.ndarray | None],
+                    priorities: Sequence[int]) -> PackedLevels | None:
+        """``tasks`` packed for :meth:`levels` (once per set-up), or ``None`` if one is of a
+        kind the kernel does not know.
+
+        Args:
+            tasks, dof_masks, priorities: as :func:`solver.levels.stack_levels` takes them.
+        """
+        try:
+            return PackedLevels(self, tasks, dof_masks, priorities)
+        except TypeError:
+            return None
+
+    def levels(self, kin: Kinematics, packed: PackedLevels) -> Evaluated:
+        """:func:`solver.levels.stack_levels` of the tasks' rows at ``kin`` in one kernel
+        call: the levels (each with its scale over the rotational dofs), the error norm per
+        priority, each level's weighted unclamped error."""
+        return _levels_of(self, kin, packed)
+
     def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
                   ) -> tuple[np.ndarray, np.ndarray]:
         err = np.empty(rows)
         jac = np.empty((rows, self.skeleton.n_dofs))
         _checked(self.library.cs_tasks(
-            *self._model, self._buffer(kin).ctypes.data, len(ints), ints.ctypes.data,
+            *self._model, self._buffer_at(kin), len(ints), ints.ctypes.data,
             doubles.ctypes.data, rows, err.ctypes.data, jac.ctypes.data), "task Jacobians")
         return err, jac
+
+
+class PackedLevels:
+    """A set-up's tasks packed for ``cs_levels``, level by level (:meth:`CompiledSkeleton.
+    pack_levels`); the goals are read again at each evaluation (``set_goal`` between solves).
+    """
+
+    def __init__(self, compiled: CompiledSkeleton, tasks: Sequence[Task],
+                 dof_masks: Sequence[np.ndarray | None], priorities: Sequence[int]):
+        order = [i for p in priorities for i, t in enumerate(tasks) if t.priority == p]
+        self.tasks = tuple(tasks[i] for i in order)
+        self.priorities = tuple(priorities)
+        self.ints, self.doubles, self.rows = compiled.pack_tasks(self.tasks)
+        self.level_tasks = np.ascontiguousarray(
+            [sum(1 for t in tasks if t.priority == p) for p in priorities], dtype=np.int32)
+        nd = compiled.skeleton.n_dofs
+        self.stacking = np.zeros((len(order), STACKING))
+        self.masks = np.zeros((max(len(order), 1), nd))
+        for row, i in enumerate(order):
+            self.stacking[row, :2] = np.sqrt(tasks[i].weight), tasks[i].max_step
+            if dof_masks[i] is not None:
+                self.stacking[row, 2] = 1.0
+                self.masks[row] = dof_masks[i]
+        counts = self.ints[:, 2].tolist()
+        self.bounds = []  # each level's rows (start, stop)
+        stop, task = 0, 0
+        for count in self.level_tasks.tolist():
+            start = stop
+            stop += sum(counts[task:task + count])
+            task += count
+            self.bounds.append((start, stop))
+        self._goals = [(row, task) for row, task in enumerate(self.tasks)
+                       if not isinstance(task, OrientationTask)]
+        self._turns = [(row, task) for row, task in enumerate(self.tasks)
+                       if isinstance(task, OrientationTask)]
+        rows, nl = self.rows, len(self.priorities)
+        self.cut = [0, rows * nd, rows * (nd + 1), rows * (nd + 2), rows * (nd + 2) + nl,
+                    rows * (nd + 2) + 2 * nl]  # the outputs' places in one block
+        self.at = tuple(a.ctypes.data for a in (self.ints, self.doubles, self.stacking,
+                                                self.masks, self.level_tasks))
+
+    def refresh(self) -> None:
+        """The tasks' goals (and position tasks' points) written again."""
+        doubles = self.doubles
+        for row, task in self._goals:
+            doubles[row, :3] = task.goal
+            if type(task) is PositionTask:
+                doubles[row, 9:] = task.point
+        for row, task in self._turns:
+            doubles[row, :9] = task.goal.ravel()
+
+
+def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels) -> Evaluated:
+    packed.refresh()
+    rows, nd, nl = packed.rows, compiled.skeleton.n_dofs, len(packed.priorities)
+    # One block for every output (one address to ask for): rows, residuals, targets, norms,
+    # scales.
+    cut = packed.cut
+    block = np.empty(cut[-1] + 1)
+    at = block.ctypes.data
+    jac = block[:cut[1]].reshape(rows, nd)
+    residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
+    norms, scales = block[cut[3]:cut[4]], block[cut[4]:cut[5]]
+    ints, doubles, stacking, masks, level_tasks = packed.at
+    _checked(compiled.library.cs_levels(
+        *compiled._model, compiled._buffer_at(kin), len(packed.tasks), ints, doubles,
+        stacking, masks, nl, level_tasks, rows, at, at + 8 * cut[1], at + 8 * cut[2],
+        at + 8 * cut[3], at + 8 * cut[4]), "levels")
+    levels, residuals = [], []
+    for (start, stop), p, scale in zip(packed.bounds, packed.priorities, scales.tolist(),
+                                      strict=True):
+        levels.append(Level(p, jac[start:stop], target[start:stop], scale))
+        residuals.append(residual[start:stop])
+    return levels, dict(zip(packed.priorities, norms.tolist(), strict=False)), residuals
 
 
 def _packed_again(skeleton: Skeleton) -> CompiledSkeleton:
