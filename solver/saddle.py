@@ -73,11 +73,14 @@ _SADDLE_OF_ERROR = 0.01
 #: (goals out of reach moving 2-4 % of their error a frame: one check in four to ten frames).
 _SAME_POSE, _SAME_ERROR = 0.1, 0.1
 #: The saddle check's batch (:func:`level_curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
-#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
-#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
-#: (the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints + 5.3`` poses.
-#: The batch is used while it costs less: up to about 26 directions on 50 joints, 34 on 33.
-POSES_PER_EVALUATION = (400.0, 5.3)
+#: free directions, each through the joints that move the level, :func:`_chain`) against
+#: ``m`` evaluations of the level's gradient (:func:`level_gradient`): one evaluation costs
+#: as much as this many poses-and-joints of the batch.  Measured at the checks of the add-on
+#: benchmark's out-of-reach humanoid (32 joints, a chain of 19): an evaluation 0.23 ms, the
+#: batch 3.3 us a pose and joint (numpy single-threaded); 0.35 ms against 7-11 us on a busy
+#: machine with numpy's threads.  At 20 directions the batch took 4-6 times as long; it pays
+#: for itself up to about 6 directions on that chain.
+EVALUATION_POSE_JOINTS = 60.0
 
 
 class Problem(Protocol):
@@ -387,12 +390,13 @@ def escape(
 
     r = residuals[k]
     g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
-    m, per_joint = free.shape[1], POSES_PER_EVALUATION
+    m = free.shape[1]
     key = (levels[k].priority, len(r))
     if memory is not None and memory.holds(problem, key, q, r):
         return None
     above = multipliers(levels, k, g, s.tasks)
-    if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
+    if batch_pays(sk, [task for task in s.tasks if task.priority == levels[k].priority]
+                  + [s.tasks[i] for i in above], m):
         curvature, direction = lowest_curvature(
             level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward,
                             above), free
@@ -448,6 +452,14 @@ def escape(
                 )
         length *= 0.5
     return None
+
+
+def batch_pays(skeleton: Skeleton, tasks: Sequence[Task], m: int) -> bool:
+    """Whether the batch of second differences (:func:`level_curvature`) costs less than
+    ``m`` evaluations of the gradient for ``tasks`` (the level's and those above it) within
+    ``m`` free directions (:data:`EVALUATION_POSE_JOINTS`)."""
+    chain, _ = _chain(skeleton, tasks)
+    return (1 + m * (m + 1) // 2) * len(chain) <= m * EVALUATION_POSE_JOINTS
 
 
 def level_gradient(

@@ -182,8 +182,7 @@ def test_a_wide_level_takes_the_same_curvature_from_its_gradients_differences():
     reach_ = reach(sk, s.tasks, s.dof_masks, 0)
     free = np.zeros((sk.n_dofs, 40))
     free[reach_] = np.linalg.qr(rng.normal(size=(int(reach_.sum()), 40)))[0]
-    m, (per_evaluation, per_joint) = 40, saddle.POSES_PER_EVALUATION
-    assert 1 + m * (m + 1) // 2 > m * (per_evaluation / len(sk) + per_joint)  # (the switch)
+    assert not saddle.batch_pays(sk, s.tasks, 40)  # (the switch)
     g = -(levels[0].jacobian.T @ residuals[0])
     value, vector = most_negative_curvature(level_gradient(sk, s.tasks, s.dof_masks, 0), q, g, free)
     batched, batched_vector = lowest_curvature(
