@@ -617,7 +617,9 @@ class Solver:
         whole iteration after which the next one, predicted from the new point, would gain
         no more than that (:mod:`solver.settle`) (``settled``: what an out-of-reach goal
         does, where every further iteration would be wasted; near a singular pose the first
-        iterations crawl with growing steps, then speed up).
+        iterations crawl with growing steps, then speed up); with ``min_progress`` > 0 a step
+        that vanished short of the goals settles too (a goal straight above a straight spine,
+        out of reach: the first iteration has nothing left to gain).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
         curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
@@ -664,6 +666,7 @@ class Solver:
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
             settled = not converged and feasible and (
                 optimum
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
                 or (
                     min_progress > 0.0
                     and previous is not None
