@@ -76,11 +76,11 @@ _SAME_POSE, _SAME_ERROR = 0.1, 0.1
 #: free directions, each through the joints that move the level, :func:`_chain`) against
 #: ``m`` evaluations of the level's gradient (:func:`level_gradient`): one evaluation costs
 #: as much as this many poses-and-joints of the batch.  Measured at the checks of the add-on
-#: benchmark's out-of-reach humanoid (32 joints, a chain of 19): an evaluation 0.23 ms, the
-#: batch 3.3 us a pose and joint (numpy single-threaded); 0.35 ms against 7-11 us on a busy
-#: machine with numpy's threads.  At 20 directions the batch took 4-6 times as long; it pays
-#: for itself up to about 6 directions on that chain.
-EVALUATION_POSE_JOINTS = 60.0
+#: benchmark's out-of-reach humanoid (32 joints, both arms' chain of 19) and of the isolated
+#: spine (33): an evaluation 0.16-0.19 ms and 0.12 ms, the batch 0.40-0.48 us a pose and
+#: joint (in calls of :data:`FRAMES_CHUNK`); at 26 directions on the arms the batch took
+#: 2.7 ms, the differences 4.8 ms.
+EVALUATION_POSE_JOINTS = 350.0
 
 
 class Problem(Protocol):
@@ -379,6 +379,9 @@ def escape(
     tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
     if s.basis.shape[1] <= int(np.sum(~held)):
         free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+        # Exactly zero on the held dofs (round-off there would read as a direction a task's
+        # recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
+        free[held] = 0.0
     else:
         inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
         free = np.zeros((sk.n_dofs, inside.shape[1]))
@@ -570,7 +573,7 @@ def level_curvature(
     chain, dofs = _chain(sk, [task for task, _, _ in members]
                          + [tasks[i] for i in (above or {})])
     qs = np.concatenate(points)
-    rotations, positions = chain.world_frames(qs if dofs is None else qs[:, dofs])
+    rotations, positions = batched_frames(chain, qs if dofs is None else qs[:, dofs])
     # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
     values = np.zeros(ends[-1])
     plain = np.zeros(len(r), dtype=bool)
@@ -598,6 +601,22 @@ def level_curvature(
     for g in range(1, len(points)):
         hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
     return hessian
+
+
+#: The poses-and-joints of one call of the batched forward kinematics: numpy hands larger
+#: products to its threaded matrix library, which costs 2-4 us a pose and joint on a busy
+#: 2-core machine against 0.41 us in calls of up to 64 poses of the 32-joint humanoid.
+FRAMES_CHUNK = 2048
+
+
+def batched_frames(skeleton: Skeleton, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Skeleton.world_frames` at the rows of ``qs``, in calls of at most
+    :data:`FRAMES_CHUNK` poses-and-joints."""
+    size = max(1, FRAMES_CHUNK // max(len(skeleton), 1))
+    if len(qs) <= size or skeleton._compiled is not None:
+        return skeleton.world_frames(qs)
+    parts = [skeleton.world_frames(qs[i : i + size]) for i in range(0, len(qs), size)]
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
 
 
 _chains: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
