@@ -79,8 +79,9 @@ _SAME_POSE, _SAME_ERROR = 0.1, 0.1
 #: benchmark's out-of-reach humanoid (32 joints, both arms' chain of 19) and of the isolated
 #: spine (33): an evaluation 0.16-0.19 ms and 0.12 ms, the batch 0.40-0.48 us a pose and
 #: joint (in calls of :data:`FRAMES_CHUNK`); at 26 directions on the arms the batch took
-#: 2.7 ms, the differences 4.8 ms.
-EVALUATION_POSE_JOINTS = 350.0
+#: 2.7 ms, the differences 4.8 ms.  On the compiled kernel (every joint, :func:`_chain`): an
+#: evaluation 0.054 ms, the batch 0.07 us a pose and joint (0.74 ms against 1.42 ms at 26).
+EVALUATION_POSE_JOINTS = {"numpy": 350.0, "kernel": 750.0}
 
 
 class Problem(Protocol):
@@ -462,7 +463,8 @@ def batch_pays(skeleton: Skeleton, tasks: Sequence[Task], m: int) -> bool:
     ``m`` evaluations of the gradient for ``tasks`` (the level's and those above it) within
     ``m`` free directions (:data:`EVALUATION_POSE_JOINTS`)."""
     chain, _ = _chain(skeleton, tasks)
-    return (1 + m * (m + 1) // 2) * len(chain) <= m * EVALUATION_POSE_JOINTS
+    path = "numpy" if skeleton._compiled is None else "kernel"
+    return (1 + m * (m + 1) // 2) * len(chain) <= m * EVALUATION_POSE_JOINTS[path]
 
 
 def level_gradient(
