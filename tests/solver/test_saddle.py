@@ -357,3 +357,18 @@ def test_a_check_that_found_no_saddle_holds_nearby():
     assert not memory.holds(setup, (1, 2), q, r)
     memory.forget()
     assert not memory.holds(setup, (0, 2), q, r)
+
+
+def test_the_batched_frames_in_chunks_are_each_poses_own():
+    """More poses than one call takes (:data:`solver.saddle.FRAMES_CHUNK`): every pose's
+    world frames are those of its own forward kinematics."""
+    sk = build_model("coupled8", "full").skeleton
+    rng = np.random.default_rng(7)
+    size = saddle.FRAMES_CHUNK // len(sk)
+    qs = np.clip(rng.normal(scale=0.3, size=(2 * size + 5, sk.n_dofs)), sk.lower, sk.upper)
+    rotations, positions = saddle.batched_frames(sk, qs)
+    assert rotations.shape == (len(qs), len(sk), 3, 3) and positions.shape == (len(qs), len(sk), 3)
+    for i in (0, size - 1, size, 2 * size, len(qs) - 1):
+        kin = sk.forward(qs[i])
+        assert np.allclose(rotations[i], kin.rotations, rtol=0.0, atol=1e-12)
+        assert np.allclose(positions[i], kin.positions, rtol=0.0, atol=1e-12)
