@@ -94,7 +94,6 @@ class _Setup:
     e_rhs: np.ndarray
     E_pinv: np.ndarray
     basis: np.ndarray
-    held: np.ndarray  # per dof: held where the solve starts (no task recruits it)
     conflicts: tuple[str, ...]  # equalities left out: they contradict earlier ones
     U: np.ndarray  # user inequality rows (the first rows of G)
     position_tasks: tuple[int, ...]  # indices of the (plain) position tasks: evaluated together
@@ -148,11 +147,6 @@ class Solver:
     limb is singular, and the steps from it bend the body about its root instead.  Not in a
     solve that goes on from where the last one iterated to (the next frame of live solving
     or of a bake), where the bend would jump between frames.
-    ``hold_unrecruited``: the dofs no task recruits stay where the solve starts (the steps
-    leave them out of the basis), so that a caller that keeps them as they were (bones no goal
-    recruits are never moved) gets the pose the solve ended at: where a user inequality ties
-    such a dof to a recruited one, the recruited one gives way (``False``: they move where the
-    inequalities or the posture task push them).
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
@@ -182,7 +176,6 @@ class Solver:
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
-        hold_unrecruited: bool = False,
         kernel: str = "auto",
     ):
         if inequality_method not in METHODS:
@@ -201,7 +194,6 @@ class Solver:
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self._adaptive = AdaptiveDamping(adaptive_damping)
         self.bend_straight_limbs = bool(bend_straight_limbs)
-        self.hold_unrecruited = bool(hold_unrecruited)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._saddles = CheckMemory()  # the last saddle check that found none
@@ -372,15 +364,9 @@ class Solver:
             check_recruiting(sk, tasks, E, posture=self.posture is not None)
         n = sk.n_dofs
         E_pinv = np.linalg.pinv(E) if len(E) else np.zeros((n, 0))
-        held = np.zeros(n, dtype=bool)
-        if self.hold_unrecruited and tasks:
-            held = ~np.any([recruited_joints(sk, t) for t in tasks], axis=0)[sk.dof_joint]
-        # The steps' basis: what the equalities (and the held dofs) leave free.
-        fixed = np.vstack([E, np.eye(n)[held]]) if held.any() else E
-        if len(fixed):
-            _, sigma, Vt = np.linalg.svd(fixed)
-            rank = len(E) if fixed is E else int(np.sum(sigma > 1e-12 * float(sigma[0])))
-            orthonormal = Vt[rank:].T.copy()
+        if len(E):
+            _, _, Vt = np.linalg.svd(E)
+            orthonormal = Vt[len(E) :].T.copy()
         else:
             orthonormal = np.eye(n)
         # The exact step always works in the orthonormal basis (its damping and trust
@@ -389,7 +375,7 @@ class Solver:
         basis = (
             orthonormal
             if self.reduced or self.inequality_method == "exact"
-            else (np.eye(n) - (E_pinv @ E if fixed is E else np.linalg.pinv(fixed) @ fixed))
+            else (np.eye(n) - E_pinv @ E)
         )
         priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
         positions = [i for i, t in enumerate(tasks) if type(t) is PositionTask]
@@ -414,7 +400,6 @@ class Solver:
             e_rhs=e_rhs,
             E_pinv=E_pinv,
             basis=basis,
-            held=held,
             conflicts=tuple(e_names[i] for i in rows.conflicting),
             U=U,
             position_tasks=tuple(positions),
@@ -430,9 +415,9 @@ class Solver:
         )
 
     def _constrained_dofs(self) -> np.ndarray:
-        """Per dof, whether an equality or a user inequality touches it, or it is held."""
+        """Per dof, whether an equality or a user inequality touches it."""
         s = self._setup
-        touched = s.held.copy()
+        touched = np.zeros(self.skeleton.n_dofs, dtype=bool)
         for rows in (s.E, s.U):
             touched |= np.any(rows != 0, axis=0) if len(rows) else False
         return touched

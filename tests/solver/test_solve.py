@@ -500,25 +500,6 @@ def test_a_goal_straight_ahead_of_a_straight_chain_settles_on_its_first_iteratio
         assert not result.converged and result.settled == settles
 
 
-def test_hold_unrecruited_keeps_a_dof_no_task_recruits_and_its_inequality():
-    """A tip goal recruiting only the root joint, an inequality ``j0 - j1 <= 0.2`` tying it
-    to the next joint: without ``hold_unrecruited`` the solve pushes j1 along with j0 (which
-    a caller that keeps j1 would undo, breaking the inequality); with it, j1 stays and j0 stops
-    at the inequality, the closest the tip can then get."""
-    sk = planar(2)
-    goal = polar(2.0, 1.0)
-    task = PositionTask(name="tip", effector="tip", goal=goal, recruited=("j0",))
-    tie = [LinearInequality("tie", {"j0": 1.0, "j1": -1.0}, 0.2)]
-    settings = dict(max_iterations=100, tolerance=1e-9, min_progress=1e-6)
-    free = Solver(sk, [task], inequalities=tie).solve(np.zeros(2), **settings)
-    assert abs(free.q[1]) > 0.1  # pushed along
-    held = Solver(sk, [task], inequalities=tie, hold_unrecruited=True).solve(
-        np.zeros(2), **settings)
-    assert held.q[1] == 0.0
-    assert held.q[0] == pytest.approx(0.2, abs=1e-9)  # on the inequality: j0 <= j1 + 0.2
-    assert held.errors[0] == pytest.approx(np.linalg.norm(polar(2.0, 0.2) - goal), rel=1e-9)
-
-
 def test_no_tasks_is_only_the_constraints():
     sk = planar(2)
     solver = Solver(sk, [], [LinearEquality("e", {"j0": 1.0}, 0.2)])
