@@ -182,8 +182,7 @@ def test_a_wide_level_takes_the_same_curvature_from_its_gradients_differences():
     reach_ = reach(sk, s.tasks, s.dof_masks, 0)
     free = np.zeros((sk.n_dofs, 40))
     free[reach_] = np.linalg.qr(rng.normal(size=(int(reach_.sum()), 40)))[0]
-    m, (per_evaluation, per_joint) = 40, saddle.POSES_PER_EVALUATION
-    assert 1 + m * (m + 1) // 2 > m * (per_evaluation / len(sk) + per_joint)  # (the switch)
+    assert not saddle.batch_pays(sk, s.tasks, 40)  # (the switch)
     g = -(levels[0].jacobian.T @ residuals[0])
     value, vector = most_negative_curvature(level_gradient(sk, s.tasks, s.dof_masks, 0), q, g, free)
     batched, batched_vector = lowest_curvature(
@@ -358,3 +357,18 @@ def test_a_check_that_found_no_saddle_holds_nearby():
     assert not memory.holds(setup, (1, 2), q, r)
     memory.forget()
     assert not memory.holds(setup, (0, 2), q, r)
+
+
+def test_the_batched_frames_in_chunks_are_each_poses_own():
+    """More poses than one call takes (:data:`solver.saddle.FRAMES_CHUNK`): every pose's
+    world frames are those of its own forward kinematics."""
+    sk = build_model("coupled8", "full").skeleton
+    rng = np.random.default_rng(7)
+    size = saddle.FRAMES_CHUNK // len(sk)
+    qs = np.clip(rng.normal(scale=0.3, size=(2 * size + 5, sk.n_dofs)), sk.lower, sk.upper)
+    rotations, positions = saddle.batched_frames(sk, qs)
+    assert rotations.shape == (len(qs), len(sk), 3, 3) and positions.shape == (len(qs), len(sk), 3)
+    for i in (0, size - 1, size, 2 * size, len(qs) - 1):
+        kin = sk.forward(qs[i])
+        assert np.allclose(rotations[i], kin.rotations, rtol=0.0, atol=1e-12)
+        assert np.allclose(positions[i], kin.positions, rtol=0.0, atol=1e-12)

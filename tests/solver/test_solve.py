@@ -507,6 +507,20 @@ def test_min_progress_stops_an_out_of_reach_solve_where_more_iterations_would_no
         reach.solve(np.zeros(3), min_progress=1.0)
 
 
+def test_a_goal_straight_ahead_of_a_straight_chain_settles_on_its_first_iteration():
+    """A straight chain along +X and a goal straight ahead of its tip, out of reach: the
+    chain's rest is the closest it can get (its length short of the goal) and the first step
+    vanishes; with ``min_progress`` that settles (out of reach), without it the solve only
+    stops."""
+    task = PositionTask(name="tip", effector="tip", goal=np.array([5.0, 0.0, 0.0]))
+    for min_progress, settles in ((0.01, True), (0.0, False)):
+        result = Solver(planar(3), [task]).solve(np.zeros(3), max_iterations=10,
+                                                 tolerance=1e-6, min_progress=min_progress)
+        assert np.array_equal(result.q, np.zeros(3)) and len(result.iterations) == 1
+        assert result.errors[0] == pytest.approx(5.0 - 3.0)  # the goal less the chain's length
+        assert not result.converged and result.settled == settles
+
+
 def test_no_tasks_is_only_the_constraints():
     sk = planar(2)
     solver = Solver(sk, [], [LinearEquality("e", {"j0": 1.0}, 0.2)])
