@@ -23,12 +23,14 @@ steps out of it (:mod:`solver.saddle`); where they are out of reach it settles
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import kernel as _kernel
 from .active_set import HardRows, exact_step
 from .clamping import cascaded_step
 from .constraints import (
@@ -73,6 +75,30 @@ OPTIMAL = 1e-5
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
+
+
+def _routed(method: Callable) -> Callable:
+    """``method`` run on the solver's path (:attr:`Solver.kernel`)."""
+
+    @functools.wraps(method)
+    def routed(self, *args, **kwargs):
+        with self._route:
+            return method(self, *args, **kwargs)
+
+    return routed
+
+
+class _Transient:
+    """A cache a copy or a pickle of the solver starts without (it holds the kernel's
+    handles, which neither copies)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value = None
+
+    def __reduce__(self):
+        return (_Transient, ())
 
 
 @dataclass(frozen=True)
@@ -150,6 +176,11 @@ class Solver:
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
     lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
     iteration costs a batched second-difference Hessian (as the saddle check's).
+    ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
+    step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
+    loads and passes its self-check, else on numpy (the reason logged once, never an
+    exception); ``"numpy"``: on numpy always (as does ``COUPLED_SPINE_KERNEL=numpy`` for every
+    solver).  Both give the same steps to round-off; :attr:`kernel_status` says which runs.
     """
 
     def __init__(
@@ -175,6 +206,7 @@ class Solver:
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
         lexicographic_newton: bool = True,
+        kernel: str = "auto",
     ):
         if inequality_method not in METHODS:
             raise ValueError(
@@ -207,7 +239,11 @@ class Solver:
             raise ValueError(f"step_limit must be finite and > 0 (or None), got {step_limit!r}")
         self.step_limit = step_limit
         self.skeleton = skeleton
+        self._route = _kernel.route(skeleton, kernel)
         self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
+        # Each dof's box row names: its upper limit's, its lower limit's, its step bound's.
+        self._box_names = tuple(tuple(f"{d} {side}" for d in skeleton.dof_names)
+                                for side in ("max", "min", "step"))
         self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
@@ -219,6 +255,8 @@ class Solver:
         self._last_points: tuple | None = None
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
+        self._packed_levels = _Transient()  # (set-up, kernel, its tasks packed)
+        self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -235,6 +273,21 @@ class Solver:
     def limits(self) -> bool:
         """Whether the skeleton's joint limits are enforced (fixed at construction)."""
         return self._limits
+
+    @property
+    def kernel(self) -> str:
+        """The path setting, ``"auto"`` or ``"numpy"`` (see the class docstring); settable."""
+        return self._route.setting
+
+    @kernel.setter
+    def kernel(self, setting: str) -> None:
+        self._route = _kernel.route(self.skeleton, setting)
+        self._last_kinematics = self._last_points = None  # (evaluated on the other path)
+
+    @property
+    def kernel_status(self) -> str:
+        """What the solver runs on: ``"compiled kernel (<platform>)"`` or ``"numpy: <why>"``."""
+        return self._route.status
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -440,6 +493,14 @@ class Solver:
         """:func:`solver.levels.stack_levels` at ``kin``: the levels, the error norm per
         priority, each level's weighted unclamped error."""
         s = self._setup
+        compiled = self.skeleton._compiled  # the compiled kernel, if attached: one call
+        if compiled is not None:
+            packed = self._packed_levels.value
+            if packed is None or packed[0] is not s or packed[1] is not compiled:
+                packed = self._packed_levels.value = (
+                    s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
+            if packed[2] is not None:
+                return compiled.levels(kin, packed[2])
         rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
                          self._position_jacobians)
         return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
@@ -466,6 +527,7 @@ class Solver:
             raise ValueError(f"q is not finite at dofs {bad}")
         return q
 
+    @_routed
     def step(self, q: np.ndarray) -> tuple[np.ndarray, IterationRecord]:
         """One iteration from ``q``: the new configuration and its record.
 
@@ -504,18 +566,53 @@ class Solver:
         rows, then each dof's box (its limits, if enforced, within the step bound; the step
         bound around ``origin`` if given, where the iteration began)."""
         s, sk = self._setup, self.skeleton
-        n = sk.n_dofs
-        box = np.full(n, np.inf)
-        if self._trust.box is not None:
-            box[~sk.dof_is_linear] = self._trust.box
-        moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
-        # (Never an empty box: a correction may always stay where it is.)
-        upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
+        n, u = sk.n_dofs, len(s.U)
+        box = self._box_vector()
+        out = np.empty(u + 2 * n)
+        upper, minus_lower = out[u:u + n], out[u + n:]
+        if origin is None:  # (box >= 0: its own upper side, and -box its lower)
+            upper[:] = box
+            minus_lower[:] = box
+        else:
+            moved = np.where(np.isfinite(box), q - origin, 0.0)
+            # (Never an empty box: a correction may always stay where it is.)
+            np.maximum(box - moved, 0.0, out=upper)
+            np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
         if self._limits:
-            upper = np.minimum(sk.upper - q, upper)
-            lower = np.maximum(sk.lower - q, lower)
-        user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
-        return np.concatenate([user, upper, -lower])
+            np.minimum(sk.upper - q, upper, out=upper)
+            np.minimum(q - sk.lower, minus_lower, out=minus_lower)
+        if u:
+            out[:u] = (s.u_rhs - s.U @ q) / s.user_norms
+        return out
+
+    def _box_vector(self) -> np.ndarray:
+        """Each dof's step bound now (the trust region's on the rotational dofs, else
+        unbounded), kept while the trust region keeps its size (read only)."""
+        kept = self._box_kept
+        if kept is None or kept[0] != self._trust.box:
+            box = np.full(self.skeleton.n_dofs, np.inf)
+            if self._trust.box is not None:
+                box[~self.skeleton.dof_is_linear] = self._trust.box
+            kept = self._box_kept = (self._trust.box, box)
+        return kept[1]
+
+    def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
+        """:meth:`_hard_name` of each of ``rows``, in order (the box rows' sides at once)."""
+        s, sk = self._setup, self.skeleton
+        if not rows:
+            return ()
+        user, n = len(s.U), sk.n_dofs
+        index = np.asarray(rows) - user
+        boxed = index[index >= 0]
+        k, side = boxed % n, boxed // n
+        limit = np.where(side == 0, sk.upper[k] - q[k], q[k] - sk.lower[k])
+        box = (np.full(len(k), np.inf) if self._trust.box is None
+               else np.where(sk.dof_is_linear[k], np.inf, self._trust.box))
+        at_limit = (limit <= box) if self._limits else np.zeros(len(k), dtype=bool)
+        names = self._box_names
+        box_names = iter([names[2][d] if not hit else names[sd][d] for d, sd, hit in
+                          zip(k.tolist(), side.tolist(), at_limit.tolist(), strict=True)])
+        return tuple(s.u_names[i] if i < user else next(box_names) for i in rows)
 
     def _hard_name(self, i: int, q: np.ndarray) -> str:
         """The name of hard row ``i``: the user inequality, or the dof's limit (``max`` /
@@ -571,7 +668,7 @@ class Solver:
             self._warm = (s, result.working)
             passes, changes, partial = 1, result.changes, result.partial
             predicted = result.predictor_iterations
-            active = tuple(self._hard_name(i, q) for i in result.active)
+            active = self._hard_names(result.active, q)
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq
@@ -605,6 +702,7 @@ class Solver:
         return self._reused("_last_violated", self._setup, q.tobytes(),
                             lambda: self._violations(q, set()))
 
+    @_routed
     def solve(
         self,
         q0: np.ndarray,
@@ -620,7 +718,9 @@ class Solver:
         whole iteration after which the next one, predicted from the new point, would gain
         no more than that (:mod:`solver.settle`) (``settled``: what an out-of-reach goal
         does, where every further iteration would be wasted; near a singular pose the first
-        iterations crawl with growing steps, then speed up).
+        iterations crawl with growing steps, then speed up); with ``min_progress`` > 0 a step
+        that vanished short of the goals settles too (a goal straight above a straight spine,
+        out of reach: the first iteration has nothing left to gain).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
         curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
@@ -672,6 +772,7 @@ class Solver:
             settled = not converged and feasible and (
                 optimal
                 or (optimum and not phase)
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
                 or (
                     min_progress > 0.0
                     and not phase
@@ -842,6 +943,7 @@ class Solver:
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
 
+    @_routed
     def evaluate(self, q: np.ndarray) -> dict[int, float]:
         """Task error norm per priority level at ``q``.
 

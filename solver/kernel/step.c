@@ -108,6 +108,7 @@ typedef struct {
     int rows, cols;
     int *start, *col; /* start[rows + 1] */
     double *val;
+    int mirror; /* the last `mirror` rows are the negated `mirror` rows before them (0: none) */
 } Sparse;
 
 /* known >= 0: the same matrix as the last call's, its `known` nonzeros already in place (the
@@ -123,6 +124,7 @@ static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s,
     s->start = take_ints(ar, rows + 1);
     s->col = take_ints(ar, nnz);
     s->val = take(ar, nnz);
+    s->mirror = 0;
     if (known >= 0) return;
     int k = 0;
     for (int i = 0; i < rows; ++i) {
@@ -138,13 +140,30 @@ static void sparse_of(Arena *ar, const double *M, int rows, int cols, Sparse *s,
     s->start[rows] = k;
 }
 
-/* out[rows] = M x */
+/* Whether the last h rows of s are the negated h rows before them (the hard rows' two sides
+ * of each dof's box, -dq <= -lower under dq <= upper): then s->mirror = h. */
+static void sparse_mirror(Sparse *s, int h) {
+    s->mirror = 0;
+    if (h <= 0 || 2 * h > s->rows) return;
+    int a = s->rows - 2 * h, b = s->rows - h;
+    if (s->start[b] - s->start[a] != s->start[s->rows] - s->start[b]) return;
+    for (int i = 0; i < h; ++i)
+        if (s->start[a + i + 1] - s->start[a + i] != s->start[b + i + 1] - s->start[b + i]) return;
+    int shift = s->start[b] - s->start[a];
+    for (int p = s->start[a]; p < s->start[b]; ++p)
+        if (s->col[p + shift] != s->col[p] || s->val[p + shift] != -s->val[p]) return;
+    s->mirror = h;
+}
+
+/* out[rows] = M x (a mirrored row: the negated product of its twin, the same number) */
 static void sparse_times(const Sparse *s, const double *x, double *out) {
-    for (int i = 0; i < s->rows; ++i) {
+    int stop = s->rows - s->mirror;
+    for (int i = 0; i < stop; ++i) {
         double t = 0.0;
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * x[s->col[p]];
         out[i] = t;
     }
+    for (int i = stop; i < s->rows; ++i) out[i] = -out[i - s->mirror];
 }
 
 /* y[cols] += t * row i of M */
@@ -218,15 +237,16 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
         return;
     }
     Mark mk = mark(ar);
-    double *T = take(ar, (size_t)r * k), *V = take(ar, (size_t)k * r), *B = take(ar, (size_t)k * k);
+    /* T = M^T, kept by its columns (T's column i is M's row i: every loop runs along memory) */
+    double *T = take(ar, (size_t)k * r), *V = take(ar, (size_t)k * r), *B = take(ar, (size_t)k * k);
     double *W = take(ar, (size_t)k * k), *beta = take(ar, k), *y = take(ar, r);
-    for (int i = 0; i < k; ++i) /* T = M^T, row-major r x k */
-        for (int j = 0; j < r; ++j) T[(size_t)j * k + i] = M[(size_t)i * r + j];
+    memcpy(T, M, sizeof(double) * k * r);
     for (int j = 0; j < k; ++j) { /* reflector j: v = T[j:, j] (v_j = 1 scaled), beta */
+        double *tj = T + (size_t)j * r;
         double norm = 0.0;
-        for (int i = j; i < r; ++i) norm += T[(size_t)i * k + j] * T[(size_t)i * k + j];
+        for (int i = j; i < r; ++i) norm += tj[i] * tj[i];
         norm = sqrt(norm);
-        double x0 = T[(size_t)j * k + j];
+        double x0 = tj[j];
         if (norm == 0.0) {
             beta[j] = 0.0;
             V[(size_t)j * r + j] = 1.0;
@@ -236,19 +256,20 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
         double alpha = x0 >= 0.0 ? -norm : norm, v0 = x0 - alpha;
         double *v = V + (size_t)j * r;
         v[j] = 1.0;
-        for (int i = j + 1; i < r; ++i) v[i] = T[(size_t)i * k + j] / v0;
+        for (int i = j + 1; i < r; ++i) v[i] = tj[i] / v0;
         beta[j] = -v0 / alpha; /* H = I - beta v v^T */
-        T[(size_t)j * k + j] = alpha;
-        for (int i = j + 1; i < r; ++i) T[(size_t)i * k + j] = 0.0;
+        tj[j] = alpha;
+        for (int i = j + 1; i < r; ++i) tj[i] = 0.0;
         for (int c = j + 1; c < k; ++c) {
+            double *tc = T + (size_t)c * r;
             double t = 0.0;
-            for (int i = j; i < r; ++i) t += v[i] * T[(size_t)i * k + c];
+            for (int i = j; i < r; ++i) t += v[i] * tc[i];
             t *= beta[j];
-            for (int i = j; i < r; ++i) T[(size_t)i * k + c] -= t * v[i];
+            for (int i = j; i < r; ++i) tc[i] -= t * v[i];
         }
     }
     for (int i = 0; i < k; ++i) /* B = R^T (k x k, lower triangular) */
-        for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = j <= i ? T[(size_t)j * k + i] : 0.0;
+        for (int j = 0; j < k; ++j) B[(size_t)i * k + j] = j <= i ? T[(size_t)i * r + j] : 0.0;
     svd(ar, B, k, k, U, s, W);
     for (int q = 0; q < k; ++q) { /* V row q = H_0 ... H_{k-1} [w_q; 0] */
         for (int i = 0; i < r; ++i) y[i] = i < k ? W[(size_t)q * k + i] : 0.0;
@@ -264,29 +285,58 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
     release(ar, mk);
 }
 
+/* The Cholesky factor L (k x k, lower, leading dimension ld) of a k x k Gram matrix S
+ * (leading dimension ld; its lower triangle read, as numpy's), from row `from` on (the rows
+ * before it already in L).  Returns whether every pivot is positive and, with `strict`, more
+ * than DEPENDENT of its diagonal (_cholesky_ok). */
+static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
+    for (int j = from; j < k; ++j) {
+        const double *lj = L + (size_t)j * ld;
+        for (int q = 0; q < j; ++q) {
+            double v = S[(size_t)j * ld + q];
+            const double *lq = L + (size_t)q * ld;
+            for (int p = 0; p < q; ++p) v -= lj[p] * lq[p];
+            L[(size_t)j * ld + q] = v / lq[q];
+        }
+        double d = S[(size_t)j * ld + j];
+        for (int q = 0; q < j; ++q) d -= lj[q] * lj[q];
+        if (!(d > 0.0)) return 0;
+        double root = sqrt(d);
+        L[(size_t)j * ld + j] = root;
+        if (strict && !(root * root > DEPENDENT * S[(size_t)j * ld + j])) return 0;
+    }
+    return 1;
+}
+
+/* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
+ * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
+static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
+                           double *x) {
+    if (k == 1) {
+        x[0] = v[0] / S[0];
+        return;
+    }
+    for (int i = 0; i < k; ++i) {
+        double t = v[i];
+        const double *li = L + (size_t)i * ld;
+        for (int j = 0; j < i; ++j) t -= li[j] * x[j];
+        x[i] = t / li[i];
+    }
+    for (int i = k - 1; i >= 0; --i) {
+        double t = x[i];
+        for (int j = i + 1; j < k; ++j) t -= L[(size_t)j * ld + i] * x[j];
+        x[i] = t / L[(size_t)i * ld + i];
+    }
+}
+
 /* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
- * more than DEPENDENT of its diagonal (numpy reads the lower triangle). */
-static int cholesky_ok(Arena *ar, const double *S, int k, int ld) {
+ * more than DEPENDENT of its diagonal (numpy reads the lower triangle); the factor in L
+ * (leading dimension ld; NULL: scratch). */
+static int cholesky_ok(Arena *ar, const double *S, int k, int ld, double *L) {
     if (k == 0) return 1;
     Mark mk = mark(ar);
-    double *L = take(ar, (size_t)k * k);
-    int ok = 1;
-    for (int j = 0; j < k && ok; ++j) {
-        double d = S[(size_t)j * ld + j];
-        for (int q = 0; q < j; ++q) d -= L[(size_t)j * k + q] * L[(size_t)j * k + q];
-        if (!(d > 0.0)) {
-            ok = 0;
-            break;
-        }
-        double root = sqrt(d);
-        L[(size_t)j * k + j] = root;
-        if (!(root * root > DEPENDENT * S[(size_t)j * ld + j])) ok = 0;
-        for (int i = j + 1; i < k; ++i) {
-            double v = S[(size_t)i * ld + j];
-            for (int q = 0; q < j; ++q) v -= L[(size_t)i * k + q] * L[(size_t)j * k + q];
-            L[(size_t)i * k + j] = v / root;
-        }
-    }
+    if (!L) L = take(ar, (size_t)k * ld);
+    int ok = cholesky_rows(S, k, ld, L, 0, 1);
     release(ar, mk);
     return ok;
 }
@@ -403,9 +453,19 @@ static void project(const QP *qp, double *x) {
     for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, x, r);
 }
 
+/* Hard row i within P: its products with the pins by its nonzeros (a box row is one dof's
+ * row of the basis, mostly zeros). */
 static void qp_row(const QP *qp, int i, double *out) {
-    memcpy(out, qp->AB + (size_t)i * qp->r, sizeof(double) * qp->r);
-    project(qp, out);
+    int r = qp->r;
+    const Sparse *s = qp->ABs;
+    memcpy(out, qp->AB + (size_t)i * r, sizeof(double) * r);
+    for (int k = 0; k < qp->nq; ++k) {
+        const double *qk = qp->Q + (size_t)k * r;
+        double t = 0.0;
+        for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * qk[s->col[p]];
+        qp->tq[k] = t;
+    }
+    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, out, r);
 }
 
 static void qp_hinv(const QP *qp, const double *a, double *out) {
@@ -529,8 +589,9 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     int *seen = take_ints(ar, (size_t)m * (PREDICT_CAP + 1)), seen_n[PREDICT_CAP + 1];
     int nseen = 0;
     double *S = take(ar, (size_t)m * m), *rhs = take(ar, m), *mu = take(ar, m);
-    double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m);
+    double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m), *L = take(ar, (size_t)m * m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
+    int *factored_W = take_ints(ar, m), nL = 0; /* the rows whose factor L holds, in order */
     int nW = unique(seeds, nseeds, W);
     double least = INFINITY, growth = INFINITY;
     out->found = 0;
@@ -547,14 +608,25 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
         }
         if (nW) {
             gram(qp, W, nW, S, m);
-            if (!cholesky_ok(ar, S, nW, m)) {
+            /* (the rows the last factor began with keep their factor: the same arithmetic) */
+            int same = 0;
+            while (same < nL && same < nW && factored_W[same] == W[same]) ++same;
+            int factored = cholesky_rows(S, nW, m, L, same, 1);
+            nL = 0;
+            if (factored) {
+                memcpy(factored_W, W, sizeof(int) * nW);
+                nL = nW;
+            } else {
                 independent_rows(ar, S, nW, m, keep);
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
             for (int q = 0; q < nW; ++q)
                 rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
-            solve(ar, S, nW, m, rhs, mu);
+            if (factored) /* (the factor the check made: S symmetric positive definite) */
+                cholesky_solve(S, L, nW, m, rhs, mu);
+            else
+                solve(ar, S, nW, m, rhs, mu);
             from_multipliers(qp, W, nW, mu, y);
         } else {
             memcpy(y, qp->zu, sizeof(double) * r);
@@ -633,21 +705,28 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
     if (!nW) return 0;
     Mark mk = mark(ar);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
-    double *rhs = take(ar, m);
+    double *rhs = take(ar, m), *L = take(ar, (size_t)m * m);
     gram(qp, W, nW, S, m);
-    if (!cholesky_ok(ar, S, nW, m)) {
+    int factored = cholesky_ok(ar, S, nW, m, L);
+    if (!factored) {
         independent_rows(ar, S, nW, m, keep);
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
     for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
     if (fresh) {
-        solve(ar, S, nW, m, rhs, mu);
+        if (factored)
+            cholesky_solve(S, L, nW, m, rhs, mu);
+        else
+            solve(ar, S, nW, m, rhs, mu);
         release(ar, mk);
         return nW;
     }
     for (int round = 0; round < 2; ++round) {
-        solve(ar, S, nW, m, rhs, mu);
+        if (factored && round == 0)
+            cholesky_solve(S, L, nW, m, rhs, mu);
+        else
+            solve(ar, S, nW, m, rhs, mu);
         int ok = 1;
         for (int q = 0; q < nW; ++q) {
             keep[q] = mu[q] >= 0.0;
@@ -679,6 +758,8 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     unsigned char *implied = (unsigned char *)take_ints(ar, m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *tmp = take_ints(ar, m);
+    double *L = take(ar, (size_t)m * m); /* S's Cholesky factor, its first nL rows */
+    int nL = 0;
     int nW = unique(W, *nW_io, tmp);
     memcpy(W, tmp, sizeof(int) * nW);
     qp_cache(qp, W, nW);
@@ -687,6 +768,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     int changes = 0, done = 0;
     for (int round = 0; round < 3; ++round) {
         nW = dual_start(qp, W, nW, slack, 0, mu, S);
+        nL = 0;
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -725,7 +807,15 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
                     for (int q = 0; q < nW; ++q) v[q] = dot(qp->HA + (size_t)W[q] * r, a, r);
-                    solve(ar, S, nW, m, v, rr);
+                    /* (S changes by a row joining or leaving: its factor is extended, or
+                     * made again from the first row that changed) */
+                    if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
+                    if (nL >= 0) {
+                        nL = nW;
+                        cholesky_solve(S, L, nW, m, v, rr);
+                    } else {
+                        solve(ar, S, nW, m, v, rr);
+                    }
                     for (int q = 0; q < nW; ++q) axpy(-rr[q], qp->HA + (size_t)W[q] * r, z, r);
                 }
                 double curv = dot(a, z, r);
@@ -772,6 +862,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     break;
                 }
                 for (int q = 0; q < nW; ++q) keep[q] = q != j;
+                if (nL > j) nL = j; /* the rows before j keep their factor */
                 compress_square(S, nW, m, keep);
                 inW[W[j]] = 0;
                 compress_doubles(mu, nW, keep);
@@ -949,7 +1040,7 @@ static void ws_independent(QP *qp, Working *ws, const int *seeds, int n) {
         all &= keep[q];
     }
     if (!all) ws_keep(qp, ws, keep);
-    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m)) {
+    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m, NULL)) {
         int *out = take_ints(ar, m), nout = 0;
         for (int q = 0; q < ws->n; ++q) {
             double whole, fresh;
@@ -1314,6 +1405,11 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     sparse_of(ar, AB, m, r, &ABs, kept ? (long)header[4] : -1);
     sparse_of(ar, basis, n, r, &Bs, kept ? (long)header[5] : -1);
     sparse_of(ar, A, m, n, &As, kept ? (long)header[6] : -1);
+    if (kept) {
+        ABs.mirror = (int)header[7];
+    } else {
+        sparse_mirror(&ABs, (m - user) / 2);
+    }
     header[0] = 0.0;
     if (work_start && ar->top && ar->top->data == work_start) { /* all in the workspace */
         header[0] = 20261224.0;
@@ -1323,6 +1419,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
         header[4] = ABs.start[m];
         header[5] = Bs.start[n];
         header[6] = As.start[m];
+        header[7] = ABs.mirror;
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);

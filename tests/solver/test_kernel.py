@@ -18,15 +18,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import step_cases
 from conftest import random_q, random_skeleton, random_tasks, seeds
 from hypothesis import given
 from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
 
-from solver import kernel
+from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
+from solver.levels import level_scale, stack_levels
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
@@ -102,6 +104,48 @@ def test_humanoid_models_match_numpy(library, case):
 @pytest.mark.parametrize("case", list(scenario_cases()), ids=lambda case: case.name)
 def test_scenarios_match_numpy(library, case):
     assert_parity(library, case.skeleton, case.q, case.tasks)
+
+
+def assert_levels_parity(library, case: Case, rng: np.random.Generator) -> None:
+    """The kernel's levels (cs_levels) against stack_levels of the numpy rows: every task's
+    weight and every other task's dof mask random, each level's scale against level_scale."""
+    sk, tasks = case.skeleton, list(case.tasks)
+    for task in tasks:
+        task.weight = float(rng.uniform(0.2, 3.0))
+    masks = [rng.random(sk.n_dofs) < 0.6 if i % 2 == 0 else None for i in range(len(tasks))]
+    priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
+    reference = sk.forward(case.q)
+    levels_ref, norms_ref, residuals_ref = stack_levels(
+        tasks, masks, priorities, [t.evaluate(reference) for t in tasks], sk.n_dofs)
+    compiled = CompiledSkeleton(sk, library)
+    packed = compiled.pack_levels(tasks, masks, priorities)
+    levels, norms, residuals = compiled.levels(compiled.forward(case.q), packed)
+    assert list(norms) == list(norms_ref)
+    for p in norms:
+        assert abs(norms[p] - norms_ref[p]) <= TOLERANCE
+    rotational = ~sk.dof_is_linear
+    for level, ref, residual, residual_ref in zip(levels, levels_ref, residuals,
+                                                  residuals_ref, strict=True):
+        assert level.priority == ref.priority
+        assert worst(level.jacobian, ref.jacobian) <= TOLERANCE
+        assert worst(level.target, ref.target) <= TOLERANCE
+        assert worst(residual, residual_ref) <= TOLERANCE
+        assert abs(level.scale - level_scale(ref.jacobian[:, rotational])) <= TOLERANCE
+    assert len(levels) == len(levels_ref)
+
+
+@given(seed=seeds)
+def test_random_trees_levels_match_numpy(library, seed):
+    rng = np.random.default_rng(seed)
+    sk = random_skeleton(rng, int(rng.integers(1, 12)), free_root=bool(seed % 2))
+    tasks = random_tasks(rng, sk, levels=int(rng.integers(1, 4)), per_level=(1, 3),
+                         max_step=float(rng.uniform(0.01, 0.5)))
+    assert_levels_parity(library, Case("random", sk, random_q(rng, sk), tasks), rng)
+
+
+@pytest.mark.parametrize("case", [*model_cases(), *scenario_cases()], ids=lambda case: case.name)
+def test_humanoid_and_scenario_levels_match_numpy(library, case):
+    assert_levels_parity(library, case, np.random.default_rng(3))
 
 
 def test_the_kinematics_are_the_numpy_type_and_feed_its_tasks(library):
@@ -226,22 +270,97 @@ def test_platform_tags(system, machine, tag):
     assert loader.platform_tag(system, machine) == tag
 
 
-# -- the kernel attached to a solver's skeleton ----------------------------------------------
+# -- the solver's setting and the kernel attached to a skeleton ------------------------------
+
+
+def _balance_solver(**options):
+    from solver.body.scenarios import balance
+
+    scenario = balance(build_model("coupled8"), **options)
+    return scenario.solver, scenario.q0
+
+
+def test_a_solver_runs_on_the_kernel_by_default_and_numpy_when_forced(library):
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        auto, q0 = _balance_solver()
+        forced, _ = _balance_solver(kernel="numpy")
+        assert auto.kernel == "auto" and forced.kernel == "numpy"
+        assert auto.kernel_status == f"compiled kernel ({loader.platform_tag()})"
+        assert forced.kernel_status == "numpy: forced by the solver's setting kernel='numpy'"
+        assert kernel.path("numpy") == forced.kernel_status
+        assert kernel.path() == auto.kernel_status
+        sk = auto.skeleton
+        paths = []
+
+        def watched(*args, **kwargs):  # which path each step of a solve takes
+            paths.append((active_set.compiled_step is not None, sk._compiled is not None))
+            return active_set.exact_step(*args, **kwargs)
+
+        for module in step_cases.CALLERS:
+            module.exact_step = watched
+        try:
+            auto.solve(q0, max_iterations=3)
+            on_kernel, paths[:] = list(paths), []
+            forced.solve(q0, max_iterations=3)
+        finally:
+            for module in step_cases.CALLERS:
+                module.exact_step = active_set.exact_step
+        assert on_kernel and all(step and kin for step, kin in on_kernel)
+        assert paths and not any(step or kin for step, kin in paths)
+        assert active_set.compiled_step is None and sk._compiled is None  # (restored after)
+        auto.kernel = "numpy"
+        assert auto.kernel_status == forced.kernel_status
+    finally:
+        kernel.reset(previous)
+
+
+def test_an_unknown_kernel_setting_is_refused():
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        _balance_solver(kernel="fast")
+    solver, _ = _balance_solver()
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        solver.kernel = "compiled"
+    assert solver.kernel == "auto"
+
+
+def test_without_a_kernel_auto_is_numpy_with_the_reason(tmp_path, caplog):
+    missing = loader.load(tmp_path / "nothing.so", environ={})
+    previous = kernel.reset(missing)
+    try:
+        solver, q0 = _balance_solver()
+        assert solver.kernel_status == missing.description
+        assert solver.kernel_status.startswith("numpy: no compiled kernel")
+        reference, _ = _balance_solver(kernel="numpy")
+        assert np.array_equal(solver.solve(q0, max_iterations=5).q,
+                              reference.solve(q0, max_iterations=5).q)
+    finally:
+        kernel.reset(previous)
+
+
+def test_the_environment_forces_every_auto_solver_onto_numpy(monkeypatch):
+    monkeypatch.setenv(loader.ENVIRONMENT, "numpy")
+    previous = kernel.reset()
+    try:
+        solver, _ = _balance_solver()
+        assert solver.kernel_status == f"numpy: forced by {loader.ENVIRONMENT}=numpy"
+    finally:
+        kernel.reset(previous)
 
 
 @pytest.mark.parametrize("scenario", ["isolated", "periodic"])
 @pytest.mark.parametrize("spine", SPINES)
-def test_an_attached_kernel_solves_as_numpy_does(library, spine, scenario):
+def test_a_solver_on_the_kernel_solves_as_numpy_does(library, spine, scenario):
     make, body = {"isolated": (isolated, "spine"), "periodic": (periodic, "full")}[scenario]
-    reference = make(build_model(spine, body))
+    reference = make(build_model(spine, body), kernel="numpy")
     expected_result = reference.solver.solve(reference.q0, max_iterations=20)
     compiled = make(build_model(spine, body))
-    kernel.reset(loader.load(environ={}))
+    previous = kernel.reset(loader.load(environ={}))
     try:
-        assert kernel.attach(compiled.solver.skeleton)
+        assert compiled.solver.kernel_status == f"compiled kernel ({loader.platform_tag()})"
         result = compiled.solver.solve(compiled.q0, max_iterations=20)
     finally:
-        kernel.reset()
+        kernel.reset(previous)
     assert len(result.iterations) == len(expected_result.iterations)
     assert worst(result.q, expected_result.q) <= 1e-9
 
@@ -295,3 +414,41 @@ def test_each_built_library_exports_the_kernel(platform):
         assert tool.check_macos(platform).startswith(f"{platform}: exports cs_abi_version")
     else:
         assert path.read_bytes()[:2] == b"MZ"
+
+
+def test_a_solver_on_the_kernel_copies_and_pickles(library):
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        solver, q0 = _balance_solver()
+        expected = solver.solve(q0, max_iterations=5).q
+        for other in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
+            assert other.kernel_status == solver.kernel_status
+            assert np.array_equal(other.solve(q0, max_iterations=5).q, expected)
+    finally:
+        kernel.reset(previous)
+
+
+def test_an_attached_skeleton_copies_and_pickles(library):
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    sk = random_skeleton(np.random.default_rng(5), 5)
+    try:
+        assert kernel.attach(sk)
+        q = random_q(np.random.default_rng(6), sk)
+        for other in (copy.deepcopy(sk), pickle.loads(pickle.dumps(sk))):
+            assert other._compiled is not None and other._compiled.skeleton is other
+            assert other._compiled.library is kernel.loaded().library  # (attached again)
+            assert "kernel" in other.forward(q)._cache  # (through the kernel)
+            assert worst(other.forward(q).positions, sk.forward(q).positions) == 0.0
+        kept = {"packed": kernel.prepare(sk), "skeleton": sk}  # (as a solver's caches hold it)
+        for other in (copy.deepcopy(kept), pickle.loads(pickle.dumps(kept))):
+            assert other["packed"].skeleton is other["skeleton"]
+            assert worst(other["packed"].forward(q).positions, sk.forward(q).positions) == 0.0
+    finally:
+        kernel.detach(sk)
+        kernel.reset(previous)
