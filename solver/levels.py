@@ -25,13 +25,13 @@ class Level:
     priority: int
     jacobian: np.ndarray  # (m, n)
     target: np.ndarray  # (m,) desired task-space change this iteration
+    #: :func:`level_scale` of the jacobian over the rotational dofs, if already known (the
+    #: compiled kernel's levels carry it); ``None``: measured where needed.
+    scale: float | None = None
     #: Rows ``C`` (``(k, n)``) of the level's residual curvature ``S ~ C^T C``, the part of
     #: its error's Hessian that ``J^T J`` leaves out: they shape its step
     #: (``min |J dq - e|^2 + |C dq|^2``) but are not pinned for the levels below.
     curvature: np.ndarray | None = None
-    #: :func:`level_scale` of the jacobian over the rotational dofs, if already known (the
-    #: compiled kernel's levels carry it); ``None``: measured where needed.
-    scale: float | None = None
 
     def reduced(self, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
