@@ -73,11 +73,15 @@ _SADDLE_OF_ERROR = 0.01
 #: (goals out of reach moving 2-4 % of their error a frame: one check in four to ten frames).
 _SAME_POSE, _SAME_ERROR = 0.1, 0.1
 #: The saddle check's batch (:func:`level_curvature`, ``1 + m (m + 1) / 2`` poses for ``m``
-#: free directions) costs about 1.5 us a pose and joint, one evaluation of the level's
-#: gradient (``m`` of them by the differences of the gradient) about 0.6 ms plus 8 us a joint
-#: (the humanoids at m = 10-50): an evaluation costs as much as ``400 / joints + 5.3`` poses.
-#: The batch is used while it costs less: up to about 26 directions on 50 joints, 34 on 33.
-POSES_PER_EVALUATION = (400.0, 5.3)
+#: free directions, each through the joints that move the level, :func:`_chain`) against
+#: ``m`` evaluations of the level's gradient (:func:`level_gradient`): one evaluation costs
+#: as much as this many poses-and-joints of the batch.  Measured at the checks of the add-on
+#: benchmark's out-of-reach humanoid (32 joints, both arms' chain of 19) and of the isolated
+#: spine (33): an evaluation 0.16-0.19 ms and 0.12 ms, the batch 0.40-0.48 us a pose and
+#: joint (in calls of :data:`FRAMES_CHUNK`); at 26 directions on the arms the batch took
+#: 2.7 ms, the differences 4.8 ms.  On the compiled kernel (every joint, :func:`_chain`): an
+#: evaluation 0.054 ms, the batch 0.07 us a pose and joint (0.74 ms against 1.42 ms at 26).
+EVALUATION_POSE_JOINTS = {"numpy": 350.0, "kernel": 750.0}
 
 
 class Problem(Protocol):
@@ -376,6 +380,9 @@ def escape(
     tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
     if s.basis.shape[1] <= int(np.sum(~held)):
         free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+        # Exactly zero on the held dofs (round-off there would read as a direction a task's
+        # recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
+        free[held] = 0.0
     else:
         inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
         free = np.zeros((sk.n_dofs, inside.shape[1]))
@@ -387,12 +394,13 @@ def escape(
 
     r = residuals[k]
     g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
-    m, per_joint = free.shape[1], POSES_PER_EVALUATION
+    m = free.shape[1]
     key = (levels[k].priority, len(r))
     if memory is not None and memory.holds(problem, key, q, r):
         return None
     above = multipliers(levels, k, g, s.tasks)
-    if 1 + m * (m + 1) // 2 <= m * (per_joint[0] / len(sk) + per_joint[1]):
+    if batch_pays(sk, [task for task in s.tasks if task.priority == levels[k].priority]
+                  + [s.tasks[i] for i in above], m):
         curvature, direction = lowest_curvature(
             level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward,
                             above), free
@@ -448,6 +456,15 @@ def escape(
                 )
         length *= 0.5
     return None
+
+
+def batch_pays(skeleton: Skeleton, tasks: Sequence[Task], m: int) -> bool:
+    """Whether the batch of second differences (:func:`level_curvature`) costs less than
+    ``m`` evaluations of the gradient for ``tasks`` (the level's and those above it) within
+    ``m`` free directions (:data:`EVALUATION_POSE_JOINTS`)."""
+    chain, _ = _chain(skeleton, tasks)
+    path = "numpy" if skeleton._compiled is None else "kernel"
+    return (1 + m * (m + 1) // 2) * len(chain) <= m * EVALUATION_POSE_JOINTS[path]
 
 
 def level_gradient(
@@ -558,7 +575,7 @@ def level_curvature(
     chain, dofs = _chain(sk, [task for task, _, _ in members]
                          + [tasks[i] for i in (above or {})])
     qs = np.concatenate(points)
-    rotations, positions = chain.world_frames(qs if dofs is None else qs[:, dofs])
+    rotations, positions = batched_frames(chain, qs if dofs is None else qs[:, dofs])
     # Per group of points, over its tasks: w e(q) . e(x) (r = sqrt(w) e(q)), or w |e|^2 / 2.
     values = np.zeros(ends[-1])
     plain = np.zeros(len(r), dtype=bool)
@@ -586,6 +603,22 @@ def level_curvature(
     for g in range(1, len(points)):
         hessian += second_derivatives(values[ends[g] : ends[g + 1]], m)
     return hessian
+
+
+#: The poses-and-joints of one call of the batched forward kinematics: numpy hands larger
+#: products to its threaded matrix library, which costs 2-4 us a pose and joint on a busy
+#: 2-core machine against 0.41 us in calls of up to 64 poses of the 32-joint humanoid.
+FRAMES_CHUNK = 2048
+
+
+def batched_frames(skeleton: Skeleton, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Skeleton.world_frames` at the rows of ``qs``, in calls of at most
+    :data:`FRAMES_CHUNK` poses-and-joints."""
+    size = max(1, FRAMES_CHUNK // max(len(skeleton), 1))
+    if len(qs) <= size or skeleton._compiled is not None:
+        return skeleton.world_frames(qs)
+    parts = [skeleton.world_frames(qs[i : i + size]) for i in range(0, len(qs), size)]
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
 
 
 _chains: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -40,6 +40,7 @@ from .constraints import (
     accept_rows,
     compile_rows,
 )
+from .curvature import curvature_rows
 from .levels import (
     AdaptiveDamping,
     Evaluated,
@@ -65,6 +66,12 @@ _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active se
 METHODS = ("exact", "clamping")
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
+#: A level out of reach enters its Newton phase once an iteration gains less than this part
+#: of its error (:meth:`Solver.solve`, ``lexicographic_newton``).
+CRAWLS = 0.02
+#: ... and is at its optimum once its Newton model predicts the next step to gain less than
+#: this part of its ``|weighted error|^2``.
+OPTIMAL = 1e-5
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
@@ -79,6 +86,19 @@ def _routed(method: Callable) -> Callable:
             return method(self, *args, **kwargs)
 
     return routed
+
+
+class _Transient:
+    """A cache a copy or a pickle of the solver starts without (it holds the kernel's
+    handles, which neither copies)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value = None
+
+    def __reduce__(self):
+        return (_Transient, ())
 
 
 @dataclass(frozen=True)
@@ -147,6 +167,15 @@ class Solver:
     limb is singular, and the steps from it bend the body about its root instead.  Not in a
     solve that goes on from where the last one iterated to (the next frame of live solving
     or of a bake), where the bend would jump between frames.
+    ``lexicographic_newton``: in a solve with ``min_progress`` (one that may settle out of
+    reach, exact step), a level not met that crawls (an iteration gains less than
+    :data:`CRAWLS` of its error, the levels above it met) takes Newton steps: its residual's
+    curvature measured each iteration (:func:`solver.curvature.curvature_rows`), its target
+    not clamped, the levels below it left out until it ends; the line search holds every
+    level not met above its judge (``strict``); and the solve settles where the level's
+    Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
+    iteration costs a batched second-difference Hessian (as the saddle check's).
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
@@ -176,6 +205,7 @@ class Solver:
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
+        lexicographic_newton: bool = True,
         kernel: str = "auto",
     ):
         if inequality_method not in METHODS:
@@ -194,6 +224,7 @@ class Solver:
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self._adaptive = AdaptiveDamping(adaptive_damping)
         self.bend_straight_limbs = bool(bend_straight_limbs)
+        self.lexicographic_newton = bool(lexicographic_newton)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._saddles = CheckMemory()  # the last saddle check that found none
@@ -210,6 +241,9 @@ class Solver:
         self.skeleton = skeleton
         self._route = _kernel.route(skeleton, kernel)
         self._rotational = ~skeleton.dof_is_linear  # the dofs a relative damping measures
+        # Each dof's box row names: its upper limit's, its lower limit's, its step bound's.
+        self._box_names = tuple(tuple(f"{d} {side}" for d in skeleton.dof_names)
+                                for side in ("max", "min", "step"))
         self._limits = bool(limits)
         self.reduced = reduced
         self.rank_tol = rank_tol
@@ -221,6 +255,8 @@ class Solver:
         self._last_points: tuple | None = None
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
+        self._packed_levels = _Transient()  # (set-up, kernel, its tasks packed)
+        self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -457,6 +493,14 @@ class Solver:
         """:func:`solver.levels.stack_levels` at ``kin``: the levels, the error norm per
         priority, each level's weighted unclamped error."""
         s = self._setup
+        compiled = self.skeleton._compiled  # the compiled kernel, if attached: one call
+        if compiled is not None:
+            packed = self._packed_levels.value
+            if packed is None or packed[0] is not s or packed[1] is not compiled:
+                packed = self._packed_levels.value = (
+                    s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
+            if packed[2] is not None:
+                return compiled.levels(kin, packed[2])
         rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
                          self._position_jacobians)
         return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
@@ -522,18 +566,53 @@ class Solver:
         rows, then each dof's box (its limits, if enforced, within the step bound; the step
         bound around ``origin`` if given, where the iteration began)."""
         s, sk = self._setup, self.skeleton
-        n = sk.n_dofs
-        box = np.full(n, np.inf)
-        if self._trust.box is not None:
-            box[~sk.dof_is_linear] = self._trust.box
-        moved = np.zeros(n) if origin is None else np.where(np.isfinite(box), q - origin, 0.0)
-        # (Never an empty box: a correction may always stay where it is.)
-        upper, lower = np.maximum(box - moved, 0.0), np.minimum(-box - moved, 0.0)
+        n, u = sk.n_dofs, len(s.U)
+        box = self._box_vector()
+        out = np.empty(u + 2 * n)
+        upper, minus_lower = out[u:u + n], out[u + n:]
+        if origin is None:  # (box >= 0: its own upper side, and -box its lower)
+            upper[:] = box
+            minus_lower[:] = box
+        else:
+            moved = np.where(np.isfinite(box), q - origin, 0.0)
+            # (Never an empty box: a correction may always stay where it is.)
+            np.maximum(box - moved, 0.0, out=upper)
+            np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
         if self._limits:
-            upper = np.minimum(sk.upper - q, upper)
-            lower = np.maximum(sk.lower - q, lower)
-        user = (s.u_rhs - s.U @ q) / s.user_norms if len(s.U) else np.zeros(0)
-        return np.concatenate([user, upper, -lower])
+            np.minimum(sk.upper - q, upper, out=upper)
+            np.minimum(q - sk.lower, minus_lower, out=minus_lower)
+        if u:
+            out[:u] = (s.u_rhs - s.U @ q) / s.user_norms
+        return out
+
+    def _box_vector(self) -> np.ndarray:
+        """Each dof's step bound now (the trust region's on the rotational dofs, else
+        unbounded), kept while the trust region keeps its size (read only)."""
+        kept = self._box_kept
+        if kept is None or kept[0] != self._trust.box:
+            box = np.full(self.skeleton.n_dofs, np.inf)
+            if self._trust.box is not None:
+                box[~self.skeleton.dof_is_linear] = self._trust.box
+            kept = self._box_kept = (self._trust.box, box)
+        return kept[1]
+
+    def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
+        """:meth:`_hard_name` of each of ``rows``, in order (the box rows' sides at once)."""
+        s, sk = self._setup, self.skeleton
+        if not rows:
+            return ()
+        user, n = len(s.U), sk.n_dofs
+        index = np.asarray(rows) - user
+        boxed = index[index >= 0]
+        k, side = boxed % n, boxed // n
+        limit = np.where(side == 0, sk.upper[k] - q[k], q[k] - sk.lower[k])
+        box = (np.full(len(k), np.inf) if self._trust.box is None
+               else np.where(sk.dof_is_linear[k], np.inf, self._trust.box))
+        at_limit = (limit <= box) if self._limits else np.zeros(len(k), dtype=bool)
+        names = self._box_names
+        box_names = iter([names[2][d] if not hit else names[sd][d] for d, sd, hit in
+                          zip(k.tolist(), side.tolist(), at_limit.tolist(), strict=True)])
+        return tuple(s.u_names[i] if i < user else next(box_names) for i in rows)
 
     def _hard_name(self, i: int, q: np.ndarray) -> str:
         """The name of hard row ``i``: the user inequality, or the dof's limit (``max`` /
@@ -589,7 +668,7 @@ class Solver:
             self._warm = (s, result.working)
             passes, changes, partial = 1, result.changes, result.partial
             predicted = result.predictor_iterations
-            active = tuple(self._hard_name(i, q) for i in result.active)
+            active = self._hard_names(result.active, q)
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq
@@ -639,7 +718,9 @@ class Solver:
         whole iteration after which the next one, predicted from the new point, would gain
         no more than that (:mod:`solver.settle`) (``settled``: what an out-of-reach goal
         does, where every further iteration would be wasted; near a singular pose the first
-        iterations crawl with growing steps, then speed up).
+        iterations crawl with growing steps, then speed up); with ``min_progress`` > 0 a step
+        that vanished short of the goals settles too (a goal straight above a straight spine,
+        out of reach: the first iteration has nothing left to gain).
         Where it would stop short of its goals (settled, or the step vanished) at a saddle
         point, with ``escape_saddles``, one iteration steps out of it along negative
         curvature (:func:`solver.saddle.escape`, a record with ``escape`` set) and the solve
@@ -672,6 +753,9 @@ class Solver:
         bend = self.bend_straight_limbs and not (continued and self._last_moved)
         self._adaptive.reset()
         exact = self.inequality_method == "exact"
+        newton = exact and min_progress > 0.0 and self.lexicographic_newton
+        crawling: set[int] = set()  # the levels in their Newton phase (by priority)
+        optimal = False  # the level in its Newton phase is at its optimum
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
         start = time.perf_counter()
@@ -684,16 +768,21 @@ class Solver:
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
+            phase = bool(crawling)
             settled = not converged and feasible and (
-                optimum
+                optimal
+                or (optimum and not phase)
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
                 or (
                     min_progress > 0.0
+                    and not phase
                     and previous is not None
                     and not growing
                     and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
             )
+            optimal = False
             done = converged or stalled or settled or len(records) >= max_iterations
             escaped = (
                 escape(q, levels, errors, residuals, tolerance, self.skeleton, self._setup,
@@ -732,8 +821,24 @@ class Solver:
                 levels, errors, residuals = self._levels(self._forward(q))
                 start = time.perf_counter()
                 continue
+            stepped = levels
+            if newton and feasible:
+                stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
+                                              crawling)
             previous = errors
-            dq, record, partial = self._prioritized(q, levels, errors, start)
+            dq, record, partial = self._prioritized(q, stepped, errors, start)
+            if len(stepped) < len(levels):
+                # The levels below the one in its Newton phase took no step.
+                k = len(stepped) - 1
+                r_k = residuals[k]
+                moved = r_k - levels[k].jacobian @ dq
+                bent = stepped[k].curvature @ dq
+                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(bent @ bent))
+                if gain <= OPTIMAL * float(r_k @ r_k):
+                    optimal = True  # its Newton model sees nothing more to gain: settled
+                    continue
+                if partial is not None:
+                    partial = (*partial, *([dq] * (len(levels) - len(partial))))
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
             # level not yet met that the step is predicted to improve decides, so a lower
             # level's progress never buys a higher level's loss (that made limit cycles).
@@ -745,15 +850,12 @@ class Solver:
             judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
-            taken, trial, whole = search(q, dq, judge, residuals, partial, tolerance,
-                                         self._trial, second_order)
+            taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
+                                              self._trial, second_order, strict=newton)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                own = len(levels) if taken is dq else (
-                    judge[0][0] + 1 if judge and partial is not None
-                    and taken is partial[judge[0][0]] else 0)
                 self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
                                                             evaluated[2], taken, tolerance))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
@@ -784,6 +886,24 @@ class Solver:
                 )
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
+
+    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling):
+        """The levels the step takes: all of them, or (``lexicographic_newton``) down to
+        the first not met once it crawls (it joins ``crawling``), that one with its residual
+        curvature (:func:`solver.curvature.curvature_rows`) and its target not clamped."""
+        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+        if k is None:
+            return levels
+        p = levels[k].priority
+        if previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]:
+            crawling.add(p)
+        if p not in crawling:
+            return levels
+        rows = curvature_rows(q, levels, residuals, k, self.skeleton, self._setup,
+                              self._limits, self._forward)
+        if rows is None:
+            return levels
+        return [*levels[:k], replace(levels[k], curvature=rows, target=residuals[k])]
 
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
