@@ -13,7 +13,6 @@ kernel path that wrote it: another solver makes another trajectory.
 
 from __future__ import annotations
 
-import copyreg
 import functools
 import gzip
 import hashlib
@@ -37,7 +36,6 @@ from solver import active_set, kernel
 from solver.body.models import build_model
 from solver.body.scenarios import HIGH
 from solver.body.scenarios import periodic as periodic_scenario
-from solver.skeleton import Kinematics
 from solver.tasks import PostureTask
 
 CONVERGED = "converged"
@@ -392,21 +390,6 @@ class StateError(RuntimeError):
     """A saved state cannot be resumed here; the message says why."""
 
 
-def _kinematics(cls: type, state: dict) -> Kinematics:
-    kin = cls.__new__(cls)
-    kin.__dict__.update(state)
-    return kin
-
-
-def _kinematics_reduced(kin: Kinematics) -> tuple:
-    """A kinematics pickled without the address of the kernel's buffer that its cache keeps
-    (``"kernel at"``: a raw pointer, dangling in another process); the buffer itself is kept
-    and its address asked for again, so nothing computed changes."""
-    state = dict(kin.__dict__)
-    state["_cache"] = {k: v for k, v in kin._cache.items() if k != "kernel at"}
-    return _kinematics, (type(kin), state)
-
-
 def save_state(path: Path, header: dict, simulations: dict[str, Simulation]) -> Path:
     """Write ``simulations`` (by role) with ``header`` to ``path`` (a gzipped pickle, through
     a temporary file and a rename)."""
@@ -419,7 +402,6 @@ def save_state(path: Path, header: dict, simulations: dict[str, Simulation]) -> 
     try:
         buffer = io.BytesIO()
         pickler = pickle.Pickler(buffer, protocol=pickle.HIGHEST_PROTOCOL)
-        pickler.dispatch_table = {**copyreg.dispatch_table, Kinematics: _kinematics_reduced}
         pickler.dump({"format": STATE_FORMAT, "header": header, "simulations": simulations})
         blob = buffer.getvalue()
     finally:

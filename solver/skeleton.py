@@ -140,6 +140,14 @@ class Kinematics:
     axes: np.ndarray  # (dofs, 3) world direction of each dof (rotation axis or translation)
     origins: np.ndarray  # (dofs, 3) world point each rotational dof turns about
     _cache: dict = field(default_factory=dict, repr=False)
+    #: Memory addresses of arrays in :attr:`_cache` (the compiled kernel's buffer): they
+    #: belong to this object's arrays, so a copy starts without them.
+    _addresses: dict = field(default_factory=dict, repr=False)
+
+    def __getstate__(self) -> dict:
+        """A copy (``copy.deepcopy``, pickling) keeps the cache, not the addresses of its
+        arrays: the copy's arrays live elsewhere (and in another process)."""
+        return {**self.__dict__, "_addresses": {}}
 
     def point(self, joint: int, local: np.ndarray) -> np.ndarray:
         """World position of a point given in the joint's frame.

@@ -129,7 +129,7 @@ class CompiledSkeleton:
         kin = Kinematics(sk, buffer[self._size:], rotations, positions, axes,
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
-        kin._cache["kernel at"] = at
+        kin._addresses["kernel"] = at
         return kin
 
     def world_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -150,9 +150,9 @@ class CompiledSkeleton:
     def _buffer_at(self, kin: Kinematics) -> int:
         """The address of :meth:`_buffer`'s answer (asking an array for it costs
         microseconds: the kernel's own kinematics keep it)."""
-        at = kin._cache.get("kernel at")
+        at = kin._addresses.get("kernel")
         if at is None:
-            at = kin._cache["kernel at"] = self._buffer(kin).ctypes.data
+            at = kin._addresses["kernel"] = self._buffer(kin).ctypes.data
         return at
 
     def _buffer(self, kin: Kinematics) -> np.ndarray:

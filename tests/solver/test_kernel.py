@@ -431,6 +431,31 @@ def test_a_solver_on_the_kernel_copies_and_pickles(library):
         kernel.reset(previous)
 
 
+def test_a_copy_of_kernel_kinematics_reads_its_own_buffer(library):
+    """The kernel's kinematics keep the address of their buffer: a copy (as a solver's warm
+    state is copied or pickled) must read its own buffer, not the original's."""
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    sk = random_skeleton(np.random.default_rng(7), 6)
+    try:
+        assert kernel.attach(sk)
+        q = random_q(np.random.default_rng(8), sk)
+        kin = sk.forward(q)
+        joints, points = np.arange(len(sk.joints)), np.full((len(sk.joints), 3), 0.1)
+        expected = sk._compiled.point_jacobians(kin, joints, points)
+        copies = (copy.deepcopy(kin), pickle.loads(pickle.dumps(kin)))
+        kin._cache["kernel"][:] = np.nan  # the original's buffer overwritten
+        for other in copies:
+            got = sk._compiled.point_jacobians(other, joints, points)
+            for a, b in zip(got, expected, strict=True):
+                assert worst(a, b) == 0.0
+    finally:
+        kernel.detach(sk)
+        kernel.reset(previous)
+
+
 def test_an_attached_skeleton_copies_and_pickles(library):
     import copy
     import pickle
