@@ -19,12 +19,11 @@ from collections.abc import Callable
 import numpy as np
 
 from .levels import Level
-from .saddle import Problem, free_directions, level_curvature, multipliers, null_space, reach
+from .saddle import Problem, level_curvature, level_directions, multipliers
 from .skeleton import Kinematics, Skeleton
 
 #: Eigenvalues of ``S`` below this part of the largest are left out of its rows.
 _RELATIVE = 1e-9
-_TIGHT = 1e-6  # a row this close to its bound (radians, or normalized) is held
 
 
 def curvature_rows(
@@ -53,18 +52,7 @@ def curvature_rows(
         The rows, or ``None`` if no direction is free or the curvature is nowhere positive.
     """
     s, sk = problem, skeleton
-    held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
-    if limits:
-        held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-    user = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
-    if s.basis.shape[1] <= int(np.sum(~held)):
-        free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[user]]))
-    else:
-        inside = null_space(np.vstack([s.E, s.U[user]])[:, ~held])
-        free = np.zeros((sk.n_dofs, inside.shape[1]))
-        free[~held] = inside
-    if k and free.shape[1]:
-        free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
+    free = level_directions(q, levels, k, sk, problem, limits)
     if not free.shape[1]:
         return None
     r = residuals[k]

@@ -327,6 +327,33 @@ def orient(direction: np.ndarray, gradient: np.ndarray, size: float) -> np.ndarr
     return -direction if direction[first] < 0.0 else direction
 
 
+def level_directions(q: np.ndarray, levels: Sequence[Level], k: int, skeleton: Skeleton,
+                     problem: Problem, limits: bool) -> np.ndarray:
+    """Orthonormal directions ``(n_dofs, m)`` in which level ``k`` may move ``q`` to second
+    order: the dofs it recruits, not at a limit (if ``limits``), within the equalities and
+    the user rows at their bounds, and keeping the levels above (to first order)."""
+    s, sk = problem, skeleton
+    held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
+    if limits:
+        held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
+    # Within the equalities, the held dofs and the user rows at their bounds: in the
+    # equalities' basis with the held dofs as rows, or in the dofs not held with the
+    # equalities as rows, whichever decomposition is narrower (a wide one is slow).
+    tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
+    if s.basis.shape[1] <= int(np.sum(~held)):
+        free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+        # Exactly zero on the held dofs (round-off there would read as a direction a task's
+        # recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
+        free[held] = 0.0
+    else:
+        inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
+        free = np.zeros((sk.n_dofs, inside.shape[1]))
+        free[~held] = inside
+    if k and free.shape[1]:
+        free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
+    return free
+
+
 def escape(
     q: np.ndarray,
     levels: list[Level],
@@ -371,24 +398,7 @@ def escape(
     if k is None:
         return None
     s, sk = problem, skeleton
-    held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
-    if limits:
-        held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-    # Within the equalities, the held dofs and the user rows at their bounds: in the
-    # equalities' basis with the held dofs as rows, or in the dofs not held with the
-    # equalities as rows, whichever decomposition is narrower (a wide one is slow).
-    tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
-    if s.basis.shape[1] <= int(np.sum(~held)):
-        free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
-        # Exactly zero on the held dofs (round-off there would read as a direction a task's
-        # recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
-        free[held] = 0.0
-    else:
-        inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
-        free = np.zeros((sk.n_dofs, inside.shape[1]))
-        free[~held] = inside
-    if k and free.shape[1]:
-        free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
+    free = level_directions(q, levels, k, sk, problem, limits)
     if not free.shape[1]:
         return None
 
