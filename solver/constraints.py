@@ -159,3 +159,45 @@ def accept_rows(A: np.ndarray, r: np.ndarray, tol: float = 1e-9) -> RowBasis:
         accepted.append(i)
     basis = basis[:size].copy()
     return RowBasis(basis, tuple(accepted), tuple(conflicting), tuple(redundant))
+
+
+def free_space(E: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What a step may do: an orthonormal basis of the ``dq`` with ``E dq = 0`` and
+    ``dq[held] = 0``, and the minimum-norm inverse that pulls back onto ``E q = e`` moving no
+    held dof.
+
+    Held dofs are constants: exactly zero in the basis and in the inverse's rows, so an
+    equality tying one to a dof not held bounds the latter.  Without held dofs this is the
+    null space of ``E`` (its rows independent: :func:`accept_rows`) and ``pinv(E)``.
+
+    Args:
+        E: The accepted equality rows ``(k, n)``.
+        held: ``(n,)`` booleans.
+
+    Returns:
+        ``(basis, E_pinv)``: ``(n, n_free)`` orthonormal columns and ``(n, k)``.
+    """
+    n = E.shape[1]
+    if not held.any():
+        if not len(E):
+            return np.eye(n), np.zeros((n, 0))
+        _, _, Vt = np.linalg.svd(E)
+        return Vt[len(E):].T.copy(), np.linalg.pinv(E)
+    free = ~held
+    Ef = E[:, free]
+    E_pinv = np.zeros((n, len(E)))
+    if len(Ef) and Ef.shape[1]:
+        _, sigma, Vt = np.linalg.svd(Ef)
+        rank = int(np.sum(sigma > 1e-9 * max(float(sigma[0]), 1.0))) if len(sigma) else 0
+        inside = Vt[rank:].T
+        E_pinv[free] = np.linalg.pinv(Ef, rcond=1e-9)
+    else:
+        inside = np.eye(int(free.sum()))
+    basis = np.zeros((n, inside.shape[1]))
+    basis[free] = inside
+    return basis, E_pinv
+
+
+def touching(rows: np.ndarray, dofs: np.ndarray) -> np.ndarray:
+    """Per row of ``rows`` ``(k, n)``: does it touch one of ``dofs`` (``(n,)`` booleans)?"""
+    return np.any(rows[:, dofs] != 0.0, axis=1) if len(rows) else np.zeros(0, dtype=bool)

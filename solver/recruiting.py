@@ -49,6 +49,22 @@ def recruited_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
     return mask
 
 
+def unrecruited_dofs(skeleton: Skeleton, tasks: Sequence[Task]) -> np.ndarray:
+    """Per dof: does no task of ``tasks`` recruit its joint (none held without tasks)?
+
+    Args:
+        skeleton: The skeleton.
+        tasks: The tasks (their ``Rec(T)``, :func:`recruited_joints`).
+
+    Returns:
+        ``(n_dofs,)`` booleans.
+    """
+    if not tasks:
+        return np.zeros(skeleton.n_dofs, dtype=bool)
+    recruited = np.any([recruited_joints(skeleton, t) for t in tasks], axis=0)
+    return ~recruited[skeleton.dof_joint]
+
+
 def ancestor_joints(skeleton: Skeleton, task: Task) -> np.ndarray:
     """Boolean joint mask of ``Anc(task)``: the joints that move its effector.
 

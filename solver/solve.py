@@ -39,6 +39,8 @@ from .constraints import (
     LinearInequality,
     accept_rows,
     compile_rows,
+    free_space,
+    touching,
 )
 from .levels import (
     AdaptiveDamping,
@@ -52,7 +54,7 @@ from .levels import (
 )
 from .limbs import pulled_dofs, release, straight_hinges
 from .line_search import Corrections, TrustRegion, correct, judging_levels, search
-from .recruiting import check_recruiting, recruited_joints
+from .recruiting import check_recruiting, recruited_joints, unrecruited_dofs
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
 from .saddle import CheckMemory, Moves, escape
@@ -107,6 +109,10 @@ class _Setup:
     e_rhs: np.ndarray
     E_pinv: np.ndarray
     basis: np.ndarray
+    n_free: int  # the dimension of what the equalities (and the held dofs) leave free
+    held: np.ndarray  # per dof: held where the solve starts (no task recruits it)
+    upper: np.ndarray  # per dof: the limits enforced (+-inf where none, or held)
+    lower: np.ndarray
     conflicts: tuple[str, ...]  # equalities left out: they contradict earlier ones
     U: np.ndarray  # user inequality rows (the first rows of G)
     position_tasks: tuple[int, ...]  # indices of the (plain) position tasks: evaluated together
@@ -160,6 +166,13 @@ class Solver:
     limb is singular, and the steps from it bend the body about its root instead.  Not in a
     solve that goes on from where the last one iterated to (the next frame of live solving
     or of a bake), where the bend would jump between frames.
+    ``hold_unrecruited``: the dofs no task recruits stay where the solve starts, constants in
+    every constraint (the steps' basis leaves them out; a constraint of held dofs alone, and
+    their limits, are none of the solve's): where a user inequality ties a held dof to a
+    recruited one, it bounds the recruited one.  For a caller that keeps the bones no goal
+    recruits as they were (the add-on): the pose it writes is the one the solve ended at, so
+    it keeps every constraint, and the next solve goes on from it (``False``, the default:
+    such dofs move where the inequalities or the posture task push them).
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
@@ -189,6 +202,7 @@ class Solver:
         escape_saddles: bool = True,
         adaptive_damping: bool = True,
         bend_straight_limbs: bool = True,
+        hold_unrecruited: bool = False,
         kernel: str = "auto",
     ):
         if inequality_method not in METHODS:
@@ -207,6 +221,7 @@ class Solver:
         self._trust = TrustRegion(step_box)  # step_box, shrunk where steps failed
         self._adaptive = AdaptiveDamping(adaptive_damping)
         self.bend_straight_limbs = bool(bend_straight_limbs)
+        self.hold_unrecruited = bool(hold_unrecruited)
         self.relative_damping = bool(relative_damping)
         self.escape_saddles = bool(escape_saddles)
         self._saddles = CheckMemory()  # the last saddle check that found none
@@ -244,10 +259,7 @@ class Solver:
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
         self.damping = damping
         self.posture = self._check_posture(posture)
-        self._setup = self._configure(tuple(tasks), tuple(equalities), tuple(inequalities))
-        # Joints whose rotation vector may be reparametrized: no constraint touches them.
-        self._free_rotations = self._unconstrained_rotations()
-        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
+        self._reconfigure(tuple(tasks), tuple(equalities), tuple(inequalities))
 
     # -- configuration ---------------------------------------------------------------------
 
@@ -290,8 +302,8 @@ class Solver:
 
     @property
     def free_dofs(self) -> int:
-        """Dofs left once the equality constraints are met."""
-        return self.skeleton.n_dofs - len(self._setup.E)
+        """Dofs left once the equality constraints are met (and the held dofs held)."""
+        return self._setup.n_free
 
     def task(self, name: str) -> Task:
         """The task called ``name``.
@@ -318,24 +330,28 @@ class Solver:
 
     def add_task(self, task: Task) -> None:
         """Append ``task`` to the tasks and check the set-up again (recruiting rules)."""
-        self._setup = self._configure((*self.tasks, task), self.equalities, self.inequalities)
+        self._reconfigure((*self.tasks, task), self.equalities, self.inequalities)
 
     def remove_task(self, name: str) -> None:
         """Drop the task called ``name`` (``KeyError`` if unknown) and rebuild the set-up."""
         self.task(name)
         rest = tuple(t for t in self.tasks if t.name != name)
-        self._setup = self._configure(rest, self.equalities, self.inequalities)
+        self._reconfigure(rest, self.equalities, self.inequalities)
 
     def add_equality(self, constraint: LinearEquality) -> None:
         """Append an equality constraint; one contradicting earlier ones lands in
         :attr:`conflicts`."""
-        self._setup = self._configure(self.tasks, (*self.equalities, constraint), self.inequalities)
-        self._free_rotations = self._unconstrained_rotations()
-        self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
+        self._reconfigure(self.tasks, (*self.equalities, constraint), self.inequalities)
 
     def add_inequality(self, constraint: LinearInequality) -> None:
         """Append an inequality constraint to the hard rows every step keeps."""
-        self._setup = self._configure(self.tasks, self.equalities, (*self.inequalities, constraint))
+        self._reconfigure(self.tasks, self.equalities, (*self.inequalities, constraint))
+
+    def _reconfigure(self, tasks, equalities, inequalities) -> None:
+        """The set-up of these tasks and constraints (unchanged if they are refused), and
+        what follows from the dofs they constrain or hold."""
+        self._setup = self._configure(tasks, equalities, inequalities)
+        # Joints whose rotation vector may be reparametrized: no constraint touches them.
         self._free_rotations = self._unconstrained_rotations()
         self._hinges = straight_hinges(self.skeleton, self._constrained_dofs())
 
@@ -381,27 +397,35 @@ class Solver:
         if self.check_rules:
             check_recruiting(sk, tasks, E, posture=self.posture is not None)
         n = sk.n_dofs
-        E_pinv = np.linalg.pinv(E) if len(E) else np.zeros((n, 0))
-        if len(E):
-            _, _, Vt = np.linalg.svd(E)
-            orthonormal = Vt[len(E) :].T.copy()
-        else:
-            orthonormal = np.eye(n)
+        held = (unrecruited_dofs(sk, tasks) if self.hold_unrecruited
+                else np.zeros(n, dtype=bool))
+        upper, lower = sk.upper, sk.lower
+        if held.any():
+            # Held dofs are constants: a row of them alone is no constraint of the solve's
+            # (it can neither meet nor break it), their limits neither.
+            kept = touching(E, ~held)
+            E, e_rhs = E[kept], e_rhs[kept]
+            kept = touching(U, ~held)
+            U, u_rhs = U[kept], u_rhs[kept]
+            u_names = tuple(name for name, k in zip(u_names, kept, strict=True) if k)
+            upper, lower = np.where(held, np.inf, upper), np.where(held, -np.inf, lower)
+        orthonormal, E_pinv = free_space(E, held)
         # The exact step always works in the orthonormal basis (its damping and trust
         # region measure dq through it); ``reduced=False`` gives the clamping loop the
         # paper's projector P0 instead.
-        basis = (
-            orthonormal
-            if self.reduced or self.inequality_method == "exact"
-            else (np.eye(n) - E_pinv @ E)
-        )
+        if self.reduced or self.inequality_method == "exact":
+            basis = orthonormal
+        elif held.any():
+            basis = orthonormal @ orthonormal.T
+        else:
+            basis = np.eye(n) - E_pinv @ E
         priorities = tuple(sorted({t.priority for t in tasks}, reverse=True))
         positions = [i for i, t in enumerate(tasks) if type(t) is PositionTask]
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
         # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
         G, h, g_names = [U], [u_rhs], list(u_names)
         if self._limits:
-            for side, bounds, sign in (("max", sk.upper, 1.0), ("min", sk.lower, -1.0)):
+            for side, bounds, sign in (("max", upper, 1.0), ("min", lower, -1.0)):
                 finite = np.flatnonzero(np.isfinite(bounds))
                 G.append(sign * np.eye(n)[finite])
                 h.append(sign * bounds[finite])
@@ -418,6 +442,10 @@ class Solver:
             e_rhs=e_rhs,
             E_pinv=E_pinv,
             basis=basis,
+            n_free=orthonormal.shape[1],
+            held=held,
+            upper=upper,
+            lower=lower,
             conflicts=tuple(e_names[i] for i in rows.conflicting),
             U=U,
             position_tasks=tuple(positions),
@@ -433,9 +461,9 @@ class Solver:
         )
 
     def _constrained_dofs(self) -> np.ndarray:
-        """Per dof, whether an equality or a user inequality touches it."""
+        """Per dof, whether an equality or a user inequality touches it, or it is held."""
         s = self._setup
-        touched = np.zeros(self.skeleton.n_dofs, dtype=bool)
+        touched = s.held.copy()
         for rows in (s.E, s.U):
             touched |= np.any(rows != 0, axis=0) if len(rows) else False
         return touched
@@ -561,8 +589,8 @@ class Solver:
             np.maximum(box - moved, 0.0, out=upper)
             np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
         if self._limits:
-            np.minimum(sk.upper - q, upper, out=upper)
-            np.minimum(q - sk.lower, minus_lower, out=minus_lower)
+            np.minimum(s.upper - q, upper, out=upper)
+            np.minimum(q - s.lower, minus_lower, out=minus_lower)
         if u:
             out[:u] = (s.u_rhs - s.U @ q) / s.user_norms
         return out
@@ -587,7 +615,7 @@ class Solver:
         index = np.asarray(rows) - user
         boxed = index[index >= 0]
         k, side = boxed % n, boxed // n
-        limit = np.where(side == 0, sk.upper[k] - q[k], q[k] - sk.lower[k])
+        limit = np.where(side == 0, s.upper[k] - q[k], q[k] - s.lower[k])
         box = (np.full(len(k), np.inf) if self._trust.box is None
                else np.where(sk.dof_is_linear[k], np.inf, self._trust.box))
         at_limit = (limit <= box) if self._limits else np.zeros(len(k), dtype=bool)
@@ -603,7 +631,7 @@ class Solver:
         if i < len(s.U):
             return s.u_names[i]
         k, side = (i - len(s.U)) % sk.n_dofs, (i - len(s.U)) // sk.n_dofs
-        limit = sk.upper[k] - q[k] if side == 0 else q[k] - sk.lower[k]
+        limit = s.upper[k] - q[k] if side == 0 else q[k] - s.lower[k]
         box = np.inf if self._trust.box is None or sk.dof_is_linear[k] else self._trust.box
         if self._limits and limit <= box:
             return f"{sk.dof_names[k]} {'max' if side == 0 else 'min'}"

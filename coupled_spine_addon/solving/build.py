@@ -97,9 +97,12 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     band = s.damping_band if s.damping_band > 0 else None
     # The damping as set in every iteration: live frames and bakes go on from pose to pose,
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
+    # Bones no goal recruits are never moved: the solver holds their dofs, so that a coupling
+    # inequality tying one to a recruited bone holds in the pose written, and the next frame
+    # goes on from where this one ended.
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
                    inequality_method=s.inequality_method.lower(), adaptive_damping=False,
-                   kernel=s.kernel.lower())
+                   hold_unrecruited=True, kernel=s.kernel.lower())
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)

@@ -3,11 +3,13 @@ from the last one (the pose written keeps the rig's coupling inequalities, so th
 starts where the solve ended).
 
 Both hands pulled 1 m beyond reach bend the thorax, and a coupling inequality of the spine ties
-its top vertebra to the neck, which no hand goal recruits.  The solver pushes the neck along
-and the add-on puts it back (bones no goal recruits are never moved): the pose written breaks
-the inequality, and about half the frames of a cycle start somewhere else than the last one
-ended (no warm start, a fresh saddle check, a straight elbow bent again: up to 11.5 degrees in
-one frame)."""
+its top vertebra to the neck, which no hand goal recruits.  The solver holds the neck where
+the frame starts (``hold_unrecruited``): the thorax stops at the inequality, and the pose the
+add-on writes (bones no goal recruits never moved) is the one the solve ended at.  (A solver
+that pushed the neck along, put back by the add-on, wrote poses breaking the inequality by up
+to 0.006, and about half the frames of a cycle started somewhere else than the last one ended:
+no warm start, a fresh saddle check, a straight elbow bent again, up to 11.5 degrees in one
+frame.)"""
 
 from __future__ import annotations
 
@@ -76,12 +78,6 @@ def _both_hands_beyond_reach(humanoid, goal):
     return obj
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the solver moves the neck, which no hand goal recruits, along the thoracic-cervical "
-    "inequality and the add-on puts it back: the pose written breaks the inequality by up to "
-    "0.006; holding such dofs in the solve fixes it on numpy, but the compiled kernel's exact "
-    "step then gives another step than numpy's on the humanoid (a head goal settles 2.5 mm off "
-    "where numpy converges)"))
 def test_live_frames_out_of_reach_keep_the_coupling_inequalities(humanoid, goal):
     obj = _both_hands_beyond_reach(humanoid, goal)
     scene = bpy.context.scene

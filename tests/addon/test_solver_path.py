@@ -67,7 +67,9 @@ def test_the_sidebar_says_which_path_runs_and_the_setting_forces_numpy(compiled,
                                                                         goal):
     obj = humanoid("COUPLED8", "FULL")
     task = goal(obj, "l_radiocarpal", priority=2)
-    task.target.location += Vector((0.1, 0.15, 0.1))
+    # (Within reach with the spine's coupling inequalities kept: the neck, which no hand goal
+    # recruits, is held, and the thorax stops where the inequality tying it to the neck is.)
+    task.target.location += Vector((0.05, 0.1, 0.05))
     obj.coupled_spine.iterations = 60
     assert obj.coupled_spine.kernel == "AUTO"
     on_kernel = _solved_pose(obj)

@@ -109,6 +109,33 @@ def recorded_cases(iterations: int = 12, frames: int = 3) -> tuple[StepCase, ...
     return tuple(cases)
 
 
+@cache
+def held_cases(iterations: int = 30) -> tuple[StepCase, ...]:
+    """Every step of solves that hold the dofs no task recruits (``hold_unrecruited``, as the
+    add-on solves): both hands of coupled8 and coupled24 pulled sideways, within reach and
+    1 m beyond it (the thorax pressing on the inequality that ties it to the held neck); the
+    basis is exactly zero on the held dofs, so are their box rows in it."""
+    from solver.body.scenarios import _position, _site_position
+    from solver.solve import Solver
+
+    cases: list[StepCase] = []
+    for spine in ("coupled8", "coupled24"):
+        model = _model(spine)
+        sk = model.skeleton
+        kin = sk.forward(sk.zero())
+        for reach in (0.2, 1.0):
+            tasks = [_position(model, f"{side}_hand", _site_position(model, kin, f"{side}_hand")
+                               + np.array([sign * reach, 0.2, 0.1]), 1)
+                     for side, sign in (("l", 1.0), ("r", -1.0))]
+            solver = Solver(sk, tasks, model.equalities, model.inequalities,
+                            hold_unrecruited=True, **AS_SET)
+            with recording() as calls:
+                solver.solve(sk.zero(), max_iterations=iterations)
+            cases.extend(StepCase(f"{spine} hands {reach} m held call {k}", args)
+                         for k, args in enumerate(calls))
+    return tuple(cases)
+
+
 def random_case(seed: int) -> StepCase:
     """Random levels (some rank-deficient or empty) over an equality basis, user rows and a
     box, a start past some bounds now and then, seeds, bands, a joint-space level, both

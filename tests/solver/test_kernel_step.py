@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from conftest import seeds
 from hypothesis import given, settings
-from step_cases import degenerate_cases, random_case, recorded_cases
+from step_cases import degenerate_cases, held_cases, random_case, recorded_cases
 
 from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
@@ -75,6 +75,20 @@ def test_recorded_steps_of_real_solves_match_numpy(library):
     names = " ".join(case.name for case in cases)
     for label in ("balance", "periodic phase", "isolated spine"):
         assert label in names
+
+
+def test_steps_holding_unrecruited_dofs_match_numpy(library):
+    """Solves that hold the dofs no task recruits (the add-on's): a basis with exact zero rows
+    and box rows that are zero in it; every step is numpy's (1e-10, the same working sets,
+    active rows and counts)."""
+    cases = held_cases()
+    assert len(cases) > 50
+    for case in cases:
+        basis, rows = case.args[1], case.args[4]
+        held = ~np.any(basis != 0.0, axis=1)
+        assert held.any() and not np.any(rows.AB[rows.user:][np.tile(held, 2)])
+    capped = [assert_same_step(library, case) for case in cases]
+    assert not any(capped)
 
 
 def _feasible(case, step, tolerance: float = 1e-8) -> bool:

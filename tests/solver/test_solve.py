@@ -521,6 +521,58 @@ def test_a_goal_straight_ahead_of_a_straight_chain_settles_on_its_first_iteratio
         assert not result.converged and result.settled == settles
 
 
+def test_hold_unrecruited_keeps_a_dof_no_task_recruits_and_its_inequality():
+    """A tip goal recruiting only the root joint, an inequality ``j0 - j1 <= 0.2`` tying it
+    to the next joint: without ``hold_unrecruited`` the solve pushes j1 along with j0 (which
+    a caller that keeps j1 would undo, breaking the inequality); with it, j1 stays and j0 stops
+    at the inequality, the closest the tip can then get."""
+    sk = planar(2)
+    goal = polar(2.0, 1.0)
+    task = PositionTask(name="tip", effector="tip", goal=goal, recruited=("j0",))
+    tie = [LinearInequality("tie", {"j0": 1.0, "j1": -1.0}, 0.2)]
+    settings = dict(max_iterations=100, tolerance=1e-9, min_progress=1e-6)
+    free = Solver(sk, [task], inequalities=tie).solve(np.zeros(2), **settings)
+    assert abs(free.q[1]) > 0.1  # pushed along
+    for method in ("exact", "clamping"):
+        held = Solver(sk, [task], inequalities=tie, hold_unrecruited=True,
+                      inequality_method=method).solve(np.zeros(2), **settings)
+        assert held.q[1] == 0.0, method
+        assert held.q[0] == pytest.approx(0.2, abs=1e-9), method  # on it: j0 <= j1 + 0.2
+        assert held.errors[0] == pytest.approx(np.linalg.norm(polar(2.0, 0.2) - goal),
+                                               rel=1e-9), method
+
+
+def _tip(q) -> np.ndarray:
+    """The tip of :func:`planar` at ``q``."""
+    angles = np.cumsum(q)
+    return sum(polar(1.0, a) for a in angles)
+
+
+def test_hold_unrecruited_leaves_out_the_constraints_of_held_dofs_alone():
+    """Held dofs are constants: an equality and an inequality of a held dof alone (both broken
+    where the solve starts) and its limit (past it) bind nothing the solve may move, so the
+    tip's goal is met and the held dof stays; an equality tying a held dof to a recruited one
+    fixes the recruited one (``j0 = j2 - 0.1`` with j2 held at 0.4: j0 = 0.3)."""
+    task = PositionTask(name="tip", effector="tip", goal=_tip([0.3, 0.2, 0.5]),
+                        recruited=("j0", "j1"))
+    alone = [LinearEquality("j2 alone", {"j2": 1.0}, 0.0)]
+    broken = [LinearInequality("j2 below", {"j2": 1.0}, 0.0)]
+    solver = Solver(planar(3, upper=[None, None, 0.1]), [task], alone, broken,
+                    hold_unrecruited=True, check_rules=False)
+    assert solver.free_dofs == 2
+    result = solver.solve(np.array([0.0, 0.0, 0.5]), max_iterations=100, tolerance=1e-9)
+    assert result.converged and result.q[2] == 0.5
+    assert np.linalg.norm(_tip(result.q) - task.goal) <= 1e-9  # independent of the solver
+    task = PositionTask(name="tip", effector="tip", goal=_tip([0.3, 0.25, 0.4]),
+                        recruited=("j0", "j1"))
+    tied = Solver(planar(3), [task], [LinearEquality("tie", {"j0": 1.0, "j2": -1.0}, -0.1)],
+                  hold_unrecruited=True, check_rules=False)
+    assert tied.free_dofs == 1
+    end = tied.solve(np.array([0.0, 0.0, 0.4]), max_iterations=100, tolerance=1e-9)
+    assert end.converged and end.q[2] == 0.4
+    assert end.q[0] == pytest.approx(0.3, abs=1e-12) and end.q[1] == pytest.approx(0.25, abs=1e-8)
+
+
 def test_no_tasks_is_only_the_constraints():
     sk = planar(2)
     solver = Solver(sk, [], [LinearEquality("e", {"j0": 1.0}, 0.2)])
