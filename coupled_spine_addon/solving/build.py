@@ -99,10 +99,12 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
     # Bones no goal recruits are never moved: the solver holds their dofs, so that a coupling
     # inequality tying one to a recruited bone holds in the pose written, and the next frame
-    # goes on from where this one ended.
+    # goes on from where this one ended.  No Newton phase out of reach: a frame goes on from
+    # the last one's pose, and a measured Hessian every iteration would cost a live frame
+    # several times its step.
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
                    inequality_method=s.inequality_method.lower(), adaptive_damping=False,
-                   hold_unrecruited=True, kernel=s.kernel.lower())
+                   hold_unrecruited=True, lexicographic_newton=False, kernel=s.kernel.lower())
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)

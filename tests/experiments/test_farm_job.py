@@ -112,7 +112,8 @@ def test_experiment_grid_runs_under_openjd_like_the_local_grid(tmp_path, capsys)
     capsys.readouterr()
     assert sorted(farmed["conditions"]) == listed
     _assert_close(_without_timings(farmed), _without_timings(_grid_entry(local)), "grid")
-    assert sorted(p.name for p in out.glob("*.png")) == [f"periodic_grid_{c}.png" for c in listed]
+    assert sorted(p.name for p in out.glob("*.png")) == sorted(
+        f"periodic_grid_{c}{kind}.png" for c in listed for kind in ("", "_groups"))
     assert not list(out.glob(".farm-merge*")) and not list(out.glob(".*tmp*"))
     assert json.loads((out / gate.SUMMARY).read_text())["missing"] == []
 
@@ -162,6 +163,8 @@ def _assert_close(got, want, where: str) -> None:
         assert isinstance(got, dict) and got.keys() == {str(k) for k in want}, where
         for k, v in want.items():
             _assert_close(got[str(k)], v, f"{where}.{k}")
+    elif isinstance(want, list | tuple) and any(isinstance(v, str) for v in want):
+        assert list(got) == list(want), where  # names (joint groups, solver commits)
     elif isinstance(want, list | tuple | np.ndarray):
         np.testing.assert_allclose(np.asarray(got, float), np.asarray(want, float), rtol=0,
                                    atol=1e-9, err_msg=where)
