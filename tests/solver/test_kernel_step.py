@@ -41,6 +41,15 @@ def library():
     return loaded.library
 
 
+@pytest.fixture
+def routed(library):
+    """The process's kernel set to this module's library for one test (whatever the
+    environment forces, as ``COUPLED_SPINE_KERNEL=numpy`` does), put back after."""
+    previous = kernel.reset(loader.Loaded(library, "compiled kernel (the test's)"))
+    yield library
+    kernel.reset(previous)
+
+
 def assert_same_step(library, case) -> bool:
     """The kernel's step is numpy's (uncapped), or feasible (capped); returns whether it was
     capped."""
@@ -156,7 +165,7 @@ def test_degenerate_steps_match_numpy(library, case):
     assert got.recovered == ref.recovered
 
 
-def test_the_hook_routes_exact_step_and_is_off_by_default(library):
+def test_the_hook_routes_exact_step_and_is_off_by_default(routed):
     assert active_set.compiled_step is None
     case = next(iter(degenerate_cases()))
     assert kernel.attach_step()
@@ -179,7 +188,7 @@ def test_a_seed_outside_the_rows_is_refused(library):
         compiled_exact_step(library, *args)
 
 
-def test_a_step_the_kernel_refuses_is_the_numpy_step(library, caplog):
+def test_a_step_the_kernel_refuses_is_the_numpy_step(routed, caplog):
     """Should the kernel refuse a step (no scratch memory, say), the hook answers with the
     numpy step and says so once: never an exception."""
     from solver.kernel import step as binding
