@@ -15,7 +15,9 @@ first order); the solver measures the same Hessian as its Gauss-Newton part (exa
 Jacobian it has) plus its residual part, from second differences of the errors alone at the
 points :func:`difference_points` gives, all of them evaluated in one batched pass
 (:func:`second_derivatives`); :func:`lowest_curvature` takes either Hessian's smallest
-eigenpair.  :func:`orient` gives the step along it a sign that does not depend on round-off.
+eigenpair.  :func:`orient` gives the step along it a sign that does not depend on round-off
+nor on the direction's error (:func:`direction_error`); where neither slope sign counts, the
+escape tries both sides.
 :func:`escape` takes that step where a solve would stop short of its goals: it measures the
 Hessian of the most important level not met (:func:`level_curvature`, or the differences of
 :func:`level_gradient` where many directions are free) within the dofs that move it
@@ -56,6 +58,26 @@ FD_STEP = 1e-5
 CURVATURE_STEP = 3e-5
 _RANK = 1e-10  # a pinned row's singular value below this (relatively) pins nothing
 _TIE = 1e-9  # a slope this small (relatively) gives no side: the fixed sign does
+#: The relative round-off of a measured Hessian (its norm's): the compiled kernel's and numpy's
+#: second differences of the same level differ by up to 4e-8 of it (the isolated spine's and
+#: the humanoid's head goals straight ahead).  Its lowest eigenvector is then only known to
+#: about this times its norm over the gap to the next eigenvalue (radians), and a slope along
+#: it to that times the gradient within the directions: 1e-4 to 1e-2 at those saddles, where
+#: the two paths' eigenvectors differ by up to 3.2e-5 rad and their slopes are noise
+#: (0.9e-7-1.4e-5 of the gradient, of either sign); the slopes of real escapes measured there
+#: are 6.9e-4-4.5e-3 of it, 8-47 times their band.
+HESSIAN_ROUND_OFF = 1e-6
+#: A slope along an escape direction below this times the gradient within the free directions
+#: gives no side: at saddles of symmetric poses (head goals on the spine's plane of symmetry)
+#: the two paths' slopes measured up to 2.7e-4 of it, of opposite signs; those of real
+#: escapes, 6.8e-3-7.5e-3.  Within the band the escape tries both sides.
+_SLOPE_NOISE = 1e-3
+#: Of two sides, the one whose step ends lower by more than this times the error's half
+#: square (the paths' errors agree to round-off); else the fixed side.
+_SAME_ERROR_DROP = 1e-6
+#: Components of an escape direction within this (relatively) of its largest count as equal
+#: for the fixed side (the two paths' directions differ by up to 3.2e-5 rad).
+_EQUAL_COMPONENTS = 1e-3
 #: A saddle point: a level's error curves down faster than this times its scale squared
 #: (:func:`solver.levels.level_scale`) along a direction free to move.
 _SADDLE = 1e-3
@@ -296,34 +318,80 @@ def most_negative_curvature(
     Returns:
         ``(eigenvalue, eigenvector)``: a float and ``(n_dofs,)``.
     """
+    return lowest_curvature(gradient_differences(gradient, q, at_q, directions, step),
+                            directions)
+
+
+def gradient_differences(
+    gradient: Callable[[np.ndarray], np.ndarray],
+    q: np.ndarray,
+    at_q: np.ndarray,
+    directions: np.ndarray,
+    step: float = FD_STEP,
+) -> np.ndarray:
+    """The Hessian within ``directions`` that :func:`most_negative_curvature` takes the
+    eigenpair of (not yet symmetrized; arguments as there): ``(m, m)``."""
     m = directions.shape[1]
     hessian = np.empty((m, m))
     for j in range(m):
         d = step * directions[:, j]
         hessian[:, j] = directions.T @ (gradient(q + d) - at_q) / step
-    return lowest_curvature(hessian, directions)
+    return hessian
 
 
-def orient(direction: np.ndarray, gradient: np.ndarray, size: float) -> np.ndarray:
-    """Unit ``direction`` or its opposite: the one downhill along ``gradient``; where the
-    slope is zero to round-off against ``size`` (what a gradient of this function measures:
-    a level's scale times its error), at an exact saddle of a symmetric pose, the one whose
-    largest component (the first of those within 1e-6 of the largest) is positive, so that
-    round-off does not choose the side.
+def direction_error(hessian: np.ndarray) -> float:
+    """How far (radians) round-off of :data:`HESSIAN_ROUND_OFF` may turn the lowest
+    eigenvector of ``hessian`` (symmetrized): that times its norm over the gap between its
+    two lowest eigenvalues (first-order perturbation), at most 1; 0 for a single direction.
+
+    Args:
+        hessian: ``(m, m)``.
+
+    Returns:
+        The angle, in ``[0, 1]``.
+    """
+    if len(hessian) < 2:
+        return 0.0
+    values = np.linalg.eigvalsh(0.5 * (hessian + hessian.T))
+    spread = HESSIAN_ROUND_OFF * float(np.max(np.abs(values)))
+    gap = float(values[1] - values[0])
+    return 1.0 if gap <= spread else spread / gap
+
+
+def slope_counts(slope: float, gradient: np.ndarray, size: float, error: float) -> bool:
+    """Whether ``slope`` (along a measured direction) says more than the direction's
+    accuracy: beyond round-off against ``size`` and beyond ``|gradient|`` times the larger
+    of ``error`` (:func:`direction_error`) and :data:`_SLOPE_NOISE` (arguments as in
+    :func:`orient`)."""
+    band = float(np.linalg.norm(gradient)) * max(error, _SLOPE_NOISE)
+    return abs(slope) > max(_TIE * size, band)
+
+
+def orient(direction: np.ndarray, gradient: np.ndarray, size: float,
+           error: float = 0.0) -> np.ndarray:
+    """Unit ``direction`` or its opposite: the one downhill along ``gradient``, where the
+    slope says more than the direction's accuracy: beyond ``error`` (how far the direction
+    may be turned, radians: :func:`direction_error`) times ``|gradient|`` (within the
+    directions it was taken from), and beyond round-off against ``size`` (what a gradient of
+    this function measures: a level's scale times its error).  A slope within that band
+    gives no side (at a saddle of a symmetric pose it is zero, but for the noise): the side
+    whose largest component (the first of those within :data:`_EQUAL_COMPONENTS` of the
+    largest) is positive, the same whatever the round-off.
 
     Args:
         direction: Unit vector ``(n_dofs,)``.
         gradient: The function's gradient ``(n_dofs,)``.
         size: The scale a slope is compared with.
+        error: The direction's error (radians).
 
     Returns:
         ``direction`` or ``-direction``.
     """
     slope = float(gradient @ direction)
-    if abs(slope) > _TIE * size:
+    if slope_counts(slope, gradient, size, error):
         return -direction if slope > 0.0 else direction
     size = np.abs(direction)
-    first = int(np.argmax(size >= (1.0 - 1e-6) * float(np.max(size))))
+    first = int(np.argmax(size >= (1.0 - _EQUAL_COMPONENTS) * float(np.max(size))))
     return -direction if direction[first] < 0.0 else direction
 
 
@@ -411,13 +479,12 @@ def escape(
     above = multipliers(levels, k, g, s.tasks)
     if batch_pays(sk, [task for task in s.tasks if task.priority == levels[k].priority]
                   + [s.tasks[i] for i in above], m):
-        curvature, direction = lowest_curvature(
-            level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, moves.forward,
-                            above), free
-        )
+        hessian = level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free,
+                                  moves.forward, above)
     else:  # so many directions that their gradients' differences cost less
         gradient = level_gradient(sk, s.tasks, s.dof_masks, levels[k].priority, above)
-        curvature, direction = most_negative_curvature(gradient, q, gradient(q), free)
+        hessian = gradient_differences(gradient, q, gradient(q), free)
+    curvature, direction = lowest_curvature(hessian, free)
     rot = ~sk.dof_is_linear
     scale = level_scale(levels[k].jacobian[:, rot])
     threshold = max(_SADDLE * scale * scale, _SADDLE_OF_ERROR * scale * float(np.linalg.norm(r)))
@@ -427,45 +494,60 @@ def escape(
         return None
     if memory is not None:
         memory.forget()
-    direction = orient(direction, g, scale * float(np.linalg.norm(r)))
-    slope = float(g @ direction)
-    length = step_box / float(np.max(np.abs(direction)))
-    towards = s.G @ direction
-    ahead = towards > 1e-12
-    if ahead.any():  # no further than the nearest inequality (limits included)
-        length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
+    # The slope along free directions alone: the direction's error lies within them.
+    # The slope along free directions alone: the direction's error lies within them.
+    within = free @ (free.T @ g)
+    size = scale * float(np.linalg.norm(r))
+    error = direction_error(hessian)
+    direction = orient(direction, within, size, error)
     f0 = 0.5 * float(r @ r)
     allowed = [max(errors[lv.priority], tolerance) for lv in levels[:k]]
 
     def holds(e) -> bool:  # the levels above end no worse
         return all(e[lv.priority] <= a for lv, a in zip(levels, allowed, strict=False))
 
-    for _ in range(_ESCAPE_TRIES):
-        q_new = moves.wrap(q + length * direction)
-        if moves.feasible(q_new):
-            evaluated = moves.evaluate(q_new)
-            if not holds(evaluated[1]):  # they move in its tangent space: put them back
-                q_new, evaluated = moves.correct(q_new, evaluated[0], k)
-            _, new_errors, new_residuals = evaluated
-            drop = slope * length + 0.5 * curvature * length * length
-            rn = new_residuals[k]
-            if (
-                0.5 * float(rn @ rn) <= f0 + 0.25 * drop
-                and holds(new_errors)
-                and moves.feasible(q_new)
-            ):
-                dq = q_new - q
-                return q_new, IterationRecord(
-                    errors=errors,
-                    step_norm=float(np.linalg.norm(dq)),
-                    clamping_passes=0,
-                    active=(),
-                    conflicting=(),
-                    seconds=time.perf_counter() - start,
-                    escape=True,
-                )
-        length *= 0.5
-    return None
+    def step_out(direction: np.ndarray) -> tuple[np.ndarray, float] | None:
+        slope = float(g @ direction)
+        length = step_box / float(np.max(np.abs(direction)))
+        towards = s.G @ direction
+        ahead = towards > 1e-12
+        if ahead.any():  # no further than the nearest inequality (limits included)
+            length = min(length, float(np.min((s.h - s.G @ q)[ahead] / towards[ahead])))
+        for _ in range(_ESCAPE_TRIES):
+            q_new = moves.wrap(q + length * direction)
+            if moves.feasible(q_new):
+                evaluated = moves.evaluate(q_new)
+                if not holds(evaluated[1]):  # they move in its tangent space: put them back
+                    q_new, evaluated = moves.correct(q_new, evaluated[0], k)
+                _, new_errors, new_residuals = evaluated
+                drop = slope * length + 0.5 * curvature * length * length
+                rn = new_residuals[k]
+                f = 0.5 * float(rn @ rn)
+                if f <= f0 + 0.25 * drop and holds(new_errors) and moves.feasible(q_new):
+                    return q_new, f
+            length *= 0.5
+        return None
+
+    found = step_out(direction)
+    if not slope_counts(float(within @ direction), within, size, error):
+        # No side from the slope: the two sides need not be mirror images (the direction
+        # mixes near-equal eigenvectors); the one whose step ends lower, or the fixed one.
+        other = step_out(-direction)
+        if other is not None and (found is None
+                                  or other[1] < found[1] - _SAME_ERROR_DROP * f0):
+            found = other
+    if found is None:
+        return None
+    q_new = found[0]
+    return q_new, IterationRecord(
+        errors=errors,
+        step_norm=float(np.linalg.norm(q_new - q)),
+        clamping_passes=0,
+        active=(),
+        conflicting=(),
+        seconds=time.perf_counter() - start,
+        escape=True,
+    )
 
 
 def batch_pays(skeleton: Skeleton, tasks: Sequence[Task], m: int) -> bool:

@@ -23,7 +23,7 @@ from conftest import random_q, random_skeleton, random_tasks, seeds
 from hypothesis import given
 from kernel_cases import Case, all_cases, expected, model_cases, scenario_cases
 
-from solver import active_set, kernel
+from solver import PositionTask, Solver, active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
@@ -477,3 +477,36 @@ def test_an_attached_skeleton_copies_and_pickles(library):
     finally:
         kernel.detach(sk)
         kernel.reset(previous)
+
+
+@pytest.mark.parametrize(("spine", "behind", "down"), [("coupled8", 0.04, 0.15),
+                                                       ("coupled24", 0.03, 0.12)])
+def test_both_paths_escape_a_symmetric_saddle_to_the_same_side(library, spine, behind, down):
+    """The isolated spine's head goal on its plane of symmetry, behind and below the head:
+    the solve stops on a saddle whose escape direction's slope is noise (the two paths'
+    slopes of opposite signs, 0.5e-6-0.7e-6 of the level's size, once sent them to opposite
+    sides, 0.2 rad apart); both paths end at the same pose, to round-off."""
+    model = build_model(spine, "spine")
+    sk = model.skeleton
+    joint, point = model.sites["head"]
+    head = sk.forward(sk.zero()).point(sk.index[joint], np.array(point))
+    goal = head + np.array([0.0, behind, -down])
+
+    def solved(setting: str):
+        task = PositionTask(name="head", effector=joint, point=np.array(point), goal=goal)
+        solver = Solver(sk, [task], model.equalities, model.inequalities, damping=0.1,
+                        lexicographic_newton=False, kernel=setting)
+        return solver, solver.solve(sk.zero(), max_iterations=30, tolerance=1e-4,
+                                    min_progress=0.01)
+
+    _, reference = solved("numpy")
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        compiled, result = solved("auto")
+        assert compiled.kernel_status == f"compiled kernel ({loader.platform_tag()})"
+    finally:
+        kernel.reset(previous)
+    assert any(r.escape for r in reference.iterations)
+    assert [r.escape for r in result.iterations] == [r.escape for r in reference.iterations]
+    assert worst(result.q, reference.q) <= 1e-6
+    assert abs(result.errors[0] - reference.errors[0]) <= 1e-9

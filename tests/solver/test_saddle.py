@@ -20,6 +20,7 @@ from solver.rotations import exp_map
 from solver.saddle import (
     FD_STEP,
     difference_points,
+    direction_error,
     free_directions,
     level_curvature,
     level_gradient,
@@ -199,6 +200,50 @@ def test_orient_goes_downhill_and_else_takes_the_fixed_side():
     # No slope (to round-off): the largest component positive, whatever the sign given.
     for sign in (1.0, -1.0):
         assert np.array_equal(orient(sign * v, np.array([1e-14, 0.0]), 1.0), -v)
+
+
+def test_a_slope_within_the_directions_error_takes_the_fixed_side():
+    """A gradient across ``v`` (a symmetric pose's: no slope along it) and ``v`` turned by
+    less than its error: the slope (3e-4 of the gradient) is noise, either sign gives the
+    fixed side; a slope beyond the band (1e-2 of it) goes downhill."""
+    v = np.array([0.6, -0.8, 0.0])
+    g = np.array([0.0, 0.0, 2.0])  # across v
+    for turn in (3e-4, -3e-4):  # within an error of 1e-3
+        w = v + np.array([0.0, 0.0, turn])
+        w /= np.linalg.norm(w)
+        assert np.array_equal(orient(w, g, 1.0, error=1e-3), -w)  # the -0.8 made positive
+        assert np.array_equal(orient(-w, g, 1.0, error=1e-3), -w)
+        # Nor does it count without a measured error (the paths' noise reaches 2.7e-4).
+        assert np.array_equal(orient(w, g, 1.0), -w)
+    tilted = v + np.array([0.0, 0.0, 0.01])  # a slope of 1e-2 of |g|: downhill
+    tilted /= np.linalg.norm(tilted)
+    assert float(g @ orient(tilted, g, 1.0, error=1e-3)) < 0.0
+    assert float(g @ orient(-tilted, g, 1.0, error=1e-3)) < 0.0
+    # Near-equal largest components (to well beyond round-off): the first decides.
+    u = np.array([-0.70710, 0.70711, 0.0])
+    assert orient(u, g, 1.0)[0] > 0.0 and orient(-u, g, 1.0)[0] > 0.0
+
+
+@pytest.mark.parametrize("gap", [1e-2, 1e-4])
+def test_the_direction_error_bounds_how_far_round_off_turns_the_eigenvector(gap):
+    """Truth: the lowest eigenvector of the Hessian perturbed by symmetric noise of the
+    round-off's size (relative to its norm) turns by no more than the estimate."""
+    rng = np.random.default_rng(3)
+    basis = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    hessian = basis @ np.diag([-0.05, -0.05 + gap, 0.3, 0.8, 1.2, 2.0]) @ basis.T
+    estimate = direction_error(hessian)
+    assert estimate == pytest.approx(saddle.HESSIAN_ROUND_OFF * 2.0 / gap)
+    lowest = np.linalg.eigh(hessian)[1][:, 0]
+    worst = 0.0
+    for _ in range(20):
+        noise = rng.normal(size=(6, 6))
+        noise = 0.5 * (noise + noise.T)
+        noise *= saddle.HESSIAN_ROUND_OFF * 2.0 / np.linalg.norm(noise, 2)
+        turned = np.linalg.eigh(hessian + noise)[1][:, 0]
+        worst = max(worst, float(np.arccos(min(1.0, abs(turned @ lowest)))))
+    assert 0.05 * estimate <= worst <= estimate
+    assert direction_error(np.array([[-1.0]])) == 0.0
+    assert direction_error(np.diag([-1.0, -1.0, 2.0])) == 1.0  # degenerate: no direction
 
 
 def _away(n: int = 2, goal=(-1.0, 0.0, 0.0), **options) -> Solver:
