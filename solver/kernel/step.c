@@ -1189,6 +1189,17 @@ typedef struct {
     double *left; /* m: the slack at y */
 } Answer;
 
+/* The answer of one try: its point, slack, working set and counts copied into out. */
+static void take_answer(Answer *out, int r, int m, const double *y, const double *left,
+                        const int *W, int nW, int changes, int hit) {
+    memcpy(out->y, y, sizeof(double) * r);
+    memcpy(out->left, left, sizeof(double) * m);
+    memcpy(out->W, W, sizeof(int) * nW);
+    out->nW = nW;
+    out->changes = changes;
+    out->hit = hit;
+}
+
 /* From y = 0 to the level's KKT point (_LevelQP.solve). */
 static void qp_solve(QP *qp, const double *slack, const int *seeds, int nseeds, int cap,
                      int use_predictor, Answer *out) {
@@ -1270,12 +1281,7 @@ static void qp_solve(QP *qp, const double *slack, const int *seeds, int nseeds, 
                          &changes[k]);
         overs[k] = excess(qp, ys[k], slack, moved);
         if (!hits[k] && overs[k] <= CROSSED) {
-            memcpy(out->y, ys[k], sizeof(double) * r);
-            memcpy(out->left, lefts[k], sizeof(double) * m);
-            memcpy(out->W, Ws[k], sizeof(int) * nWs[k]);
-            out->nW = nWs[k];
-            out->changes = changes[k];
-            out->hit = hits[k];
+            take_answer(out, r, m, ys[k], lefts[k], Ws[k], nWs[k], changes[k], hits[k]);
             release(ar, mk);
             return;
         }
@@ -1290,12 +1296,7 @@ static void qp_solve(QP *qp, const double *slack, const int *seeds, int nseeds, 
     int k = 0;
     for (int j = 1; j < 4; ++j)
         if (overs[j] < overs[k]) k = j;
-    memcpy(out->y, ys[k], sizeof(double) * r);
-    memcpy(out->left, lefts[k], sizeof(double) * m);
-    memcpy(out->W, Ws[k], sizeof(int) * nWs[k]);
-    out->nW = nWs[k];
-    out->changes = changes[k];
-    out->hit = hits[k];
+    take_answer(out, r, m, ys[k], lefts[k], Ws[k], nWs[k], changes[k], hits[k]);
     if (overs[k] > CROSSED) { /* still past a row: cut back to it (from y = 0, feasible) */
         ab_times(qp, out->y, moved);
         double t = 1.0;

@@ -12,7 +12,6 @@ self-check each give the numpy path with its reason, never an exception.
 from __future__ import annotations
 
 import logging
-import os
 import re
 from pathlib import Path
 
@@ -35,15 +34,9 @@ KERNEL_DIR = Path(loader.__file__).parent
 
 
 @pytest.fixture(scope="module")
-def library():
-    """The kernel built for this platform, loaded and self-checked (whatever the
-    environment forces)."""
-    loaded = loader.load(environ={})
-    if not loaded.compiled:
-        if os.environ.get("COUPLED_SPINE_REQUIRE_KERNEL") == "1":
-            pytest.fail(f"the compiled kernel is required: {loaded.description}")
-        pytest.skip(loaded.description)
-    return loaded.library
+def library(compiled_kernel):
+    """The kernel's library (conftest's ``compiled_kernel``: skipped where it cannot load)."""
+    return compiled_kernel.library
 
 
 def worst(a: np.ndarray, b: np.ndarray) -> float:

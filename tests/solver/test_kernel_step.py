@@ -14,8 +14,6 @@ at round-off (1e-18 against 1e-20): there the kernel's answer is only checked fe
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 from conftest import seeds
@@ -32,13 +30,9 @@ TOLERANCE = 1e-10
 
 
 @pytest.fixture(scope="module")
-def library():
-    loaded = loader.load(environ={})
-    if not loaded.compiled:
-        if os.environ.get("COUPLED_SPINE_REQUIRE_KERNEL") == "1":
-            pytest.fail(f"the compiled kernel is required: {loaded.description}")
-        pytest.skip(loaded.description)
-    return loaded.library
+def library(compiled_kernel):
+    """The kernel's library (conftest's ``compiled_kernel``: skipped where it cannot load)."""
+    return compiled_kernel.library
 
 
 @pytest.fixture
