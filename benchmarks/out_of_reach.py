@@ -117,13 +117,14 @@ def lowered_by_slsqp(
 
 
 def gaps(solver: Solver, model: Model, q: np.ndarray, errors: dict[int, float]) -> dict:
-    """Per level not met at ``q`` (below the most important one out of reach), SLSQP's gap.
+    """Per level, SLSQP's gap at ``q`` (0 for a level met).
 
     Returns:
-        ``{"gap_<priority>": relative gap or None if SLSQP ended infeasible, ...}``.
+        ``{"gap_<priority>": relative gap or None if SLSQP ended infeasible, ...}``, most
+        important first.
     """
     out = {}
-    for p in (MIDDLE, LOW):
+    for p in (HIGHEST, HIGH, MIDDLE, LOW):
         if errors[p] <= TOLERANCE:
             out[f"gap_{p}"] = 0.0
             continue

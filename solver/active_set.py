@@ -664,6 +664,43 @@ def damped_qp(
     return _LevelQP(zu, hinv, AB, P), Vr, rank
 
 
+def newton_qp(
+    M: np.ndarray,
+    residual: np.ndarray,
+    curvature: np.ndarray,
+    z: np.ndarray,
+    lam: float,
+    floor: float,
+    rank_tol: float,
+    AB: np.ndarray,
+    P: np.ndarray | None,
+) -> tuple[_LevelQP, np.ndarray, int]:
+    """The QP of a level's Newton step: ``min 1/2 |M y - residual|^2 + 1/2 (z + y)^T S
+    (z + y) + lam^2 / 2 |y|^2`` within ``P`` (``S``: the level's residual curvature in the
+    reduced coordinates, ``z`` the levels above's step so far), its Hessian's eigenvalues
+    raised to ``max(lam, floor)^2`` at least where it is not that positive (a modified
+    Newton step: the box rows are its trust region); the null space of ``P`` regularised by
+    ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task rows', to pin) and
+    its rank, as :func:`damped_qp`."""
+    r = M.shape[1]
+    Pm = np.eye(r) if P is None else P
+    S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
+    H = M.T @ M + S + lam * lam * Pm
+    least = max(lam, floor) ** 2
+    w, V = np.linalg.eigh(0.5 * (H + H.T) + floor * floor * (np.eye(r) - Pm))
+    w = np.maximum(w, least)
+
+    def hinv(X: np.ndarray) -> np.ndarray:
+        if X.ndim == 1:
+            return V @ ((V.T @ X) / w)
+        return V @ ((V.T @ X) / w[:, None])
+
+    zu = hinv(M.T @ residual - S @ z)
+    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    rank = int(np.count_nonzero(sv > rank_tol))
+    return _LevelQP(zu, hinv, AB, None if P is None else P), Vt[:rank], rank
+
+
 def exact_step(
     levels: list[Level],
     basis: np.ndarray,
@@ -737,16 +774,8 @@ def exact_step(
         if level.curvature is None:
             qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         else:
-            # The residual's curvature shapes the step (rows with target -C dq so far) but
-            # only the task rows are pinned.
-            Cz = level.curvature @ basis
-            Mc = Cz if P is None else Cz @ P
-            qp, _, _ = damped_qp(np.vstack([M, Mc]), np.concatenate([target - Jz @ z, -Cz @ z]),
-                                 lam, floor, rank_tol, bands[k], AB,
-                                 np.eye(r) if P is None else P)
-            _, sv, Vt = np.linalg.svd(M, full_matrices=False)
-            rank = int(np.count_nonzero(sv > rank_tol))
-            Vr = Vt[:rank]
+            qp, Vr, rank = newton_qp(M, target - Jz @ z, basis.T @ level.curvature @ basis, z,
+                                     lam, floor, rank_tol, AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y

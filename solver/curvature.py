@@ -52,16 +52,14 @@ def curvature_rows(
         The rows, or ``None`` if no direction is free or the curvature is nowhere positive.
     """
     s, sk = problem, skeleton
-    free = level_directions(q, levels, k, sk, problem, limits)
+    free = level_directions(q, levels, k, sk, problem, limits, above=True)
     if not free.shape[1]:
         return None
     r = residuals[k]
     above = multipliers(levels, k, -(levels[k].jacobian.T @ r), s.tasks)
     hessian = level_curvature(sk, s.tasks, s.dof_masks, q, levels[k], r, free, forward, above)
     JD = levels[k].jacobian @ free
-    w, V = np.linalg.eigh(0.5 * (hessian + hessian.T) - JD.T @ JD)
-    top = float(np.max(np.abs(w), initial=0.0))
-    keep = w > _RELATIVE * top if top > 0.0 else np.zeros(len(w), dtype=bool)
-    if not keep.any():
+    residual = 0.5 * (hessian + hessian.T) - JD.T @ JD
+    if not np.any(residual):
         return None
-    return np.sqrt(w[keep])[:, None] * (free @ V[:, keep]).T
+    return free @ residual @ free.T

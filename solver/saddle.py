@@ -396,12 +396,15 @@ def orient(direction: np.ndarray, gradient: np.ndarray, size: float,
 
 
 def level_directions(q: np.ndarray, levels: Sequence[Level], k: int, skeleton: Skeleton,
-                     problem: Problem, limits: bool) -> np.ndarray:
+                     problem: Problem, limits: bool, above: bool = False) -> np.ndarray:
     """Orthonormal directions ``(n_dofs, m)`` in which level ``k`` may move ``q`` to second
-    order: the dofs it recruits, not at a limit (if ``limits``), within the equalities and
-    the user rows at their bounds, and keeping the levels above (to first order)."""
+    order: the dofs it recruits (with ``above``, or a level above it does: what makes up
+    for its motion there), not at a limit (if ``limits``), within the equalities and the
+    user rows at their bounds, and keeping the levels above (to first order)."""
     s, sk = problem, skeleton
     held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
+    for level in levels[:k] if above else ():
+        held &= ~reach(sk, s.tasks, s.dof_masks, level.priority)
     if limits:
         held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
     # Within the equalities, the held dofs and the user rows at their bounds: in the

@@ -860,8 +860,8 @@ class Solver:
                 k = len(stepped) - 1
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
-                bent = stepped[k].curvature @ dq
-                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(bent @ bent))
+                bent = float(dq @ stepped[k].curvature @ dq)
+                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - bent)
                 if gain <= OPTIMAL * float(r_k @ r_k):
                     optimal = True  # its Newton model sees nothing more to gain: settled
                     continue
