@@ -27,6 +27,13 @@ _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's
 _CORRECTION_CAP = 10
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 
+def length(x: np.ndarray) -> float:
+    """``np.linalg.norm`` of the vector ``x``, the same number (its square root of
+    ``x.dot(x)``) without its checks: an iteration takes several."""
+    x = x.ravel(order="K")
+    return math.sqrt(float(x.dot(x)))
+
+
 #: ``(q, levels, m[, origin]) -> (q_c, evaluated)``: the first ``m`` levels put back on their
 #: goals from ``q`` (with ``origin``, within the step bound around where the iteration began).
 SecondOrder = Callable[..., tuple[np.ndarray, Evaluated]]
@@ -147,7 +154,7 @@ def judging_levels(
     """
     chosen, fallback = [], None
     for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-        norm = float(np.linalg.norm(r))
+        norm = length(r)
         if errors[level.priority] <= tolerance or norm <= 0.0:
             continue
         slope = float(r @ (level.jacobian @ dq)) / norm
@@ -259,7 +266,7 @@ def search(
         return (*found, False, own)
     along = dq
     base = partial[k] if partial is not None else None
-    if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
+    if base is not None and length(dq - base) > 1e-12:
         # Shorten the levels below k: base + t (dq - base); the first-order decrease of
         # level k is the same for every t (they are pinned not to change it).
         at_base, phi_b = attempt(base, 1.0)

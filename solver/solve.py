@@ -24,6 +24,7 @@ steps out of it (:mod:`solver.saddle`); where they are out of reach it settles
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -54,7 +55,7 @@ from .levels import (
     task_rows,
 )
 from .limbs import pulled_dofs, release, straight_hinges
-from .line_search import Corrections, TrustRegion, correct, judging_levels, search
+from .line_search import Corrections, TrustRegion, correct, judging_levels, length, search
 from .recruiting import check_recruiting, recruited_joints, unrecruited_dofs
 from .results import IterationRecord, SolveResult
 from .rotations import reparametrize
@@ -264,7 +265,9 @@ class Solver:
         self.rank_tol = rank_tol
         self.check_rules = check_rules
         self.max_clamping_passes = max_clamping_passes
-        self._last_kinematics: tuple[bytes, Kinematics] | None = None
+        # (q's bytes, its kinematics) or, after a trial on the kernel, (q's bytes, None, the
+        # kernel, its buffer, the buffer's address).
+        self._last_kinematics: tuple | None = None
         # The last position tasks' points and Jacobians, by kinematics and task points (a
         # warm-started solve begins where the last one ended: only the goals moved).
         self._last_points: tuple | None = None
@@ -272,6 +275,7 @@ class Solver:
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
         self._packed_levels = _Transient()  # (set-up, kernel, its tasks packed)
         self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
+        self._bound_lists: tuple | None = None  # (set-up, its limits and linear dofs as lists)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError(f"damping must be finite values >= 0, got {damping!r}")
@@ -523,23 +527,34 @@ class Solver:
         s = self._setup
         compiled = self.skeleton._compiled  # the compiled kernel, if attached: one call
         if compiled is not None:
-            packed = self._packed_levels.value
-            if packed is None or packed[0] is not s or packed[1] is not compiled:
-                packed = self._packed_levels.value = (
-                    s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
-            if packed[2] is not None:
-                return compiled.levels(kin, packed[2])
+            packed = self._packed(compiled)
+            if packed is not None:
+                return compiled.levels(kin, packed)
         rows = task_rows(kin, s.tasks, s.position_tasks, s.position_joints,
                          self._position_jacobians)
         return stack_levels(s.tasks, s.dof_masks, s.priorities, rows, self.skeleton.n_dofs)
+
+    def _packed(self, compiled):
+        """The set-up's tasks packed for the compiled kernel ``compiled`` (made once per
+        set-up), or ``None`` if one is of a kind it does not know."""
+        s = self._setup
+        packed = self._packed_levels.value
+        if packed is None or packed[0] is not s or packed[1] is not compiled:
+            packed = self._packed_levels.value = (
+                s, compiled, compiled.pack_levels(s.tasks, s.dof_masks, s.priorities))
+        return packed[2]
 
     def _forward(self, q: np.ndarray) -> Kinematics:
         """Forward kinematics, reusing the last result for the same ``q`` (a warm-started solve
         begins where the previous one ended)."""
         key = q.tobytes()
-        if self._last_kinematics is None or self._last_kinematics[0] != key:
-            self._last_kinematics = (key, self.skeleton.forward(q))
-        return self._last_kinematics[1]
+        last = self._last_kinematics
+        if last is None or last[0] != key:
+            last = self._last_kinematics = (key, self.skeleton.forward(q))
+        elif last[1] is None:  # the kernel's buffer of a trial (:meth:`_trial`), made up
+            compiled, block, at = last[2:]
+            last = self._last_kinematics = (key, compiled.kinematics(block, at))
+        return last[1]
 
     def _moves(self) -> Moves:
         """The solver's own operations, for the escape from a saddle point."""
@@ -625,22 +640,31 @@ class Solver:
         return kept[1]
 
     def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
-        """:meth:`_hard_name` of each of ``rows``, in order (the box rows' sides at once)."""
-        s, sk = self._setup, self.skeleton
+        """:meth:`_hard_name` of each of ``rows``, in order (the same tests, on Python floats:
+        a step has a few dozen active rows)."""
         if not rows:
             return ()
-        user, n = len(s.U), sk.n_dofs
-        index = np.asarray(rows) - user
-        boxed = index[index >= 0]
-        k, side = boxed % n, boxed // n
-        limit = np.where(side == 0, s.upper[k] - q[k], q[k] - s.lower[k])
-        box = (np.full(len(k), np.inf) if self._trust.box is None
-               else np.where(sk.dof_is_linear[k], np.inf, self._trust.box))
-        at_limit = (limit <= box) if self._limits else np.zeros(len(k), dtype=bool)
-        names = self._box_names
-        box_names = iter([names[2][d] if not hit else names[sd][d] for d, sd, hit in
-                          zip(k.tolist(), side.tolist(), at_limit.tolist(), strict=True)])
-        return tuple(s.u_names[i] if i < user else next(box_names) for i in rows)
+        s = self._setup
+        kept = self._bound_lists
+        if kept is None or kept[0] is not s:
+            kept = self._bound_lists = (s, s.upper.tolist(), s.lower.tolist(),
+                                        self.skeleton.dof_is_linear.tolist())
+        _, upper, lower, linear = kept
+        user, n, names, box = len(s.U), self.skeleton.n_dofs, self._box_names, self._trust.box
+        at = q.tolist() if self._limits else None
+        out = []
+        for i in rows:
+            if i < user:
+                out.append(s.u_names[i])
+                continue
+            side, k = divmod(i - user, n)
+            if at is not None:
+                limit = upper[k] - at[k] if side == 0 else at[k] - lower[k]
+                if limit <= (math.inf if box is None or linear[k] else box):
+                    out.append(names[side][k])
+                    continue
+            out.append(names[2][k])
+        return tuple(out)
 
     def _hard_name(self, i: int, q: np.ndarray) -> str:
         """The name of hard row ``i``: the user inequality, or the dof's limit (``max`` /
@@ -702,7 +726,7 @@ class Solver:
         dq = result.dq
         record = IterationRecord(
             errors=errors,
-            step_norm=float(np.linalg.norm(dq)),
+            step_norm=length(dq),
             clamping_passes=passes,
             active=active,
             conflicting=(*s.conflicts, *result.conflicting, *unfixed),
@@ -719,7 +743,7 @@ class Solver:
         over = s.G @ q - s.h
         return [
             (s.g_names[i], s.G[i], s.h[i])
-            for i in np.flatnonzero(over > _VIOLATION)
+            for i in (over > _VIOLATION).nonzero()[0].tolist()
             if s.g_names[i] not in taken
         ]
 
@@ -890,7 +914,7 @@ class Solver:
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
-            norm = float(np.linalg.norm(q_new - q if corrected else taken))
+            norm = length(q_new - q if corrected else taken)
             if abs(norm - record.step_norm) > 1e-12 * record.step_norm:
                 record = replace(
                     record,
@@ -956,9 +980,17 @@ class Solver:
         return self._trial(q_new + step.dq)
 
     def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
-        """``q`` reparametrized (in place) and its evaluation."""
+        """``q`` reparametrized (in place) and its evaluation (on the compiled kernel: its
+        forward kinematics and levels together, the kinematics made up only if asked for,
+        the goals as the solve's first evaluation wrote them)."""
         q = self._wrap(q)
-        return q, self._levels(self._forward(q))
+        compiled = self.skeleton._compiled
+        packed = self._packed(compiled) if compiled is not None else None
+        if packed is None:
+            return q, self._levels(self._forward(q))
+        evaluated, block, at = compiled.evaluate(q, packed)
+        self._last_kinematics = (q.tobytes(), None, compiled, block, at)
+        return q, evaluated
 
     def _feasible(self, q: np.ndarray) -> bool:
         """Whether ``q`` meets the equalities and inequalities (the last answer reused for
@@ -966,7 +998,7 @@ class Solver:
         s = self._setup
 
         def feasible() -> bool:
-            return not (len(s.E) and np.max(np.abs(s.E @ q - s.e_rhs)) > 1e-9) and not (
+            return not (len(s.E) and np.abs(s.E @ q - s.e_rhs).max() > 1e-9) and not (
                 self._violated(q))
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)

@@ -119,14 +119,19 @@ class CompiledSkeleton:
         q = np.ascontiguousarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
-        buffer, at = self._forward_at(q)
+        return self.kinematics(*self._forward_at(q))
+
+    def kinematics(self, buffer: np.ndarray, at: int) -> Kinematics:
+        """The :class:`~solver.skeleton.Kinematics` of a kinematics buffer (``buffer``, at
+        address ``at``: the kernel's buffer followed by its ``q``, as :meth:`_forward_at` and
+        :meth:`evaluate` leave it), its arrays views of it."""
         sk = self.skeleton
         nj, nd = len(sk.joints), sk.n_dofs
         s = self._slices
         rotations = buffer[s[0]:s[1]].reshape(nj, 3, 3)
         positions = buffer[s[1]:s[2]].reshape(nj, 3)
         axes = buffer[s[2]:s[3]].reshape(nd, 3)
-        kin = Kinematics(sk, buffer[self._size:], rotations, positions, axes,
+        kin = Kinematics(sk, buffer[self._size:self._size + nd], rotations, positions, axes,
                          positions[sk.dof_joint])
         kin._cache["kernel"] = buffer
         kin._addresses["kernel"] = at
@@ -243,6 +248,30 @@ class CompiledSkeleton:
         priority, each level's weighted unclamped error."""
         return _levels_of(self, kin, packed)
 
+    def evaluate(self, q: np.ndarray, packed: PackedLevels) -> tuple[Evaluated, np.ndarray, int]:
+        """:meth:`levels` at configuration ``q`` (finite, ``(dofs,)`` float64: the solver's
+        own) with its forward kinematics, in one block of memory and without making the
+        :class:`~solver.skeleton.Kinematics` (:meth:`kinematics` of the block makes it when
+        asked for); the goals as :meth:`PackedLevels.refresh` last wrote them.
+
+        Returns:
+            The levels, norms and residuals, the block and its address.
+        """
+        size, nd = self._size, self.skeleton.n_dofs
+        at_q = size + nd
+        cut = packed.cut
+        block = np.empty(at_q + cut[-1] + 1)
+        at = block.ctypes.data
+        block[size:at_q] = q
+        library = self.library
+        code = library.cs_forward(*self._model, at + 8 * size, at)
+        if code == OK:
+            code = library.cs_levels(*self._model, at, *packed.call, at + 8 * at_q,
+                                     at + 8 * (at_q + cut[1]), at + 8 * (at_q + cut[2]),
+                                     at + 8 * (at_q + cut[3]), at + 8 * (at_q + cut[4]))
+        _checked(code, "levels")
+        return _unpacked(block[at_q:], packed), block, at
+
     def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
                   ) -> tuple[np.ndarray, np.ndarray]:
         err = np.empty(rows)
@@ -266,7 +295,7 @@ class PackedLevels:
         self.ints, self.doubles, self.rows = compiled.pack_tasks(self.tasks)
         self.level_tasks = np.ascontiguousarray(
             [sum(1 for t in tasks if t.priority == p) for p in priorities], dtype=np.int32)
-        nd = compiled.skeleton.n_dofs
+        nd = self.n_dofs = compiled.skeleton.n_dofs
         self.stacking = np.zeros((len(order), STACKING))
         self.masks = np.zeros((max(len(order), 1), nd))
         for row, i in enumerate(order):
@@ -291,6 +320,12 @@ class PackedLevels:
                     rows * (nd + 2) + 2 * nl]  # the outputs' places in one block
         self.at = tuple(a.ctypes.data for a in (self.ints, self.doubles, self.stacking,
                                                 self.masks, self.level_tasks))
+        ints, doubles, stacking, masks, level_tasks = self.at
+        # cs_levels' arguments between the kinematics and the outputs.
+        self.call = (len(self.tasks), ints, doubles, stacking, masks, nl, level_tasks, rows)
+        # Each level's rows, its priority, and its scale's place after the norms.
+        self.levels = [(start, stop, p, nl + k) for k, ((start, stop), p) in
+                       enumerate(zip(self.bounds, self.priorities, strict=True))]
 
     def refresh(self) -> None:
         """The tasks' goals (and position tasks' points) written again."""
@@ -305,26 +340,28 @@ class PackedLevels:
 
 def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels) -> Evaluated:
     packed.refresh()
-    rows, nd, nl = packed.rows, compiled.skeleton.n_dofs, len(packed.priorities)
     # One block for every output (one address to ask for): rows, residuals, targets, norms,
     # scales.
     cut = packed.cut
     block = np.empty(cut[-1] + 1)
     at = block.ctypes.data
-    jac = block[:cut[1]].reshape(rows, nd)
-    residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
-    norms, scales = block[cut[3]:cut[4]], block[cut[4]:cut[5]]
-    ints, doubles, stacking, masks, level_tasks = packed.at
     _checked(compiled.library.cs_levels(
-        *compiled._model, compiled._buffer_at(kin), len(packed.tasks), ints, doubles,
-        stacking, masks, nl, level_tasks, rows, at, at + 8 * cut[1], at + 8 * cut[2],
-        at + 8 * cut[3], at + 8 * cut[4]), "levels")
+        *compiled._model, compiled._buffer_at(kin), *packed.call, at, at + 8 * cut[1],
+        at + 8 * cut[2], at + 8 * cut[3], at + 8 * cut[4]), "levels")
+    return _unpacked(block, packed)
+
+
+def _unpacked(block: np.ndarray, packed: PackedLevels) -> Evaluated:
+    """The levels, norms and residuals of ``cs_levels``' outputs in ``block``."""
+    cut = packed.cut
+    jac = block[:cut[1]].reshape(packed.rows, packed.n_dofs)
+    residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
+    values = block[cut[3]:cut[5]].tolist()  # the norms, then the scales
     levels, residuals = [], []
-    for (start, stop), p, scale in zip(packed.bounds, packed.priorities, scales.tolist(),
-                                      strict=True):
-        levels.append(Level(p, jac[start:stop], target[start:stop], scale))
+    for start, stop, p, scale in packed.levels:
+        levels.append(Level(p, jac[start:stop], target[start:stop], values[scale]))
         residuals.append(residual[start:stop])
-    return levels, dict(zip(packed.priorities, norms.tolist(), strict=False)), residuals
+    return levels, dict(zip(packed.priorities, values, strict=False)), residuals
 
 
 def _packed_again(skeleton: Skeleton) -> CompiledSkeleton:

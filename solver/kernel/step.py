@@ -126,11 +126,9 @@ def compiled_exact_step(
     total = sum(sizes)
     buf = _buffers(nl, n, r, m, total)
     at = buf.at
-    stop = 0
-    for k, level in enumerate(levels):
-        start, stop = stop, stop + sizes[k]
-        buf.jac[start:stop] = level.jacobian
-        buf.target[start:stop] = level.target
+    if total:
+        np.concatenate([level.jacobian for level in levels], out=buf.jac)
+        np.concatenate([level.target for level in levels], out=buf.target)
     buf.counts[:nl] = sizes
     buf.dq0[:] = dq0
     buf.damping[:nl] = damping
@@ -161,13 +159,13 @@ def compiled_exact_step(
     )
     if code:
         raise StepError(f"exact step: the compiled kernel returned {code}")
+    changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()
     counts = buf.working_counts[:nl].tolist()
-    flat = buf.working[:sum(counts)].tolist()
+    flat = tuple(buf.working[:sum(counts)].tolist())
     sets, stop = [], 0
     for count in counts:
-        sets.append(tuple(flat[stop:stop + count]))
-        stop += count
-    changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()
+        start, stop = stop, stop + count
+        sets.append(flat[start:stop])
     partial = buf.partial[:nl].copy()
     return ExactStep(
         buf.dq.copy(),
