@@ -305,8 +305,9 @@ def model_held(
         if errors[level.priority] <= tolerance:
             out.append(None)
             continue
-        predicted = r - level.jacobian @ step
-        gain = float(r @ r) - float(predicted @ predicted)
-        actual = float(r @ r) - float(r_new @ r_new)
-        out.append(gain > 1e-12 * float(r @ r) and actual >= MODEL_HELD * gain)
+        predicted = r - level.jacobian.dot(step)
+        square = float(r.dot(r))
+        gain = square - float(predicted.dot(predicted))
+        actual = square - float(r_new.dot(r_new))
+        out.append(gain > 1e-12 * square and actual >= MODEL_HELD * gain)
     return out

@@ -157,7 +157,7 @@ def judging_levels(
         norm = length(r)
         if errors[level.priority] <= tolerance or norm <= 0.0:
             continue
-        slope = float(r @ (level.jacobian @ dq)) / norm
+        slope = float(r.dot(level.jacobian.dot(dq))) / norm
         if slope > _DECIDES * norm and slope > 1e-14:
             chosen.append((k, slope))
         elif fallback is None and slope > 1e-14:
@@ -219,7 +219,7 @@ def search(
         return dq, first, False, whole_step
 
     def norms(levels_residuals) -> list[float]:
-        return [math.sqrt(float(r @ r)) for r in levels_residuals]
+        return [math.sqrt(float(r.dot(r))) for r in levels_residuals]
 
     start = norms(residuals)
     allowed = [max(e, tolerance) for e in start]
@@ -302,11 +302,11 @@ def _corrected(q, base, k, allowed, tolerance, trial, second_order, kept):
     """The first judge's own step ``base`` once the met levels above it that it pushed off
     are put back (a second-order correction), as ``(step, result)`` if kept, else ``None``."""
     result = trial(base)
-    errors = [math.sqrt(float(r @ r)) for r in result[1][2]]
+    errors = [math.sqrt(float(r.dot(r))) for r in result[1][2]]
     if not any(e > a for e, a in zip(errors[:k], allowed, strict=False)):
         return None  # (not pushed off: it failed on its own)
     corrected = second_order(result[0], result[1][0], k, q)
-    if kept([math.sqrt(float(r @ r)) for r in corrected[1][2]], 1.0):
+    if kept([math.sqrt(float(r.dot(r))) for r in corrected[1][2]], 1.0):
         return corrected[0] - q, corrected
     return None
 

@@ -602,7 +602,9 @@ class Solver:
     def _pull_back(self, q: np.ndarray) -> np.ndarray:
         """The minimum-norm step from ``q`` back onto the equalities ``E q = e``."""
         s = self._setup
-        return s.E_pinv @ (s.e_rhs - s.E @ q) if len(s.E) else np.zeros(self.skeleton.n_dofs)
+        if not len(s.E):
+            return np.zeros(self.skeleton.n_dofs)
+        return s.E_pinv.dot(s.e_rhs - s.E.dot(q))
 
     def _hard_bounds(self, q: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
         """The bounds ``b`` of the exact step's hard rows ``A dq <= b`` at ``q``: the user
@@ -625,7 +627,7 @@ class Solver:
             np.minimum(s.upper - q, upper, out=upper)
             np.minimum(q - s.lower, minus_lower, out=minus_lower)
         if u:
-            out[:u] = (s.u_rhs - s.U @ q) / s.user_norms
+            out[:u] = (s.u_rhs - s.U.dot(q)) / s.user_norms
         return out
 
     def _box_vector(self) -> np.ndarray:
@@ -740,7 +742,7 @@ class Solver:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
         s = self._setup
-        over = s.G @ q - s.h
+        over = s.G.dot(q) - s.h
         return [
             (s.g_names[i], s.G[i], s.h[i])
             for i in (over > _VIOLATION).nonzero()[0].tolist()
@@ -998,7 +1000,7 @@ class Solver:
         s = self._setup
 
         def feasible() -> bool:
-            return not (len(s.E) and np.abs(s.E @ q - s.e_rhs).max() > 1e-9) and not (
+            return not (len(s.E) and np.abs(s.E.dot(q) - s.e_rhs).max() > 1e-9) and not (
                 self._violated(q))
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
