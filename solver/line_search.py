@@ -64,7 +64,7 @@ class TrustRegion:
         """
         if self.box is None:
             return
-        kept = float(np.max(np.abs(taken[rotational]), initial=0.0))
+        kept = float(np.abs(taken[rotational]).max(initial=0.0))
         if whole:
             self.box = max(kept, 0.5 * self.box, _MIN_BOX * self.step_box)
         elif kept >= 0.5 * self.box:

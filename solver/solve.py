@@ -615,7 +615,10 @@ class Solver:
         box = self._box_vector()
         out = np.empty(u + 2 * n)
         upper, minus_lower = out[u:u + n], out[u + n:]
-        if origin is None:  # (box >= 0: its own upper side, and -box its lower)
+        if origin is None and self._limits:  # (box >= 0: its own upper side, -box its lower)
+            np.minimum(s.upper - q, box, out=upper)
+            np.minimum(q - s.lower, box, out=minus_lower)
+        elif origin is None:
             upper[:] = box
             minus_lower[:] = box
         else:
@@ -623,9 +626,9 @@ class Solver:
             # (Never an empty box: a correction may always stay where it is.)
             np.maximum(box - moved, 0.0, out=upper)
             np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
-        if self._limits:
-            np.minimum(s.upper - q, upper, out=upper)
-            np.minimum(q - s.lower, minus_lower, out=minus_lower)
+            if self._limits:
+                np.minimum(s.upper - q, upper, out=upper)
+                np.minimum(q - s.lower, minus_lower, out=minus_lower)
         if u:
             out[:u] = (s.u_rhs - s.U.dot(q)) / s.user_norms
         return out
