@@ -678,17 +678,20 @@ class Skeleton:
         the order of the names returned), straight from the rotation vectors.
 
         Args:
-            q: Configuration ``(n_dofs,)``.
+            q: Configuration ``(n_dofs,)``, or several ``(..., n_dofs)`` (a bake's frames).
 
         Returns:
-            ``(names, quaternions)``: the bone names and ``(bones, 4)`` unit quaternions.
+            ``(names, quaternions)``: the bone names and ``(..., bones, 4)`` unit quaternions.
         """
         names, slots = self._bone_slots()
-        rotvecs = (self._to_rotvec @ np.asarray(q, dtype=float)).reshape(len(self.joints), 3)
+        q = np.asarray(q, dtype=float)
+        flat = self._to_rotvec @ q if q.ndim == 1 else q @ self._to_rotvec.T
+        rotvecs = flat.reshape(*q.shape[:-1], len(self.joints), 3)
         joints = rotvec_to_quaternion(rotvecs)
-        out = joints[slots[0][1]]
+        out = joints[..., slots[0][1], :]
         for rows, js, rests in slots[1:]:  # later joints of a bone: its rest, then its motion
-            out[rows] = quaternion_multiply(quaternion_multiply(out[rows], rests), joints[js])
+            out[..., rows, :] = quaternion_multiply(quaternion_multiply(out[..., rows, :], rests),
+                                                    joints[..., js, :])
         return names, out
 
     def _bone_slots(self):

@@ -345,6 +345,23 @@ def test_bone_quaternions_are_the_bone_rotations(seed, regime):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+def test_bone_quaternions_of_many_configurations_are_each_ones(seed):
+    """A batch of configurations (a bake's frames, ``(frames, n_dofs)`` or more axes) gives,
+    row by row, the rotations each configuration's joint matrices compose to."""
+    rng = np.random.default_rng(seed + 800)
+    sk = random_skeleton(rng, 8, free_root=bool(seed % 2))
+    qs = np.stack([random_q(rng, sk) * 1.5 for _ in range(6)]).reshape(2, 3, -1)
+    names, quats = sk.bone_quaternions(qs)
+    assert quats.shape == (2, 3, len(names), 4)
+    for i in range(2):
+        for j in range(3):
+            rotations = sk.bone_rotations(qs[i, j])
+            for b, name in enumerate(names):
+                np.testing.assert_allclose(quaternion_to_matrix(quats[i, j, b]),
+                                           rotations[name], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_bone_round_trip_outside_the_principal_range(seed):
     """Angles beyond pi come back as an equivalent configuration: same pose."""
     rng = np.random.default_rng(seed + 600)
