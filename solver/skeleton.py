@@ -778,10 +778,10 @@ class Skeleton:
         """Local translation of every bone that has translational dofs (floating roots).
 
         Args:
-            q: Configuration ``(n_dofs,)``.
+            q: Configuration ``(n_dofs,)``, or several ``(..., n_dofs)``.
 
         Returns:
-            Bone name to its local translation ``(3,)`` in metres.
+            Bone name to its local translation ``(..., 3)`` in metres.
         """
         q = np.asarray(q, dtype=float)
-        return {bone: q[dofs][:3].copy() for bone, dofs in self._free_bones}
+        return {bone: q[..., dofs][..., :3].copy() for bone, dofs in self._free_bones}

@@ -347,7 +347,8 @@ def test_bone_quaternions_are_the_bone_rotations(seed, regime):
 @pytest.mark.parametrize("seed", SEEDS)
 def test_bone_quaternions_of_many_configurations_are_each_ones(seed):
     """A batch of configurations (a bake's frames, ``(frames, n_dofs)`` or more axes) gives,
-    row by row, the rotations each configuration's joint matrices compose to."""
+    row by row, the rotations each configuration's joint matrices compose to, and each one's
+    root translation."""
     rng = np.random.default_rng(seed + 800)
     sk = random_skeleton(rng, 8, free_root=bool(seed % 2))
     qs = np.stack([random_q(rng, sk) * 1.5 for _ in range(6)]).reshape(2, 3, -1)
@@ -359,6 +360,8 @@ def test_bone_quaternions_of_many_configurations_are_each_ones(seed):
             for b, name in enumerate(names):
                 np.testing.assert_allclose(quaternion_to_matrix(quats[i, j, b]),
                                            rotations[name], atol=1e-12)
+            for bone, t in sk.bone_translations(qs[i, j]).items():
+                np.testing.assert_array_equal(sk.bone_translations(qs)[bone][i, j], t)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
