@@ -147,6 +147,9 @@ class _Track:
         # it bakes several armatures (one's goals may follow another's bones).
         self.write_each_frame = len(quaternions) + len(self.locations) < len(self.props)
         self.q = np.empty((n_frames, len(sk.dof_names)))
+        # Frames recorded from their solutions: their values are computed at the end, all in
+        # one go (:meth:`fill`).
+        self.from_solution = np.zeros(n_frames, dtype=bool)
         self.converged = np.zeros(n_frames, dtype=bool)
         self.copied = np.zeros(n_frames, dtype=bool)  # frame k copies frame k - period
         self.rotational = ~np.asarray(sk.dof_is_linear, dtype=bool)
@@ -181,24 +184,32 @@ class _Track:
         return {**goals, "\0animation": q_now[self.animated_dofs]}
 
     def record(self, obj, k: int, q: np.ndarray, written: bool = True) -> None:
-        """Record frame ``k``'s solution ``q``: read back from the pose bones (``written``)
-        or computed as :func:`..bridge.pose.write_pose` would write it (quaternion signs continuous
-        with the frame before; the keys make them continuous again anyway)."""
+        """Record frame ``k``'s solution ``q``: its values read back from the pose bones
+        (``written``), or later computed from ``q`` as :func:`..bridge.pose.write_pose` would
+        write it (:meth:`fill`)."""
         self.q[k] = q
         if written or k == 0:
             bones = obj.pose.bones
             for values, (bone, prop, _w) in zip(self.values, self.props, strict=True):
                 values[k] = getattr(bones[bone], prop)
             return
+        self.from_solution[k] = True
+
+    def fill(self) -> None:
+        """Compute the values of every frame recorded from its solution, all frames at once
+        (quaternion signs as the rotation vectors give them: the keys make them continuous)."""
+        frames = np.flatnonzero(self.from_solution)
+        if not len(frames):
+            return
         sk = self.rig.skeleton
-        new = sk.bone_quaternions(q)[1][self.quaternion_rows]
-        flip = np.einsum("ij,ij->i", new, self.quaternions[k - 1]) < 0.0
-        new[flip] *= -1.0
-        self.quaternions[k] = new
+        q = self.q[frames]
+        if len(self.quaternion_rows):
+            self.quaternions[frames] = sk.bone_quaternions(q)[1][:, self.quaternion_rows]
         if self.locations:
             translations = sk.bone_translations(q)
             for values, bone in self.locations:
-                values[k] = translations[bone] / self.rig.to_solver
+                values[frames] = translations[bone] / self.rig.to_solver
+        self.from_solution[frames] = False
 
     def show(self, obj, k: int) -> None:
         """Write frame ``k``'s recorded solution to the pose (the frames a bake does not write
@@ -216,8 +227,11 @@ class _Track:
         self.q[k] = self.q[j]
         self.converged[k] = self.converged[j]
         self.copied[k] = True
-        for values in self.values:
-            values[k] = values[j]
+        if self.from_solution[j]:  # its values are computed at the end, from the same q
+            self.from_solution[k] = True
+        else:
+            for values in self.values:
+                values[k] = values[j]
         report = self.report
         report.unconverged += not self.converged[k]
         if not report.repeated:
@@ -431,6 +445,7 @@ class Baker:
         try:
             for track in self.tracks:
                 obj = bpy.data.objects[track.name]
+                track.fill()
                 self._write_keys(obj, track)
                 if track.plan.edited(obj):
                     track.report.problems.insert(
@@ -549,23 +564,38 @@ class Baker:
         evaluation, modifiers included) and record each armature's largest angle between a
         keyed bone's rotation and the solved one."""
         scene = self.scene
-        rotations = []
+        measured = []
         for track in self.tracks:
             obj = bpy.data.objects[track.name]
-            keyed = [(obj.pose.bones[bone], values, prop)
+            bones = obj.pose.bones
+            keyed = [(bones[bone], values, prop)
                      for values, (bone, prop, _w) in zip(track.values, track.props, strict=True)
                      if prop.startswith("rotation")]
             if not keyed:
                 continue
             solved = np.stack([_as_quaternions(values, prop, pb.rotation_mode)
                                for pb, values, prop in keyed], axis=1)
-            rotations.append((track, keyed, solved, np.empty_like(solved)))
+            # Quaternion bones read all at once each frame (one foreach_get), the others
+            # bone by bone.
+            rows = {name: i for i, name in enumerate(bones.keys())}
+            quaternion = [b for b, (_pb, _v, prop) in enumerate(keyed)
+                          if prop == "rotation_quaternion"]
+            columns = np.array([rows[keyed[b][0].name] for b in quaternion], dtype=int)
+            others = [(b, pb) for b, (pb, _v, prop) in enumerate(keyed)
+                      if prop != "rotation_quaternion"]
+            every = np.empty((len(self.frames), len(bones) * 4), dtype=np.float32)
+            measured.append((track, bones, quaternion, columns, others, solved, every,
+                             np.empty_like(solved)))
         for k, frame in enumerate(self.frames):
             scene.frame_set(int(frame))
-            for _track, keyed, _solved, shown in rotations:
-                for b, (pb, _v, _p) in enumerate(keyed):
+            for _t, bones, quaternion, _c, others, _s, every, shown in measured:
+                if quaternion:
+                    bones.foreach_get("rotation_quaternion", every[k])
+                for b, pb in others:
                     shown[k, b] = pb.matrix_basis.to_quaternion()
-        for track, _keyed, solved, shown in rotations:
+        for track, _b, quaternion, columns, _o, solved, every, shown in measured:
+            if quaternion:
+                shown[:, quaternion] = every.reshape(len(self.frames), -1, 4)[:, columns]
             track.report.max_angle_error = float(bake_keys.angle_errors(solved, shown).max())
 
     def _restore_frame(self) -> None:
