@@ -685,7 +685,14 @@ class Skeleton:
         """
         names, slots = self._bone_slots()
         q = np.asarray(q, dtype=float)
-        flat = self._to_rotvec @ q if q.ndim == 1 else q @ self._to_rotvec.T
+        if q.ndim == 1:
+            flat = self._to_rotvec @ q
+        else:  # one product per configuration: a matrix product starts BLAS's threads, which
+            # then spin (CPU time for nothing)
+            rows = q.reshape(-1, q.shape[-1])
+            flat = np.empty((len(rows), self._to_rotvec.shape[0]))
+            for i, row in enumerate(rows):
+                flat[i] = self._to_rotvec @ row
         rotvecs = flat.reshape(*q.shape[:-1], len(self.joints), 3)
         joints = rotvec_to_quaternion(rotvecs)
         out = joints[..., slots[0][1], :]
