@@ -146,6 +146,27 @@ def write_keys(fcurve, table: Mapping[str, np.ndarray]) -> None:
     fcurve.update()
 
 
+#: The attributes :func:`write_new_keys` sets: ``keyframe_points.add`` gives new keys
+#: automatic clamped handle types, automatic easing and the keyframe type (ignoring the user's
+#: preferences), which :func:`_new_key_table` gives them too, and ``FCurve.update`` places
+#: automatic handles.
+_NEW_KEY_ATTRS = ("co", "interpolation", "amplitude", "back", "period", "select_control_point",
+                  "select_left_handle", "select_right_handle")
+
+
+def write_new_keys(fcurve, table: Mapping[str, np.ndarray]) -> None:
+    """Give ``fcurve``, which has no keys, the keys of a :func:`_new_key_table`: only what
+    differs from the keys ``keyframe_points.add`` makes is set (about half the attributes)."""
+    points = fcurve.keyframe_points
+    n = len(table["co"])
+    if n:
+        points.add(n)
+        for attr, dtype, _width in _KEY_ATTRS:
+            if attr in _NEW_KEY_ATTRS:
+                points.foreach_set(attr, np.ascontiguousarray(table[attr], dtype=dtype).ravel())
+    fcurve.update()
+
+
 def _new_key_table(frames: np.ndarray, values: np.ndarray, interpolation: int) -> dict:
     n = len(frames)
     table = {attr: np.zeros((n, width), dtype=dtype) for attr, dtype, width in _KEY_ATTRS}
@@ -297,8 +318,9 @@ def write_channels(obj: bpy.types.Object, frames: Sequence[float], channels: Ite
             fcurve.modifiers.remove(modifier)
         new = _new_key_table(own, values, interp)
         if len(fcurve.keyframe_points):
-            new = _merge(read_keys(fcurve), new, start, end)
-        write_keys(fcurve, new)
+            write_keys(fcurve, _merge(read_keys(fcurve), new, start, end))
+        else:
+            write_new_keys(fcurve, new)
         if channel.warmup is not None:
             _add_cycle(fcurve, channel.warmup)
         written += len(own)

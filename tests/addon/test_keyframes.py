@@ -178,6 +178,31 @@ def test_keys_outside_range_survive_inside_replaced(armature):
     assert all(k.interpolation == "LINEAR" for k in list(fc.keyframe_points)[2:-1])
 
 
+@pytest.mark.parametrize("interpolation", ["LINEAR", "BEZIER"])
+def test_keys_written_into_an_empty_curve_are_every_attribute_of_the_full_write(armature,
+                                                                               interpolation):
+    """A curve without keys gets only what differs from the keys ``keyframe_points.add``
+    makes; every attribute (handles placed by Blender included) is what writing the whole key
+    table gives, and Blender's own keys read the same values back."""
+    rng = np.random.default_rng(4)
+    frames = np.arange(1, 41, dtype=float)
+    values = np.cumsum(rng.normal(scale=0.1, size=len(frames)))
+    keyframes.write_channels(armature, frames, [keyframes.Channel("location", 0, values)],
+                             interpolation)
+    bag = keyframes.find_channelbag(armature)
+    fresh = bag.fcurves.find("location", index=0)
+    full = bag.fcurves.new("location", index=1)
+    table = keyframes._new_key_table(frames, values,
+                                     keyframes._enum_value("interpolation", interpolation))
+    keyframes.write_keys(full, table)
+    got, want = keyframes.read_keys(fresh), keyframes.read_keys(full)
+    for attr in want:
+        np.testing.assert_array_equal(got[attr], want[attr], err_msg=attr)
+    assert fresh.keyframe_points[0].interpolation == interpolation
+    assert not any(k.select_control_point for k in fresh.keyframe_points)
+    np.testing.assert_allclose([fresh.evaluate(f) for f in frames], values, atol=1e-6)
+
+
 def test_restore_after_simulated_cancel_is_exact(armature):
     names = _bone_names()
     rng = np.random.default_rng(3)
