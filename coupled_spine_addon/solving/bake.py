@@ -46,6 +46,9 @@ from .bake_report import ArmatureReport, BakeReport, cycle_change, cycle_drift, 
 #: How often the first frame is re-solved (each warm-started from the last) to settle.
 SETTLE_SOLVES = 20
 
+#: Frames whose recorded values :meth:`_Track.fill` computes at once.
+FILL_CHUNK = 1024
+
 
 class BakeError(RuntimeError):
     """A bake that cannot run or went wrong; the message is one line for the user."""
@@ -198,18 +201,18 @@ class _Track:
     def fill(self) -> None:
         """Compute the values of every frame recorded from its solution, all frames at once
         (quaternion signs as the rotation vectors give them: the keys make them continuous)."""
-        frames = np.flatnonzero(self.from_solution)
-        if not len(frames):
-            return
         sk = self.rig.skeleton
-        q = self.q[frames]
-        if len(self.quaternion_rows):
-            self.quaternions[frames] = sk.bone_quaternions(q)[1][:, self.quaternion_rows]
-        if self.locations:
-            translations = sk.bone_translations(q)
-            for values, bone in self.locations:
-                values[frames] = translations[bone] / self.rig.to_solver
-        self.from_solution[frames] = False
+        todo = np.flatnonzero(self.from_solution)
+        for start in range(0, len(todo), FILL_CHUNK):  # the temporaries stay small
+            frames = todo[start:start + FILL_CHUNK]
+            q = self.q[frames]
+            if len(self.quaternion_rows):
+                self.quaternions[frames] = sk.bone_quaternions(q)[1][:, self.quaternion_rows]
+            if self.locations:
+                translations = sk.bone_translations(q)
+                for values, bone in self.locations:
+                    values[frames] = translations[bone] / self.rig.to_solver
+        self.from_solution[todo] = False
 
     def show(self, obj, k: int) -> None:
         """Write frame ``k``'s recorded solution to the pose (the frames a bake does not write

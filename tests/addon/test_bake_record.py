@@ -51,7 +51,11 @@ def _keys(obj) -> dict[str, np.ndarray]:
             for fc in bag.fcurves}
 
 
-def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid, goal):
+@pytest.mark.parametrize("chunk", [bake.FILL_CHUNK, 3])
+def test_frames_recorded_from_their_solutions_key_as_the_written_poses(humanoid, goal, chunk,
+                                                                       monkeypatch):
+    """(``chunk``: the frames computed at once, the default's one go or several.)"""
+    monkeypatch.setattr(bake, "FILL_CHUNK", chunk)
     obj = humanoid("COUPLED8", "FULL")
     obj.scale = (0.5,) * 3  # a scaled rig: its root's translation is recorded in its units
     bpy.context.view_layer.update()
