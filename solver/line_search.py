@@ -27,6 +27,13 @@ _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's
 _CORRECTION_CAP = 10
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
 
+def length(x: np.ndarray) -> float:
+    """``np.linalg.norm`` of the vector ``x``, the same number (its square root of
+    ``x.dot(x)``) without its checks: an iteration takes several."""
+    x = x.ravel(order="K")
+    return math.sqrt(float(x.dot(x)))
+
+
 #: ``(q, levels, m[, origin]) -> (q_c, evaluated)``: the first ``m`` levels put back on their
 #: goals from ``q`` (with ``origin``, within the step bound around where the iteration began).
 SecondOrder = Callable[..., tuple[np.ndarray, Evaluated]]
@@ -57,7 +64,7 @@ class TrustRegion:
         """
         if self.box is None:
             return
-        kept = float(np.max(np.abs(taken[rotational]), initial=0.0))
+        kept = float(np.abs(taken[rotational]).max(initial=0.0))
         if whole:
             self.box = max(kept, 0.5 * self.box, _MIN_BOX * self.step_box)
         elif kept >= 0.5 * self.box:
@@ -147,10 +154,10 @@ def judging_levels(
     """
     chosen, fallback = [], None
     for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-        norm = float(np.linalg.norm(r))
+        norm = length(r)
         if errors[level.priority] <= tolerance or norm <= 0.0:
             continue
-        slope = float(r @ (level.jacobian @ dq)) / norm
+        slope = float(r.dot(level.jacobian.dot(dq))) / norm
         if slope > _DECIDES * norm and slope > 1e-14:
             chosen.append((k, slope))
         elif fallback is None and slope > 1e-14:
@@ -212,7 +219,7 @@ def search(
         return dq, first, False, whole_step
 
     def norms(levels_residuals) -> list[float]:
-        return [math.sqrt(float(r @ r)) for r in levels_residuals]
+        return [math.sqrt(float(r.dot(r))) for r in levels_residuals]
 
     start = norms(residuals)
     allowed = [max(e, tolerance) for e in start]
@@ -259,7 +266,7 @@ def search(
         return (*found, False, own)
     along = dq
     base = partial[k] if partial is not None else None
-    if base is not None and float(np.linalg.norm(dq - base)) > 1e-12:
+    if base is not None and length(dq - base) > 1e-12:
         # Shorten the levels below k: base + t (dq - base); the first-order decrease of
         # level k is the same for every t (they are pinned not to change it).
         at_base, phi_b = attempt(base, 1.0)
@@ -295,11 +302,11 @@ def _corrected(q, base, k, allowed, tolerance, trial, second_order, kept):
     """The first judge's own step ``base`` once the met levels above it that it pushed off
     are put back (a second-order correction), as ``(step, result)`` if kept, else ``None``."""
     result = trial(base)
-    errors = [math.sqrt(float(r @ r)) for r in result[1][2]]
+    errors = [math.sqrt(float(r.dot(r))) for r in result[1][2]]
     if not any(e > a for e, a in zip(errors[:k], allowed, strict=False)):
         return None  # (not pushed off: it failed on its own)
     corrected = second_order(result[0], result[1][0], k, q)
-    if kept([math.sqrt(float(r @ r)) for r in corrected[1][2]], 1.0):
+    if kept([math.sqrt(float(r.dot(r))) for r in corrected[1][2]], 1.0):
         return corrected[0] - q, corrected
     return None
 

@@ -678,17 +678,27 @@ class Skeleton:
         the order of the names returned), straight from the rotation vectors.
 
         Args:
-            q: Configuration ``(n_dofs,)``.
+            q: Configuration ``(n_dofs,)``, or several ``(..., n_dofs)`` (a bake's frames).
 
         Returns:
-            ``(names, quaternions)``: the bone names and ``(bones, 4)`` unit quaternions.
+            ``(names, quaternions)``: the bone names and ``(..., bones, 4)`` unit quaternions.
         """
         names, slots = self._bone_slots()
-        rotvecs = (self._to_rotvec @ np.asarray(q, dtype=float)).reshape(len(self.joints), 3)
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 1:
+            flat = self._to_rotvec @ q
+        else:  # one product per configuration: a matrix product starts BLAS's threads, which
+            # then spin (CPU time for nothing)
+            rows = q.reshape(-1, q.shape[-1])
+            flat = np.empty((len(rows), self._to_rotvec.shape[0]))
+            for i, row in enumerate(rows):
+                flat[i] = self._to_rotvec @ row
+        rotvecs = flat.reshape(*q.shape[:-1], len(self.joints), 3)
         joints = rotvec_to_quaternion(rotvecs)
-        out = joints[slots[0][1]]
+        out = joints[..., slots[0][1], :]
         for rows, js, rests in slots[1:]:  # later joints of a bone: its rest, then its motion
-            out[rows] = quaternion_multiply(quaternion_multiply(out[rows], rests), joints[js])
+            out[..., rows, :] = quaternion_multiply(quaternion_multiply(out[..., rows, :], rests),
+                                                    joints[..., js, :])
         return names, out
 
     def _bone_slots(self):
@@ -775,10 +785,10 @@ class Skeleton:
         """Local translation of every bone that has translational dofs (floating roots).
 
         Args:
-            q: Configuration ``(n_dofs,)``.
+            q: Configuration ``(n_dofs,)``, or several ``(..., n_dofs)``.
 
         Returns:
-            Bone name to its local translation ``(3,)`` in metres.
+            Bone name to its local translation ``(..., 3)`` in metres.
         """
         q = np.asarray(q, dtype=float)
-        return {bone: q[dofs][:3].copy() for bone, dofs in self._free_bones}
+        return {bone: q[..., dofs][..., :3].copy() for bone, dofs in self._free_bones}
