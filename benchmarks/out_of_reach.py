@@ -7,7 +7,8 @@ they start as the paper's (:func:`out_of_reach`): out of reach against the centr
 the feet.  Each body is solved from rest with the defaults and ``min_progress`` 0.01 (the
 solve stops by its own rule, ``settled``), and once more without the settle rule for
 ``--iterations`` (where the damped Gauss-Newton steps get to by crawling on).  At each end
-point every level not met is checked against scipy's SLSQP (:func:`lowered_by_slsqp`): started
+point every level (``gap_<priority>``, most important first; 0 for a level met) is checked
+against scipy's SLSQP (:func:`lowered_by_slsqp`): started
 there, every level above held where it is (its error vector, as equalities), the couplings
 and the limits as constraints; the gap is how much further SLSQP lowers the level, relative
 to its error.  A lexicographic optimum has no gap.
@@ -182,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     print(f"middle goals {REACH:g}x the paper's distance (out of reach); errors per level, most "
-          "important first; SLSQP's gap per level not met")
+          "important first; SLSQP's gap per level (0: met)")
     print(table([_shown(r) for r in rows], list(rows[0])))
     return 0
 

@@ -27,7 +27,7 @@ def test_slsqp_lowers_the_level_out_of_reach_where_gauss_newton_settles():
     assert lowered < here and violation <= out_of_reach.FEASIBLE
 
 
-def test_the_report_has_both_solves_and_a_gap_per_level_not_met():
+def test_the_report_has_both_solves_and_a_gap_per_level():
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert out_of_reach.main(["--models", "coupled8", "--iterations", "3", "--json"]) == 0
@@ -37,8 +37,11 @@ def test_the_report_has_both_solves_and_a_gap_per_level_not_met():
     assert settle["settled"] and 0 < settle["iterations"] <= out_of_reach.SETTLE_CAP
     assert crawl["iterations"] == 3 and not crawl["settled"]
     assert settle[f"level_{HIGHEST}"] <= 1e-6 and settle[f"level_{HIGH}"] <= 1e-6
+    assert settle[f"gap_{HIGHEST}"] == 0.0 and settle[f"gap_{HIGH}"] == 0.0  # (met)
     for row in rows:
-        for p in (MIDDLE, LOW):
+        assert [k for k in row if k.startswith("gap_")] == [
+            f"gap_{p}" for p in (HIGHEST, HIGH, MIDDLE, LOW)]
+        for p in (HIGHEST, HIGH, MIDDLE, LOW):
             gap = row[f"gap_{p}"]
             assert gap is None or 0.0 <= gap <= 1.0
         assert row["cpu_s"] > 0
