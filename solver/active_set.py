@@ -678,22 +678,30 @@ def newton_qp(
     """The QP of a level's Newton step: ``min 1/2 |M y - residual|^2 + 1/2 (z + y)^T S
     (z + y) + lam^2 / 2 |y|^2`` within ``P`` (``S``: the level's residual curvature in the
     reduced coordinates, ``z`` the levels above's step so far), its Hessian's eigenvalues
-    raised to ``max(lam, floor)^2`` at least where it is not that positive (a modified
-    Newton step: the box rows are its trust region); the null space of ``P`` regularised by
-    ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task rows', to pin) and
-    its rank, as :func:`damped_qp`."""
+    below half of ``max(lam, floor)^2`` raised to that (a modified Newton step where the
+    curvature is negative: the box rows are its trust region); the null space of ``P``
+    regularised by ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task
+    rows', to pin) and its rank, as :func:`damped_qp`."""
     r = M.shape[1]
     Pm = np.eye(r) if P is None else P
     S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
     H = M.T @ M + S + lam * lam * Pm
     least = max(lam, floor) ** 2
-    w, V = np.linalg.eigh(0.5 * (H + H.T) + floor * floor * (np.eye(r) - Pm))
-    w = np.maximum(w, least)
+    H = 0.5 * (H + H.T) + floor * floor * (np.eye(r) - Pm)
+    try:  # (no eigenvalue below half the least: the plain Newton step, by a cheaper factor)
+        np.linalg.cholesky(H - 0.5 * least * np.eye(r))
+        inverse = np.linalg.inv(H)
 
-    def hinv(X: np.ndarray) -> np.ndarray:
-        if X.ndim == 1:
-            return V @ ((V.T @ X) / w)
-        return V @ ((V.T @ X) / w[:, None])
+        def hinv(X: np.ndarray) -> np.ndarray:
+            return inverse @ X
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(H)
+        w = np.where(w < 0.5 * least, least, w)
+
+        def hinv(X: np.ndarray) -> np.ndarray:
+            if X.ndim == 1:
+                return V @ ((V.T @ X) / w)
+            return V @ ((V.T @ X) / w[:, None])
 
     zu = hinv(M.T @ residual - S @ z)
     _, sv, Vt = np.linalg.svd(M, full_matrices=False)
