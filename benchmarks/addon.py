@@ -2,6 +2,7 @@
 
     python -m benchmarks.addon [--json] [--repeats 5] [--quick] [--cycles 200]
                                [--only reach|targets] [--path default|numpy|kernel]
+                               [--bake-tolerances MM ...]
 
 Everything is built with the add-on's own operators (``add_humanoid``, ``add_goal``,
 ``add_periodic_path``) and its defaults, as a user would, in fresh empty files.
@@ -70,7 +71,9 @@ lines), the add-on's Python around the solver, the solver, and on the kernel its
 the kernel's calls (``kernel_ms``); the floor handler on each rig.  Then baking every frame:
 the full coupled8 humanoid (:func:`.bake.bake`, Cycle Tolerance 0) beside Blender's Bake
 Action (``bpy.ops.nla.bake``, visual keying, the same in Blender 4.5 and 5.x) of its Blender-IK
-twin over the same frames, interleaved, each in a fresh process; ratios by the live clock.
+twin over the same frames, interleaved, each in a fresh process; ratios by the live clock;
+ours at the armature's Tolerance and Live Tolerance defaults (0.1 and 1 mm), or at each of
+``--bake-tolerances`` (mm): what a bake's accuracy costs.
 
 ``--path numpy|kernel`` runs parts 1-4 (and their bakes) on one path instead of the add-on's
 choice.
@@ -925,12 +928,14 @@ def available_paths() -> tuple[str, ...]:
 
 
 def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repeats: int,
-                  spines=TARGET_SPINES, progress=None, clock: str = "wall") -> dict:
+                  spines=TARGET_SPINES, progress=None, clock: str = "wall",
+                  tolerances: tuple[float, ...] | None = None) -> dict:
     """Part 5: ours on every available path against Blender's IK, live (the isolated spine,
     the full humanoids at the defaults, each beside its Blender-IK twin: :func:`build_full_ik`)
     and baked every frame (against Blender's Bake Action of the Blender-IK coupled8 humanoid
     over the same frames, compared by ``clock``: wall or the process's CPU time), each in the
-    same run."""
+    same run; the bakes at each of ``tolerances`` (metres; None: the armature's Tolerance and
+    Live Tolerance defaults)."""
     paths = available_paths()
     live = []
     blender, _ = _spine_row("Blender IK constraint", False, repeats, frames, empty)
@@ -991,7 +996,8 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
     from coupled_spine_addon.ui.properties import CoupledSpineSettings
 
     defaults = CoupledSpineSettings.bl_rna.properties
-    tolerances = (defaults["tolerance"].default, defaults["live_tolerance"].default)
+    if tolerances is None:
+        tolerances = (defaults["tolerance"].default, defaults["live_tolerance"].default)
     cases = [(path, tolerance) for tolerance in tolerances for path in paths]
     theirs_runs, by_case = [], {case: [] for case in cases}
     for _ in range(bake_repeats):
@@ -1199,6 +1205,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="time live frames by the wall clock (default) or by the process's "
                              "CPU time, all threads (steadier on a busy machine)")
+    parser.add_argument("--bake-tolerances", type=float, nargs="+", default=None, metavar="MM",
+                        help="part 5's bakes at these Tolerances (mm; default: the armature's "
+                             "Tolerance and Live Tolerance defaults, 0.1 and 1)")
     parser.add_argument("--bake-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--blender-bake", action="store_true", help=argparse.SUPPRESS)
@@ -1225,6 +1234,8 @@ def main(argv: list[str] | None = None) -> int:
         short = args.short_cycles or (2 if args.quick else SHORT_CYCLES)
         long = args.cycles or (20 if args.quick else LONG_CYCLES)
         spines = SPINES[:2] if args.quick else SPINES
+        bake_tolerances = (None if args.bake_tolerances is None
+                           else tuple(1e-3 * mm for mm in args.bake_tolerances))
 
         def progress(text: str) -> None:
             print(text, file=sys.stderr, flush=True)
@@ -1242,7 +1253,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 report["targets"] = bench_targets(repeats, frames, empty, short,
                                                   min(repeats, 3), target_spines, progress,
-                                                  args.clock)
+                                                  args.clock, bake_tolerances)
             report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
             report["seconds"] = time.perf_counter() - t0
             _fresh_file()
@@ -1256,7 +1267,7 @@ def main(argv: list[str] | None = None) -> int:
             report["reach"] = bench_reach(repeats, frames, empty)
             progress("out of reach done")
         report["targets"] = bench_targets(repeats, frames, empty, short, min(repeats, 3),
-                                          target_spines, progress, args.clock)
+                                          target_spines, progress, args.clock, bake_tolerances)
         empty_end = bench_empty(repeats, frames)  # again: the machine may have changed
         report["empty"] = {**empty, "ms_per_frame_at_end": empty_end["ms_per_frame"]}
         if not args.no_bake:
