@@ -97,6 +97,44 @@ static double dot(const double *a, const double *b, int n) {
     return (s0 + s2) + (s1 + s3);
 }
 
+/* dot(a, b_q, n) of one vector against four at once, each sum made as dot makes it (the same
+ * numbers): a is read once for the four (a Gram matrix's rows are dot after dot). */
+static void dot4(const double *a, const double *b0, const double *b1, const double *b2,
+                 const double *b3, int n, double *out) {
+    double p0 = 0.0, p1 = 0.0, p2 = 0.0, p3 = 0.0, q0 = 0.0, q1 = 0.0, q2 = 0.0, q3 = 0.0;
+    double u0 = 0.0, u1 = 0.0, u2 = 0.0, u3 = 0.0, v0 = 0.0, v1 = 0.0, v2 = 0.0, v3 = 0.0;
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        double x0 = a[i], x1 = a[i + 1], x2 = a[i + 2], x3 = a[i + 3];
+        p0 += x0 * b0[i];
+        p1 += x1 * b0[i + 1];
+        p2 += x2 * b0[i + 2];
+        p3 += x3 * b0[i + 3];
+        q0 += x0 * b1[i];
+        q1 += x1 * b1[i + 1];
+        q2 += x2 * b1[i + 2];
+        q3 += x3 * b1[i + 3];
+        u0 += x0 * b2[i];
+        u1 += x1 * b2[i + 1];
+        u2 += x2 * b2[i + 2];
+        u3 += x3 * b2[i + 3];
+        v0 += x0 * b3[i];
+        v1 += x1 * b3[i + 1];
+        v2 += x2 * b3[i + 2];
+        v3 += x3 * b3[i + 3];
+    }
+    for (; i < n; ++i) {
+        p0 += a[i] * b0[i];
+        q0 += a[i] * b1[i];
+        u0 += a[i] * b2[i];
+        v0 += a[i] * b3[i];
+    }
+    out[0] = (p0 + p2) + (p1 + p3);
+    out[1] = (q0 + q2) + (q1 + q3);
+    out[2] = (u0 + u2) + (u1 + u3);
+    out[3] = (v0 + v2) + (v1 + v3);
+}
+
 /* y += t x */
 static void axpy(double t, const double *x, double *y, int n) {
     for (int i = 0; i < n; ++i) y[i] += t * x[i];
@@ -290,7 +328,40 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
  * before it already in L).  Returns whether every pivot is positive and, with `strict`, more
  * than DEPENDENT of its diagonal (_cholesky_ok). */
 static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
-    for (int j = from; j < k; ++j) {
+    int j = from;
+    /* Two rows at a time: their entries left of both diagonals are independent sums, made
+     * side by side (each in its own order, the same numbers), the second row's last entry
+     * and diagonal once the first row is done. */
+    for (; j + 1 < k; j += 2) {
+        double *lj = L + (size_t)j * ld, *lk = lj + ld;
+        const double *sj = S + (size_t)j * ld, *sk = sj + ld;
+        for (int q = 0; q < j; ++q) {
+            const double *lq = L + (size_t)q * ld;
+            double v = sj[q], w = sk[q];
+            for (int p = 0; p < q; ++p) {
+                v -= lj[p] * lq[p];
+                w -= lk[p] * lq[p];
+            }
+            lj[q] = v / lq[q];
+            lk[q] = w / lq[q];
+        }
+        double d = sj[j];
+        for (int q = 0; q < j; ++q) d -= lj[q] * lj[q];
+        if (!(d > 0.0)) return 0;
+        double root = sqrt(d);
+        lj[j] = root;
+        if (strict && !(root * root > DEPENDENT * sj[j])) return 0;
+        double v = sk[j];
+        for (int p = 0; p < j; ++p) v -= lk[p] * lj[p];
+        lk[j] = v / root;
+        double e = sk[j + 1];
+        for (int q = 0; q <= j; ++q) e -= lk[q] * lk[q];
+        if (!(e > 0.0)) return 0;
+        double next = sqrt(e);
+        lk[j + 1] = next;
+        if (strict && !(next * next > DEPENDENT * sk[j + 1])) return 0;
+    }
+    for (; j < k; ++j) {
         const double *lj = L + (size_t)j * ld;
         for (int q = 0; q < j; ++q) {
             double v = S[(size_t)j * ld + q];
@@ -495,10 +566,24 @@ static int qp_cache(QP *qp, const int *W, int n) {
         int k = qp->nc++, m = qp->m;
         qp->slot[i] = k;
         qp->order[k] = i;
-        for (int s = 0; s <= k; ++s) {
+        const double *ha = qp->HA + (size_t)i * r, *AP = qp->AP, *HA = qp->HA;
+        int s = 0;
+        for (; s + 4 <= k + 1; s += 4) { /* (four known rows at a time: the same products) */
+            const int *o = qp->order + s;
+            double row[4], column[4];
+            dot4(a, HA + (size_t)o[0] * r, HA + (size_t)o[1] * r, HA + (size_t)o[2] * r,
+                 HA + (size_t)o[3] * r, r, row);
+            dot4(ha, AP + (size_t)o[0] * r, AP + (size_t)o[1] * r, AP + (size_t)o[2] * r,
+                 AP + (size_t)o[3] * r, r, column);
+            for (int t = 0; t < 4; ++t) {
+                qp->G[(size_t)k * m + s + t] = row[t];
+                qp->G[(size_t)(s + t) * m + k] = column[t];
+            }
+        }
+        for (; s <= k; ++s) {
             int j = qp->order[s];
-            qp->G[(size_t)k * m + s] = dot(a, qp->HA + (size_t)j * r, r);
-            qp->G[(size_t)s * m + k] = dot(qp->AP + (size_t)j * r, qp->HA + (size_t)i * r, r);
+            qp->G[(size_t)k * m + s] = dot(a, HA + (size_t)j * r, r);
+            qp->G[(size_t)s * m + k] = dot(AP + (size_t)j * r, ha, r);
         }
     }
     return any;
