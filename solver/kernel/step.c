@@ -140,6 +140,41 @@ static void axpy(double t, const double *x, double *y, int n) {
     for (int i = 0; i < n; ++i) y[i] += t * x[i];
 }
 
+/* Row q of B: at B + idx[q] * r, or B + q * r without idx. */
+static const double *row_of(const double *B, const int *idx, int q, int r) {
+    return B + (size_t)(idx ? idx[q] : q) * r;
+}
+
+/* out[q] = dot(a, row q of B) for n rows (row_of), four at a time (dot4: the same numbers). */
+static void dots(const double *a, const double *B, const int *idx, int n, int r, double *out) {
+    int q = 0;
+    for (; q + 4 <= n; q += 4)
+        dot4(a, row_of(B, idx, q, r), row_of(B, idx, q + 1, r), row_of(B, idx, q + 2, r),
+             row_of(B, idx, q + 3, r), r, out + q);
+    for (; q < n; ++q) out[q] = dot(a, row_of(B, idx, q, r), r);
+}
+
+/* axpy(-c[q], row q of B, y) for q = 0 .. n-1 in order (row_of), four rows a pass over y:
+ * each element gets the same additions in the same order, the same numbers. */
+static void minus_rows(const double *c, const double *B, const int *idx, int n, int r,
+                       double *y) {
+    int q = 0;
+    for (; q + 4 <= n; q += 4) {
+        const double *x0 = row_of(B, idx, q, r), *x1 = row_of(B, idx, q + 1, r);
+        const double *x2 = row_of(B, idx, q + 2, r), *x3 = row_of(B, idx, q + 3, r);
+        double t0 = -c[q], t1 = -c[q + 1], t2 = -c[q + 2], t3 = -c[q + 3];
+        for (int i = 0; i < r; ++i) {
+            double v = y[i];
+            v += t0 * x0[i];
+            v += t1 * x1[i];
+            v += t2 * x2[i];
+            v += t3 * x3[i];
+            y[i] = v;
+        }
+    }
+    for (; q < n; ++q) axpy(-c[q], row_of(B, idx, q, r), y, r);
+}
+
 /* A row-major matrix by its nonzero entries (the hard rows in reduced coordinates and the
  * equalities' basis are mostly zeros: a box row is one dof's row of the basis). */
 typedef struct {
@@ -520,8 +555,8 @@ typedef struct {
 
 static void project(const QP *qp, double *x) {
     int r = qp->r;
-    for (int k = 0; k < qp->nq; ++k) qp->tq[k] = dot(qp->Q + (size_t)k * r, x, r);
-    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, x, r);
+    dots(x, qp->Q, NULL, qp->nq, r, qp->tq);
+    minus_rows(qp->tq, qp->Q, NULL, qp->nq, r, x);
 }
 
 /* Hard row i within P: its products with the pins by its nonzeros (a box row is one dof's
@@ -536,7 +571,7 @@ static void qp_row(const QP *qp, int i, double *out) {
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * qk[s->col[p]];
         qp->tq[k] = t;
     }
-    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, out, r);
+    minus_rows(qp->tq, qp->Q, NULL, qp->nq, r, out);
 }
 
 static void qp_hinv(const QP *qp, const double *a, double *out) {
@@ -545,9 +580,10 @@ static void qp_hinv(const QP *qp, const double *a, double *out) {
         memcpy(out, a, sizeof(double) * r);
         return;
     }
-    for (int k = 0; k < qp->rank; ++k) qp->tq[k] = qp->c[k] * dot(qp->Vr + (size_t)k * r, a, r);
+    dots(a, qp->Vr, NULL, qp->rank, r, qp->tq);
+    for (int k = 0; k < qp->rank; ++k) qp->tq[k] = qp->c[k] * qp->tq[k];
     for (int i = 0; i < r; ++i) out[i] = a[i] / qp->null_;
-    for (int k = 0; k < qp->rank; ++k) axpy(-qp->tq[k], qp->Vr + (size_t)k * r, out, r);
+    minus_rows(qp->tq, qp->Vr, NULL, qp->rank, r, out);
 }
 
 /* Rows W within P and their H^-1 images, computed once per level; whether a new one is
@@ -610,8 +646,11 @@ static int unique(const int *W, int n, int *out) {
 
 /* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j. */
 static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
-    for (int i = 0; i < n; ++i)
-        for (int j = 0; j < n; ++j) S[(size_t)i * ld + j] = cached(qp, W[i], W[j]);
+    for (int i = 0; i < n; ++i) {
+        const double *g = qp->G + (size_t)qp->slot[W[i]] * qp->m;
+        double *out = S + (size_t)i * ld;
+        for (int j = 0; j < n; ++j) out[j] = g[qp->slot[W[j]]];
+    }
 }
 
 static void compress_square(double *S, int n, int ld, const unsigned char *keep) {
@@ -644,7 +683,7 @@ static double tolerance(double slack) { return ROUND * (1.0 + fabs(slack)); }
 /* y = zu - sum mu_j HA[W_j] */
 static void from_multipliers(const QP *qp, const int *W, int n, const double *mu, double *y) {
     memcpy(y, qp->zu, sizeof(double) * qp->r);
-    for (int j = 0; j < n; ++j) axpy(-mu[j], qp->HA + (size_t)W[j] * qp->r, y, qp->r);
+    minus_rows(mu, qp->HA, W, n, qp->r, y);
 }
 
 static int same_set(const int *a, int na, const int *b, int nb) {
@@ -706,8 +745,8 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
-            for (int q = 0; q < nW; ++q)
-                rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+            dots(qp->zu, qp->AP, W, nW, r, rhs);
+            for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
             if (factored) /* (the factor the check made: S symmetric positive definite) */
                 cholesky_solve(S, L, nW, m, rhs, mu);
             else
@@ -798,7 +837,8 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
-    for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+    dots(qp->zu, qp->AP, W, nW, r, rhs);
+    for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
     if (fresh) {
         if (factored)
             cholesky_solve(S, L, nW, m, rhs, mu);
@@ -891,7 +931,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             for (;;) {
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
-                    for (int q = 0; q < nW; ++q) v[q] = dot(qp->HA + (size_t)W[q] * r, a, r);
+                    dots(a, qp->HA, W, nW, r, v);
                     /* (S changes by a row joining or leaving: its factor is extended, or
                      * made again from the first row that changed) */
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
@@ -901,7 +941,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     } else {
                         solve(ar, S, nW, m, v, rr);
                     }
-                    for (int q = 0; q < nW; ++q) axpy(-rr[q], qp->HA + (size_t)W[q] * r, z, r);
+                    minus_rows(rr, qp->HA, W, nW, r, z);
                 }
                 double curv = dot(a, z, r);
                 double full = curv > DEPENDENT * whole ? over[p] / curv : INFINITY;
@@ -1189,7 +1229,7 @@ static int primal(QP *qp, const double *slack, const int *seeds, int nseeds, int
                 continue;
             }
             memcpy(target, qp->zu, sizeof(double) * r);
-            for (int q = 0; q < nW; ++q) axpy(-mu[q], ws.X + (size_t)q * r, target, r);
+            minus_rows(mu, ws.X, NULL, nW, r, target);
         } else {
             memcpy(target, qp->zu, sizeof(double) * r);
         }
