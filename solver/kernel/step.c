@@ -230,8 +230,21 @@ static void sparse_mirror(Sparse *s, int h) {
 
 /* out[rows] = M x (a mirrored row: the negated product of its twin, the same number) */
 static void sparse_times(const Sparse *s, const double *x, double *out) {
-    int stop = s->rows - s->mirror;
-    for (int i = 0; i < stop; ++i) {
+    int stop = s->rows - s->mirror, i = 0;
+    for (; i + 1 < stop; i += 2) { /* (two rows' sums side by side, each in its own order) */
+        double t = 0.0, u = 0.0;
+        int p = s->start[i], q = s->start[i + 1], end = s->start[i + 2];
+        int both = q - p < end - q ? q - p : end - q;
+        for (int c = 0; c < both; ++c) {
+            t += s->val[p + c] * x[s->col[p + c]];
+            u += s->val[q + c] * x[s->col[q + c]];
+        }
+        for (int c = p + both; c < q; ++c) t += s->val[c] * x[s->col[c]];
+        for (int c = q + both; c < end; ++c) u += s->val[c] * x[s->col[c]];
+        out[i] = t;
+        out[i + 1] = u;
+    }
+    for (; i < stop; ++i) {
         double t = 0.0;
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * x[s->col[p]];
         out[i] = t;
