@@ -97,9 +97,82 @@ static double dot(const double *a, const double *b, int n) {
     return (s0 + s2) + (s1 + s3);
 }
 
+/* dot(a, b_q, n) of one vector against four at once, each sum made as dot makes it (the same
+ * numbers): a is read once for the four (a Gram matrix's rows are dot after dot). */
+static void dot4(const double *a, const double *b0, const double *b1, const double *b2,
+                 const double *b3, int n, double *out) {
+    double p0 = 0.0, p1 = 0.0, p2 = 0.0, p3 = 0.0, q0 = 0.0, q1 = 0.0, q2 = 0.0, q3 = 0.0;
+    double u0 = 0.0, u1 = 0.0, u2 = 0.0, u3 = 0.0, v0 = 0.0, v1 = 0.0, v2 = 0.0, v3 = 0.0;
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        double x0 = a[i], x1 = a[i + 1], x2 = a[i + 2], x3 = a[i + 3];
+        p0 += x0 * b0[i];
+        p1 += x1 * b0[i + 1];
+        p2 += x2 * b0[i + 2];
+        p3 += x3 * b0[i + 3];
+        q0 += x0 * b1[i];
+        q1 += x1 * b1[i + 1];
+        q2 += x2 * b1[i + 2];
+        q3 += x3 * b1[i + 3];
+        u0 += x0 * b2[i];
+        u1 += x1 * b2[i + 1];
+        u2 += x2 * b2[i + 2];
+        u3 += x3 * b2[i + 3];
+        v0 += x0 * b3[i];
+        v1 += x1 * b3[i + 1];
+        v2 += x2 * b3[i + 2];
+        v3 += x3 * b3[i + 3];
+    }
+    for (; i < n; ++i) {
+        p0 += a[i] * b0[i];
+        q0 += a[i] * b1[i];
+        u0 += a[i] * b2[i];
+        v0 += a[i] * b3[i];
+    }
+    out[0] = (p0 + p2) + (p1 + p3);
+    out[1] = (q0 + q2) + (q1 + q3);
+    out[2] = (u0 + u2) + (u1 + u3);
+    out[3] = (v0 + v2) + (v1 + v3);
+}
+
 /* y += t x */
 static void axpy(double t, const double *x, double *y, int n) {
     for (int i = 0; i < n; ++i) y[i] += t * x[i];
+}
+
+/* Row q of B: at B + idx[q] * r, or B + q * r without idx. */
+static const double *row_of(const double *B, const int *idx, int q, int r) {
+    return B + (size_t)(idx ? idx[q] : q) * r;
+}
+
+/* out[q] = dot(a, row q of B) for n rows (row_of), four at a time (dot4: the same numbers). */
+static void dots(const double *a, const double *B, const int *idx, int n, int r, double *out) {
+    int q = 0;
+    for (; q + 4 <= n; q += 4)
+        dot4(a, row_of(B, idx, q, r), row_of(B, idx, q + 1, r), row_of(B, idx, q + 2, r),
+             row_of(B, idx, q + 3, r), r, out + q);
+    for (; q < n; ++q) out[q] = dot(a, row_of(B, idx, q, r), r);
+}
+
+/* axpy(-c[q], row q of B, y) for q = 0 .. n-1 in order (row_of), four rows a pass over y:
+ * each element gets the same additions in the same order, the same numbers. */
+static void minus_rows(const double *c, const double *B, const int *idx, int n, int r,
+                       double *y) {
+    int q = 0;
+    for (; q + 4 <= n; q += 4) {
+        const double *x0 = row_of(B, idx, q, r), *x1 = row_of(B, idx, q + 1, r);
+        const double *x2 = row_of(B, idx, q + 2, r), *x3 = row_of(B, idx, q + 3, r);
+        double t0 = -c[q], t1 = -c[q + 1], t2 = -c[q + 2], t3 = -c[q + 3];
+        for (int i = 0; i < r; ++i) {
+            double v = y[i];
+            v += t0 * x0[i];
+            v += t1 * x1[i];
+            v += t2 * x2[i];
+            v += t3 * x3[i];
+            y[i] = v;
+        }
+    }
+    for (; q < n; ++q) axpy(-c[q], row_of(B, idx, q, r), y, r);
 }
 
 /* A row-major matrix by its nonzero entries (the hard rows in reduced coordinates and the
@@ -157,8 +230,21 @@ static void sparse_mirror(Sparse *s, int h) {
 
 /* out[rows] = M x (a mirrored row: the negated product of its twin, the same number) */
 static void sparse_times(const Sparse *s, const double *x, double *out) {
-    int stop = s->rows - s->mirror;
-    for (int i = 0; i < stop; ++i) {
+    int stop = s->rows - s->mirror, i = 0;
+    for (; i + 1 < stop; i += 2) { /* (two rows' sums side by side, each in its own order) */
+        double t = 0.0, u = 0.0;
+        int p = s->start[i], q = s->start[i + 1], end = s->start[i + 2];
+        int both = q - p < end - q ? q - p : end - q;
+        for (int c = 0; c < both; ++c) {
+            t += s->val[p + c] * x[s->col[p + c]];
+            u += s->val[q + c] * x[s->col[q + c]];
+        }
+        for (int c = p + both; c < q; ++c) t += s->val[c] * x[s->col[c]];
+        for (int c = q + both; c < end; ++c) u += s->val[c] * x[s->col[c]];
+        out[i] = t;
+        out[i + 1] = u;
+    }
+    for (; i < stop; ++i) {
         double t = 0.0;
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * x[s->col[p]];
         out[i] = t;
@@ -290,7 +376,40 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
  * before it already in L).  Returns whether every pivot is positive and, with `strict`, more
  * than DEPENDENT of its diagonal (_cholesky_ok). */
 static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
-    for (int j = from; j < k; ++j) {
+    int j = from;
+    /* Two rows at a time: their entries left of both diagonals are independent sums, made
+     * side by side (each in its own order, the same numbers), the second row's last entry
+     * and diagonal once the first row is done. */
+    for (; j + 1 < k; j += 2) {
+        double *lj = L + (size_t)j * ld, *lk = lj + ld;
+        const double *sj = S + (size_t)j * ld, *sk = sj + ld;
+        for (int q = 0; q < j; ++q) {
+            const double *lq = L + (size_t)q * ld;
+            double v = sj[q], w = sk[q];
+            for (int p = 0; p < q; ++p) {
+                v -= lj[p] * lq[p];
+                w -= lk[p] * lq[p];
+            }
+            lj[q] = v / lq[q];
+            lk[q] = w / lq[q];
+        }
+        double d = sj[j];
+        for (int q = 0; q < j; ++q) d -= lj[q] * lj[q];
+        if (!(d > 0.0)) return 0;
+        double root = sqrt(d);
+        lj[j] = root;
+        if (strict && !(root * root > DEPENDENT * sj[j])) return 0;
+        double v = sk[j];
+        for (int p = 0; p < j; ++p) v -= lk[p] * lj[p];
+        lk[j] = v / root;
+        double e = sk[j + 1];
+        for (int q = 0; q <= j; ++q) e -= lk[q] * lk[q];
+        if (!(e > 0.0)) return 0;
+        double next = sqrt(e);
+        lk[j + 1] = next;
+        if (strict && !(next * next > DEPENDENT * sk[j + 1])) return 0;
+    }
+    for (; j < k; ++j) {
         const double *lj = L + (size_t)j * ld;
         for (int q = 0; q < j; ++q) {
             double v = S[(size_t)j * ld + q];
@@ -449,8 +568,8 @@ typedef struct {
 
 static void project(const QP *qp, double *x) {
     int r = qp->r;
-    for (int k = 0; k < qp->nq; ++k) qp->tq[k] = dot(qp->Q + (size_t)k * r, x, r);
-    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, x, r);
+    dots(x, qp->Q, NULL, qp->nq, r, qp->tq);
+    minus_rows(qp->tq, qp->Q, NULL, qp->nq, r, x);
 }
 
 /* Hard row i within P: its products with the pins by its nonzeros (a box row is one dof's
@@ -465,7 +584,7 @@ static void qp_row(const QP *qp, int i, double *out) {
         for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * qk[s->col[p]];
         qp->tq[k] = t;
     }
-    for (int k = 0; k < qp->nq; ++k) axpy(-qp->tq[k], qp->Q + (size_t)k * r, out, r);
+    minus_rows(qp->tq, qp->Q, NULL, qp->nq, r, out);
 }
 
 static void qp_hinv(const QP *qp, const double *a, double *out) {
@@ -474,9 +593,10 @@ static void qp_hinv(const QP *qp, const double *a, double *out) {
         memcpy(out, a, sizeof(double) * r);
         return;
     }
-    for (int k = 0; k < qp->rank; ++k) qp->tq[k] = qp->c[k] * dot(qp->Vr + (size_t)k * r, a, r);
+    dots(a, qp->Vr, NULL, qp->rank, r, qp->tq);
+    for (int k = 0; k < qp->rank; ++k) qp->tq[k] = qp->c[k] * qp->tq[k];
     for (int i = 0; i < r; ++i) out[i] = a[i] / qp->null_;
-    for (int k = 0; k < qp->rank; ++k) axpy(-qp->tq[k], qp->Vr + (size_t)k * r, out, r);
+    minus_rows(qp->tq, qp->Vr, NULL, qp->rank, r, out);
 }
 
 /* Rows W within P and their H^-1 images, computed once per level; whether a new one is
@@ -495,10 +615,24 @@ static int qp_cache(QP *qp, const int *W, int n) {
         int k = qp->nc++, m = qp->m;
         qp->slot[i] = k;
         qp->order[k] = i;
-        for (int s = 0; s <= k; ++s) {
+        const double *ha = qp->HA + (size_t)i * r, *AP = qp->AP, *HA = qp->HA;
+        int s = 0;
+        for (; s + 4 <= k + 1; s += 4) { /* (four known rows at a time: the same products) */
+            const int *o = qp->order + s;
+            double row[4], column[4];
+            dot4(a, HA + (size_t)o[0] * r, HA + (size_t)o[1] * r, HA + (size_t)o[2] * r,
+                 HA + (size_t)o[3] * r, r, row);
+            dot4(ha, AP + (size_t)o[0] * r, AP + (size_t)o[1] * r, AP + (size_t)o[2] * r,
+                 AP + (size_t)o[3] * r, r, column);
+            for (int t = 0; t < 4; ++t) {
+                qp->G[(size_t)k * m + s + t] = row[t];
+                qp->G[(size_t)(s + t) * m + k] = column[t];
+            }
+        }
+        for (; s <= k; ++s) {
             int j = qp->order[s];
-            qp->G[(size_t)k * m + s] = dot(a, qp->HA + (size_t)j * r, r);
-            qp->G[(size_t)s * m + k] = dot(qp->AP + (size_t)j * r, qp->HA + (size_t)i * r, r);
+            qp->G[(size_t)k * m + s] = dot(a, HA + (size_t)j * r, r);
+            qp->G[(size_t)s * m + k] = dot(AP + (size_t)j * r, ha, r);
         }
     }
     return any;
@@ -525,8 +659,11 @@ static int unique(const int *W, int n, int *out) {
 
 /* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j. */
 static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
-    for (int i = 0; i < n; ++i)
-        for (int j = 0; j < n; ++j) S[(size_t)i * ld + j] = cached(qp, W[i], W[j]);
+    for (int i = 0; i < n; ++i) {
+        const double *g = qp->G + (size_t)qp->slot[W[i]] * qp->m;
+        double *out = S + (size_t)i * ld;
+        for (int j = 0; j < n; ++j) out[j] = g[qp->slot[W[j]]];
+    }
 }
 
 static void compress_square(double *S, int n, int ld, const unsigned char *keep) {
@@ -559,7 +696,7 @@ static double tolerance(double slack) { return ROUND * (1.0 + fabs(slack)); }
 /* y = zu - sum mu_j HA[W_j] */
 static void from_multipliers(const QP *qp, const int *W, int n, const double *mu, double *y) {
     memcpy(y, qp->zu, sizeof(double) * qp->r);
-    for (int j = 0; j < n; ++j) axpy(-mu[j], qp->HA + (size_t)W[j] * qp->r, y, qp->r);
+    minus_rows(mu, qp->HA, W, n, qp->r, y);
 }
 
 static int same_set(const int *a, int na, const int *b, int nb) {
@@ -621,8 +758,8 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
-            for (int q = 0; q < nW; ++q)
-                rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+            dots(qp->zu, qp->AP, W, nW, r, rhs);
+            for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
             if (factored) /* (the factor the check made: S symmetric positive definite) */
                 cholesky_solve(S, L, nW, m, rhs, mu);
             else
@@ -713,7 +850,8 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
-    for (int q = 0; q < nW; ++q) rhs[q] = dot(qp->AP + (size_t)W[q] * r, qp->zu, r) - slack[W[q]];
+    dots(qp->zu, qp->AP, W, nW, r, rhs);
+    for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
     if (fresh) {
         if (factored)
             cholesky_solve(S, L, nW, m, rhs, mu);
@@ -806,7 +944,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             for (;;) {
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
-                    for (int q = 0; q < nW; ++q) v[q] = dot(qp->HA + (size_t)W[q] * r, a, r);
+                    dots(a, qp->HA, W, nW, r, v);
                     /* (S changes by a row joining or leaving: its factor is extended, or
                      * made again from the first row that changed) */
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
@@ -816,7 +954,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     } else {
                         solve(ar, S, nW, m, v, rr);
                     }
-                    for (int q = 0; q < nW; ++q) axpy(-rr[q], qp->HA + (size_t)W[q] * r, z, r);
+                    minus_rows(rr, qp->HA, W, nW, r, z);
                 }
                 double curv = dot(a, z, r);
                 double full = curv > DEPENDENT * whole ? over[p] / curv : INFINITY;
@@ -1104,7 +1242,7 @@ static int primal(QP *qp, const double *slack, const int *seeds, int nseeds, int
                 continue;
             }
             memcpy(target, qp->zu, sizeof(double) * r);
-            for (int q = 0; q < nW; ++q) axpy(-mu[q], ws.X + (size_t)q * r, target, r);
+            minus_rows(mu, ws.X, NULL, nW, r, target);
         } else {
             memcpy(target, qp->zu, sizeof(double) * r);
         }
