@@ -225,7 +225,7 @@ def search(
     allowed = [max(e, tolerance) for e in start]
 
     def merit(errors: list[float], k: int) -> float:
-        excess = sum(max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False))
+        excess = sum([max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False)])
         return errors[k] + _PENALTY * excess
 
     k, slope = judges[0]
@@ -233,10 +233,10 @@ def search(
 
     unmet = [j for j in range(k) if start[j] > tolerance] if strict else []
 
-    def kept(errors: list[float], fraction: float) -> bool:
+    def kept(errors: list[float], fraction: float, phi: float | None = None) -> bool:
         if any(errors[j] > start[j] for j in unmet):
             return False
-        if merit(errors, k) <= phi0 - 0.1 * fraction * slope:
+        if (merit(errors, k) if phi is None else phi) <= phi0 - 0.1 * fraction * slope:
             return True
         # A lower judge decides only if no level above it ends any worse.
         return any(
@@ -249,7 +249,8 @@ def search(
         """``(step, result)`` if kept, else ``None``; and its first-judge merit."""
         result = trial(step) if result is None else result
         errors = norms(result[1][2])
-        return ((step, result) if kept(errors, fraction) else None), merit(errors, k)
+        phi = merit(errors, k)
+        return ((step, result) if kept(errors, fraction, phi) else None), phi
 
     found, phi_t = attempt(dq, 1.0, first)
     own = whole_step

@@ -274,7 +274,8 @@ class Solver:
         self._last_feasible: tuple | None = None  # (set-up, q's bytes, feasible there)
         self._last_violated: tuple | None = None  # (set-up, q's bytes, its violations)
         self._packed_levels = _Transient()  # (set-up, kernel, its tasks packed)
-        self._box_kept: tuple | None = None  # (trust region, each dof's step bound)
+        # (trust region, each dof's step bound, where it is finite, its negative)
+        self._box_kept: tuple | None = None
         self._bound_lists: tuple | None = None  # (set-up, its limits and linear dofs as lists)
         values = np.atleast_1d(np.asarray(damping, dtype=float))
         if values.ndim != 1 or not len(values) or not np.all(np.isfinite(values) & (values >= 0)):
@@ -622,10 +623,11 @@ class Solver:
             upper[:] = box
             minus_lower[:] = box
         else:
-            moved = np.where(np.isfinite(box), q - origin, 0.0)
+            finite, minus_box = self._box_kept[2:]
+            moved = np.where(finite, q - origin, 0.0)
             # (Never an empty box: a correction may always stay where it is.)
             np.maximum(box - moved, 0.0, out=upper)
-            np.negative(np.minimum(-box - moved, 0.0), out=minus_lower)
+            np.negative(np.minimum(minus_box - moved, 0.0), out=minus_lower)
             if self._limits:
                 np.minimum(s.upper - q, upper, out=upper)
                 np.minimum(q - s.lower, minus_lower, out=minus_lower)
@@ -641,7 +643,7 @@ class Solver:
             box = np.full(self.skeleton.n_dofs, np.inf)
             if self._trust.box is not None:
                 box[~self.skeleton.dof_is_linear] = self._trust.box
-            kept = self._box_kept = (self._trust.box, box)
+            kept = self._box_kept = (self._trust.box, box, np.isfinite(box), -box)
         return kept[1]
 
     def _hard_names(self, rows: Sequence[int], q: np.ndarray) -> tuple[str, ...]:
