@@ -70,6 +70,7 @@ class _Buffers:
         self.at = {name: _address(value) for name, value in vars(self).items()
                    if isinstance(value, np.ndarray)}
         self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        self.sizes: list[int] | None = None  # the levels' rows in ``counts``
 
     def constants(self, basis: np.ndarray, A: np.ndarray, AB: np.ndarray
                   ) -> tuple[int, int, int, int]:
@@ -129,7 +130,8 @@ def compiled_exact_step(
     if total:
         np.concatenate([level.jacobian for level in levels], out=buf.jac)
         np.concatenate([level.target for level in levels], out=buf.target)
-    buf.counts[:nl] = sizes
+    if sizes != buf.sizes:  # (the same levels' rows, call after call)
+        buf.counts[:nl] = buf.sizes = sizes
     buf.dq0[:] = dq0
     buf.damping[:nl] = damping
     buf.b[:m] = rows.b
