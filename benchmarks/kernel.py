@@ -1,6 +1,7 @@
 """Kernel benchmark: the compiled kernel against the numpy path, in the same process.
 
     python -m benchmarks.kernel [--json] [--repeats 9] [--calls 200] [--spines coupled24 ...]
+        [--isolated] [--clock wall|cpu]
 
 For each humanoid (full body) with the balance scenario's tasks, at a pose near its start:
 forward kinematics alone, then forward kinematics with every task's error and Jacobian (the
@@ -13,7 +14,11 @@ Then the exact prioritized step alone (the levels, rows and warm seeds of a step
 (``Solver.step``: forward kinematics, task rows and the step; ``Solver(kernel="numpy")``
 against the default, ``kernel="auto"``) and one iteration of a whole solve (``Solver.solve``
 from the scenario's start, ``--iterations`` iterations, with its line search and second-order
-corrections, per iteration).  The same for the isolated coupled24 spine (``--isolated``).
+corrections, per iteration), and that iteration taken apart: the kernel's own calls (the
+exact step, the forward kinematics and levels, each timed around its call) and the rest (the
+solver's Python, and numpy's where it remains), each as a share of numpy's iteration.  The
+same for the isolated coupled24 spine (``--isolated``).  ``--clock cpu`` times by the process's
+CPU time (steadier on a busy machine).
 """
 
 from __future__ import annotations
@@ -24,11 +29,12 @@ import platform
 
 import numpy as np
 
-from benchmarks.measure import median_seconds, paired_median_seconds, table
+from benchmarks.measure import CLOCKS, median_seconds, paired_median_seconds, table
 from solver import PositionTask, active_set, kernel
 from solver import solve as solve_module
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated
+from solver.kernel import step as step_binding
 from solver.kernel.step import compiled_exact_step
 
 
@@ -69,8 +75,51 @@ def step_arguments(solver, q) -> tuple:
     return recorded[0]
 
 
-def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -> dict:
-    """The exact step alone, a Solver.step and a Solver.solve iteration: numpy / kernel."""
+class TimedLibrary:
+    """A loaded kernel whose every call adds its seconds to :attr:`seconds` by name."""
+
+    def __init__(self, library, clock):
+        self.library, self.clock, self.seconds = library, clock, {}
+
+    def __getattr__(self, name):
+        function = getattr(self.library, name)
+
+        def timed(*args):
+            start = self.clock()
+            try:
+                return function(*args)
+            finally:
+                self.seconds[name] = self.seconds.get(name, 0.0) + self.clock() - start
+
+        return timed
+
+
+def kernel_split(solver, q0, iterations: int, repeats: int, clock) -> dict:
+    """Seconds per iteration of ``solver.solve`` from ``q0`` spent in the kernel's exact step
+    and in its forward kinematics and levels (each timed around its call)."""
+    solver.solve(q0, max_iterations=iterations)  # (its route resolved)
+    compiled = solver._route._compiled
+    timed = TimedLibrary(compiled.library, clock)
+    original = step_binding.compiled_exact_step
+    compiled.library = timed
+    step_binding.compiled_exact_step = lambda _library, *args, **kwargs: original(
+        timed, *args, **kwargs)
+    try:
+        done = 0
+        for _ in range(repeats):
+            done += len(solver.solve(q0, max_iterations=iterations).iterations)
+    finally:
+        compiled.library = timed.library
+        step_binding.compiled_exact_step = original
+    seconds = timed.seconds
+    return {"step": seconds.get("cs_exact_step", 0.0) / done,
+            "evaluation": sum(v for k, v in seconds.items() if k != "cs_exact_step") / done}
+
+
+def measure_steps(make, q, repeats: int, calls: int, iterations: int, library,
+                  clock=CLOCKS["wall"]) -> dict:
+    """The exact step alone, a Solver.step and a Solver.solve iteration: numpy / kernel; the
+    kernel's solve iteration taken apart."""
     plain, attached = make(kernel="numpy"), make()  # (attached: kernel="auto", the default)
     args = step_arguments(plain.solver, q)
     reference = active_set.exact_step(*args)
@@ -81,10 +130,10 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
     timed = {
         "exact_step": paired_median_seconds(lambda: active_set.exact_step(*args),
                                             lambda: compiled_exact_step(library, *args),
-                                            repeats, few),
+                                            repeats, few, clock),
         "iteration": paired_median_seconds(lambda: plain.solver.step(q),
                                            lambda: attached.solver.step(q),
-                                           repeats, few),
+                                           repeats, few, clock),
     }
     counts = {}
 
@@ -95,9 +144,15 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
         return run
 
     numpy_solve, kernel_solve = paired_median_seconds(
-        solve(plain), solve(attached), max(3, repeats // 3), 1)
+        solve(plain), solve(attached), max(3, repeats // 3), 1, clock)
     timed["solve_iteration"] = (numpy_solve / counts[False], kernel_solve / counts[True])
     row["solve_iterations"] = counts[False]
+    split = kernel_split(attached.solver, attached.q0, iterations, max(3, repeats // 3), clock)
+    numpy_iteration = timed["solve_iteration"][0]
+    row["c_step_share"] = split["step"] / numpy_iteration
+    row["c_evaluation_share"] = split["evaluation"] / numpy_iteration
+    row["rest_share"] = (timed["solve_iteration"][1] - split["step"] - split["evaluation"]
+                         ) / numpy_iteration
     for name, (numpy_seconds, kernel_seconds) in timed.items():
         row[f"numpy_{name}_us"] = numpy_seconds * 1e6
         row[f"kernel_{name}_us"] = kernel_seconds * 1e6
@@ -105,7 +160,8 @@ def measure_steps(make, q, repeats: int, calls: int, iterations: int, library) -
     return row
 
 
-def measure(spine: str, repeats: int, calls: int, iterations: int = 10) -> dict:
+def measure(spine: str, repeats: int, calls: int, iterations: int = 10,
+            clock=CLOCKS["wall"]) -> dict:
     scenario = balance(build_model(spine))
     sk, tasks = scenario.solver.skeleton, list(scenario.solver.tasks)
     q = scenario.q0 + np.random.default_rng(0).normal(scale=0.05, size=sk.n_dofs)
@@ -118,17 +174,17 @@ def measure(spine: str, repeats: int, calls: int, iterations: int = 10) -> dict:
         return row
     timed = {
         "forward": paired_median_seconds(lambda: sk.forward(q), lambda: compiled.forward(q),
-                                         repeats, calls),
+                                         repeats, calls, clock),
         "jacobians": paired_median_seconds(
             lambda: evaluate(q), lambda: compiled.tasks(compiled.forward(q), tasks), repeats,
-            calls),
+            calls, clock),
     }
     for name, (numpy_seconds, kernel_seconds) in timed.items():
         row[f"numpy_{name}_us"] = numpy_seconds * 1e6
         row[f"kernel_{name}_us"] = kernel_seconds * 1e6
         row[f"{name}_ratio"] = numpy_seconds / kernel_seconds
     row.update(measure_steps(lambda **options: balance(build_model(spine), **options), q,
-                             repeats, calls, iterations, compiled.library))
+                             repeats, calls, iterations, compiled.library, clock))
     errors, jacobian = compiled.tasks(compiled.forward(q), tasks)
     reference = [t.evaluate(sk.forward(q)) for t in tasks]
     row["worst_difference"] = float(max(
@@ -144,9 +200,14 @@ STEP_COLUMNS = ("spine", "numpy_exact_step_us", "kernel_exact_step_us", "exact_s
                 "numpy_iteration_us", "kernel_iteration_us", "iteration_ratio",
                 "numpy_solve_iteration_us", "kernel_solve_iteration_us", "solve_iteration_ratio",
                 "solve_iterations", "step_difference")
+#: The kernel's solve iteration taken apart, each part over numpy's iteration: its exact
+#: step's C, its forward kinematics' and levels' C, and the rest.
+SPLIT_COLUMNS = ("spine", "solve_iteration_ratio", "c_step_share", "c_evaluation_share",
+                 "rest_share")
 
 
-def measure_isolated(repeats: int, calls: int, iterations: int) -> dict:
+def measure_isolated(repeats: int, calls: int, iterations: int,
+                     clock=CLOCKS["wall"]) -> dict:
     """The isolated coupled24 spine's steps (its start nudged, as the humanoids')."""
     scenario = isolated(build_model("coupled24", "spine"))
     sk = scenario.solver.skeleton
@@ -156,7 +217,7 @@ def measure_isolated(repeats: int, calls: int, iterations: int) -> dict:
     library = kernel.prepare(sk).library
     row.update(measure_steps(
         lambda **options: isolated(build_model("coupled24", "spine"), **options), q, repeats,
-        calls, iterations, library))
+        calls, iterations, library, clock))
     return row
 
 
@@ -170,11 +231,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="iterations of the timed whole solves")
     parser.add_argument("--isolated", action="store_true",
                         help="also the isolated coupled24 spine")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="wall clock, or the process's CPU time")
     args = parser.parse_args(argv)
-    rows = [measure(spine, args.repeats, args.calls, args.iterations) for spine in args.spines]
+    clock = CLOCKS[args.clock]
+    rows = [measure(spine, args.repeats, args.calls, args.iterations, clock)
+            for spine in args.spines]
     if args.isolated and kernel.available():
-        rows.append(measure_isolated(args.repeats, args.calls, args.iterations))
-    report = {"kernel": kernel.status(), "python": platform.python_version(), "rows": rows}
+        rows.append(measure_isolated(args.repeats, args.calls, args.iterations, clock))
+    report = {"kernel": kernel.status(), "python": platform.python_version(),
+              "clock": args.clock, "rows": rows}
     if args.json:
         print(json.dumps(report, indent=1))
     else:
@@ -188,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
             print("\nthe exact step, a Solver.step and a Solver.solve iteration: "
                   "median microseconds, kernel / numpy as ratios")
             print(table([row for row in shown if "numpy_exact_step_us" in row], STEP_COLUMNS))
+            print("\nthe kernel's solve iteration taken apart, each part over numpy's iteration: "
+                  "the exact step's C, the evaluations' C, the rest")
+            print(table([row for row in shown if "c_step_share" in row], SPLIT_COLUMNS))
     return 0
 
 
