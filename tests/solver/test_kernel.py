@@ -125,6 +125,23 @@ def assert_levels_parity(library, case: Case, rng: np.random.Generator) -> None:
         assert worst(residual, residual_ref) <= TOLERANCE
         assert abs(level.scale - level_scale(ref.jacobian[:, rotational])) <= TOLERANCE
     assert len(levels) == len(levels_ref)
+    # The same levels from the trials' one block (forward kinematics and levels together),
+    # and the kinematics made from that block when asked for.
+    (levels_b, norms_b, residuals_b), block, at = compiled.evaluate(
+        np.ascontiguousarray(case.q, dtype=float), packed)
+    assert norms_b == norms
+    for level, level_b, residual, residual_b in zip(levels, levels_b, residuals, residuals_b,
+                                                    strict=True):
+        assert level.priority == level_b.priority and level.scale == level_b.scale
+        assert np.array_equal(level.jacobian, level_b.jacobian)
+        assert np.array_equal(level.target, level_b.target)
+        assert np.array_equal(residual, residual_b)
+    kin = compiled.kinematics(block, at)
+    assert worst(kin.q, np.asarray(case.q, dtype=float)) == 0.0
+    assert worst(kin.rotations, reference.rotations) <= TOLERANCE
+    assert worst(kin.positions, reference.positions) <= TOLERANCE
+    assert worst(kin.axes, reference.axes) <= TOLERANCE
+    assert worst(kin.origins, reference.origins) <= TOLERANCE
 
 
 @given(seed=seeds)
@@ -304,6 +321,26 @@ def test_a_solver_runs_on_the_kernel_by_default_and_numpy_when_forced(library):
         assert active_set.compiled_step is None and sk._compiled is None  # (restored after)
         auto.kernel = "numpy"
         assert auto.kernel_status == forced.kernel_status
+    finally:
+        kernel.reset(previous)
+
+
+def test_the_kinematics_a_solve_ends_with_are_numpys(library):
+    """A line-search trial on the kernel keeps its kinematics as the kernel's buffer; the
+    solver makes them up when asked for (a saddle check, the Newton phase's curvature): the
+    same as numpy's forward kinematics there."""
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        solver, q0 = _balance_solver()
+        result = solver.solve(q0, max_iterations=3)
+        assert solver._last_kinematics[1] is None  # (the last trial's: not made up yet)
+        kin = solver._forward(result.q)
+        reference = solver.skeleton.forward(result.q)  # (numpy: the kernel is not attached)
+        assert solver.skeleton._compiled is None
+        assert worst(kin.positions, reference.positions) <= TOLERANCE
+        assert worst(kin.rotations, reference.rotations) <= TOLERANCE
+        assert worst(kin.axes, reference.axes) <= TOLERANCE
+        assert solver._forward(result.q) is kin  # (made once)
     finally:
         kernel.reset(previous)
 
