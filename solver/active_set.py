@@ -678,9 +678,10 @@ def newton_qp(
     """The QP of a level's Newton step: ``min 1/2 |M y - residual|^2 + 1/2 (z + y)^T S
     (z + y) + lam^2 / 2 |y|^2`` within ``P`` (``S``: the level's residual curvature in the
     reduced coordinates, ``z`` the levels above's step so far), its Hessian's eigenvalues
-    below half of ``max(lam, floor)^2`` raised to that (a modified Newton step where the
-    curvature is negative: the box rows are its trust region); the null space of ``P``
-    regularised by ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task
+    below half of ``max(lam, floor)^2`` replaced by their magnitude, at least that (a
+    modified Newton step: downhill along negative curvature, as far as its magnitude says,
+    not to the box rows, its trust region; raised to the least alone, such steps ran to the
+    box and failed); the null space of ``P`` regularised by ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task
     rows', to pin) and its rank, as :func:`damped_qp`."""
     r = M.shape[1]
     Pm = np.eye(r) if P is None else P
@@ -696,7 +697,7 @@ def newton_qp(
             return inverse @ X
     except np.linalg.LinAlgError:
         w, V = np.linalg.eigh(H)
-        w = np.where(w < 0.5 * least, least, w)
+        w = np.where(w < 0.5 * least, np.maximum(np.abs(w), least), w)
 
         def hinv(X: np.ndarray) -> np.ndarray:
             if X.ndim == 1:
