@@ -681,8 +681,9 @@ def newton_qp(
     below half of ``max(lam, floor)^2`` replaced by their magnitude, at least that (a
     modified Newton step: downhill along negative curvature, as far as its magnitude says,
     not to the box rows, its trust region; raised to the least alone, such steps ran to the
-    box and failed); the null space of ``P`` regularised by ``floor``.  Returns the QP, the level's range rows ``V_r`` (its task
-    rows', to pin) and its rank, as :func:`damped_qp`."""
+    box and failed); the null space of ``P`` regularised by ``floor``.  Returns the QP, the
+    level's range rows ``V_r`` (its task rows', to pin) and its rank, as
+    :func:`damped_qp`."""
     r = M.shape[1]
     Pm = np.eye(r) if P is None else P
     S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
