@@ -115,15 +115,15 @@ def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine
     assert result.errors[MIDDLE] > 0.3  # out of reach indeed
 
 
-@pytest.mark.parametrize("spine", ["coupled8", "uncoupled8", "coupled24"])
+@pytest.mark.parametrize("spine", ["coupled8", "uncoupled8", "coupled24", "uncoupled24"])
 def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(
     models, spine
 ):
     """Goals out of reach: the solve stops by its own rule within 50 iterations where the
     first level out of reach is at a local optimum: scipy's SLSQP started there, every level
     above held where it is, lowers it by less than 1e-4 of its error.  Measured (bpy 5.3,
-    both paths; 4.5's numpy): 40, 33 and 36 iterations, SLSQP lowering the level by at most
-    4e-5 of it."""
+    both paths; 4.5's numpy): 39, 33, 32-35 and 39 iterations, SLSQP lowering the level by
+    at most 4e-5 of it."""
     model = models[spine]
     solver, q0 = out_of_reach(model)
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
