@@ -586,19 +586,18 @@ class Baker:
             columns = np.array([rows[keyed[b][0].name] for b in quaternion], dtype=int)
             others = [(b, pb) for b, (pb, _v, prop) in enumerate(keyed)
                       if prop != "rotation_quaternion"]
-            every = np.empty((len(self.frames), len(bones) * 4), dtype=np.float32)
+            every = np.empty((len(bones), 4), dtype=np.float32)  # one frame's, every bone
             measured.append((track, bones, quaternion, columns, others, solved, every,
                              np.empty_like(solved)))
         for k, frame in enumerate(self.frames):
             scene.frame_set(int(frame))
-            for _t, bones, quaternion, _c, others, _s, every, shown in measured:
+            for _t, bones, quaternion, columns, others, _s, every, shown in measured:
                 if quaternion:
-                    bones.foreach_get("rotation_quaternion", every[k])
+                    bones.foreach_get("rotation_quaternion", every.ravel())
+                    shown[k, quaternion] = every[columns]
                 for b, pb in others:
                     shown[k, b] = pb.matrix_basis.to_quaternion()
-        for track, _b, quaternion, columns, _o, solved, every, shown in measured:
-            if quaternion:
-                shown[:, quaternion] = every.reshape(len(self.frames), -1, 4)[:, columns]
+        for track, _b, _q, _c, _o, solved, _e, shown in measured:
             track.report.max_angle_error = float(bake_keys.angle_errors(solved, shown).max())
 
     def _restore_frame(self) -> None:
