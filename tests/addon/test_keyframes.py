@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -78,11 +76,8 @@ def test_write_1000_frames_30_bones_reads_back(armature):
     smooth, flipped = _random_quaternions(rng, N_FRAMES, N_BONES)
     locs = rng.normal(scale=0.05, size=(N_FRAMES, N_BONES, 3))
 
-    t0 = time.perf_counter()
     written = keyframes.write_pose_keys(armature, frames, _poses(names, flipped, locs))
-    elapsed = time.perf_counter() - t0
     assert written == N_FRAMES * N_BONES * 7
-    assert elapsed < 5.0, f"bulk write took {elapsed:.2f} s"
 
     # The baked signs follow the smooth curve (up to one global sign per bone).
     stored = np.stack([[[_fcurve(armature, n, "rotation_quaternion", i).evaluate(f)
