@@ -8,3 +8,9 @@
 :mod:`benchmarks.measure` holds the timers and the table printer they share with
 :mod:`experiments`; :mod:`benchmarks.mjcf` writes a skeleton as MuJoCo MJCF for the peer.
 """
+
+import os
+
+# Before anything loads numpy, which reads it once: OpenBLAS's idle worker threads sleep at
+# once instead of spinning (docs/performance.md, "BLAS threads on a busy machine").
+os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")

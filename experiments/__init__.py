@@ -9,6 +9,12 @@ matplotlib is needed only here (figures), never by the solver.
 
 from __future__ import annotations
 
+import os
+
+# Before anything loads numpy, which reads it once: OpenBLAS's idle worker threads sleep at
+# once instead of spinning (docs/performance.md, "BLAS threads on a busy machine").
+os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")
+
 import json
 from collections.abc import Callable
 from pathlib import Path
