@@ -199,47 +199,58 @@ def read_goals(obj, depsgraph, names: dict[str, int],
         ``(goals, problems)``: positions ``(3,)`` in solver lengths and rotations ``(3, 3)``,
         and a message per goal left out.
     """
+    tasks = obj.coupled_spine.tasks[:]  # one call, not one per task
+    picked = [(name, tasks[i].kind, tasks[i].target) for name, i in names.items()]
+    return goals_of(obj, depsgraph, picked, unit)[:2]
+
+
+def goals_of(obj, depsgraph, picked: list[tuple[str, str, object]],
+             unit: float = 1.0) -> tuple[dict, list[str], bytes]:
+    """:func:`read_goals` of tasks already picked: ``(task name, task kind, goal object)``
+    each (the goal object usable: :func:`goal_problem`, :func:`goal_loop`).
+
+    Returns:
+        ``(goals, problems, armature)``: as :func:`read_goals`, and the armature's evaluated
+        world matrix as bytes (float32, to tell whether it moved).
+    """
     arm_world = obj.evaluated_get(depsgraph).matrix_world
+    arm_bytes = np.array(arm_world).tobytes()
     goals, problems = {}, []
     try:
         to_arm = arm_world.inverted()
     except ValueError:
-        return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"]
-    tasks = obj.coupled_spine.tasks[:]  # one call, not one per task
-    picked = []  # (task name, task kind, goal object, goal in armature space)
-    for name, index in names.items():
-        t = tasks[index]
-        target = t.target
-        world = target.evaluated_get(depsgraph).matrix_world
-        picked.append((name, t.kind, target, to_arm @ world, world))
+        return {}, [f"armature {obj.name!r} has a degenerate transform (zero scale?)"], arm_bytes
+    if not picked:
+        return goals, problems, arm_bytes
+    worlds = [target.evaluated_get(depsgraph).matrix_world for _, _, target in picked]
     armature = "plain"
-    if any(p[1] == "ORIENTATION" for p in picked):
+    oriented = [kind == "ORIENTATION" for _, kind, _ in picked]
+    if any(oriented):
         warning = _scale_warning(obj, arm_world)
         if warning is not None:
             problems.append(warning)
         armature = armature_frame_kind(np.array(arm_world.to_3x3(), dtype=float))
-    if not picked:
-        return goals, problems
-    values = np.array([p[3] for p in picked], dtype=float)  # every goal in one conversion
+    # Every goal in one conversion.
+    values = np.array([to_arm @ world for world in worlds], dtype=float)
     # Also catches NaN; Blender stores inf as 3.4e38.
     finite = (np.abs(values).max(axis=(1, 2)) < HUGE).tolist()
     positions = values[:, :3, 3] * unit  # every position goal in one product
-    for k, ((name, kind, target, _local, world), ok) in enumerate(zip(picked, finite,
-                                                                        strict=True)):
-        if not ok:
+    for k, (name, _kind, target) in enumerate(picked):
+        if not finite[k]:
             problems.append(f"task {name!r} skipped: goal {target.name!r} has a non-finite "
                             "(or huge) transform; fix its location/rotation/scale")
             continue
-        if kind == "ORIENTATION":
+        if oriented[k]:
             rotation, why = _orientation_kept(values[k, :3, :3],
-                                              np.array(world.to_3x3(), dtype=float), armature)
+                                              np.array(worlds[k].to_3x3(), dtype=float),
+                                              armature)
             if rotation is None:
                 problems.append(f"task {name!r} skipped: goal {target.name!r} has {why}")
                 continue
             goals[name] = rotation
         else:
             goals[name] = positions[k]
-    return goals, problems
+    return goals, problems, arm_bytes
 
 
 def armature_of(context):

@@ -32,10 +32,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..bridge import description, pose, renames
-from ..bridge.goals import read_goals
+from ..bridge.goals import goals_of
 from ..solver.results import SolveResult
 from . import rigwatch
-from .build import Build, make_build, moved_bones, solver_for, usable_tasks
+from .build import (
+    Build,
+    built_tasks,
+    make_build,
+    moved_bones,
+    solver_for,
+    usable_goals,
+    usable_tasks,
+)
 
 
 @dataclass
@@ -105,6 +113,8 @@ class ArmatureSolving:
         self.build: tuple[tuple, Build] | None = None  #: (solver inputs' key, what it built)
         #: (the state solved for, the pose it wrote, its solution, the animation's pose)
         self.last: tuple | None = None
+        #: (the build, its tasks: :func:`.build.built_tasks`)
+        self.tasks: tuple[Build, tuple] | None = None
 
     # -- entry points ----------------------------------------------------------------------
 
@@ -204,15 +214,17 @@ class ArmatureSolving:
             outcome.skipped = True
             outcome.problems.append(f"{obj.name!r} is in Edit Mode: leave it to solve")
             return outcome
-        build, goals = self._inputs(obj, depsgraph, scene, request, outcome.problems)
+        build, goals, arm_world = self._inputs(obj, depsgraph, scene, request,
+                                               outcome.problems)
         outcome.goals = goals
         if build.rig is not None:
-            solver, problems = solver_for(build, frozenset(goals))
+            names = frozenset(goals)
+            solver, problems = solver_for(build, names)
             outcome.problems.extend(problems)
-            outcome.moved = build.moved[frozenset(goals)]
+            outcome.moved = build.moved[names]
             if solver is not None and solver.tasks:
-                self._solve(obj, build.rig, solver, goals, depsgraph, request, outcome,
-                            build.moved_bones[frozenset(goals)])
+                self._solve(obj, build.rig, solver, goals, arm_world, request, outcome,
+                            build.moved_bones[names])
         outcome.milliseconds = 1e3 * (clock() - start)
         if request.report and not outcome.skipped:
             _report(obj, outcome)
@@ -245,21 +257,30 @@ class ArmatureSolving:
         return build
 
     def _inputs(self, obj, depsgraph, scene, request: _Request,
-                problems: list[str]) -> tuple[Build, dict[str, np.ndarray]]:
-        """The (cached) build for ``obj``'s rig and its usable goals now; problems appended."""
+                problems: list[str]) -> tuple[Build, dict[str, np.ndarray], bytes | None]:
+        """The (cached) build for ``obj``'s rig, its usable goals now and the armature's world
+        matrix (as :func:`..bridge.goals.goals_of` gives it); problems appended."""
         plan = request.plan
         build = self._cached_build(obj, None if plan is None else plan.structure, problems,
                                    request.kept_rig)
-        goals: dict[str, np.ndarray] = {}
-        if build.rig is not None:
-            names, found = usable_tasks(obj, scene, build) if plan is None else plan.goal_tasks
-            problems.extend(found)
-            goals, found = read_goals(obj, depsgraph, names, build.rig.to_solver)
-            problems.extend(found)
-        return build, goals
+        if build.rig is None:
+            return build, {}, None
+        if plan is None:
+            tasks = self.tasks
+            if tasks is None or tasks[0] is not build:  # the build's tasks, read once
+                tasks = self.tasks = (build, built_tasks(obj, build))
+            _names, picked, found = usable_goals(obj, scene, build, tasks[1])
+        else:
+            names, found = plan.goal_tasks
+            items = obj.coupled_spine.tasks[:]
+            picked = [(name, items[i].kind, items[i].target) for name, i in names.items()]
+        problems.extend(found)
+        goals, found, arm_world = goals_of(obj, depsgraph, picked, build.rig.to_solver)
+        problems.extend(found)
+        return build, goals, arm_world
 
-    def _solve(self, obj, rig, solver, goals, depsgraph, request: _Request, outcome: Outcome,
-               bones) -> None:
+    def _solve(self, obj, rig, solver, goals, arm_world: bytes, request: _Request,
+               outcome: Outcome, bones) -> None:
         s = obj.coupled_spine
         force, write, warm_start = request.force, request.write, request.warm_start
         iterations = s.iterations if request.iterations is None else request.iterations
@@ -269,7 +290,6 @@ class ArmatureSolving:
         state, last, ours = None, None, False
         if write or not force or warm_start is None:  # else nothing of the pose is read or kept
             raw = pose.pose_fingerprint(obj)
-            arm_world = tuple(v for row in obj.evaluated_get(depsgraph).matrix_world for v in row)
             state = (
                 self.build[0],
                 tuple((n, goals[n].tobytes()) for n in sorted(goals)),

@@ -186,17 +186,39 @@ def usable_tasks(obj, scene, build: Build) -> tuple[dict[str, int], list[str]]:
         scene: The scene the goals must be in.
         build: What its inputs build (:func:`make_build`).
     """
-    s = obj.coupled_spine
-    names, problems = {}, []
-    for i, t in enumerate(s.tasks):
-        name = t.name or f"task {i + 1}"
-        if name not in build.tasks:
-            continue
-        problem = goal_problem(s, i, scene)
-        if problem is None and t.target.parent is not None:
-            problem = goal_loop(obj, t.target, build.moving_bones())
-        if problem is not None:
-            problems.append(f"task {name!r} skipped: {problem}")
-            continue
-        names[name] = i
+    names, _picked, problems = usable_goals(obj, scene, build, built_tasks(obj, build))
     return names, problems
+
+
+def built_tasks(obj, build: Build) -> tuple[tuple[int, str, str], ...]:
+    """``(index in the settings, name, kind)`` of each task of ``obj``'s settings that
+    ``build`` has built, in the settings' order: fixed while the build is (its inputs hold
+    the tasks' names and kinds)."""
+    return tuple((i, name, t.kind)
+                 for i, t in enumerate(obj.coupled_spine.tasks)
+                 if (name := t.name or f"task {i + 1}") in build.tasks)
+
+
+def usable_goals(obj, scene, build: Build, tasks: tuple[tuple[int, str, str], ...]
+                 ) -> tuple[dict[str, int], list[tuple[str, str, object]], list[str]]:
+    """:func:`usable_tasks` of the ``tasks`` picked by :func:`built_tasks`, with the goals
+    it found: ``(names, picked, problems)``, ``picked`` the usable tasks' ``(name, kind, goal
+    object)`` in order (what :func:`..bridge.goals.goals_of` reads)."""
+    s = obj.coupled_spine
+    items = s.tasks[:]
+    objects = scene.objects if scene is not None else None
+    names, picked, problems = {}, [], []
+    for i, name, kind in tasks:
+        target = items[i].target
+        # The usual case first: an unparented goal in the scene.
+        if (target is None or target.parent is not None or objects is None
+                or objects.get(target.name) != target):
+            problem = goal_problem(s, i, scene)
+            if problem is None and target.parent is not None:
+                problem = goal_loop(obj, target, build.moving_bones())
+            if problem is not None:
+                problems.append(f"task {name!r} skipped: {problem}")
+                continue
+        names[name] = i
+        picked.append((name, kind, target))
+    return names, picked, problems
