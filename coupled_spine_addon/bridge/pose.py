@@ -74,10 +74,10 @@ class _PoseLayout:
     #: per set of bones written (None: all) and the pose bones' rotation modes: its plan
     plans: dict = field(default_factory=dict)
 
-    def plan(self, names, bones, translated: frozenset, modes: np.ndarray) -> _WritePlan:
+    def plan(self, names, bones, translated, modes: np.ndarray) -> _WritePlan:
         """The :class:`_WritePlan` of the bones in ``bones`` (None: every one), with
-        ``translated`` the bones with a translation (a floating root) and ``modes`` every
-        pose bone's rotation mode (as ``foreach_get`` reads it)."""
+        ``translated`` the bones with a translation (a floating root; the same for one rig)
+        and ``modes`` every pose bone's rotation mode (as ``foreach_get`` reads it)."""
         key = (bones, modes.tobytes())
         plan = self.plans.get(key)
         if plan is None:
@@ -139,7 +139,7 @@ def write_pose(obj, rig: RigModel, q: np.ndarray, bones=None) -> bytes:
     pose = obj.pose.bones
     layout = _pose_layout(obj, rig, names)
     n = len(layout.keys)
-    plan = layout.plan(names, bones, frozenset(translations),
+    plan = layout.plan(names, bones, translations,
                        foreach_array(pose, "rotation_mode", n, 1, np.int32))
     if plan.rows.size:  # all at once: one read, one write
         current = foreach_array(pose, "rotation_quaternion", n, 4).reshape(-1, 4)

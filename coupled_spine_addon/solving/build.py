@@ -210,15 +210,14 @@ def usable_goals(obj, scene, build: Build, tasks: tuple[tuple[int, str, str], ..
     names, picked, problems = {}, [], []
     for i, name, kind in tasks:
         target = items[i].target
-        # The usual case first: an unparented goal in the scene.
-        if (target is None or target.parent is not None or objects is None
-                or objects.get(target.name) != target):
-            problem = goal_problem(s, i, scene)
-            if problem is None and target.parent is not None:
-                problem = goal_loop(obj, target, build.moving_bones())
-            if problem is not None:
-                problems.append(f"task {name!r} skipped: {problem}")
-                continue
+        # The usual case without a search: a goal in the scene (goal_problem's first test).
+        problem = (None if target is not None and objects is not None
+                   and objects.get(target.name) == target else goal_problem(s, i, scene))
+        if problem is None and target.parent is not None:
+            problem = goal_loop(obj, target, build.moving_bones())
+        if problem is not None:
+            problems.append(f"task {name!r} skipped: {problem}")
+            continue
         names[name] = i
         picked.append((name, kind, target))
     return names, picked, problems

@@ -22,6 +22,7 @@ goal) is resumed from a timer, a few times a second, until it converges, settles
 from __future__ import annotations
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
 from . import armature
@@ -34,13 +35,23 @@ _pending: dict[str, int] = {}  # armature name -> resumed solves left
 _outcomes: dict[str, armature.Outcome] = {}  # armature name -> its last live solve's outcome
 
 
+#: ``Object.type`` "ARMATURE" as ``foreach_get`` reads it
+_ARMATURE = bpy.types.Object.bl_rna.properties["type"].enum_items["ARMATURE"].value
+
+
 def live_armatures(scene):
-    """The armature objects of ``scene`` with live solving enabled."""
-    return [
-        obj
-        for obj in scene.objects
-        if obj.type == "ARMATURE" and obj.coupled_spine.enabled and obj.coupled_spine.tasks
-    ]
+    """The armature objects of ``scene`` with live solving enabled (every object's type read
+    in one call: a scene of many objects costs no Python object per object)."""
+    objects = scene.objects
+    types = np.empty(len(objects), dtype=np.int32)
+    objects.foreach_get("type", types)
+    found = []
+    for i in np.flatnonzero(types == _ARMATURE).tolist():
+        obj = objects[i]
+        s = obj.coupled_spine
+        if s.enabled and s.tasks:
+            found.append(obj)
+    return found
 
 
 def _solve_all(scene, depsgraph, armatures) -> None:
