@@ -366,11 +366,18 @@ def _report(obj, outcome: Outcome) -> None:
     # As the float (32-bit) properties give them back: else every frame rewrites the list.
     levels = [(p, float(np.float32(v)))
               for p, v in sorted(result.errors.items(), key=lambda kv: -kv[0])]
-    if [(e.priority, e.error) for e in s.errors] != levels:
-        s.errors.clear()
+    items = s.errors
+    if len(items) != len(levels):
+        items.clear()
         for priority, error in levels:
-            item = s.errors.add()
+            item = items.add()
             item.priority, item.error = priority, error
+        return
+    for item, (priority, error) in zip(items, levels, strict=True):  # in place: no new items
+        if item.priority != priority:
+            item.priority = priority
+        if item.error != error:
+            item.error = error
 
 
 def _posture_reference(s, q0: np.ndarray, animation: np.ndarray,
