@@ -31,6 +31,21 @@ def pose_fingerprint(obj) -> bytes:
     return buf.tobytes()
 
 
+_read_layouts: dict[str, tuple] = {}  # armature object name -> (rig, pose keys, bones, rows)
+
+
+def _read_rows(name: str, rig: RigModel, keys: list[str], bones) -> tuple[list[str], np.ndarray]:
+    """The moving bones of ``rig`` the pose has (of ``bones`` only, unless None) and their
+    rows among the pose bones named ``keys``, kept for the last rig, pose and bones read."""
+    kept = _read_layouts.get(name)
+    if kept is None or kept[0] is not rig or kept[2] != bones or kept[1] != keys:
+        row = {b: i for i, b in enumerate(keys)}
+        moving = [b for b in _moving_bones(rig) if b in row and (bones is None or b in bones)]
+        kept = _read_layouts[name] = (rig, keys, bones, moving,
+                                      np.array([row[b] for b in moving], dtype=int))
+    return kept[3], kept[4]
+
+
 def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
     """The configuration of the current pose (bones of another kind are read as they can);
     ``bones``: read only these, the others' dofs are zero.
@@ -45,8 +60,11 @@ def read_pose(obj, rig: RigModel, bones=None) -> np.ndarray:
         as zero.
     """
     pose = obj.pose.bones
-    moving = [b for b in _moving_bones(rig) if b in pose and (bones is None or b in bones)]
-    basis = np.array([pose[b].matrix_basis for b in moving], dtype=float).reshape(-1, 4, 4)
+    keys = pose.keys()
+    moving, rows = _read_rows(obj.name, rig, keys, bones)
+    # Every pose bone's matrix in one call (column-major as stored), the moving ones kept.
+    basis = (foreach_array(pose, "matrix_basis", len(keys), 16).reshape(-1, 4, 4)[rows]
+             .transpose(0, 2, 1).astype(float))
     rotations = dict(zip(moving, nearest_rotations(basis[:, :3, :3]), strict=True))
     translations = dict(zip(moving, basis[:, :3, 3] * rig.to_solver, strict=True))
     q = rig.skeleton.configuration_from_bones(rotations, translations)
