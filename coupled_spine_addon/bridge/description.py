@@ -94,17 +94,7 @@ def rig_inputs(obj) -> RigInputs:
     names = tuple(bones.keys())
     matrices = foreach_array(bones, "matrix_local", n, 16).reshape(n, 4, 4).transpose(0, 2, 1)
     lengths = foreach_array(bones, "length", n, 1)
-    pose = obj.pose.bones
-    ik = np.zeros((n, len(_IK_ATTRS)))
-    ik[:, 6:9], ik[:, 9:12] = -math.pi, math.pi
-    if tuple(pose.keys()) == names:
-        for k, attr in enumerate(_IK_ATTRS):
-            ik[:, k] = foreach_array(pose, attr, n, 1, np.float32 if k >= 6 else bool)
-    else:  # pose not rebuilt yet: read what exists
-        for i, name in enumerate(names):
-            pb = pose.get(name)
-            if pb is not None:
-                ik[i] = [getattr(pb, attr) for attr in _IK_ATTRS]
+    ik = pose_ik(obj, names)
     props = []
     parents = []
     for bone in bones:
@@ -121,9 +111,27 @@ def rig_inputs(obj) -> RigInputs:
         for c in obj.data.coupled_spine.constraints
         if c.enabled
     )
-    ik = ik.reshape(n, 4, 3).transpose(0, 2, 1).copy()  # (bone, axis, attribute)
     return RigInputs(names, tuple(parents), tuple(props), matrices.astype(float), lengths, ik,
                      constraints)
+
+
+def pose_ik(obj, names: tuple[str, ...]) -> np.ndarray:
+    """The IK locks and limits of the pose bones of the bones ``names`` (in that order), as
+    :attr:`RigInputs.ik` holds them: ``(bone, axis, attribute)``; a bone the pose lacks (not
+    rebuilt yet) unlocked and unlimited."""
+    pose = obj.pose.bones
+    n = len(names)
+    ik = np.zeros((n, len(_IK_ATTRS)))
+    ik[:, 6:9], ik[:, 9:12] = -math.pi, math.pi
+    if tuple(pose.keys()) == names:
+        for k, attr in enumerate(_IK_ATTRS):
+            ik[:, k] = foreach_array(pose, attr, n, 1, np.float32 if k >= 6 else bool)
+    else:  # pose not rebuilt yet: read what exists
+        for i, name in enumerate(names):
+            pb = pose.get(name)
+            if pb is not None:
+                ik[i] = [getattr(pb, attr) for attr in _IK_ATTRS]
+    return ik.reshape(n, 4, 3).transpose(0, 2, 1).copy()  # (bone, axis, attribute)
 
 
 def armature_unit(obj) -> float:

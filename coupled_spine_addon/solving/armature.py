@@ -417,9 +417,10 @@ def live_frame(obj, depsgraph, scene, *, resume: bool = False) -> Outcome:
     return solving_of(obj).live_frame(obj, depsgraph, scene, resume=resume)
 
 
-def note_updates(depsgraph) -> None:
-    """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated."""
-    rigwatch.forget_updated([s.kept for s in _solvings.values()], depsgraph)
+def note_updates(depsgraph, frame_change: bool = False) -> None:
+    """Forget the kept rigs whose armature object or data ``depsgraph`` has just updated (on a
+    ``frame_change``, check them: :func:`.rigwatch.forget_updated`)."""
+    rigwatch.forget_updated([s.kept for s in _solvings.values()], depsgraph, frame_change)
 
 
 def forget_rigs(*_args) -> None:

@@ -8,7 +8,8 @@ solves where nothing changed, so the echo costs one comparison.
 
 The rig (bones, rest frames, limits, coupling) is read once and kept (:mod:`.rigwatch`): both
 handlers pass the depsgraph's updates first (an update of an armature object or its data
-forgets that armature's kept rig), and undo, redo and file loads forget every one.
+forgets that armature's kept rig; on a frame change, where the armature's own animation
+updates it every frame, it is checked instead), and undo, redo and file loads forget every one.
 
 Live solves stop at the armature's Live Tolerance (default 1 mm), not its Tolerance (0.1 mm,
 for bakes and the Solve operator): about half the iterations a frame.
@@ -134,7 +135,7 @@ def last_outcome(name: str) -> armature.Outcome | None:
 def on_frame_change(scene, depsgraph=None) -> None:
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    armature.note_updates(depsgraph)
+    armature.note_updates(depsgraph, frame_change=True)
     _solve_all(scene, depsgraph, live_armatures(scene))
 
 

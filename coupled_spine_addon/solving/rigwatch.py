@@ -12,7 +12,11 @@ one Blender would give, and reads (and keeps) it again otherwise:
   as do the operators that remove or move list items (Blender's depsgraph sees none of these);
 * :func:`forget_updated` forgets a kept rig whose armature object or data the depsgraph updated
   (renamed bones, IK limits and locks, leaving Edit Mode, animated rig data), called by the
-  frame and depsgraph handlers;
+  frame and depsgraph handlers; on a frame change an armature whose animation moves transforms
+  only (:func:`..bridge.animated.transforms_only`: the user's keyed bones, a moving object) is
+  checked instead, by reading its pose bones' IK locks and limits again (one call per
+  attribute) and its world scale and up (:meth:`KeptRig.solver_inputs`): a script may have set
+  an IK limit before changing the frame, and a moved armature may turn or scale its rig;
 * :meth:`KeptRig.forget` is called when an armature is seen in Edit Mode, :func:`clear` on
   file load, undo and redo;
 * every call compares a few values read for nothing: the object and its data are the same
@@ -31,7 +35,9 @@ calls :func:`settings_changed`.
 
 from __future__ import annotations
 
-from ..bridge import description
+import numpy as np
+
+from ..bridge import animated, description
 
 _generation = 0  #: bumped by every signal that may concern every armature
 _settings_generation = 0  #: bumped by every change of a setting or task the solver reads
@@ -62,9 +68,9 @@ def clear(*_args) -> None:
 _WATCHED = ("OBJECT", "ARMATURE")
 
 
-def forget_updated(kept: list[KeptRig], depsgraph) -> None:
+def forget_updated(kept: list[KeptRig], depsgraph, frame_change: bool = False) -> None:
     """Forget those of the ``kept`` rigs whose armature object or data ``depsgraph`` has just
-    updated."""
+    updated; on a ``frame_change`` mark them to be checked instead (:meth:`KeptRig.updated`)."""
     kept = [k for k in kept if k.rig is not None]
     if not kept:
         return
@@ -74,7 +80,10 @@ def forget_updated(kept: list[KeptRig], depsgraph) -> None:
                if u.id.id_type in _WATCHED}
     for k in kept:
         if k.rig[1][0] in updated or k.rig[1][1] in updated:
-            k.forget()
+            if frame_change:
+                k.updated = True
+            else:
+                k.forget()
 
 
 def _quick(obj) -> tuple:
@@ -91,14 +100,35 @@ class KeptRig:
         self.rig: tuple | None = None  #: (generation, quick check, RigInputs)
         #: (settings generation, task names, the RigInputs it was read with, solver inputs)
         self.structure: tuple | None = None
+        #: a frame change updated the armature: check (or forget) what is kept at the next solve
+        self.updated = False
 
     def forget(self) -> None:
         """Read the rig (and the settings) again at the next solve."""
         self.rig = self.structure = None
+        self.updated = False
+
+    def _check_updated(self, obj) -> None:
+        """After a frame change updated ``obj``: keep its rig and settings if its animation
+        moves transforms only and its IK locks, limits, world scale and up are as kept; else
+        forget them."""
+        self.updated = False
+        kept, structure = self.rig, self.structure
+        if kept is None:
+            return
+        rig = kept[2]
+        key = None if structure is None else structure[3][0]
+        if not (animated.transforms_only(obj)
+                and np.array_equal(description.pose_ik(obj, rig.names), rig.ik)
+                and (key is None or (description.armature_unit(obj) == key[3]
+                                     and description.world_up(obj) == key[4]))):
+            self.forget()
 
     def rig_inputs(self, obj) -> description.RigInputs:
         """``obj``'s rig inputs: the kept ones if nothing says they changed, else read again."""
         global reads
+        if self.updated:
+            self._check_updated(obj)
         quick = _quick(obj)
         kept = self.rig
         if kept is not None and kept[0] == _generation and kept[1] == quick:

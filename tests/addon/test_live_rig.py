@@ -484,3 +484,63 @@ def test_animated_rig_data_is_read_every_frame(live, animate):
         seen.append(value())
         assert _used(live.name) == _fresh(live), frame
     assert len(set(seen)) == len(seen)  # it did change every frame
+
+
+def _key_unsolved_bone(obj, frames=(1, 40)) -> None:
+    """Key a bone no goal recruits (the pelvis's scale): the user's animation, which updates
+    the armature object on every frame change."""
+    pb = obj.pose.bones["sacroiliac"]
+    for frame, value in zip(frames, (1.0, 1.2), strict=True):
+        pb.scale = (value, value, value)
+        pb.keyframe_insert("scale", frame=frame)
+
+
+def test_keyed_bones_read_the_rig_once(live):
+    """An armature whose animation moves its bones is updated on every frame change; what the
+    solver is built from is kept all the same (and is what a fresh read gives), the keyed
+    bone plays its animation and the goal is still followed."""
+    _key_unsolved_bone(live)
+    _next_frame()
+    reads, structure_reads = rigwatch.reads, rigwatch.structure_reads
+    goal = live.coupled_spine.tasks[0].target
+    scales = []
+    for k in range(6):
+        goal.location.x += 0.003
+        _next_frame()
+        assert live.coupled_spine.status.startswith(("converged", "settled")), k
+        assert _used(live.name) == _fresh(live), k
+        scales.append(live.pose.bones["sacroiliac"].scale.x)
+    assert rigwatch.reads == reads and rigwatch.structure_reads == structure_reads
+    assert len(set(scales)) == len(scales)  # the animation played, frame by frame
+    outcome = handlers.last_outcome(live.name)
+    assert outcome.solved and "sacroiliac" not in armature.solving_of(live).build[1].moved_bones[
+        frozenset(outcome.goals)]
+
+
+def test_keyed_bones_still_see_an_ik_limit_set_before_the_frame(live):
+    """A script sets an IK limit (no callback) and changes the frame: with the armature's
+    animation updating it anyway, the limit is still read (its pose bones' limits compared)."""
+    _key_unsolved_bone(live)
+    _next_frame()
+    before = _used(live.name)
+    pb = live.pose.bones["vt6"]
+    pb.use_ik_limit_x = True
+    pb.ik_max_x = 0.01
+    _next_frame()
+    used = _used(live.name)
+    assert used == _fresh(live) and used != before
+
+
+def test_a_scaled_armature_is_read_again(live):
+    """Animating the armature object's scale (a transform) changes the solver's unit: the
+    frames where it changes are built from the scaled rig."""
+    for frame, value in ((1, 1.0), (40, 1.5)):
+        live.scale = (value, value, value)
+        live.keyframe_insert("scale", frame=frame)
+    _next_frame()
+    seen = []
+    for _ in range(3):
+        _next_frame()
+        assert _used(live.name) == _fresh(live)
+        seen.append(_used(live.name)[3])
+    assert len(set(seen)) == len(seen)  # the unit changed every frame, and was read
