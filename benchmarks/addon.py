@@ -67,7 +67,9 @@ constraint); it keeps the bones' IK locks and limits: it does less than ours, an
 a user compares with.  Per frame:
 Blender's evaluation beyond the empty scene's (``blender_eval_ms``, with the handler's own few
 lines), the add-on's Python around the solver, the solver, and on the kernel its Python and
-the kernel's calls (``kernel_ms``); the floor handler on each rig.  Then baking every frame:
+the kernel's calls (``kernel_ms``); the floor handler on each rig; and on the last path each
+humanoid once more with a bone's scale keyed (:func:`key_a_bone`: the armature's own animation
+updates it and changes its pose every frame, as a user's keys do).  Then baking every frame:
 the full coupled8 humanoid (:func:`.bake.bake`, Cycle Tolerance 0) beside Blender's Bake
 Action (``bpy.ops.nla.bake``, visual keying, the same in Blender 4.5 and 5.x) of its Blender-IK
 twin over the same frames, interleaved, each in a fresh process; ratios by the live clock.
@@ -917,6 +919,21 @@ def _floor_against(floor: dict, blender: dict, rows: list) -> None:
     rows.append(floor)
 
 
+#: Part 5's case of a full humanoid whose armature is animated (:func:`key_a_bone`).
+KEYED = "full humanoid (live), a keyed bone"
+KEYED_BONE = "r_radiocarpal"
+
+
+def key_a_bone(obj) -> None:
+    """Animate ``obj`` as a user would alongside live solving: :data:`KEYED_BONE`'s scale keyed
+    from 1 to 1.2 over far more frames than a run (a channel the solver does not write), so
+    every frame change plays the armature's action and changes its pose."""
+    pb = obj.pose.bones[KEYED_BONE]
+    for frame, value in ((1, 1.0), (100_000, 1.2)):
+        pb.scale = (value, value, value)
+        pb.keyframe_insert("scale", frame=frame)
+
+
 def available_paths() -> tuple[str, ...]:
     """``numpy``, and ``kernel`` where the compiled kernel loads."""
     from coupled_spine_addon.solver import kernel
@@ -980,6 +997,18 @@ def bench_targets(repeats: int, frames: int, empty: dict, cycles: int, bake_repe
             live.append(row)
             if floor is not None:
                 _floor_against(floor, twin, live)
+        with solver_path(paths[-1]):  # the user's animation on the armature, on the last path
+            obj = build_full(spine)
+            key_a_bone(obj)
+            row = {"case": KEYED, "model": model, "path": paths[-1],
+                   "bones": len(obj.data.bones)}
+            row.update(time_frames(obj, repeats, frames, hand_distance(obj)))
+            row["hand_distance_mm"] = row.pop("measured_median")
+            row["hand_distance_max_mm"] = row.pop("measured_max")
+            _net(row, empty)
+        _split(row)
+        row["ratio_to_blender_ik"] = row["net_ms_per_frame"] / twin["net_ms_per_frame"]
+        live.append(row)
         if progress is not None:
             progress(f"targets: {model} done")
     bakes = []
@@ -1051,7 +1080,7 @@ def _print_targets(targets: dict) -> None:
                                    "hand_distance_mm", "hand_distance_max_mm",
                                    "ratio_to_blender_bake"]))
     for r in targets["live"]:
-        if r.get("path", "-") == "-" or "tolerance" in r["case"]:
+        if r.get("path", "-") == "-" or "tolerance" in r["case"] or r["case"] == KEYED:
             continue
         kind = "spine" if r["model"].endswith("/spine") else "full"
         met = [f"{r['ratio_to_blender_ik']:.2f}x Blender's IK "

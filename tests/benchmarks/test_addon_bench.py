@@ -141,6 +141,10 @@ def test_against_blender_ik_and_bake_action_on_each_path(report):
         assert len({r["mean_iterations"] for r in rows}) == 1
         distance = "goal_distance_mm" if model.endswith("spine") else "hand_distance_mm"
         assert max(r[distance] for r in rows) - min(r[distance] for r in rows) < 1e-3
+    keyed = by[("full humanoid (live), a keyed bone", "coupled8/full", paths[-1])]
+    _positive(keyed, "net_ms_per_frame", "solve_ms", "solver_ms", "ratio_to_blender_ik",
+              "mean_iterations")
+    assert keyed["converged_fraction"] == 1.0
     theirs, *ours = targets["bake"]
     assert theirs["case"].startswith("Blender Bake Action")
     _positive(theirs, "frames", "keys", "seconds", "frames_per_second")
