@@ -1,6 +1,8 @@
-"""What an armature's animation can change: whether every F-curve and driver acting on the
-armature object and its data animates a transform (a pose bone's or the object's) and nothing
-the solver is built from (IK limits, coupling, the add-on's settings and tasks).
+"""What an armature's animation can change: whether any F-curve or driver acting on the
+armature object or its data drives one of the add-on's own properties (the settings, tasks,
+bone kinds and coupling constraints the solver is built from, which change by no other signal
+when animated).  Everything else the rig is read from and animation can reach (the pose
+bones' IK locks and limits, the object's transform) is compared directly by the rig watch.
 
 Walking the F-curves costs Python per curve, so the answer is kept per *signature* (the
 animation data, its actions, their F-curve counts, the NLA strips, the drivers), read in a few
@@ -13,11 +15,8 @@ from __future__ import annotations
 
 import re
 
-#: A data path that animation may change without touching what the solver is built from.
-TRANSFORM = re.compile(
-    r'(pose\.bones\[".*"\]\.)?(delta_)?'
-    r"(location|rotation_quaternion|rotation_euler|rotation_axis_angle|scale)"
-)
+#: The add-on's own properties (``coupled_spine`` on the object, its data and its bones).
+SETTINGS = re.compile(r"(^|\.)coupled_spine(\.|\[|$)")
 
 _KEPT = 64  #: signatures remembered
 _answers: dict[tuple, bool] = {}
@@ -68,10 +67,10 @@ def _paths(ids):
                     yield curve.data_path
 
 
-def transforms_only(obj) -> bool:
+def leaves_settings(obj) -> bool:
     """Does the animation of armature object ``obj`` and of its data (actions, NLA strips,
-    drivers) change transforms only (or nothing)?  False whenever it could change anything
-    else, or its layout is not understood."""
+    drivers) leave the add-on's own properties alone?  False whenever it drives one, or its
+    layout is not understood."""
     ids = (obj, obj.data)
     try:
         signature = _signature(ids)
@@ -80,7 +79,7 @@ def transforms_only(obj) -> bool:
     answer = _answers.get(signature)
     if answer is None:
         try:
-            answer = all(TRANSFORM.fullmatch(p) for p in _paths(ids))
+            answer = not any(SETTINGS.search(p) for p in _paths(ids))
         except (AttributeError, TypeError):
             answer = False
         if len(_answers) >= _KEPT:

@@ -12,11 +12,13 @@ one Blender would give, and reads (and keeps) it again otherwise:
   as do the operators that remove or move list items (Blender's depsgraph sees none of these);
 * :func:`forget_updated` forgets a kept rig whose armature object or data the depsgraph updated
   (renamed bones, IK limits and locks, leaving Edit Mode, animated rig data), called by the
-  frame and depsgraph handlers; on a frame change an armature whose animation moves transforms
-  only (:func:`..bridge.animated.transforms_only`: the user's keyed bones, a moving object) is
-  checked instead, by reading its pose bones' IK locks and limits again (one call per
-  attribute) and its world scale and up (:meth:`KeptRig.solver_inputs`): a script may have set
-  an IK limit before changing the frame, and a moved armature may turn or scale its rig;
+  frame and depsgraph handlers; on a frame change an armature whose animation leaves the
+  add-on's settings alone (:func:`..bridge.animated.leaves_settings`: the user's keyed bones,
+  drivers of an adopted rig, a moving object) is checked instead, by reading its bones' names,
+  its pose bones' IK locks and limits (one call per attribute) and its world scale and up
+  again (:meth:`KeptRig.solver_inputs`): animation may drive an IK limit, a script may have
+  renamed a bone or set a limit before changing the frame, a moved armature may turn or scale
+  its rig;
 * :meth:`KeptRig.forget` is called when an armature is seen in Edit Mode, :func:`clear` on
   file load, undo and redo;
 * every call compares a few values read for nothing: the object and its data are the same
@@ -110,15 +112,16 @@ class KeptRig:
 
     def _check_updated(self, obj) -> None:
         """After a frame change updated ``obj``: keep its rig and settings if its animation
-        moves transforms only and its IK locks, limits, world scale and up are as kept; else
-        forget them."""
+        leaves the add-on's settings alone and its bones' names, IK locks and limits, world
+        scale and up are as kept; else forget them."""
         self.updated = False
         kept, structure = self.rig, self.structure
         if kept is None:
             return
         rig = kept[2]
         key = None if structure is None else structure[3][0]
-        if not (animated.transforms_only(obj)
+        if not (animated.leaves_settings(obj)
+                and tuple(obj.data.bones.keys()) == rig.names  # no bone renamed
                 and np.array_equal(description.pose_ik(obj, rig.names), rig.ik)
                 and (key is None or (description.armature_unit(obj) == key[3]
                                      and description.world_up(obj) == key[4]))):

@@ -544,3 +544,19 @@ def test_a_scaled_armature_is_read_again(live):
         assert _used(live.name) == _fresh(live)
         seen.append(_used(live.name)[3])
     assert len(set(seen)) == len(seen)  # the unit changed every frame, and was read
+
+
+def test_a_driven_custom_property_keeps_the_rig(live):
+    """Animation of a pose bone's property the rig is not read from (a custom property keyed
+    beside the bones' transforms) keeps the rig and settings as read."""
+    _key_unsolved_bone(live)
+    pb = live.pose.bones["vl5"]
+    for frame, value in ((1, 0.0), (40, 1.0)):
+        pb["stiffness"] = value
+        pb.keyframe_insert('["stiffness"]', frame=frame)
+    _next_frame()
+    reads, structure_reads = rigwatch.reads, rigwatch.structure_reads
+    for _ in range(3):
+        _next_frame()
+        assert _used(live.name) == _fresh(live)
+    assert rigwatch.reads == reads and rigwatch.structure_reads == structure_reads
