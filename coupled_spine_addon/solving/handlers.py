@@ -8,7 +8,8 @@ solves where nothing changed, so the echo costs one comparison.
 
 The rig (bones, rest frames, limits, coupling) is read once and kept (:mod:`.rigwatch`): both
 handlers pass the depsgraph's updates first (an update of an armature object or its data
-forgets that armature's kept rig), and undo, redo and file loads forget every one.
+forgets that armature's kept rig; on a frame change, where the armature's own animation
+updates it every frame, it is checked instead), and undo, redo and file loads forget every one.
 
 Live solves stop at the armature's Live Tolerance (default 1 mm), not its Tolerance (0.1 mm,
 for bakes and the Solve operator): about half the iterations a frame.
@@ -22,6 +23,7 @@ goal) is resumed from a timer, a few times a second, until it converges, settles
 from __future__ import annotations
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
 from . import armature
@@ -34,13 +36,23 @@ _pending: dict[str, int] = {}  # armature name -> resumed solves left
 _outcomes: dict[str, armature.Outcome] = {}  # armature name -> its last live solve's outcome
 
 
+#: ``Object.type`` "ARMATURE" as ``foreach_get`` reads it
+_ARMATURE = bpy.types.Object.bl_rna.properties["type"].enum_items["ARMATURE"].value
+
+
 def live_armatures(scene):
-    """The armature objects of ``scene`` with live solving enabled."""
-    return [
-        obj
-        for obj in scene.objects
-        if obj.type == "ARMATURE" and obj.coupled_spine.enabled and obj.coupled_spine.tasks
-    ]
+    """The armature objects of ``scene`` with live solving enabled (every object's type read
+    in one call: a scene of many objects costs no Python object per object)."""
+    objects = scene.objects
+    types = np.empty(len(objects), dtype=np.int32)
+    objects.foreach_get("type", types)
+    found = []
+    for i in np.flatnonzero(types == _ARMATURE).tolist():
+        obj = objects[i]
+        s = obj.coupled_spine
+        if s.enabled and s.tasks:
+            found.append(obj)
+    return found
 
 
 def _solve_all(scene, depsgraph, armatures) -> None:
@@ -123,7 +135,7 @@ def last_outcome(name: str) -> armature.Outcome | None:
 def on_frame_change(scene, depsgraph=None) -> None:
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    armature.note_updates(depsgraph)
+    armature.note_updates(depsgraph, frame_change=True)
     _solve_all(scene, depsgraph, live_armatures(scene))
 
 
