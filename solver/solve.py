@@ -284,6 +284,18 @@ class Solver:
         self.posture = self._check_posture(posture)
         self._reconfigure(tuple(tasks), tuple(equalities), tuple(inequalities))
 
+    def __getstate__(self) -> dict:
+        """A copy (``copy.deepcopy``, pickling) keeps the last trial's kinematics made up
+        (:class:`~solver.skeleton.Kinematics` copies without the addresses of their arrays),
+        not the address of its kernel buffer: the copy's buffer lives elsewhere (and in
+        another process).  The same numbers either way."""
+        state = dict(self.__dict__)
+        last = state["_last_kinematics"]
+        if last is not None and last[1] is None:
+            compiled, block, at = last[2:]
+            state["_last_kinematics"] = (last[0], compiled.kinematics(block, at))
+        return state
+
     # -- configuration ---------------------------------------------------------------------
 
     @property

@@ -461,6 +461,28 @@ def test_a_solver_on_the_kernel_copies_and_pickles(library):
         kernel.reset(previous)
 
 
+def test_a_solver_copied_after_a_solve_goes_on_from_its_own_buffer(library):
+    """A warm-started solve begins at the last trial's kinematics, which the solver keeps as
+    the kernel's buffer and its address: a copy or a pickle of the solver (a grid's saved
+    state) must go on from its own copy of that buffer, not from the original's."""
+    import copy
+    import pickle
+
+    previous = kernel.reset(loader.load(environ={}))
+    try:
+        solver, q0 = _balance_solver()
+        q = solver.solve(q0, max_iterations=5).q
+        trial = solver._last_kinematics
+        assert trial[0] == q.tobytes() and trial[1] is None  # the last trial's buffer kept
+        copies = (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver)))
+        expected = solver.solve(q, max_iterations=5).q  # the original goes on
+        trial[3][:] = np.nan  # then its buffer of the trial is overwritten
+        for other in copies:
+            assert np.array_equal(other.solve(q, max_iterations=5).q, expected)
+    finally:
+        kernel.reset(previous)
+
+
 def test_a_copy_of_kernel_kinematics_reads_its_own_buffer(library):
     """The kernel's kinematics keep the address of their buffer: a copy (as a solver's warm
     state is copied or pickled) must read its own buffer, not the original's."""
