@@ -664,6 +664,53 @@ def damped_qp(
     return _LevelQP(zu, hinv, AB, P), Vr, rank
 
 
+def newton_qp(
+    M: np.ndarray,
+    residual: np.ndarray,
+    curvature: np.ndarray,
+    z: np.ndarray,
+    lam: float,
+    floor: float,
+    rank_tol: float,
+    AB: np.ndarray,
+    P: np.ndarray | None,
+) -> tuple[_LevelQP, np.ndarray, int]:
+    """The QP of a level's Newton step: ``min 1/2 |M y - residual|^2 + 1/2 (z + y)^T S
+    (z + y) + lam^2 / 2 |y|^2`` within ``P`` (``S``: the level's residual curvature in the
+    reduced coordinates, ``z`` the levels above's step so far), its Hessian's eigenvalues
+    below half of ``max(lam, floor)^2`` replaced by their magnitude, at least that (a
+    modified Newton step: downhill along negative curvature, as far as its magnitude says,
+    not to the box rows, its trust region; raised to the least alone, such steps ran to the
+    box and failed); the null space of ``P`` regularised by ``floor``.  Returns the QP, the
+    level's range rows ``V_r`` (its task rows', to pin) and its rank, as
+    :func:`damped_qp`."""
+    r = M.shape[1]
+    Pm = np.eye(r) if P is None else P
+    S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
+    H = M.T @ M + S + lam * lam * Pm
+    least = max(lam, floor) ** 2
+    H = 0.5 * (H + H.T) + floor * floor * (np.eye(r) - Pm)
+    try:  # (no eigenvalue below half the least: the plain Newton step, by a cheaper factor)
+        np.linalg.cholesky(H - 0.5 * least * np.eye(r))
+        inverse = np.linalg.inv(H)
+
+        def hinv(X: np.ndarray) -> np.ndarray:
+            return inverse @ X
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(H)
+        w = np.where(w < 0.5 * least, np.maximum(np.abs(w), least), w)
+
+        def hinv(X: np.ndarray) -> np.ndarray:
+            if X.ndim == 1:
+                return V @ ((V.T @ X) / w)
+            return V @ ((V.T @ X) / w[:, None])
+
+    zu = hinv(M.T @ residual - S @ z)
+    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    rank = int(np.count_nonzero(sv > rank_tol))
+    return _LevelQP(zu, hinv, AB, None if P is None else P), Vt[:rank], rank
+
+
 def exact_step(
     levels: list[Level],
     basis: np.ndarray,
@@ -737,16 +784,8 @@ def exact_step(
         if level.curvature is None:
             qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         else:
-            # The residual's curvature shapes the step (rows with target -C dq so far) but
-            # only the task rows are pinned.
-            Cz = level.curvature @ basis
-            Mc = Cz if P is None else Cz @ P
-            qp, _, _ = damped_qp(np.vstack([M, Mc]), np.concatenate([target - Jz @ z, -Cz @ z]),
-                                 lam, floor, rank_tol, bands[k], AB,
-                                 np.eye(r) if P is None else P)
-            _, sv, Vt = np.linalg.svd(M, full_matrices=False)
-            rank = int(np.count_nonzero(sv > rank_tol))
-            Vr = Vt[:rank]
+            qp, Vr, rank = newton_qp(M, target - Jz @ z, basis.T @ level.curvature @ basis, z,
+                                     lam, floor, rank_tol, AB, P)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y
