@@ -82,57 +82,47 @@ static void release(Arena *a, Mark m) {
 
 /* ---- small dense linear algebra ---- */
 
+/* s[k] += x[k] y[k] for k < 4: one step of four partial sums. */
+static inline void madd4(double *s, const double *x, const double *y) {
+    s[0] += x[0] * y[0];
+    s[1] += x[1] * y[1];
+    s[2] += x[2] * y[2];
+    s[3] += x[3] * y[3];
+}
+
+/* The four partial sums of madd4, a tail of n mod 4 terms added to the first, then summed in
+ * pairs. */
+static double finish4(double *s, const double *a, const double *b, int i, int n) {
+    for (; i < n; ++i) s[0] += a[i] * b[i];
+    return (s[0] + s[2]) + (s[1] + s[3]);
+}
+
 /* (Four partial sums, as a vectorised BLAS sums: the latency of one chain of additions
  * would bound every product.) */
 static double dot(const double *a, const double *b, int n) {
-    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
     int i = 0;
-    for (; i + 4 <= n; i += 4) {
-        s0 += a[i] * b[i];
-        s1 += a[i + 1] * b[i + 1];
-        s2 += a[i + 2] * b[i + 2];
-        s3 += a[i + 3] * b[i + 3];
-    }
-    for (; i < n; ++i) s0 += a[i] * b[i];
-    return (s0 + s2) + (s1 + s3);
+    for (; i + 4 <= n; i += 4) madd4(s, a + i, b + i);
+    return finish4(s, a, b, i, n);
 }
 
 /* dot(a, b_q, n) of one vector against four at once, each sum made as dot makes it (the same
  * numbers): a is read once for the four (a Gram matrix's rows are dot after dot). */
 static void dot4(const double *a, const double *b0, const double *b1, const double *b2,
                  const double *b3, int n, double *out) {
-    double p0 = 0.0, p1 = 0.0, p2 = 0.0, p3 = 0.0, q0 = 0.0, q1 = 0.0, q2 = 0.0, q3 = 0.0;
-    double u0 = 0.0, u1 = 0.0, u2 = 0.0, u3 = 0.0, v0 = 0.0, v1 = 0.0, v2 = 0.0, v3 = 0.0;
+    double p[4] = {0.0, 0.0, 0.0, 0.0}, q[4] = {0.0, 0.0, 0.0, 0.0};
+    double u[4] = {0.0, 0.0, 0.0, 0.0}, v[4] = {0.0, 0.0, 0.0, 0.0};
     int i = 0;
     for (; i + 4 <= n; i += 4) {
-        double x0 = a[i], x1 = a[i + 1], x2 = a[i + 2], x3 = a[i + 3];
-        p0 += x0 * b0[i];
-        p1 += x1 * b0[i + 1];
-        p2 += x2 * b0[i + 2];
-        p3 += x3 * b0[i + 3];
-        q0 += x0 * b1[i];
-        q1 += x1 * b1[i + 1];
-        q2 += x2 * b1[i + 2];
-        q3 += x3 * b1[i + 3];
-        u0 += x0 * b2[i];
-        u1 += x1 * b2[i + 1];
-        u2 += x2 * b2[i + 2];
-        u3 += x3 * b2[i + 3];
-        v0 += x0 * b3[i];
-        v1 += x1 * b3[i + 1];
-        v2 += x2 * b3[i + 2];
-        v3 += x3 * b3[i + 3];
+        madd4(p, a + i, b0 + i);
+        madd4(q, a + i, b1 + i);
+        madd4(u, a + i, b2 + i);
+        madd4(v, a + i, b3 + i);
     }
-    for (; i < n; ++i) {
-        p0 += a[i] * b0[i];
-        q0 += a[i] * b1[i];
-        u0 += a[i] * b2[i];
-        v0 += a[i] * b3[i];
-    }
-    out[0] = (p0 + p2) + (p1 + p3);
-    out[1] = (q0 + q2) + (q1 + q3);
-    out[2] = (u0 + u2) + (u1 + u3);
-    out[3] = (v0 + v2) + (v1 + v3);
+    out[0] = finish4(p, a, b0, i, n);
+    out[1] = finish4(q, a, b1, i, n);
+    out[2] = finish4(u, a, b2, i, n);
+    out[3] = finish4(v, a, b3, i, n);
 }
 
 /* y += t x */
