@@ -177,6 +177,7 @@ def search(
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, Evaluated]],
     second_order: SecondOrder | None,
     strict: bool = False,
+    ceilings: dict[int, float] | None = None,
 ) -> tuple[np.ndarray, tuple[np.ndarray, Evaluated], bool, int]:
     """The part of the step ``dq`` from ``q`` that the line search keeps.
 
@@ -191,7 +192,10 @@ def search(
     step of its own).  ``strict`` (a level out of reach converging on its own optimum): a
     level not met above the first judge may not end any worse, and the first judge's own
     step is corrected like the whole step (else the levels above it, pushed off by its
-    motion, cut it down to what their second-order error allows).
+    motion, cut it down to what their second-order error allows).  ``ceilings``: levels
+    (by index) that may end up to a bound above where they start: a level out of reach held
+    at its optimum within its tolerance while the levels below it converge
+    (:mod:`solver.held_optimum`).
 
     Args:
         judges: :func:`judging_levels` of ``dq`` (``None``: the whole step, unjudged).
@@ -222,7 +226,8 @@ def search(
         return [math.sqrt(float(r.dot(r))) for r in levels_residuals]
 
     start = norms(residuals)
-    allowed = [max(e, tolerance) for e in start]
+    ceilings = ceilings or {}
+    allowed = [max(e, tolerance, ceilings.get(j, 0.0)) for j, e in enumerate(start)]
 
     def merit(errors: list[float], k: int) -> float:
         excess = sum([max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False)])
@@ -234,7 +239,7 @@ def search(
     unmet = [j for j in range(k) if start[j] > tolerance] if strict else []
 
     def kept(errors: list[float], fraction: float, phi: float | None = None) -> bool:
-        if any(errors[j] > start[j] for j in unmet):
+        if any(errors[j] > max(start[j], ceilings.get(j, 0.0)) for j in unmet):
             return False
         if (merit(errors, k) if phi is None else phi) <= phi0 - 0.1 * fraction * slope:
             return True
@@ -318,6 +323,8 @@ def correct(
     errors: dict[int, float],
     tolerance: float,
     second_order: SecondOrder | None,
+    pushed: float | None = None,
+    ceilings: dict[int, float] | None = None,
 ) -> tuple[np.ndarray, Evaluated]:
     """A second-order correction (exact step only): a level met where the iteration
     started that the lower levels' motion pushed off (they move in its tangent space,
@@ -328,6 +335,10 @@ def correct(
         q_new, evaluated: where the line search ended, and its evaluation.
         errors: the error norm per priority where the iteration started.
         second_order: as in :func:`search` (``None``: no correction).
+        pushed: a met level counts as pushed off beyond this error (``None``: beyond
+            ``tolerance``; less: a level is put back well within it).
+        ceilings: as in :func:`search`: levels (by index) whose weighted error the
+            correction may not take beyond a bound.
 
     Returns:
         ``(q_new, evaluated)`` themselves (the same objects) if not corrected, else the
@@ -336,10 +347,11 @@ def correct(
     levels, new_errors, _ = evaluated
     if second_order is None:
         return q_new, evaluated
+    beyond = tolerance if pushed is None else pushed
     broken = [
         i
         for i, level in enumerate(levels)
-        if errors[level.priority] <= tolerance < new_errors[level.priority]
+        if errors[level.priority] <= tolerance and new_errors[level.priority] > beyond
     ]
     if not broken or max(broken) == len(levels) - 1:
         return q_new, evaluated
@@ -347,7 +359,8 @@ def correct(
     q_c, corrected = second_order(q_new, levels, m)
     before = [new_errors[level.priority] for level in levels[:m]]
     after = [corrected[1][level.priority] for level in levels[:m]]
-    if after <= before:  # lexicographically no worse for the corrected levels
+    within = all(length(corrected[2][i]) <= bound for i, bound in (ceilings or {}).items())
+    if after <= before and within:  # lexicographically no worse for the corrected levels
         return q_c, corrected
     return q_new, evaluated
 

@@ -44,12 +44,14 @@ from .constraints import (
     touching,
 )
 from .curvature import curvature_rows
+from .held_optimum import HELD, HeldLevel, held_step
 from .levels import (
     AdaptiveDamping,
     Evaluated,
     Level,
     level_bands,
     level_damping,
+    level_scale,
     model_held,
     stack_levels,
     task_rows,
@@ -78,6 +80,9 @@ OPTIMAL = 1e-5
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
+#: Below a level held at its optimum, a met level its steps pushed beyond this part of the
+#: tolerance is put back at once (a second-order correction).
+PUT_BACK = 1e-3
 
 
 def _routed(method: Callable) -> Callable:
@@ -247,6 +252,10 @@ class Solver:
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
         self._last_end: np.ndarray | None = None  # where the last solve ended
+        # The solve's levels held at their optimum (by priority: the most their weighted
+        # error may reach) and their multiplier (:mod:`solver.held_optimum`).
+        self._finished: dict[int, float] = {}
+        self._held_nu: float | None = None
         self._last_moved = False  # whether it iterated to get there
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
@@ -826,6 +835,10 @@ class Solver:
         exact = self.inequality_method == "exact"
         newton = exact and min_progress > 0.0 and self.lexicographic_newton
         crawling: set[int] = set()  # the levels in their Newton phase (by priority)
+        # The levels out of reach at their optimum with a level below not met, by priority:
+        # the most their weighted error may end at while the levels below converge.
+        finished: dict[int, float] = {}
+        self._finished, self._held_nu = finished, None
         optimal = False  # the level in its Newton phase is at its optimum
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -873,6 +886,7 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
+                self._finished = {}
                 self._last_end, self._last_moved = q.copy(), bool(records)
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
@@ -892,23 +906,42 @@ class Solver:
                 levels, errors, residuals = self._levels(self._forward(q))
                 start = time.perf_counter()
                 continue
-            stepped = levels
+            if newton and feasible and finished and all(
+                    e <= tolerance or p in finished for p, e in errors.items()):
+                optimal = True  # (the levels below the held ones got met)
+                continue
+            stepped, newton_level = levels, None
             if newton and feasible:
-                stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
-                                              crawling)
+                stepped, newton_level = self._newton_levels(q, levels, errors, residuals,
+                                                            previous, tolerance, crawling,
+                                                            finished)
             previous = errors
-            dq, record, partial = self._prioritized(q, stepped, errors, start)
-            if len(stepped) < len(levels):
-                # The levels below the one in its Newton phase took no step.
-                k = len(stepped) - 1
+            if isinstance(stepped, HeldLevel):
+                (dq, record, partial), self._held_nu = held_step(
+                    stepped, functools.partial(self._held_levels_step, q, errors, start),
+                    lambda result: result[0], self._held_nu)
+            else:
+                dq, record, partial = self._prioritized(q, stepped, errors, start)
+            if newton_level is not None:
+                # The level in its Newton phase: what its own Newton model predicts to gain.
+                k, curvature = newton_level
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
-                bent = float(dq @ stepped[k].curvature @ dq)
-                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - bent)
+                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(dq @ curvature @ dq))
+                if isinstance(stepped, HeldLevel):
+                    # Below a held level: the gain of its Lagrangian's model (the held level's
+                    # rise under its multiplier), so a step that brings the held level back
+                    # within its bound is no optimum.
+                    gain -= self._held_nu * stepped.rise(dq)
                 if gain <= OPTIMAL * float(r_k @ r_k):
+                    if any(errors[lv.priority] > tolerance for lv in levels[k + 1:]):
+                        # A level below is not met: it converges next, this one held within
+                        # its bound (HELD).
+                        finished[levels[k].priority] = length(residuals[k]) * (1.0 + HELD)
+                        continue
                     optimal = True  # its Newton model sees nothing more to gain: settled
                     continue
-                if partial is not None:
+                if partial is not None and len(partial) < len(levels):
                     partial = (*partial, *([dq] * (len(levels) - len(partial))))
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
             # level not yet met that the step is predicted to improve decides, so a lower
@@ -921,15 +954,21 @@ class Solver:
             judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
+            ceilings = {i: finished[lv.priority] for i, lv in enumerate(levels)
+                        if lv.priority in finished}
             taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
-                                              self._trial, second_order, strict=newton)
+                                              self._trial, second_order, strict=newton,
+                                              ceilings=ceilings)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
                 self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
                                                             evaluated[2], taken, tolerance))
-            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
+            # Below a held level the met levels are put back well within their tolerance: its
+            # steps are long, and every one would otherwise leave them nearer it.
+            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order,
+                                       PUT_BACK * tolerance if ceilings else None, ceilings)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
@@ -958,23 +997,58 @@ class Solver:
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
 
-    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling):
-        """The levels the step takes: all of them, or (``lexicographic_newton``) down to
-        the first not met once it crawls (it joins ``crawling``), that one with its residual
-        curvature (:func:`solver.curvature.curvature_rows`) and its target not clamped."""
-        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling,
+                       finished):
+        """The levels the step takes, and ``(k, S_k)`` of the level in its Newton phase (its
+        index and residual curvature; ``None`` if none): all the levels, or
+        (``lexicographic_newton``) down to the first not met once it crawls (it joins
+        ``crawling``), that one with its residual curvature
+        (:func:`solver.curvature.curvature_rows`) and its target not clamped.  Below a level
+        out of reach at its optimum (in ``finished``, by priority: the most its weighted
+        error may reach) the next one not met takes Newton steps at once, the held level's
+        Newton model bounded in the same step (:mod:`solver.held_optimum`); a level
+        ``finished`` further up keeps its rows pinned, its target none."""
+        k = next((i for i, lv in enumerate(levels)
+                  if errors[lv.priority] > tolerance and lv.priority not in finished), None)
         if k is None:
-            return levels
+            return levels, None
         p = levels[k].priority
-        if previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]:
+        if finished or (previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]):
             crawling.add(p)
         if p not in crawling:
-            return levels
-        rows = curvature_rows(q, levels, residuals, k, self.skeleton, self._setup,
-                              self._limits, self._forward)
+            return levels, None
+        met = [i for i in range(k) if levels[i].priority not in finished]
+        rows = self._curvature(q, levels, residuals, met, k)
         if rows is None:
-            return levels
-        return [*levels[:k], replace(levels[k], curvature=rows, target=residuals[k])]
+            return levels, None
+        low = replace(levels[k], curvature=rows, target=residuals[k])
+        held = [i for i in range(k) if levels[i].priority in finished]
+        if not held:
+            return [*levels[:k], low], (k, rows)
+        m = held[-1]
+        above = [replace(levels[i], target=np.zeros_like(residuals[i])) if i in held[:-1]
+                 else levels[i] for i in sorted(met + held[:-1])]
+        held_rows = self._curvature(q, levels, residuals, met, m)
+        r_m = residuals[m]
+        joint = HeldLevel(
+            above, low, residuals[k],
+            replace(levels[m], curvature=np.zeros_like(rows) if held_rows is None else held_rows),
+            r_m, 0.5 * (finished[levels[m].priority] ** 2 - float(r_m @ r_m)),
+            level_scale(levels[k].jacobian[:, self._rotational]))
+        return joint, (k, rows)
+
+    def _held_levels_step(self, q, errors, start, levels):
+        """:meth:`_prioritized` of ``levels`` (its arguments in the order
+        :func:`solver.held_optimum.held_step` binds them)."""
+        return self._prioritized(q, levels, errors, start)
+
+    def _curvature(self, q, levels, residuals, above, k):
+        """:func:`solver.curvature.curvature_rows` of level ``k`` with the levels ``above``
+        (indices) alone above it."""
+        chosen = [*above, k]
+        return curvature_rows(q, [levels[i] for i in chosen], [residuals[i] for i in chosen],
+                              len(above), self.skeleton, self._setup, self._limits,
+                              self._forward)
 
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
@@ -982,6 +1056,12 @@ class Solver:
         evaluation ``(q_c, levels)``; with ``origin``, the whole iteration from there stays
         within the step bound."""
         s = self._setup
+        finished = self._finished
+        if any(lv.priority in finished for lv in levels[:m]):
+            # A level out of reach at its optimum is left where it is (the line search bounds
+            # it), not pulled to its goal: the met levels alone are put back.
+            levels = [lv for lv in levels[:m] if lv.priority not in finished]
+            m = len(levels)
         main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
         bands = level_bands(levels, self.damping_band, self.relative_damping, self._rotational)
         step = self._corrections.step(
