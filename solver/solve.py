@@ -193,8 +193,11 @@ class Solver:
     not clamped, the levels below it left out until it ends; the line search holds every
     level not met above its judge (``strict``); and the solve settles where the level's
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
-    lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
-    iteration costs a batched second-difference Hessian (as the saddle check's).
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where a level
+    below it is not met, that one takes Newton steps next, the level at its optimum held
+    within :data:`solver.held_optimum.HELD` of its error (:mod:`solver.held_optimum`), and
+    the solve settles at that one's optimum.  Each such iteration costs a batched
+    second-difference Hessian (as the saddle check's; two below a held level).
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an

@@ -13,7 +13,7 @@ from benchmarks import reachable
 from benchmarks.out_of_reach import FEASIBLE, lowered_by_slsqp, out_of_reach
 from solver import PositionTask, Solver
 from solver.body.models import SPINES, build_model
-from solver.body.scenarios import HIGH, HIGHEST, MIDDLE, balance_solver
+from solver.body.scenarios import HIGH, HIGHEST, LOW, MIDDLE, balance_solver
 
 #: The tests' own goal sets (the benchmark's seeds are reachable.SEEDS).
 SEEDS = {spine: 9100 + k for k, spine in enumerate(SPINES)}
@@ -119,16 +119,19 @@ def test_out_of_reach_the_solve_settles_with_the_higher_levels_met(models, spine
 def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterations(
     models, spine
 ):
-    """Goals out of reach: the solve stops by its own rule within 50 iterations where the
-    first level out of reach is at a local optimum: scipy's SLSQP started there, every level
-    above held where it is, lowers it by less than 1e-4 of its error.  Measured (bpy 5.3,
-    both paths; 4.5's numpy): 39, 33, 32-35 and 39 iterations, SLSQP lowering the level by
-    at most 4e-5 of it."""
+    """Goals out of reach: the solve stops by its own rule within 50 iterations where every
+    level not met is at a local lexicographic optimum: scipy's SLSQP started there, every
+    level above held where it is, lowers the first level out of reach (the hands and the
+    toe) and the one below it (the head's orientation) by less than 1e-4 of its error.
+    Measured (bpy 5.3, both paths): 36-39, 47, 38 and 43 iterations, SLSQP lowering the
+    hands' level by at most 8e-6 of it and the head's by at most 8e-6 (the head's was 1.6e-3
+    to 2.6e-2 while its level took no Newton step of its own)."""
     model = models[spine]
     solver, q0 = out_of_reach(model)
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
     assert result.settled and len(result.iterations) <= 50
     assert result.errors[HIGHEST] <= 1e-6 and result.errors[HIGH] <= 1e-6
-    here, best, violation = lowered_by_slsqp(solver, model, result.q, MIDDLE)
-    assert violation <= FEASIBLE  # (an infeasible answer is no reference)
-    assert here <= best * (1.0 + 1e-4)
+    for level in (MIDDLE, LOW):
+        here, best, violation = lowered_by_slsqp(solver, model, result.q, level)
+        assert violation <= FEASIBLE  # (an infeasible answer is no reference)
+        assert here <= best * (1.0 + 1e-4), level
