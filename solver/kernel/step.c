@@ -417,6 +417,30 @@ static int cholesky_rows(const double *S, int k, int ld, double *L, int from, in
     return 1;
 }
 
+/* The Cholesky factor of S with row and column j deleted, from S's factor L (k x k, lower,
+ * leading dimension ld) in place: L's row j deleted, the rows below it moved up, and the
+ * lower triangle restored by Givens rotations of columns (c, c+1) for c = j .. k-2 (each
+ * keeps L L^T, and the diagonal positive): 3 (k-j)^2 operations instead of the
+ * (k^3 - j^3) / 6 of factoring the rows from j again. */
+static void cholesky_drop(double *L, int k, int ld, int j) {
+    for (int i = j; i + 1 < k; ++i)
+        memcpy(L + (size_t)i * ld, L + (size_t)(i + 1) * ld, sizeof(double) * (i + 2));
+    for (int c = j; c + 1 < k; ++c) {
+        double *lc = L + (size_t)c * ld;
+        double a = lc[c], b = lc[c + 1]; /* b: the moved row's diagonal, positive */
+        double h = sqrt(a * a + b * b);
+        double cs = a / h, sn = b / h;
+        lc[c] = h;
+        lc[c + 1] = 0.0;
+        for (int i = c + 1; i + 1 < k; ++i) {
+            double *li = L + (size_t)i * ld;
+            double x = li[c], y = li[c + 1];
+            li[c] = cs * x + sn * y;
+            li[c + 1] = cs * y - sn * x;
+        }
+    }
+}
+
 /* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
  * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
 static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
@@ -549,6 +573,7 @@ typedef struct {
     const double *Vr, *c;
     double null_;
     double *AP, *HA;    /* m x r: rows within P and their H^-1 images, once known */
+    double *azu;        /* m: AP_i . zu of the known rows */
     unsigned char *known, *shrt;
     double *tq;         /* scratch, r */
     int *slot, *order;  /* each known row's place in G, and the rows by place */
@@ -599,31 +624,27 @@ static int qp_cache(QP *qp, const int *W, int n) {
         double *a = qp->AP + (size_t)i * r;
         qp_row(qp, i, a);
         qp_hinv(qp, a, qp->HA + (size_t)i * r);
+        qp->azu[i] = dot(a, qp->zu, r);
         qp->known[i] = 1;
         qp->shrt[i] = dot(a, a, r) < SHORT * SHORT;
         any |= qp->shrt[i];
         int k = qp->nc++, m = qp->m;
         qp->slot[i] = k;
         qp->order[k] = i;
-        const double *ha = qp->HA + (size_t)i * r, *AP = qp->AP, *HA = qp->HA;
+        /* (H^-1 symmetric: AP_i . HA_j = AP_j . HA_i, one product for both entries) */
+        const double *HA = qp->HA;
         int s = 0;
         for (; s + 4 <= k + 1; s += 4) { /* (four known rows at a time: the same products) */
             const int *o = qp->order + s;
-            double row[4], column[4];
+            double row[4];
             dot4(a, HA + (size_t)o[0] * r, HA + (size_t)o[1] * r, HA + (size_t)o[2] * r,
                  HA + (size_t)o[3] * r, r, row);
-            dot4(ha, AP + (size_t)o[0] * r, AP + (size_t)o[1] * r, AP + (size_t)o[2] * r,
-                 AP + (size_t)o[3] * r, r, column);
-            for (int t = 0; t < 4; ++t) {
-                qp->G[(size_t)k * m + s + t] = row[t];
-                qp->G[(size_t)(s + t) * m + k] = column[t];
-            }
+            for (int t = 0; t < 4; ++t)
+                qp->G[(size_t)k * m + s + t] = qp->G[(size_t)(s + t) * m + k] = row[t];
         }
-        for (; s <= k; ++s) {
-            int j = qp->order[s];
-            qp->G[(size_t)k * m + s] = dot(a, HA + (size_t)j * r, r);
-            qp->G[(size_t)s * m + k] = dot(AP + (size_t)j * r, ha, r);
-        }
+        for (; s <= k; ++s)
+            qp->G[(size_t)k * m + s] = qp->G[(size_t)s * m + k] =
+                dot(a, HA + (size_t)qp->order[s] * r, r);
     }
     return any;
 }
@@ -706,6 +727,50 @@ typedef struct {
     double *y, *left;     /* when found */
 } Prediction;
 
+/* The last factor L (leading dimension ld) of the rows F (nF, in order) made the factor of
+ * W's first rows: F's rows not in W deleted from it (cholesky_drop) while W begins with F's
+ * other rows in their order, unless factoring those rows again costs less.  Returns how
+ * many of W's first rows L now holds (F: the rows it holds, updated); inW: m flags, zero
+ * on entry and on return. */
+static int refactor_from(double *L, int ld, int *F, int nF, const int *W, int nW,
+                         unsigned char *inW) {
+    for (int q = 0; q < nW; ++q) inW[W[q]] = 1;
+    /* the plan: F's rows matched to W's first ones, the others deleted, until W's order
+     * departs from F's (or F ends); the rotations' cost against factoring again */
+    int i = 0, q = 0, first = -1, rows = nF;
+    double rotations = 0.0;
+    for (; i < nF; ++i) {
+        if (q < nW && F[i] == W[q]) {
+            ++q;
+        } else if (!inW[F[i]]) {
+            if (first < 0) first = q;
+            rotations += 3.0 * (double)(rows - q) * (double)(rows - q);
+            --rows;
+        } else {
+            break;
+        }
+    }
+    int held = q;
+    if (first >= 0) {
+        double n3 = (double)nW * nW * nW, again = (n3 - (double)first * first * first) / 6.0;
+        double after = (n3 - (double)held * held * held) / 6.0;
+        if (rotations + after >= again) held = first;
+    }
+    if (held > (first < 0 ? -1 : first)) { /* the deletions, in order */
+        int k = nF, at = 0;
+        for (int t = 0; t < i && at < held; ++t) {
+            if (inW[F[t]] && F[t] == W[at]) {
+                F[at++] = F[t];
+            } else {
+                cholesky_drop(L, k, ld, at);
+                --k;
+            }
+        }
+    }
+    for (int t = 0; t < nW; ++t) inW[W[t]] = 0;
+    return held;
+}
+
 /* The primal-dual predictor (_LevelQP._predict). */
 static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, int adds,
                     Prediction *out) {
@@ -719,6 +784,8 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m), *L = take(ar, (size_t)m * m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *factored_W = take_ints(ar, m), nL = 0; /* the rows whose factor L holds, in order */
+    unsigned char *inW = (unsigned char *)take_ints(ar, m);
+    memset(inW, 0, m);
     int nW = unique(seeds, nseeds, W);
     double least = INFINITY, growth = INFINITY;
     out->found = 0;
@@ -735,9 +802,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
         }
         if (nW) {
             gram(qp, W, nW, S, m);
-            /* (the rows the last factor began with keep their factor: the same arithmetic) */
-            int same = 0;
-            while (same < nL && same < nW && factored_W[same] == W[same]) ++same;
+            int same = refactor_from(L, m, factored_W, nL, W, nW, inW);
             int factored = cholesky_rows(S, nW, m, L, same, 1);
             nL = 0;
             if (factored) {
@@ -748,8 +813,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
-            dots(qp->zu, qp->AP, W, nW, r, rhs);
-            for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
+            for (int q = 0; q < nW; ++q) rhs[q] = qp->azu[W[q]] - slack[W[q]];
             if (factored) /* (the factor the check made: S symmetric positive definite) */
                 cholesky_solve(S, L, nW, m, rhs, mu);
             else
@@ -828,7 +892,7 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
 static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, double *mu,
                       double *S) {
     Arena *ar = qp->ar;
-    int m = qp->m, r = qp->r;
+    int m = qp->m;
     if (!nW) return 0;
     Mark mk = mark(ar);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
@@ -840,8 +904,7 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
-    dots(qp->zu, qp->AP, W, nW, r, rhs);
-    for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
+    for (int q = 0; q < nW; ++q) rhs[q] = qp->azu[W[q]] - slack[W[q]];
     if (fresh) {
         if (factored)
             cholesky_solve(S, L, nW, m, rhs, mu);
@@ -930,13 +993,13 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             qp_cache(qp, &p, 1);
             if (qp->shrt[p]) goto stop;
             const double *a = qp->AP + (size_t)p * r, *ha = qp->HA + (size_t)p * r;
-            double whole = dot(a, ha, r), mu_p = 0.0;
+            double whole = cached(qp, p, p), mu_p = 0.0;
             for (;;) {
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
-                    dots(a, qp->HA, W, nW, r, v);
-                    /* (S changes by a row joining or leaving: its factor is extended, or
-                     * made again from the first row that changed) */
+                    for (int q = 0; q < nW; ++q) v[q] = cached(qp, p, W[q]);
+                    /* (S changes by a row joining or leaving: its factor is extended by
+                     * the new row, or has the leaving row deleted, cholesky_drop) */
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
                     if (nL >= 0) {
                         nL = nW;
@@ -990,7 +1053,10 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     break;
                 }
                 for (int q = 0; q < nW; ++q) keep[q] = q != j;
-                if (nL > j) nL = j; /* the rows before j keep their factor */
+                if (nL > j) { /* row j leaves the factor too (rotations) */
+                    cholesky_drop(L, nL, m, j);
+                    --nL;
+                }
                 compress_square(S, nW, m, keep);
                 inW[W[j]] = 0;
                 compress_doubles(mu, nW, keep);
@@ -1476,8 +1542,8 @@ static int damped_model(Arena *ar, const double *M, int k, int r, const double *
 }
 
 static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sparse *ABs,
-                     const double *Q, int nq,
-                     double *AP, double *HA, unsigned char *known, unsigned char *shrt,
+                     const double *Q, int nq, double *AP, double *HA, double *azu,
+                     unsigned char *known, unsigned char *shrt,
                      double *tq, int *slot, int *order, double *G) {
     memset(qp, 0, sizeof(*qp));
     qp->ar = ar;
@@ -1489,6 +1555,7 @@ static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sp
     qp->nq = nq;
     qp->AP = AP;
     qp->HA = HA;
+    qp->azu = azu;
     qp->known = known;
     qp->shrt = shrt;
     qp->tq = tq;
@@ -1552,6 +1619,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
+    double *azu = take(ar, m);
     unsigned char *known = (unsigned char *)take_ints(ar, m);
     unsigned char *shrt = (unsigned char *)take_ints(ar, m);
     int *slot = take_ints(ar, m), *order = take_ints(ar, m);
@@ -1585,7 +1653,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                 memcpy(Mb + (size_t)q * r, AB + (size_t)bad[q] * r, sizeof(double) * r);
                 rb[q] = truth[bad[q]];
             }
-            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, known, shrt, tq, slot, order, G);
+            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, azu, known, shrt, tq, slot, order, G);
             qp.rank = damped_model(ar, Mb, nbad, r, rb, 0.0, FLOOR, rank_tol, NAN, zu, Vb, cb,
                                    &qp.null_);
             qp.zu = zu;
@@ -1631,7 +1699,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                     axpy(-JQ[(size_t)i * nq + q], Q + (size_t)q * r, M + (size_t)i * r, r);
         }
         double floor_ = FLOOR * scale > 1e-9 ? FLOOR * scale : 1e-9;
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, known, shrt, tq, slot, order, G);
         int rank = damped_model(ar, M, mk_rows, r, res, damping[k], floor_, rank_tol,
                                 bands ? bands[k] : NAN, zu, Vr, c, &qp.null_);
         qp.rank = rank;
@@ -1671,7 +1739,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
         for (int j = 0; j < r; ++j) g[j] = 0.0;
         for (int d = 0; d < n; ++d)
             if (joint_space[d] != 0.0) sparse_row_axpy(&Bs, d, joint_space[d], g);
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, known, shrt, tq, slot, order, G);
         project(&qp, g);
         qp.zu = g;
         qp.identity = 1;
