@@ -574,6 +574,8 @@ typedef struct {
     double null_;
     double *AP, *HA;    /* m x r: rows within P and their H^-1 images, once known */
     double *azu;        /* m: AP_i . zu of the known rows */
+    double *pu, *pw;    /* m x r: Q AB_i and Q HA_i of the known rows (their first nq) */
+    int by_pins;        /* the Gram entries by way of the pins (gram_entry) */
     unsigned char *known, *shrt;
     double *tq;         /* scratch, r */
     int *slot, *order;  /* each known row's place in G, and the rows by place */
@@ -614,16 +616,31 @@ static void qp_hinv(const QP *qp, const double *a, double *out) {
     minus_rows(qp->tq, qp->Vr, NULL, qp->rank, r, out);
 }
 
+/* AP_i . HA_j of two rows whose pu and pw are known, by way of the pins: AP_i = AB_i - Q^T
+ * (Q AB_i), so AP_i . HA_j = AB_i . HA_j - (Q AB_i) . (Q HA_j): AB_i's nonzeros (a box
+ * row's one) and nq products instead of r (the same number to the round-off of AP_i). */
+static double gram_entry(const QP *qp, int i, int j) {
+    const Sparse *s = qp->ABs;
+    const double *hj = qp->HA + (size_t)j * qp->r;
+    double t = 0.0;
+    for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * hj[s->col[p]];
+    if (qp->nq)
+        t -= dot(qp->pu + (size_t)i * qp->r, qp->pw + (size_t)j * qp->r, qp->nq);
+    return t;
+}
+
 /* Rows W within P and their H^-1 images, computed once per level; whether a new one is
  * (nearly) outside this level's freedom. */
 static int qp_cache(QP *qp, const int *W, int n) {
-    int r = qp->r, any = 0;
+    int r = qp->r, nq = qp->nq, any = 0;
     for (int q = 0; q < n; ++q) {
         int i = W[q];
         if (qp->known[i]) continue;
-        double *a = qp->AP + (size_t)i * r;
+        double *a = qp->AP + (size_t)i * r, *ha = qp->HA + (size_t)i * r;
         qp_row(qp, i, a);
-        qp_hinv(qp, a, qp->HA + (size_t)i * r);
+        if (qp->by_pins) memcpy(qp->pu + (size_t)i * r, qp->tq, sizeof(double) * nq);
+        qp_hinv(qp, a, ha);
+        if (qp->by_pins) dots(ha, qp->Q, NULL, nq, r, qp->pw + (size_t)i * r);
         qp->azu[i] = dot(a, qp->zu, r);
         qp->known[i] = 1;
         qp->shrt[i] = dot(a, a, r) < SHORT * SHORT;
@@ -634,6 +651,12 @@ static int qp_cache(QP *qp, const int *W, int n) {
         /* (H^-1 symmetric: AP_i . HA_j = AP_j . HA_i, one product for both entries) */
         const double *HA = qp->HA;
         int s = 0;
+        if (qp->by_pins) {
+            for (; s <= k; ++s)
+                qp->G[(size_t)k * m + s] = qp->G[(size_t)s * m + k] =
+                    gram_entry(qp, i, qp->order[s]);
+            continue;
+        }
         for (; s + 4 <= k + 1; s += 4) { /* (four known rows at a time: the same products) */
             const int *o = qp->order + s;
             double row[4];
@@ -1543,7 +1566,7 @@ static int damped_model(Arena *ar, const double *M, int k, int r, const double *
 
 static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sparse *ABs,
                      const double *Q, int nq, double *AP, double *HA, double *azu,
-                     unsigned char *known, unsigned char *shrt,
+                     double *pu, double *pw, unsigned char *known, unsigned char *shrt,
                      double *tq, int *slot, int *order, double *G) {
     memset(qp, 0, sizeof(*qp));
     qp->ar = ar;
@@ -1556,6 +1579,11 @@ static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sp
     qp->AP = AP;
     qp->HA = HA;
     qp->azu = azu;
+    qp->pu = pu;
+    qp->pw = pw;
+    /* (by the pins where that costs less than half the r products: AB's nonzeros read
+     * scattered, so counted twice; a box row of the uncoupled spines has one) */
+    qp->by_pins = 4.0 * ABs->start[m] / (m > 0 ? m : 1) + 2.0 * nq < r;
     qp->known = known;
     qp->shrt = shrt;
     qp->tq = tq;
@@ -1619,7 +1647,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
-    double *azu = take(ar, m);
+    double *azu = take(ar, m), *pu = take(ar, (size_t)m * r), *pw = take(ar, (size_t)m * r);
     unsigned char *known = (unsigned char *)take_ints(ar, m);
     unsigned char *shrt = (unsigned char *)take_ints(ar, m);
     int *slot = take_ints(ar, m), *order = take_ints(ar, m);
@@ -1653,7 +1681,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                 memcpy(Mb + (size_t)q * r, AB + (size_t)bad[q] * r, sizeof(double) * r);
                 rb[q] = truth[bad[q]];
             }
-            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, azu, known, shrt, tq, slot, order, G);
+            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
             qp.rank = damped_model(ar, Mb, nbad, r, rb, 0.0, FLOOR, rank_tol, NAN, zu, Vb, cb,
                                    &qp.null_);
             qp.zu = zu;
@@ -1699,7 +1727,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                     axpy(-JQ[(size_t)i * nq + q], Q + (size_t)q * r, M + (size_t)i * r, r);
         }
         double floor_ = FLOOR * scale > 1e-9 ? FLOOR * scale : 1e-9;
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
         int rank = damped_model(ar, M, mk_rows, r, res, damping[k], floor_, rank_tol,
                                 bands ? bands[k] : NAN, zu, Vr, c, &qp.null_);
         qp.rank = rank;
@@ -1739,7 +1767,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
         for (int j = 0; j < r; ++j) g[j] = 0.0;
         for (int d = 0; d < n; ++d)
             if (joint_space[d] != 0.0) sparse_row_axpy(&Bs, d, joint_space[d], g);
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
         project(&qp, g);
         qp.zu = g;
         qp.identity = 1;
