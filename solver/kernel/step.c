@@ -910,18 +910,40 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     release(ar, mk);
 }
 
+/* Whether the Cholesky factor L of S (k x k, leading dimension ld) has every pivot more
+ * than DEPENDENT of its diagonal (cholesky_rows' strict test on a factor already made). */
+static int pivots_ok(const double *S, const double *L, int k, int ld) {
+    for (int j = 0; j < k; ++j) {
+        double root = L[(size_t)j * ld + j];
+        if (!(root > 0.0) || !(root * root > DEPENDENT * S[(size_t)j * ld + j])) return 0;
+    }
+    return 1;
+}
+
+/* The rows q with !keep[q] deleted from the factor L of k rows (cholesky_drop, the last
+ * first). */
+static void cholesky_keep(double *L, int k, int ld, const unsigned char *keep) {
+    for (int q = k - 1; q >= 0; --q)
+        if (!keep[q]) cholesky_drop(L, k--, ld, q);
+}
+
 /* The dual multipliers' start (_LevelQP._dual_start): W filtered in place; returns its size,
- * mu and S (ld m) filled. */
+ * mu and S (ld m) filled.  L (ld m): S's Cholesky factor, its first *nL rows those of W's
+ * first rows on entry (extended to all of W), of all of W on return (else *nL = 0). */
 static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, double *mu,
-                      double *S) {
+                      double *S, double *L, int *nL) {
     Arena *ar = qp->ar;
-    int m = qp->m;
+    int m = qp->m, given = *nL;
+    *nL = 0;
     if (!nW) return 0;
     Mark mk = mark(ar);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
-    double *rhs = take(ar, m), *L = take(ar, (size_t)m * m);
+    double *rhs = take(ar, m);
     gram(qp, W, nW, S, m);
-    int factored = cholesky_ok(ar, S, nW, m, L);
+    /* (the factor given extended by W's other rows; made afresh should that fail) */
+    int factored = given > 0 && given <= nW && pivots_ok(S, L, given, m) &&
+                   cholesky_rows(S, nW, m, L, given, 1);
+    if (!factored) factored = cholesky_ok(ar, S, nW, m, L);
     if (!factored) {
         independent_rows(ar, S, nW, m, keep);
         compress_square(S, nW, m, keep);
@@ -929,15 +951,17 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
     }
     for (int q = 0; q < nW; ++q) rhs[q] = qp->azu[W[q]] - slack[W[q]];
     if (fresh) {
-        if (factored)
+        if (factored) {
             cholesky_solve(S, L, nW, m, rhs, mu);
-        else
+            *nL = nW;
+        } else {
             solve(ar, S, nW, m, rhs, mu);
+        }
         release(ar, mk);
         return nW;
     }
     for (int round = 0; round < 2; ++round) {
-        if (factored && round == 0)
+        if (factored)
             cholesky_solve(S, L, nW, m, rhs, mu);
         else
             solve(ar, S, nW, m, rhs, mu);
@@ -947,9 +971,11 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
             ok &= keep[q];
         }
         if (ok) {
+            if (factored) *nL = nW;
             release(ar, mk);
             return nW;
         }
+        if (factored) cholesky_keep(L, nW, m, keep);
         compress_square(S, nW, m, keep);
         compress_doubles(rhs, nW, keep);
         nW = compress_ints(W, nW, keep);
@@ -981,8 +1007,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     nW = compress_ints(W, nW, keep);
     int changes = 0, done = 0;
     for (int round = 0; round < 3; ++round) {
-        nW = dual_start(qp, W, nW, slack, 0, mu, S);
-        nL = 0;
+        nW = dual_start(qp, W, nW, slack, 0, mu, S, L, &nL);
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -1090,7 +1115,8 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             }
         }
         /* the answer afresh from its working set: accepted if it is the KKT point */
-        nW = dual_start(qp, W, nW, slack, 1, mu, S);
+        if (nL < 0) nL = 0;
+        nW = dual_start(qp, W, nW, slack, 1, mu, S, L, &nL);
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -1123,6 +1149,8 @@ typedef struct {
     int n;
     int *W;
     double *AW, *X, *S; /* m x r, m x r, m x m (ld m) */
+    double *L;          /* m x m (ld m): S's Cholesky factor, its first nL rows (-1: none) */
+    int nL;
 } Working;
 
 static void ws_init(QP *qp, Working *ws, const int *W, int n) {
@@ -1132,6 +1160,8 @@ static void ws_init(QP *qp, Working *ws, const int *W, int n) {
     ws->AW = take(ar, (size_t)m * r);
     ws->X = take(ar, (size_t)m * r);
     ws->S = take(ar, (size_t)m * m);
+    ws->L = take(ar, (size_t)m * m);
+    ws->nL = 0;
     ws->n = n;
     memcpy(ws->W, W, sizeof(int) * n);
     qp_cache(qp, W, n);
@@ -1153,6 +1183,17 @@ static void ws_grow(const QP *qp, Working *ws, int i, const double *a, const dou
     ws->n = n + 1;
 }
 
+/* S's factor made for all of ws's rows (extended from its first nL); whether there is one. */
+static int ws_factor(const QP *qp, Working *ws) {
+    if (ws->nL < 0) return 0;
+    if (ws->nL < ws->n && !cholesky_rows(ws->S, ws->n, qp->m, ws->L, ws->nL, 0)) {
+        ws->nL = -1;
+        return 0;
+    }
+    ws->nL = ws->n;
+    return 1;
+}
+
 static void ws_keep(const QP *qp, Working *ws, const unsigned char *keep) {
     int r = qp->r, a = 0;
     for (int q = 0; q < ws->n; ++q) {
@@ -1162,6 +1203,25 @@ static void ws_keep(const QP *qp, Working *ws, const unsigned char *keep) {
             memmove(ws->X + (size_t)a * r, ws->X + (size_t)q * r, sizeof(double) * r);
         }
         ++a;
+    }
+    if (ws->nL > 0) { /* the leaving rows deleted from the factor, or the factor cut there */
+        int k = ws->nL, first = -1, rows = k;
+        double rotations = 0.0;
+        for (int q = k - 1; q >= 0; --q)
+            if (!keep[q]) {
+                first = q;
+                rotations += 3.0 * (double)(rows - q) * (rows - q);
+                --rows;
+            }
+        if (first >= 0) {
+            double again = ((double)k * k * k - (double)first * first * first) / 6.0;
+            if (rotations < again) {
+                cholesky_keep(ws->L, k, qp->m, keep);
+                ws->nL = rows;
+            } else {
+                ws->nL = first;
+            }
+        }
     }
     compress_square(ws->S, ws->n, qp->m, keep);
     ws->n = compress_ints(ws->W, ws->n, keep);
@@ -1178,12 +1238,23 @@ static int all_reached(const Working *ws, const double *cur, unsigned char *reac
 }
 
 /* The part of a new to the working set (H^-1 metric): whole - v S^-1 v. */
-static double new_part(QP *qp, const Working *ws, const double *v, double whole) {
+static double new_part(QP *qp, Working *ws, const double *v, double whole) {
     if (!ws->n) return whole;
     Mark mk = mark(qp->ar);
-    double *x = take(qp->ar, ws->n);
-    solve(qp->ar, ws->S, ws->n, qp->m, v, x);
-    double out = whole - dot(v, x, ws->n);
+    int n = ws->n, m = qp->m;
+    double *x = take(qp->ar, n), out;
+    if (ws_factor(qp, ws)) { /* whole - |L^-1 v|^2 */
+        for (int i = 0; i < n; ++i) {
+            double t = v[i];
+            const double *li = ws->L + (size_t)i * m;
+            for (int j = 0; j < i; ++j) t -= li[j] * x[j];
+            x[i] = t / li[i];
+        }
+        out = whole - dot(x, x, n);
+    } else {
+        solve(qp->ar, ws->S, n, m, v, x);
+        out = whole - dot(v, x, n);
+    }
     release(qp->ar, mk);
     return out;
 }
@@ -1257,7 +1328,8 @@ static void ws_independent(QP *qp, Working *ws, const int *seeds, int n) {
         all &= keep[q];
     }
     if (!all) ws_keep(qp, ws, keep);
-    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m, NULL)) {
+    if (ws->n && cholesky_ok(ar, ws->S, ws->n, m, ws->L)) ws->nL = ws->n;
+    if (ws->n && ws->nL != ws->n) {
         int *out = take_ints(ar, m), nout = 0;
         for (int q = 0; q < ws->n; ++q) {
             double whole, fresh;
@@ -1306,7 +1378,10 @@ static int primal(QP *qp, const double *slack, const int *seeds, int nseeds, int
                 rhs[q] = dot(ws.AW + (size_t)q * r, qp->zu, r) - s0[ws.W[q]];
                 if (fabs(s0[ws.W[q]]) > big) big = fabs(s0[ws.W[q]]);
             }
-            solve(ar, ws.S, nW, m, rhs, mu);
+            if (ws_factor(qp, &ws))
+                cholesky_solve(ws.S, ws.L, nW, m, rhs, mu);
+            else
+                solve(ar, ws.S, nW, m, rhs, mu);
             for (int q = 0; q < nW; ++q) {
                 res[q] = dot(ws.S + (size_t)q * m, mu, nW) - rhs[q];
                 if (fabs(res[q]) > worst) worst = fabs(res[q]);
