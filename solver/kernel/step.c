@@ -455,10 +455,11 @@ static void cholesky_solve(const double *S, const double *L, int k, int ld, cons
         for (int j = 0; j < i; ++j) t -= li[j] * x[j];
         x[i] = t / li[i];
     }
-    for (int i = k - 1; i >= 0; --i) {
-        double t = x[i];
-        for (int j = i + 1; j < k; ++j) t -= L[(size_t)j * ld + i] * x[j];
-        x[i] = t / L[(size_t)i * ld + i];
+    for (int i = k - 1; i >= 0; --i) { /* (L^T x = y by L's rows, each read along memory) */
+        const double *li = L + (size_t)i * ld;
+        double xi = x[i] / li[i];
+        x[i] = xi;
+        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
     }
 }
 
@@ -691,13 +692,17 @@ static int unique(const int *W, int n, int *out) {
     return k;
 }
 
-/* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j. */
-static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
-    for (int i = 0; i < n; ++i) {
+/* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j, its rows from `from` on. */
+static void gram_rows(const QP *qp, const int *W, int n, double *S, int ld, int from) {
+    for (int i = from; i < n; ++i) {
         const double *g = qp->G + (size_t)qp->slot[W[i]] * qp->m;
         double *out = S + (size_t)i * ld;
         for (int j = 0; j < n; ++j) out[j] = g[qp->slot[W[j]]];
     }
+}
+
+static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
+    gram_rows(qp, W, n, S, ld, 0);
 }
 
 static void compress_square(double *S, int n, int ld, const unsigned char *keep) {
@@ -824,14 +829,16 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
             nW = compress_ints(W, nW, keep);
         }
         if (nW) {
-            gram(qp, W, nW, S, m);
             int same = refactor_from(L, m, factored_W, nL, W, nW, inW);
+            gram_rows(qp, W, nW, S, m, same); /* (the rows the factor lacks) */
+            S[0] = cached(qp, W[0], W[0]);
             int factored = cholesky_rows(S, nW, m, L, same, 1);
             nL = 0;
             if (factored) {
                 memcpy(factored_W, W, sizeof(int) * nW);
                 nL = nW;
             } else {
+                gram(qp, W, nW, S, m);
                 independent_rows(ar, S, nW, m, keep);
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
