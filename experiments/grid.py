@@ -379,6 +379,8 @@ def _role_summary(runs: list[dict], marks: list[int]) -> dict:
         out["worst_limit_excess"] = float(max(r["worst_limit_excess"] for r in runs))
     if all("settled_cycle" in r for r in runs):
         out["settled_cycles"] = [r["settled_cycle"] for r in runs]  # None: not settled
+    if all("orbit_cycle" in r for r in runs):  # None: solved to the end
+        out["orbit_cycles"] = [r["orbit_cycle"] for r in runs]
         out["cycle_change"] = {str(c): _spread([r["cycle_change"][str(c)] for r in runs])
                                for c in marks if c > 1}
     return out

@@ -9,6 +9,12 @@ solver's source digest and the kernel path it ran on), so that a run stopped at 
 and resumed gives the uninterrupted run's numbers bit for bit
 (``tests/experiments/test_grid_resume.py``).  A state is only resumed on the solver code and
 kernel path that wrote it: another solver makes another trajectory.
+
+A run that reaches an exact orbit (every frame within :data:`ORBIT_CHANGE` of the cycle
+before, two cycles in a row: a pull that settles the motion) repeats that cycle's numbers for
+the cycles left, as a bake repeats a settled cycle, instead of solving them again; its result
+names the cycle (``orbit_cycle``), and the repeated numbers are those of solving every cycle
+to 1e-10 (the same test file).
 """
 
 from __future__ import annotations
@@ -62,7 +68,11 @@ PATHS = ("compiled", "numpy")
 #: The bake's default cycle tolerance (rad): a bake repeats a cycle once the estimated distance
 #: of its poses to the periodic orbit is below it (``coupled_spine_addon/solving/settling.py``).
 CYCLE_TOLERANCE = 1e-6
-STATE_FORMAT = 1
+#: A cycle whose every frame (rotational dofs) is within this of the cycle before, twice in a
+#: row, is on an exact orbit (round-off: a pull that settles reaches 6e-15 rad): the later
+#: cycles are that cycle repeated, as a bake repeats it, instead of solved again.
+ORBIT_CHANGE = 1e-12
+STATE_FORMAT = 2
 _SOURCES = Path(__file__).resolve().parents[1] / "solver"
 
 
@@ -228,6 +238,7 @@ class Simulation:
         self.cycle_change: dict[str, float] = {}
         self._last_change: float | None = None
         self.settled_cycle: int | None = None  # the first cycle a bake would repeat
+        self.orbit: dict | None = None  # the exact orbit's cycle, repeated from then on
         self.iterations = self.lost = 0
         self.largest_step = self.largest_frame_step = self.worst_limit_excess = 0.0
         self.seconds = time.perf_counter() - began_wall
@@ -254,7 +265,10 @@ class Simulation:
         began_wall, began_cpu = time.perf_counter(), time.process_time()
         marks = set(marks) | set(CHECKPOINTS)
         for _ in range(self.done, to_cycle):
-            self._cycle(self.done + 1, self.done + 1 in marks)
+            if self.orbit is None:
+                self._cycle(self.done + 1, self.done + 1 in marks)
+            else:
+                self._repeat_orbit(self.done + 1, self.done + 1 in marks)
             self.done += 1
         self.seconds += time.perf_counter() - began_wall
         self.cpu_seconds += time.process_time() - began_cpu
@@ -263,7 +277,11 @@ class Simulation:
         model, solver, sk = self.model, self.solver, self.model.skeleton
         frames, posture = self.condition.frames, self.condition.posture
         options = self._solve_options()
-        measure = c == 1 or c in SAMPLED or mark
+        # the cycle before repeated its own: measure this one whole, it may be the orbit
+        candidate = c > 2 and self._last_change is not None and self._last_change <= ORBIT_CHANGE
+        measure = c == 1 or c in SAMPLED or mark or candidate
+        cycle_iterations, cycle_lost = self.iterations, self.lost
+        cycle_errors = dict(self.error_sum)
         meter = self.meter
         per_frame = np.zeros((len(MEASURES), frames))
         per_group = np.zeros((len(meter.group_index), frames))
@@ -301,23 +319,51 @@ class Simulation:
             row, groups = meter.measure(q, R, self.ref_q[f], self.ref_R[f])
             per_frame[:, f] = row
             per_group[:, f] = list(groups.values())
-            if mark:
+            if mark or candidate:
                 at_mark.append(pl.posture(model, q))
         self.q = q
         if c > 1:
             self._settle(c, change, measure)
+        key = str(c)
         if c > 1 and measure:
-            key = str(c)
             self.drift[key] = {m: float(per_frame[k].mean()) for k, m in enumerate(MEASURES)}
             self.drift_max[key] = {m: float(per_frame[k].max()) for k, m in enumerate(MEASURES)}
             self.drift_groups[key] = {g: float(per_group[k].mean())
                                       for k, g in enumerate(meter.group_index)}
-        if mark:
+        plausibility = None
+        if mark or candidate:
             if not at_mark:  # cycle 1 is the reference: its postures say how plausible it is
                 at_mark = [pl.posture(model, x) for x in self.ref_q]
-            self.plausibility[str(c)] = {m: float(np.mean([p[m] for p in at_mark]))
-                                         for m in pl.MEASURES}
-            self.postures[str(c)] = q.tolist()
+            plausibility = {m: float(np.mean([p[m] for p in at_mark])) for m in pl.MEASURES}
+        if mark:
+            self.plausibility[key] = plausibility
+            self.postures[key] = q.tolist()
+        if candidate and change <= ORBIT_CHANGE:
+            self.orbit = {
+                "cycle": c, "change": change, "q": q.tolist(), "plausibility": plausibility,
+                "drift": self.drift[key], "drift_max": self.drift_max[key],
+                "drift_groups": self.drift_groups[key],
+                "iterations": self.iterations - cycle_iterations, "lost": self.lost - cycle_lost,
+                "errors": {k: v - cycle_errors[k] for k, v in self.error_sum.items()},
+            }
+
+    def _repeat_orbit(self, c: int, mark: bool) -> None:
+        """Cycle ``c`` as the exact orbit's cycle repeated (:data:`ORBIT_CHANGE`): its
+        measures, postures, iterations and errors, without solving it again."""
+        o = self.orbit
+        self.iterations += o["iterations"]
+        self.lost += o["lost"]
+        for k, v in o["errors"].items():
+            self.error_sum[k] += v
+        self._last_change = o["change"]
+        key = str(c)
+        if c in SAMPLED or mark:
+            self.cycle_change[key] = o["change"]
+            self.drift[key], self.drift_max[key] = dict(o["drift"]), dict(o["drift_max"])
+            self.drift_groups[key] = dict(o["drift_groups"])
+        if mark:
+            self.plausibility[key] = dict(o["plausibility"])
+            self.postures[key] = list(o["q"])
 
     def _settle(self, c: int, change: float, measure: bool) -> None:
         """The bake's test of a settled cycle (its ``Settling``): the worst frame's change from
@@ -363,6 +409,7 @@ class Simulation:
             "drift_groups": self.drift_groups,
             "cycle_change": self.cycle_change,
             "settled_cycle": self.settled_cycle,
+            "orbit_cycle": None if self.orbit is None else self.orbit["cycle"],
             "plausibility": self.plausibility,
             "postures": self.postures,
             "goals_at_phase_0": [self.solver.task(h).goal.tolist() for h in ("l_hand", "r_hand")],

@@ -228,3 +228,37 @@ def test_the_settled_cycle_is_where_a_geometric_approach_is_within_the_bake_tole
     for c in range(2, 40):  # a change that does not shrink never settles
         growing._settle(c, 1e-9 * c, measure=False)
     assert growing.settled_cycle is None
+
+
+def _numbers(data, path=""):
+    """Every number of a result, by its path (timings and the orbit's cycle left out)."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            if k not in ("seconds", "cpu_seconds", "orbit_cycle"):
+                yield from _numbers(v, f"{path}/{k}")
+    elif isinstance(data, list):
+        for k, v in enumerate(data):
+            yield from _numbers(v, f"{path}/{k}")
+    elif isinstance(data, (int, float)) and not isinstance(data, bool):
+        yield path, data
+
+
+def test_an_exact_orbit_repeated_gives_the_numbers_of_solving_every_cycle(monkeypatch):
+    """With the pull to rest the base eight settles on an orbit exact to round-off; its cycles
+    repeated from there give the numbers of solving all 40 cycles, to 1e-10."""
+    condition = grid.Condition.parse("spine8_iter3_size0.5_frames30_rest")
+    runs = {}
+    for mode, change in (("repeated", 1e-12), ("solved", -1.0)):
+        monkeypatch.setattr("experiments.grid_task.ORBIT_CHANGE", change)
+        sim = Simulation(condition.models[0], condition, 1, path="numpy")
+        sim.advance(40, marks=(40,))
+        runs[mode] = sim.result()
+    repeated, solved = runs["repeated"], runs["solved"]
+    assert solved["orbit_cycle"] is None
+    assert repeated["settled_cycle"] < repeated["orbit_cycle"] < 40  # repeated from there on
+    assert repeated["iterations"] == solved["iterations"] == 40 * 30 * 3
+    a, b = dict(_numbers(repeated)), dict(_numbers(solved))
+    assert set(b) <= set(a)  # the repeated run measures the orbit's cycle too
+    worst = max(abs(a[k] - b[k]) for k in b)
+    assert worst <= 1e-10, worst
+    assert solved["cycle_change"]["40"] <= 1e-12  # the solved cycles do repeat
