@@ -443,24 +443,60 @@ static void cholesky_drop(double *L, int k, int ld, int j) {
 
 /* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
  * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
-static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
-                           double *x) {
+static void cholesky_forward(const double *L, int k, int ld, const double *v, double *y) {
+    for (int i = 0; i < k; ++i) { /* (as cholesky_rows makes a row: L y = v, the same sums) */
+        double t = v[i];
+        const double *li = L + (size_t)i * ld;
+        for (int j = 0; j < i; ++j) t -= li[j] * y[j];
+        y[i] = t / li[i];
+    }
+}
+
+/* x = S^-1 v as cholesky_solve, the forward part L^-1 v kept in y (a row bordering S with
+ * v has it for its factor's row: cholesky_append). */
+static void cholesky_solve_kept(const double *S, const double *L, int k, int ld,
+                                const double *v, double *x, double *y) {
+    cholesky_forward(L, k, ld, v, y);
     if (k == 1) {
         x[0] = v[0] / S[0];
         return;
     }
-    for (int i = 0; i < k; ++i) {
-        double t = v[i];
-        const double *li = L + (size_t)i * ld;
-        for (int j = 0; j < i; ++j) t -= li[j] * x[j];
-        x[i] = t / li[i];
-    }
+    memcpy(x, y, sizeof(double) * k);
     for (int i = k - 1; i >= 0; --i) { /* (L^T x = y by L's rows, each read along memory) */
         const double *li = L + (size_t)i * ld;
         double xi = x[i] / li[i];
         x[i] = xi;
         for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
     }
+}
+
+static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
+                           double *x) {
+    if (k == 1) {
+        x[0] = v[0] / S[0];
+        return;
+    }
+    cholesky_forward(L, k, ld, v, x);
+    for (int i = k - 1; i >= 0; --i) {
+        const double *li = L + (size_t)i * ld;
+        double xi = x[i] / li[i];
+        x[i] = xi;
+        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
+    }
+}
+
+/* The factor L of k rows (ld) extended by the row bordering S with v and `whole`, from
+ * y = L^-1 v (cholesky_solve_kept): the numbers cholesky_rows makes.  Whether its pivot is
+ * positive. */
+static int cholesky_append(double *L, int k, int ld, const double *y, double whole) {
+    double *lk = L + (size_t)k * ld, d = whole;
+    for (int q = 0; q < k; ++q) {
+        lk[q] = y[q];
+        d -= y[q] * y[q];
+    }
+    if (!(d > 0.0)) return 0;
+    lk[k] = sqrt(d);
+    return 1;
 }
 
 /* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
@@ -1006,6 +1042,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *tmp = take_ints(ar, m);
     double *L = take(ar, (size_t)m * m); /* S's Cholesky factor, its first nL rows */
+    double *fw = take(ar, m);            /* L^-1 v of the row joining */
     int nL = 0;
     int nW = unique(W, *nW_io, tmp);
     memcpy(W, tmp, sizeof(int) * nW);
@@ -1058,7 +1095,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
                     if (nL >= 0) {
                         nL = nW;
-                        cholesky_solve(S, L, nW, m, v, rr);
+                        cholesky_solve_kept(S, L, nW, m, v, rr, fw);
                     } else {
                         solve(ar, S, nW, m, v, rr);
                     }
@@ -1100,6 +1137,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                         if (mu[q] < 0.0) mu[q] = 0.0;
                     }
                     S[(size_t)nW * m + nW] = whole;
+                    if (nL == nW && cholesky_append(L, nW, m, fw, whole)) ++nL;
                     W[nW] = p;
                     mu[nW] = mu_p;
                     ++nW;
