@@ -367,6 +367,52 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
  * than DEPENDENT of its diagonal (_cholesky_ok). */
 static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
     int j = from;
+    /* Four rows at a time: their entries left of the four diagonals are independent sums,
+     * made side by side as their diagonals' sums over those entries (each in its own order,
+     * the same numbers), then the rest of each row in turn. */
+    for (; j + 3 < k; j += 4) {
+        double *l0 = L + (size_t)j * ld, *l1 = l0 + ld, *l2 = l1 + ld, *l3 = l2 + ld;
+        const double *s0 = S + (size_t)j * ld, *s1 = s0 + ld, *s2 = s1 + ld, *s3 = s2 + ld;
+        for (int q = 0; q < j; ++q) {
+            const double *lq = L + (size_t)q * ld;
+            double a = s0[q], b = s1[q], c = s2[q], e = s3[q];
+            for (int p = 0; p < q; ++p) {
+                double x = lq[p];
+                a -= l0[p] * x;
+                b -= l1[p] * x;
+                c -= l2[p] * x;
+                e -= l3[p] * x;
+            }
+            double pivot = lq[q];
+            l0[q] = a / pivot;
+            l1[q] = b / pivot;
+            l2[q] = c / pivot;
+            l3[q] = e / pivot;
+        }
+        double d[4] = {s0[j], s1[j + 1], s2[j + 2], s3[j + 3]};
+        for (int q = 0; q < j; ++q) {
+            d[0] -= l0[q] * l0[q];
+            d[1] -= l1[q] * l1[q];
+            d[2] -= l2[q] * l2[q];
+            d[3] -= l3[q] * l3[q];
+        }
+        double *lt[4] = {l0, l1, l2, l3};
+        const double *st[4] = {s0, s1, s2, s3};
+        for (int t = 0; t < 4; ++t) {
+            double *row = lt[t];
+            for (int q = j; q < j + t; ++q) {
+                const double *lq = L + (size_t)q * ld;
+                double v = st[t][q];
+                for (int p = 0; p < q; ++p) v -= row[p] * lq[p];
+                row[q] = v / lq[q];
+                d[t] -= row[q] * row[q];
+            }
+            if (!(d[t] > 0.0)) return 0;
+            double root = sqrt(d[t]);
+            row[j + t] = root;
+            if (strict && !(root * root > DEPENDENT * st[t][j + t])) return 0;
+        }
+    }
     /* Two rows at a time: their entries left of both diagonals are independent sums, made
      * side by side (each in its own order, the same numbers), the second row's last entry
      * and diagonal once the first row is done. */
@@ -802,10 +848,11 @@ static int refactor_from(double *L, int ld, int *F, int nF, const int *W, int nW
     /* the plan: F's rows matched to W's first ones, the others deleted, until W's order
      * departs from F's (or F ends); the rotations' cost against factoring again */
     int i = 0, q = 0, first = -1, rows = nF;
-    double rotations = 0.0;
+    double rotations = 0.0, needed = 0.0; /* (deleting the rows after the last match: free) */
     for (; i < nF; ++i) {
         if (q < nW && F[i] == W[q]) {
             ++q;
+            needed = rotations;
         } else if (!inW[F[i]]) {
             if (first < 0) first = q;
             rotations += 3.0 * (double)(rows - q) * (double)(rows - q);
@@ -818,7 +865,7 @@ static int refactor_from(double *L, int ld, int *F, int nF, const int *W, int nW
     if (first >= 0) {
         double n3 = (double)nW * nW * nW, again = (n3 - (double)first * first * first) / 6.0;
         double after = (n3 - (double)held * held * held) / 6.0;
-        if (rotations + after >= again) held = first;
+        if (needed + after >= again) held = first;
     }
     if (held > (first < 0 ? -1 : first)) { /* the deletions, in order */
         int k = nF, at = 0;
