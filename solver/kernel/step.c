@@ -5,7 +5,10 @@
  * round-off, so the same rank), the primal-dual predictor, the dual method of Goldfarb and
  * Idnani, the primal active set, the cut back; then the level's task value pinned.  The pins
  * are kept as orthonormal rows Q (P = I - Q^T Q, as numpy's P = I - sum V_r^T V_r), so a
- * projection costs 2 r |Q| instead of r^2.  Thresholds are those of active_set.py. */
+ * projection costs 2 r |Q| instead of r^2.  A working set's Gram system keeps its Cholesky
+ * factor across the set's changes (a row joining appended, a row leaving deleted by Givens
+ * rotations) where numpy solves each afresh: the same step to round-off, not to the bit.
+ * Thresholds are those of active_set.py. */
 #include <float.h>
 #include <math.h>
 #include <setjmp.h>
@@ -487,14 +490,23 @@ static void cholesky_drop(double *L, int k, int ld, int j) {
     }
 }
 
-/* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
- * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
+/* y = L^-1 v for a lower triangular L (k x k, leading dimension ld). */
 static void cholesky_forward(const double *L, int k, int ld, const double *v, double *y) {
     for (int i = 0; i < k; ++i) { /* (as cholesky_rows makes a row: L y = v, the same sums) */
         double t = v[i];
         const double *li = L + (size_t)i * ld;
         for (int j = 0; j < i; ++j) t -= li[j] * y[j];
         y[i] = t / li[i];
+    }
+}
+
+/* x = L^-T x in place (by L's rows, each read along memory). */
+static void cholesky_back(const double *L, int k, int ld, double *x) {
+    for (int i = k - 1; i >= 0; --i) {
+        const double *li = L + (size_t)i * ld;
+        double xi = x[i] / li[i];
+        x[i] = xi;
+        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
     }
 }
 
@@ -508,14 +520,11 @@ static void cholesky_solve_kept(const double *S, const double *L, int k, int ld,
         return;
     }
     memcpy(x, y, sizeof(double) * k);
-    for (int i = k - 1; i >= 0; --i) { /* (L^T x = y by L's rows, each read along memory) */
-        const double *li = L + (size_t)i * ld;
-        double xi = x[i] / li[i];
-        x[i] = xi;
-        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
-    }
+    cholesky_back(L, k, ld, x);
 }
 
+/* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
+ * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
 static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
                            double *x) {
     if (k == 1) {
@@ -523,12 +532,7 @@ static void cholesky_solve(const double *S, const double *L, int k, int ld, cons
         return;
     }
     cholesky_forward(L, k, ld, v, x);
-    for (int i = k - 1; i >= 0; --i) {
-        const double *li = L + (size_t)i * ld;
-        double xi = x[i] / li[i];
-        x[i] = xi;
-        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
-    }
+    cholesky_back(L, k, ld, x);
 }
 
 /* The factor L of k rows (ld) extended by the row bordering S with v and `whole`, from
