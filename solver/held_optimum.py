@@ -38,6 +38,9 @@ HELD = 1e-5
 #: The first multiplier tried in a solve; each iteration starts from the last one over
 #: :data:`NU_GROWTH` and multiplies it by :data:`NU_GROWTH` while the step raises the held
 #: level's model beyond its bound, at most :data:`NU_TRIES` times.
+#: The most iterations below a held level: past them the solve settles at the best point
+#: they reached.
+HELD_ITERATIONS = 9
 NU_START = 1.0
 NU_GROWTH = 4.0
 NU_TRIES = 24

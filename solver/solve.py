@@ -44,7 +44,7 @@ from .constraints import (
     touching,
 )
 from .curvature import curvature_rows
-from .held_optimum import HELD, HeldLevel, held_step
+from .held_optimum import HELD, HELD_ITERATIONS, HeldLevel, held_step
 from .levels import (
     AdaptiveDamping,
     Evaluated,
@@ -842,6 +842,8 @@ class Solver:
         # the most their weighted error may end at while the levels below converge.
         finished: dict[int, float] = {}
         self._finished, self._held_nu = finished, None
+        held_iterations = 0  # the iterations below a held level
+        best = None  # where the lower level's error was least below a held level
         optimal = False  # the level in its Newton phase is at its optimum
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -936,6 +938,17 @@ class Solver:
                     # rise under its multiplier), so a step that brings the held level back
                     # within its bound is no optimum.
                     gain -= self._held_nu * stepped.rise(dq)
+                if isinstance(stepped, HeldLevel):
+                    held_iterations += 1
+                    if best is None or errors[levels[k].priority] < best[2][levels[k].priority]:
+                        best = (q, levels, errors, residuals)
+                if held_iterations > HELD_ITERATIONS:
+                    # Below a held level its steps converge in 3-9 iterations where they do;
+                    # where they cycle across the held level's bound they would not stop:
+                    # settled at the best point they reached.
+                    q, levels, errors, residuals = best
+                    optimal = True
+                    continue
                 if gain <= OPTIMAL * float(r_k @ r_k):
                     if any(errors[lv.priority] > tolerance for lv in levels[k + 1:]):
                         # A level below is not met: it converges next, this one held within
