@@ -75,6 +75,10 @@ def step_arguments(solver, q) -> tuple:
     return recorded[0]
 
 
+#: The kernel's calls of an exact step (the others evaluate kinematics and levels).
+STEP_CALLS = ("cs_exact_step", "cs_exact_step_packed")
+
+
 class TimedLibrary:
     """A loaded kernel whose every call adds its seconds to :attr:`seconds` by name."""
 
@@ -112,8 +116,8 @@ def kernel_split(solver, q0, iterations: int, repeats: int, clock) -> dict:
         compiled.library = timed.library
         step_binding.compiled_exact_step = original
     seconds = timed.seconds
-    return {"step": seconds.get("cs_exact_step", 0.0) / done,
-            "evaluation": sum(v for k, v in seconds.items() if k != "cs_exact_step") / done}
+    step = sum(v for k, v in seconds.items() if k in STEP_CALLS)
+    return {"step": step / done, "evaluation": (sum(seconds.values()) - step) / done}
 
 
 def measure_steps(make, q, repeats: int, calls: int, iterations: int, library,

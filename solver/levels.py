@@ -49,8 +49,29 @@ class Level:
 
 
 #: The levels at a configuration, the error norm per priority, and each level's weighted
-#: unclamped error (:func:`stack_levels`).
+#: unclamped error (:func:`stack_levels`; a :class:`Residuals` where their norms are known).
 Evaluated = tuple[list[Level], dict[int, float], list[np.ndarray]]
+
+
+class Residuals(list):
+    """Each level's weighted error (a list of arrays, most important level first) with the
+    norm of each, as :func:`weighted_norms` computes them, already known (the compiled
+    kernel's evaluation computes them with the levels)."""
+
+    __slots__ = ("norms",)
+
+    def __init__(self, residuals, norms: list[float]):
+        super().__init__(residuals)
+        self.norms = norms
+
+
+def weighted_norms(residuals: list[np.ndarray]) -> list[float]:
+    """The norm of each level's weighted error (``sqrt`` of its sum of squares), those a
+    :class:`Residuals` knows reused."""
+    known = getattr(residuals, "norms", None)
+    if known is not None:
+        return known
+    return [math.sqrt(float(r.dot(r))) for r in residuals]
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .active_set import ExactStep, HardRows, exact_step
-from .levels import Evaluated, Level
+from .levels import Evaluated, Level, weighted_norms
 
 _BACKTRACKS = 12  # most step reductions in the line search
 _DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
@@ -218,8 +218,7 @@ def search(
     if judges is None:
         return dq, first, False, whole_step
 
-    def norms(levels_residuals) -> list[float]:
-        return [math.sqrt(float(r.dot(r))) for r in levels_residuals]
+    norms = weighted_norms
 
     start = norms(residuals)
     allowed = [max(e, tolerance) for e in start]
@@ -303,11 +302,11 @@ def _corrected(q, base, k, allowed, tolerance, trial, second_order, kept):
     """The first judge's own step ``base`` once the met levels above it that it pushed off
     are put back (a second-order correction), as ``(step, result)`` if kept, else ``None``."""
     result = trial(base)
-    errors = [math.sqrt(float(r.dot(r))) for r in result[1][2]]
+    errors = weighted_norms(result[1][2])
     if not any(e > a for e, a in zip(errors[:k], allowed, strict=False)):
         return None  # (not pushed off: it failed on its own)
     corrected = second_order(result[0], result[1][0], k, q)
-    if kept([math.sqrt(float(r.dot(r))) for r in corrected[1][2]], 1.0):
+    if kept(weighted_norms(corrected[1][2]), 1.0):
         return corrected[0] - q, corrected
     return None
 

@@ -46,8 +46,8 @@ TARGETS = {
 }
 #: The test drivers' targets: static, so that qemu-user and wine need nothing installed.
 DRIVER_TARGETS = {"linux-arm64": "aarch64-linux-musl", "windows-x64": "x86_64-windows-gnu"}
-EXPORTS = ("cs_abi_version", "cs_exact_step", "cs_forward", "cs_levels", "cs_point_jacobians",
-           "cs_tasks", "cs_world_frames")
+EXPORTS = ("cs_abi_version", "cs_evaluate", "cs_exact_step", "cs_exact_step_packed",
+           "cs_forward", "cs_levels", "cs_point_jacobians", "cs_tasks", "cs_world_frames")
 #: Strict C11, warnings as errors, no contraction into fused multiply-adds (every platform
 #: rounds as numpy does), only the declared functions exported.
 FLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off",

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..levels import Evaluated, Level
+from ..levels import Evaluated, Level, Residuals
 from ..skeleton import Kinematics, Skeleton
 from ..tasks import ComTask, OrientationTask, PositionTask, Task
 
@@ -22,6 +22,7 @@ OK, BAD_SIZE, NO_MASS, NO_MEMORY = 0, -1, -2, -3
 POSITION, ORIENTATION, COM = 0, 1, 2
 TASK_INTS, TASK_DOUBLES = 6, 12
 STACKING = 3  # values per task in cs_levels' stacking array
+_CHUNK = 16  # evaluation blocks allocated together
 
 _POINTER = ctypes.c_void_p
 _INT = ctypes.c_int
@@ -48,6 +49,10 @@ def declare(library: ctypes.CDLL) -> ctypes.CDLL:
         + [ctypes.c_double, _INT, _INT] + [_POINTER] * 11 + [_INT, _INT]
     )
     library.cs_exact_step.restype = _INT
+    library.cs_exact_step_packed.argtypes = [_POINTER, ctypes.c_double]
+    library.cs_exact_step_packed.restype = _INT
+    library.cs_evaluate.argtypes = [_POINTER, _POINTER]
+    library.cs_evaluate.restype = _INT
     return library
 
 
@@ -250,27 +255,20 @@ class CompiledSkeleton:
 
     def evaluate(self, q: np.ndarray, packed: PackedLevels) -> tuple[Evaluated, np.ndarray, int]:
         """:meth:`levels` at configuration ``q`` (finite, ``(dofs,)`` float64: the solver's
-        own) with its forward kinematics, in one block of memory and without making the
-        :class:`~solver.skeleton.Kinematics` (:meth:`kinematics` of the block makes it when
-        asked for); the goals as :meth:`PackedLevels.refresh` last wrote them.
+        own) with its forward kinematics and each level's weighted error norm, in one call
+        and one block of memory, without making the :class:`~solver.skeleton.Kinematics`
+        (:meth:`kinematics` of the block makes it when asked for); the goals as
+        :meth:`PackedLevels.refresh` last wrote them.
 
         Returns:
-            The levels, norms and residuals, the block and its address.
+            The levels, norms and residuals (a :class:`~solver.levels.Residuals`), the block
+            and its address.
         """
-        size, nd = self._size, self.skeleton.n_dofs
-        at_q = size + nd
-        cut = packed.cut
-        block = np.empty(at_q + cut[-1] + 1)
-        at = block.ctypes.data
-        block[size:at_q] = q
-        library = self.library
-        code = library.cs_forward(*self._model, at + 8 * size, at)
-        if code == OK:
-            code = library.cs_levels(*self._model, at, *packed.call, at + 8 * at_q,
-                                     at + 8 * (at_q + cut[1]), at + 8 * (at_q + cut[2]),
-                                     at + 8 * (at_q + cut[3]), at + 8 * (at_q + cut[4]))
-        _checked(code, "levels")
-        return _unpacked(block[at_q:], packed), block, at
+        block, at = packed.block()
+        size = self._size
+        block[size:packed.outputs] = q
+        _checked(self.library.cs_evaluate(packed.evaluate_at, at), "levels")
+        return _unpacked(block[packed.outputs:], packed, weighted=True), block, at
 
     def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
                   ) -> tuple[np.ndarray, np.ndarray]:
@@ -316,8 +314,10 @@ class PackedLevels:
         self._turns = [(row, task) for row, task in enumerate(self.tasks)
                        if isinstance(task, OrientationTask)]
         rows, nl = self.rows, len(self.priorities)
+        # The outputs' places in one block: rows, residuals, targets, norms, scales, and
+        # (cs_evaluate's) the weighted norms.
         self.cut = [0, rows * nd, rows * (nd + 1), rows * (nd + 2), rows * (nd + 2) + nl,
-                    rows * (nd + 2) + 2 * nl]  # the outputs' places in one block
+                    rows * (nd + 2) + 2 * nl, rows * (nd + 2) + 3 * nl]
         self.at = tuple(a.ctypes.data for a in (self.ints, self.doubles, self.stacking,
                                                 self.masks, self.level_tasks))
         ints, doubles, stacking, masks, level_tasks = self.at
@@ -326,6 +326,27 @@ class PackedLevels:
         # Each level's rows, its priority, and its scale's place after the norms.
         self.levels = [(start, stop, p, nl + k) for k, ((start, stop), p) in
                        enumerate(zip(self.bounds, self.priorities, strict=True))]
+        # cs_evaluate's block: the kinematics, q, then the outputs (each block a whole
+        # number of cache lines), and its call's slots.
+        self.outputs = compiled._size + nd
+        self._length = -(-(self.outputs + self.cut[-1]) // 8) * 8
+        self.evaluate_call = np.array(
+            [*compiled._model, *self.call, compiled._size,
+             *(self.outputs + c for c in self.cut[:6])], dtype=np.int64)
+        self.evaluate_at = self.evaluate_call.ctypes.data
+        self._chunk: np.ndarray | None = None
+        self._chunk_at, self._taken = 0, _CHUNK
+
+    def block(self) -> tuple[np.ndarray, int]:
+        """A new block for :meth:`CompiledSkeleton.evaluate` and its address: the next of a
+        chunk of :data:`_CHUNK` (asking an array for its address costs microseconds; the
+        chunk lives while one of its blocks does)."""
+        if self._taken == _CHUNK:
+            self._chunk = np.empty(_CHUNK * self._length)
+            self._chunk_at, self._taken = self._chunk.ctypes.data, 0
+        start = self._taken * self._length
+        self._taken += 1
+        return self._chunk[start:start + self._length], self._chunk_at + 8 * start
 
     def refresh(self) -> None:
         """The tasks' goals (and position tasks' points) written again."""
@@ -351,16 +372,20 @@ def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels
     return _unpacked(block, packed)
 
 
-def _unpacked(block: np.ndarray, packed: PackedLevels) -> Evaluated:
-    """The levels, norms and residuals of ``cs_levels``' outputs in ``block``."""
+def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False) -> Evaluated:
+    """The levels, norms and residuals of ``cs_levels``' outputs in ``block`` (``weighted``:
+    and of ``cs_evaluate``'s weighted norms, which the residuals then carry)."""
     cut = packed.cut
     jac = block[:cut[1]].reshape(packed.rows, packed.n_dofs)
     residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
-    values = block[cut[3]:cut[5]].tolist()  # the norms, then the scales
+    values = block[cut[3]:cut[6 if weighted else 5]].tolist()  # norms, scales (, weighted)
     levels, residuals = [], []
     for start, stop, p, scale in packed.levels:
         levels.append(Level(p, jac[start:stop], target[start:stop], values[scale]))
         residuals.append(residual[start:stop])
+    if weighted:
+        nl = len(packed.levels)
+        residuals = Residuals(residuals, values[2 * nl:])
     return levels, dict(zip(packed.priorities, values, strict=False)), residuals
 
 

@@ -2,6 +2,7 @@
 #include "kernel.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #define SMALL_ANGLE 1e-4 /* below this angle, Taylor series replace the closed forms */
@@ -404,6 +405,49 @@ CS_EXPORT int cs_levels(const int *ints, const double *doubles, const double *ki
         for (int i = first_row; i < row; ++i) target[i] = scale * residual[i];
         norms[k] = sqrt(sq_level);
         scales[k] = row > first_row ? sqrt(rotational / (row - first_row)) : 0.0;
+    }
+    return CS_OK;
+}
+
+#define SLOT(type, value) ((type)(intptr_t)(value))
+
+CS_EXPORT int cs_exact_step_packed(const long long *a, double rank_tol) {
+    return cs_exact_step(
+        (int)a[0], SLOT(const int *, a[1]), (int)a[2], (int)a[3], (int)a[4], (int)a[5],
+        SLOT(const double *, a[6]), SLOT(const double *, a[7]), SLOT(const double *, a[8]),
+        SLOT(const double *, a[9]), SLOT(const double *, a[10]), SLOT(const double *, a[11]),
+        SLOT(const double *, a[12]), SLOT(const double *, a[13]), SLOT(const double *, a[14]),
+        SLOT(const double *, a[15]), rank_tol, (int)a[16], (int)a[17], SLOT(const int *, a[18]),
+        SLOT(const int *, a[19]), SLOT(double *, a[20]), SLOT(double *, a[21]),
+        SLOT(int *, a[22]), SLOT(int *, a[23]), SLOT(int *, a[24]), SLOT(int *, a[25]),
+        SLOT(int *, a[26]), SLOT(int *, a[27]), SLOT(double *, a[28]), (int)a[29], (int)a[30]);
+}
+
+CS_EXPORT int cs_evaluate(const long long *a, double *block) {
+    const int *ints = SLOT(const int *, a[0]);
+    const double *doubles = SLOT(const double *, a[1]);
+    int nl = (int)a[7], rows = (int)a[9];
+    if (nl < 0 || rows < 0) return CS_BAD_SIZE;
+    for (int i = 10; i < CS_EVALUATE_SLOTS; ++i)
+        if (a[i] < 0) return CS_BAD_SIZE;
+    int status = cs_forward(ints, doubles, block + a[10], block);
+    if (status != CS_OK) return status;
+    double *residual = block + a[12];
+    status = cs_levels(ints, doubles, block, (int)a[2], SLOT(const int *, a[3]),
+                       SLOT(const double *, a[4]), SLOT(const double *, a[5]),
+                       SLOT(const double *, a[6]), nl, SLOT(const int *, a[8]), rows,
+                       block + a[11], residual, block + a[13], block + a[14], block + a[15]);
+    if (status != CS_OK) return status;
+    /* Each level's rows, as cs_levels stacked them (its tasks' rows, level by level). */
+    const int *spec_ints = SLOT(const int *, a[3]), *level_tasks = SLOT(const int *, a[8]);
+    double *weighted = block + a[16];
+    int task = 0, row = 0;
+    for (int k = 0; k < nl; ++k) {
+        double sq = 0.0;
+        for (int t = 0; t < level_tasks[k]; ++t, ++task)
+            for (int i = 0; i < spec_ints[CS_TASK_INTS * task + 2]; ++i, ++row)
+                sq += residual[row] * residual[row];
+        weighted[k] = sqrt(sq);
     }
     return CS_OK;
 }

@@ -37,7 +37,7 @@
 #endif
 
 /* Bumped whenever a signature, a packed layout or a meaning changes. */
-#define CS_ABI_VERSION 3
+#define CS_ABI_VERSION 4
 
 #define CS_OK 0
 #define CS_BAD_SIZE -1
@@ -139,6 +139,29 @@ CS_EXPORT int cs_exact_step(int nl, const int *level_rows, int n, int r, int m, 
                             double *partial, int *ranks, int *working_counts, int *working,
                             int *stats, int *recovered, int *active, double *work,
                             int work_size, int reuse);
+
+/* Packed calls: each argument of a call in one array of 64-bit slots (an address, 0 for
+ * NULL, or an integer), so that a caller whose every argument costs it time (ctypes: a
+ * quarter of a microsecond each) makes one call of two arguments.  The slots keep their
+ * functions' arguments' order. */
+
+/* cs_exact_step's arguments but rank_tol, in its order, in call[CS_STEP_SLOTS]. */
+#define CS_STEP_SLOTS 31
+
+CS_EXPORT int cs_exact_step_packed(const long long *call, double rank_tol);
+
+/* A trial's evaluation in one block of memory: cs_forward at the configuration kept in the
+ * block, then cs_levels of its kinematics, then each level's weighted error norm.
+ *   call[CS_EVALUATE_SLOTS]: ints, doubles (the skeleton), nt, spec_ints, spec_doubles,
+ *     stacking, masks, nl, level_tasks, rows (cs_levels' arguments between the kinematics and
+ *     the outputs), then the places (in doubles from the block's start) of the configuration
+ *     (nd), of cs_levels' outputs jac, residual, target, norms and scales, and of the
+ *     weighted norms (nl: the square root of the sum, in row order, of each level's squared
+ *     weighted errors).
+ *   block: the kinematics (CS_KINEMATICS_SIZE doubles) at its start, then what call places. */
+#define CS_EVALUATE_SLOTS 17
+
+CS_EXPORT int cs_evaluate(const long long *call, double *block);
 
 #ifdef __cplusplus
 }

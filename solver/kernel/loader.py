@@ -18,7 +18,7 @@ from pathlib import Path
 from .compiled import declare
 
 #: The ABI this Python binding speaks (``CS_ABI_VERSION`` in ``kernel.h``).
-ABI_VERSION = 3
+ABI_VERSION = 4
 #: ``COUPLED_SPINE_KERNEL=numpy`` forces the numpy path.
 ENVIRONMENT = "COUPLED_SPINE_KERNEL"
 LIBRARY_NAME = "coupled_spine_kernel"

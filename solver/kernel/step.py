@@ -71,23 +71,36 @@ class _Buffers:
                    if isinstance(value, np.ndarray)}
         self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         self.sizes: list[int] | None = None  # the levels' rows in ``counts``
+        # cs_exact_step_packed's slots (kernel.h: cs_exact_step's arguments but rank_tol, in
+        # order): the sizes and buffers' addresses once; per call the rest (``_CALL_*``).
+        at = self.at
+        self.call = np.array([
+            nl, at["counts"], n, r, m, 0, at["jac"], at["target"], 0, at["dq0"],
+            at["damping"], 0, 0, 0, at["b"], 0, 0, 0, 0, at["seeds"], at["dq"],
+            at["partial"], at["ranks"], at["working_counts"], at["working"], at["stats"],
+            at["recovered"], at["active"], at["work"], len(self.work), 0], dtype=np.int64)
+        self.call_at = _address(self.call)
 
-    def constants(self, basis: np.ndarray, A: np.ndarray, AB: np.ndarray
-                  ) -> tuple[int, int, int, int]:
+    def constants(self, basis: np.ndarray, A: np.ndarray, AB: np.ndarray) -> None:
         """The addresses of the basis, A and AB (fixed per solver set-up, never written
-        into), each made contiguous once per array object, and whether all three are the
-        last call's (the kernel then reuses their nonzeros kept in the workspace)."""
-        same = 1
-        addresses = []
-        for name, array in (("basis", basis), ("A", A), ("AB", AB)):
-            kept = self.fixed.get(name)
-            if kept is None or kept[0] is not array:
-                contiguous = np.ascontiguousarray(array, dtype=float)
-                kept = self.fixed[name] = (array, contiguous, _address(contiguous))
-                same = 0
-            addresses.append(kept[2])
-        return addresses[0], addresses[1], addresses[2], same
+        into) in the call's slots, each made contiguous once per array object, and whether
+        all three are the last call's (the kernel then reuses their nonzeros kept in the
+        workspace)."""
+        fixed = self.fixed
+        if fixed and fixed["basis"][0] is basis and fixed["A"][0] is A and fixed["AB"][0] is AB:
+            self.call[_CALL_REUSE] = 1
+            return
+        for name, array, slot in (("basis", basis, _CALL_BASIS), ("A", A, _CALL_A),
+                                  ("AB", AB, _CALL_AB)):
+            contiguous = np.ascontiguousarray(array, dtype=float)
+            fixed[name] = (array, contiguous, _address(contiguous))
+            self.call[slot] = fixed[name][2]
+        self.call[_CALL_REUSE] = 0
 
+
+#: The slots of cs_exact_step_packed's call written per call.
+_CALL_USER, _CALL_BASIS, _CALL_BANDS, _CALL_A, _CALL_AB, _CALL_JOINT = 5, 8, 11, 12, 13, 15
+_CALL_CAP, _CALL_PREDICT, _CALL_SEED_COUNTS, _CALL_REUSE = 16, 17, 18, 30
 
 _BUFFERS: dict[tuple, _Buffers] = {}
 
@@ -135,30 +148,31 @@ def compiled_exact_step(
     buf.dq0[:] = dq0
     buf.damping[:nl] = damping
     buf.b[:m] = rows.b
-    bands = None
+    call = buf.call
+    call[_CALL_USER] = rows.user
     if band is not None:
         values = band if isinstance(band, (list, tuple)) else [band] * nl
         buf.bands[:nl] = [np.nan if v is None else v for v in values]
-        bands = at["bands"]
-    seed_counts = None
+        call[_CALL_BANDS] = at["bands"]
+    else:
+        call[_CALL_BANDS] = 0
     if seeds is not None:
         chosen = [tuple(seeds[k]) if k < len(seeds) and seeds[k] else () for k in range(nl)]
         buf.seed_counts[:nl] = [len(c) for c in chosen]
         flat = [i for c in chosen for i in c]
         buf.seeds[:len(flat)] = flat
-        seed_counts = at["seed_counts"]
-    joint = None
+        call[_CALL_SEED_COUNTS] = at["seed_counts"]
+    else:
+        call[_CALL_SEED_COUNTS] = 0
     if joint_space is not None:
         buf.joint[:] = joint_space
-        joint = at["joint"]
-    basis_at, A_at, AB_at, same = buf.constants(basis, rows.A, rows.AB)
-    code = library.cs_exact_step(
-        nl, at["counts"], n, r, m, rows.user, at["jac"], at["target"], basis_at, at["dq0"],
-        at["damping"], bands, A_at, AB_at, at["b"], joint,
-        float(rank_tol), -1 if cap is None else int(cap), int(bool(predict)), seed_counts,
-        at["seeds"], at["dq"], at["partial"], at["ranks"], at["working_counts"], at["working"],
-        at["stats"], at["recovered"], at["active"], at["work"], len(buf.work), same,
-    )
+        call[_CALL_JOINT] = at["joint"]
+    else:
+        call[_CALL_JOINT] = 0
+    call[_CALL_CAP] = -1 if cap is None else int(cap)
+    call[_CALL_PREDICT] = 1 if predict else 0
+    buf.constants(basis, rows.A, rows.AB)
+    code = library.cs_exact_step_packed(buf.call_at, float(rank_tol))
     if code:
         raise StepError(f"exact step: the compiled kernel returned {code}")
     changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()

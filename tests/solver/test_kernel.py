@@ -27,7 +27,7 @@ from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
-from solver.levels import level_scale, stack_levels
+from solver.levels import Residuals, level_scale, stack_levels
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
@@ -130,6 +130,10 @@ def assert_levels_parity(library, case: Case, rng: np.random.Generator) -> None:
     (levels_b, norms_b, residuals_b), block, at = compiled.evaluate(
         np.ascontiguousarray(case.q, dtype=float), packed)
     assert norms_b == norms
+    # ... with each level's weighted error norm (cs_evaluate's), the line search's measure.
+    assert isinstance(residuals_b, Residuals) and len(residuals_b.norms) == len(levels)
+    for norm, residual_ref in zip(residuals_b.norms, residuals_ref, strict=True):
+        assert abs(norm - np.sqrt(residual_ref @ residual_ref)) <= TOLERANCE
     for level, level_b, residual, residual_b in zip(levels, levels_b, residuals, residuals_b,
                                                     strict=True):
         assert level.priority == level_b.priority and level.scale == level_b.scale

@@ -14,6 +14,8 @@ at round-off (1e-18 against 1e-20): there the kernel's answer is only checked fe
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 from conftest import seeds
@@ -24,6 +26,7 @@ from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated, periodic
 from solver.kernel import loader
+from solver.kernel import step as binding
 from solver.kernel.step import compiled_exact_step
 
 TOLERANCE = 1e-10
@@ -78,6 +81,35 @@ def test_recorded_steps_of_real_solves_match_numpy(library):
     names = " ".join(case.name for case in cases)
     for label in ("balance", "periodic phase", "isolated spine"):
         assert label in names
+
+
+def test_the_packed_call_is_the_step_of_its_slots(library):
+    """The binding's one-pointer call (cs_exact_step_packed) is cs_exact_step of the
+    arguments in its slots, the call the cross driver checks on every platform: the same
+    outputs, bit for bit, over every tenth recorded step."""
+    cases = recorded_cases()[::10]
+    assert len(cases) > 20
+    for case in cases:
+        got = compiled_exact_step(library, *case.args)
+        bound = inspect.signature(active_set.exact_step).bind(*case.args)
+        bound.apply_defaults()
+        levels, basis, rows = bound.arguments["levels"], bound.arguments["basis"], \
+            bound.arguments["rows"]
+        buf = binding._buffers(len(levels), *basis.shape, len(rows.b),
+                               sum(len(level.target) for level in levels))
+        slots = buf.call.tolist()
+        nl, used = len(levels), int(buf.working_counts[:len(levels)].sum())
+        outputs = (buf.dq, buf.partial[:nl], buf.ranks[:nl], buf.working_counts[:nl],
+                   buf.working[:used], buf.stats)
+        packed = [np.copy(a) for a in outputs]
+        for a in outputs:
+            a.fill(-7)
+        code = library.cs_exact_step(*slots[:16], float(bound.arguments["rank_tol"]),
+                                     *slots[16:])
+        assert code == 0, case.name
+        assert np.array_equal(buf.dq, got.dq), case.name
+        for a, b in zip(outputs, packed, strict=True):
+            assert np.array_equal(a, b), case.name
 
 
 def test_steps_holding_unrecruited_dofs_match_numpy(library):
