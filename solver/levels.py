@@ -17,6 +17,8 @@ import numpy as np
 from .skeleton import Kinematics
 from .tasks import Task
 
+_new = object.__new__
+
 
 @dataclass(frozen=True)
 class Level:
@@ -32,6 +34,21 @@ class Level:
     #: its error's Hessian that ``J^T J`` leaves out: they shape its step
     #: (``min |J dq - e|^2 + |C dq|^2``) but are not pinned for the levels below.
     curvature: np.ndarray | None = None
+
+    @classmethod
+    def scaled(cls, priority: int, jacobian: np.ndarray, target: np.ndarray, scale: float
+               ) -> Level:
+        """``Level(priority, jacobian, target, scale)``, its fields written straight into it
+        (the frozen dataclass's ``__init__`` sets each by ``object.__setattr__``: the
+        kernel's evaluations make several levels a trial)."""
+        level = _new(cls)
+        fields = level.__dict__
+        fields["priority"] = priority
+        fields["jacobian"] = jacobian
+        fields["target"] = target
+        fields["scale"] = scale
+        fields["curvature"] = None
+        return level
 
     def reduced(self, basis: np.ndarray, dq0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The level in the reduced coordinates: ``J B`` and its target once ``dq0`` is taken
@@ -311,6 +328,7 @@ def model_held(
     new_residuals: Sequence[np.ndarray],
     step: np.ndarray,
     tolerance: float,
+    moved: dict[int, np.ndarray] | None = None,
 ) -> list[bool | None]:
     """Per level, whether the step's gain in its ``|weighted error|^2`` was at least
     :data:`MODEL_HELD` of what its linear model predicts, with a gain predicted at all (a
@@ -320,13 +338,17 @@ def model_held(
     Args:
         levels, residuals, errors: where the step began (weighted errors, norms by priority).
         new_residuals: each level's weighted error where it ended.
+        moved: each level's ``J step`` by index where already known (the line search's
+            judges of the same step, :func:`solver.line_search.judging_levels`).
     """
     out = []
-    for level, r, r_new in zip(levels, residuals, new_residuals, strict=True):
+    known = {} if moved is None else moved
+    for k, (level, r, r_new) in enumerate(zip(levels, residuals, new_residuals, strict=True)):
         if errors[level.priority] <= tolerance:
             out.append(None)
             continue
-        predicted = r - level.jacobian.dot(step)
+        change = known.get(k)
+        predicted = r - (level.jacobian.dot(step) if change is None else change)
         square = float(r.dot(r))
         gain = square - float(predicted.dot(predicted))
         actual = square - float(r_new.dot(r_new))

@@ -136,6 +136,7 @@ def judging_levels(
     errors: dict[int, float],
     dq: np.ndarray,
     tolerance: float,
+    moved: dict[int, np.ndarray] | None = None,
 ) -> list[tuple[int, float]] | None:
     """The levels that may judge ``dq``, each with its rate: those not yet within
     ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
@@ -147,17 +148,23 @@ def judging_levels(
     Args:
         levels, residuals, errors: the levels at the iteration's start, their weighted
             errors and their error norms by priority.
+        moved: if given, each level's ``J dq`` that was computed is left in it by index
+            (for :func:`solver.levels.model_held` of the same step).
 
     Returns:
         ``(k, rate)`` per judge (``k``: its index in ``levels``; ``rate``: the first-order
         decrease of its weighted error along ``dq``), or ``None``.
     """
     chosen, fallback = [], None
+    norms = weighted_norms(residuals)
     for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-        norm = length(r)
+        norm = norms[k]
         if errors[level.priority] <= tolerance or norm <= 0.0:
             continue
-        slope = float(r.dot(level.jacobian.dot(dq))) / norm
+        change = level.jacobian.dot(dq)
+        if moved is not None:
+            moved[k] = change
+        slope = float(r.dot(change)) / norm
         if slope > _DECIDES * norm and slope > 1e-14:
             chosen.append((k, slope))
         elif fallback is None and slope > 1e-14:

@@ -35,6 +35,16 @@ class IterationRecord:
     #: not a prioritized step either.
     released: tuple[str, ...] = ()
 
+    def shortened(self, step_norm: float, seconds: float) -> IterationRecord:
+        """This record of a step the line search kept ``step_norm`` of, in ``seconds`` (what
+        ``dataclasses.replace`` gives, made directly: one an iteration)."""
+        return IterationRecord(
+            errors=self.errors, step_norm=step_norm, clamping_passes=self.clamping_passes,
+            active=self.active, conflicting=self.conflicting, seconds=seconds,
+            step_fraction=step_norm / self.step_norm, active_set_changes=self.active_set_changes,
+            predictor_iterations=self.predictor_iterations, escape=self.escape,
+            released=self.released)
+
 
 @dataclass
 class SolveResult:

@@ -213,7 +213,7 @@ def reparametrize(v: np.ndarray) -> np.ndarray:
         ``v`` itself if its angle is at most ``pi``, else the same rotation, shorter ``(3,)``.
     """
     v = np.asarray(v, dtype=float)
-    theta = np.linalg.norm(v)
+    theta = math.sqrt(float(v.dot(v)))  # (np.linalg.norm's number, without its checks)
     if theta <= np.pi:
         return v
     # Wrap the angle into [-pi, pi): for theta < 3 pi this is Grassia's ``1 - 2 pi / theta``.

@@ -918,7 +918,9 @@ class Solver:
             # linearisation fails (an unreachable goal pulling across a singularity, say) is
             # shortened instead of oscillating.  Only from a feasible q: then every point
             # between feasible steps is feasible too, the constraints being linear.
-            judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
+            moved: dict[int, np.ndarray] = {}  # each level's J dq, the judges' and the model's
+            judge = (judging_levels(levels, residuals, errors, dq, tolerance, moved)
+                     if feasible else None)
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
             taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
@@ -927,20 +929,16 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
-                                                            evaluated[2], taken, tolerance))
+                self._adaptive.adapt(own, whole, model_held(
+                    levels, residuals, errors, evaluated[2], taken, tolerance,
+                    moved if taken is dq else None))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
             norm = length(q_new - q if corrected else taken)
             if abs(norm - record.step_norm) > 1e-12 * record.step_norm:
-                record = replace(
-                    record,
-                    step_norm=norm,
-                    step_fraction=norm / record.step_norm,
-                    seconds=record.seconds + (start - searched),  # the rejected tries
-                )
+                record = record.shortened(norm, record.seconds + (start - searched))
             records.append(record)
             optimum = (
                 min_progress > 0.0

@@ -381,7 +381,7 @@ def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False) -
     values = block[cut[3]:cut[6 if weighted else 5]].tolist()  # norms, scales (, weighted)
     levels, residuals = [], []
     for start, stop, p, scale in packed.levels:
-        levels.append(Level(p, jac[start:stop], target[start:stop], values[scale]))
+        levels.append(Level.scaled(p, jac[start:stop], target[start:stop], values[scale]))
         residuals.append(residual[start:stop])
     if weighted:
         nl = len(packed.levels)

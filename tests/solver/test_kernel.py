@@ -27,7 +27,7 @@ from solver.body.models import SPINES, build_model
 from solver.body.scenarios import isolated, periodic
 from solver.kernel import loader
 from solver.kernel.compiled import CompiledSkeleton
-from solver.levels import Residuals, level_scale, stack_levels
+from solver.levels import Level, Residuals, level_scale, stack_levels
 
 TOLERANCE = 1e-10
 KERNEL_DIR = Path(loader.__file__).parent
@@ -566,3 +566,17 @@ def test_both_paths_escape_a_symmetric_saddle_to_the_same_side(library, spine, b
     assert [r.escape for r in result.iterations] == [r.escape for r in reference.iterations]
     assert worst(result.q, reference.q) <= 1e-6
     assert abs(result.errors[0] - reference.errors[0]) <= 1e-9
+
+
+def test_a_level_made_with_its_scale_is_the_dataclass_made():
+    """:meth:`Level.scaled` (the kernel's levels) writes every field the dataclass has, as its
+    ``__init__`` does: equal, with the same fields and the level still frozen."""
+    import dataclasses
+
+    jacobian, target = np.arange(6.0).reshape(2, 3), np.array([0.5, -1.0])
+    made, reference = Level.scaled(3, jacobian, target, 0.25), Level(3, jacobian, target, 0.25)
+    assert vars(made).keys() == {f.name for f in dataclasses.fields(Level)}
+    assert all(getattr(made, f.name) is getattr(reference, f.name)
+               for f in dataclasses.fields(Level))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.scale = 1.0

@@ -738,3 +738,21 @@ def test_a_damping_band_in_absolute_units_works_through_the_corrections(relative
     result = scenario.solver.solve(scenario.q0, max_iterations=15, tolerance=1e-6)
     errors = scenario.solver.evaluate(result.q)
     assert errors[max(errors)] < 1e-6
+
+
+def test_a_shortened_record_is_the_record_replaced():
+    """:meth:`IterationRecord.shortened` (a step the line search cut) gives what
+    ``dataclasses.replace`` of its three changed fields gives, every other field kept."""
+    import dataclasses
+
+    from solver.results import IterationRecord
+
+    values = {"errors": {2: 0.5, 1: 0.25}, "step_norm": 0.4, "clamping_passes": 3,
+              "active": ("a max",), "conflicting": ("c",), "seconds": 0.01,
+              "step_fraction": 1.0, "active_set_changes": 7, "predictor_iterations": 2,
+              "escape": True, "released": ("knee",)}
+    assert set(values) == {f.name for f in dataclasses.fields(IterationRecord)}
+    record = IterationRecord(**values)
+    shortened = record.shortened(0.1, 0.03)
+    assert shortened == dataclasses.replace(record, step_norm=0.1, step_fraction=0.25,
+                                            seconds=0.03)
