@@ -128,6 +128,10 @@ class _Setup:
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
     h: np.ndarray
     g_names: tuple[str, ...]
+    # The limit rows of G (after the user rows): each one's dof, sign (+1: upper) and bound h.
+    g_dofs: np.ndarray
+    g_signs: np.ndarray
+    g_limits: np.ndarray
     # The exact step's hard rows on dq: user rows (normalized), then dq <= upper, -dq <= -lower.
     hard_a: np.ndarray
     hard_ab: np.ndarray
@@ -459,12 +463,15 @@ class Solver:
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
         # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
         G, h, g_names = [U], [u_rhs], list(u_names)
+        g_dofs, g_signs = [np.zeros(0, dtype=int)], [np.zeros(0)]
         if self._limits:
             for side, bounds, sign in (("max", upper, 1.0), ("min", lower, -1.0)):
                 finite = np.flatnonzero(np.isfinite(bounds))
                 G.append(sign * np.eye(n)[finite])
                 h.append(sign * bounds[finite])
                 g_names.extend(f"{sk.dof_names[k]} {side}" for k in finite)
+                g_dofs.append(finite)
+                g_signs.append(np.full(len(finite), sign))
         norms = np.linalg.norm(U, axis=1) if len(U) else np.zeros(0)
         hard_a = np.vstack([U / norms[:, None] if len(U) else U, np.eye(n), -np.eye(n)])
         return _Setup(
@@ -488,6 +495,9 @@ class Solver:
             G=np.vstack(G),
             h=np.concatenate(h),
             g_names=tuple(g_names),
+            g_dofs=np.concatenate(g_dofs),
+            g_signs=np.concatenate(g_signs),
+            g_limits=np.concatenate(h[1:]) if len(h) > 1 else np.zeros(0),
             hard_a=hard_a,
             hard_ab=hard_a @ basis,
             user_norms=norms,
@@ -759,7 +769,9 @@ class Solver:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
         s = self._setup
-        over = s.G.dot(q) - s.h
+        # G q - h, each limit row's (a signed unit row) as its dof's value signed: the same
+        # numbers without the product over every dof.
+        over = np.concatenate((s.U.dot(q) - s.u_rhs, s.g_signs * q[s.g_dofs] - s.g_limits))
         return [
             (s.g_names[i], s.G[i], s.h[i])
             for i in (over > _VIOLATION).nonzero()[0].tolist()
@@ -830,7 +842,7 @@ class Solver:
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
         start = time.perf_counter()
-        levels, errors, residuals = self._levels(self._forward(q))
+        levels, errors, residuals = self._evaluated(q)
         previous: dict[int, float] | None = None
         optimum = False  # the last iteration reached its model's optimum (at_optimum)
         while True:
@@ -869,7 +881,7 @@ class Solver:
                 q, record = escaped
                 records.append(record)
                 previous, optimum = errors, False
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             if done:
@@ -889,7 +901,7 @@ class Solver:
                     active=(), conflicting=(), seconds=time.perf_counter() - start,
                     released=names,
                 ))
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             stepped = levels
@@ -995,6 +1007,19 @@ class Solver:
             origin is None,
         )
         return self._trial(q_new + step.dq)
+
+    def _evaluated(self, q: np.ndarray) -> Evaluated:
+        """The levels at ``q``, where a solve starts or goes on from a move of its own (on the
+        compiled kernel: the goals read again, then a trial's one call, the kinematics made
+        up only if asked for)."""
+        compiled = self.skeleton._compiled
+        packed = self._packed(compiled) if compiled is not None else None
+        if packed is None:
+            return self._levels(self._forward(q))
+        packed.refresh()
+        evaluated, block, at = compiled.evaluate(q, packed)
+        self._last_kinematics = (q.tobytes(), None, compiled, block, at)
+        return evaluated
 
     def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
         """``q`` reparametrized (in place) and its evaluation (on the compiled kernel: its

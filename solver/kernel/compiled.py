@@ -268,7 +268,8 @@ class CompiledSkeleton:
         size = self._size
         block[size:packed.outputs] = q
         _checked(self.library.cs_evaluate(packed.evaluate_at, at), "levels")
-        return _unpacked(block[packed.outputs:], packed, weighted=True), block, at
+        outputs = packed.outputs
+        return _unpacked(block[outputs:], packed, True, at + 8 * outputs), block, at
 
     def _evaluate(self, kin: Kinematics, ints: np.ndarray, doubles: np.ndarray, rows: int
                   ) -> tuple[np.ndarray, np.ndarray]:
@@ -372,9 +373,27 @@ def _levels_of(compiled: CompiledSkeleton, kin: Kinematics, packed: PackedLevels
     return _unpacked(block, packed)
 
 
-def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False) -> Evaluated:
+#: The last evaluations' levels with the addresses of their stacked rows and targets
+#: (:func:`placed_rows`), most recent last.
+_PLACED: list[tuple[list[Level], int, int]] = []
+_PLACES_KEPT = 4
+
+
+def placed_rows(levels: Sequence[Level]) -> tuple[int, int] | None:
+    """Where the rows and the targets of ``levels`` lie stacked in one of the kernel's last
+    evaluation blocks (the addresses of the first level's), if they are those levels or
+    their first ones, the same objects: a step of them reads them in place."""
+    for kept, rows_at, targets_at in reversed(_PLACED):
+        if len(levels) <= len(kept) and all(a is b for a, b in zip(levels, kept, strict=False)):
+            return rows_at, targets_at
+    return None
+
+
+def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False,
+              at: int | None = None) -> Evaluated:
     """The levels, norms and residuals of ``cs_levels``' outputs in ``block`` (``weighted``:
-    and of ``cs_evaluate``'s weighted norms, which the residuals then carry)."""
+    and of ``cs_evaluate``'s weighted norms, which the residuals then carry; ``at``: the
+    block's address, its levels then :func:`placed_rows`)."""
     cut = packed.cut
     jac = block[:cut[1]].reshape(packed.rows, packed.n_dofs)
     residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
@@ -386,6 +405,10 @@ def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False) -
     if weighted:
         nl = len(packed.levels)
         residuals = Residuals(residuals, values[2 * nl:])
+    if at is not None:
+        _PLACED.append((levels, at, at + 8 * cut[2]))
+        if len(_PLACED) > _PLACES_KEPT:
+            del _PLACED[0]
     return levels, dict(zip(packed.priorities, values, strict=False)), residuals
 
 

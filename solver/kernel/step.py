@@ -17,6 +17,7 @@ import numpy as np
 from .. import active_set
 from ..active_set import ExactStep, HardRows
 from ..levels import Level
+from .compiled import placed_rows
 
 _log = logging.getLogger(__name__)
 
@@ -99,7 +100,8 @@ class _Buffers:
 
 
 #: The slots of cs_exact_step_packed's call written per call.
-_CALL_USER, _CALL_BASIS, _CALL_BANDS, _CALL_A, _CALL_AB, _CALL_JOINT = 5, 8, 11, 12, 13, 15
+_CALL_USER, _CALL_JAC, _CALL_TARGET, _CALL_BASIS = 5, 6, 7, 8
+_CALL_BANDS, _CALL_A, _CALL_AB, _CALL_JOINT = 11, 12, 13, 15
 _CALL_CAP, _CALL_PREDICT, _CALL_SEED_COUNTS, _CALL_REUSE = 16, 17, 18, 30
 
 _BUFFERS: dict[tuple, _Buffers] = {}
@@ -140,15 +142,20 @@ def compiled_exact_step(
     total = sum(sizes)
     buf = _buffers(nl, n, r, m, total)
     at = buf.at
-    if total:
-        np.concatenate([level.jacobian for level in levels], out=buf.jac)
-        np.concatenate([level.target for level in levels], out=buf.target)
+    call = buf.call
+    placed = placed_rows(levels) if total else None
+    if placed is not None:  # the kernel's own levels: read where its evaluation left them
+        call[_CALL_JAC], call[_CALL_TARGET] = placed
+    else:
+        if total:
+            np.concatenate([level.jacobian for level in levels], out=buf.jac)
+            np.concatenate([level.target for level in levels], out=buf.target)
+        call[_CALL_JAC], call[_CALL_TARGET] = at["jac"], at["target"]
     if sizes != buf.sizes:  # (the same levels' rows, call after call)
         buf.counts[:nl] = buf.sizes = sizes
     buf.dq0[:] = dq0
     buf.damping[:nl] = damping
     buf.b[:m] = rows.b
-    call = buf.call
     call[_CALL_USER] = rows.user
     if band is not None:
         values = band if isinstance(band, (list, tuple)) else [band] * nl

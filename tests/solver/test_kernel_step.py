@@ -14,6 +14,7 @@ at round-off (1e-18 against 1e-20): there the kernel's answer is only checked fe
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 
 import numpy as np
@@ -22,11 +23,13 @@ from conftest import seeds
 from hypothesis import given, settings
 from step_cases import degenerate_cases, held_cases, random_case, recorded_cases
 
+from benchmarks.kernel import step_arguments
 from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated, periodic
 from solver.kernel import loader
 from solver.kernel import step as binding
+from solver.kernel.compiled import placed_rows as compiled_placed
 from solver.kernel.step import compiled_exact_step
 
 TOLERANCE = 1e-10
@@ -110,6 +113,28 @@ def test_the_packed_call_is_the_step_of_its_slots(library):
         assert np.array_equal(buf.dq, got.dq), case.name
         for a, b in zip(outputs, packed, strict=True):
             assert np.array_equal(a, b), case.name
+
+
+def test_a_step_of_the_kernels_levels_reads_them_in_place(library):
+    """A step of the levels of the kernel's evaluation (all of them, or the first ones: a
+    correction's) reads their rows where the evaluation left them (placed_rows); it is the
+    step of the same rows copied, bit for bit, and levels made anew are copied."""
+    scenario = balance(build_model("coupled24"))
+    solver = scenario.solver
+    solver.solve(scenario.q0, max_iterations=3)  # (its step's arguments made once)
+    compiled = solver._route._compiled
+    packed = solver._packed(compiled)
+    (levels, _, _), _, _ = compiled.evaluate(scenario.q0 + 0.01, packed)
+    args = step_arguments(solver, scenario.q0)[1:]
+    for first in (levels, levels[:2]):
+        assert compiled_placed(first) is not None
+        anew = [dataclasses.replace(level) for level in first]
+        assert compiled_placed(anew) is None
+        damping = [0.05] * len(first)
+        placed = compiled_exact_step(library, first, args[0], args[1], damping, *args[3:])
+        copied = compiled_exact_step(library, anew, args[0], args[1], damping, *args[3:])
+        assert np.array_equal(placed.dq, copied.dq)
+        assert placed.working == copied.working and placed.active == copied.active
 
 
 def test_steps_holding_unrecruited_dofs_match_numpy(library):
