@@ -26,6 +26,7 @@ _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's
 #: is ill-conditioned, and a capped correction is still feasible (kept only if it helps).
 _CORRECTION_CAP = 10
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
+_LARGEST = np.maximum.reduce  # (ndarray.max's reduction, without its Python wrapper)
 
 def length(x: np.ndarray) -> float:
     """``np.linalg.norm`` of the vector ``x``, the same number (its square root of
@@ -64,7 +65,7 @@ class TrustRegion:
         """
         if self.box is None:
             return
-        kept = float(np.abs(taken[rotational]).max(initial=0.0))
+        kept = float(_LARGEST(np.abs(taken[rotational]), initial=0.0))
         if whole:
             self.box = max(kept, 0.5 * self.box, _MIN_BOX * self.step_box)
         elif kept >= 0.5 * self.box:

@@ -67,6 +67,7 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
 # a row it adds again by 1e-10 a time against cycling: that is not a violation)
 METHODS = ("exact", "clamping")
+_LARGEST = np.maximum.reduce  # (ndarray.max's reduction, without its Python wrapper)
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 #: A level out of reach enters its Newton phase once an iteration gains less than this part
@@ -1040,7 +1041,7 @@ class Solver:
         s = self._setup
 
         def feasible() -> bool:
-            return not (len(s.E) and np.abs(s.E.dot(q) - s.e_rhs).max() > 1e-9) and not (
+            return not (len(s.E) and _LARGEST(np.abs(s.E.dot(q) - s.e_rhs)) > 1e-9) and not (
                 self._violated(q))
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
