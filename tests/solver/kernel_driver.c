@@ -6,16 +6,19 @@
  *     kernel_driver CASES LIBRARY    (compiled with -DCS_DRIVER_LOADS_LIBRARY, Windows: the
  *                                     shipped DLL itself, loaded as the Python binding does)
  *
- * The file holds kinematics cases (each with its tasks' levels, cs_levels), then exact-step
- * cases (step_cases.py): a step matches if its dq and partial steps are within TOLERANCE,
- * with the same ranks, working sets (as sets) and counts of changes, predictor iterations,
- * recovered and active rows.
+ * The file holds kinematics cases (each with its tasks' levels, cs_levels, and the same by
+ * cs_evaluate with its weighted norms), then exact-step cases (step_cases.py): a step matches
+ * if its dq and partial steps are within TOLERANCE, with the same ranks, working sets (as
+ * sets) and counts of changes, predictor iterations, recovered and active rows, and its packed
+ * call (cs_exact_step_packed) gives the same outputs bit for bit.
  *
  * Prints the worst differences and exits 0 if every case is within TOLERANCE, 1 if not, 2 on a
  * malformed file. */
 #include <math.h>
 #include <stdio.h>
+#include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "kernel.h"
 
@@ -35,6 +38,8 @@ typedef int (*ExactStep)(int, const int *, int, int, int, int, const double *, c
                          const double *, const double *, const double *, const double *, double,
                          int, int, const int *, const int *, double *, double *, int *, int *,
                          int *, int *, int *, int *, double *, int, int);
+typedef int (*ExactStepPacked)(const long long *, double);
+typedef int (*Evaluate)(const long long *, double *);
 
 #ifdef CS_DRIVER_LOADS_LIBRARY
 #define WIN32_LEAN_AND_MEAN
@@ -46,6 +51,8 @@ static Tasks tasks;
 static WorldFrames world_frames;
 static ExactStep exact_step;
 static Levels levels;
+static ExactStepPacked exact_step_packed;
+static Evaluate evaluate;
 
 static int bind_kernel(const char *path) {
     HMODULE library = LoadLibraryA(path);
@@ -59,8 +66,11 @@ static int bind_kernel(const char *path) {
     world_frames = (WorldFrames)(void (*)(void))GetProcAddress(library, "cs_world_frames");
     exact_step = (ExactStep)(void (*)(void))GetProcAddress(library, "cs_exact_step");
     levels = (Levels)(void (*)(void))GetProcAddress(library, "cs_levels");
+    exact_step_packed =
+        (ExactStepPacked)(void (*)(void))GetProcAddress(library, "cs_exact_step_packed");
+    evaluate = (Evaluate)(void (*)(void))GetProcAddress(library, "cs_evaluate");
     if (!abi_version || !forward || !tasks || !world_frames || !exact_step || !levels ||
-        !GetProcAddress(library, "cs_point_jacobians")) {
+        !exact_step_packed || !evaluate || !GetProcAddress(library, "cs_point_jacobians")) {
         printf("%s does not export every cs_ function\n", path);
         return 0;
     }
@@ -74,6 +84,8 @@ static const Tasks tasks = cs_tasks;
 static const WorldFrames world_frames = cs_world_frames;
 static const ExactStep exact_step = cs_exact_step;
 static const Levels levels = cs_levels;
+static const ExactStepPacked exact_step_packed = cs_exact_step_packed;
+static const Evaluate evaluate = cs_evaluate;
 
 static int bind_kernel(const char *unused) {
     (void)unused;
@@ -126,8 +138,55 @@ static int same_sets(const int *a, const int *b, int n) {
     return 1;
 }
 
-/* The levels of one kinematics case at its kinematics kin: their worst difference. */
-static double levels_case(const int *ints, const double *doubles, const double *kin, int nd) {
+#define ADDRESS(p) ((long long)(intptr_t)(p))
+
+/* cs_evaluate of the case at q (a block of its kinematics, q and the outputs) against the
+ * levels' expected values, its weighted norms against the expected residuals' norms. */
+static double evaluated_case(const int *ints, const double *doubles, const double *q,
+                             const int *spec_ints, const double *spec_doubles,
+                             const double *stacking, const double *masks, int nt, int nl,
+                             const int *level_tasks, int rows, const double *jac_ref,
+                             const double *res_ref, const double *target_ref,
+                             const double *norms_ref, const double *scales_ref) {
+    int nj = ints[0], nd = ints[1];
+    long long size = CS_KINEMATICS_SIZE(nj, nd), at_q = size, jac = size + nd;
+    long long res = jac + (long long)rows * nd, target = res + rows, norms = target + rows;
+    long long scales = norms + nl, weighted = scales + nl;
+    double *block = malloc(sizeof(double) * (size_t)(weighted + nl + 1));
+    if (!block) malformed("out of memory");
+    memcpy(block + at_q, q, sizeof(double) * (size_t)nd);
+    long long call[CS_EVALUATE_SLOTS] = {
+        ADDRESS(ints), ADDRESS(doubles), nt, ADDRESS(spec_ints), ADDRESS(spec_doubles),
+        ADDRESS(stacking), ADDRESS(masks), nl, ADDRESS(level_tasks), rows, at_q, jac, res,
+        target, norms, scales, weighted};
+    double worst = INFINITY;
+    if (evaluate(call, block) == CS_OK) {
+        double parts[6] = {worst_difference(block + jac, jac_ref, rows * nd),
+                           worst_difference(block + res, res_ref, rows),
+                           worst_difference(block + target, target_ref, rows),
+                           worst_difference(block + norms, norms_ref, nl),
+                           worst_difference(block + scales, scales_ref, nl), 0.0};
+        int row = 0, task = 0;
+        for (int k = 0; k < nl; ++k) {
+            double sq = 0.0;
+            for (int t = 0; t < level_tasks[k]; ++t, ++task)
+                for (int i = 0; i < spec_ints[CS_TASK_INTS * task + 2]; ++i, ++row)
+                    sq += res_ref[row] * res_ref[row];
+            double d = fabs(block[weighted + k] - sqrt(sq));
+            if (!(d <= parts[5])) parts[5] = d;
+        }
+        worst = 0.0;
+        for (int i = 0; i < 6; ++i)
+            if (!(parts[i] <= worst)) worst = parts[i];
+    }
+    free(block);
+    return worst;
+}
+
+/* The levels of one kinematics case at its kinematics kin (and, by cs_evaluate, at its q):
+ * their worst difference. */
+static double levels_case(const int *ints, const double *doubles, const double *q,
+                          const double *kin, int nd) {
     int n_spec_ints, n_spec_doubles, n_stacking, n_masks, nl, rows, n_jac, n_res, n_target;
     int n_norms, n_scales;
     int *spec_ints = read_ints(&n_spec_ints);
@@ -158,11 +217,54 @@ static double levels_case(const int *ints, const double *doubles, const double *
         worst = 0.0;
         for (int i = 0; i < 5; ++i)
             if (!(parts[i] <= worst)) worst = parts[i];
+        double packed = evaluated_case(ints, doubles, q, spec_ints, spec_doubles, stacking,
+                                       masks, n_spec_ints / CS_TASK_INTS, nl, level_tasks,
+                                       rows, jac_ref, res_ref, target_ref, norms_ref,
+                                       scales_ref);
+        if (!(packed <= worst)) worst = packed;
     }
     free(spec_ints), free(spec_doubles), free(stacking), free(masks), free(level_tasks);
     free(jac_ref), free(res_ref), free(target_ref), free(norms_ref), free(scales_ref);
     free(jac), free(res), free(target), free(norms), free(scales);
     return worst;
+}
+
+/* cs_exact_step_packed of a step's arguments: the outputs of cs_exact_step, bit for bit. */
+static int packed_step_is_the_same(int nl, const int *level_rows, int n, int r, int m, int user,
+                                   const double *jac, const double *target, const double *basis,
+                                   const double *dq0, const double *damping, const double *bands,
+                                   const double *A, const double *AB, const double *b,
+                                   const double *joint, double rank_tol, int cap, int predict,
+                                   const int *seed_counts, const int *seeds, const double *dq,
+                                   const double *partial, const int *ranks, const int *counts,
+                                   const int *working, const int *stats) {
+    size_t cells = (size_t)(nl + 1) * (size_t)(m + 1);
+    double *dq2 = calloc((size_t)(n + 1), sizeof(double));
+    double *partial2 = calloc((size_t)(nl + 1) * (size_t)(n + 1), sizeof(double));
+    int *ranks2 = calloc((size_t)(nl + 1), sizeof(int)), *counts2 = calloc((size_t)(nl + 1), sizeof(int));
+    int *working2 = calloc(cells, sizeof(int)), *stats2 = calloc(5, sizeof(int));
+    int *recovered2 = calloc((size_t)(m + 1), sizeof(int)), *active2 = calloc((size_t)(m + 1), sizeof(int));
+    if (!dq2 || !partial2 || !ranks2 || !counts2 || !working2 || !stats2 || !recovered2 ||
+        !active2)
+        malformed("out of memory");
+    long long call[CS_STEP_SLOTS] = {
+        nl, ADDRESS(level_rows), n, r, m, user, ADDRESS(jac), ADDRESS(target), ADDRESS(basis),
+        ADDRESS(dq0), ADDRESS(damping), ADDRESS(bands), ADDRESS(A), ADDRESS(AB), ADDRESS(b),
+        ADDRESS(joint), cap, predict, ADDRESS(seed_counts), ADDRESS(seeds), ADDRESS(dq2),
+        ADDRESS(partial2), ADDRESS(ranks2), ADDRESS(counts2), ADDRESS(working2), ADDRESS(stats2),
+        ADDRESS(recovered2), ADDRESS(active2), 0, 0, 0};
+    int same = exact_step_packed(call, rank_tol) == CS_OK;
+    int used = 0;
+    for (int i = 0; i < nl; ++i) used += counts[i];
+    same = same && !memcmp(dq, dq2, sizeof(double) * (size_t)n) &&
+           !memcmp(partial, partial2, sizeof(double) * (size_t)nl * (size_t)n) &&
+           !memcmp(ranks, ranks2, sizeof(int) * (size_t)nl) &&
+           !memcmp(counts, counts2, sizeof(int) * (size_t)nl) &&
+           !memcmp(working, working2, sizeof(int) * (size_t)used) &&
+           !memcmp(stats, stats2, sizeof(int) * 5);
+    free(dq2), free(partial2), free(ranks2), free(counts2), free(working2), free(stats2);
+    free(recovered2), free(active2);
+    return same;
 }
 
 /* One exact-step case: its worst difference (INFINITY if anything but the numbers differs). */
@@ -201,6 +303,10 @@ static double step_case(void) {
             offset += counts[i];
         }
         for (int i = 0; i < 5 && same; ++i) same = stats[i] == stats_ref[i];
+        if (same) same = packed_step_is_the_same(
+            nl, level_rows, n, r, m, user, jac, target, basis, dq0, damping,
+            has_bands ? bands : NULL, A, AB, b, has_joint ? joint : NULL, rank_tol, cap, predict,
+            has_seeds ? seed_counts : NULL, seeds, dq, partial, ranks, counts, working, stats);
         if (same) {
             worst = worst_difference(dq, dq_ref, n);
             double parts = worst_difference(partial, partial_ref, nl * n);
@@ -261,7 +367,7 @@ int main(int argc, char **argv) {
                 task_error = e > j ? e : j;
             }
         }
-        double level_error = levels_case(ints, doubles, kin, nd);
+        double level_error = levels_case(ints, doubles, q, kin, nd);
         if (!(frame_error <= TOLERANCE && task_error <= TOLERANCE && level_error <= TOLERANCE)) {
             ++failed;
             printf("%s: kinematics differ by %.3g, tasks by %.3g, levels by %.3g\n", name,
