@@ -833,25 +833,34 @@ class Solver:
         levels, errors, residuals = self._levels(self._forward(q))
         previous: dict[int, float] | None = None
         optimum = False  # the last iteration reached its model's optimum (at_optimum)
+        phase = False  # the last iteration took a Newton step
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
-            phase = bool(crawling)
-            settled = not converged and feasible and (
-                optimal
-                or (optimum and not phase)
-                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
+            ruled = not converged and feasible and not phase and (
+                optimum
                 or (
                     min_progress > 0.0
-                    and not phase
                     and previous is not None
                     and not growing
                     and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
+            )
+            if ruled and newton and not stalled:
+                # Settled by the Gauss-Newton rules: the first level not met takes its Newton
+                # phase from here instead (once), and settles by its own rule.
+                p = next(lv.priority for lv in levels if errors[lv.priority] > tolerance)
+                if p not in crawling:
+                    crawling.add(p)
+                    ruled = False
+            settled = not converged and feasible and (
+                optimal
+                or ruled
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
             )
             optimal = False
             done = converged or stalled or settled or len(records) >= max_iterations
@@ -896,10 +905,11 @@ class Solver:
             if newton and feasible:
                 stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
                                               crawling)
+            phase = stepped is not levels
             previous = errors
             dq, record, partial = self._prioritized(q, stepped, errors, start)
-            if len(stepped) < len(levels):
-                # The levels below the one in its Newton phase took no step.
+            if stepped is not levels:
+                # A level in its Newton phase (the levels below it, if any, took no step).
                 k = len(stepped) - 1
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
@@ -908,7 +918,7 @@ class Solver:
                 if gain <= OPTIMAL * float(r_k @ r_k):
                     optimal = True  # its Newton model sees nothing more to gain: settled
                     continue
-                if partial is not None:
+                if partial is not None and len(partial) < len(levels):
                     partial = (*partial, *([dq] * (len(levels) - len(partial))))
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
             # level not yet met that the step is predicted to improve decides, so a lower

@@ -81,6 +81,9 @@ class _Request:
     reference: np.ndarray | None = None
     #: the configuration to start from instead of the pose (a bake's warm start)
     warm_start: np.ndarray | None = None
+    #: a solve on demand (:func:`.build.solver_for`'s ``on_demand``): out of reach, it ends
+    #: at a local lexicographic optimum; not a frame that goes on from the last one
+    on_demand: bool = False
 
 
 @dataclass(eq=False)
@@ -147,15 +150,17 @@ class ArmatureSolving:
 
     def solve(self, obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
               iterations: int | None = None) -> Outcome:
-        """One solve on demand at the armature's Tolerance, everything read now.
+        """One solve on demand at the armature's Tolerance, everything read now; a goal out
+        of reach ends at a local lexicographic optimum (the solver's Newton phase) and stops
+        there by its own rule (with Min Progress above 0).
 
         Args:
             force: solve even if nothing changed since the last solve.
             report: update the armature's status properties.
             iterations: instead of the armature's setting.
         """
-        return self._frame(obj, depsgraph, scene,
-                           _Request(force=force, report=report, iterations=iterations))
+        return self._frame(obj, depsgraph, scene, _Request(
+            force=force, report=report, iterations=iterations, on_demand=True))
 
     def bake_plan(self, obj, scene) -> BakePlan:
         """What a bake of ``obj`` in ``scene`` solves with (see :class:`BakePlan`)."""
@@ -219,7 +224,7 @@ class ArmatureSolving:
         outcome.goals = goals
         if build.rig is not None:
             names = frozenset(goals)
-            solver, problems = solver_for(build, names)
+            solver, problems = solver_for(build, names, request.on_demand)
             outcome.problems.extend(problems)
             outcome.moved = build.moved[names]
             if solver is not None and solver.tasks:
@@ -297,6 +302,7 @@ class ArmatureSolving:
                 iterations,
                 tolerance,
                 s.min_progress,
+                request.on_demand,
             )
             last = self.last
             ours = last is not None and last[1] == raw and last[0][0] == state[0]
