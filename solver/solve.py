@@ -299,6 +299,16 @@ class Solver:
     # -- configuration ---------------------------------------------------------------------
 
     @property
+    def adaptive_damping(self) -> bool:
+        """Whether a solve adapts each level's damping within it (see the class docstring);
+        settable between solves."""
+        return self._adaptive.adaptive
+
+    @adaptive_damping.setter
+    def adaptive_damping(self, adaptive: bool) -> None:
+        self._adaptive.adaptive = bool(adaptive)
+
+    @property
     def limits(self) -> bool:
         """Whether the skeleton's joint limits are enforced (fixed at construction)."""
         return self._limits

@@ -36,6 +36,8 @@ from ..bridge.goals import goals_of
 from ..solver.results import SolveResult
 from . import rigwatch
 from .build import (
+    FRAMES,
+    ON_DEMAND,
     Build,
     built_tasks,
     make_build,
@@ -81,8 +83,8 @@ class _Request:
     reference: np.ndarray | None = None
     #: the configuration to start from instead of the pose (a bake's warm start)
     warm_start: np.ndarray | None = None
-    #: a solve on demand (:func:`.build.solver_for`'s ``on_demand``): out of reach, it ends
-    #: at a local lexicographic optimum; not a frame that goes on from the last one
+    #: a solve on demand (:data:`.build.ON_DEMAND`): out of reach, it ends at a local
+    #: lexicographic optimum; not a frame that goes on from the last one
     on_demand: bool = False
 
 
@@ -224,7 +226,7 @@ class ArmatureSolving:
         outcome.goals = goals
         if build.rig is not None:
             names = frozenset(goals)
-            solver, problems = solver_for(build, names, request.on_demand)
+            solver, problems = solver_for(build, names)
             outcome.problems.extend(problems)
             outcome.moved = build.moved[names]
             if solver is not None and solver.tasks:
@@ -319,6 +321,9 @@ class ArmatureSolving:
         moved = outcome.moved
         if solver.posture is not None:
             solver.posture.reference = _posture_reference(s, q0, animation, moved)
+        on_demand = request.on_demand and s.min_progress > 0.0
+        for option, value in (ON_DEMAND if on_demand else FRAMES).items():
+            setattr(solver, option, value)
         start = clock()
         try:
             result = solver.solve(q0, max_iterations=iterations, tolerance=tolerance,

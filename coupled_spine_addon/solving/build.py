@@ -24,6 +24,17 @@ from ..solver.tasks import PostureTask, Task, TaskError
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
 
+#: The solver's settings of a live or baked frame, which goes on from the last one's pose.
+FRAMES = {"lexicographic_newton": False, "adaptive_damping": False}
+#: ... and of a solve on demand (the Solve button, the command line's ``solve``), set on the
+#: same solver for it: the user asks for the answer, not for the next frame.  Out of reach
+#: the first level not met ends at a local lexicographic optimum (the solver's Newton phase,
+#: with Min Progress above 0) and the solve stops there by its own rule; the damping adapts
+#: within the solve (the damped steps crawl along the valley: 63-100 iterations instead of
+#: 6-7 from a live pose under a head goal out of reach).  With Min Progress 0 (every
+#: iteration run) a solve on demand is a frame's.
+ON_DEMAND = {"lexicographic_newton": True, "adaptive_damping": True}
+
 
 @dataclass
 class Build:
@@ -34,7 +45,6 @@ class Build:
     problems: list[str]
     options: dict
     solvers: dict = field(default_factory=dict)  # frozenset of task names -> (Solver, problems)
-    on_demand: dict = field(default_factory=dict)  # the same, for the solves on demand
     moved: dict = field(default_factory=dict)  # frozenset of task names -> dof mask
     moved_bones: dict = field(default_factory=dict)  # frozenset of task names -> bone names
     moving: frozenset | None = None  # the bones any of its tasks moves (read lazily)
@@ -100,24 +110,16 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
     # Bones no goal recruits are never moved: the solver holds their dofs, so that a coupling
     # inequality tying one to a recruited bone holds in the pose written, and the next frame
-    # goes on from where this one ended.  No Newton phase out of reach (the solves on demand
-    # have it: ON_DEMAND): its optimum lies along the valley of the goals out of reach, where
-    # a frame going on from the last one's pose turned bones by more than a frame should.
+    # goes on from where this one ended.  No Newton phase out of reach (FRAMES; the solves on
+    # demand take it: ON_DEMAND): its optimum lies along the valley of the goals out of reach,
+    # where a frame going on from the last one's pose turned bones more than a frame should.
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower(), adaptive_damping=False,
-                   hold_unrecruited=True, lexicographic_newton=False, kernel=s.kernel.lower())
+                   inequality_method=s.inequality_method.lower(), hold_unrecruited=True,
+                   kernel=s.kernel.lower(), **FRAMES)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)
 
-
-#: The options of a solve on demand (the Solve button, the command line's ``solve``) over
-#: :func:`make_build`'s: the user asks for the answer, not for the next frame.  Out of reach
-#: the first level not met ends at a local lexicographic optimum (the solver's Newton phase,
-#: with Min Progress above 0) and the solve stops there by its own rule; the damping adapts
-#: within the solve (the damped steps along the valley crawl: 63-100 iterations instead of
-#: 6-7 from a live pose under a head goal out of reach).
-ON_DEMAND = {"lexicographic_newton": True, "adaptive_damping": True}
 
 #: The path of an armature whose Solver Path setting is NumPy.
 FORCED = "numpy: forced by the armature's Solver Path setting"
@@ -129,24 +131,21 @@ def solver_path(settings) -> str:
     return FORCED if settings.kernel == "NUMPY" else kernel.path("auto")
 
 
-def solver_for(build: Build, names: frozenset[str], on_demand: bool = False,
-               ) -> tuple[Solver | None, list[str]]:
+def solver_for(build: Build, names: frozenset[str]) -> tuple[Solver | None, list[str]]:
     """A solver over the named tasks; whatever it refuses is left out and reported.
 
     Args:
         build: What the armature's inputs build (:func:`make_build`).
         names: The names of the tasks to solve.
-        on_demand: for a solve on demand (:data:`ON_DEMAND`), else for live and baked frames.
 
     Returns:
         ``(solver, problems)``: the solver (None if it cannot be built) and a message per task
         or constraint left out.
     """
-    solvers = build.on_demand if on_demand else build.solvers
-    if names in solvers:
-        return solvers[names]
+    if names in build.solvers:
+        return build.solvers[names]
     sk = build.rig.skeleton
-    opts = {**build.options, **(ON_DEMAND if on_demand else {})}
+    opts = dict(build.options)
     # In the settings' order within a level (not the set's, which follows the string hash):
     # the same rows in the same order in every process.
     tasks = sorted((t for n, t in build.tasks.items() if n in names), key=lambda t: -t.priority)
@@ -183,7 +182,7 @@ def solver_for(build: Build, names: frozenset[str], on_demand: bool = False,
             f"equality {name!r} left out: it contradicts an earlier one"
             for name in solver.conflicts
         )
-    solvers[names] = (solver, problems)
+    build.solvers[names] = (solver, problems)
     build.moved[names] = moved_dofs(sk, solver.tasks if solver is not None else ())
     build.moved_bones[names] = moved_bones(build.rig, build.moved[names])
     return solver, problems

@@ -283,7 +283,9 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Min Progress", default=0.01, min=0.0, max=0.5, precision=4,
         description="Stop once an iteration improves no priority level's error by more than "
         "this fraction of it (or the next one would not): a goal out of reach then stops "
-        "early instead of running every iteration (0: always run every iteration)",
+        "early instead of running every iteration; the Solve button and the command line's "
+        "solve go on to where the first priority out of reach is as close as the ones above "
+        "let it, then stop (0: always run every iteration)",
     )
     use_posture: BoolProperty(
         name="Posture", default=True,

@@ -100,6 +100,9 @@ def test_bake_keys_every_bone_and_playback_reproduces(baking):
 
 def test_each_frame_is_warm_started_from_the_previous(baking):
     obj, _goal = make_chain()
+    # Min Progress 0: a solve on demand is then a frame's (with it, one takes the Newton phase
+    # and an adapted damping, and this redundant chain ends elsewhere).
+    obj.coupled_spine.min_progress = 0.0
     scene = bpy.context.scene
     # The same solves by hand, in order, each from the previous pose ...
     expected = []

@@ -40,6 +40,7 @@ def _solve(obj) -> armature.Outcome:
 @pytest.mark.parametrize("beyond", [0.6, 3.0])
 def test_a_hand_out_of_reach_leaves_the_root_and_the_feet(humanoid, goal, beyond):
     obj = humanoid("COUPLED8", "FULL")
+    obj.coupled_spine.iterations = 30  # the solve goes on to the optimum out of reach: 9-11
     task = goal(obj, HAND, point="TAIL")
     # Straight out along the stretched arm (+X), ``beyond`` metres past the fingertips.
     task.target.location += Vector((beyond, -0.1, 0.05))

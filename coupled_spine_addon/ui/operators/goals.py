@@ -192,7 +192,7 @@ class COUPLED_SPINE_OT_select_goal(bpy.types.Operator):  # noqa: N801
 
 
 class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
-    """Solve the armature's goals for the current frame"""
+    """Solve the armature's goals for the current frame (out of reach: as near as they get)"""
 
     bl_idname = "coupled_spine.solve"
     bl_label = "Solve"

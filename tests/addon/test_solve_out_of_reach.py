@@ -1,0 +1,151 @@
+"""A solve on demand (the Solve button, the command line's ``solve``) with a goal out of reach:
+it ends at a local lexicographic optimum and stops there by its own rule.
+
+The built humanoid's left hand has a goal 10 cm above it (priority 2, reachable), the right
+hand one 1 m beyond its reach to the side and 0.5 m in front (priority 1).  The solve keeps
+the left hand on its goal and brings the right hand as close as the body lets it: scipy's
+SLSQP, started at the pose written, with the left hand held where it is, the couplings, the
+limits and the bones no goal recruits as constraints, finds next to nothing more to gain
+(measured, bpy 5.3: 0.019 % on COUPLED8, 0.086 % on UNCOUPLED8, in 15 and 12 iterations),
+where the live and baked frames' solver (no Newton phase, the damping as set) settles
+0.18-0.37 % short, in 8-9 iterations.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from scipy.optimize import minimize  # noqa: E402
+
+from coupled_spine_addon.bridge import pose  # noqa: E402
+from coupled_spine_addon.headless import cli  # noqa: E402
+from coupled_spine_addon.solver.constraints import compile_rows  # noqa: E402
+from coupled_spine_addon.solving import armature  # noqa: E402
+from coupled_spine_addon.solving.build import FRAMES  # noqa: E402
+
+HELD, FAR = 2, 1  # the priorities of the reachable goal and of the one out of reach
+MOST = 50  # iterations within which the solve stops by its own rule
+SPINES = ["COUPLED8", "UNCOUPLED8"]
+
+
+def _one_hand_out_of_reach(humanoid, goal, spine: str):
+    obj = humanoid(spine, "FULL")
+    held = goal(obj, "l_radiocarpal", point="TAIL", priority=HELD)
+    held.target.location.z += 0.1
+    far = goal(obj, "r_radiocarpal", point="TAIL", priority=FAR)
+    far.target.location.x -= 1.0
+    far.target.location.y -= 0.5  # -Y: in front
+    obj.coupled_spine.iterations = 100  # the cap is not what stops it
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    return obj, held.target, far.target
+
+
+def _distance(obj, bone: str, target) -> float:
+    """How far ``bone``'s tail is from ``target``, as Blender evaluates them."""
+    bpy.context.view_layer.update()
+    tail = obj.matrix_world @ obj.pose.bones[bone].tail
+    return float((tail - target.matrix_world.translation).length)
+
+
+def _iterations(status: str) -> int:
+    found = re.match(r"settled \(out of reach\), (\d+) iterations", status)
+    assert found, status
+    return int(found.group(1))
+
+
+def _lowered_by_slsqp(solver, rig, moved: np.ndarray, q: np.ndarray) -> float:
+    """How much further SLSQP lowers level ``FAR``'s error from ``q`` (relative to it), the
+    levels above held where they are, the couplings and limits kept, and the bones no goal
+    recruits fixed (the add-on never moves them)."""
+    sk = rig.skeleton
+    above = [t for t in solver.tasks if t.priority > FAR]
+    level = [t for t in solver.tasks if t.priority == FAR]
+    assert above and level
+
+    def rows(tasks, x):
+        kin = sk.forward(x)
+        out = [t.evaluate(kin) for t in tasks]
+        return np.concatenate([e for e, _ in out]), np.vstack([J for _, J in out])
+
+    held = rows(above, q)[0]
+
+    def cost(x):
+        r, J = rows(level, x)
+        return 0.5 * float(r @ r), -(J.T @ r)
+
+    E, e, _ = compile_rows(sk, rig.equalities)
+    G, h, _ = compile_rows(sk, rig.inequalities)
+    constraints = [
+        {"type": "eq", "fun": lambda x: rows(above, x)[0] - held,
+         "jac": lambda x: -rows(above, x)[1]},
+        {"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E},
+        {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
+    ]
+    bounds = [((lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None) if m
+               else (v, v)) for lo, hi, m, v in zip(sk.lower, sk.upper, moved, q, strict=True)]
+    best = minimize(cost, q, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
+                    options={"maxiter": 300, "ftol": 1e-14})
+    x = best.x
+    violation = max(float(np.max(np.abs(rows(above, x)[0] - held))),
+                    float(np.max(np.abs(E @ x - e), initial=0.0)),
+                    float(np.max(G @ x - h, initial=0.0)))
+    assert violation <= 1e-6, f"SLSQP ended infeasible by {violation:.2g}"
+    here, lowered = np.sqrt(2.0 * cost(q)[0]), np.sqrt(2.0 * cost(x)[0])
+    return float((here - lowered) / here)
+
+
+@pytest.mark.parametrize("spine", SPINES)
+def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, goal, spine):
+    obj, held, far = _one_hand_out_of_reach(humanoid, goal, spine)
+    s = obj.coupled_spine
+    assert bpy.ops.coupled_spine.solve() == {"FINISHED"}
+    assert _iterations(s.status) <= MOST  # stopped by its own rule
+    # Blender's own evaluation: the left hand held on its goal, the right one as near as it gets.
+    assert _distance(obj, "l_radiocarpal", held) <= s.tolerance
+    reached = _distance(obj, "r_radiocarpal", far)
+    build = armature.solving_of(obj).build[1]
+    (names, (on_demand, _)), = build.solvers.items()
+    assert on_demand.lexicographic_newton and on_demand.adaptive_damping
+    q = pose.read_pose(obj, build.rig)
+    # The live and baked frames' solver (no Newton phase) from the same start, the rest pose.
+    frames = copy.deepcopy(on_demand)
+    for option, value in FRAMES.items():
+        setattr(frames, option, value)
+    pose.rest_pose(obj)
+    q0 = pose.read_pose(obj, build.rig)
+    off = frames.solve(q0, max_iterations=s.iterations, tolerance=s.tolerance,
+                       min_progress=s.min_progress)
+    assert off.settled and off.errors[HELD] <= s.tolerance
+    assert reached <= off.errors[FAR], (reached, off.errors[FAR])
+    moved = build.moved[names]
+    gap = _lowered_by_slsqp(on_demand, build.rig, moved, q)
+    gap_off = _lowered_by_slsqp(on_demand, build.rig, moved, off.q)
+    assert gap <= 2e-3, f"SLSQP lowers the right hand's error by {100 * gap:.3f} % more"
+    assert gap < gap_off, (gap, gap_off)
+
+
+def test_the_command_line_solve_settles_where_the_button_does(humanoid, goal, tmp_path, capsys):
+    obj, _held, _far = _one_hand_out_of_reach(humanoid, goal, "COUPLED8")
+    name = obj.name
+    path = tmp_path / "reach.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    assert bpy.ops.coupled_spine.solve() == {"FINISHED"}
+    rig = armature.solving_of(obj).build[1].rig
+    button = pose.read_pose(obj, rig)
+    out = tmp_path / "solved.blend"
+    assert cli.main(["solve", str(path), "--output", str(out)]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    found = re.search(r"settled \(out of reach\) after (\d+) iterations", line)
+    assert found, line
+    assert int(found.group(1)) <= MOST
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    solved = pose.read_pose(bpy.data.objects[name], rig)
+    # The same start and goals in another file: the same answer (to Blender's float32 pose).
+    np.testing.assert_allclose(solved, button, atol=1e-5)
