@@ -188,8 +188,10 @@ class Solver:
     not clamped, the levels below it left out until it ends; the line search holds every
     level not met above its judge (``strict``); and the solve settles where the level's
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
-    lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
-    iteration costs a batched second-difference Hessian (as the saddle check's).
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where those rules
+    would settle first, the first level not met enters its phase there instead (once).  Each
+    such iteration costs a batched second-difference Hessian (as the saddle check's).
+    ``lexicographic_newton`` and ``adaptive_damping`` may be set between solves.
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
