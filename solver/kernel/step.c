@@ -5,7 +5,10 @@
  * round-off, so the same rank), the primal-dual predictor, the dual method of Goldfarb and
  * Idnani, the primal active set, the cut back; then the level's task value pinned.  The pins
  * are kept as orthonormal rows Q (P = I - Q^T Q, as numpy's P = I - sum V_r^T V_r), so a
- * projection costs 2 r |Q| instead of r^2.  Thresholds are those of active_set.py. */
+ * projection costs 2 r |Q| instead of r^2.  A working set's Gram system keeps its Cholesky
+ * factor across the set's changes (a row joining appended, a row leaving deleted by Givens
+ * rotations) where numpy solves each afresh: the same step to round-off, not to the bit.
+ * Thresholds are those of active_set.py. */
 #include <float.h>
 #include <math.h>
 #include <setjmp.h>
@@ -367,6 +370,52 @@ static void svd_wide(Arena *ar, const double *M, int k, int r, double *U, double
  * than DEPENDENT of its diagonal (_cholesky_ok). */
 static int cholesky_rows(const double *S, int k, int ld, double *L, int from, int strict) {
     int j = from;
+    /* Four rows at a time: their entries left of the four diagonals are independent sums,
+     * made side by side as their diagonals' sums over those entries (each in its own order,
+     * the same numbers), then the rest of each row in turn. */
+    for (; j + 3 < k; j += 4) {
+        double *l0 = L + (size_t)j * ld, *l1 = l0 + ld, *l2 = l1 + ld, *l3 = l2 + ld;
+        const double *s0 = S + (size_t)j * ld, *s1 = s0 + ld, *s2 = s1 + ld, *s3 = s2 + ld;
+        for (int q = 0; q < j; ++q) {
+            const double *lq = L + (size_t)q * ld;
+            double a = s0[q], b = s1[q], c = s2[q], e = s3[q];
+            for (int p = 0; p < q; ++p) {
+                double x = lq[p];
+                a -= l0[p] * x;
+                b -= l1[p] * x;
+                c -= l2[p] * x;
+                e -= l3[p] * x;
+            }
+            double pivot = lq[q];
+            l0[q] = a / pivot;
+            l1[q] = b / pivot;
+            l2[q] = c / pivot;
+            l3[q] = e / pivot;
+        }
+        double d[4] = {s0[j], s1[j + 1], s2[j + 2], s3[j + 3]};
+        for (int q = 0; q < j; ++q) {
+            d[0] -= l0[q] * l0[q];
+            d[1] -= l1[q] * l1[q];
+            d[2] -= l2[q] * l2[q];
+            d[3] -= l3[q] * l3[q];
+        }
+        double *lt[4] = {l0, l1, l2, l3};
+        const double *st[4] = {s0, s1, s2, s3};
+        for (int t = 0; t < 4; ++t) {
+            double *row = lt[t];
+            for (int q = j; q < j + t; ++q) {
+                const double *lq = L + (size_t)q * ld;
+                double v = st[t][q];
+                for (int p = 0; p < q; ++p) v -= row[p] * lq[p];
+                row[q] = v / lq[q];
+                d[t] -= row[q] * row[q];
+            }
+            if (!(d[t] > 0.0)) return 0;
+            double root = sqrt(d[t]);
+            row[j + t] = root;
+            if (strict && !(root * root > DEPENDENT * st[t][j + t])) return 0;
+        }
+    }
     /* Two rows at a time: their entries left of both diagonals are independent sums, made
      * side by side (each in its own order, the same numbers), the second row's last entry
      * and diagonal once the first row is done. */
@@ -417,6 +466,63 @@ static int cholesky_rows(const double *S, int k, int ld, double *L, int from, in
     return 1;
 }
 
+/* The Cholesky factor of S with row and column j deleted, from S's factor L (k x k, lower,
+ * leading dimension ld) in place: L's row j deleted, the rows below it moved up, and the
+ * lower triangle restored by Givens rotations of columns (c, c+1) for c = j .. k-2 (each
+ * keeps L L^T, and the diagonal positive): 3 (k-j)^2 operations instead of the
+ * (k^3 - j^3) / 6 of factoring the rows from j again. */
+static void cholesky_drop(double *L, int k, int ld, int j) {
+    for (int i = j; i + 1 < k; ++i)
+        memcpy(L + (size_t)i * ld, L + (size_t)(i + 1) * ld, sizeof(double) * (i + 2));
+    for (int c = j; c + 1 < k; ++c) {
+        double *lc = L + (size_t)c * ld;
+        double a = lc[c], b = lc[c + 1]; /* b: the moved row's diagonal, positive */
+        double h = sqrt(a * a + b * b);
+        double cs = a / h, sn = b / h;
+        lc[c] = h;
+        lc[c + 1] = 0.0;
+        for (int i = c + 1; i + 1 < k; ++i) {
+            double *li = L + (size_t)i * ld;
+            double x = li[c], y = li[c + 1];
+            li[c] = cs * x + sn * y;
+            li[c + 1] = cs * y - sn * x;
+        }
+    }
+}
+
+/* y = L^-1 v for a lower triangular L (k x k, leading dimension ld). */
+static void cholesky_forward(const double *L, int k, int ld, const double *v, double *y) {
+    for (int i = 0; i < k; ++i) { /* (as cholesky_rows makes a row: L y = v, the same sums) */
+        double t = v[i];
+        const double *li = L + (size_t)i * ld;
+        for (int j = 0; j < i; ++j) t -= li[j] * y[j];
+        y[i] = t / li[i];
+    }
+}
+
+/* x = L^-T x in place (by L's rows, each read along memory). */
+static void cholesky_back(const double *L, int k, int ld, double *x) {
+    for (int i = k - 1; i >= 0; --i) {
+        const double *li = L + (size_t)i * ld;
+        double xi = x[i] / li[i];
+        x[i] = xi;
+        for (int j = 0; j < i; ++j) x[j] -= li[j] * xi;
+    }
+}
+
+/* x = S^-1 v as cholesky_solve, the forward part L^-1 v kept in y (a row bordering S with
+ * v has it for its factor's row: cholesky_append). */
+static void cholesky_solve_kept(const double *S, const double *L, int k, int ld,
+                                const double *v, double *x, double *y) {
+    cholesky_forward(L, k, ld, v, y);
+    if (k == 1) {
+        x[0] = v[0] / S[0];
+        return;
+    }
+    memcpy(x, y, sizeof(double) * k);
+    cholesky_back(L, k, ld, x);
+}
+
 /* x = S^-1 v = (L L^T)^-1 v for the Cholesky factor L of S (both k x k, leading dimension ld);
  * one row: v / S, the one division LU makes (a row's step then ends on its bound as exactly). */
 static void cholesky_solve(const double *S, const double *L, int k, int ld, const double *v,
@@ -425,17 +531,22 @@ static void cholesky_solve(const double *S, const double *L, int k, int ld, cons
         x[0] = v[0] / S[0];
         return;
     }
-    for (int i = 0; i < k; ++i) {
-        double t = v[i];
-        const double *li = L + (size_t)i * ld;
-        for (int j = 0; j < i; ++j) t -= li[j] * x[j];
-        x[i] = t / li[i];
+    cholesky_forward(L, k, ld, v, x);
+    cholesky_back(L, k, ld, x);
+}
+
+/* The factor L of k rows (ld) extended by the row bordering S with v and `whole`, from
+ * y = L^-1 v (cholesky_solve_kept): the numbers cholesky_rows makes.  Whether its pivot is
+ * positive. */
+static int cholesky_append(double *L, int k, int ld, const double *y, double whole) {
+    double *lk = L + (size_t)k * ld, d = whole;
+    for (int q = 0; q < k; ++q) {
+        lk[q] = y[q];
+        d -= y[q] * y[q];
     }
-    for (int i = k - 1; i >= 0; --i) {
-        double t = x[i];
-        for (int j = i + 1; j < k; ++j) t -= L[(size_t)j * ld + i] * x[j];
-        x[i] = t / L[(size_t)i * ld + i];
-    }
+    if (!(d > 0.0)) return 0;
+    lk[k] = sqrt(d);
+    return 1;
 }
 
 /* Whether a k x k Gram matrix (leading dimension ld) has a Cholesky factor with every pivot
@@ -549,6 +660,9 @@ typedef struct {
     const double *Vr, *c;
     double null_;
     double *AP, *HA;    /* m x r: rows within P and their H^-1 images, once known */
+    double *azu;        /* m: AP_i . zu of the known rows */
+    double *pu, *pw;    /* m x r: Q AB_i and Q HA_i of the known rows (their first nq) */
+    int by_pins;        /* the Gram entries by way of the pins (gram_entry) */
     unsigned char *known, *shrt;
     double *tq;         /* scratch, r */
     int *slot, *order;  /* each known row's place in G, and the rows by place */
@@ -589,41 +703,58 @@ static void qp_hinv(const QP *qp, const double *a, double *out) {
     minus_rows(qp->tq, qp->Vr, NULL, qp->rank, r, out);
 }
 
+/* AP_i . HA_j of two rows whose pu and pw are known, by way of the pins: AP_i = AB_i - Q^T
+ * (Q AB_i), so AP_i . HA_j = AB_i . HA_j - (Q AB_i) . (Q HA_j): AB_i's nonzeros (a box
+ * row's one) and nq products instead of r (the same number to the round-off of AP_i). */
+static double gram_entry(const QP *qp, int i, int j) {
+    const Sparse *s = qp->ABs;
+    const double *hj = qp->HA + (size_t)j * qp->r;
+    double t = 0.0;
+    for (int p = s->start[i]; p < s->start[i + 1]; ++p) t += s->val[p] * hj[s->col[p]];
+    if (qp->nq)
+        t -= dot(qp->pu + (size_t)i * qp->r, qp->pw + (size_t)j * qp->r, qp->nq);
+    return t;
+}
+
 /* Rows W within P and their H^-1 images, computed once per level; whether a new one is
  * (nearly) outside this level's freedom. */
 static int qp_cache(QP *qp, const int *W, int n) {
-    int r = qp->r, any = 0;
+    int r = qp->r, nq = qp->nq, any = 0;
     for (int q = 0; q < n; ++q) {
         int i = W[q];
         if (qp->known[i]) continue;
-        double *a = qp->AP + (size_t)i * r;
+        double *a = qp->AP + (size_t)i * r, *ha = qp->HA + (size_t)i * r;
         qp_row(qp, i, a);
-        qp_hinv(qp, a, qp->HA + (size_t)i * r);
+        if (qp->by_pins) memcpy(qp->pu + (size_t)i * r, qp->tq, sizeof(double) * nq);
+        qp_hinv(qp, a, ha);
+        if (qp->by_pins) dots(ha, qp->Q, NULL, nq, r, qp->pw + (size_t)i * r);
+        qp->azu[i] = dot(a, qp->zu, r);
         qp->known[i] = 1;
         qp->shrt[i] = dot(a, a, r) < SHORT * SHORT;
         any |= qp->shrt[i];
         int k = qp->nc++, m = qp->m;
         qp->slot[i] = k;
         qp->order[k] = i;
-        const double *ha = qp->HA + (size_t)i * r, *AP = qp->AP, *HA = qp->HA;
+        /* (H^-1 symmetric: AP_i . HA_j = AP_j . HA_i, one product for both entries) */
+        const double *HA = qp->HA;
         int s = 0;
+        if (qp->by_pins) {
+            for (; s <= k; ++s)
+                qp->G[(size_t)k * m + s] = qp->G[(size_t)s * m + k] =
+                    gram_entry(qp, i, qp->order[s]);
+            continue;
+        }
         for (; s + 4 <= k + 1; s += 4) { /* (four known rows at a time: the same products) */
             const int *o = qp->order + s;
-            double row[4], column[4];
+            double row[4];
             dot4(a, HA + (size_t)o[0] * r, HA + (size_t)o[1] * r, HA + (size_t)o[2] * r,
                  HA + (size_t)o[3] * r, r, row);
-            dot4(ha, AP + (size_t)o[0] * r, AP + (size_t)o[1] * r, AP + (size_t)o[2] * r,
-                 AP + (size_t)o[3] * r, r, column);
-            for (int t = 0; t < 4; ++t) {
-                qp->G[(size_t)k * m + s + t] = row[t];
-                qp->G[(size_t)(s + t) * m + k] = column[t];
-            }
+            for (int t = 0; t < 4; ++t)
+                qp->G[(size_t)k * m + s + t] = qp->G[(size_t)(s + t) * m + k] = row[t];
         }
-        for (; s <= k; ++s) {
-            int j = qp->order[s];
-            qp->G[(size_t)k * m + s] = dot(a, HA + (size_t)j * r, r);
-            qp->G[(size_t)s * m + k] = dot(AP + (size_t)j * r, ha, r);
-        }
+        for (; s <= k; ++s)
+            qp->G[(size_t)k * m + s] = qp->G[(size_t)s * m + k] =
+                dot(a, HA + (size_t)qp->order[s] * r, r);
     }
     return any;
 }
@@ -647,13 +778,17 @@ static int unique(const int *W, int n, int *out) {
     return k;
 }
 
-/* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j. */
-static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
-    for (int i = 0; i < n; ++i) {
+/* Gram matrix S (ld) of cached rows W: S_ij = AP_i . HA_j, its rows from `from` on. */
+static void gram_rows(const QP *qp, const int *W, int n, double *S, int ld, int from) {
+    for (int i = from; i < n; ++i) {
         const double *g = qp->G + (size_t)qp->slot[W[i]] * qp->m;
         double *out = S + (size_t)i * ld;
         for (int j = 0; j < n; ++j) out[j] = g[qp->slot[W[j]]];
     }
+}
+
+static void gram(const QP *qp, const int *W, int n, double *S, int ld) {
+    gram_rows(qp, W, n, S, ld, 0);
 }
 
 static void compress_square(double *S, int n, int ld, const unsigned char *keep) {
@@ -706,6 +841,51 @@ typedef struct {
     double *y, *left;     /* when found */
 } Prediction;
 
+/* The last factor L (leading dimension ld) of the rows F (nF, in order) made the factor of
+ * W's first rows: F's rows not in W deleted from it (cholesky_drop) while W begins with F's
+ * other rows in their order, unless factoring those rows again costs less.  Returns how
+ * many of W's first rows L now holds (F: the rows it holds, updated); inW: m flags, zero
+ * on entry and on return. */
+static int refactor_from(double *L, int ld, int *F, int nF, const int *W, int nW,
+                         unsigned char *inW) {
+    for (int q = 0; q < nW; ++q) inW[W[q]] = 1;
+    /* the plan: F's rows matched to W's first ones, the others deleted, until W's order
+     * departs from F's (or F ends); the rotations' cost against factoring again */
+    int i = 0, q = 0, first = -1, rows = nF;
+    double rotations = 0.0, needed = 0.0; /* (deleting the rows after the last match: free) */
+    for (; i < nF; ++i) {
+        if (q < nW && F[i] == W[q]) {
+            ++q;
+            needed = rotations;
+        } else if (!inW[F[i]]) {
+            if (first < 0) first = q;
+            rotations += 3.0 * (double)(rows - q) * (double)(rows - q);
+            --rows;
+        } else {
+            break;
+        }
+    }
+    int held = q;
+    if (first >= 0) {
+        double n3 = (double)nW * nW * nW, again = (n3 - (double)first * first * first) / 6.0;
+        double after = (n3 - (double)held * held * held) / 6.0;
+        if (needed + after >= again) held = first;
+    }
+    if (held > (first < 0 ? -1 : first)) { /* the deletions, in order */
+        int k = nF, at = 0;
+        for (int t = 0; t < i && at < held; ++t) {
+            if (inW[F[t]] && F[t] == W[at]) {
+                F[at++] = F[t];
+            } else {
+                cholesky_drop(L, k, ld, at);
+                --k;
+            }
+        }
+    }
+    for (int t = 0; t < nW; ++t) inW[W[t]] = 0;
+    return held;
+}
+
 /* The primal-dual predictor (_LevelQP._predict). */
 static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, int adds,
                     Prediction *out) {
@@ -719,6 +899,8 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     double *y = take(ar, r), *moved = take(ar, m), *over = take(ar, m), *L = take(ar, (size_t)m * m);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *factored_W = take_ints(ar, m), nL = 0; /* the rows whose factor L holds, in order */
+    unsigned char *inW = (unsigned char *)take_ints(ar, m);
+    memset(inW, 0, m);
     int nW = unique(seeds, nseeds, W);
     double least = INFINITY, growth = INFINITY;
     out->found = 0;
@@ -734,22 +916,21 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
             nW = compress_ints(W, nW, keep);
         }
         if (nW) {
-            gram(qp, W, nW, S, m);
-            /* (the rows the last factor began with keep their factor: the same arithmetic) */
-            int same = 0;
-            while (same < nL && same < nW && factored_W[same] == W[same]) ++same;
+            int same = refactor_from(L, m, factored_W, nL, W, nW, inW);
+            gram_rows(qp, W, nW, S, m, same); /* (the rows the factor lacks) */
+            S[0] = cached(qp, W[0], W[0]);
             int factored = cholesky_rows(S, nW, m, L, same, 1);
             nL = 0;
             if (factored) {
                 memcpy(factored_W, W, sizeof(int) * nW);
                 nL = nW;
             } else {
+                gram(qp, W, nW, S, m);
                 independent_rows(ar, S, nW, m, keep);
                 compress_square(S, nW, m, keep);
                 nW = compress_ints(W, nW, keep);
             }
-            dots(qp->zu, qp->AP, W, nW, r, rhs);
-            for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
+            for (int q = 0; q < nW; ++q) rhs[q] = qp->azu[W[q]] - slack[W[q]];
             if (factored) /* (the factor the check made: S symmetric positive definite) */
                 cholesky_solve(S, L, nW, m, rhs, mu);
             else
@@ -823,35 +1004,58 @@ static void predict(QP *qp, const double *slack, const int *seeds, int nseeds, i
     release(ar, mk);
 }
 
+/* Whether the Cholesky factor L of S (k x k, leading dimension ld) has every pivot more
+ * than DEPENDENT of its diagonal (cholesky_rows' strict test on a factor already made). */
+static int pivots_ok(const double *S, const double *L, int k, int ld) {
+    for (int j = 0; j < k; ++j) {
+        double root = L[(size_t)j * ld + j];
+        if (!(root > 0.0) || !(root * root > DEPENDENT * S[(size_t)j * ld + j])) return 0;
+    }
+    return 1;
+}
+
+/* The rows q with !keep[q] deleted from the factor L of k rows (cholesky_drop, the last
+ * first). */
+static void cholesky_keep(double *L, int k, int ld, const unsigned char *keep) {
+    for (int q = k - 1; q >= 0; --q)
+        if (!keep[q]) cholesky_drop(L, k--, ld, q);
+}
+
 /* The dual multipliers' start (_LevelQP._dual_start): W filtered in place; returns its size,
- * mu and S (ld m) filled. */
+ * mu and S (ld m) filled.  L (ld m): S's Cholesky factor, its first *nL rows those of W's
+ * first rows on entry (extended to all of W), of all of W on return (else *nL = 0). */
 static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, double *mu,
-                      double *S) {
+                      double *S, double *L, int *nL) {
     Arena *ar = qp->ar;
-    int m = qp->m, r = qp->r;
+    int m = qp->m, given = *nL;
+    *nL = 0;
     if (!nW) return 0;
     Mark mk = mark(ar);
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
-    double *rhs = take(ar, m), *L = take(ar, (size_t)m * m);
+    double *rhs = take(ar, m);
     gram(qp, W, nW, S, m);
-    int factored = cholesky_ok(ar, S, nW, m, L);
+    /* (the factor given extended by W's other rows; made afresh should that fail) */
+    int factored = given > 0 && given <= nW && pivots_ok(S, L, given, m) &&
+                   cholesky_rows(S, nW, m, L, given, 1);
+    if (!factored) factored = cholesky_ok(ar, S, nW, m, L);
     if (!factored) {
         independent_rows(ar, S, nW, m, keep);
         compress_square(S, nW, m, keep);
         nW = compress_ints(W, nW, keep);
     }
-    dots(qp->zu, qp->AP, W, nW, r, rhs);
-    for (int q = 0; q < nW; ++q) rhs[q] -= slack[W[q]];
+    for (int q = 0; q < nW; ++q) rhs[q] = qp->azu[W[q]] - slack[W[q]];
     if (fresh) {
-        if (factored)
+        if (factored) {
             cholesky_solve(S, L, nW, m, rhs, mu);
-        else
+            *nL = nW;
+        } else {
             solve(ar, S, nW, m, rhs, mu);
+        }
         release(ar, mk);
         return nW;
     }
     for (int round = 0; round < 2; ++round) {
-        if (factored && round == 0)
+        if (factored)
             cholesky_solve(S, L, nW, m, rhs, mu);
         else
             solve(ar, S, nW, m, rhs, mu);
@@ -861,9 +1065,11 @@ static int dual_start(QP *qp, int *W, int nW, const double *slack, int fresh, do
             ok &= keep[q];
         }
         if (ok) {
+            if (factored) *nL = nW;
             release(ar, mk);
             return nW;
         }
+        if (factored) cholesky_keep(L, nW, m, keep);
         compress_square(S, nW, m, keep);
         compress_doubles(rhs, nW, keep);
         nW = compress_ints(W, nW, keep);
@@ -887,6 +1093,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     unsigned char *keep = (unsigned char *)take_ints(ar, m);
     int *tmp = take_ints(ar, m);
     double *L = take(ar, (size_t)m * m); /* S's Cholesky factor, its first nL rows */
+    double *fw = take(ar, m);            /* L^-1 v of the row joining */
     int nL = 0;
     int nW = unique(W, *nW_io, tmp);
     memcpy(W, tmp, sizeof(int) * nW);
@@ -895,8 +1102,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
     nW = compress_ints(W, nW, keep);
     int changes = 0, done = 0;
     for (int round = 0; round < 3; ++round) {
-        nW = dual_start(qp, W, nW, slack, 0, mu, S);
-        nL = 0;
+        nW = dual_start(qp, W, nW, slack, 0, mu, S, L, &nL);
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -930,17 +1136,17 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             qp_cache(qp, &p, 1);
             if (qp->shrt[p]) goto stop;
             const double *a = qp->AP + (size_t)p * r, *ha = qp->HA + (size_t)p * r;
-            double whole = dot(a, ha, r), mu_p = 0.0;
+            double whole = cached(qp, p, p), mu_p = 0.0;
             for (;;) {
                 memcpy(z, ha, sizeof(double) * r);
                 if (nW) {
-                    dots(a, qp->HA, W, nW, r, v);
-                    /* (S changes by a row joining or leaving: its factor is extended, or
-                     * made again from the first row that changed) */
+                    for (int q = 0; q < nW; ++q) v[q] = cached(qp, p, W[q]);
+                    /* (S changes by a row joining or leaving: its factor is extended by
+                     * the new row, or has the leaving row deleted, cholesky_drop) */
                     if (nL >= 0 && nL < nW && !cholesky_rows(S, nW, m, L, nL, 0)) nL = -1;
                     if (nL >= 0) {
                         nL = nW;
-                        cholesky_solve(S, L, nW, m, v, rr);
+                        cholesky_solve_kept(S, L, nW, m, v, rr, fw);
                     } else {
                         solve(ar, S, nW, m, v, rr);
                     }
@@ -982,6 +1188,7 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                         if (mu[q] < 0.0) mu[q] = 0.0;
                     }
                     S[(size_t)nW * m + nW] = whole;
+                    if (nL == nW && cholesky_append(L, nW, m, fw, whole)) ++nL;
                     W[nW] = p;
                     mu[nW] = mu_p;
                     ++nW;
@@ -990,7 +1197,10 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
                     break;
                 }
                 for (int q = 0; q < nW; ++q) keep[q] = q != j;
-                if (nL > j) nL = j; /* the rows before j keep their factor */
+                if (nL > j) { /* row j leaves the factor too (rotations) */
+                    cholesky_drop(L, nL, m, j);
+                    --nL;
+                }
                 compress_square(S, nW, m, keep);
                 inW[W[j]] = 0;
                 compress_doubles(mu, nW, keep);
@@ -1001,7 +1211,8 @@ static int dual(QP *qp, const double *slack, int *W, int *nW_io, int cap, double
             }
         }
         /* the answer afresh from its working set: accepted if it is the KKT point */
-        nW = dual_start(qp, W, nW, slack, 1, mu, S);
+        if (nL < 0) nL = 0;
+        nW = dual_start(qp, W, nW, slack, 1, mu, S, L, &nL);
         if (nW)
             from_multipliers(qp, W, nW, mu, y);
         else
@@ -1034,6 +1245,8 @@ typedef struct {
     int n;
     int *W;
     double *AW, *X, *S; /* m x r, m x r, m x m (ld m) */
+    double *L;          /* m x m (ld m): S's Cholesky factor, its first nL rows (-1: none) */
+    int nL;
 } Working;
 
 static void ws_init(QP *qp, Working *ws, const int *W, int n) {
@@ -1043,6 +1256,8 @@ static void ws_init(QP *qp, Working *ws, const int *W, int n) {
     ws->AW = take(ar, (size_t)m * r);
     ws->X = take(ar, (size_t)m * r);
     ws->S = take(ar, (size_t)m * m);
+    ws->L = take(ar, (size_t)m * m);
+    ws->nL = 0;
     ws->n = n;
     memcpy(ws->W, W, sizeof(int) * n);
     qp_cache(qp, W, n);
@@ -1064,6 +1279,17 @@ static void ws_grow(const QP *qp, Working *ws, int i, const double *a, const dou
     ws->n = n + 1;
 }
 
+/* S's factor made for all of ws's rows (extended from its first nL); whether there is one. */
+static int ws_factor(const QP *qp, Working *ws) {
+    if (ws->nL < 0) return 0;
+    if (ws->nL < ws->n && !cholesky_rows(ws->S, ws->n, qp->m, ws->L, ws->nL, 0)) {
+        ws->nL = -1;
+        return 0;
+    }
+    ws->nL = ws->n;
+    return 1;
+}
+
 static void ws_keep(const QP *qp, Working *ws, const unsigned char *keep) {
     int r = qp->r, a = 0;
     for (int q = 0; q < ws->n; ++q) {
@@ -1073,6 +1299,25 @@ static void ws_keep(const QP *qp, Working *ws, const unsigned char *keep) {
             memmove(ws->X + (size_t)a * r, ws->X + (size_t)q * r, sizeof(double) * r);
         }
         ++a;
+    }
+    if (ws->nL > 0) { /* the leaving rows deleted from the factor, or the factor cut there */
+        int k = ws->nL, first = -1, rows = k;
+        double rotations = 0.0;
+        for (int q = k - 1; q >= 0; --q)
+            if (!keep[q]) {
+                first = q;
+                rotations += 3.0 * (double)(rows - q) * (rows - q);
+                --rows;
+            }
+        if (first >= 0) {
+            double again = ((double)k * k * k - (double)first * first * first) / 6.0;
+            if (rotations < again) {
+                cholesky_keep(ws->L, k, qp->m, keep);
+                ws->nL = rows;
+            } else {
+                ws->nL = first;
+            }
+        }
     }
     compress_square(ws->S, ws->n, qp->m, keep);
     ws->n = compress_ints(ws->W, ws->n, keep);
@@ -1089,12 +1334,23 @@ static int all_reached(const Working *ws, const double *cur, unsigned char *reac
 }
 
 /* The part of a new to the working set (H^-1 metric): whole - v S^-1 v. */
-static double new_part(QP *qp, const Working *ws, const double *v, double whole) {
+static double new_part(QP *qp, Working *ws, const double *v, double whole) {
     if (!ws->n) return whole;
     Mark mk = mark(qp->ar);
-    double *x = take(qp->ar, ws->n);
-    solve(qp->ar, ws->S, ws->n, qp->m, v, x);
-    double out = whole - dot(v, x, ws->n);
+    int n = ws->n, m = qp->m;
+    double *x = take(qp->ar, n), out;
+    if (ws_factor(qp, ws)) { /* whole - |L^-1 v|^2 */
+        for (int i = 0; i < n; ++i) {
+            double t = v[i];
+            const double *li = ws->L + (size_t)i * m;
+            for (int j = 0; j < i; ++j) t -= li[j] * x[j];
+            x[i] = t / li[i];
+        }
+        out = whole - dot(x, x, n);
+    } else {
+        solve(qp->ar, ws->S, n, m, v, x);
+        out = whole - dot(v, x, n);
+    }
     release(qp->ar, mk);
     return out;
 }
@@ -1168,7 +1424,8 @@ static void ws_independent(QP *qp, Working *ws, const int *seeds, int n) {
         all &= keep[q];
     }
     if (!all) ws_keep(qp, ws, keep);
-    if (ws->n && !cholesky_ok(ar, ws->S, ws->n, m, NULL)) {
+    if (ws->n && cholesky_ok(ar, ws->S, ws->n, m, ws->L)) ws->nL = ws->n;
+    if (ws->n && ws->nL != ws->n) {
         int *out = take_ints(ar, m), nout = 0;
         for (int q = 0; q < ws->n; ++q) {
             double whole, fresh;
@@ -1217,7 +1474,10 @@ static int primal(QP *qp, const double *slack, const int *seeds, int nseeds, int
                 rhs[q] = dot(ws.AW + (size_t)q * r, qp->zu, r) - s0[ws.W[q]];
                 if (fabs(s0[ws.W[q]]) > big) big = fabs(s0[ws.W[q]]);
             }
-            solve(ar, ws.S, nW, m, rhs, mu);
+            if (ws_factor(qp, &ws))
+                cholesky_solve(ws.S, ws.L, nW, m, rhs, mu);
+            else
+                solve(ar, ws.S, nW, m, rhs, mu);
             for (int q = 0; q < nW; ++q) {
                 res[q] = dot(ws.S + (size_t)q * m, mu, nW) - rhs[q];
                 if (fabs(res[q]) > worst) worst = fabs(res[q]);
@@ -1476,8 +1736,8 @@ static int damped_model(Arena *ar, const double *M, int k, int r, const double *
 }
 
 static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sparse *ABs,
-                     const double *Q, int nq,
-                     double *AP, double *HA, unsigned char *known, unsigned char *shrt,
+                     const double *Q, int nq, double *AP, double *HA, double *azu,
+                     double *pu, double *pw, unsigned char *known, unsigned char *shrt,
                      double *tq, int *slot, int *order, double *G) {
     memset(qp, 0, sizeof(*qp));
     qp->ar = ar;
@@ -1489,6 +1749,12 @@ static void qp_setup(QP *qp, Arena *ar, int r, int m, const double *AB, const Sp
     qp->nq = nq;
     qp->AP = AP;
     qp->HA = HA;
+    qp->azu = azu;
+    qp->pu = pu;
+    qp->pw = pw;
+    /* (by the pins where that costs less than half the r products: AB's nonzeros read
+     * scattered, so counted twice; a box row of the uncoupled spines has one) */
+    qp->by_pins = 4.0 * ABs->start[m] / (m > 0 ? m : 1) + 2.0 * nq < r;
     qp->known = known;
     qp->shrt = shrt;
     qp->tq = tq;
@@ -1552,6 +1818,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
     }
     double *truth = take(ar, m), *z = take(ar, r), *slack = take(ar, m), *Q = take(ar, (size_t)r * r);
     double *AP = take(ar, (size_t)m * r), *HA = take(ar, (size_t)m * r), *tq = take(ar, r + 1);
+    double *azu = take(ar, m), *pu = take(ar, (size_t)m * r), *pw = take(ar, (size_t)m * r);
     unsigned char *known = (unsigned char *)take_ints(ar, m);
     unsigned char *shrt = (unsigned char *)take_ints(ar, m);
     int *slot = take_ints(ar, m), *order = take_ints(ar, m);
@@ -1585,7 +1852,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                 memcpy(Mb + (size_t)q * r, AB + (size_t)bad[q] * r, sizeof(double) * r);
                 rb[q] = truth[bad[q]];
             }
-            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, known, shrt, tq, slot, order, G);
+            qp_setup(&qp, ar, r, m, AB, &ABs, Q, 0, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
             qp.rank = damped_model(ar, Mb, nbad, r, rb, 0.0, FLOOR, rank_tol, NAN, zu, Vb, cb,
                                    &qp.null_);
             qp.zu = zu;
@@ -1631,7 +1898,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
                     axpy(-JQ[(size_t)i * nq + q], Q + (size_t)q * r, M + (size_t)i * r, r);
         }
         double floor_ = FLOOR * scale > 1e-9 ? FLOOR * scale : 1e-9;
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
         int rank = damped_model(ar, M, mk_rows, r, res, damping[k], floor_, rank_tol,
                                 bands ? bands[k] : NAN, zu, Vr, c, &qp.null_);
         qp.rank = rank;
@@ -1671,7 +1938,7 @@ static int exact_step(Arena *ar, int nl, const int *level_rows, int n, int r, in
         for (int j = 0; j < r; ++j) g[j] = 0.0;
         for (int d = 0; d < n; ++d)
             if (joint_space[d] != 0.0) sparse_row_axpy(&Bs, d, joint_space[d], g);
-        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, known, shrt, tq, slot, order, G);
+        qp_setup(&qp, ar, r, m, AB, &ABs, Q, nq, AP, HA, azu, pu, pw, known, shrt, tq, slot, order, G);
         project(&qp, g);
         qp.zu = g;
         qp.identity = 1;
