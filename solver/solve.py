@@ -193,8 +193,10 @@ class Solver:
     not clamped, the levels below it left out until it ends; the line search holds every
     level not met above its judge (``strict``); and the solve settles where the level's
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
-    lexicographic optimum) instead of by the rules of :mod:`solver.settle`.  Each such
-    iteration costs a batched second-difference Hessian (as the saddle check's).
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where those rules
+    would settle first, the first level not met enters its phase there instead (once).  Each
+    such iteration costs a batched second-difference Hessian (as the saddle check's).
+    ``lexicographic_newton`` and ``adaptive_damping`` may be set between solves.
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
@@ -302,6 +304,16 @@ class Solver:
         return state
 
     # -- configuration ---------------------------------------------------------------------
+
+    @property
+    def adaptive_damping(self) -> bool:
+        """Whether a solve adapts each level's damping within it (see the class docstring);
+        settable between solves."""
+        return self._adaptive.adaptive
+
+    @adaptive_damping.setter
+    def adaptive_damping(self, adaptive: bool) -> None:
+        self._adaptive.adaptive = bool(adaptive)
 
     @property
     def limits(self) -> bool:
@@ -846,25 +858,34 @@ class Solver:
         levels, errors, residuals = self._evaluated(q)
         previous: dict[int, float] | None = None
         optimum = False  # the last iteration reached its model's optimum (at_optimum)
+        phase = False  # the last iteration took a Newton step
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
-            phase = bool(crawling)
-            settled = not converged and feasible and (
-                optimal
-                or (optimum and not phase)
-                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
+            ruled = not converged and feasible and not phase and (
+                optimum
                 or (
                     min_progress > 0.0
-                    and not phase
                     and previous is not None
                     and not growing
                     and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
+            )
+            if ruled and newton and not stalled:
+                # Settled by the Gauss-Newton rules: the first level not met takes its Newton
+                # phase from here instead (once), and settles by its own rule.
+                p = next(lv.priority for lv in levels if errors[lv.priority] > tolerance)
+                if p not in crawling:
+                    crawling.add(p)
+                    ruled = False
+            settled = not converged and feasible and (
+                optimal
+                or ruled
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
             )
             optimal = False
             done = converged or stalled or settled or len(records) >= max_iterations
@@ -909,10 +930,11 @@ class Solver:
             if newton and feasible:
                 stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
                                               crawling)
+            phase = stepped is not levels
             previous = errors
             dq, record, partial = self._prioritized(q, stepped, errors, start)
-            if len(stepped) < len(levels):
-                # The levels below the one in its Newton phase took no step.
+            if stepped is not levels:
+                # A level in its Newton phase (the levels below it, if any, took no step).
                 k = len(stepped) - 1
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
@@ -921,7 +943,7 @@ class Solver:
                 if gain <= OPTIMAL * float(r_k @ r_k):
                     optimal = True  # its Newton model sees nothing more to gain: settled
                     continue
-                if partial is not None:
+                if partial is not None and len(partial) < len(levels):
                     partial = (*partial, *([dq] * (len(levels) - len(partial))))
             # Line search (Armijo, quadratic backtracking), lexicographic: the most important
             # level not yet met that the step is predicted to improve decides, so a lower
