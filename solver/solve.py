@@ -67,6 +67,7 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
 # a row it adds again by 1e-10 a time against cycling: that is not a violation)
 METHODS = ("exact", "clamping")
+_LARGEST = np.maximum.reduce  # (ndarray.max's reduction, without its Python wrapper)
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 #: A level out of reach enters its Newton phase once an iteration gains less than this part
@@ -128,6 +129,10 @@ class _Setup:
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
     h: np.ndarray
     g_names: tuple[str, ...]
+    # The limit rows of G (after the user rows): each one's dof, sign (+1: upper) and bound h.
+    g_dofs: np.ndarray
+    g_signs: np.ndarray
+    g_limits: np.ndarray
     # The exact step's hard rows on dq: user rows (normalized), then dq <= upper, -dq <= -lower.
     hard_a: np.ndarray
     hard_ab: np.ndarray
@@ -471,12 +476,15 @@ class Solver:
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
         # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
         G, h, g_names = [U], [u_rhs], list(u_names)
+        g_dofs, g_signs = [np.zeros(0, dtype=int)], [np.zeros(0)]
         if self._limits:
             for side, bounds, sign in (("max", upper, 1.0), ("min", lower, -1.0)):
                 finite = np.flatnonzero(np.isfinite(bounds))
                 G.append(sign * np.eye(n)[finite])
                 h.append(sign * bounds[finite])
                 g_names.extend(f"{sk.dof_names[k]} {side}" for k in finite)
+                g_dofs.append(finite)
+                g_signs.append(np.full(len(finite), sign))
         norms = np.linalg.norm(U, axis=1) if len(U) else np.zeros(0)
         hard_a = np.vstack([U / norms[:, None] if len(U) else U, np.eye(n), -np.eye(n)])
         return _Setup(
@@ -500,6 +508,9 @@ class Solver:
             G=np.vstack(G),
             h=np.concatenate(h),
             g_names=tuple(g_names),
+            g_dofs=np.concatenate(g_dofs),
+            g_signs=np.concatenate(g_signs),
+            g_limits=np.concatenate(h[1:]) if len(h) > 1 else np.zeros(0),
             hard_a=hard_a,
             hard_ab=hard_a @ basis,
             user_norms=norms,
@@ -771,7 +782,9 @@ class Solver:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
         s = self._setup
-        over = s.G.dot(q) - s.h
+        # G q - h, each limit row's (a signed unit row) as its dof's value signed: the same
+        # numbers without the product over every dof.
+        over = np.concatenate((s.U.dot(q) - s.u_rhs, s.g_signs * q[s.g_dofs] - s.g_limits))
         return [
             (s.g_names[i], s.G[i], s.h[i])
             for i in (over > _VIOLATION).nonzero()[0].tolist()
@@ -842,7 +855,7 @@ class Solver:
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
         start = time.perf_counter()
-        levels, errors, residuals = self._levels(self._forward(q))
+        levels, errors, residuals = self._evaluated(q)
         previous: dict[int, float] | None = None
         optimum = False  # the last iteration reached its model's optimum (at_optimum)
         phase = False  # the last iteration took a Newton step
@@ -890,7 +903,7 @@ class Solver:
                 q, record = escaped
                 records.append(record)
                 previous, optimum = errors, False
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             if done:
@@ -910,7 +923,7 @@ class Solver:
                     active=(), conflicting=(), seconds=time.perf_counter() - start,
                     released=names,
                 ))
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             stepped = levels
@@ -940,7 +953,9 @@ class Solver:
             # linearisation fails (an unreachable goal pulling across a singularity, say) is
             # shortened instead of oscillating.  Only from a feasible q: then every point
             # between feasible steps is feasible too, the constraints being linear.
-            judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
+            moved: dict[int, np.ndarray] = {}  # each level's J dq, the judges' and the model's
+            judge = (judging_levels(levels, residuals, errors, dq, tolerance, moved)
+                     if feasible else None)
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
             taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
@@ -949,20 +964,16 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
-                                                            evaluated[2], taken, tolerance))
+                self._adaptive.adapt(own, whole, model_held(
+                    levels, residuals, errors, evaluated[2], taken, tolerance,
+                    moved if taken is dq else None))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
             norm = length(q_new - q if corrected else taken)
             if abs(norm - record.step_norm) > 1e-12 * record.step_norm:
-                record = replace(
-                    record,
-                    step_norm=norm,
-                    step_fraction=norm / record.step_norm,
-                    seconds=record.seconds + (start - searched),  # the rejected tries
-                )
+                record = record.shortened(norm, record.seconds + (start - searched))
             records.append(record)
             optimum = (
                 min_progress > 0.0
@@ -1020,6 +1031,19 @@ class Solver:
         )
         return self._trial(q_new + step.dq)
 
+    def _evaluated(self, q: np.ndarray) -> Evaluated:
+        """The levels at ``q``, where a solve starts or goes on from a move of its own (on the
+        compiled kernel: the goals read again, then a trial's one call, the kinematics made
+        up only if asked for)."""
+        compiled = self.skeleton._compiled
+        packed = self._packed(compiled) if compiled is not None else None
+        if packed is None:
+            return self._levels(self._forward(q))
+        packed.refresh()
+        evaluated, block, at = compiled.evaluate(q, packed)
+        self._last_kinematics = (q.tobytes(), None, compiled, block, at)
+        return evaluated
+
     def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
         """``q`` reparametrized (in place) and its evaluation (on the compiled kernel: its
         forward kinematics and levels together, the kinematics made up only if asked for,
@@ -1039,7 +1063,7 @@ class Solver:
         s = self._setup
 
         def feasible() -> bool:
-            return not (len(s.E) and np.abs(s.E.dot(q) - s.e_rhs).max() > 1e-9) and not (
+            return not (len(s.E) and _LARGEST(np.abs(s.E.dot(q) - s.e_rhs)) > 1e-9) and not (
                 self._violated(q))
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)
