@@ -126,7 +126,6 @@ def main(out: Path) -> None:
                                    recruit_root="spine_fk.002")
     task = rig.coupled_spine.tasks[-1]
     task.target.location += Vector((-0.12, -0.35, -0.2))  # to its right, forward and down
-    rig.coupled_spine.iterations = 100
     outcome = armature.solve(rig, bpy.context.evaluated_depsgraph_get(), scene)
     print("solve:", rig.coupled_spine.status, outcome.problems)
     bent = _render(scene, out.with_suffix(".bent.png"))

@@ -74,7 +74,8 @@ class _Request:
     force: bool = False  #: solve even if nothing changed
     write: bool = True  #: set the pose bones (only those the goals recruit)
     report: bool = True  #: update the armature's status properties
-    iterations: int | None = None  #: instead of the armature's setting
+    #: instead of the armature's setting (Solve Iterations on demand, else Iterations)
+    iterations: int | None = None
     tolerance: float | None = None  #: instead of the armature's Tolerance
     kept_rig: bool = False  #: the rig inputs, settings and tasks as kept (live frames)
     plan: BakePlan | None = None  #: a bake's: its solver inputs and usable tasks, read before
@@ -152,14 +153,14 @@ class ArmatureSolving:
 
     def solve(self, obj, depsgraph, scene=None, *, force: bool = True, report: bool = True,
               iterations: int | None = None) -> Outcome:
-        """One solve on demand at the armature's Tolerance, everything read now; a goal out
-        of reach ends at a local lexicographic optimum (the solver's Newton phase) and stops
-        there by its own rule (with Min Progress above 0).
+        """One solve on demand at the armature's Tolerance and Solve Iterations, everything
+        read now; a goal out of reach ends at a local lexicographic optimum (the solver's
+        Newton phase) and stops there by its own rule (with Min Progress above 0).
 
         Args:
             force: solve even if nothing changed since the last solve.
             report: update the armature's status properties.
-            iterations: instead of the armature's setting.
+            iterations: instead of the armature's Solve Iterations.
         """
         return self._frame(obj, depsgraph, scene, _Request(
             force=force, report=report, iterations=iterations, on_demand=True))
@@ -290,7 +291,9 @@ class ArmatureSolving:
                outcome: Outcome, bones) -> None:
         s = obj.coupled_spine
         force, write, warm_start = request.force, request.write, request.warm_start
-        iterations = s.iterations if request.iterations is None else request.iterations
+        iterations = request.iterations
+        if iterations is None:
+            iterations = s.solve_iterations if request.on_demand else s.iterations
         tolerance = s.tolerance if request.tolerance is None else request.tolerance
         for t in solver.tasks:  # read_goals gave fresh, finite arrays of the task's shape (and
             t.goal = goals[t.name]  # proper rotations): Task.set_goal's checks cannot fail here

@@ -62,6 +62,7 @@ class COUPLED_SPINE_PT_main(_Base, bpy.types.Panel):  # noqa: N801
         col.prop(s, "use_limits")
         col.prop(s, "whole_body")
         col.prop(s, "iterations")
+        col.prop(s, "solve_iterations")
         col.prop(s, "inequality_method")
         col.prop(s, "kernel")
         col.prop(s, "damping")

@@ -221,7 +221,17 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         update=rigwatch.settings_changed,
     )
     iterations: IntProperty(
-        name="Iterations", default=10, min=1, soft_max=100, max=1000, description="Per solve"
+        name="Iterations", default=10, min=1, soft_max=100, max=1000,
+        description="At most this many per live frame and per bake frame (a frame goes on "
+        "from the last one's pose; the Solve button and the command line's solve: Solve "
+        "Iterations)",
+    )
+    solve_iterations: IntProperty(
+        name="Solve Iterations", default=100, min=1, soft_max=200, max=1000,
+        description="At most this many per solve of the Solve button and the command line's "
+        "solve: a goal out of reach goes on to where it is as close as the goals above let it "
+        "and stops there by itself (Min Progress), within 8-25 iterations on the built "
+        "humanoid from rest, so this cap is only a safeguard",
     )
     inequality_method: EnumProperty(
         name="Inequalities",

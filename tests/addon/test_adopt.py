@@ -192,7 +192,7 @@ def test_a_head_goal_forward_and_sideways_bends_the_adopted_spine(addon, goal, p
     start = _world_tail(obj, chain.head)
     target = start + 0.05 * forward + 0.03 * left
     task.target.location = Vector(target.tolist())
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(),
                                      bpy.context.scene)
     assert outcome.solved and outcome.problems == [], outcome.problems

@@ -103,6 +103,7 @@ def test_each_frame_is_warm_started_from_the_previous(baking):
     # Min Progress 0: a solve on demand is then a frame's (with it, one takes the Newton phase
     # and an adapted damping, and this redundant chain ends elsewhere).
     obj.coupled_spine.min_progress = 0.0
+    obj.coupled_spine.solve_iterations = obj.coupled_spine.iterations  # and a frame's cap
     scene = bpy.context.scene
     # The same solves by hand, in order, each from the previous pose ...
     expected = []

@@ -23,7 +23,7 @@ SHEARED = [(1.0, 1.6, 1.0), (-1.0, 1.0, 1.4)]
 
 def _solve(obj, tolerance: float = 1e-9) -> armature.Outcome:
     s = obj.coupled_spine
-    s.iterations, s.tolerance = 100, tolerance
+    s.solve_iterations, s.tolerance = 100, tolerance
     bpy.context.view_layer.update()
     outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene)
     assert outcome.solved, outcome.problems

@@ -82,8 +82,8 @@ def test_panels_draw_everything_for_a_rig_with_goals(humanoid, goal):
         log = _draw_all(bpy.context)
         drawn = {name for _, name in log}
         assert {"tasks", "constraints", "coefficients", "enabled", "use_coupling", "iterations",
-                "damping", "tolerance", "live_tolerance", "priority", "weight", "recruit_root",
-                "kind", "mass",
+                "solve_iterations", "damping", "tolerance", "live_tolerance", "priority",
+                "weight", "recruit_root", "kind", "mass",
                 "coupled_spine.solve", "coupled_spine.add_goal"} <= drawn
         assert ("prop_search", "bone") in log if kind == "POSITION" else ("prop", "com_axes") in log
         assert any(text.startswith("priority ") for what, text in log if what == "label")

@@ -12,8 +12,9 @@ from mathutils import Vector  # noqa: E402
 
 from coupled_spine_addon.bridge import description  # noqa: E402
 
-SETTINGS = ("enabled", "use_coupling", "use_limits", "iterations", "damping", "tolerance",
-            "live_tolerance", "use_posture", "posture_target", "posture_gain", "active_task")
+SETTINGS = ("enabled", "use_coupling", "use_limits", "iterations", "solve_iterations",
+            "damping", "tolerance", "live_tolerance", "use_posture", "posture_target",
+            "posture_gain", "active_task")
 
 
 def _settings(obj):
@@ -39,6 +40,7 @@ def test_save_and_reload_keep_rig_coupling_tasks_and_settings(humanoid, goal, tm
     hand.recruit_root = "vt1"
     s = obj.coupled_spine
     s.iterations, s.damping, s.tolerance, s.live_tolerance = 7, 0.2, 1e-5, 2e-3
+    s.solve_iterations = 40
     s.use_coupling, s.use_posture, s.posture_gain = False, False, 0.2
     s.posture_target = "REST"
     obj.pose.bones["vl5"].ik_max_x = 0.2  # a user-edited limit

@@ -40,7 +40,6 @@ def _solve(obj) -> armature.Outcome:
 @pytest.mark.parametrize("beyond", [0.6, 3.0])
 def test_a_hand_out_of_reach_leaves_the_root_and_the_feet(humanoid, goal, beyond):
     obj = humanoid("COUPLED8", "FULL")
-    obj.coupled_spine.iterations = 30  # the solve goes on to the optimum out of reach: 9-11
     task = goal(obj, HAND, point="TAIL")
     # Straight out along the stretched arm (+X), ``beyond`` metres past the fingertips.
     task.target.location += Vector((beyond, -0.1, 0.05))
@@ -68,7 +67,7 @@ def test_whole_body_follows_lets_the_root_slide(humanoid, goal):
 
 def test_a_foot_goal_moves_its_own_leg_only(humanoid, goal):
     obj = humanoid("COUPLED8", "FULL")
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     task = goal(obj, "l_talocrural")
     task.target.location += Vector((0.06, 0.0, 0.02))
     held = ("humanoid_root", "sacroiliac", "r_talocrural")
@@ -96,7 +95,7 @@ def test_a_head_goal_leaves_the_feet_of_an_adopted_rig(addon, goal, preset):
     start = np.array(_world(obj, [chain.head])[chain.head][:3, 3])
     task.target.location += Vector((0.03, -0.06, -0.04))
     before = _world(obj, feet)
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     _solve(obj)
     moved = _moved(before, _world(obj, feet))
     assert max(moved.values()) < 1e-6, {n: m for n, m in moved.items() if m >= 1e-6}

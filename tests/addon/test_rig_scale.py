@@ -100,7 +100,7 @@ def test_a_centimetre_rig_solves_as_the_same_rig_in_metres(addon, goal):
     for a, b in zip(tasks["Metres"], tasks["Centimetres"], strict=True):
         assert np.allclose(a.target.matrix_world, b.target.matrix_world, atol=1e-6)
     for obj in (metres, centimetres):
-        obj.coupled_spine.iterations = 200
+        obj.coupled_spine.solve_iterations = 200
     outcomes = {obj.name: _solve(obj) for obj in (metres, centimetres)}
     a, b = outcomes["Metres"].result, outcomes["Centimetres"].result
     assert a.converged and b.converged

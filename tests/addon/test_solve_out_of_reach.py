@@ -41,7 +41,7 @@ def _one_hand_out_of_reach(humanoid, goal, spine: str):
     far = goal(obj, "r_radiocarpal", point="TAIL", priority=FAR)
     far.target.location.x -= 1.0
     far.target.location.y -= 0.5  # -Y: in front
-    obj.coupled_spine.iterations = 100  # the cap is not what stops it
+    # The settings as they come: Solve Iterations (100) is not what stops it.
     bpy.context.view_layer.objects.active = obj
     bpy.context.view_layer.update()
     return obj, held.target, far.target
@@ -120,7 +120,7 @@ def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, goal, s
         setattr(frames, option, value)
     pose.rest_pose(obj)
     q0 = pose.read_pose(obj, build.rig)
-    off = frames.solve(q0, max_iterations=s.iterations, tolerance=s.tolerance,
+    off = frames.solve(q0, max_iterations=s.solve_iterations, tolerance=s.tolerance,
                        min_progress=s.min_progress)
     assert off.settled and off.errors[HELD] <= s.tolerance
     assert reached <= off.errors[FAR], (reached, off.errors[FAR])
@@ -129,6 +129,21 @@ def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, goal, s
     gap_off = _lowered_by_slsqp(on_demand, build.rig, moved, off.q)
     assert gap <= 2e-3, f"SLSQP lowers the right hand's error by {100 * gap:.3f} % more"
     assert gap < gap_off, (gap, gap_off)
+
+
+@pytest.mark.parametrize("spine", SPINES)
+def test_at_the_default_settings_the_solve_button_settles_out_of_reach(humanoid, goal, spine):
+    """The solve on demand takes more iterations than a frame's Iterations: its own cap,
+    Solve Iterations, lets it reach the optimum out of reach without touching a setting."""
+    obj, _held, _far = _one_hand_out_of_reach(humanoid, goal, spine)
+    s = obj.coupled_spine
+    defaults = s.bl_rna.properties
+    assert (s.iterations, s.solve_iterations, s.min_progress) == (
+        defaults["iterations"].default, defaults["solve_iterations"].default,
+        pytest.approx(defaults["min_progress"].default))
+    assert bpy.ops.coupled_spine.solve() == {"FINISHED"}
+    assert s.status.startswith("settled (out of reach)"), s.status
+    assert _iterations(s.status) > s.iterations, s.status  # a frame's cap would stop it short
 
 
 def test_the_command_line_solve_settles_where_the_button_does(humanoid, goal, tmp_path, capsys):

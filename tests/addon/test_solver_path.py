@@ -70,7 +70,7 @@ def test_the_sidebar_says_which_path_runs_and_the_setting_forces_numpy(compiled,
     # (Within reach with the spine's coupling inequalities kept: the neck, which no hand goal
     # recruits, is held, and the thorax stops where the inequality tying it to the neck is.)
     task.target.location += Vector((0.05, 0.1, 0.05))
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     assert obj.coupled_spine.kernel == "AUTO"
     on_kernel = _solved_pose(obj)
     assert COMPILED in _labels(bpy.context)

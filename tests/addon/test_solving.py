@@ -98,7 +98,7 @@ def test_solver_kinematics_equal_blenders_evaluation(humanoid, goal, spine, body
     else:
         tasks = [goal(obj, "skullbase", priority=1)]
     tasks[-1 if body == "SPINE" else 1].target.location += Vector((0.04, -0.06, -0.03))
-    obj.coupled_spine.iterations = 3
+    obj.coupled_spine.solve_iterations = 3
     outcome, rig, kin = _solved(obj)
     bpy.context.view_layer.update()
     world = np.array(obj.matrix_world)
@@ -129,7 +129,7 @@ def test_priorities_are_strict_in_blender(humanoid, goal):
     elbow = goal(obj, "l_elbow", point="HEAD", priority=1)
     hand.target.location += Vector((-0.15, -0.2, 0.0))  # reachable, in front of the chest
     elbow.target.location += Vector((0.3, 0.3, 0.4))  # far up, behind and against it
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     _solve(obj)
     errors = {e.priority: e.error for e in obj.coupled_spine.errors}
     assert np.linalg.norm(_world_tail(obj, "l_radiocarpal") - _goal_at(hand)) < 1e-4
@@ -145,7 +145,7 @@ def test_coupling_holds_in_the_written_pose_and_can_be_switched_off(humanoid, go
     obj = humanoid("COUPLED24", "SPINE")
     head = goal(obj, "skullbase", point="TAIL")
     head.target.location += Vector((0.06, -0.08, -0.04))
-    obj.coupled_spine.iterations = 10
+    obj.coupled_spine.solve_iterations = 10
     _solve(obj)
     rig = description.read_rig(obj)
     q = pose.read_pose(obj, rig)  # read back from the pose bones
@@ -167,7 +167,7 @@ def test_centre_of_mass_and_orientation_goals(humanoid, goal):
     turn = goal(obj, "skullbase", kind="ORIENTATION", priority=1)
     turn.target.rotation_euler.z += 0.3
     com.target.location.x += 0.03
-    obj.coupled_spine.iterations = 40
+    obj.coupled_spine.solve_iterations = 40
     _, _, kin = _solved(obj)
     inv = np.array(obj.matrix_world.inverted())
     target = inv[:3, :3] @ _goal_at(com) + inv[:3, 3]
@@ -204,9 +204,11 @@ def test_solve_operator_reports_and_uses_its_iterations(humanoid, goal):
     assert obj.coupled_spine.status == "nothing to solve: add a goal"
     head = goal(obj, "skullbase")
     head.target.location.y -= 0.05
+    s = obj.coupled_spine
+    settings = (s.iterations, s.solve_iterations)
     assert bpy.ops.coupled_spine.solve(iterations=1) == {"FINISHED"}
-    assert obj.coupled_spine.status.endswith("ms") and "1 iterations" in obj.coupled_spine.status
-    assert obj.coupled_spine.iterations == 10  # the setting is untouched
+    assert s.status.endswith("ms") and "1 iterations" in s.status
+    assert (s.iterations, s.solve_iterations) == settings  # the settings are untouched
     assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}
     assert all(tuple(pb.rotation_quaternion) == (1, 0, 0, 0) for pb in obj.pose.bones)
 
@@ -257,7 +259,7 @@ def test_an_out_of_reach_goal_settles_instead_of_spending_every_iteration(humano
     head = goal(obj, "skullbase", point="TAIL", priority=2)
     head.target.location += Vector((0.0, -1.0, 0.0))  # 1 m in front: far out of reach
     s = obj.coupled_spine
-    s.iterations = 40
+    s.solve_iterations = 40
     settled = _solve(obj).result
     assert settled.settled and not settled.converged
     assert len(settled.iterations) < 40 and s.status.startswith("settled (out of reach)")
@@ -275,7 +277,7 @@ def test_damping_band_setting_reaches_the_solver_and_saves_iterations(humanoid, 
     hand = goal(obj, "r_radiocarpal", priority=2)
     hand.target.location += Vector((0.05, -0.15, -0.1))
     s = obj.coupled_spine
-    s.iterations, s.tolerance = 50, 1e-6
+    s.solve_iterations, s.tolerance = 50, 1e-6
     classic = _solve(obj).result
     assert armature.solving_of(obj.name).build[1].solvers  # the solver was built with the settings
     (solver, _), = armature.solving_of(obj.name).build[1].solvers.values()
@@ -301,7 +303,7 @@ def test_written_pose_is_the_solved_one_in_every_rotation_mode(humanoid, goal):
     hand.target.location += Vector((0.1, -0.2, 0.1))
     head = goal(obj, "skullbase", kind="ORIENTATION", priority=1)
     head.target.rotation_euler.z += 0.3
-    obj.coupled_spine.iterations = 5
+    obj.coupled_spine.solve_iterations = 5
     _, rig, kin = _solved(obj)
     bpy.context.view_layer.update()
     moved = 0
@@ -369,7 +371,7 @@ def test_inequality_method_setting_reaches_the_solver(humanoid, goal):
     hand = goal(obj, "r_radiocarpal", priority=2)
     hand.target.location += Vector((0.05, -0.15, -0.1))
     s = obj.coupled_spine
-    s.iterations, s.tolerance = 100, 1e-6
+    s.solve_iterations, s.tolerance = 100, 1e-6
     assert s.inequality_method == "EXACT"
     for method in ("EXACT", "CLAMPING"):
         assert bpy.ops.coupled_spine.rest_pose() == {"FINISHED"}

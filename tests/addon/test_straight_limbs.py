@@ -30,7 +30,7 @@ def _lift(obj, goal, foot: str, shin: str, thigh: str):
     foot0, knee0 = _world_head(obj, foot), _world_head(obj, shin)
     target = foot0 + np.array([0.0, 0.0, LIFT])
     task.target.location = Vector(target.tolist())
-    obj.coupled_spine.iterations = 100
+    obj.coupled_spine.solve_iterations = 100
     outcome = armature.solve(obj, bpy.context.evaluated_depsgraph_get(), bpy.context.scene,
                              force=True)
     assert outcome.solved and outcome.problems == [], outcome.problems

@@ -199,7 +199,7 @@ class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
 
     iterations: IntProperty(
-        name="Iterations", default=0, min=0, description="0: the armature's setting"
+        name="Iterations", default=0, min=0, description="0: the armature's Solve Iterations"
     )
 
     poll = classmethod(armature_poll)
