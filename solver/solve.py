@@ -658,11 +658,15 @@ class Solver:
             upper[:] = box
             minus_lower[:] = box
         else:
-            finite, minus_box = self._box_kept[2:]
-            moved = np.where(finite, q - origin, 0.0)
-            # (Never an empty box: a correction may always stay where it is.)
-            np.maximum(box - moved, 0.0, out=upper)
-            np.negative(np.minimum(minus_box - moved, 0.0), out=minus_lower)
+            minus_box = self._box_kept[3]
+            # (An unbounded dof's side stays infinite whatever it moved: q is finite. Never
+            # an empty box: a correction may always stay where it is.)
+            moved = q - origin
+            np.subtract(box, moved, out=upper)
+            np.maximum(upper, 0.0, out=upper)
+            np.subtract(minus_box, moved, out=minus_lower)
+            np.minimum(minus_lower, 0.0, out=minus_lower)
+            np.negative(minus_lower, out=minus_lower)
             if self._limits:
                 np.minimum(s.upper - q, upper, out=upper)
                 np.minimum(q - s.lower, minus_lower, out=minus_lower)
@@ -784,7 +788,9 @@ class Solver:
         s = self._setup
         # G q - h, each limit row's (a signed unit row) as its dof's value signed: the same
         # numbers without the product over every dof.
-        over = np.concatenate((s.U.dot(q) - s.u_rhs, s.g_signs * q[s.g_dofs] - s.g_limits))
+        over = s.g_signs * q[s.g_dofs] - s.g_limits
+        if len(s.U):
+            over = np.concatenate((s.U.dot(q) - s.u_rhs, over))
         return [
             (s.g_names[i], s.G[i], s.h[i])
             for i in (over > _VIOLATION).nonzero()[0].tolist()

@@ -327,6 +327,9 @@ class PackedLevels:
         # Each level's rows, its priority, and its scale's place after the norms.
         self.levels = [(start, stop, p, nl + k) for k, ((start, stop), p) in
                        enumerate(zip(self.bounds, self.priorities, strict=True))]
+        # Each level's residual and target within the outputs.
+        self.places = [(self.cut[1] + start, self.cut[1] + stop, self.cut[2] + start,
+                        self.cut[2] + stop) for start, stop in self.bounds]
         # cs_evaluate's block: the kinematics, q, then the outputs (each block a whole
         # number of cache lines), and its call's slots.
         self.outputs = compiled._size + nd
@@ -383,9 +386,14 @@ def placed_rows(levels: Sequence[Level]) -> tuple[int, int] | None:
     """Where the rows and the targets of ``levels`` lie stacked in one of the kernel's last
     evaluation blocks (the addresses of the first level's), if they are those levels or
     their first ones, the same objects: a step of them reads them in place."""
+    count = len(levels)
     for kept, rows_at, targets_at in reversed(_PLACED):
-        if len(levels) <= len(kept) and all(a is b for a, b in zip(levels, kept, strict=False)):
-            return rows_at, targets_at
+        if count <= len(kept):
+            for a, b in zip(levels, kept, strict=False):
+                if a is not b:
+                    break
+            else:
+                return rows_at, targets_at
     return None
 
 
@@ -396,12 +404,14 @@ def _unpacked(block: np.ndarray, packed: PackedLevels, weighted: bool = False,
     block's address, its levels then :func:`placed_rows`)."""
     cut = packed.cut
     jac = block[:cut[1]].reshape(packed.rows, packed.n_dofs)
-    residual, target = block[cut[1]:cut[2]], block[cut[2]:cut[3]]
     values = block[cut[3]:cut[6 if weighted else 5]].tolist()  # norms, scales (, weighted)
     levels, residuals = [], []
-    for start, stop, p, scale in packed.levels:
-        levels.append(Level.scaled(p, jac[start:stop], target[start:stop], values[scale]))
-        residuals.append(residual[start:stop])
+    scaled = Level.scaled
+    # (Each level's residual and target sliced from the block at once: their places in it.)
+    for (start, stop, p, scale), (r_start, r_stop, t_start, t_stop) in zip(
+            packed.levels, packed.places, strict=True):
+        levels.append(scaled(p, jac[start:stop], block[t_start:t_stop], values[scale]))
+        residuals.append(block[r_start:r_stop])
     if weighted:
         nl = len(packed.levels)
         residuals = Residuals(residuals, values[2 * nl:])

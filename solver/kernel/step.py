@@ -20,6 +20,7 @@ from ..levels import Level
 from .compiled import placed_rows
 
 _log = logging.getLogger(__name__)
+_new = object.__new__
 
 
 class StepError(RuntimeError):
@@ -164,9 +165,14 @@ def compiled_exact_step(
     else:
         call[_CALL_BANDS] = 0
     if seeds is not None:
-        chosen = [tuple(seeds[k]) if k < len(seeds) and seeds[k] else () for k in range(nl)]
-        buf.seed_counts[:nl] = [len(c) for c in chosen]
-        flat = [i for c in chosen for i in c]
+        given = len(seeds)
+        seed_counts, flat = [0] * nl, []
+        for k in range(min(nl, given)):
+            chosen = seeds[k]
+            if chosen:
+                seed_counts[k] = len(chosen)
+                flat.extend(chosen)
+        buf.seed_counts[:nl] = seed_counts
         buf.seeds[:len(flat)] = flat
         call[_CALL_SEED_COUNTS] = at["seed_counts"]
     else:
@@ -189,19 +195,22 @@ def compiled_exact_step(
     for count in counts:
         start, stop = stop, stop + count
         sets.append(flat[start:stop])
-    partial = buf.partial[:nl].copy()
-    return ExactStep(
-        buf.dq.copy(),
-        (),
-        tuple(buf.ranks[:nl].tolist()),
-        tuple(buf.active[:n_active].tolist()),
-        tuple(sets),
-        changes,
-        bool(capped),
-        tuple(buf.recovered[:n_recovered].tolist()),
-        tuple(partial),
-        predicted,
+    # ExactStep(...) with its fields written straight into it (the frozen dataclass's
+    # ``__init__`` sets each by ``object.__setattr__``: a solver iteration makes two).
+    step = _new(ExactStep)
+    step.__dict__.update(
+        dq=buf.dq.copy(),
+        conflicting=(),
+        ranks=tuple(buf.ranks[:nl].tolist()),
+        active=tuple(buf.active[:n_active].tolist()),
+        working=tuple(sets),
+        changes=changes,
+        capped=bool(capped),
+        recovered=tuple(buf.recovered[:n_recovered].tolist()),
+        partial=tuple(buf.partial[:nl].copy()),
+        predictor_iterations=predicted,
     )
+    return step
 
 
 def hook(library: ctypes.CDLL) -> Callable[..., ExactStep]:
