@@ -632,7 +632,10 @@ class Solver:
 
     def _wrap(self, q: np.ndarray) -> np.ndarray:
         for rot in self._free_rotations:
-            q[rot] = reparametrize(q[rot])
+            v = q[rot]
+            wrapped = reparametrize(v)
+            if wrapped is not v:  # (else the same values: nothing to write back)
+                q[rot] = wrapped
         return q
 
     def _pull_back(self, q: np.ndarray) -> np.ndarray:
@@ -652,8 +655,10 @@ class Solver:
         out = np.empty(u + 2 * n)
         upper, minus_lower = out[u:u + n], out[u + n:]
         if origin is None and self._limits:  # (box >= 0: its own upper side, -box its lower)
-            np.minimum(s.upper - q, box, out=upper)
-            np.minimum(q - s.lower, box, out=minus_lower)
+            np.subtract(s.upper, q, out=upper)
+            np.minimum(upper, box, out=upper)
+            np.subtract(q, s.lower, out=minus_lower)
+            np.minimum(minus_lower, box, out=minus_lower)
         elif origin is None:
             upper[:] = box
             minus_lower[:] = box
