@@ -309,7 +309,20 @@ def assert_same_solve(a, b) -> None:
     of the lower levels are out of reach, and their iterates slide along a valley where the
     capped second-order corrections' round-off choices (see the module docstring) can move
     them apart (coupled8's balance: 1e-4 in q, 1e-5 in an error of 0.88 over 40 iterations;
-    the 24-vertebra spines: 1e-11); the levels met agree to 1e-10."""
+    the 24-vertebra spines: 1e-11); the levels met agree to 1e-10.
+
+    Where both solves meet every level, the pose that meets them is one of many (a redundant
+    body), and which one round-off picks is not the kernel's to match: uncoupled24's balance
+    splits at iteration 10 from a 1e-12 difference at iteration 5 when numpy runs on one BLAS
+    thread (19 against 20 iterations, poses 0.045 rad apart; numpy on one thread against two
+    splits there too). There the first five steps agree to 1e-9 and both end met."""
+    if a.converged and b.converged:
+        assert a.settled == b.settled
+        for x, y in zip(a.iterations[:5], b.iterations[:5], strict=True):
+            assert abs(x.step_norm - y.step_norm) <= 1e-9 * max(1.0, x.step_norm)
+        for p in a.errors:
+            assert a.errors[p] <= 1e-6 and b.errors[p] <= 1e-6, p
+        return
     assert len(a.iterations) == len(b.iterations)
     assert (a.converged, a.settled) == (b.converged, b.settled)
     np.testing.assert_allclose(b.q, a.q, atol=1e-3)
