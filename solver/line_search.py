@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .active_set import ExactStep, HardRows, exact_step
-from .levels import Evaluated, Level
+from .levels import Evaluated, Level, weighted_norms
 
 _BACKTRACKS = 12  # most step reductions in the line search
 _DECIDES = 0.05  # a level decides the line search if the step cuts its error this fast
@@ -26,6 +26,7 @@ _PENALTY = 100.0  # the weight of the higher levels' errors in the line search's
 #: is ill-conditioned, and a capped correction is still feasible (kept only if it helps).
 _CORRECTION_CAP = 10
 _MIN_BOX = 1e-3  # the trust region never shrinks below this part of step_box
+_LARGEST = np.maximum.reduce  # (ndarray.max's reduction, without its Python wrapper)
 
 def length(x: np.ndarray) -> float:
     """``np.linalg.norm`` of the vector ``x``, the same number (its square root of
@@ -64,7 +65,7 @@ class TrustRegion:
         """
         if self.box is None:
             return
-        kept = float(np.abs(taken[rotational]).max(initial=0.0))
+        kept = float(_LARGEST(np.abs(taken[rotational]), initial=0.0))
         if whole:
             self.box = max(kept, 0.5 * self.box, _MIN_BOX * self.step_box)
         elif kept >= 0.5 * self.box:
@@ -136,6 +137,7 @@ def judging_levels(
     errors: dict[int, float],
     dq: np.ndarray,
     tolerance: float,
+    moved: dict[int, np.ndarray] | None = None,
 ) -> list[tuple[int, float]] | None:
     """The levels that may judge ``dq``, each with its rate: those not yet within
     ``tolerance`` whose weighted error ``dq`` decreases, to first order, by at least a
@@ -147,17 +149,23 @@ def judging_levels(
     Args:
         levels, residuals, errors: the levels at the iteration's start, their weighted
             errors and their error norms by priority.
+        moved: if given, each level's ``J dq`` that was computed is left in it by index
+            (for :func:`solver.levels.model_held` of the same step).
 
     Returns:
         ``(k, rate)`` per judge (``k``: its index in ``levels``; ``rate``: the first-order
         decrease of its weighted error along ``dq``), or ``None``.
     """
     chosen, fallback = [], None
+    norms = weighted_norms(residuals)
     for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
-        norm = length(r)
+        norm = norms[k]
         if errors[level.priority] <= tolerance or norm <= 0.0:
             continue
-        slope = float(r.dot(level.jacobian.dot(dq))) / norm
+        change = level.jacobian.dot(dq)
+        if moved is not None:
+            moved[k] = change
+        slope = float(r.dot(change)) / norm
         if slope > _DECIDES * norm and slope > 1e-14:
             chosen.append((k, slope))
         elif fallback is None and slope > 1e-14:
@@ -222,8 +230,7 @@ def search(
     if judges is None:
         return dq, first, False, whole_step
 
-    def norms(levels_residuals) -> list[float]:
-        return [math.sqrt(float(r.dot(r))) for r in levels_residuals]
+    norms = weighted_norms
 
     start = norms(residuals)
     ceilings = ceilings or {}
@@ -308,11 +315,11 @@ def _corrected(q, base, k, allowed, tolerance, trial, second_order, kept):
     """The first judge's own step ``base`` once the met levels above it that it pushed off
     are put back (a second-order correction), as ``(step, result)`` if kept, else ``None``."""
     result = trial(base)
-    errors = [math.sqrt(float(r.dot(r))) for r in result[1][2]]
+    errors = weighted_norms(result[1][2])
     if not any(e > a for e, a in zip(errors[:k], allowed, strict=False)):
         return None  # (not pushed off: it failed on its own)
     corrected = second_order(result[0], result[1][0], k, q)
-    if kept([math.sqrt(float(r.dot(r))) for r in corrected[1][2]], 1.0):
+    if kept(weighted_norms(corrected[1][2]), 1.0):
         return corrected[0] - q, corrected
     return None
 

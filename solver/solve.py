@@ -69,6 +69,7 @@ from .tasks import ComTask, PositionTask, PostureTask, Task, TaskError
 _VIOLATION = 1e-8  # an inequality counts as violated beyond this (the active set relaxes
 # a row it adds again by 1e-10 a time against cycling: that is not a violation)
 METHODS = ("exact", "clamping")
+_LARGEST = np.maximum.reduce  # (ndarray.max's reduction, without its Python wrapper)
 #: The default per-dof bound on one iteration's rotation (radians; translations unbounded).
 STEP_BOX = 0.1
 #: A level out of reach enters its Newton phase once an iteration gains less than this part
@@ -133,6 +134,10 @@ class _Setup:
     G: np.ndarray  # every inequality row (user-defined, then enforced limits): G q <= h
     h: np.ndarray
     g_names: tuple[str, ...]
+    # The limit rows of G (after the user rows): each one's dof, sign (+1: upper) and bound h.
+    g_dofs: np.ndarray
+    g_signs: np.ndarray
+    g_limits: np.ndarray
     # The exact step's hard rows on dq: user rows (normalized), then dq <= upper, -dq <= -lower.
     hard_a: np.ndarray
     hard_ab: np.ndarray
@@ -193,11 +198,13 @@ class Solver:
     not clamped, the levels below it left out until it ends; the line search holds every
     level not met above its judge (``strict``); and the solve settles where the level's
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
-    lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where a level
-    below it is not met, that one takes Newton steps next, the level at its optimum held
+    lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where those rules
+    would settle first, the first level not met enters its phase there instead (once); where a
+    level below it is not met, that one takes Newton steps next, the level at its optimum held
     within :data:`solver.held_optimum.HELD` of its error (:mod:`solver.held_optimum`), and
     the solve settles at that one's optimum.  Each such iteration costs a batched
     second-difference Hessian (as the saddle check's; two below a held level).
+    ``lexicographic_newton`` and ``adaptive_damping`` may be set between solves.
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
     loads and passes its self-check, else on numpy (the reason logged once, never an
@@ -309,6 +316,16 @@ class Solver:
         return state
 
     # -- configuration ---------------------------------------------------------------------
+
+    @property
+    def adaptive_damping(self) -> bool:
+        """Whether a solve adapts each level's damping within it (see the class docstring);
+        settable between solves."""
+        return self._adaptive.adaptive
+
+    @adaptive_damping.setter
+    def adaptive_damping(self, adaptive: bool) -> None:
+        self._adaptive.adaptive = bool(adaptive)
 
     @property
     def limits(self) -> bool:
@@ -471,12 +488,15 @@ class Solver:
         # Every inequality as a row ``G_i q <= h_i``: user-defined first, then the joint
         # limits (``q_k <= upper_k``, then ``-q_k <= -lower_k``) where they are finite.
         G, h, g_names = [U], [u_rhs], list(u_names)
+        g_dofs, g_signs = [np.zeros(0, dtype=int)], [np.zeros(0)]
         if self._limits:
             for side, bounds, sign in (("max", upper, 1.0), ("min", lower, -1.0)):
                 finite = np.flatnonzero(np.isfinite(bounds))
                 G.append(sign * np.eye(n)[finite])
                 h.append(sign * bounds[finite])
                 g_names.extend(f"{sk.dof_names[k]} {side}" for k in finite)
+                g_dofs.append(finite)
+                g_signs.append(np.full(len(finite), sign))
         norms = np.linalg.norm(U, axis=1) if len(U) else np.zeros(0)
         hard_a = np.vstack([U / norms[:, None] if len(U) else U, np.eye(n), -np.eye(n)])
         return _Setup(
@@ -500,6 +520,9 @@ class Solver:
             G=np.vstack(G),
             h=np.concatenate(h),
             g_names=tuple(g_names),
+            g_dofs=np.concatenate(g_dofs),
+            g_signs=np.concatenate(g_signs),
+            g_limits=np.concatenate(h[1:]) if len(h) > 1 else np.zeros(0),
             hard_a=hard_a,
             hard_ab=hard_a @ basis,
             user_norms=norms,
@@ -621,7 +644,10 @@ class Solver:
 
     def _wrap(self, q: np.ndarray) -> np.ndarray:
         for rot in self._free_rotations:
-            q[rot] = reparametrize(q[rot])
+            v = q[rot]
+            wrapped = reparametrize(v)
+            if wrapped is not v:  # (else the same values: nothing to write back)
+                q[rot] = wrapped
         return q
 
     def _pull_back(self, q: np.ndarray) -> np.ndarray:
@@ -641,17 +667,23 @@ class Solver:
         out = np.empty(u + 2 * n)
         upper, minus_lower = out[u:u + n], out[u + n:]
         if origin is None and self._limits:  # (box >= 0: its own upper side, -box its lower)
-            np.minimum(s.upper - q, box, out=upper)
-            np.minimum(q - s.lower, box, out=minus_lower)
+            np.subtract(s.upper, q, out=upper)
+            np.minimum(upper, box, out=upper)
+            np.subtract(q, s.lower, out=minus_lower)
+            np.minimum(minus_lower, box, out=minus_lower)
         elif origin is None:
             upper[:] = box
             minus_lower[:] = box
         else:
-            finite, minus_box = self._box_kept[2:]
-            moved = np.where(finite, q - origin, 0.0)
-            # (Never an empty box: a correction may always stay where it is.)
-            np.maximum(box - moved, 0.0, out=upper)
-            np.negative(np.minimum(minus_box - moved, 0.0), out=minus_lower)
+            minus_box = self._box_kept[3]
+            # (An unbounded dof's side stays infinite whatever it moved: q is finite. Never
+            # an empty box: a correction may always stay where it is.)
+            moved = q - origin
+            np.subtract(box, moved, out=upper)
+            np.maximum(upper, 0.0, out=upper)
+            np.subtract(minus_box, moved, out=minus_lower)
+            np.minimum(minus_lower, 0.0, out=minus_lower)
+            np.negative(minus_lower, out=minus_lower)
             if self._limits:
                 np.minimum(s.upper - q, upper, out=upper)
                 np.minimum(q - s.lower, minus_lower, out=minus_lower)
@@ -771,7 +803,11 @@ class Solver:
         """Violated inequalities not yet in the working set, as ``(name, row, bound)`` meaning
         ``row @ q <= bound``: user-defined first, then limits."""
         s = self._setup
-        over = s.G.dot(q) - s.h
+        # G q - h, each limit row's (a signed unit row) as its dof's value signed: the same
+        # numbers without the product over every dof.
+        over = s.g_signs * q[s.g_dofs] - s.g_limits
+        if len(s.U):
+            over = np.concatenate((s.U.dot(q) - s.u_rhs, over))
         return [
             (s.g_names[i], s.G[i], s.h[i])
             for i in (over > _VIOLATION).nonzero()[0].tolist()
@@ -848,28 +884,37 @@ class Solver:
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
         start = time.perf_counter()
-        levels, errors, residuals = self._levels(self._forward(q))
+        levels, errors, residuals = self._evaluated(q)
         previous: dict[int, float] | None = None
         optimum = False  # the last iteration reached its model's optimum (at_optimum)
+        phase = False  # the last iteration took a Newton step
         while True:
             feasible = self._feasible(q)
             converged = all(e <= tolerance for e in errors.values()) and feasible
             stalled = bool(records) and records[-1].step_norm < min_step
             # (Unknown after one iteration: a solve settles after two at the least.)
             growing = len(records) < 2 or records[-1].step_norm > records[-2].step_norm
-            phase = bool(crawling)
-            settled = not converged and feasible and (
-                optimal
-                or (optimum and not phase)
-                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
+            ruled = not converged and feasible and not phase and (
+                optimum
                 or (
                     min_progress > 0.0
-                    and not phase
                     and previous is not None
                     and not growing
                     and not pushed_off(errors, previous, tolerance)
                     and no_progress(errors, previous, tolerance, min_progress)
                 )
+            )
+            if ruled and newton and not stalled:
+                # Settled by the Gauss-Newton rules: the first level not met takes its Newton
+                # phase from here instead (once), and settles by its own rule.
+                p = next(lv.priority for lv in levels if errors[lv.priority] > tolerance)
+                if p not in crawling:
+                    crawling.add(p)
+                    ruled = False
+            settled = not converged and feasible and (
+                optimal
+                or ruled
+                or (min_progress > 0.0 and stalled)  # no step left: every next one is too
             )
             optimal = False
             done = converged or stalled or settled or len(records) >= max_iterations
@@ -887,7 +932,7 @@ class Solver:
                 q, record = escaped
                 records.append(record)
                 previous, optimum = errors, False
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             if done:
@@ -908,7 +953,7 @@ class Solver:
                     active=(), conflicting=(), seconds=time.perf_counter() - start,
                     released=names,
                 ))
-                levels, errors, residuals = self._levels(self._forward(q))
+                levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
             if newton and feasible and finished and all(
@@ -920,6 +965,7 @@ class Solver:
                 stepped, newton_level = self._newton_levels(q, levels, errors, residuals,
                                                             previous, tolerance, crawling,
                                                             finished)
+            phase = newton_level is not None
             previous = errors
             if isinstance(stepped, HeldLevel):
                 (dq, record, partial), self._held_nu = held_step(
@@ -967,7 +1013,9 @@ class Solver:
             # linearisation fails (an unreachable goal pulling across a singularity, say) is
             # shortened instead of oscillating.  Only from a feasible q: then every point
             # between feasible steps is feasible too, the constraints being linear.
-            judge = judging_levels(levels, residuals, errors, dq, tolerance) if feasible else None
+            moved: dict[int, np.ndarray] = {}  # each level's J dq, the judges' and the model's
+            judge = (judging_levels(levels, residuals, errors, dq, tolerance, moved)
+                     if feasible else None)
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
             ceilings = {i: finished[lv.priority] for i, lv in enumerate(levels)
@@ -979,8 +1027,9 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                self._adaptive.adapt(own, whole, model_held(levels, residuals, errors,
-                                                            evaluated[2], taken, tolerance))
+                self._adaptive.adapt(own, whole, model_held(
+                    levels, residuals, errors, evaluated[2], taken, tolerance,
+                    moved if taken is dq else None))
             # Below a held level the met levels are put back well within their tolerance: its
             # steps are long, and every one would otherwise leave them nearer it.
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order,
@@ -990,12 +1039,7 @@ class Solver:
             corrected = q_new is not q_tried
             norm = length(q_new - q if corrected else taken)
             if abs(norm - record.step_norm) > 1e-12 * record.step_norm:
-                record = replace(
-                    record,
-                    step_norm=norm,
-                    step_fraction=norm / record.step_norm,
-                    seconds=record.seconds + (start - searched),  # the rejected tries
-                )
+                record = record.shortened(norm, record.seconds + (start - searched))
             records.append(record)
             optimum = (
                 min_progress > 0.0
@@ -1094,6 +1138,19 @@ class Solver:
         )
         return self._trial(q_new + step.dq)
 
+    def _evaluated(self, q: np.ndarray) -> Evaluated:
+        """The levels at ``q``, where a solve starts or goes on from a move of its own (on the
+        compiled kernel: the goals read again, then a trial's one call, the kinematics made
+        up only if asked for)."""
+        compiled = self.skeleton._compiled
+        packed = self._packed(compiled) if compiled is not None else None
+        if packed is None:
+            return self._levels(self._forward(q))
+        packed.refresh()
+        evaluated, block, at = compiled.evaluate(q, packed)
+        self._last_kinematics = (q.tobytes(), None, compiled, block, at)
+        return evaluated
+
     def _trial(self, q: np.ndarray) -> tuple[np.ndarray, Evaluated]:
         """``q`` reparametrized (in place) and its evaluation (on the compiled kernel: its
         forward kinematics and levels together, the kinematics made up only if asked for,
@@ -1113,7 +1170,7 @@ class Solver:
         s = self._setup
 
         def feasible() -> bool:
-            return not (len(s.E) and np.abs(s.E.dot(q) - s.e_rhs).max() > 1e-9) and not (
+            return not (len(s.E) and _LARGEST(np.abs(s.E.dot(q) - s.e_rhs)) > 1e-9) and not (
                 self._violated(q))
 
         return self._reused("_last_feasible", s, q.tobytes(), feasible)

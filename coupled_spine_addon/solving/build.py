@@ -24,6 +24,17 @@ from ..solver.tasks import PostureTask, Task, TaskError
 
 _SOLVER_ERRORS = (TaskError, ConstraintError, RecruitingError, SkeletonError)
 
+#: The solver's settings of a live or baked frame, which goes on from the last one's pose.
+FRAMES = {"lexicographic_newton": False, "adaptive_damping": False}
+#: ... and of a solve on demand (the Solve button, the command line's ``solve``), set on the
+#: same solver for it: the user asks for the answer, not for the next frame.  Out of reach
+#: the first level not met ends at a local lexicographic optimum (the solver's Newton phase,
+#: with Min Progress above 0) and the solve stops there by its own rule; the damping adapts
+#: within the solve (the damped steps crawl along the valley: 63-100 iterations instead of
+#: 6-7 from a live pose under a head goal out of reach).  With Min Progress 0 (every
+#: iteration run) a solve on demand is a frame's.
+ON_DEMAND = {"lexicographic_newton": True, "adaptive_damping": True}
+
 
 @dataclass
 class Build:
@@ -99,12 +110,12 @@ def make_build(obj, key: tuple, tasks: tuple, task_problems: list[str]) -> Build
     # where an adapted damping lets a goal out of reach wander (a cycle would not repeat).
     # Bones no goal recruits are never moved: the solver holds their dofs, so that a coupling
     # inequality tying one to a recruited bone holds in the pose written, and the next frame
-    # goes on from where this one ended.  No Newton phase out of reach: a frame goes on from
-    # the last one's pose, and a measured Hessian every iteration would cost a live frame
-    # several times its step.
+    # goes on from where this one ended.  No Newton phase out of reach (FRAMES; the solves on
+    # demand take it: ON_DEMAND): its optimum lies along the valley of the goals out of reach,
+    # where a frame going on from the last one's pose turned bones more than a frame should.
     options = dict(damping=s.damping, damping_band=band, posture=posture, limits=s.use_limits,
-                   inequality_method=s.inequality_method.lower(), adaptive_damping=False,
-                   hold_unrecruited=True, lexicographic_newton=False, kernel=s.kernel.lower())
+                   inequality_method=s.inequality_method.lower(), hold_unrecruited=True,
+                   kernel=s.kernel.lower(), **FRAMES)
     if s.use_coupling:
         options["equalities"], options["inequalities"] = rig.equalities, rig.inequalities
     return Build(rig, built, problems, options)

@@ -67,7 +67,7 @@ def test_whole_body_follows_lets_the_root_slide(humanoid, goal):
 
 def test_a_foot_goal_moves_its_own_leg_only(humanoid, goal):
     obj = humanoid("COUPLED8", "FULL")
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     task = goal(obj, "l_talocrural")
     task.target.location += Vector((0.06, 0.0, 0.02))
     held = ("humanoid_root", "sacroiliac", "r_talocrural")
@@ -95,7 +95,7 @@ def test_a_head_goal_leaves_the_feet_of_an_adopted_rig(addon, goal, preset):
     start = np.array(_world(obj, [chain.head])[chain.head][:3, 3])
     task.target.location += Vector((0.03, -0.06, -0.04))
     before = _world(obj, feet)
-    obj.coupled_spine.iterations = 60
+    obj.coupled_spine.solve_iterations = 60
     _solve(obj)
     moved = _moved(before, _world(obj, feet))
     assert max(moved.values()) < 1e-6, {n: m for n, m in moved.items() if m >= 1e-6}

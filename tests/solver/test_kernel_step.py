@@ -14,16 +14,22 @@ at round-off (1e-18 against 1e-20): there the kernel's answer is only checked fe
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+
 import numpy as np
 import pytest
 from conftest import seeds
 from hypothesis import given, settings
 from step_cases import degenerate_cases, held_cases, random_case, recorded_cases
 
+from benchmarks.kernel import step_arguments
 from solver import active_set, kernel
 from solver.body.models import SPINES, build_model
 from solver.body.scenarios import balance, isolated, periodic
 from solver.kernel import loader
+from solver.kernel import step as binding
+from solver.kernel.compiled import placed_rows as compiled_placed
 from solver.kernel.step import compiled_exact_step
 
 TOLERANCE = 1e-10
@@ -78,6 +84,57 @@ def test_recorded_steps_of_real_solves_match_numpy(library):
     names = " ".join(case.name for case in cases)
     for label in ("balance", "periodic phase", "isolated spine"):
         assert label in names
+
+
+def test_the_packed_call_is_the_step_of_its_slots(library):
+    """The binding's one-pointer call (cs_exact_step_packed) is cs_exact_step of the
+    arguments in its slots, the call the cross driver checks on every platform: the same
+    outputs, bit for bit, over every tenth recorded step."""
+    cases = recorded_cases()[::10]
+    assert len(cases) > 20
+    for case in cases:
+        got = compiled_exact_step(library, *case.args)
+        bound = inspect.signature(active_set.exact_step).bind(*case.args)
+        bound.apply_defaults()
+        levels, basis, rows = bound.arguments["levels"], bound.arguments["basis"], \
+            bound.arguments["rows"]
+        buf = binding._buffers(len(levels), *basis.shape, len(rows.b),
+                               sum(len(level.target) for level in levels))
+        slots = buf.call.tolist()
+        nl, used = len(levels), int(buf.working_counts[:len(levels)].sum())
+        outputs = (buf.dq, buf.partial[:nl], buf.ranks[:nl], buf.working_counts[:nl],
+                   buf.working[:used], buf.stats)
+        packed = [np.copy(a) for a in outputs]
+        for a in outputs:
+            a.fill(-7)
+        code = library.cs_exact_step(*slots[:16], float(bound.arguments["rank_tol"]),
+                                     *slots[16:])
+        assert code == 0, case.name
+        assert np.array_equal(buf.dq, got.dq), case.name
+        for a, b in zip(outputs, packed, strict=True):
+            assert np.array_equal(a, b), case.name
+
+
+def test_a_step_of_the_kernels_levels_reads_them_in_place(library):
+    """A step of the levels of the kernel's evaluation (all of them, or the first ones: a
+    correction's) reads their rows where the evaluation left them (placed_rows); it is the
+    step of the same rows copied, bit for bit, and levels made anew are copied."""
+    scenario = balance(build_model("coupled24"))
+    solver = scenario.solver
+    solver.solve(scenario.q0, max_iterations=3)  # (its step's arguments made once)
+    compiled = solver._route._compiled
+    packed = solver._packed(compiled)
+    (levels, _, _), _, _ = compiled.evaluate(scenario.q0 + 0.01, packed)
+    args = step_arguments(solver, scenario.q0)[1:]
+    for first in (levels, levels[:2]):
+        assert compiled_placed(first) is not None
+        anew = [dataclasses.replace(level) for level in first]
+        assert compiled_placed(anew) is None
+        damping = [0.05] * len(first)
+        placed = compiled_exact_step(library, first, args[0], args[1], damping, *args[3:])
+        copied = compiled_exact_step(library, anew, args[0], args[1], damping, *args[3:])
+        assert np.array_equal(placed.dq, copied.dq)
+        assert placed.working == copied.working and placed.active == copied.active
 
 
 def test_steps_holding_unrecruited_dofs_match_numpy(library):
@@ -252,7 +309,20 @@ def assert_same_solve(a, b) -> None:
     of the lower levels are out of reach, and their iterates slide along a valley where the
     capped second-order corrections' round-off choices (see the module docstring) can move
     them apart (coupled8's balance: 1e-4 in q, 1e-5 in an error of 0.88 over 40 iterations;
-    the 24-vertebra spines: 1e-11); the levels met agree to 1e-10."""
+    the 24-vertebra spines: 1e-11); the levels met agree to 1e-10.
+
+    Where both solves meet every level, the pose that meets them is one of many (a redundant
+    body), and which one round-off picks is not the kernel's to match: uncoupled24's balance
+    splits at iteration 10 from a 1e-12 difference at iteration 5 when numpy runs on one BLAS
+    thread (19 against 20 iterations, poses 0.045 rad apart; numpy on one thread against two
+    splits there too). There the first five steps agree to 1e-9 and both end met."""
+    if a.converged and b.converged:
+        assert a.settled == b.settled
+        for x, y in zip(a.iterations[:5], b.iterations[:5], strict=True):
+            assert abs(x.step_norm - y.step_norm) <= 1e-9 * max(1.0, x.step_norm)
+        for p in a.errors:
+            assert a.errors[p] <= 1e-6 and b.errors[p] <= 1e-6, p
+        return
     assert len(a.iterations) == len(b.iterations)
     assert (a.converged, a.settled) == (b.converged, b.settled)
     np.testing.assert_allclose(b.q, a.q, atol=1e-3)

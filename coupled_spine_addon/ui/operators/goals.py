@@ -192,14 +192,14 @@ class COUPLED_SPINE_OT_select_goal(bpy.types.Operator):  # noqa: N801
 
 
 class COUPLED_SPINE_OT_solve(bpy.types.Operator):  # noqa: N801
-    """Solve the armature's goals for the current frame"""
+    """Solve the armature's goals for the current frame (out of reach: as near as they get)"""
 
     bl_idname = "coupled_spine.solve"
     bl_label = "Solve"
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012
 
     iterations: IntProperty(
-        name="Iterations", default=0, min=0, description="0: the armature's setting"
+        name="Iterations", default=0, min=0, description="0: the armature's Solve Iterations"
     )
 
     poll = classmethod(armature_poll)
