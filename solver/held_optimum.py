@@ -22,6 +22,7 @@ level's gain less ``nu`` times the held level's rise) predicts nothing more to g
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TypeVar
@@ -35,15 +36,21 @@ from .levels import Level
 #: less than ``solver.solve.OPTIMAL`` (the same part) of its squared error to gain, so its
 #: optimum is known to about this part of its error.
 HELD = 1e-5
-#: The first multiplier tried in a solve; each iteration starts from the last one over
-#: :data:`NU_GROWTH` and multiplies it by :data:`NU_GROWTH` while the step raises the held
-#: level's model beyond its bound, at most :data:`NU_TRIES` times.
 #: The most iterations below a held level: past them the solve settles at the best point
 #: they reached.
 HELD_ITERATIONS = 9
+#: The first multiplier tried in a solve (later ones start from the last iteration's).
 NU_START = 1.0
-NU_GROWTH = 4.0
-NU_TRIES = 24
+#: The factor between the multipliers tried while the root is not yet bracketed.
+NU_BRACKET = 10.0
+#: Below this multiplier the held level's bound counts as inactive (the lower level's own
+#: Newton step keeps the held level within it).
+NU_LEAST = 1e-6
+#: The most exact steps tried for one iteration's multiplier.
+NU_TRIES = 10
+#: A multiplier is kept once its step's predicted rise of the held level is within the
+#: budget and at least this part of it (of its size below a negative budget).
+NU_USED = 0.5
 
 Step = TypeVar("Step")
 
@@ -97,10 +104,15 @@ def held_step(
     dq: Callable[[Step], np.ndarray],
     last: float | None,
 ) -> tuple[Step, float]:
-    """The step below a held level and its multiplier ``nu``: the least of the last one over
-    :data:`NU_GROWTH` (:data:`NU_START` if ``None``) times powers of :data:`NU_GROWTH`
-    whose step the held level's model predicts to rise within its budget (the last one
-    tried if none does).
+    """The step below a held level and its multiplier ``nu``: the root of the held level's
+    predicted rise less its budget (:meth:`HeldLevel.rise`, ``joint.budget``), which falls as
+    ``nu`` grows (each ``nu`` a convex model's minimiser), found on ``log nu`` from the last
+    iteration's multiplier (:data:`NU_START` if ``None``): bracketed in factors of
+    :data:`NU_BRACKET`, then by regula falsi (the Illinois rule), each try one exact step.
+    A step is kept once its rise is within the budget and uses at least :data:`NU_USED` of
+    it (every ``nu`` below :data:`NU_LEAST` within it: the bound inactive); else, after
+    :data:`NU_TRIES` tries, the least ``nu`` tried within the budget (the greatest tried if
+    none).
 
     Args:
         joint: the levels of the step.
@@ -108,10 +120,59 @@ def held_step(
         dq: the joint-space step of a ``step`` result.
         last: the last iteration's multiplier.
     """
-    nu = NU_START if last is None else last / NU_GROWTH
-    for tries in range(1, NU_TRIES + 1):
-        result = step(joint.levels(nu))
-        if joint.rise(dq(result)) <= joint.budget or tries == NU_TRIES:
-            return result, nu
-        nu *= NU_GROWTH
-    raise AssertionError("unreachable")
+    budget = joint.budget
+    least_used = budget - (1.0 - NU_USED) * abs(budget)
+    tried: list[tuple[float, float, Step]] = []  # (log nu, rise - budget, step)
+
+    def attempt(x: float) -> tuple[float, Step]:
+        result = step(joint.levels(math.exp(x)))
+        excess = joint.rise(dq(result)) - budget
+        tried.append((x, excess, result))
+        return excess, result
+
+    def done(excess: float, x: float) -> bool:
+        return excess <= 0.0 and (excess + budget >= least_used or x <= math.log(NU_LEAST))
+
+    x = math.log(NU_START if last is None else max(last, NU_LEAST))
+    f, result = attempt(x)
+    if done(f, x):
+        return result, math.exp(x)
+    # Bracket the root: ``lo`` over the budget, ``hi`` within it.
+    lo = hi = None
+    if f > 0.0:
+        lo = (x, f)
+    else:
+        hi = (x, f)
+    jump = math.log(NU_BRACKET)
+    while (lo is None or hi is None) and len(tried) < NU_TRIES:
+        x = lo[0] + jump if hi is None else hi[0] - jump
+        f, result = attempt(x)
+        if done(f, x):
+            return result, math.exp(x)
+        if f > 0.0:
+            lo = (x, f)
+        else:
+            hi = (x, f)
+        if hi is not None and lo is None and x <= math.log(NU_LEAST):
+            break
+    side = 0  # the Illinois rule: the end kept twice in a row has its value halved
+    while lo is not None and hi is not None and len(tried) < NU_TRIES:
+        (xl, fl), (xh, fh) = lo, hi
+        x = xl + fl * (xh - xl) / (fl - fh) if fl != fh else 0.5 * (xl + xh)
+        x = min(max(x, xl + 0.01 * (xh - xl)), xh - 0.01 * (xh - xl))
+        f, result = attempt(x)
+        if done(f, x):
+            return result, math.exp(x)
+        if f > 0.0:
+            lo = (x, f)
+            if side == 1:
+                hi = (xh, 0.5 * fh)
+            side = 1
+        else:
+            hi = (x, f)
+            if side == -1:
+                lo = (xl, 0.5 * fl)
+            side = -1
+    within = [t for t in tried if t[1] <= 0.0]
+    x, _, result = min(within, key=lambda t: t[0]) if within else max(tried, key=lambda t: t[0])
+    return result, math.exp(x)

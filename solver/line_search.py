@@ -186,6 +186,7 @@ def search(
     second_order: SecondOrder | None,
     strict: bool = False,
     ceilings: dict[int, float] | None = None,
+    penalties: dict[int, float] | None = None,
 ) -> tuple[np.ndarray, tuple[np.ndarray, Evaluated], bool, int]:
     """The part of the step ``dq`` from ``q`` that the line search keeps.
 
@@ -203,7 +204,10 @@ def search(
     motion, cut it down to what their second-order error allows).  ``ceilings``: levels
     (by index) that may end up to a bound above where they start: a level out of reach held
     at its optimum within its tolerance while the levels below it converge
-    (:mod:`solver.held_optimum`).
+    (:mod:`solver.held_optimum`); each one may not end beyond its bound, or (in
+    ``penalties``, by index: its weight) it adds its weight times how far it ends beyond its
+    bound to the judge's merit instead (an exact penalty: the weight the bound's multiplier
+    in the judge's error's units), so a step that brings it back within its bound counts.
 
     Args:
         judges: :func:`judging_levels` of ``dq`` (``None``: the whole step, unjudged).
@@ -234,16 +238,20 @@ def search(
 
     start = norms(residuals)
     ceilings = ceilings or {}
-    allowed = [max(e, tolerance, ceilings.get(j, 0.0)) for j, e in enumerate(start)]
+    penalties = penalties or {}
+    allowed = [ceilings[j] if j in penalties else max(e, tolerance, ceilings.get(j, 0.0))
+               for j, e in enumerate(start)]
+    weights = [penalties.get(j, _PENALTY) for j in range(len(start))]
 
     def merit(errors: list[float], k: int) -> float:
-        excess = sum([max(e - a, 0.0) for e, a in zip(errors[:k], allowed, strict=False)])
-        return errors[k] + _PENALTY * excess
+        excess = sum([w * max(e - a, 0.0)
+                      for e, a, w in zip(errors[:k], allowed, weights, strict=False)])
+        return errors[k] + excess
 
     k, slope = judges[0]
     phi0 = merit(start, k)
 
-    unmet = [j for j in range(k) if start[j] > tolerance] if strict else []
+    unmet = [j for j in range(k) if start[j] > tolerance and j not in penalties] if strict else []
 
     def kept(errors: list[float], fraction: float, phi: float | None = None) -> bool:
         if any(errors[j] > max(start[j], ceilings.get(j, 0.0)) for j in unmet):

@@ -84,6 +84,9 @@ CONTINUED = 1e-6
 #: Below a level held at its optimum, a met level its steps pushed beyond this part of the
 #: tolerance is put back at once (a second-order correction).
 PUT_BACK = 1e-3
+#: Below a held level the line search's merit weighs its excess beyond its bound by this
+#: many times its multiplier (an exact penalty needs more than the multiplier).
+PENALTY_MARGIN = 2.0
 
 
 def _routed(method: Callable) -> Callable:
@@ -979,23 +982,29 @@ class Solver:
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
                 gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(dq @ curvature @ dq))
+                admissible = True
                 if isinstance(stepped, HeldLevel):
-                    # Below a held level: the gain of its Lagrangian's model (the held level's
-                    # rise under its multiplier), so a step that brings the held level back
-                    # within its bound is no optimum.
-                    gain -= self._held_nu * stepped.rise(dq)
-                if isinstance(stepped, HeldLevel):
+                    # Below a held level: the gain of its Lagrangian's model, the held level's
+                    # rise beyond its budget under its multiplier (a step that only brings the
+                    # held level back within its bound is no optimum; one that spends what is
+                    # left of the bound gains).
+                    gain -= self._held_nu * (stepped.rise(dq) - stepped.budget)
                     held_iterations += 1
-                    if best is None or errors[levels[k].priority] < best[2][levels[k].priority]:
+                    # (A met level pushed off, or the held one beyond its bound: no end point.)
+                    admissible = all(
+                        errors[lv.priority] <= finished.get(lv.priority, tolerance)
+                        for lv in levels[:k])
+                    p_k = levels[k].priority
+                    if admissible and (best is None or errors[p_k] < best[2][p_k]):
                         best = (q, levels, errors, residuals)
-                if held_iterations > HELD_ITERATIONS:
-                    # Below a held level its steps converge in 3-9 iterations where they do;
-                    # where they cycle across the held level's bound they would not stop:
-                    # settled at the best point they reached.
-                    q, levels, errors, residuals = best
-                    optimal = True
-                    continue
-                if gain <= OPTIMAL * float(r_k @ r_k):
+                    if held_iterations > HELD_ITERATIONS and best is not None:
+                        # Below a held level its steps converge in 3-9 iterations where they
+                        # do; where they cycle across the held level's bound they would not
+                        # stop: settled at the best point they reached.
+                        q, levels, errors, residuals = best
+                        optimal = True
+                        continue
+                if admissible and gain <= OPTIMAL * float(r_k @ r_k):
                     if any(errors[lv.priority] > tolerance for lv in levels[k + 1:]):
                         # A level below is not met: it converges next, this one held within
                         # its bound (HELD).
@@ -1020,9 +1029,16 @@ class Solver:
             second_order = self._second_order if exact else None
             ceilings = {i: finished[lv.priority] for i, lv in enumerate(levels)
                         if lv.priority in finished}
+            penalties = None
+            if isinstance(stepped, HeldLevel):
+                # The held level's bound in the line search's merit, its multiplier in the
+                # lower level's error's units (twice it: an exact penalty), not a veto.
+                e_low = errors[levels[newton_level[0]].priority]
+                penalties = {i: PENALTY_MARGIN * self._held_nu * c / max(e_low, tolerance)
+                             for i, c in ceilings.items()}
             taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
                                               self._trial, second_order, strict=newton,
-                                              ceilings=ceilings)
+                                              ceilings=ceilings, penalties=penalties)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
@@ -1068,8 +1084,11 @@ class Solver:
         error may reach) the next one not met takes Newton steps at once, the held level's
         Newton model bounded in the same step (:mod:`solver.held_optimum`); a level
         ``finished`` further up keeps its rows pinned, its target none."""
+        # Below a held level, the first one not met below it (a met level above that its
+        # steps pushed off is pulled back by the same step, its rows' targets its errors).
+        below = max((i + 1 for i, lv in enumerate(levels) if lv.priority in finished), default=0)
         k = next((i for i, lv in enumerate(levels)
-                  if errors[lv.priority] > tolerance and lv.priority not in finished), None)
+                  if i >= below and errors[lv.priority] > tolerance), None)
         if k is None:
             return levels, None
         p = levels[k].priority
