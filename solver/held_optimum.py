@@ -38,7 +38,7 @@ from .levels import Level
 HELD = 1e-5
 #: The most iterations below a held level: past them the solve settles at the best point
 #: they reached.
-HELD_ITERATIONS = 9
+HELD_ITERATIONS = 12
 #: The first multiplier tried in a solve (later ones start from the last iteration's).
 NU_START = 1.0
 #: The factor between the multipliers tried while the root is not yet bracketed.

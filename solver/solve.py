@@ -84,6 +84,10 @@ CONTINUED = 1e-6
 #: Below a level held at its optimum, a met level its steps pushed beyond this part of the
 #: tolerance is put back at once (a second-order correction).
 PUT_BACK = 1e-3
+#: Below a held level the lower level settles where its Lagrangian's model predicts less than
+#: this part of its squared error to gain (its error then within about this part of its
+#: optimum: the held level's bound, flat and curved, leaves its last steps short).
+HELD_OPTIMAL = 1e-4
 #: Below a held level the line search's merit weighs its excess beyond its bound by this
 #: many times its multiplier (an exact penalty needs more than the multiplier).
 PENALTY_MARGIN = 2.0
@@ -1004,7 +1008,8 @@ class Solver:
                         q, levels, errors, residuals = best
                         optimal = True
                         continue
-                if admissible and gain <= OPTIMAL * float(r_k @ r_k):
+                optimal_part = HELD_OPTIMAL if isinstance(stepped, HeldLevel) else OPTIMAL
+                if admissible and gain <= optimal_part * float(r_k @ r_k):
                     if any(errors[lv.priority] > tolerance for lv in levels[k + 1:]):
                         # A level below is not met: it converges next, this one held within
                         # its bound (HELD).
@@ -1025,6 +1030,15 @@ class Solver:
             moved: dict[int, np.ndarray] = {}  # each level's J dq, the judges' and the model's
             judge = (judging_levels(levels, residuals, errors, dq, tolerance, moved)
                      if feasible else None)
+            if feasible and isinstance(stepped, HeldLevel):
+                # Below a held level the lower level judges its step alone (a met level its
+                # steps pushed off, which the same step pulls back, judging it would leave
+                # the held level and the lower one unjudged), the levels above it in its merit.
+                k = newton_level[0]
+                r_k = residuals[k]
+                rate = float(r_k.dot(levels[k].jacobian.dot(dq))) / max(length(r_k), 1e-300)
+                if rate > 1e-14:
+                    judge = [(k, rate)]
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
             ceilings = {i: finished[lv.priority] for i, lv in enumerate(levels)
