@@ -265,10 +265,11 @@ def level_bands(
 class AdaptiveDamping:
     """A factor on each level's damping that adapts within one solve, as in
     Levenberg-Marquardt: shrunk while a level's own step is kept whole and its linear model
-    holds (:func:`model_held`: the damping then only slows the crawl along its small
-    singular values, where it gains ``s^2 / (s^2 + lambda^2)`` an iteration), grown back
-    towards 1 where its model failed, and for every level where the line search had to
-    shorten the whole step.  The trust region still bounds every step."""
+    holds (:func:`gain_ratios`: the damping then only slows the crawl along its small
+    singular values, where it gains ``s^2 / (s^2 + lambda^2)`` an iteration), for a level
+    whose target was clamped only where its model was near exact (:data:`MODEL_EXACT`),
+    grown back towards 1 where its model failed, and for every level where the line search
+    had to shorten the whole step.  The trust region still bounds every step."""
 
     SHRINK = 0.5
     GROW = 4.0
@@ -283,12 +284,17 @@ class AdaptiveDamping:
         self.factors = []
 
     def adapt(self, kept: int, failed: bool,
-              held: Sequence[bool | None] | None = None) -> None:
+              held: Sequence[bool | float | None] | None = None,
+              clamped: Sequence[bool] | None = None) -> None:
         """After an iteration: the first ``kept`` levels' own steps were kept whole;
-        ``failed``: the line search had to shorten the whole step; ``held``: per level,
-        whether its linear model held (:func:`model_held`; ``None`` for a level met;
-        ``held=None``: all held).  A level shrinks its damping where both hold, grows it
-        back where its model did not, and keeps it while met."""
+        ``failed``: the line search had to shorten the whole step; ``held``: per level, its
+        gain over its linear model's prediction (:func:`gain_ratios`; ``True``/``False``
+        count as 1 and 0; ``None`` for a level met; ``held=None``: all held exactly);
+        ``clamped``: per level, whether its target was clamped (:func:`clamped_levels`).
+        A level shrinks its damping where its own step was kept whole and its model held:
+        a ratio of at least :data:`MODEL_HELD`, or :data:`MODEL_EXACT` where its target was
+        clamped; grows it back where the ratio is below :data:`MODEL_HELD`; keeps it in
+        between and while met."""
         if not self.adaptive:
             return
         if failed:
@@ -298,9 +304,13 @@ class AdaptiveDamping:
         if kept > grown:
             self.factors.extend([1.0] * (kept - grown))
         for k in range(len(self.factors)):
-            if k < kept and (held is None or held[k]):
+            ratio = 1.0 if held is None else held[k] if k < len(held) else None
+            if ratio is None:
+                continue  # met where the step began
+            far = clamped is not None and k < len(clamped) and clamped[k]
+            if k < kept and ratio >= (MODEL_EXACT if far else MODEL_HELD):
                 self.factors[k] = max(self.factors[k] * self.SHRINK, self.FLOOR)
-            elif held is not None and k < len(held) and held[k] is False:
+            elif ratio < MODEL_HELD:
                 # Not met, its model failed (out of reach, or the step crossed a bend).
                 self.factors[k] = min(self.factors[k] * self.GROW, 1.0)
 
@@ -319,6 +329,48 @@ class AdaptiveDamping:
 
 #: A level's linear model holds where it gains at least this part of what the model predicts.
 MODEL_HELD = 0.25
+#: A level whose target is clamped (farther from its goal than its tasks' ``max_step``)
+#: shrinks its damping only where it gains at least this part of what its model predicts.
+#: Its step already asks for all it may: a smaller damping there lengthens the joint motion
+#: along its small singular values, in the null space of the levels above, more than its gain;
+#: it pays where the model is exact along the way (an out-of-reach level heading for its
+#: optimum), not where the step's gain falls short of it (docs/method.md, adaptive damping).
+MODEL_EXACT = 0.9
+
+
+def gain_ratios(
+    levels: Sequence[Level],
+    residuals: Sequence[np.ndarray],
+    errors: dict[int, float],
+    new_residuals: Sequence[np.ndarray],
+    step: np.ndarray,
+    tolerance: float,
+    moved: dict[int, np.ndarray] | None = None,
+) -> list[float | None]:
+    """Per level, the step's gain in its ``|weighted error|^2`` over what its linear model
+    predicts (0 where the model predicts no gain: a level at its optimum out of reach gains
+    nothing a smaller damping would speed up, only its round-off grows); ``None`` for a level
+    met where the step began.
+
+    Args:
+        levels, residuals, errors: where the step began (weighted errors, norms by priority).
+        new_residuals: each level's weighted error where it ended.
+        moved: each level's ``J step`` by index where already known (the line search's
+            judges of the same step, :func:`solver.line_search.judging_levels`).
+    """
+    out: list[float | None] = []
+    known = {} if moved is None else moved
+    for k, (level, r, r_new) in enumerate(zip(levels, residuals, new_residuals, strict=True)):
+        if errors[level.priority] <= tolerance:
+            out.append(None)
+            continue
+        change = known.get(k)
+        predicted = r - (level.jacobian.dot(step) if change is None else change)
+        square = float(r.dot(r))
+        gain = square - float(predicted.dot(predicted))
+        actual = square - float(r_new.dot(r_new))
+        out.append(actual / gain if gain > 1e-12 * square else 0.0)
+    return out
 
 
 def model_held(
@@ -331,26 +383,15 @@ def model_held(
     moved: dict[int, np.ndarray] | None = None,
 ) -> list[bool | None]:
     """Per level, whether the step's gain in its ``|weighted error|^2`` was at least
-    :data:`MODEL_HELD` of what its linear model predicts, with a gain predicted at all (a
-    level at its optimum out of reach gains nothing a smaller damping would speed up: only
-    its round-off grows); ``None`` for a level met where the step began.
+    :data:`MODEL_HELD` of what its linear model predicts, with a gain predicted at all
+    (:func:`gain_ratios`); ``None`` for a level met where the step began."""
+    return [None if ratio is None else ratio >= MODEL_HELD
+            for ratio in gain_ratios(levels, residuals, errors, new_residuals, step, tolerance,
+                                     moved)]
 
-    Args:
-        levels, residuals, errors: where the step began (weighted errors, norms by priority).
-        new_residuals: each level's weighted error where it ended.
-        moved: each level's ``J step`` by index where already known (the line search's
-            judges of the same step, :func:`solver.line_search.judging_levels`).
-    """
-    out = []
-    known = {} if moved is None else moved
-    for k, (level, r, r_new) in enumerate(zip(levels, residuals, new_residuals, strict=True)):
-        if errors[level.priority] <= tolerance:
-            out.append(None)
-            continue
-        change = known.get(k)
-        predicted = r - (level.jacobian.dot(step) if change is None else change)
-        square = float(r.dot(r))
-        gain = square - float(predicted.dot(predicted))
-        actual = square - float(r_new.dot(r_new))
-        out.append(gain > 1e-12 * square and actual >= MODEL_HELD * gain)
-    return out
+
+def clamped_levels(levels: Sequence[Level], residuals: Sequence[np.ndarray]) -> list[bool]:
+    """Per level, whether its target was clamped (its error longer than its tasks'
+    ``max_step``): the step then asks for less than the whole error."""
+    return [float(level.target.dot(level.target)) < (1.0 - 1e-12) * float(r.dot(r))
+            for level, r in zip(levels, residuals, strict=True)]

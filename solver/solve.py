@@ -48,9 +48,10 @@ from .levels import (
     AdaptiveDamping,
     Evaluated,
     Level,
+    clamped_levels,
+    gain_ratios,
     level_bands,
     level_damping,
-    model_held,
     stack_levels,
     task_rows,
 )
@@ -975,9 +976,9 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                self._adaptive.adapt(own, whole, model_held(
+                self._adaptive.adapt(own, whole, gain_ratios(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
-                    moved if taken is dq else None))
+                    moved if taken is dq else None), clamped_levels(levels, residuals))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments import grid
+from experiments import grid, grid_task
 from experiments import plausibility as pl
 from experiments.__main__ import main
 from experiments.periodic import simulate as periodic_simulate
@@ -64,6 +64,27 @@ def test_perturbed_starts_are_seeded_shared_by_name_and_within_limits():
     sk = c8.skeleton
     assert np.all((a >= sk.lower) & (a <= sk.upper))
     assert np.all(a[sk.dof_is_linear] == 0.0)
+
+
+#: How far (deg) a perturbed start's warm-up may end from the rest start's trunk inclination:
+#: the coupled 24-vertebra body ends 4.5 and 11.5 deg from it (starts 1 and 2, both kernel
+#: paths; the uncoupled body 7.8 and 6.2), and folded forward, 79 and 76 deg from it, where a
+#: level whose target was clamped shrank its damping on a gain of 0.81-0.87 of its model's.
+WARM_UP_SPREAD = 20.0
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_a_perturbed_coupled24_warm_up_stands_near_the_rest_warm_up(path):
+    """A 0.05 rad perturbation of the start does not send the 24-vertebra coupled body's
+    warm-up (300 iterations at phase 0) into a forward fold: its trunk ends within
+    ``WARM_UP_SPREAD`` of the rest start's, every level met."""
+    condition = grid.Condition.parse("spine24_iter1_size0.5_frames30_none")
+    trunks = []
+    for start in (0, 1, 2):
+        sim = grid_task.Simulation("coupled24", condition, start, path=path)
+        assert all(e <= grid_task.TOLERANCE for e in sim.warmup["errors"].values())
+        trunks.append(sim.start_plausibility["trunk_inclination_deg"])
+    assert max(abs(t - trunks[0]) for t in trunks[1:]) <= WARM_UP_SPREAD, trunks
 
 
 # -- posture measures against geometry ---------------------------------------------------------

@@ -7,7 +7,14 @@ import pytest
 
 from solver import PositionTask, Solver
 from solver.body.models import build_model
-from solver.levels import AdaptiveDamping, Level, model_held
+from solver.levels import (
+    MODEL_EXACT,
+    AdaptiveDamping,
+    Level,
+    clamped_levels,
+    gain_ratios,
+    model_held,
+)
 from solver.limbs import BEND, pulled_dofs, release, straight_hinges
 
 
@@ -127,3 +134,25 @@ def test_a_level_shrinks_its_damping_only_where_its_linear_model_held():
     assert held == [True, False]  # the second gained 3 % of what its model promised
     assert model_held(levels, [np.ones(2), np.ones(2)], {1: 0.0, 0: 1.0},
                       [np.full(2, 0.5), np.full(2, 0.5)], step, 1e-6)[0] is None
+
+
+def test_a_level_far_from_its_goal_shrinks_its_damping_only_where_its_model_was_near_exact():
+    """A level whose target was clamped shrinks on a gain of at least ``MODEL_EXACT`` of its
+    model's, keeps its damping on less (a level near its goal shrinks on it), and grows it
+    back where the model failed."""
+    damping = AdaptiveDamping()
+    short = 0.5 * (MODEL_EXACT + 0.25)  # held, but short of exact
+    damping.adapt(3, False, [short, short, 0.95], [True, False, True])
+    assert damping.factors == [1.0, 0.5, 0.5]
+    damping.adapt(3, False, [0.1, short, short], [True, True, False])
+    assert damping.factors == [1.0, 0.5, 0.25]
+    # The ratios, against the gains written out: |r|^2 - |r_new|^2 over |r|^2 - |r - J dq|^2.
+    J = np.array([[1.0, 0.0], [0.0, 2.0]])
+    r, step = np.array([0.3, -0.4]), np.array([0.1, -0.05])
+    r_new = np.array([0.21, -0.33])
+    predicted = r - J @ step
+    expected = (r @ r - r_new @ r_new) / (r @ r - predicted @ predicted)
+    levels = [Level(1, J, 0.5 * r), Level(0, J, r)]
+    ratios = gain_ratios(levels, [r, r], {1: 0.5, 0: 1e-9}, [r_new, r_new], step, 1e-6)
+    assert ratios[0] == pytest.approx(expected, rel=1e-12) and ratios[1] is None
+    assert clamped_levels(levels, [r, r]) == [True, False]
