@@ -267,7 +267,7 @@ class AdaptiveDamping:
     Levenberg-Marquardt: shrunk while a level's own step is kept whole and its linear model
     holds (:func:`gain_ratios`: the damping then only slows the crawl along its small
     singular values, where it gains ``s^2 / (s^2 + lambda^2)`` an iteration), for a level
-    whose target was clamped only where its model was near exact (:data:`MODEL_EXACT`),
+    far from its goal only where its model was near exact (:data:`MODEL_EXACT`),
     grown back towards 1 where its model failed, and for every level where the line search
     had to shorten the whole step.  The trust region still bounds every step."""
 
@@ -285,16 +285,16 @@ class AdaptiveDamping:
 
     def adapt(self, kept: int, failed: bool,
               held: Sequence[bool | float | None] | None = None,
-              clamped: Sequence[bool] | None = None) -> None:
+              far: Sequence[bool] | None = None) -> None:
         """After an iteration: the first ``kept`` levels' own steps were kept whole;
         ``failed``: the line search had to shorten the whole step; ``held``: per level, its
         gain over its linear model's prediction (:func:`gain_ratios`; ``True``/``False``
         count as 1 and 0; ``None`` for a level met; ``held=None``: all held exactly);
-        ``clamped``: per level, whether its target was clamped (:func:`clamped_levels`).
-        A level shrinks its damping where its own step was kept whole and its model held:
-        a ratio of at least :data:`MODEL_HELD`, or :data:`MODEL_EXACT` where its target was
-        clamped; grows it back where the ratio is below :data:`MODEL_HELD`; keeps it in
-        between and while met."""
+        ``far``: per level, whether it is far from its goal and heading there
+        (:func:`far_levels`).  A level shrinks its damping where its own step was kept whole
+        and its model held: a ratio of at least :data:`MODEL_HELD`, or :data:`MODEL_EXACT`
+        where it is far; grows it back where the ratio is below :data:`MODEL_HELD`; keeps it
+        in between and while met."""
         if not self.adaptive:
             return
         if failed:
@@ -307,8 +307,8 @@ class AdaptiveDamping:
             ratio = 1.0 if held is None else held[k] if k < len(held) else None
             if ratio is None:
                 continue  # met where the step began
-            far = clamped is not None and k < len(clamped) and clamped[k]
-            if k < kept and ratio >= (MODEL_EXACT if far else MODEL_HELD):
+            exact = far is not None and k < len(far) and far[k]
+            if k < kept and ratio >= (MODEL_EXACT if exact else MODEL_HELD):
                 self.factors[k] = max(self.factors[k] * self.SHRINK, self.FLOOR)
             elif ratio < MODEL_HELD:
                 # Not met, its model failed (out of reach, or the step crossed a bend).
@@ -329,13 +329,18 @@ class AdaptiveDamping:
 
 #: A level's linear model holds where it gains at least this part of what the model predicts.
 MODEL_HELD = 0.25
-#: A level whose target is clamped (farther from its goal than its tasks' ``max_step``)
-#: shrinks its damping only where it gains at least this part of what its model predicts.
-#: Its step already asks for all it may: a smaller damping there lengthens the joint motion
-#: along its small singular values, in the null space of the levels above, more than its gain;
-#: it pays where the model is exact along the way (an out-of-reach level heading for its
-#: optimum), not where the step's gain falls short of it (docs/method.md, adaptive damping).
+#: A level far from its goal and heading there (:func:`far_levels`) shrinks its damping only
+#: where it gains at least this part of what its model predicts.  Its step already asks for
+#: all its tasks' ``max_step`` allow: a smaller damping adds joint motion along its small
+#: singular values, in the null space of the levels above, more than gain; it pays where the
+#: model is exact along the way, not where the step's gain falls short of it
+#: (docs/method.md, adaptive damping).
 MODEL_EXACT = 0.9
+#: A level whose target is clamped is heading for its goal while its step's model gains at
+#: least this part of its squared error (about ``2 max_step / error``: any error up to 40
+#: times its ``max_step``); near an optimum out of reach the predicted gain falls below it and
+#: the level shrinks its damping as a level near its goal does.
+FAR_GAIN = 0.05
 
 
 def gain_ratios(
@@ -390,8 +395,30 @@ def model_held(
                                      moved)]
 
 
-def clamped_levels(levels: Sequence[Level], residuals: Sequence[np.ndarray]) -> list[bool]:
-    """Per level, whether its target was clamped (its error longer than its tasks'
-    ``max_step``): the step then asks for less than the whole error."""
-    return [float(level.target.dot(level.target)) < (1.0 - 1e-12) * float(r.dot(r))
-            for level, r in zip(levels, residuals, strict=True)]
+
+def far_levels(
+    levels: Sequence[Level],
+    residuals: Sequence[np.ndarray],
+    step: np.ndarray,
+    moved: dict[int, np.ndarray] | None = None,
+) -> list[bool]:
+    """Per level, whether it is far from its goal and heading there: its target clamped (its
+    error longer than its tasks' ``max_step``) and the step's linear model gaining at least
+    :data:`FAR_GAIN` of its squared error (near an optimum out of reach it gains less).
+
+    Args:
+        levels, residuals: where the step began (weighted errors).
+        step: the step taken ``(n_dofs,)``.
+        moved: each level's ``J step`` by index where already known.
+    """
+    out = []
+    known = {} if moved is None else moved
+    for k, (level, r) in enumerate(zip(levels, residuals, strict=True)):
+        square = float(r.dot(r))
+        if float(level.target.dot(level.target)) >= (1.0 - 1e-12) * square:
+            out.append(False)  # the whole error asked for: near its goal
+            continue
+        change = known.get(k)
+        predicted = r - (level.jacobian.dot(step) if change is None else change)
+        out.append(square - float(predicted.dot(predicted)) >= FAR_GAIN * square)
+    return out

@@ -48,7 +48,7 @@ from .levels import (
     AdaptiveDamping,
     Evaluated,
     Level,
-    clamped_levels,
+    far_levels,
     gain_ratios,
     level_bands,
     level_damping,
@@ -978,7 +978,8 @@ class Solver:
             if exact:
                 self._adaptive.adapt(own, whole, gain_ratios(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
-                    moved if taken is dq else None), clamped_levels(levels, residuals))
+                    moved if taken is dq else None),
+                    far_levels(levels, residuals, taken, moved if taken is dq else None))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here

@@ -6,7 +6,7 @@ hand one 1 m beyond its reach to the side and 0.5 m in front (priority 1).  The 
 the left hand on its goal and brings the right hand as close as the body lets it: scipy's
 SLSQP, started at the pose written, with the left hand held where it is, the couplings, the
 limits and the bones no goal recruits as constraints, finds next to nothing more to gain
-(measured, bpy 5.3: 0.019 % on COUPLED8, 0.086 % on UNCOUPLED8, in 15 and 12 iterations),
+(measured, bpy 5.3: 0.019 % on COUPLED8, 0.020 % on UNCOUPLED8, in 15 iterations each),
 where the live and baked frames' solver (no Newton phase, the damping as set) settles
 0.18-0.37 % short, in 8-9 iterations.
 """

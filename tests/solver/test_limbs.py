@@ -8,10 +8,11 @@ import pytest
 from solver import PositionTask, Solver
 from solver.body.models import build_model
 from solver.levels import (
+    FAR_GAIN,
     MODEL_EXACT,
     AdaptiveDamping,
     Level,
-    clamped_levels,
+    far_levels,
     gain_ratios,
     model_held,
 )
@@ -137,7 +138,7 @@ def test_a_level_shrinks_its_damping_only_where_its_linear_model_held():
 
 
 def test_a_level_far_from_its_goal_shrinks_its_damping_only_where_its_model_was_near_exact():
-    """A level whose target was clamped shrinks on a gain of at least ``MODEL_EXACT`` of its
+    """A level far from its goal shrinks on a gain of at least ``MODEL_EXACT`` of its
     model's, keeps its damping on less (a level near its goal shrinks on it), and grows it
     back where the model failed."""
     damping = AdaptiveDamping()
@@ -146,13 +147,22 @@ def test_a_level_far_from_its_goal_shrinks_its_damping_only_where_its_model_was_
     assert damping.factors == [1.0, 0.5, 0.5]
     damping.adapt(3, False, [0.1, short, short], [True, True, False])
     assert damping.factors == [1.0, 0.5, 0.25]
-    # The ratios, against the gains written out: |r|^2 - |r_new|^2 over |r|^2 - |r - J dq|^2.
+
+
+def test_the_gain_ratios_and_the_levels_far_from_their_goals_against_their_gains_written_out():
     J = np.array([[1.0, 0.0], [0.0, 2.0]])
     r, step = np.array([0.3, -0.4]), np.array([0.1, -0.05])
     r_new = np.array([0.21, -0.33])
     predicted = r - J @ step
-    expected = (r @ r - r_new @ r_new) / (r @ r - predicted @ predicted)
-    levels = [Level(1, J, 0.5 * r), Level(0, J, r)]
-    ratios = gain_ratios(levels, [r, r], {1: 0.5, 0: 1e-9}, [r_new, r_new], step, 1e-6)
+    gain = r @ r - predicted @ predicted  # 0.11 of |r|^2 = 0.25
+    expected = (r @ r - r_new @ r_new) / gain
+    ratios = gain_ratios([Level(1, J, 0.5 * r), Level(0, J, r)], [r, r], {1: 0.5, 0: 1e-9},
+                         [r_new, r_new], step, 1e-6)
     assert ratios[0] == pytest.approx(expected, rel=1e-12) and ratios[1] is None
-    assert clamped_levels(levels, [r, r]) == [True, False]
+    # Clamped and heading there; clamped 20 times farther, its gain under FAR_GAIN of its
+    # error; not clamped.
+    far_r = 20.0 * r
+    far_gain = far_r @ far_r - (far_r - J @ step) @ (far_r - J @ step)
+    assert gain / (r @ r) >= FAR_GAIN > far_gain / (far_r @ far_r)
+    levels = [Level(2, J, 0.5 * r), Level(1, J, 0.5 * r), Level(0, J, r)]
+    assert far_levels(levels, [r, far_r, r], step) == [True, False, False]
