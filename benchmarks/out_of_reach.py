@@ -57,7 +57,8 @@ def out_of_reach(model: Model, reach: float = REACH) -> tuple[Solver, np.ndarray
 
 
 def lowered_by_slsqp(
-    solver: Solver, model: Model, q: np.ndarray, priority: int, maxiter: int = 300
+    solver: Solver, model: Model, q: np.ndarray, priority: int, maxiter: int = 300,
+    fixed: np.ndarray | None = None,
 ) -> tuple[float, float, float]:
     """Level ``priority``'s error at ``q``, and after SLSQP from ``q`` with every level
     above held where it is (its error vector, as equalities), the couplings and the limits
@@ -65,10 +66,13 @@ def lowered_by_slsqp(
 
     Args:
         solver: The solver whose tasks define the levels.
-        model: Its model (skeleton, equalities, inequalities).
+        model: Its model: anything with its ``skeleton``, ``equalities`` and ``inequalities``
+            (a :class:`Model`, or the add-on's rig).
         q: The point to check ``(n_dofs,)``.
         priority: The level to lower.
         maxiter: SLSQP's most iterations.
+        fixed: Dofs held at their value in ``q`` ``(n_dofs,)`` bool (the add-on's, no goal
+            recruits them); ``None``: none.
 
     Returns:
         ``(here, lowered, violation)``: the level's error norm at ``q``, at SLSQP's answer,
@@ -102,8 +106,11 @@ def lowered_by_slsqp(
         {"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E},
         {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
     ]
+    lower, upper = sk.lower, sk.upper
+    if fixed is not None:
+        lower, upper = np.where(fixed, q, lower), np.where(fixed, q, upper)
     bounds = [(lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
-              for lo, hi in zip(sk.lower, sk.upper, strict=True)]
+              for lo, hi in zip(lower, upper, strict=True)]
     best = minimize(cost, q, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
                     options={"maxiter": maxiter, "ftol": 1e-14})
     x = best.x
@@ -111,8 +118,8 @@ def lowered_by_slsqp(
         float(np.max(np.abs(rows(above, x)[0] - held), initial=0.0)),
         float(np.max(np.abs(E @ x - e), initial=0.0)),
         float(np.max(G @ x - h, initial=0.0)),
-        float(np.max(np.maximum(sk.lower - x, 0.0), initial=0.0)),
-        float(np.max(np.maximum(x - sk.upper, 0.0), initial=0.0)),
+        float(np.max(np.maximum(lower - x, 0.0), initial=0.0)),
+        float(np.max(np.maximum(x - upper, 0.0), initial=0.0)),
     )
     return float(np.sqrt(2.0 * cost(q)[0])), float(np.sqrt(2.0 * cost(x)[0])), violation
 

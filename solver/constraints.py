@@ -88,7 +88,9 @@ def compile_rows(
     n = skeleton.n_dofs
     rows, values, names = [], [], []
     for con in constraints:
-        value = con.value if isinstance(con, LinearEquality) else con.bound
+        # The kind by its field, not its class: the add-on's bundled copy of this package
+        # has classes of its own, and its constraints compile here too.
+        value = con.value if hasattr(con, "value") else con.bound
         if not np.isfinite(value):
             raise ConstraintError(f"constraint {con.name!r}: right-hand side must be finite")
         rows.append(coefficient_vector(skeleton, con.name, con.coeffs))

@@ -4,11 +4,11 @@ it ends at a local lexicographic optimum and stops there by its own rule.
 The built humanoid's left hand has a goal 10 cm above it (priority 2, reachable), the right
 hand one 1 m beyond its reach to the side and 0.5 m in front (priority 1).  The solve keeps
 the left hand on its goal and brings the right hand as close as the body lets it: scipy's
-SLSQP, started at the pose written, with the left hand held where it is, the couplings, the
-limits and the bones no goal recruits as constraints, finds next to nothing more to gain
-(measured, bpy 5.3: 0.019 % on COUPLED8, 0.086 % on UNCOUPLED8, in 15 and 12 iterations),
-where the live and baked frames' solver (no Newton phase, the damping as set) settles
-0.18-0.37 % short, in 8-9 iterations.
+SLSQP (the out-of-reach benchmark's check), started at the pose written, with the left hand
+held where it is, the couplings, the limits and the bones no goal recruits as constraints,
+finds next to nothing more to gain (measured, bpy 5.3: 0.019 % on COUPLED8, 0.086 % on
+UNCOUPLED8, in 15 and 12 iterations), where the live and baked frames' solver (no Newton
+phase, the damping as set) settles 0.18-0.37 % short, in 8-9 iterations.
 """
 
 from __future__ import annotations
@@ -21,11 +21,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from scipy.optimize import minimize  # noqa: E402
-
+from benchmarks.out_of_reach import lowered_by_slsqp  # noqa: E402
 from coupled_spine_addon.bridge import pose  # noqa: E402
 from coupled_spine_addon.headless import cli  # noqa: E402
-from coupled_spine_addon.solver.constraints import compile_rows  # noqa: E402
 from coupled_spine_addon.solving import armature  # noqa: E402
 from coupled_spine_addon.solving.build import FRAMES  # noqa: E402
 
@@ -64,41 +62,10 @@ def _lowered_by_slsqp(solver, rig, moved: np.ndarray, q: np.ndarray) -> float:
     """How much further SLSQP lowers level ``FAR``'s error from ``q`` (relative to it), the
     levels above held where they are, the couplings and limits kept, and the bones no goal
     recruits fixed (the add-on never moves them)."""
-    sk = rig.skeleton
-    above = [t for t in solver.tasks if t.priority > FAR]
-    level = [t for t in solver.tasks if t.priority == FAR]
-    assert above and level
-
-    def rows(tasks, x):
-        kin = sk.forward(x)
-        out = [t.evaluate(kin) for t in tasks]
-        return np.concatenate([e for e, _ in out]), np.vstack([J for _, J in out])
-
-    held = rows(above, q)[0]
-
-    def cost(x):
-        r, J = rows(level, x)
-        return 0.5 * float(r @ r), -(J.T @ r)
-
-    E, e, _ = compile_rows(sk, rig.equalities)
-    G, h, _ = compile_rows(sk, rig.inequalities)
-    constraints = [
-        {"type": "eq", "fun": lambda x: rows(above, x)[0] - held,
-         "jac": lambda x: -rows(above, x)[1]},
-        {"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E},
-        {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
-    ]
-    bounds = [((lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None) if m
-               else (v, v)) for lo, hi, m, v in zip(sk.lower, sk.upper, moved, q, strict=True)]
-    best = minimize(cost, q, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
-                    options={"maxiter": 300, "ftol": 1e-14})
-    x = best.x
-    violation = max(float(np.max(np.abs(rows(above, x)[0] - held))),
-                    float(np.max(np.abs(E @ x - e), initial=0.0)),
-                    float(np.max(G @ x - h, initial=0.0)))
+    here, lowered, violation = lowered_by_slsqp(solver, rig, q, FAR, fixed=~moved)
     assert violation <= 1e-6, f"SLSQP ended infeasible by {violation:.2g}"
-    here, lowered = np.sqrt(2.0 * cost(q)[0]), np.sqrt(2.0 * cost(x)[0])
-    return float((here - lowered) / here)
+    assert here > 0.0
+    return (here - lowered) / here
 
 
 @pytest.mark.parametrize("spine", SPINES)
