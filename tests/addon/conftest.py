@@ -81,9 +81,9 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
-    """The bpy 4.5 module hangs at exit once Rigify has been registered (test_adopt does;
-    Rigify's own unregister does not prevent it): end the process here, with pytest's status,
-    after everything is reported."""
+    """The bpy 4.5 module hangs at exit once Rigify has been registered (the adoption tests
+    enable it: rigify_addon.py; Rigify's own unregister does not prevent it): end the process
+    here, with pytest's status, after everything is reported."""
     bpy = sys.modules.get("bpy")
     if bpy is None or "rigify" not in sys.modules or bpy.app.version >= (5, 0, 0):
         return

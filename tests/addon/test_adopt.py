@@ -18,26 +18,16 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
+from rigify_addon import enable_rigify  # noqa: E402
 
 from coupled_spine_addon.bridge import adoption, description, keyframes  # noqa: E402
 from coupled_spine_addon.bridge.channels import AXES  # noqa: E402
 from coupled_spine_addon.bridge.pose import read_pose  # noqa: E402
 from coupled_spine_addon.solving import armature  # noqa: E402
 
-_RIGIFY = []
-
-
-def _rigify():
-    if not _RIGIFY:
-        bpy.context.preferences.addons.new().module = "rigify"
-        import rigify
-
-        rigify.register()
-        _RIGIFY.append(rigify)
-
 
 def _metarig():
-    _rigify()
+    enable_rigify()
     bpy.ops.object.armature_human_metarig_add()
     return bpy.context.active_object
 

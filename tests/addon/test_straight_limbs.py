@@ -10,6 +10,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
+from rigify_addon import enable_rigify  # noqa: E402
 
 from coupled_spine_addon.bridge.description import read_rig  # noqa: E402
 from coupled_spine_addon.bridge.pose import read_pose  # noqa: E402
@@ -49,15 +50,7 @@ def test_the_built_humanoids_straight_knee_bends_forward(humanoid, goal):
 
 
 def test_an_adopted_rigify_rigs_leg_bends_forward(addon, goal):
-    import importlib.util
-    import sys
-
-    if "rigify" not in sys.modules:  # once a session (the adoption tests may have)
-        assert importlib.util.find_spec("rigify") is not None
-        bpy.context.preferences.addons.new().module = "rigify"
-        import rigify
-
-        rigify.register()
+    enable_rigify()
     bpy.ops.object.armature_human_metarig_add()
     bpy.ops.pose.rigify_generate()
     obj = bpy.context.active_object
