@@ -49,10 +49,11 @@ from .levels import (
     AdaptiveDamping,
     Evaluated,
     Level,
+    far_levels,
+    gain_ratios,
     level_bands,
     level_damping,
     level_scale,
-    model_held,
     stack_levels,
     task_rows,
 )
@@ -1057,9 +1058,10 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact:
-                self._adaptive.adapt(own, whole, model_held(
+                self._adaptive.adapt(own, whole, gain_ratios(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
-                    moved if taken is dq else None))
+                    moved if taken is dq else None),
+                    far_levels(levels, residuals, taken, moved if taken is dq else None))
             # Below a held level the met levels are put back well within their tolerance: its
             # steps are long, and every one would otherwise leave them nearer it.
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order,
