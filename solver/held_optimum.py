@@ -12,12 +12,18 @@ lower level's Newton model subject to the held level's Newton model (``J^T J + S
 Hessian of its Lagrangian with the met levels above) rising by no more than what is left of
 its bound: a quadratic constraint, met by its multiplier ``nu``.  The step is then that of
 one level (:func:`joint_level`): the lower level's rows and ``sqrt(nu)`` times the held
-one's, curvature ``S_low + nu S_held``, and ``nu`` the least, in steps of
-:data:`NU_GROWTH`, whose step keeps the held level's model within its bound
-(:func:`held_step`).  ``nu`` is the Lagrange multiplier of the held level's bound, found
-every iteration, not a weight between goals: the line search keeps the held level within its
-bound on its real errors, and the solve settles where the model of the Lagrangian (the lower
-level's gain less ``nu`` times the held level's rise) predicts nothing more to gain.
+one's, curvature ``S_low + nu S_held``, and ``nu`` the root of the held level's predicted rise
+less what is left of its bound (:func:`held_step`: regula falsi on ``log nu`` from the last
+iteration's, a few exact steps; the rise falls as ``nu`` grows).  The least ``nu`` in steps of
+a constant factor overshot the root and landed where the two levels' pulls cancel (a step of
+2e-5 rad where the root's is 0.1).  ``nu`` is the Lagrange multiplier of the held level's
+bound, found every iteration, not a weight between goals: the line search weighs the held
+level's excess beyond its bound by twice it (an exact penalty, not a veto; 300 times it cut
+coupled24's steps at the bound: 55 iterations against 41), the lower level judges the step
+alone (a met level its steps pushed off, judging them, let the held level cross its bound
+unjudged), and the solve settles where the model of the Lagrangian (the lower level's gain
+less ``nu`` times the held level's rise beyond the budget) predicts less than
+``solver.solve.HELD_OPTIMAL`` of the lower level's squared error to gain.
 """
 
 from __future__ import annotations

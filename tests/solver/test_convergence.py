@@ -123,11 +123,9 @@ def test_out_of_reach_the_solve_ends_at_a_lexicographic_optimum_within_50_iterat
     level not met is at a local lexicographic optimum: scipy's SLSQP started there, every
     level above held where it is, lowers the first level out of reach (the hands and the
     toe) by less than 1e-4 of its error and the one below it (the head's orientation) by less
-    than 1e-3.  Measured (bpy 5.3, both paths; 4.5's numpy): 36-47 iterations (50 on 4.5's
-    numpy uncoupled24, whose held phase cycles and stops at its cap), SLSQP lowering the
-    hands' level by at most 1.8e-5 of it and the head's by at most 3e-6 (5.1e-4 on 4.5's
-    numpy uncoupled24; the head's was 1.6e-3 to 4e-2 while its level took no Newton step of
-    its own)."""
+    than 1e-3.  Measured (bpy 5.3 and 4.5, both paths): 37-44 iterations, SLSQP lowering the
+    hands' level by at most 7.6e-5 of it (where its own phase ends) and the head's by at most
+    1.7e-5 (the head's was 1.6e-3 to 4e-2 while its level took no Newton step of its own)."""
     model = models[spine]
     solver, q0 = out_of_reach(model)
     result = solver.solve(q0, max_iterations=300, tolerance=1e-6, min_progress=0.01)
