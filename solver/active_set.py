@@ -627,6 +627,14 @@ def _damped_model(
     return U[:, :rank].T, sr / (sr * sr + mu), Vr, rank, hinv
 
 
+def damped_inverse(
+    M: np.ndarray, lam: float, floor: float, rank_tol: float, band: float | None
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``H^-1`` of :func:`damped_qp`'s QP of a level not projected (its model kept by its
+    matrix, as there), without the QP: what the settle test's prediction applies."""
+    return _kept_model(M, lam, floor, rank_tol, band)[4]
+
+
 def damped_qp(
     M: np.ndarray,
     residual: np.ndarray,

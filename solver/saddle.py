@@ -402,27 +402,73 @@ def level_directions(q: np.ndarray, levels: Sequence[Level], k: int, skeleton: S
     for its motion there), not at a limit (if ``limits``), within the equalities and the
     user rows at their bounds, and keeping the levels above (to first order)."""
     s, sk = problem, skeleton
-    held = ~reach(sk, s.tasks, s.dof_masks, levels[k].priority)
+    held = ~_reach_kept(sk, s, levels[k].priority)
     for level in levels[:k] if above else ():
-        held &= ~reach(sk, s.tasks, s.dof_masks, level.priority)
+        held &= ~_reach_kept(sk, s, level.priority)
     if limits:
         held |= (sk.upper - q <= _TIGHT) | (q - sk.lower <= _TIGHT)
-    # Within the equalities, the held dofs and the user rows at their bounds: in the
-    # equalities' basis with the held dofs as rows, or in the dofs not held with the
-    # equalities as rows, whichever decomposition is narrower (a wide one is slow).
     tight = (s.u_rhs - s.U @ q) / s.user_norms <= _TIGHT if len(s.U) else np.zeros(0, bool)
-    if s.basis.shape[1] <= int(np.sum(~held)):
-        free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
-        # Exactly zero on the held dofs (round-off there would read as a direction a task's
-        # recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
-        free[held] = 0.0
-    else:
-        inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
-        free = np.zeros((sk.n_dofs, inside.shape[1]))
-        free[~held] = inside
+    free = _unheld_directions(sk, s, held, tight)
     if k and free.shape[1]:
         free = free_directions(free, np.vstack([level.jacobian for level in levels[:k]]))
     return free
+
+
+#: The last directions within the equalities, the held dofs and the user rows at their bounds
+#: (:func:`_unheld_directions`), by set-up (its identity; the set-up kept with them) and
+#: which dofs are held and rows tight: out of reach, frame after frame, the same dofs sit
+#: on their limits.
+_UNHELD: dict[tuple, tuple[object, np.ndarray]] = {}
+_UNHELD_KEPT = 16
+#: :func:`reach` by set-up (its identity, the set-up kept with it) and priority.
+_REACH: dict[tuple, tuple[object, np.ndarray]] = {}
+_REACH_KEPT = 16
+
+
+def _kept(cache: dict, size: int, key: tuple, problem: object, compute) -> np.ndarray:
+    """``compute()``, or its value kept in ``cache`` under ``key`` for the same ``problem``
+    (by identity), at most ``size`` kept (the oldest dropped); read only."""
+    kept = cache.get(key)
+    if kept is None or kept[0] is not problem:
+        if len(cache) >= size:
+            del cache[next(iter(cache))]
+        value = compute()
+        value.setflags(write=False)
+        kept = cache[key] = (problem, value)
+    return kept[1]
+
+
+def _reach_kept(skeleton: Skeleton, problem: Problem, priority: int) -> np.ndarray:
+    """:func:`reach` of ``problem``'s tasks for ``priority``, kept per set-up (read only)."""
+    return _kept(_REACH, _REACH_KEPT, (id(problem), priority), problem,
+                 lambda: reach(skeleton, problem.tasks, problem.dof_masks, priority))
+
+
+def _unheld_directions(skeleton: Skeleton, problem: Problem, held: np.ndarray,
+                       tight: np.ndarray) -> np.ndarray:
+    """Orthonormal directions ``(n_dofs, m)`` within the equalities that leave the ``held``
+    dofs and the ``tight`` user rows unchanged (read only): in the equalities' basis with
+    the held dofs as rows, or in the dofs not held with the equalities as rows, whichever
+    decomposition is narrower (a wide one is slow).  The same masks give the same
+    directions, bit for bit: kept per set-up and masks."""
+    s, sk = problem, skeleton
+
+    def compute() -> np.ndarray:
+        if s.basis.shape[1] <= int(np.sum(~held)):
+            free = free_directions(s.basis, np.vstack([np.eye(sk.n_dofs)[held], s.U[tight]]))
+            if free is s.basis:  # (nothing pinned: the basis itself, not to be marked)
+                free = free.copy()
+            # Exactly zero on the held dofs (round-off there would read as a direction a
+            # task's recruiting cuts: a batch of its own for nothing, :func:`level_curvature`).
+            free[held] = 0.0
+            return free
+        inside = null_space(np.vstack([s.E, s.U[tight]])[:, ~held])
+        free = np.zeros((sk.n_dofs, inside.shape[1]))
+        free[~held] = inside
+        return free
+
+    return _kept(_UNHELD, _UNHELD_KEPT, (id(problem), held.tobytes(), tight.tobytes()),
+                 problem, compute)
 
 
 def escape(
@@ -469,16 +515,16 @@ def escape(
     if k is None:
         return None
     s, sk = problem, skeleton
+    r = residuals[k]
+    key = (levels[k].priority, len(r))
+    if memory is not None and memory.holds(problem, key, q, r):
+        return None
     free = level_directions(q, levels, k, sk, problem, limits)
     if not free.shape[1]:
         return None
 
-    r = residuals[k]
     g = -(levels[k].jacobian.T @ r)  # the gradient of level k's 1/2 |weighted error|^2
     m = free.shape[1]
-    key = (levels[k].priority, len(r))
-    if memory is not None and memory.holds(problem, key, q, r):
-        return None
     above = multipliers(levels, k, g, s.tasks)
     if batch_pays(sk, [task for task in s.tasks if task.priority == levels[k].priority]
                   + [s.tasks[i] for i in above], m):

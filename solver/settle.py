@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .active_set import FLOOR, damped_qp
+from .active_set import FLOOR, damped_inverse
 from .levels import Evaluated, Level, level_bands, level_damping, level_scale
 
 
@@ -114,9 +114,8 @@ def at_optimum(
                         relative, rotational)[0]
     floor = max(FLOOR * level_scale(new_level.jacobian), 1e-9)
     bands = level_bands(new_levels[:1], band, relative, rotational)
-    model, _, _ = damped_qp(Jz, r_new, lam, floor, rank_tol, None if bands is None else bands[0],
-                            hard_ab, None)
-    k_inv = model.hinv  # (M^T M + D)^-1, the level's QP as the step builds it
+    # (M^T M + D)^-1, the level's QP as the step builds it
+    k_inv = damped_inverse(Jz, lam, floor, rank_tol, None if bands is None else bands[0])
 
     g = Jz.T @ r_new  # the level's descent direction there
     step = k_inv(g)
