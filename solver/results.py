@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+_new = object.__new__
+
 
 @dataclass(frozen=True)
 class IterationRecord:
@@ -35,15 +37,30 @@ class IterationRecord:
     #: not a prioritized step either.
     released: tuple[str, ...] = ()
 
+    @classmethod
+    def made(cls, errors: dict[int, float], step_norm: float, clamping_passes: int,
+             active: tuple[str, ...], conflicting: tuple[str, ...], seconds: float,
+             step_fraction: float = 1.0, active_set_changes: int = 0,
+             predictor_iterations: int = 0, escape: bool = False,
+             released: tuple[str, ...] = ()) -> IterationRecord:
+        """``IterationRecord(...)`` of these fields, written straight into it (the frozen
+        dataclass's ``__init__`` sets each by ``object.__setattr__``: a solve makes one or
+        two an iteration)."""
+        record = _new(cls)
+        record.__dict__.update(
+            errors=errors, step_norm=step_norm, clamping_passes=clamping_passes, active=active,
+            conflicting=conflicting, seconds=seconds, step_fraction=step_fraction,
+            active_set_changes=active_set_changes, predictor_iterations=predictor_iterations,
+            escape=escape, released=released)
+        return record
+
     def shortened(self, step_norm: float, seconds: float) -> IterationRecord:
         """This record of a step the line search kept ``step_norm`` of, in ``seconds`` (what
         ``dataclasses.replace`` gives, made directly: one an iteration)."""
-        return IterationRecord(
-            errors=self.errors, step_norm=step_norm, clamping_passes=self.clamping_passes,
-            active=self.active, conflicting=self.conflicting, seconds=seconds,
-            step_fraction=step_norm / self.step_norm, active_set_changes=self.active_set_changes,
-            predictor_iterations=self.predictor_iterations, escape=self.escape,
-            released=self.released)
+        return IterationRecord.made(
+            self.errors, step_norm, self.clamping_passes, self.active, self.conflicting,
+            seconds, step_norm / self.step_norm, self.active_set_changes,
+            self.predictor_iterations, self.escape, self.released)
 
 
 @dataclass

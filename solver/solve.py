@@ -775,14 +775,9 @@ class Solver:
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq
-        record = IterationRecord(
-            errors=errors,
-            step_norm=length(dq),
-            clamping_passes=passes,
-            active=active,
-            conflicting=(*s.conflicts, *result.conflicting, *unfixed),
-            seconds=time.perf_counter() - start,
-            active_set_changes=changes,
+        record = IterationRecord.made(
+            errors, length(dq), passes, active, (*s.conflicts, *result.conflicting, *unfixed),
+            time.perf_counter() - start, active_set_changes=changes,
             predictor_iterations=predicted,
         )
         return dq, record, partial
@@ -974,7 +969,7 @@ class Solver:
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
-            if exact:
+            if exact and self._adaptive.adaptive:  # (else nothing adapts: no model to judge)
                 self._adaptive.adapt(own, whole, model_held(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
                     moved if taken is dq else None))

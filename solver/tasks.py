@@ -7,6 +7,7 @@ iteration) and the joints it ``recruited`` (``None``: the effector and all its a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -235,5 +236,5 @@ class PostureTask:
             ``max_step`` if longer.
         """
         dq = self.gain * (self.reference - q)
-        norm = np.linalg.norm(dq)
+        norm = math.sqrt(float(dq.dot(dq)))  # (np.linalg.norm's number, without its checks)
         return dq if norm <= self.max_step else dq * (self.max_step / norm)
