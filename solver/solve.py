@@ -601,7 +601,7 @@ class Solver:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             bad = [self.skeleton.dof_names[k] for k in np.flatnonzero(~np.isfinite(q))[:5]]
             raise ValueError(f"q is not finite at dofs {bad}")
         return q
@@ -843,7 +843,7 @@ class Solver:
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
         continued = self._last_end is not None and bool(
-            np.max(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
+            _LARGEST(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
         if not continued:
             # Not where the last solve ended: its working sets would seed this one's path
             # (the same start must give the same answer); a solve from there (live solving,

@@ -73,6 +73,10 @@ class _Buffers:
                    if isinstance(value, np.ndarray)}
         self.fixed: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         self.sizes: list[int] | None = None  # the levels' rows in ``counts``
+        # The working sets the last call left in ``working`` (the object returned) and
+        # their rows in all.
+        self.last_sets: tuple[tuple[int, ...], ...] | None = None
+        self.last_rows = 0
         # cs_exact_step_packed's slots (kernel.h: cs_exact_step's arguments but rank_tol, in
         # order): the sizes and buffers' addresses once; per call the rest (``_CALL_*``).
         at = self.at
@@ -164,7 +168,13 @@ def compiled_exact_step(
         call[_CALL_BANDS] = at["bands"]
     else:
         call[_CALL_BANDS] = 0
-    if seeds is not None:
+    if seeds is not None and seeds is buf.last_sets:
+        # The working sets this buffer's last call left (the solver seeds each iteration
+        # with the last one's): still in place, counts and rows.
+        buf.seed_counts[:nl] = buf.working_counts[:nl]
+        buf.seeds[:buf.last_rows] = buf.working[:buf.last_rows]
+        call[_CALL_SEED_COUNTS] = at["seed_counts"]
+    elif seeds is not None:
         given = len(seeds)
         seed_counts, flat = [0] * nl, []
         for k in range(min(nl, given)):
@@ -185,16 +195,19 @@ def compiled_exact_step(
     call[_CALL_CAP] = -1 if cap is None else int(cap)
     call[_CALL_PREDICT] = 1 if predict else 0
     buf.constants(basis, rows.A, rows.AB)
+    buf.last_sets = None  # (until this call's are read back)
     code = library.cs_exact_step_packed(buf.call_at, float(rank_tol))
     if code:
         raise StepError(f"exact step: the compiled kernel returned {code}")
     changes, capped, predicted, n_recovered, n_active = buf.stats.tolist()
     counts = buf.working_counts[:nl].tolist()
-    flat = tuple(buf.working[:sum(counts)].tolist())
+    buf.last_rows = sum(counts)
+    flat = tuple(buf.working[:buf.last_rows].tolist())
     sets, stop = [], 0
     for count in counts:
         start, stop = stop, stop + count
         sets.append(flat[start:stop])
+    buf.last_sets = sets = tuple(sets)
     # ExactStep(...) with its fields written straight into it (the frozen dataclass's
     # ``__init__`` sets each by ``object.__setattr__``: a solver iteration makes two).
     step = _new(ExactStep)
@@ -203,7 +216,7 @@ def compiled_exact_step(
         conflicting=(),
         ranks=tuple(buf.ranks[:nl].tolist()),
         active=tuple(buf.active[:n_active].tolist()),
-        working=tuple(sets),
+        working=sets,
         changes=changes,
         capped=bool(capped),
         recovered=tuple(buf.recovered[:n_recovered].tolist()),
