@@ -24,7 +24,8 @@ Hessian of the most important level not met (:func:`level_curvature`, or the dif
 (:func:`reach`), along the manifold of the levels above (the Hessian of its Lagrangian,
 :func:`multipliers`), from the world frames of the joints that move its tasks alone
 (:func:`_chain`); a check that found no saddle answers for the next ones nearby
-(:class:`CheckMemory`: out of reach, every frame settles at nearly the same pose).
+(:class:`CheckMemory`: out of reach, every frame settles at nearly the same pose), and the
+directions left by the same held dofs and tight rows are kept (:func:`_unheld_directions`).
 """
 
 from __future__ import annotations
