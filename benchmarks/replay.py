@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import io
+import itertools
 import pickle
 import shutil
 import statistics
@@ -34,6 +35,7 @@ import numpy as np
 CASES = ("spine", "coupled8", "coupled24", "bake")
 _PACKAGE = "coupled_spine_addon.solver"  # where the add-on's solver classes are pickled from
 _OPTIONS = ("lexicographic_newton", "adaptive_damping")  # set by the add-on before a solve
+_COPIES = itertools.count()  # each copy's package name its own (a module is imported once)
 
 
 def record(case: str, path: str, frames: int) -> dict:
@@ -130,8 +132,8 @@ def compare(recording: dict, directories: list[Path], rounds: int) -> dict:
     """The recorded solves replayed on each solver directory (see the module docstring)."""
     with tempfile.TemporaryDirectory() as tmp:
         packages = []
-        for i, directory in enumerate(directories):
-            name = f"replayed_solver_{i}"
+        for directory in directories:
+            name = f"replayed_solver_{next(_COPIES)}"
             shutil.copytree(directory, Path(tmp) / name, symlinks=False)
             packages.append(name)
         sys.path.insert(0, tmp)
@@ -148,6 +150,8 @@ def compare(recording: dict, directories: list[Path], rounds: int) -> dict:
                     times[i].append(seconds)
         finally:
             sys.path.remove(tmp)
+            for module in [m for m in sys.modules if m.split(".")[0] in packages]:
+                del sys.modules[module]
     solves = len(recording["calls"])
     return {
         "case": recording["case"], "path": status, "solves": solves, "rounds": rounds,
