@@ -48,9 +48,10 @@ from .levels import (
     AdaptiveDamping,
     Evaluated,
     Level,
+    far_levels,
+    gain_ratios,
     level_bands,
     level_damping,
-    model_held,
     stack_levels,
     task_rows,
 )
@@ -970,9 +971,10 @@ class Solver:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
             if exact and self._adaptive.adaptive:  # (else nothing adapts: no model to judge)
-                self._adaptive.adapt(own, whole, model_held(
+                self._adaptive.adapt(own, whole, gain_ratios(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
-                    moved if taken is dq else None))
+                    moved if taken is dq else None),
+                    far_levels(levels, residuals, taken, moved if taken is dq else None))
             q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here

@@ -7,7 +7,15 @@ import pytest
 
 from solver import PositionTask, Solver
 from solver.body.models import build_model
-from solver.levels import AdaptiveDamping, Level, model_held
+from solver.levels import (
+    FAR_GAIN,
+    MODEL_EXACT,
+    AdaptiveDamping,
+    Level,
+    far_levels,
+    gain_ratios,
+    model_held,
+)
 from solver.limbs import BEND, pulled_dofs, release, straight_hinges
 
 
@@ -127,3 +135,34 @@ def test_a_level_shrinks_its_damping_only_where_its_linear_model_held():
     assert held == [True, False]  # the second gained 3 % of what its model promised
     assert model_held(levels, [np.ones(2), np.ones(2)], {1: 0.0, 0: 1.0},
                       [np.full(2, 0.5), np.full(2, 0.5)], step, 1e-6)[0] is None
+
+
+def test_a_level_far_from_its_goal_shrinks_its_damping_only_where_its_model_was_near_exact():
+    """A level far from its goal shrinks on a gain of at least ``MODEL_EXACT`` of its
+    model's, keeps its damping on less (a level near its goal shrinks on it), and grows it
+    back where the model failed."""
+    damping = AdaptiveDamping()
+    short = 0.5 * (MODEL_EXACT + 0.25)  # held, but short of exact
+    damping.adapt(3, False, [short, short, 0.95], [True, False, True])
+    assert damping.factors == [1.0, 0.5, 0.5]
+    damping.adapt(3, False, [0.1, short, short], [True, True, False])
+    assert damping.factors == [1.0, 0.5, 0.25]
+
+
+def test_the_gain_ratios_and_the_levels_far_from_their_goals_against_their_gains_written_out():
+    J = np.array([[1.0, 0.0], [0.0, 2.0]])
+    r, step = np.array([0.3, -0.4]), np.array([0.1, -0.05])
+    r_new = np.array([0.21, -0.33])
+    predicted = r - J @ step
+    gain = r @ r - predicted @ predicted  # 0.11 of |r|^2 = 0.25
+    expected = (r @ r - r_new @ r_new) / gain
+    ratios = gain_ratios([Level(1, J, 0.5 * r), Level(0, J, r)], [r, r], {1: 0.5, 0: 1e-9},
+                         [r_new, r_new], step, 1e-6)
+    assert ratios[0] == pytest.approx(expected, rel=1e-12) and ratios[1] is None
+    # Clamped and heading there; clamped 20 times farther, its gain under FAR_GAIN of its
+    # error; not clamped.
+    far_r = 20.0 * r
+    far_gain = far_r @ far_r - (far_r - J @ step) @ (far_r - J @ step)
+    assert gain / (r @ r) >= FAR_GAIN > far_gain / (far_r @ far_r)
+    levels = [Level(2, J, 0.5 * r), Level(1, J, 0.5 * r), Level(0, J, r)]
+    assert far_levels(levels, [r, far_r, r], step) == [True, False, False]
