@@ -602,7 +602,7 @@ class Solver:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.skeleton.n_dofs,):
             raise ValueError(f"q must have {self.skeleton.n_dofs} values, got shape {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             bad = [self.skeleton.dof_names[k] for k in np.flatnonzero(~np.isfinite(q))[:5]]
             raise ValueError(f"q is not finite at dofs {bad}")
         return q
@@ -776,14 +776,9 @@ class Solver:
             # Rows the start was past and the step could not bring back (within its bound).
             unfixed = tuple(name for name, _, _ in self._violated(q + result.dq))
         dq = result.dq
-        record = IterationRecord(
-            errors=errors,
-            step_norm=length(dq),
-            clamping_passes=passes,
-            active=active,
-            conflicting=(*s.conflicts, *result.conflicting, *unfixed),
-            seconds=time.perf_counter() - start,
-            active_set_changes=changes,
+        record = IterationRecord.made(
+            errors, length(dq), passes, active, (*s.conflicts, *result.conflicting, *unfixed),
+            time.perf_counter() - start, active_set_changes=changes,
             predictor_iterations=predicted,
         )
         return dq, record, partial
@@ -849,7 +844,7 @@ class Solver:
             raise ValueError(f"min_progress must be in [0, 1), got {min_progress!r}")
         q = self._check_q(q0).copy()
         continued = self._last_end is not None and bool(
-            np.max(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
+            _LARGEST(np.abs(q - self._last_end), initial=0.0) <= CONTINUED)
         if not continued:
             # Not where the last solve ended: its working sets would seed this one's path
             # (the same start must give the same answer); a solve from there (live solving,
@@ -975,7 +970,7 @@ class Solver:
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
-            if exact:
+            if exact and self._adaptive.adaptive:  # (else nothing adapts: no model to judge)
                 self._adaptive.adapt(own, whole, gain_ratios(
                     levels, residuals, errors, evaluated[2], taken, tolerance,
                     moved if taken is dq else None),
