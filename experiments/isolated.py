@@ -37,6 +37,7 @@ def solve_model(
         model,
         solver,
         result,
+        torsion=True,
         median_seconds_per_iteration=statistics.median(r.seconds for r in records)
         if records
         else 0.0,

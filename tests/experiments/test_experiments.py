@@ -126,10 +126,12 @@ def test_isolated_coupled_spine_keeps_equalities_and_its_shape(results):
     assert coupled["final_errors"]["high"] < 1e-6
     assert uncoupled["final_errors"]["high"] < 1e-6
     assert coupled["final_errors"]["low"] > 2 * uncoupled["final_errors"]["low"]
-    # Curvature keeps its sign inside every region with coupling.  (The uncoupled spine's
-    # sign changes here are on angles of a fraction of a degree: not asserted.)
+    # Curvature and torsion keep their sign inside every region with coupling.  (The
+    # uncoupled spine's sign changes here come and go with the solver on angles of a few
+    # degrees or less: not asserted.)
     for component in ("flexion", "lateral"):
         assert coupled["curvature_sign_changes"][component]["inside"] == 0
+    assert coupled["torsion_direction_changes"]["inside"] == 0
     # The uncoupled spine bends in a few vertebrae: its largest jump of angle between
     # neighbours of a region is several times the coupled one's (paper Fig. 4 and 6).
     for component in ("flexion", "lateral"):
