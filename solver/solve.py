@@ -44,6 +44,7 @@ from .constraints import (
     touching,
 )
 from .curvature import curvature_rows
+from .held_optimum import HELD, HELD_ITERATIONS, HeldLevel, held_step
 from .levels import (
     AdaptiveDamping,
     Evaluated,
@@ -52,6 +53,7 @@ from .levels import (
     gain_ratios,
     level_bands,
     level_damping,
+    level_scale,
     stack_levels,
     task_rows,
 )
@@ -80,6 +82,16 @@ OPTIMAL = 1e-5
 #: A solve starting this close to where the last one ended (on every dof: radians or metres)
 #: goes on from it: the pose written to Blender's bones and read back differs by round-off.
 CONTINUED = 1e-6
+#: Below a level held at its optimum, a met level its steps pushed beyond this part of the
+#: tolerance is put back at once (a second-order correction).
+PUT_BACK = 1e-3
+#: Below a held level the lower level settles where its Lagrangian's model predicts less than
+#: this part of its squared error to gain (its error then within about this part of its
+#: optimum: the held level's bound, flat and curved, leaves its last steps short).
+HELD_OPTIMAL = 1e-4
+#: Below a held level the line search's merit weighs its excess beyond its bound by this
+#: many times its multiplier (an exact penalty needs more than the multiplier).
+PENALTY_MARGIN = 2.0
 
 
 def _routed(method: Callable) -> Callable:
@@ -195,8 +207,11 @@ class Solver:
     level not met above its judge (``strict``); and the solve settles where the level's
     Newton model predicts less than :data:`OPTIMAL` of its squared error to gain (a local
     lexicographic optimum) instead of by the rules of :mod:`solver.settle`; where those rules
-    would settle first, the first level not met enters its phase there instead (once).  Each
-    such iteration costs a batched second-difference Hessian (as the saddle check's).
+    would settle first, the first level not met enters its phase there instead (once); where a
+    level below it is not met, that one takes Newton steps next, the level at its optimum held
+    within :data:`solver.held_optimum.HELD` of its error (:mod:`solver.held_optimum`), and
+    the solve settles at that one's optimum.  Each such iteration costs a batched
+    second-difference Hessian (as the saddle check's; two below a held level).
     ``lexicographic_newton`` and ``adaptive_damping`` may be set between solves.
     ``kernel``: where the forward kinematics, the tasks' errors and Jacobians and the exact
     step run: ``"auto"`` (the default) on the compiled kernel (:mod:`solver.kernel`) where it
@@ -255,6 +270,10 @@ class Solver:
         self._warm: tuple[_Setup, tuple[tuple[int, ...], ...]] | None = None
         self._corrections = Corrections()
         self._last_end: np.ndarray | None = None  # where the last solve ended
+        # The solve's levels held at their optimum (by priority: the most their weighted
+        # error may reach) and their multiplier (:mod:`solver.held_optimum`).
+        self._finished: dict[int, float] = {}
+        self._held_nu: float | None = None
         self._last_moved = False  # whether it iterated to get there
         if damping_band is not None and not (np.isfinite(damping_band) and damping_band > 0):
             raise ValueError(f"damping_band must be finite and > 0 (or None), got {damping_band!r}")
@@ -858,6 +877,12 @@ class Solver:
         exact = self.inequality_method == "exact"
         newton = exact and min_progress > 0.0 and self.lexicographic_newton
         crawling: set[int] = set()  # the levels in their Newton phase (by priority)
+        # The levels out of reach at their optimum with a level below not met, by priority:
+        # the most their weighted error may end at while the levels below converge.
+        finished: dict[int, float] = {}
+        self._finished, self._held_nu = finished, None
+        held_iterations = 0  # the iterations below a held level
+        best = None  # where the lower level's error was least below a held level
         optimal = False  # the level in its Newton phase is at its optimum
         records: list[IterationRecord] = []
         self._trust.reset(self.step_box)
@@ -914,6 +939,7 @@ class Solver:
                 start = time.perf_counter()
                 continue
             if done:
+                self._finished = {}
                 self._last_end, self._last_moved = q.copy(), bool(records)
                 return SolveResult(q, errors, converged, records, settled)
             bent = (
@@ -933,21 +959,58 @@ class Solver:
                 levels, errors, residuals = self._evaluated(q)
                 start = time.perf_counter()
                 continue
-            stepped = levels
+            if newton and feasible and finished and all(
+                    e <= tolerance or p in finished for p, e in errors.items()):
+                optimal = True  # (the levels below the held ones got met)
+                continue
+            stepped, newton_level = levels, None
             if newton and feasible:
-                stepped = self._newton_levels(q, levels, errors, residuals, previous, tolerance,
-                                              crawling)
-            phase = stepped is not levels
+                stepped, newton_level = self._newton_levels(q, levels, errors, residuals,
+                                                            previous, tolerance, crawling,
+                                                            finished)
+            phase = newton_level is not None
             previous = errors
-            dq, record, partial = self._prioritized(q, stepped, errors, start)
-            if stepped is not levels:
-                # A level in its Newton phase (the levels below it, if any, took no step).
-                k = len(stepped) - 1
+            if isinstance(stepped, HeldLevel):
+                (dq, record, partial), self._held_nu = held_step(
+                    stepped, functools.partial(self._held_levels_step, q, errors, start),
+                    lambda result: result[0], self._held_nu)
+            else:
+                dq, record, partial = self._prioritized(q, stepped, errors, start)
+            if newton_level is not None:
+                # The level in its Newton phase: what its own Newton model predicts to gain.
+                k, curvature = newton_level
                 r_k = residuals[k]
                 moved = r_k - levels[k].jacobian @ dq
-                bent = float(dq @ stepped[k].curvature @ dq)
-                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - bent)
-                if gain <= OPTIMAL * float(r_k @ r_k):
+                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(dq @ curvature @ dq))
+                admissible = True
+                if isinstance(stepped, HeldLevel):
+                    # Below a held level: the gain of its Lagrangian's model, the held level's
+                    # rise beyond its budget under its multiplier (a step that only brings the
+                    # held level back within its bound is no optimum; one that spends what is
+                    # left of the bound gains).
+                    gain -= self._held_nu * (stepped.rise(dq) - stepped.budget)
+                    held_iterations += 1
+                    # (A met level pushed off, or the held one beyond its bound: no end point.)
+                    admissible = all(
+                        errors[lv.priority] <= finished.get(lv.priority, tolerance)
+                        for lv in levels[:k])
+                    p_k = levels[k].priority
+                    if admissible and (best is None or errors[p_k] < best[2][p_k]):
+                        best = (q, levels, errors, residuals)
+                    if held_iterations > HELD_ITERATIONS and best is not None:
+                        # Below a held level its steps converge in 3-9 iterations where they
+                        # do; where they cycle across the held level's bound they would not
+                        # stop: settled at the best point they reached.
+                        q, levels, errors, residuals = best
+                        optimal = True
+                        continue
+                optimal_part = HELD_OPTIMAL if isinstance(stepped, HeldLevel) else OPTIMAL
+                if admissible and gain <= optimal_part * float(r_k @ r_k):
+                    if any(errors[lv.priority] > tolerance for lv in levels[k + 1:]):
+                        # A level below is not met: it converges next, this one held within
+                        # its bound (HELD).
+                        finished[levels[k].priority] = length(residuals[k]) * (1.0 + HELD)
+                        continue
                     optimal = True  # its Newton model sees nothing more to gain: settled
                     continue
                 if partial is not None and len(partial) < len(levels):
@@ -963,10 +1026,29 @@ class Solver:
             moved: dict[int, np.ndarray] = {}  # each level's J dq, the judges' and the model's
             judge = (judging_levels(levels, residuals, errors, dq, tolerance, moved)
                      if feasible else None)
+            if feasible and isinstance(stepped, HeldLevel):
+                # Below a held level the lower level judges its step alone (a met level its
+                # steps pushed off, which the same step pulls back, judging it would leave
+                # the held level and the lower one unjudged), the levels above it in its merit.
+                k = newton_level[0]
+                r_k = residuals[k]
+                rate = float(r_k.dot(levels[k].jacobian.dot(dq))) / max(length(r_k), 1e-300)
+                if rate > 1e-14:
+                    judge = [(k, rate)]
             searched = time.perf_counter()
             second_order = self._second_order if exact else None
+            ceilings = {i: finished[lv.priority] for i, lv in enumerate(levels)
+                        if lv.priority in finished}
+            penalties = None
+            if isinstance(stepped, HeldLevel):
+                # The held level's bound in the line search's merit, its multiplier in the
+                # lower level's error's units (twice it: an exact penalty), not a veto.
+                e_low = errors[levels[newton_level[0]].priority]
+                penalties = {i: PENALTY_MARGIN * self._held_nu * c / max(e_low, tolerance)
+                             for i, c in ceilings.items()}
             taken, trial, whole, own = search(q, dq, judge, residuals, partial, tolerance,
-                                              self._trial, second_order, strict=newton)
+                                              self._trial, second_order, strict=newton,
+                                              ceilings=ceilings, penalties=penalties)
             if exact:
                 self._trust.adapt(taken, whole, self._rotational)
             q_tried, evaluated = trial
@@ -975,7 +1057,10 @@ class Solver:
                     levels, residuals, errors, evaluated[2], taken, tolerance,
                     moved if taken is dq else None),
                     far_levels(levels, residuals, taken, moved if taken is dq else None))
-            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order)
+            # Below a held level the met levels are put back well within their tolerance: its
+            # steps are long, and every one would otherwise leave them nearer it.
+            q_new, evaluated = correct(q_tried, evaluated, errors, tolerance, second_order,
+                                       PUT_BACK * tolerance if ceilings else None, ceilings)
             new_levels, new_errors, new_residuals = evaluated
             start = time.perf_counter()  # the next iteration's clock starts here
             corrected = q_new is not q_tried
@@ -999,23 +1084,61 @@ class Solver:
             )
             q, levels, errors, residuals = q_new, new_levels, new_errors, new_residuals
 
-    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling):
-        """The levels the step takes: all of them, or (``lexicographic_newton``) down to
-        the first not met once it crawls (it joins ``crawling``), that one with its residual
-        curvature (:func:`solver.curvature.curvature_rows`) and its target not clamped."""
-        k = next((i for i, lv in enumerate(levels) if errors[lv.priority] > tolerance), None)
+    def _newton_levels(self, q, levels, errors, residuals, previous, tolerance, crawling,
+                       finished):
+        """The levels the step takes, and ``(k, S_k)`` of the level in its Newton phase (its
+        index and residual curvature; ``None`` if none): all the levels, or
+        (``lexicographic_newton``) down to the first not met once it crawls (it joins
+        ``crawling``), that one with its residual curvature
+        (:func:`solver.curvature.curvature_rows`) and its target not clamped.  Below a level
+        out of reach at its optimum (in ``finished``, by priority: the most its weighted
+        error may reach) the next one not met takes Newton steps at once, the held level's
+        Newton model bounded in the same step (:mod:`solver.held_optimum`); a level
+        ``finished`` further up keeps its rows pinned, its target none."""
+        # Below a held level, the first one not met below it (a met level above that its
+        # steps pushed off is pulled back by the same step, its rows' targets its errors).
+        below = max((i + 1 for i, lv in enumerate(levels) if lv.priority in finished), default=0)
+        k = next((i for i, lv in enumerate(levels)
+                  if i >= below and errors[lv.priority] > tolerance), None)
         if k is None:
-            return levels
+            return levels, None
         p = levels[k].priority
-        if previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]:
+        if finished or (previous is not None and previous[p] - errors[p] < CRAWLS * previous[p]):
             crawling.add(p)
         if p not in crawling:
-            return levels
-        rows = curvature_rows(q, levels, residuals, k, self.skeleton, self._setup,
-                              self._limits, self._forward)
+            return levels, None
+        met = [i for i in range(k) if levels[i].priority not in finished]
+        rows = self._curvature(q, levels, residuals, met, k)
         if rows is None:
-            return levels
-        return [*levels[:k], replace(levels[k], curvature=rows, target=residuals[k])]
+            return levels, None
+        low = replace(levels[k], curvature=rows, target=residuals[k])
+        held = [i for i in range(k) if levels[i].priority in finished]
+        if not held:
+            return [*levels[:k], low], (k, rows)
+        m = held[-1]
+        above = [replace(levels[i], target=np.zeros_like(residuals[i])) if i in held[:-1]
+                 else levels[i] for i in sorted(met + held[:-1])]
+        held_rows = self._curvature(q, levels, residuals, met, m)
+        r_m = residuals[m]
+        joint = HeldLevel(
+            above, low, residuals[k],
+            replace(levels[m], curvature=np.zeros_like(rows) if held_rows is None else held_rows),
+            r_m, 0.5 * (finished[levels[m].priority] ** 2 - float(r_m @ r_m)),
+            level_scale(levels[k].jacobian[:, self._rotational]))
+        return joint, (k, rows)
+
+    def _held_levels_step(self, q, errors, start, levels):
+        """:meth:`_prioritized` of ``levels`` (its arguments in the order
+        :func:`solver.held_optimum.held_step` binds them)."""
+        return self._prioritized(q, levels, errors, start)
+
+    def _curvature(self, q, levels, residuals, above, k):
+        """:func:`solver.curvature.curvature_rows` of level ``k`` with the levels ``above``
+        (indices) alone above it."""
+        chosen = [*above, k]
+        return curvature_rows(q, [levels[i] for i in chosen], [residuals[i] for i in chosen],
+                              len(above), self.skeleton, self._setup, self._limits,
+                              self._forward)
 
     def _second_order(self, q_new, levels, m, origin=None):
         """The second-order correction at ``q_new`` of the first ``m`` levels (their exact
@@ -1023,6 +1146,12 @@ class Solver:
         evaluation ``(q_c, levels)``; with ``origin``, the whole iteration from there stays
         within the step bound."""
         s = self._setup
+        finished = self._finished
+        if any(lv.priority in finished for lv in levels[:m]):
+            # A level out of reach at its optimum is left where it is (the line search bounds
+            # it), not pulled to its goal: the met levels alone are put back.
+            levels = [lv for lv in levels[:m] if lv.priority not in finished]
+            m = len(levels)
         main = self._warm[1] if self._warm is not None and self._warm[0] is s else ()
         bands = level_bands(levels, self.damping_band, self.relative_damping, self._rotational)
         step = self._corrections.step(
