@@ -230,7 +230,7 @@ class CoupledSpineSettings(bpy.types.PropertyGroup):
         name="Solve Iterations", default=100, min=1, soft_max=200, max=1000,
         description="At most this many per solve of the Solve button and the command line's "
         "solve: a goal out of reach goes on to where it is as close as the goals above let it "
-        "and stops there by itself (Min Progress), within 8-25 iterations on the built "
+        "and stops there by itself (Min Progress), within 9-35 iterations on the built "
         "humanoid from rest, so this cap is only a safeguard",
     )
     inequality_method: EnumProperty(

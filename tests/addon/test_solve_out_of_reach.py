@@ -21,6 +21,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from benchmarks.on_demand import one_hand_held  # noqa: E402
 from benchmarks.out_of_reach import lowered_by_slsqp  # noqa: E402
 from coupled_spine_addon.bridge import pose  # noqa: E402
 from coupled_spine_addon.headless import cli  # noqa: E402
@@ -32,17 +33,13 @@ MOST = 50  # iterations within which the solve stops by its own rule
 SPINES = ["COUPLED8", "UNCOUPLED8"]
 
 
-def _one_hand_out_of_reach(humanoid, goal, spine: str):
+def _one_hand_out_of_reach(humanoid, spine: str):
     obj = humanoid(spine, "FULL")
-    held = goal(obj, "l_radiocarpal", point="TAIL", priority=HELD)
-    held.target.location.z += 0.1
-    far = goal(obj, "r_radiocarpal", point="TAIL", priority=FAR)
-    far.target.location.x -= 1.0
-    far.target.location.y -= 0.5  # -Y: in front
+    held, far = one_hand_held(obj, held=HELD, far=FAR)
     # The settings as they come: Solve Iterations (100) is not what stops it.
     bpy.context.view_layer.objects.active = obj
     bpy.context.view_layer.update()
-    return obj, held.target, far.target
+    return obj, held, far
 
 
 def _distance(obj, bone: str, target) -> float:
@@ -69,8 +66,8 @@ def _lowered_by_slsqp(solver, rig, moved: np.ndarray, q: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("spine", SPINES)
-def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, goal, spine):
-    obj, held, far = _one_hand_out_of_reach(humanoid, goal, spine)
+def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, spine):
+    obj, held, far = _one_hand_out_of_reach(humanoid, spine)
     s = obj.coupled_spine
     assert bpy.ops.coupled_spine.solve() == {"FINISHED"}
     assert _iterations(s.status) <= MOST  # stopped by its own rule
@@ -99,10 +96,10 @@ def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, goal, s
 
 
 @pytest.mark.parametrize("spine", SPINES)
-def test_at_the_default_settings_the_solve_button_settles_out_of_reach(humanoid, goal, spine):
+def test_at_the_default_settings_the_solve_button_settles_out_of_reach(humanoid, spine):
     """The solve on demand takes more iterations than a frame's Iterations: its own cap,
     Solve Iterations, lets it reach the optimum out of reach without touching a setting."""
-    obj, _held, _far = _one_hand_out_of_reach(humanoid, goal, spine)
+    obj, _held, _far = _one_hand_out_of_reach(humanoid, spine)
     s = obj.coupled_spine
     defaults = s.bl_rna.properties
     assert (s.iterations, s.solve_iterations, s.min_progress) == (
@@ -113,8 +110,8 @@ def test_at_the_default_settings_the_solve_button_settles_out_of_reach(humanoid,
     assert _iterations(s.status) > s.iterations, s.status  # a frame's cap would stop it short
 
 
-def test_the_command_line_solve_settles_where_the_button_does(humanoid, goal, tmp_path, capsys):
-    obj, _held, _far = _one_hand_out_of_reach(humanoid, goal, "COUPLED8")
+def test_the_command_line_solve_settles_where_the_button_does(humanoid, tmp_path, capsys):
+    obj, _held, _far = _one_hand_out_of_reach(humanoid, "COUPLED8")
     name = obj.name
     path = tmp_path / "reach.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
