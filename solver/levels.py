@@ -378,24 +378,6 @@ def gain_ratios(
     return out
 
 
-def model_held(
-    levels: Sequence[Level],
-    residuals: Sequence[np.ndarray],
-    errors: dict[int, float],
-    new_residuals: Sequence[np.ndarray],
-    step: np.ndarray,
-    tolerance: float,
-    moved: dict[int, np.ndarray] | None = None,
-) -> list[bool | None]:
-    """Per level, whether the step's gain in its ``|weighted error|^2`` was at least
-    :data:`MODEL_HELD` of what its linear model predicts, with a gain predicted at all
-    (:func:`gain_ratios`); ``None`` for a level met where the step began."""
-    return [None if ratio is None else ratio >= MODEL_HELD
-            for ratio in gain_ratios(levels, residuals, errors, new_residuals, step, tolerance,
-                                     moved)]
-
-
-
 def far_levels(
     levels: Sequence[Level],
     residuals: Sequence[np.ndarray],

@@ -150,7 +150,7 @@ def judging_levels(
         levels, residuals, errors: the levels at the iteration's start, their weighted
             errors and their error norms by priority.
         moved: if given, each level's ``J dq`` that was computed is left in it by index
-            (for :func:`solver.levels.model_held` of the same step).
+            (for :func:`solver.levels.gain_ratios` of the same step).
 
     Returns:
         ``(k, rate)`` per judge (``k``: its index in ``levels``; ``rate``: the first-order

@@ -10,11 +10,11 @@ from solver.body.models import build_model
 from solver.levels import (
     FAR_GAIN,
     MODEL_EXACT,
+    MODEL_HELD,
     AdaptiveDamping,
     Level,
     far_levels,
     gain_ratios,
-    model_held,
 )
 from solver.limbs import BEND, pulled_dofs, release, straight_hinges
 
@@ -130,11 +130,13 @@ def test_a_level_shrinks_its_damping_only_where_its_linear_model_held():
     J = np.eye(2)
     levels = [Level(1, J, np.ones(2)), Level(0, J, np.ones(2))]
     step = np.array([0.5, 0.5])  # predicts the error halved
-    held = model_held(levels, [np.ones(2), np.ones(2)], {1: 1.0, 0: 1.0},
-                      [np.full(2, 0.5), np.full(2, 0.99)], step, 1e-6)
-    assert held == [True, False]  # the second gained 3 % of what its model promised
-    assert model_held(levels, [np.ones(2), np.ones(2)], {1: 0.0, 0: 1.0},
-                      [np.full(2, 0.5), np.full(2, 0.5)], step, 1e-6)[0] is None
+    ratios = gain_ratios(levels, [np.ones(2), np.ones(2)], {1: 1.0, 0: 1.0},
+                         [np.full(2, 0.5), np.full(2, 0.99)], step, 1e-6)
+    assert ratios == pytest.approx([1.0, (2 - 2 * 0.99**2) / 1.5])
+    # the second gained 3 % of what its model promised: its model did not hold
+    assert [r >= MODEL_HELD for r in ratios] == [True, False]
+    assert gain_ratios(levels, [np.ones(2), np.ones(2)], {1: 0.0, 0: 1.0},
+                       [np.full(2, 0.5), np.full(2, 0.5)], step, 1e-6)[0] is None
 
 
 def test_a_level_far_from_its_goal_shrinks_its_damping_only_where_its_model_was_near_exact():
