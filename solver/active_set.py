@@ -690,8 +690,12 @@ def newton_qp(
     modified Newton step: downhill along negative curvature, as far as its magnitude says,
     not to the box rows, its trust region; raised to the least alone, such steps ran to the
     box and failed); the null space of ``P`` regularised by ``floor``.  Returns the QP, the
-    level's range rows ``V_r`` (its task rows', to pin) and its rank, as
-    :func:`damped_qp`."""
+    level's range rows ``V_r`` and its task rows' rank, as :func:`damped_qp`; ``V_r`` spans
+    the range of the model's Hessian within ``P`` (``M^T M + S``: the task rows and every
+    direction the level curves along), so what comes after (the posture pull) moves only
+    where the level's model stays flat to second order: pinning the task rows alone, the
+    posture moved along the curvature and the level ended where the two pulls balance, not at
+    its optimum (the head below a held hand 0.23-0.44 % short of SLSQP's)."""
     r = M.shape[1]
     Pm = np.eye(r) if P is None else P
     S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
@@ -714,9 +718,13 @@ def newton_qp(
             return V @ ((V.T @ X) / w[:, None])
 
     zu = hinv(M.T @ residual - S @ z)
-    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    sv = np.linalg.svd(M, compute_uv=False)
     rank = int(np.count_nonzero(sv > rank_tol))
-    return _LevelQP(zu, hinv, AB, None if P is None else P), Vt[:rank], rank
+    model = Pm @ (M.T @ M) @ Pm + S
+    values, vectors = np.linalg.eigh(0.5 * (model + model.T))
+    largest = float(np.max(np.abs(values), initial=0.0))
+    curved = np.abs(values) > rank_tol * rank_tol * max(1.0, largest)
+    return _LevelQP(zu, hinv, AB, None if P is None else P), vectors[:, curved].T, rank
 
 
 def exact_step(

@@ -32,7 +32,8 @@ class Level:
     scale: float | None = None
     #: Rows ``C`` (``(k, n)``) of the level's residual curvature ``S ~ C^T C``, the part of
     #: its error's Hessian that ``J^T J`` leaves out: they shape its step
-    #: (``min |J dq - e|^2 + |C dq|^2``) but are not pinned for the levels below.
+    #: (``min |J dq - e|^2 + |C dq|^2``), and the posture pull after it moves only where
+    #: they and its task rows leave it flat (:func:`solver.active_set.newton_qp`).
     curvature: np.ndarray | None = None
 
     @classmethod

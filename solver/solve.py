@@ -977,11 +977,15 @@ class Solver:
             else:
                 dq, record, partial = self._prioritized(q, stepped, errors, start)
             if newton_level is not None:
-                # The level in its Newton phase: what its own Newton model predicts to gain.
+                # The level in its Newton phase: what its own Newton model predicts its own
+                # part of the step to gain (from where the levels above's part ends: a met
+                # level above put back costs it, and is no sign of its optimum).
                 k, curvature = newton_level
                 r_k = residuals[k]
-                moved = r_k - levels[k].jacobian @ dq
-                gain = 0.5 * (float(r_k @ r_k) - float(moved @ moved) - float(dq @ curvature @ dq))
+                n = len(stepped.above) + 1 if isinstance(stepped, HeldLevel) else k + 1
+                before = partial[n - 2] if n > 1 else np.zeros_like(dq)
+                gain = newton_model(r_k, levels[k].jacobian, curvature, before) - newton_model(
+                    r_k, levels[k].jacobian, curvature, partial[n - 1])
                 admissible = True
                 if isinstance(stepped, HeldLevel):
                     # Below a held level: the gain of its Lagrangian's model, the held level's
@@ -998,9 +1002,9 @@ class Solver:
                     if admissible and (best is None or errors[p_k] < best[2][p_k]):
                         best = (q, levels, errors, residuals)
                     if held_iterations > HELD_ITERATIONS and best is not None:
-                        # Below a held level its steps converge in 3-9 iterations where they
-                        # do; where they cycle across the held level's bound they would not
-                        # stop: settled at the best point they reached.
+                        # Below a held level its steps converge in 3-18 iterations where
+                        # they do; where they cycle across the held level's bound they would
+                        # not stop: settled at the best point they reached.
                         q, levels, errors, residuals = best
                         optimal = True
                         continue
@@ -1217,3 +1221,10 @@ class Solver:
             rows, radians for orientation rows).
         """
         return self._levels(self.skeleton.forward(self._check_q(q)))[1]
+
+
+def newton_model(r: np.ndarray, J: np.ndarray, S: np.ndarray, dq: np.ndarray) -> float:
+    """A level's Newton model of its ``|r|^2 / 2`` after the step ``dq``: ``|r - J dq|^2 / 2
+    + dq^T S dq / 2`` (``S``: its residual curvature)."""
+    moved = r - J @ dq
+    return 0.5 * (float(moved @ moved) + float(dq @ S @ dq))

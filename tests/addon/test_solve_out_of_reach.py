@@ -6,8 +6,8 @@ hand one 1 m beyond its reach to the side and 0.5 m in front (priority 1).  The 
 the left hand on its goal and brings the right hand as close as the body lets it: scipy's
 SLSQP (the out-of-reach benchmark's check), started at the pose written, with the left hand
 held where it is, the couplings, the limits and the bones no goal recruits as constraints,
-finds next to nothing more to gain (measured, bpy 5.3: 0.019 % on COUPLED8, 0.020 % on
-UNCOUPLED8, in 15 iterations each), where the live and baked frames' solver (no Newton
+finds next to nothing more to gain (measured, bpy 5.3 and 4.5: 0.018 % on COUPLED8 in 15
+iterations, 0.090 % on UNCOUPLED8 in 11), where the live and baked frames' solver (no Newton
 phase, the damping as set) settles 0.18-0.37 % short, in 8-9 iterations.
 """
 
@@ -21,7 +21,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from benchmarks.on_demand import one_hand_held  # noqa: E402
+from benchmarks.on_demand import one_hand_held, three_levels  # noqa: E402
 from benchmarks.out_of_reach import lowered_by_slsqp  # noqa: E402
 from coupled_spine_addon.bridge import pose  # noqa: E402
 from coupled_spine_addon.headless import cli  # noqa: E402
@@ -55,11 +55,11 @@ def _iterations(status: str) -> int:
     return int(found.group(1))
 
 
-def _lowered_by_slsqp(solver, rig, moved: np.ndarray, q: np.ndarray) -> float:
-    """How much further SLSQP lowers level ``FAR``'s error from ``q`` (relative to it), the
+def _lowered_by_slsqp(solver, rig, moved: np.ndarray, q: np.ndarray, level: int = FAR) -> float:
+    """How much further SLSQP lowers ``level``'s error from ``q`` (relative to it), the
     levels above held where they are, the couplings and limits kept, and the bones no goal
     recruits fixed (the add-on never moves them)."""
-    here, lowered, violation = lowered_by_slsqp(solver, rig, q, FAR, fixed=~moved)
+    here, lowered, violation = lowered_by_slsqp(solver, rig, q, level, fixed=~moved)
     assert violation <= 1e-6, f"SLSQP ended infeasible by {violation:.2g}"
     assert here > 0.0
     return (here - lowered) / here
@@ -93,6 +93,31 @@ def test_the_solve_button_ends_out_of_reach_at_a_local_optimum(humanoid, spine):
     gap_off = _lowered_by_slsqp(on_demand, build.rig, moved, off.q)
     assert gap <= 2e-3, f"SLSQP lowers the right hand's error by {100 * gap:.3f} % more"
     assert gap < gap_off, (gap, gap_off)
+
+
+@pytest.mark.parametrize("spine", ["UNCOUPLED8", "COUPLED24"])
+def test_below_a_level_out_of_reach_the_next_one_ends_at_its_own_optimum(humanoid, spine):
+    """Three levels: the left hand held 10 cm above it (3), the right hand 1 m beyond reach
+    (2), the head 1 m forward and 0.6 m down (1), both lower ones out of reach.  The head
+    ends where SLSQP, holding both hands where they are, finds next to nothing more to gain
+    (measured: 0.0008-0.009 %; 0.34-0.36 % while the posture pull moved along the levels'
+    curvature).  On COUPLED8 the head still crawls below the held hand when the held phase's
+    iterations run out, 0.12-0.41 % short (docs/method.md), so it is not among these."""
+    obj = humanoid(spine, "FULL")
+    out_of_reach = three_levels(obj)  # their priorities, highest first
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    s = obj.coupled_spine
+    assert bpy.ops.coupled_spine.solve() == {"FINISHED"}
+    assert _iterations(s.status) <= MOST
+    build = armature.solving_of(obj).build[1]
+    (names, (on_demand, _)), = build.solvers.items()
+    q = pose.read_pose(obj, build.rig)
+    assert on_demand.evaluate(q)[3] <= s.tolerance  # the held hand stays on its goal
+    moved = build.moved[names]
+    for level in out_of_reach:
+        gap = _lowered_by_slsqp(on_demand, build.rig, moved, q, level)
+        assert gap <= 2e-3, f"SLSQP lowers level {level} by {100 * gap:.3f} % more"
 
 
 @pytest.mark.parametrize("spine", SPINES)

@@ -268,3 +268,28 @@ def test_a_reachable_high_goal_is_met_despite_a_conflicting_low_one(seed, joints
         q0, max_iterations=300, tolerance=1e-10
     )
     assert both.errors[1] <= 1e-8
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_posture_pull_keeps_a_newton_level_flat_to_second_order(seed):
+    """Below a level in its Newton phase (residual curvature ``S``) the joint-space pull moves
+    only where that level's model ``|J dq - e|^2 + dq^T S dq`` does not change at all: the
+    null space of ``J^T J + S`` within what the level above leaves free (the task rows' null
+    space alone would let the pull raise the level at second order), and there it is the
+    pull's own projection (nothing else holds it: the rows are far)."""
+    rng = np.random.default_rng(seed)
+    n = 9
+    levels, A, _ = random_problem(seed, n=n, sizes=(2, 2))
+    C = rng.normal(size=(3, n))  # a curvature of rank 3: 2 + 2 + 3 rows leave 2 dofs flat
+    levels[1] = Level(levels[1].priority, levels[1].jacobian, levels[1].target,
+                      curvature=C.T @ C)
+    pull = rng.normal(size=n)
+    far = np.full(A.shape[0], 1e6)
+    result = exact_step(levels, np.eye(n), np.zeros(n), [0.0, 0.1], HardRows(A, A, far, 3),
+                        joint_space=pull)
+    moved = result.dq - result.partial[-1]  # the pull's part of the step
+    flat = np.vstack([levels[0].jacobian, levels[1].jacobian, C])
+    null = np.linalg.svd(flat)[2][flat.shape[0]:]  # an orthonormal basis of the flat dofs
+    np.testing.assert_allclose(flat @ moved, 0.0, atol=1e-9)
+    np.testing.assert_allclose(moved, null.T @ (null @ pull), atol=1e-9)
+    assert np.linalg.norm(moved) > 1e-3 * np.linalg.norm(pull)
