@@ -66,11 +66,13 @@ the head's orientation through the spine).  Blender's IK has no strict prioritie
 is pulled at once), no coupling between vertebrae and no centre of mass (that goal has no
 constraint); it keeps the bones' IK locks and limits: it does less than ours, and is the speed
 a user compares with.  Per frame:
-Blender's evaluation beyond the empty scene's (``blender_eval_ms``, with the handler's own few
-lines), the add-on's Python around the solver, the solver, and on the kernel its Python and
-the kernel's calls (``kernel_ms``); the floor handler on each rig; and on the last path each
-humanoid once more with a bone's scale keyed (:func:`key_a_bone`: the armature's own animation
-updates it and changes its pose every frame, as a user's keys do).  Then baking every frame:
+Blender's frame change and evaluation beyond the empty scene's (``blender_eval_ms``: all the
+frame but the add-on's frame handler, timed around it), the handler's own lines and the status
+it writes (``handler_lines_ms``), the add-on's Python around the solver in its solve, the
+solver, and on the kernel its Python and the kernel's calls (``kernel_ms``); the floor handler
+on each rig; and on the last path each humanoid once more with a bone's scale keyed
+(:func:`key_a_bone`: the armature's own animation updates it and changes its pose every frame,
+as a user's keys do).  Then baking every frame:
 the full coupled8 humanoid (:func:`.bake.bake`, Cycle Tolerance 0) beside Blender's Bake
 Action (``bpy.ops.nla.bake``, visual keying, the same in Blender 4.5 and 5.x) of its Blender-IK
 twin over the same frames, interleaved, each in a fresh process; ratios by the live clock;
@@ -336,12 +338,44 @@ def _iterations(obj) -> int | None:
     return int(match.group(1)) if match else None
 
 
+@contextlib.contextmanager
+def _timed_frame_handler(spent: list[float]):
+    """While this lasts, the add-on's frame handler is replaced in Blender's list by a twin
+    that adds each of its calls' time (the live clock) to ``spent[0]``: its solves, its own
+    lines and the status it writes."""
+    from bpy.app.handlers import persistent
+
+    from coupled_spine_addon.solving import handlers
+
+    post = bpy.app.handlers.frame_change_post
+    original = handlers.on_frame_change
+    if original not in post:
+        yield
+        return
+
+    @persistent
+    def timed(scene, depsgraph=None) -> None:
+        start = _clock()
+        try:
+            original(scene, depsgraph)
+        finally:
+            spent[0] += _clock() - start
+
+    post[post.index(original)] = timed
+    try:
+        yield
+    finally:
+        post[post.index(timed)] = original
+
+
 def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     """Median ms per ``frame_set`` over ``repeats`` runs of ``frames`` consecutive frames (the
     goals keep moving along their path, every frame warm-started from the one before), after
     one cycle of warm-up; with live solving also the solve (``solve_ms``) and the solver's
-    iterations in it (``solver_ms``), from the frame handler's last outcome.  Then, untimed,
-    one more cycle calling ``measure()`` after each frame (its median and maximum)."""
+    iterations in it (``solver_ms``), from the frame handler's last outcome, and the frame
+    handler's whole time (``in_handler_ms``: the solve, the handler's own lines and the status
+    it writes).  Then, untimed, one more cycle calling ``measure()`` after each frame (its
+    median and maximum)."""
     from coupled_spine_addon.solving import handlers
 
     scene = bpy.context.scene
@@ -350,32 +384,37 @@ def time_frames(obj, repeats: int, frames: int, measure=None) -> dict:
     for _ in range(PERIOD):  # warm-up: the solver is built, caches filled
         scene.frame_set(frame)
         frame += 1
-    per_frame, solve_ms, solver_ms, outside = [], [], [], []
+    per_frame, solve_ms, solver_ms, outside, in_handler = [], [], [], [], []
     iterations, converged, settled = [], [], []
+    spent = [0.0]
     for _ in range(repeats):
         solves, solvers = [], []
-        start = _clock()
-        for _ in range(frames):
-            scene.frame_set(frame)
-            frame += 1
-            if live:  # reading two properties: negligible next to a frame
-                s = obj.coupled_spine
-                outcome = handlers.last_outcome(obj.name)
-                solves.append(outcome.milliseconds)
-                solvers.append(outcome.solve_ms)
-                iterations.append(_iterations(obj))
-                converged.append(s.converged)
-                settled.append(s.status.startswith("settled"))
-        per_frame.append(1e3 * (_clock() - start) / frames)
+        spent[0] = 0.0
+        with _timed_frame_handler(spent) if live else contextlib.nullcontext():
+            start = _clock()
+            for _ in range(frames):
+                scene.frame_set(frame)
+                frame += 1
+                if live:  # reading two properties: negligible next to a frame
+                    s = obj.coupled_spine
+                    outcome = handlers.last_outcome(obj.name)
+                    solves.append(outcome.milliseconds)
+                    solvers.append(outcome.solve_ms)
+                    iterations.append(_iterations(obj))
+                    converged.append(s.converged)
+                    settled.append(s.status.startswith("settled"))
+            per_frame.append(1e3 * (_clock() - start) / frames)
         if live:  # means per frame of this run: the solver's time is part of the frame's
             solve_ms.append(sum(solves) / frames)
             solver_ms.append(sum(solvers) / frames)
             outside.append(per_frame[-1] - solver_ms[-1])
+            in_handler.append(1e3 * spent[0] / frames)
     out = {"frames": frames, "repeats": repeats, "ms_per_frame": statistics.median(per_frame)}
     if live:
         its = [i for i in iterations if i is not None]
         out["solve_ms"] = statistics.median(solve_ms)
         out["solver_ms"] = statistics.median(solver_ms)
+        out["in_handler_ms"] = statistics.median(in_handler)
         out["outside_solver_ms"] = statistics.median(outside)
         out["around_solver_ms"] = statistics.median(
             a - b for a, b in zip(solve_ms, solver_ms, strict=True))  # the add-on's Python
@@ -864,9 +903,12 @@ BAKE_FPS, BAKE_RATIO = 500.0, 2.0  #: targets: every frame baked, frames/s and a
 
 
 def _split(row: dict) -> None:
-    """Where a live frame goes: Blender's frame change and evaluation (and the handler's own
-    few lines) beyond the empty scene's, the add-on's Python around the solver, the solver."""
-    row["blender_eval_ms"] = row["net_ms_per_frame"] - row["solve_ms"]
+    """Where a live frame goes: Blender's frame change and evaluation beyond the empty scene's
+    (everything outside the add-on's frame handler), the handler's own lines and the status it
+    writes (``handler_lines_ms``), the add-on's Python around the solver in the solve, the
+    solver."""
+    row["blender_eval_ms"] = row["net_ms_per_frame"] - row["in_handler_ms"]
+    row["handler_lines_ms"] = row["in_handler_ms"] - row["solve_ms"]
 
 
 def kernel_share(obj, frames: int) -> float:
@@ -1073,7 +1115,8 @@ def _print_targets(targets: dict) -> None:
     print("\n5. against Blender's IK (live) and Bake Action, on each solver path "
           f"({', '.join(targets['paths'])}): median ms per frame")
     print(table(targets["live"], ["case", "model", "path", "bones", "ms_per_frame",
-                                   "net_ms_per_frame", "blender_eval_ms", "around_solver_ms",
+                                   "net_ms_per_frame", "blender_eval_ms", "handler_lines_ms",
+                                   "around_solver_ms",
                                    "solver_ms", "solver_python_ms", "kernel_ms",
                                    "mean_iterations", "converged_fraction",
                                    "settled_fraction", "goal_distance_mm",
