@@ -134,7 +134,10 @@ def test_against_blender_ik_and_bake_action_on_each_path(report):
         for row in rows:
             _positive(row, "net_ms_per_frame", "solve_ms", "solver_ms", "around_solver_ms",
                       "ratio_to_blender_ik")
-            assert row["blender_eval_ms"] == row["net_ms_per_frame"] - row["solve_ms"]
+            # The frame outside the add-on's handler, and the handler beside its solves.
+            assert row["solve_ms"] < row["in_handler_ms"] < row["ms_per_frame"]
+            assert row["blender_eval_ms"] == row["net_ms_per_frame"] - row["in_handler_ms"]
+            assert row["handler_lines_ms"] == row["in_handler_ms"] - row["solve_ms"]
             if row["path"] == "kernel":
                 _positive(row, "kernel_ms", "solver_python_ms")
                 assert row["kernel_ms"] < row["solver_ms"]
