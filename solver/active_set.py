@@ -720,11 +720,22 @@ def newton_qp(
     zu = hinv(M.T @ residual - S @ z)
     sv = np.linalg.svd(M, compute_uv=False)
     rank = int(np.count_nonzero(sv > rank_tol))
-    model = Pm @ (M.T @ M) @ Pm + S
+    # The model's curved directions, found within an orthonormal basis of range(P): found in
+    # the whole space, those of small curvature mixed with P's complement (their eigenvalues
+    # near its zeros), and P less them was no projector (P^2 - P 7e-8: a posture pull of
+    # round-off that overflowed its QP).
+    free = np.eye(r) if P is None else _range_basis(P)
+    model = free.T @ (M.T @ M + S) @ free
     values, vectors = np.linalg.eigh(0.5 * (model + model.T))
     largest = float(np.max(np.abs(values), initial=0.0))
     curved = np.abs(values) > rank_tol * rank_tol * max(1.0, largest)
-    return _LevelQP(zu, hinv, AB, None if P is None else P), vectors[:, curved].T, rank
+    return _LevelQP(zu, hinv, AB, None if P is None else P), (free @ vectors[:, curved]).T, rank
+
+
+def _range_basis(P: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (columns) of the range of the orthogonal projector ``P``."""
+    values, vectors = np.linalg.eigh(0.5 * (P + P.T))
+    return vectors[:, values > 0.5]
 
 
 def exact_step(

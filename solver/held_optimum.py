@@ -43,8 +43,8 @@ from .levels import Level
 #: optimum is known to about this part of its error.
 HELD = 1e-5
 #: The most iterations below a held level: past them the solve settles at the best point
-#: they reached (the add-on's three levels crawl there, a met level above pushed off and put
-#: back every iteration: 12 left the head 0.49 % above SLSQP's optimum, 18 leave 0.12 %).
+#: they reached (the add-on's three levels on coupled8 crawl there, a met level above pushed
+#: off and put back every iteration; 12 left the head 0.49 % above SLSQP's optimum).
 HELD_ITERATIONS = 18
 #: The first multiplier tried in a solve (later ones start from the last iteration's).
 NU_START = 1.0

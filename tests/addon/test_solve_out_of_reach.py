@@ -102,7 +102,7 @@ def test_below_a_level_out_of_reach_the_next_one_ends_at_its_own_optimum(humanoi
     ends where SLSQP, holding both hands where they are, finds next to nothing more to gain
     (measured: 0.0008-0.009 %; 0.34-0.36 % while the posture pull moved along the levels'
     curvature).  On COUPLED8 the head still crawls below the held hand when the held phase's
-    iterations run out, 0.12-0.41 % short (docs/method.md), so it is not among these."""
+    iterations run out, 0.28-0.30 % short (docs/method.md), so it is not among these."""
     obj = humanoid(spine, "FULL")
     out_of_reach = three_levels(obj)  # their priorities, highest first
     bpy.context.view_layer.objects.active = obj

@@ -293,3 +293,25 @@ def test_the_posture_pull_keeps_a_newton_level_flat_to_second_order(seed):
     np.testing.assert_allclose(flat @ moved, 0.0, atol=1e-9)
     np.testing.assert_allclose(moved, null.T @ (null @ pull), atol=1e-9)
     assert np.linalg.norm(moved) > 1e-3 * np.linalg.norm(pull)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_posture_pull_below_a_newton_level_never_moves_the_level_above(seed):
+    """The curved directions a Newton level pins are found within what the level above
+    leaves free: with curvatures near the pinning threshold (eigenvalues 3e-11 and 5e-11
+    beside 1), found in the whole space they mixed with the level above's rows, and the pull
+    moved that level by 3e-4."""
+    rng = np.random.default_rng(seed)
+    n = 9
+    above, J = rng.normal(size=(3, n)), rng.normal(size=(2, n))
+    axes = np.linalg.qr(rng.normal(size=(n, n)))[0][:4]
+    C = np.array([1.0, 1e-2, np.sqrt(3e-11), np.sqrt(5e-11)])[:, None] * axes
+    levels = [Level(2, above, rng.normal(size=3)),
+              Level(1, J, rng.normal(size=2), curvature=C.T @ C)]
+    far = HardRows(np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(n), -np.eye(n)]),
+                   np.full(2 * n, 1e6), 0)
+    result = exact_step(levels, np.eye(n), np.zeros(n), [0.0, 0.1], far,
+                        joint_space=rng.normal(size=n))
+    moved = result.dq - result.partial[-1]
+    assert np.all(np.isfinite(result.dq))
+    np.testing.assert_allclose(above @ moved, 0.0, atol=1e-12)
