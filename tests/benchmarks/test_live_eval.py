@@ -3,30 +3,17 @@ case repeats the live frames' solves (its speed is measured, never asserted)."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 pytest.importorskip("bpy")
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def report() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    done = subprocess.run([sys.executable, "-m", "benchmarks.live_eval", "--json", "--repeats",
-                           "1", "--frames", "4"],
-                          capture_output=True, text=True, timeout=600, env=env, cwd=ROOT,
-                          check=False)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout)
+def report(benchmark_report) -> dict:
+    return benchmark_report("benchmarks.live_eval", "--json", "--repeats", "1", "--frames", "4")
 
 
 def _finite(row: dict, *keys: str) -> None:
