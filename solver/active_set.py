@@ -682,6 +682,7 @@ def newton_qp(
     rank_tol: float,
     AB: np.ndarray,
     P: np.ndarray | None,
+    pin: bool = True,
 ) -> tuple[_LevelQP, np.ndarray, int]:
     """The QP of a level's Newton step: ``min 1/2 |M y - residual|^2 + 1/2 (z + y)^T S
     (z + y) + lam^2 / 2 |y|^2`` within ``P`` (``S``: the level's residual curvature in the
@@ -695,7 +696,9 @@ def newton_qp(
     direction the level curves along), so what comes after (the posture pull) moves only
     where the level's model stays flat to second order: pinning the task rows alone, the
     posture moved along the curvature and the level ended where the two pulls balance, not at
-    its optimum (the head below a held hand 0.23-0.44 % short of SLSQP's)."""
+    its optimum (the head below a held hand 0.23-0.44 % short of SLSQP's).  ``pin`` False:
+    nothing comes after the level, ``V_r`` is left empty (its two eigendecompositions
+    skipped)."""
     r = M.shape[1]
     Pm = np.eye(r) if P is None else P
     S = Pm @ (0.5 * (curvature + curvature.T)) @ Pm
@@ -720,6 +723,8 @@ def newton_qp(
     zu = hinv(M.T @ residual - S @ z)
     sv = np.linalg.svd(M, compute_uv=False)
     rank = int(np.count_nonzero(sv > rank_tol))
+    if not pin:
+        return _LevelQP(zu, hinv, AB, None if P is None else P), np.zeros((0, r)), rank
     # The model's curved directions, found within an orthonormal basis of range(P): found in
     # the whole space, those of small curvature mixed with P's complement (their eigenvalues
     # near its zeros), and P less them was no projector (P^2 - P 7e-8: a posture pull of
@@ -812,7 +817,8 @@ def exact_step(
             qp, Vr, rank = damped_qp(M, target - Jz @ z, lam, floor, rank_tol, bands[k], AB, P)
         else:
             qp, Vr, rank = newton_qp(M, target - Jz @ z, basis.T @ level.curvature @ basis, z,
-                                     lam, floor, rank_tol, AB, P)
+                                     lam, floor, rank_tol, AB, P,
+                                     k + 1 < len(levels) or joint_space is not None)
         seed = seeds[k] if seeds is not None and k < len(seeds) and seeds[k] else ()
         y, slack, W, count, hit, tried = qp.solve(slack, seed or carry, cap, predict)
         z += y
